@@ -1,0 +1,118 @@
+"""Named experiments: ready (plant, controller, scenario) triples, found by ``mfpc-casadi list``.
+
+Each module of this package registers its experiments with :func:`register` when imported; the
+registry imports every module here on first use. To add an experiment, copy
+:mod:`mfpc_casadi.experiments.pi` into a new module of this package and edit it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+from dataclasses import dataclass
+from typing import Callable
+
+from ..controllers.base import Controller
+from ..plant import Plant
+from ..plotting import Panel, plot_panels
+from ..result import Result
+from ..scenario import Scenario
+from ..simulate import simulate
+
+
+class UnknownExperimentError(KeyError):
+    """No experiment has that name."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it one readable line
+        return str(self.args[0])
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A named, ready-to-run case.
+
+    Attributes
+    ----------
+    name : str
+        ``<plant>-<controller>[-variant]``, e.g. ``"cstr-mfpc"``.
+    plant : str
+        The plant key used by ``mfpc-casadi compare PLANT`` (``"cstr"``, ``"tanks"``).
+    description : str
+        One line for ``mfpc-casadi list``.
+    build : callable
+        ``build() -> (model, controller, scenario)``; called afresh for every run.
+    panels : callable
+        ``panels(result) -> list of Panel``: the paper-style figure layout.
+    title : str
+        Figure title.
+    in_comparison : bool
+        Whether ``compare`` includes it (variants such as paper-literal settings do not).
+    """
+
+    name: str
+    plant: str
+    description: str
+    build: Callable[[], tuple[Plant, Controller, Scenario]]
+    panels: Callable[[Result], list[Panel]]
+    title: str = ""
+    in_comparison: bool = True
+
+    def run(self, seed: int = 0) -> Result:
+        """Build and simulate it; the result carries the experiment's name."""
+        model, controller, scenario = self.build()
+        result = simulate(model, controller, scenario, seed=seed)
+        result.experiment_name = self.name
+        return result
+
+    def figure(self, result: Result):
+        """The paper-style figure of a result of this experiment."""
+        return plot_panels(result, self.panels(result), title=self.title or self.name)
+
+
+_REGISTRY: dict[str, Experiment] = {}
+_DISCOVERED = False
+
+
+def register(experiment: Experiment) -> Experiment:
+    """Add an experiment to the registry (a name may be registered once)."""
+    if experiment.name in _REGISTRY:
+        raise ValueError(f"experiment {experiment.name!r} is registered twice")
+    _REGISTRY[experiment.name] = experiment
+    return experiment
+
+
+def _discover() -> None:
+    global _DISCOVERED
+    if not _DISCOVERED:
+        _DISCOVERED = True
+        for module in pkgutil.iter_modules(__path__):
+            importlib.import_module(f"{__name__}.{module.name}")
+
+
+def names() -> list[str]:
+    """All experiment names, sorted."""
+    _discover()
+    return sorted(_REGISTRY)
+
+
+def get(name: str) -> Experiment:
+    """The experiment called ``name`` (a clear error listing the names otherwise)."""
+    _discover()
+    if name not in _REGISTRY:
+        raise UnknownExperimentError(f"unknown experiment {name!r}; known: {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[name]
+
+
+def for_plant(plant: str) -> list[Experiment]:
+    """The experiments of one plant key that take part in comparisons."""
+    _discover()
+    found = [e for e in _REGISTRY.values() if e.plant == plant and e.in_comparison]
+    if not found:
+        plants = sorted({e.plant for e in _REGISTRY.values()})
+        raise UnknownExperimentError(f"no experiments for plant {plant!r}; plants: {', '.join(plants)}")
+    return sorted(found, key=lambda e: e.name)
+
+
+def run(name: str, seed: int = 0) -> Result:
+    """Run the experiment called ``name``."""
+    return get(name).run(seed=seed)
