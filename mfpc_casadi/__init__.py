@@ -9,6 +9,8 @@ Examples
 """
 
 from .controllers import PI, ConstantInput, ControlSetup, Controller, ControllerError, Observation, PILoop
+from .estimation import AlgebraicEstimator, EstimatorError, EstimatorWeights, estimate_F, estimator_weights
+from .optimal import OptimalControlError, UltraLocalTrajectory, mfpc_closed_form, mfpc_gain
 from .plant import Bounds, Plant, PlantError, Symbols
 from .result import Result
 from .scenario import InputBias, ParameterStep, Scenario, ScenarioError, Schedule, piecewise_constant
@@ -18,6 +20,8 @@ __all__ = [
     "Bounds", "Plant", "PlantError", "Symbols",
     "Scenario", "ScenarioError", "Schedule", "piecewise_constant", "ParameterStep", "InputBias",
     "simulate", "simulate_many", "SimulationError", "Result",
+    "AlgebraicEstimator", "EstimatorError", "EstimatorWeights", "estimate_F", "estimator_weights",
+    "mfpc_closed_form", "mfpc_gain", "UltraLocalTrajectory", "OptimalControlError",
     "Controller", "ControlSetup", "Observation", "ControllerError", "PI", "PILoop", "ConstantInput",
 ]
 __version__ = "0.1.0"

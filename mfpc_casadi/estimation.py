@@ -1,0 +1,271 @@
+"""The algebraic estimator of the ultra-local model ``dy/dt = F + alpha u`` (paper Eq. (2)).
+
+``F_est(t) = -(6/T^3) int_0^T [(T - 2 s) y(t - T + s) + alpha s (T - s) u(t - T + s)] ds``
+
+over a sliding window of ``T = N Ts``. Integrating by parts with ``g(s) = s (T - s)``
+(``g(0) = g(T) = 0``, ``g' = T - 2 s``) gives ``int g' y = -int g (F + alpha u)``, so the formula
+returns ``F`` exactly when ``F`` is constant. Discretized here so that this stays exact on
+sampled data: ``y`` is taken piecewise linear between samples (hat-function weights, which sum
+to zero) and ``u`` piecewise constant over each hold interval (the exact integrals of
+``s (T - s)``). With a zero-order-hold input and a constant ``F`` the output *is* piecewise
+linear, so the discrete estimate equals ``F`` to rounding. Trapezoid weights, by contrast,
+under-weight ``u`` by about ``1/N^2`` and turn an iP loop into a leaky integrator.
+
+The estimate lags the true ``F`` by about ``T/2``; white measurement noise of standard
+deviation ``sigma`` gives an estimate noise of about ``sigma sqrt(12 Ts / T^3)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+
+class EstimatorError(ValueError):
+    """An estimator setting is not usable."""
+
+
+@dataclass(frozen=True)
+class EstimatorWeights:
+    """FIR weights of the estimator: ``F = y_weights @ y + alpha * u_weights @ u``.
+
+    ``y`` holds the ``N + 1`` samples of the window, oldest first; ``u`` the ``N`` inputs held
+    between them (``u[j]`` applied on ``[t_j, t_{j+1})``).
+    """
+
+    y_weights: np.ndarray
+    u_weights: np.ndarray
+    sample_time: float
+
+    @property
+    def n_intervals(self) -> int:
+        return self.u_weights.size
+
+    @property
+    def window(self) -> float:
+        return self.n_intervals * self.sample_time
+
+
+def window_intervals(window: float, sample_time: float) -> int:
+    """Number of sample intervals ``N`` in a window; a clear error unless ``window = N Ts``, N >= 2."""
+    if not (math.isfinite(sample_time) and sample_time > 0):
+        raise EstimatorError(f"sample_time must be positive, got {sample_time}")
+    if not (math.isfinite(window) and window > 0):
+        raise EstimatorError(f"window must be positive, got {window}")
+    ratio = window / sample_time
+    n = int(round(ratio))
+    if abs(ratio - n) > 1e-9 * max(1.0, ratio):
+        raise EstimatorError(f"window {window} is not a whole multiple of the sample time {sample_time}")
+    if n < 2:
+        raise EstimatorError(f"window {window} spans {n} sample interval(s); the estimator needs at least 2")
+    return n
+
+
+def estimator_weights(n_intervals: int, sample_time: float, rule: str = "exact") -> EstimatorWeights:
+    """The estimator's weights for a window of ``n_intervals`` samples intervals.
+
+    Parameters
+    ----------
+    n_intervals : int
+        ``N``, the window is ``T = N * sample_time`` (``N >= 2``).
+    sample_time : float
+        ``Ts``.
+    rule : {"exact", "trapezoid"}
+        ``"exact"``: piecewise-linear ``y``, zero-order-hold ``u`` (exact for constant ``F``).
+        ``"trapezoid"``: the trapezoid rule on both integrands, for comparison only (biased).
+
+    Examples
+    --------
+    >>> w = estimator_weights(10, 0.1)
+    >>> abs(w.y_weights.sum()) < 1e-12
+    True
+    """
+    n = int(n_intervals)
+    if n < 2:
+        raise EstimatorError(f"the estimator needs at least 2 sample intervals, got {n}")
+    ts = float(sample_time)
+    if not (math.isfinite(ts) and ts > 0):
+        raise EstimatorError(f"sample_time must be positive, got {sample_time}")
+    T = n * ts
+    s = np.arange(n + 1) * ts
+    scale = -6.0 / T**3
+    if rule == "exact":
+        wy = ts * (T - 2.0 * s)  # interior hats: int (T - 2 s) phi_j = Ts (T - 2 s_j)
+        wy[0] = T * ts / 2 - ts**2 / 3
+        wy[-1] = -T * ts / 2 + ts**2 / 3
+        a, b = s[:-1], s[1:]
+        wu = T * (b**2 - a**2) / 2 - (b**3 - a**3) / 3
+    elif rule == "trapezoid":
+        c = np.full(n + 1, ts)
+        c[0] = c[-1] = ts / 2
+        wy = c * (T - 2.0 * s)
+        # trapezoid on s (T - s) u(s), with u(s_j) = u_j (the input held from s_j); the end
+        # terms vanish since s (T - s) = 0 there
+        wu = ts * s[:-1] * (T - s[:-1])
+    else:
+        raise EstimatorError(f"unknown rule {rule!r}; use 'exact' or 'trapezoid'")
+    return EstimatorWeights(scale * wy, scale * wu, ts)
+
+
+def estimate_F(y, u, alpha: float, sample_time: float, window: float | None = None, rule: str = "exact"):
+    """Batch estimates of ``F`` from sampled data.
+
+    Parameters
+    ----------
+    y : array, shape (M + 1,)
+        Output samples at ``t_0 .. t_M``.
+    u : array, shape (M,)
+        ``u[j]`` applied on ``[t_j, t_{j+1})``.
+    alpha : float
+        The ultra-local model's ``alpha`` (non-zero).
+    sample_time : float
+        ``Ts``.
+    window : float, optional
+        Estimator window ``T``. Default: the whole record, one estimate (a float). Otherwise
+        an array of ``M + 1`` estimates at each ``t_k``, NaN while the window is not yet full.
+    rule : {"exact", "trapezoid"}
+        See :func:`estimator_weights`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> u = np.full(20, 0.5)
+    >>> y = 1.0 + (2.0 + 3.0 * 0.5) * 0.1 * np.arange(21)   # dy/dt = F + alpha u, F = 2, alpha = 3
+    >>> round(estimate_F(y, u, alpha=3.0, sample_time=0.1), 12)
+    2.0
+    """
+    _check_alpha(alpha)
+    y = np.asarray(y, dtype=float).reshape(-1)
+    u = np.asarray(u, dtype=float).reshape(-1)
+    if y.size != u.size + 1:
+        raise EstimatorError(f"y needs one sample more than u (got {y.size} and {u.size})")
+    if window is None:
+        w = estimator_weights(u.size, sample_time, rule)
+        return float(w.y_weights @ y + alpha * (w.u_weights @ u))
+    n = window_intervals(window, sample_time)
+    w = estimator_weights(n, sample_time, rule)
+    out = np.full(y.size, np.nan)
+    if y.size > n:
+        yw = np.lib.stride_tricks.sliding_window_view(y, n + 1)
+        uw = np.lib.stride_tricks.sliding_window_view(u, n)[: yw.shape[0]]
+        out[n:] = yw @ w.y_weights + alpha * (uw @ w.u_weights)
+    return out
+
+
+def _check_alpha(alpha: float) -> None:
+    if not (math.isfinite(alpha) and alpha != 0):
+        raise EstimatorError(f"alpha must be finite and non-zero, got {alpha}")
+
+
+class AlgebraicEstimator:
+    """Online estimator of ``F`` in ``dy/dt = F + alpha u``, one sample at a time.
+
+    Parameters
+    ----------
+    alpha : float
+        The ultra-local model's ``alpha`` (non-zero).
+    window : float
+        ``T``, a whole multiple (>= 2) of ``sample_time``.
+    sample_time : float
+        ``Ts``, the period of ``update`` calls.
+    startup : {"hold", "history"}
+        ``"hold"``: ``update`` returns ``None`` until the window is full (the controller holds
+        its input meanwhile). ``"history"``: the window is pre-filled with ``history`` so an
+        estimate is available from the first sample.
+    history : (y, u), optional
+        With ``startup="history"``: ``N + 1`` past outputs and ``N`` past inputs, oldest first
+        (e.g. a steady state: ``([y0] * (N + 1), [u0] * N)``).
+
+    Notes
+    -----
+    Call ``update(y_k, u_prev)`` at every sample with ``y_k`` measured at ``t_k`` and ``u_prev``
+    the input *actually applied* (after saturation) on ``[t_{k-1}, t_k)``; on the first call
+    ``u_prev`` is ignored. The input being computed at ``t_k`` is not in the window.
+
+    A NaN measurement is replaced by the ultra-local model's prediction
+    ``y_{k-1} + Ts (F_last + alpha u_prev)`` and the last estimate is returned unchanged;
+    ``missing_samples`` counts them. Before any estimate exists the previous sample is repeated.
+
+    Examples
+    --------
+    >>> est = AlgebraicEstimator(alpha=2.0, window=0.5, sample_time=0.1)
+    >>> y, F = 0.0, 1.0
+    >>> for k in range(8):
+    ...     F_est = est.update(y, 0.25)
+    ...     y += 0.1 * (F + 2.0 * 0.25)
+    >>> round(F_est, 12)
+    1.0
+    """
+
+    def __init__(self, alpha: float, window: float, sample_time: float, startup: str = "hold",
+                 history: tuple[Sequence[float], Sequence[float]] | None = None):
+        _check_alpha(alpha)
+        self.alpha = float(alpha)
+        self.sample_time = float(sample_time)
+        self.n_intervals = window_intervals(window, sample_time)
+        self.window = self.n_intervals * self.sample_time
+        if startup not in ("hold", "history"):
+            raise EstimatorError(f"unknown startup policy {startup!r}; use 'hold' or 'history'")
+        if startup == "history" and history is None:
+            raise EstimatorError("startup='history' needs history=(y_past, u_past)")
+        self.startup = startup
+        self._history = history
+        w = estimator_weights(self.n_intervals, self.sample_time)
+        self._wy, self._wu = w.y_weights, w.u_weights
+        self.reset()
+
+    def weights(self) -> EstimatorWeights:
+        """The FIR weights (see :func:`estimator_weights`), to inspect the filter."""
+        return EstimatorWeights(self._wy.copy(), self._wu.copy(), self.sample_time)
+
+    def reset(self) -> None:
+        """Empty the window (or refill it from ``history``)."""
+        n = self.n_intervals
+        self._y: deque[float] = deque(maxlen=n + 1)
+        self._u: deque[float] = deque(maxlen=n)
+        self.last: float | None = None
+        self.missing_samples = 0
+        if self.startup == "history":
+            y_past, u_past = (np.asarray(v, dtype=float).reshape(-1) for v in self._history)
+            if y_past.size != n + 1 or u_past.size != n:
+                raise EstimatorError(f"history needs {n + 1} outputs and {n} inputs, got {y_past.size} and {u_past.size}")
+            if not (np.all(np.isfinite(y_past)) and np.all(np.isfinite(u_past))):
+                raise EstimatorError("history must be finite")
+            self._y.extend(y_past)
+            self._u.extend(u_past)
+            self.last = self._estimate()
+
+    def _estimate(self) -> float:
+        return float(self._wy @ np.fromiter(self._y, float, self.n_intervals + 1)
+                     + self.alpha * (self._wu @ np.fromiter(self._u, float, self.n_intervals)))
+
+    @property
+    def ready(self) -> bool:
+        """Whether the window is full."""
+        return len(self._y) == self.n_intervals + 1
+
+    def update(self, y: float, u_prev: float | None) -> float | None:
+        """Add the sample ``y`` at ``t_k`` (and ``u_prev`` on ``[t_{k-1}, t_k)``); the estimate or None."""
+        y = float(y)
+        if self._y:
+            if u_prev is None or not math.isfinite(u_prev):
+                raise EstimatorError(f"u_prev must be the finite input applied before this sample, got {u_prev}")
+            self._u.append(float(u_prev))
+        if not math.isfinite(y):
+            self.missing_samples += 1
+            if not self._y:
+                return self.last
+            predicted = self._y[-1]
+            if self.last is not None:
+                predicted += self.sample_time * (self.last + self.alpha * float(u_prev))
+            self._y.append(predicted)
+            return self.last
+        self._y.append(y)
+        if not self.ready:
+            return None
+        self.last = self._estimate()
+        return self.last

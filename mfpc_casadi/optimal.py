@@ -1,0 +1,165 @@
+"""Optimal control of the ultra-local model in closed form (paper §2.2).
+
+With ``F = a`` constant on the horizon, ``dy/dt = a + alpha u``, and the criterion
+``J = int_0^H q (y - y_sp)^2 + r u^2 dt`` with ``y(0) = y0``, ``y(H) = y_sp``, the Euler–Lagrange
+equation is ``y'' = lambda^2 (y - y_sp)`` with ``lambda = |alpha| sqrt(q / r)``, so
+
+``y*(t) = y_sp + (y0 - y_sp) sinh(lambda (H - t)) / sinh(lambda H)``,
+``u*(t) = (dy*/dt - a) / alpha``.
+
+At ``t = 0`` this is exactly an intelligent proportional controller with gain
+``K = lambda coth(lambda H)``: ``u*(0) = -(a + K (y0 - y_sp)) / alpha``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+
+class OptimalControlError(ValueError):
+    """An optimal-control problem setting is not usable."""
+
+
+@dataclass(frozen=True)
+class UltraLocalTrajectory:
+    """Optimal trajectory of the ultra-local OCP (closed form or numerical).
+
+    Attributes
+    ----------
+    y0, setpoint, a, alpha, horizon, q, r : float
+        The problem.
+    u0 : float
+        The first optimal input ``u*(0)`` (what a receding-horizon MFPC applies).
+    gain : float
+        The equivalent iP gain ``K`` with ``u*(0) = -(a + K (y0 - y_sp)) / alpha``.
+    method : str
+        ``"closed-form"`` or the numerical method that produced it.
+    info : dict
+        Solver details for numerical solutions (status, iterations, mesh).
+    """
+
+    y0: float
+    setpoint: float
+    a: float
+    alpha: float
+    horizon: float
+    q: float
+    r: float
+    u0: float
+    gain: float
+    method: str
+    _y: Callable[[np.ndarray], np.ndarray] = field(repr=False)
+    _ydot: Callable[[np.ndarray], np.ndarray] = field(repr=False)
+    info: dict = field(default_factory=dict)
+
+    def y(self, t):
+        """Optimal output ``y*(t)``, for ``0 <= t <= horizon``."""
+        return self._y(np.asarray(t, dtype=float))
+
+    def ydot(self, t):
+        """Its derivative ``dy*/dt``."""
+        return self._ydot(np.asarray(t, dtype=float))
+
+    def u(self, t):
+        """Optimal input ``u*(t) = (dy*/dt - a) / alpha``."""
+        return (self.ydot(t) - self.a) / self.alpha
+
+
+def _check_problem(alpha: float, horizon: float, q: float, r: float) -> None:
+    if not (math.isfinite(alpha) and alpha != 0):
+        raise OptimalControlError(f"alpha must be finite and non-zero, got {alpha}")
+    if not horizon > 0 or math.isnan(horizon):
+        raise OptimalControlError(f"horizon must be positive (or inf), got {horizon}")
+    if not (math.isfinite(q) and q >= 0):
+        raise OptimalControlError(f"q must be finite and >= 0, got {q}")
+    if not (math.isfinite(r) and r > 0):
+        raise OptimalControlError(f"r must be finite and > 0, got {r}")
+
+
+def mfpc_gain(alpha: float, horizon: float, q: float = 1.0, r: float = 1.0) -> float:
+    """The iP gain ``K = lambda coth(lambda H)`` equivalent to the MFPC's first move.
+
+    ``K -> 1/H`` as ``lambda H -> 0`` and ``K = lambda`` for ``H = inf``; always
+    ``K >= max(lambda, 1/H)``.
+    """
+    _check_problem(alpha, horizon, q, r)
+    lam = abs(alpha) * math.sqrt(q / r)
+    if math.isinf(horizon):
+        if lam == 0:
+            raise OptimalControlError("an infinite horizon needs q > 0 (lambda = 0 has no decaying solution)")
+        return lam
+    x = lam * horizon
+    if x == 0:
+        return 1.0 / horizon
+    if x < 1e-4:
+        # coth x = 1/x + x/3 - x^3/45 ...; tanh would lose nothing here, but keep it explicit
+        return (1.0 + x * x / 3.0) / horizon
+    return lam / math.tanh(x)
+
+
+def _shape(lam: float, horizon: float):
+    """``s(t) = sinh(lam (H - t)) / sinh(lam H)`` and ``s'(t)``, without overflow or cancellation."""
+    if math.isinf(horizon):
+        return (lambda t: np.exp(-lam * t)), (lambda t: -lam * np.exp(-lam * t))
+    x = lam * horizon
+    if x == 0:
+        return (lambda t: (horizon - t) / horizon), (lambda t: np.full_like(t, -1.0 / horizon))
+    if x < 1.0:
+        # sinh is accurate for small arguments; no cancellation in the ratio
+        return (lambda t: np.sinh(lam * (horizon - t)) / math.sinh(x),
+                lambda t: -lam * np.cosh(lam * (horizon - t)) / math.sinh(x))
+    # decaying exponentials: sinh(lam (H - t)) / sinh(lam H)
+    #   = (exp(-lam t) - exp(-lam (2H - t))) / (1 - exp(-2 lam H))
+    denom = -math.expm1(-2.0 * x)
+    return (lambda t: (np.exp(-lam * t) - np.exp(-lam * (2 * horizon - t))) / denom,
+            lambda t: -lam * (np.exp(-lam * t) + np.exp(-lam * (2 * horizon - t))) / denom)
+
+
+def mfpc_closed_form(y0: float, setpoint: float, a: float, alpha: float, horizon: float,
+                     q: float = 1.0, r: float = 1.0) -> UltraLocalTrajectory:
+    """Closed-form optimum of the ultra-local OCP (the Euler–Lagrange solution).
+
+    Parameters
+    ----------
+    y0 : float
+        Output now.
+    setpoint : float
+        ``y_sp``, reached at the end of the horizon (``y(H) = y_sp``).
+    a : float
+        ``F`` frozen over the horizon (typically the latest ``F_est``).
+    alpha : float
+        The ultra-local model's ``alpha`` (non-zero).
+    horizon : float
+        ``H > 0``, or ``inf`` (then ``y*`` decays as ``exp(-lambda t)``).
+    q, r : float
+        Weights of ``(y - y_sp)^2`` (``q >= 0``) and ``u^2`` (``r > 0``).
+
+    Returns
+    -------
+    UltraLocalTrajectory
+        ``.u0``, ``.gain``, ``.y(t)``, ``.ydot(t)``, ``.u(t)``. Numerically safe for
+        ``lambda H`` from 0 to 1e3 and beyond.
+
+    Examples
+    --------
+    >>> sol = mfpc_closed_form(y0=1.0, setpoint=0.0, a=0.5, alpha=-2.0, horizon=1.0)
+    >>> abs(sol.y(1.0)) < 1e-12, abs(sol.u0 + (0.5 + sol.gain * 1.0) / -2.0) < 1e-12
+    (True, True)
+    """
+    y0, setpoint, a, alpha, horizon, q, r = map(float, (y0, setpoint, a, alpha, horizon, q, r))
+    for label, v in (("y0", y0), ("setpoint", setpoint), ("a", a)):
+        if not math.isfinite(v):
+            raise OptimalControlError(f"{label} must be finite, got {v}")
+    gain = mfpc_gain(alpha, horizon, q, r)
+    lam = abs(alpha) * math.sqrt(q / r)
+    s, ds = _shape(lam, horizon)
+    e0 = y0 - setpoint
+    return UltraLocalTrajectory(
+        y0=y0, setpoint=setpoint, a=a, alpha=alpha, horizon=horizon, q=q, r=r,
+        u0=-(a + gain * e0) / alpha, gain=gain, method="closed-form",
+        _y=lambda t: setpoint + e0 * s(t), _ydot=lambda t: e0 * ds(t),
+    )

@@ -1,0 +1,102 @@
+"""The algebraic estimator against synthetic signals with a known F."""
+
+import numpy as np
+import pytest
+
+import mfpc_casadi as mc
+
+
+def ultra_local_data(F, alpha, u, ts, y0=0.3):
+    """Exact samples of dy/dt = F(t) + alpha u with ZOH u (F a constant or a callable, integrated finely)."""
+    y = [y0]
+    for k, uk in enumerate(u):
+        if callable(F):
+            sub = np.linspace(k * ts, (k + 1) * ts, 201)
+            incr = np.trapezoid(F(sub), sub) + alpha * uk * ts
+        else:
+            incr = (F + alpha * uk) * ts
+        y.append(y[-1] + incr)
+    return np.array(y)
+
+
+@pytest.mark.parametrize("n,ts,alpha", [(2, 0.1, -5.0), (10, 0.1, -0.05), (20, 0.01, 3.0), (37, 0.5, 1e-3)])
+def test_exact_for_constant_F_and_piecewise_constant_u(n, ts, alpha):
+    rng = np.random.default_rng(n)
+    F = 1.7
+    u = rng.standard_normal(3 * n)
+    y = ultra_local_data(F, alpha, u, ts)
+    est = mc.estimate_F(y, u, alpha, ts, window=n * ts)
+    assert np.all(np.isnan(est[:n]))
+    np.testing.assert_allclose(est[n:], F, rtol=1e-9)
+    online = mc.AlgebraicEstimator(alpha, window=n * ts, sample_time=ts)
+    got = [online.update(y[k], u[k - 1] if k else None) for k in range(y.size)]
+    assert all(g is None for g in got[:n])
+    np.testing.assert_allclose(got[n:], F, rtol=1e-9)
+
+
+def test_y_weights_sum_to_zero_and_u_weights_are_exact_integrals():
+    w = mc.estimator_weights(8, 0.25)
+    T = 2.0
+    assert abs(w.y_weights.sum()) < 1e-14
+    # sum of the u weights is -(6/T^3) int_0^T s (T - s) ds = -1
+    assert w.u_weights.sum() == pytest.approx(-1.0, rel=1e-14)
+    assert w.window == T
+
+
+def test_trapezoid_weights_are_biased():
+    ts, alpha, F = 0.1, -5.0, 0.4
+    errors = []
+    for n in (10, 20, 40):
+        u = np.full(n, 2.0)
+        y = ultra_local_data(F, alpha, u, ts)
+        assert mc.estimate_F(y, u, alpha, ts) == pytest.approx(F, rel=1e-12)
+        errors.append(mc.estimate_F(y, u, alpha, ts, rule="trapezoid") - F)
+    # the trapezoid rule is off by O(1/N^2) of the signal scale, not by rounding
+    assert abs(errors[0]) > 0.1 * abs(F)
+    np.testing.assert_allclose(errors[1] / errors[0], 0.25, rtol=0.05)
+    np.testing.assert_allclose(errors[2] / errors[1], 0.25, rtol=0.05)
+
+
+def test_slowly_varying_F_lags_by_half_a_window():
+    ts, n, alpha = 0.01, 100, 2.0
+    T = n * ts
+    slope = 0.3
+    u = np.zeros(500)
+    y = ultra_local_data(lambda t: slope * t, alpha, u, ts)
+    est = mc.estimate_F(y, u, alpha, ts, window=T)
+    t = np.arange(y.size) * ts
+    # a ramp is estimated exactly T/2 late
+    np.testing.assert_allclose(est[n:], slope * (t[n:] - T / 2), atol=1e-6)
+
+
+def test_nan_measurement_does_not_poison_the_estimate():
+    ts, n, alpha, F = 0.1, 10, -2.0, 0.8
+    u = np.full(40, 0.3)
+    y = ultra_local_data(F, alpha, u, ts)
+    y[25] = np.nan
+    est = mc.AlgebraicEstimator(alpha, window=n * ts, sample_time=ts)
+    out = [est.update(y[k], u[k - 1] if k else None) for k in range(y.size)]
+    assert est.missing_samples == 1
+    assert all(np.isfinite(v) for v in out[n:])
+    np.testing.assert_allclose(out[n:], F, rtol=1e-9)
+
+
+def test_history_startup_gives_an_estimate_at_once():
+    est = mc.AlgebraicEstimator(-5.0, window=1.0, sample_time=0.1, startup="history",
+                                history=([0.659] * 11, [0.1] * 10))
+    # a steady level with constant input: F = -alpha u
+    assert est.last == pytest.approx(0.5, rel=1e-12)
+    assert est.update(0.659, 0.1) == pytest.approx(0.5, rel=1e-12)
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(alpha=0.0, window=1.0, sample_time=0.1), "alpha"),
+    (dict(alpha=1.0, window=0.1, sample_time=0.1), "at least 2"),
+    (dict(alpha=1.0, window=0.25, sample_time=0.1), "whole multiple"),
+    (dict(alpha=1.0, window=1.0, sample_time=-0.1), "sample_time"),
+    (dict(alpha=1.0, window=1.0, sample_time=0.1, startup="zeros"), "startup"),
+    (dict(alpha=1.0, window=1.0, sample_time=0.1, startup="history"), "history"),
+])
+def test_bad_settings_are_clear_errors(kwargs, match):
+    with pytest.raises(mc.EstimatorError, match=match):
+        mc.AlgebraicEstimator(**kwargs)
