@@ -8,20 +8,31 @@ Examples
 ...                   plants.two_tanks_scenario(duration=20.0))
 """
 
+# Foundation: plants, scenarios, the closed-loop engine, results.
 from .controllers import PI, ConstantInput, ControlSetup, Controller, ControllerError, Observation, PILoop
-from .estimation import AlgebraicEstimator, EstimatorError, EstimatorWeights, estimate_F, estimator_weights
-from .optimal import OptimalControlError, UltraLocalTrajectory, mfpc_closed_form, mfpc_gain
 from .plant import Bounds, Plant, PlantError, Symbols
 from .result import Result
 from .scenario import InputBias, ParameterStep, Scenario, ScenarioError, Schedule, piecewise_constant
 from .simulate import SimulationError, simulate, simulate_many
 
+# Model-free core: estimator, closed-form MFPC, iP/MFPC controllers, stability.
+from .estimation import AlgebraicEstimator, EstimatorError, EstimatorWeights, estimate_F, estimator_weights
+from .optimal import OptimalControlError, UltraLocalTrajectory, mfpc_closed_form, mfpc_gain
+
+# Flatness and HEOL.
+
+# Optimal-control references: collocation, NMPC, linear MPC.
+
 __all__ = [
+    # foundation
     "Bounds", "Plant", "PlantError", "Symbols",
     "Scenario", "ScenarioError", "Schedule", "piecewise_constant", "ParameterStep", "InputBias",
     "simulate", "simulate_many", "SimulationError", "Result",
+    "Controller", "ControlSetup", "Observation", "ControllerError", "PI", "PILoop", "ConstantInput",
+    # model-free core
     "AlgebraicEstimator", "EstimatorError", "EstimatorWeights", "estimate_F", "estimator_weights",
     "mfpc_closed_form", "mfpc_gain", "UltraLocalTrajectory", "OptimalControlError",
-    "Controller", "ControlSetup", "Observation", "ControllerError", "PI", "PILoop", "ConstantInput",
+    # flatness and HEOL
+    # optimal-control references
 ]
 __version__ = "0.1.0"
