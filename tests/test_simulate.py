@@ -160,3 +160,21 @@ def test_non_finite_controller_output_is_an_error():
 
     with pytest.raises(mc.SimulationError, match="non-finite input"):
         mc.simulate(plants.two_tanks(), Broken(), plants.two_tanks_scenario(duration=1.0))
+
+
+def test_to_dataframe_has_the_csv_columns():
+    pd = pytest.importorskip("pandas")
+    res = mc.simulate(plants.two_tanks(), tanks_pi(), plants.two_tanks_scenario(duration=2.0))
+    df = res.to_dataframe()
+    assert isinstance(df, pd.DataFrame) and list(df.columns) == list(res.columns())
+    assert len(df) == res.t.size
+
+
+def test_rk4_engine_agrees_with_cvodes_engine():
+    sc_rk4 = plants.cstr_scenario(duration=20.0)
+    sc_cv = plants.cstr_scenario(duration=20.0)
+    sc_cv.integrator = "cvodes"
+    pi = lambda: mc.PI([mc.PILoop("c", "Tc", -40, 1.0), mc.PILoop("h", "F", -0.08, 3.0)])  # noqa: E731
+    a = mc.simulate(plants.cstr(), pi(), sc_rk4)
+    b = mc.simulate(plants.cstr(), pi(), sc_cv)
+    np.testing.assert_allclose(a.x, b.x, atol=1e-7)
