@@ -17,9 +17,17 @@ from .simulate import SimulationError, simulate, simulate_many
 
 # Model-free core: estimator, closed-form MFPC, iP/MFPC controllers, stability.
 from .estimation import AlgebraicEstimator, EstimatorError, EstimatorWeights, estimate_F, estimator_weights
-from .optimal import OptimalControlError, UltraLocalTrajectory, mfpc_closed_form, mfpc_gain
+from .optimal import EulerLagrange, OptimalControlError, UltraLocalTrajectory, euler_lagrange, mfpc_closed_form, mfpc_gain
+from .controllers import MFPC, IntelligentP, IPLoop, MFPCLoop, ModelFreeLoop, ModelFreeLoops
+from .stability import (LoopStability, StabilityError, UnstableLoopWarning, check_loop, closed_loop_matrix,
+                        spectral_radius, stable_gain_range)
 
 # Flatness and HEOL.
+from .flatness import FlatnessError, FlatSystem
+from .trajectories import (BezierTransition, ConstantReference, InputBoundsWarning, NominalTrajectory,
+                           PiecewiseReference, TrajectoryError, bezier_coefficients, bezier_transition,
+                           nominal_inputs, nominal_trajectory, setpoint_reference)
+from .controllers import HEOL
 
 # Optimal-control references: collocation, NMPC, linear MPC.
 
@@ -32,7 +40,13 @@ __all__ = [
     # model-free core
     "AlgebraicEstimator", "EstimatorError", "EstimatorWeights", "estimate_F", "estimator_weights",
     "mfpc_closed_form", "mfpc_gain", "UltraLocalTrajectory", "OptimalControlError",
+    "euler_lagrange", "EulerLagrange", "IntelligentP", "IPLoop", "MFPC", "MFPCLoop", "ModelFreeLoop", "ModelFreeLoops",
+    "LoopStability", "StabilityError", "UnstableLoopWarning", "check_loop", "closed_loop_matrix", "spectral_radius",
+    "stable_gain_range",
     # flatness and HEOL
+    "FlatSystem", "FlatnessError", "HEOL", "bezier_transition", "bezier_coefficients", "BezierTransition",
+    "ConstantReference", "PiecewiseReference", "setpoint_reference", "nominal_trajectory", "nominal_inputs",
+    "NominalTrajectory", "TrajectoryError", "InputBoundsWarning",
     # optimal-control references
 ]
 __version__ = "0.1.0"

@@ -18,7 +18,6 @@ deviation ``sigma`` gives an estimate noise of about ``sigma sqrt(12 Ts / T^3)``
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -81,7 +80,7 @@ def estimator_weights(n_intervals: int, sample_time: float, rule: str = "exact")
     Examples
     --------
     >>> w = estimator_weights(10, 0.1)
-    >>> abs(w.y_weights.sum()) < 1e-12
+    >>> bool(abs(w.y_weights.sum()) < 1e-12)
     True
     """
     n = int(n_intervals)
@@ -183,8 +182,10 @@ class AlgebraicEstimator:
     Notes
     -----
     Call ``update(y_k, u_prev)`` at every sample with ``y_k`` measured at ``t_k`` and ``u_prev``
-    the input *actually applied* (after saturation) on ``[t_{k-1}, t_k)``; on the first call
-    ``u_prev`` is ignored. The input being computed at ``t_k`` is not in the window.
+    the input *actually applied* (after saturation) on ``[t_{k-1}, t_k)``. On the first call of a
+    ``"hold"`` start-up ``u_prev`` is ignored (there is no earlier sample); with ``"history"``
+    the history ends at ``t_{-1}``, so the first call needs the input applied on
+    ``[t_{-1}, t_0)``. The input being computed at ``t_k`` is not in the window.
 
     A NaN measurement is replaced by the ultra-local model's prediction
     ``y_{k-1} + Ts (F_last + alpha u_prev)`` and the last estimate is returned unchanged;
@@ -225,8 +226,14 @@ class AlgebraicEstimator:
     def reset(self) -> None:
         """Empty the window (or refill it from ``history``)."""
         n = self.n_intervals
-        self._y: deque[float] = deque(maxlen=n + 1)
-        self._u: deque[float] = deque(maxlen=n)
+        # Ring buffers written twice (at p and p + length) so that the window, oldest first, is
+        # always the contiguous view buf[p + 1 : p + 1 + length]: no copy per sample.
+        self._ybuf = np.zeros(2 * (n + 1))
+        self._ubuf = np.zeros(2 * n)
+        self._py = -1  # where the newest y was written (-1: none yet)
+        self._pu = -1
+        self._ny = 0  # samples seen, capped at n + 1
+        self._y_last = math.nan
         self.last: float | None = None
         self.missing_samples = 0
         if self.startup == "history":
@@ -235,37 +242,61 @@ class AlgebraicEstimator:
                 raise EstimatorError(f"history needs {n + 1} outputs and {n} inputs, got {y_past.size} and {u_past.size}")
             if not (np.all(np.isfinite(y_past)) and np.all(np.isfinite(u_past))):
                 raise EstimatorError("history must be finite")
-            self._y.extend(y_past)
-            self._u.extend(u_past)
+            for v in u_past:
+                self._push_u(float(v))
+            for v in y_past:
+                self._push_y(float(v))
             self.last = self._estimate()
 
+    def _push_y(self, y: float) -> None:
+        L = self.n_intervals + 1
+        p = self._py + 1
+        if p == L:
+            p = 0
+        self._ybuf[p] = y
+        self._ybuf[p + L] = y
+        self._py = p
+        self._y_last = y
+        if self._ny < L:
+            self._ny += 1
+
+    def _push_u(self, u: float) -> None:
+        L = self.n_intervals
+        p = self._pu + 1
+        if p == L:
+            p = 0
+        self._ubuf[p] = u
+        self._ubuf[p + L] = u
+        self._pu = p
+
     def _estimate(self) -> float:
-        return float(self._wy @ np.fromiter(self._y, float, self.n_intervals + 1)
-                     + self.alpha * (self._wu @ np.fromiter(self._u, float, self.n_intervals)))
+        py, pu, n = self._py + 1, self._pu + 1, self.n_intervals
+        return float(self._wy.dot(self._ybuf[py:py + n + 1]) + self.alpha * self._wu.dot(self._ubuf[pu:pu + n]))
 
     @property
     def ready(self) -> bool:
         """Whether the window is full."""
-        return len(self._y) == self.n_intervals + 1
+        return self._ny == self.n_intervals + 1
 
     def update(self, y: float, u_prev: float | None) -> float | None:
         """Add the sample ``y`` at ``t_k`` (and ``u_prev`` on ``[t_{k-1}, t_k)``); the estimate or None."""
         y = float(y)
-        if self._y:
+        if self._ny:
             if u_prev is None or not math.isfinite(u_prev):
                 raise EstimatorError(f"u_prev must be the finite input applied before this sample, got {u_prev}")
-            self._u.append(float(u_prev))
+            u_prev = float(u_prev)
+            self._push_u(u_prev)
         if not math.isfinite(y):
             self.missing_samples += 1
-            if not self._y:
+            if not self._ny:
                 return self.last
-            predicted = self._y[-1]
+            predicted = self._y_last
             if self.last is not None:
-                predicted += self.sample_time * (self.last + self.alpha * float(u_prev))
-            self._y.append(predicted)
+                predicted += self.sample_time * (self.last + self.alpha * u_prev)
+            self._push_y(predicted)
             return self.last
-        self._y.append(y)
-        if not self.ready:
+        self._push_y(y)
+        if self._ny <= self.n_intervals:
             return None
         self.last = self._estimate()
         return self.last

@@ -57,16 +57,22 @@ class UltraLocalTrajectory:
     info: dict = field(default_factory=dict)
 
     def y(self, t):
-        """Optimal output ``y*(t)``, for ``0 <= t <= horizon``."""
-        return self._y(np.asarray(t, dtype=float))
+        """Optimal output ``y*(t)``, for ``0 <= t <= horizon`` (a float for a scalar ``t``)."""
+        return _scalar_or_array(self._y, t)
 
     def ydot(self, t):
-        """Its derivative ``dy*/dt``."""
-        return self._ydot(np.asarray(t, dtype=float))
+        """Its derivative ``dy*/dt`` (a float for a scalar ``t``)."""
+        return _scalar_or_array(self._ydot, t)
 
     def u(self, t):
         """Optimal input ``u*(t) = (dy*/dt - a) / alpha``."""
         return (self.ydot(t) - self.a) / self.alpha
+
+
+def _scalar_or_array(f, t):
+    t = np.asarray(t, dtype=float)
+    out = f(t)
+    return float(out) if t.ndim == 0 else out
 
 
 def _check_problem(alpha: float, horizon: float, q: float, r: float) -> None:
@@ -101,12 +107,18 @@ def mfpc_gain(alpha: float, horizon: float, q: float = 1.0, r: float = 1.0) -> f
     return lam / math.tanh(x)
 
 
-def _shape(lam: float, horizon: float):
-    """``s(t) = sinh(lam (H - t)) / sinh(lam H)`` and ``s'(t)``, without overflow or cancellation."""
+def decay_shape(lam: float, horizon: float):
+    """The optimal error shape ``s(t) = sinh(lam (H - t)) / sinh(lam H)`` and ``s'(t)``, as functions.
+
+    ``y*(t) = y_sp + (y0 - y_sp) s(t)``. Evaluated without overflow or cancellation for any
+    ``lam H`` (decaying exponentials for ``lam H >= 1``; ``exp(-lam t)`` for ``H = inf``;
+    the straight line ``(H - t) / H`` for ``lam = 0``).
+    """
     if math.isinf(horizon):
         return (lambda t: np.exp(-lam * t)), (lambda t: -lam * np.exp(-lam * t))
     x = lam * horizon
-    if x == 0:
+    if x < 1e-100:
+        # the straight line is exact to O(x^2); sinh of a subnormal argument would not be
         return (lambda t: (horizon - t) / horizon), (lambda t: np.full_like(t, -1.0 / horizon))
     if x < 1.0:
         # sinh is accurate for small arguments; no cancellation in the ratio
@@ -147,7 +159,7 @@ def mfpc_closed_form(y0: float, setpoint: float, a: float, alpha: float, horizon
     Examples
     --------
     >>> sol = mfpc_closed_form(y0=1.0, setpoint=0.0, a=0.5, alpha=-2.0, horizon=1.0)
-    >>> abs(sol.y(1.0)) < 1e-12, abs(sol.u0 + (0.5 + sol.gain * 1.0) / -2.0) < 1e-12
+    >>> abs(sol.y(1.0)) < 1e-12, abs(sol.u0 - sol.u(0.0)) < 1e-12
     (True, True)
     """
     y0, setpoint, a, alpha, horizon, q, r = map(float, (y0, setpoint, a, alpha, horizon, q, r))
@@ -156,10 +168,100 @@ def mfpc_closed_form(y0: float, setpoint: float, a: float, alpha: float, horizon
             raise OptimalControlError(f"{label} must be finite, got {v}")
     gain = mfpc_gain(alpha, horizon, q, r)
     lam = abs(alpha) * math.sqrt(q / r)
-    s, ds = _shape(lam, horizon)
+    s, ds = decay_shape(lam, horizon)
     e0 = y0 - setpoint
     return UltraLocalTrajectory(
         y0=y0, setpoint=setpoint, a=a, alpha=alpha, horizon=horizon, q=q, r=r,
         u0=-(a + gain * e0) / alpha, gain=gain, method="closed-form",
         _y=lambda t: setpoint + e0 * s(t), _ydot=lambda t: e0 * ds(t),
     )
+
+
+@dataclass(frozen=True)
+class EulerLagrange:
+    """The Euler–Lagrange equation of a Lagrangian ``L(y, ydot[, t])``, derived with CasADi.
+
+    Attributes
+    ----------
+    lagrangian : casadi.SX
+        ``L`` as given.
+    y, ydot, yddot : casadi.SX
+        The symbols of ``y``, ``dy/dt`` and of ``d2y/dt2`` (created here).
+    residual : casadi.SX
+        ``dL/dy - d/dt (dL/dydot)``, an expression in ``y, ydot, yddot`` (and ``t``): the
+        equation is ``residual = 0``.
+    yddot_expr : casadi.SX
+        ``d2y/dt2`` solved from it (the equation is linear in ``yddot``):
+        ``(L_y - L_{ydot y} ydot - L_{ydot t}) / L_{ydot ydot}``.
+    function : casadi.Function
+        ``function(y, ydot[, t]) -> yddot``, to evaluate the second-order ODE numerically.
+    """
+
+    lagrangian: object
+    y: object
+    ydot: object
+    yddot: object
+    residual: object
+    yddot_expr: object
+    function: object
+
+    def __str__(self) -> str:
+        import casadi as ca
+
+        return f"{self.yddot} = {ca.simplify(self.yddot_expr)}"
+
+
+def euler_lagrange(L, y, ydot, t=None) -> EulerLagrange:
+    """Derive the Euler–Lagrange equation ``dL/dy - d/dt dL/dydot = 0`` of a scalar Lagrangian.
+
+    Parameters
+    ----------
+    L : casadi.SX
+        Scalar Lagrangian, an expression of ``y``, ``ydot`` (and possibly ``t`` and free
+        parameter symbols, which stay symbolic).
+    y, ydot : casadi.SX
+        Scalar symbols of the output and of its derivative.
+    t : casadi.SX, optional
+        The time symbol, for a time-varying Lagrangian.
+
+    Returns
+    -------
+    EulerLagrange
+        The raw equation (``.residual``), ``y''`` solved from it (``.yddot_expr``) and a
+        CasADi ``Function`` to evaluate it. ``str()`` shows ``yddot = ...``.
+
+    Examples
+    --------
+    The paper's criterion ``q (y - y_sp)^2 + r u^2`` with ``u = (ydot - a) / alpha``:
+
+    >>> import casadi as ca
+    >>> y, ydot, ysp, a, alpha, q, r = (ca.SX.sym(n) for n in ("y", "ydot", "ysp", "a", "alpha", "q", "r"))
+    >>> el = euler_lagrange(q * (y - ysp)**2 + r * ((ydot - a) / alpha)**2, y, ydot)
+    >>> f = ca.Function("f", [y, ydot, ysp, a, alpha, q, r], [el.yddot_expr])
+    >>> float(f(2.0, 0.3, 1.0, 0.5, -2.0, 3.0, 1.5))     # (q alpha^2 / r) (y - y_sp) = 8
+    8.0
+    """
+    import casadi as ca
+
+    for label, sym in (("y", y), ("ydot", ydot)) + ((("t", t),) if t is not None else ()):
+        if not (isinstance(sym, ca.SX) and sym.is_scalar() and sym.is_symbolic()):
+            raise OptimalControlError(f"{label} must be a scalar casadi.SX symbol, got {sym!r}")
+    if not (isinstance(L, ca.SX) and L.is_scalar()):
+        raise OptimalControlError(f"the Lagrangian must be a scalar casadi.SX expression, got {L!r}")
+    yddot = ca.SX.sym(f"{y.name()}_ddot")
+    L_y = ca.jacobian(L, y)
+    L_v = ca.jacobian(L, ydot)
+    L_vy = ca.jacobian(L_v, y)
+    L_vv = ca.jacobian(L_v, ydot)
+    L_vt = ca.jacobian(L_v, t) if t is not None else ca.SX(0)
+    # d/dt L_v(y, ydot, t) along a trajectory: chain rule
+    residual = L_y - (L_vy * ydot + L_vv * yddot + L_vt)
+    if L_vv.is_zero():
+        raise OptimalControlError("dL/dydot does not depend on ydot: the Euler–Lagrange equation is "
+                                  "not a second-order ODE (degenerate Lagrangian)")
+    yddot_expr = ca.simplify((L_y - L_vy * ydot - L_vt) / L_vv)
+    free = [s for s in ca.symvar(L) if not any(ca.is_equal(s, v) for v in (y, ydot, t) if v is not None)]
+    inputs = [y, ydot] + ([t] if t is not None else []) + free
+    names = [s.name() for s in inputs]
+    function = ca.Function("euler_lagrange_yddot", inputs, [yddot_expr], names, [yddot.name()])
+    return EulerLagrange(L, y, ydot, yddot, residual, yddot_expr, function)

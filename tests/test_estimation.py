@@ -100,3 +100,35 @@ def test_history_startup_gives_an_estimate_at_once():
 def test_bad_settings_are_clear_errors(kwargs, match):
     with pytest.raises(mc.EstimatorError, match=match):
         mc.AlgebraicEstimator(**kwargs)
+
+
+def test_online_ring_buffer_matches_the_batch_filter_on_long_random_data():
+    rng = np.random.default_rng(3)
+    ts, n, alpha = 0.1, 7, -0.3
+    y = rng.standard_normal(301)
+    u = rng.standard_normal(300)
+    batch = mc.estimate_F(y, u, alpha, ts, window=n * ts)
+    est = mc.AlgebraicEstimator(alpha, window=n * ts, sample_time=ts)
+    online = [est.update(y[k], u[k - 1] if k else None) for k in range(y.size)]
+    np.testing.assert_allclose(online[n:], batch[n:], rtol=1e-12, atol=1e-12)
+    # weights() is a copy: inspecting it cannot corrupt the filter
+    w = est.weights()
+    w.y_weights[:] = 0.0
+    assert est.update(0.0, 0.0) is not None and est.weights().y_weights.any()
+
+
+def test_noise_gain_is_about_sigma_sqrt_12_ts_over_t3():
+    rng = np.random.default_rng(5)
+    ts, n, sigma = 0.1, 30, 0.1
+    T = n * ts
+    y = sigma * rng.standard_normal(20001)
+    est = mc.estimate_F(y, np.zeros(20000), 1.0, ts, window=T)[n:]
+    assert np.std(est) == pytest.approx(sigma * np.sqrt(12 * ts / T**3), rel=0.1)
+
+
+def test_nan_in_a_history_startup_and_a_nan_input_is_an_error():
+    est = mc.AlgebraicEstimator(1.0, window=0.3, sample_time=0.1, startup="history", history=([1.0] * 4, [0.0] * 3))
+    assert est.update(np.nan, 0.0) == pytest.approx(0.0, abs=1e-15)
+    assert est.missing_samples == 1
+    with pytest.raises(mc.EstimatorError, match="u_prev"):
+        est.update(1.0, np.nan)

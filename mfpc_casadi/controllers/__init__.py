@@ -2,5 +2,10 @@
 
 from .base import ControlSetup, Controller, ControllerError, Observation
 from .pi import PI, ConstantInput, PILoop
+from .ip import IntelligentP, IPLoop
+from .mfpc import MFPC, MFPCLoop
+from .model_free import ModelFreeLoop, ModelFreeLoops
+from .heol import HEOL
 
-__all__ = ["ControlSetup", "Controller", "ControllerError", "Observation", "PI", "ConstantInput", "PILoop"]
+__all__ = ["ControlSetup", "Controller", "ControllerError", "Observation", "PI", "ConstantInput", "PILoop",
+           "IntelligentP", "IPLoop", "MFPC", "MFPCLoop", "ModelFreeLoop", "ModelFreeLoops", "HEOL"]

@@ -1,0 +1,201 @@
+"""Model-free predictive control (paper §2): the closed-form Euler–Lagrange optimum, re-planned.
+
+Per loop, at each control instant ``t_c``: ``F`` in ``dy/dt = F + alpha u`` is frozen at the
+latest algebraic estimate ``a = F_est(t_c)``, and ``J = int q (y - y_sp)^2 + r u^2`` is minimized
+over the horizon with ``y(t_c) = y`` measured and ``y(t_c + H) = y_sp``
+(:func:`~mfpc_casadi.optimal.mfpc_closed_form`). How the optimum is applied until the next
+control instant (``update``):
+
+- ``"hold"``: ``u*(0)`` held for the control period (the paper's scheme). ``u*(0)`` is exactly an
+  iP with gain ``K = lambda coth(lambda H)``, so with a hold ``Delta`` the ultra-local loop is
+  stable only for ``K Delta < 2`` (see :mod:`mfpc_casadi.stability`).
+- ``"play"``: ``u*(t)`` played open loop inside the period (sample-averaged: the zero-order-hold
+  input that puts ``y`` on ``y*`` at the samples if the model holds).
+- ``"feedback"``: the closed-form feedback ``u = -(a + K (y - y_sp)) / alpha`` recomputed at
+  every sample, ``a`` refreshed each control period (stable for ``K Ts < 2``).
+
+Horizons: ``"receding"`` (a fixed ``H`` per loop) or ``"shrinking"`` (towards fixed final
+times: ``H(t) = t_f - t``, never below the loop's ``horizon``, which becomes a receding horizon
+after the last final time).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from ..optimal import OptimalControlError, mfpc_closed_form, mfpc_gain
+from .base import ControlSetup, ControllerError, Observation
+from .model_free import ModelFreeController, check_loop_settings
+
+UPDATE_MODES = ("hold", "play", "feedback")
+HORIZON_MODES = ("receding", "shrinking")
+
+
+@dataclass(frozen=True)
+class MFPCLoop:
+    """One MFPC loop: ``output`` driven by ``input``.
+
+    Attributes
+    ----------
+    output : str
+        Measured output name.
+    input : str
+        Input name.
+    alpha : float
+        The ultra-local model's ``alpha`` (non-zero; its sign is the loop's sign).
+    horizon : float
+        ``H > 0`` (plant time unit), or ``inf``; with a shrinking horizon, the shortest horizon used.
+    window : float
+        Estimator window ``T`` (plant time unit), a whole multiple (>= 2) of the sample time.
+    q : float
+        Weight of ``(y - y_sp)^2`` (>= 0; > 0 for an infinite horizon).
+    r : float
+        Weight of ``u^2`` (> 0).
+    startup : {"hold", "steady"}
+        See :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`.
+    """
+
+    output: str
+    input: str
+    alpha: float
+    horizon: float
+    window: float
+    q: float = 1.0
+    r: float = 1.0
+    startup: str = "hold"
+
+    def __post_init__(self):
+        check_loop_settings(self)
+        try:
+            mfpc_gain(self.alpha, self.horizon, self.q, self.r)
+        except OptimalControlError as err:
+            raise ControllerError(f"MFPC loop {self.output}<-{self.input}: {err}") from err
+
+    @property
+    def gain(self) -> float:
+        """The equivalent iP gain ``K = lambda coth(lambda H)`` of the first optimal move."""
+        return mfpc_gain(self.alpha, self.horizon, self.q, self.r)
+
+
+class MFPC(ModelFreeController):
+    """Model-free predictive controller, one loop per output/input pair.
+
+    Parameters
+    ----------
+    loops : sequence of MFPCLoop
+    update : {"hold", "play", "feedback"}
+        How the optimum is applied between control instants (module docstring).
+    horizon_mode : {"receding", "shrinking"}
+    final_time : float or sequence of float, optional
+        With ``horizon_mode="shrinking"``: the final time(s) ``t_f`` (plant time unit); at ``t`` the
+        horizon is ``t_f - t`` for the next ``t_f > t``, never below the loop's ``horizon``.
+    check_stability : bool
+        Warn (:class:`~mfpc_casadi.stability.UnstableLoopWarning`) at ``reset`` when a loop is
+        predicted unstable on its ultra-local model with the run's periods.
+    alpha_true : mapping, optional
+        ``{output: true high-frequency gain}`` for that check, where it is known (e.g. an
+        experiment on a known plant); default: the loop's own ``alpha`` (no gain error).
+
+    Notes
+    -----
+    Until every estimator window is full the controller holds ``u0``. A NaN measurement is
+    skipped by the estimator (its last estimate is kept); at a control instant with a NaN
+    measurement the input is held.
+
+    Examples
+    --------
+    >>> import mfpc_casadi as mc
+    >>> from mfpc_casadi import plants
+    >>> ctrl = mc.MFPC([mc.MFPCLoop("h2", "u", alpha=5.0, horizon=5.0, window=3.0, q=1e-4)])
+    >>> res = mc.simulate(plants.two_tanks(), ctrl, plants.two_tanks_scenario(duration=20.0))
+    """
+
+    name = "MFPC"
+    knowledge = "nothing (alpha, horizon, weights, estimator window)"
+    loop_type = MFPCLoop
+
+    def __init__(self, loops: Sequence[MFPCLoop], update: str = "hold", horizon_mode: str = "receding",
+                 final_time: float | Sequence[float] | None = None, check_stability: bool = True,
+                 alpha_true: Mapping[str, float] | None = None):
+        super().__init__(loops, check_stability, alpha_true)
+        if update not in UPDATE_MODES:
+            raise ControllerError(f"unknown update mode {update!r}; use one of {UPDATE_MODES}")
+        if horizon_mode not in HORIZON_MODES:
+            raise ControllerError(f"unknown horizon mode {horizon_mode!r}; use one of {HORIZON_MODES}")
+        finals = () if final_time is None else tuple(sorted(np.atleast_1d(np.asarray(final_time, dtype=float))))
+        if horizon_mode == "shrinking" and not finals:
+            raise ControllerError("horizon_mode='shrinking' needs final_time")
+        if horizon_mode == "receding" and finals:
+            raise ControllerError("final_time is only used with horizon_mode='shrinking'")
+        if not all(math.isfinite(t) for t in finals):
+            raise ControllerError(f"final_time must be finite, got {final_time}")
+        self.update, self.horizon_mode, self.final_times = update, horizon_mode, finals
+
+    def __repr__(self) -> str:
+        return f"MFPC({list(self.loops)}, update={self.update!r}, horizon_mode={self.horizon_mode!r})"
+
+    def _stability_options(self, loop) -> dict:
+        # with a shrinking horizon the shortest horizon (the largest gain) is checked
+        return {"mode": self.update, "horizon": loop.horizon, "q": loop.q, "r": loop.r}
+
+    def _reset(self, setup: ControlSetup) -> None:
+        self._reset_loops(setup)  # receding-horizon gains computed once, in self._gain
+        self._ts = float(setup.sample_time)
+        self._a = None  # F frozen at the last control instant, per loop
+        self._plans = None  # "play": the trajectories planned at the last control instant
+        self._t_plan = 0.0
+
+    def horizons(self, t: float) -> np.ndarray:
+        """The horizon of each loop at time ``t``."""
+        base = np.array([lp.horizon for lp in self.loops], dtype=float)
+        if self.horizon_mode == "receding":
+            return base
+        later = [tf for tf in self.final_times if tf > t + 1e-9 * self._ts]
+        return base if not later else np.maximum(later[0] - t, base)
+
+    def _gains(self, t: float) -> np.ndarray:
+        if self.horizon_mode == "receding":
+            return self._gain
+        return np.array([mfpc_gain(lp.alpha, h, lp.q, lp.r) for lp, h in zip(self.loops, self.horizons(t))])
+
+    def step(self, obs: Observation) -> np.ndarray | None:
+        F = self._mf.update_from(obs)
+        self.signals = self._mf.signals()
+        if not self._mf.ready:
+            return None  # start-up: hold u0 until every window is full
+        if obs.control_instant:
+            self._a = np.array(F, dtype=float)
+        if self._a is None:
+            return None  # ready between two control instants: wait for the next one
+        y = obs.y[self._y_idx]
+        sp = obs.setpoint[self._y_idx]
+        u = obs.u_applied.copy()
+        if self.update == "play":
+            if obs.control_instant:
+                if not np.all(np.isfinite(y)):
+                    self._plans = None
+                    return None
+                self._plans = [mfpc_closed_form(y[n], sp[n], self._a[n], lp.alpha, h, lp.q, lp.r)
+                               for n, (lp, h) in enumerate(zip(self.loops, self.horizons(obs.t)))]
+                self._t_plan = obs.t
+            if self._plans is None:
+                return None
+            tau = obs.t - self._t_plan
+            for n, plan in enumerate(self._plans):
+                # sample average of u* over [tau, tau + Ts]; y* stays at the set-point after H
+                t0, t1 = min(tau, plan.horizon), min(tau + self._ts, plan.horizon)
+                dy = float(plan.y(t1) - plan.y(t0))
+                u[self._u_idx[n]] = (dy / self._ts - plan.a) / plan.alpha
+                self.signals[f"{self.loops[n].output}_plan"] = float(plan.y(t0))
+            return u
+        if self.update == "hold" and not obs.control_instant:
+            return None
+        e = y - sp
+        if not np.all(np.isfinite(e)):
+            return None  # a missing measurement: hold rather than act on NaN
+        u[self._u_idx] = -(self._a + self._gains(obs.t) * e) / self._alpha
+        return u

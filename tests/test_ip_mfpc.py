@@ -1,0 +1,192 @@
+"""iP and MFPC controllers, and the shared model-free loop machinery."""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+import mfpc_casadi as mc
+from mfpc_casadi import plants
+from mfpc_casadi.controllers.base import ControlSetup, Observation
+
+
+def ultra_local_plant(alpha_true=2.0, F=0.5, u_bounds=(-math.inf, math.inf)):
+    """dy/dt = F + alpha_true u, exactly the ultra-local model (F a parameter)."""
+    return mc.Plant(name="ultra_local", states=["y"], inputs=["u"], params={"F": F, "a": alpha_true},
+                    ode=lambda x, u, p: {"y": p.F + p.a * u.u}, bounds={"u": u_bounds})
+
+
+def scenario(duration=10.0, ts=0.1, period=0.1, setpoints=None, **kw):
+    return mc.Scenario(duration=duration, sample_time=ts, control_period=period, x0={"y": 0.0}, u0={"u": 0.0},
+                       setpoints=setpoints or {"y": [(0.0, 1.0), (5.0, -1.0)]}, **kw)
+
+
+def setup_for(plant, ts=0.1, period=0.1):
+    return ControlSetup(plant, ts, period, np.zeros(1), np.zeros(1), np.array([-np.inf]), np.array([np.inf]),
+                        lambda t: np.full((np.size(t), 1), 1.0))
+
+
+def test_ip_tracks_and_estimates_F():
+    plant = ultra_local_plant()
+    ip = mc.IntelligentP([mc.IPLoop("y", "u", alpha=2.0, gain=2.0, window=0.5)])
+    res = mc.simulate(plant, ip, scenario())
+    assert res.status == "ok"
+    assert abs(res.series("y")[49] - 1.0) < 1e-3 and abs(res.series("y")[-1] + 1.0) < 1e-3
+    F_est = res.series("F_est_y")
+    assert np.all(np.isnan(F_est[:5])) and np.allclose(F_est[5:-1], 0.5, rtol=1e-9)  # none recorded at the end
+    # start-up: u0 held until the window is full
+    assert np.all(res.series("u")[:5] == 0.0)
+
+
+def test_saturation_is_fed_back_to_the_estimator():
+    # |u| <= 0.3 cannot cancel F = 1 (alpha 2): the loop saturates; F_est stays the true F
+    plant = ultra_local_plant(F=1.0, u_bounds=(-0.3, 0.3))
+    ip = mc.IntelligentP([mc.IPLoop("y", "u", alpha=2.0, gain=1.0, window=0.5)])
+    res = mc.simulate(plant, ip, scenario(duration=5.0, setpoints={"y": 0.0}))
+    u = res.series("u")
+    assert np.all(u[5:-1] == -0.3)
+    np.testing.assert_allclose(res.series("F_est_y")[5:-1], 1.0, rtol=1e-9)
+
+
+def test_ip_with_a_reference_derivative_tracks_a_ramp_exactly():
+    plant = ultra_local_plant(F=0.2)
+    ref = {"y": lambda t: (0.3 * t, 0.3)}
+    ip = mc.IntelligentP([mc.IPLoop("y", "u", alpha=2.0, gain=1.0, window=0.3, startup="steady")], references=ref)
+    sc = mc.Scenario(duration=5.0, sample_time=0.1, x0={"y": 0.0}, u0={"u": -0.1}, setpoints={"y": 0.0})
+    res = mc.simulate(plant, ip, sc)
+    # with the exact alpha and dy*/dt fed forward, the error is zero from the first sample on
+    np.testing.assert_allclose(res.series("y"), 0.3 * res.t, atol=1e-9)
+
+
+@pytest.mark.parametrize("alpha_true", [2.0, 3.0])
+def test_mfpc_hold_is_an_ip_with_gain_lambda_coth(alpha_true):
+    plant = ultra_local_plant(alpha_true=alpha_true)
+    loop = mc.MFPCLoop("y", "u", alpha=2.0, horizon=0.7, window=0.5, q=0.3, r=1.0)
+    sc = scenario(period=0.5)
+    mfpc = mc.simulate(plant, mc.MFPC([loop]), sc)
+    ip = mc.simulate(plant, mc.IntelligentP([mc.IPLoop("y", "u", 2.0, loop.gain, 0.5)]), sc)
+    lam = 2.0 * math.sqrt(0.3)
+    assert loop.gain == pytest.approx(lam / math.tanh(lam * 0.7), rel=1e-14)
+    np.testing.assert_allclose(mfpc.series("u"), ip.series("u"), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(mfpc.series("y"), ip.series("y"), rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("update", ["hold", "play", "feedback"])
+def test_update_modes_converge_and_update_when_they_should(update):
+    plant = ultra_local_plant(alpha_true=2.5)
+    loop = mc.MFPCLoop("y", "u", alpha=2.0, horizon=1.0, window=0.5, q=0.25)  # spectral radius ~0.54
+    res = mc.simulate(plant, mc.MFPC([loop], update=update), scenario(duration=40.0, period=0.5,
+                                                                      setpoints={"y": [(0.0, 1.0), (20.0, -1.0)]}))
+    y = res.series("y")
+    assert abs(y[199] - 1.0) < 1e-4 and abs(y[-1] + 1.0) < 1e-4
+    changes = np.flatnonzero(np.diff(res.series("u")[:-1]) != 0) + 1
+    if update == "hold":
+        assert np.all(changes % 5 == 0)
+    else:
+        assert np.any(changes % 5 != 0)
+
+
+def test_play_mode_follows_the_planned_trajectory_on_an_exact_model():
+    # alpha exact, F constant, the plan is made at each control instant: y hits y* at every sample
+    plant = ultra_local_plant(alpha_true=2.0)
+    loop = mc.MFPCLoop("y", "u", alpha=2.0, horizon=0.5, window=0.5, startup="steady")  # 0.5: the floor
+    sc = mc.Scenario(duration=3.0, sample_time=0.1, control_period=1.0, x0={"y": 0.0}, u0={"u": -0.25},
+                     setpoints={"y": 1.0})
+    res = mc.simulate(plant, mc.MFPC([loop], update="play", horizon_mode="shrinking", final_time=3.0), sc)
+    plan = mc.mfpc_closed_form(0.0, 1.0, 0.5, 2.0, 3.0)
+    np.testing.assert_allclose(res.series("y"), plan.y(res.t), atol=1e-9)
+
+
+def test_shrinking_horizon_reaches_the_final_time_then_recedes():
+    loop = mc.MFPCLoop("y", "u", alpha=2.0, horizon=0.5, window=0.5)
+    ctrl = mc.MFPC([loop], horizon_mode="shrinking", final_time=[3.0, 8.0])
+    ctrl.reset(setup_for(ultra_local_plant()))
+    assert ctrl.horizons(0.0)[0] == 3.0 and ctrl.horizons(2.0)[0] == 1.0 and ctrl.horizons(2.9)[0] == 0.5
+    assert ctrl.horizons(3.0)[0] == 5.0 and ctrl.horizons(9.0)[0] == 0.5
+    res = mc.simulate(ultra_local_plant(), ctrl, scenario(duration=10.0, period=0.5))
+    assert abs(res.series("y")[-1] + 1.0) < 1e-4
+
+
+def test_multi_loop_cstr_pairs_inputs_to_outputs():
+    loops = [mc.MFPCLoop("h", "F", alpha=-5.0, horizon=5.0, window=1.0, q=0.01),
+             mc.MFPCLoop("c", "Tc", alpha=-0.05, horizon=1.0, window=1.0)]   # order differs from inputs
+    res = mc.simulate(plants.cstr(), mc.MFPC(loops), plants.cstr_scenario(duration=30.0))
+    assert res.status == "ok"
+    m = res.metrics()["outputs"]
+    assert m["c"]["max_abs_error"] < 0.01 and m["h"]["max_abs_error"] < 0.1
+    assert set(res.signals) >= {"F_est_c", "F_est_h"}
+
+
+def test_a_nan_measurement_is_held_over():
+    plant = ultra_local_plant()
+    ctrl = mc.MFPC([mc.MFPCLoop("y", "u", alpha=2.0, horizon=1.0, window=0.5)], update="feedback")
+    ctrl.reset(setup_for(plant))
+    y, u = 0.0, 0.0
+    outs = []
+    for k in range(200):
+        meas = np.nan if k in (12, 13, 30) else y
+        obs = Observation(k=k, t=0.1 * k, y=np.array([meas]), u_applied=np.array([u]), setpoint=np.array([1.0]),
+                          control_instant=True)
+        cmd = ctrl.step(obs)
+        if cmd is not None:
+            u = float(cmd[0])
+        outs.append((cmd, ctrl.signals["F_est_y"]))
+        y += 0.1 * (0.5 + 2.0 * u)
+    assert outs[12][0] is None and outs[30][0] is None       # input held at the NaN samples
+    F = np.array([f for _, f in outs[5:]])
+    assert np.all(np.isfinite(F)) and np.allclose(F, 0.5, rtol=1e-9)
+    assert ctrl._mf.missing_samples == (3,) and ctrl.signals["missing_y"] == 3.0
+    assert abs(y - 1.0) < 1e-6
+
+
+@pytest.mark.parametrize("make,match", [
+    (lambda: mc.MFPCLoop("y", "u", alpha=0.0, horizon=1.0, window=0.5), "alpha"),
+    (lambda: mc.MFPCLoop("y", "u", alpha=1.0, horizon=0.0, window=0.5), "horizon"),
+    (lambda: mc.MFPCLoop("y", "u", alpha=1.0, horizon=-2.0, window=0.5), "horizon"),
+    (lambda: mc.MFPCLoop("y", "u", alpha=1.0, horizon=1.0, window=0.0), "window"),
+    (lambda: mc.MFPCLoop("y", "u", alpha=1.0, horizon=1.0, window=0.5, r=0.0), "r must"),
+    (lambda: mc.MFPCLoop("y", "u", alpha=1.0, horizon=1.0, window=0.5, startup="zeros"), "startup"),
+    (lambda: mc.IPLoop("y", "u", alpha=0.0, gain=1.0, window=0.5), "alpha"),
+    (lambda: mc.IPLoop("y", "u", alpha=1.0, gain=0.0, window=0.5), "gain"),
+    (lambda: mc.MFPC([mc.MFPCLoop("y", "u", 1.0, 1.0, 0.5)], update="replay"), "update mode"),
+    (lambda: mc.MFPC([mc.MFPCLoop("y", "u", 1.0, 1.0, 0.5)], horizon_mode="shrinking"), "final_time"),
+    (lambda: mc.MFPC([]), "at least one loop"),
+])
+def test_bad_settings_are_clear_errors(make, match):
+    with pytest.raises(mc.ControllerError, match=match):
+        make()
+
+
+@pytest.mark.parametrize("loop,match", [
+    (mc.MFPCLoop("y", "u", alpha=1.0, horizon=1.0, window=0.1), "at least 2"),
+    (mc.MFPCLoop("y", "u", alpha=1.0, horizon=1.0, window=0.25), "whole multiple"),
+    (mc.MFPCLoop("z", "u", alpha=1.0, horizon=1.0, window=0.5), "no measured output 'z'"),
+    (mc.MFPCLoop("y", "v", alpha=1.0, horizon=1.0, window=0.5), "no input 'v'"),
+])
+def test_loops_that_do_not_fit_the_plant_are_clear_errors(loop, match):
+    with pytest.raises(mc.ControllerError, match=match):
+        mc.simulate(ultra_local_plant(), mc.MFPC([loop]), scenario(duration=1.0))
+
+
+def test_unstable_configuration_warns_at_reset():
+    plant = ultra_local_plant()
+    unstable = mc.MFPC([mc.MFPCLoop("y", "u", alpha=2.0, horizon=1.0, window=0.5, q=4.0)])   # K ~ 4, hold 1
+    with pytest.warns(mc.UnstableLoopWarning, match="y<-u.*diverge"):
+        res = mc.simulate(plant, unstable, scenario(duration=20.0, period=1.0))
+    assert res.status != "ok" or np.nanmax(np.abs(res.series("y"))) > 1e3
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mc.simulate(plant, mc.MFPC([mc.MFPCLoop("y", "u", alpha=2.0, horizon=1.0, window=0.5, q=0.01)]),
+                    scenario(duration=2.0, period=1.0))
+
+
+def test_model_free_loops_feed_any_signal_and_check_the_sample_order():
+    loops = mc.ModelFreeLoops([mc.ModelFreeLoop("y", "u", alpha=2.0, window=0.3, startup="steady")])
+    loops.reset(setup_for(ultra_local_plant()))
+    # a steady start-up has an estimate at once: at rest, F = -alpha u
+    assert loops.update(0, [0.0], [0.25])[0] == pytest.approx(-0.5, rel=1e-12)
+    with pytest.raises(mc.ControllerError, match="every sample"):
+        loops.update(2, [0.0], [0.25])
+    with pytest.raises(mc.ControllerError, match="one y and one u per loop"):
+        loops.update(1, [0.0, 1.0], [0.25])
