@@ -30,6 +30,8 @@ from .trajectories import (BezierTransition, ConstantReference, InputBoundsWarni
 from .controllers import HEOL
 
 # Optimal-control references: collocation, NMPC, linear MPC.
+from .collocation import CollocationOCP, CollocationScheme, OCPSolution, collocation_scheme, solve_ultra_local_ocp
+from .controllers.nmpc import NMPC, NMPCError, NMPCSettings
 
 __all__ = [
     # foundation
@@ -48,5 +50,7 @@ __all__ = [
     "ConstantReference", "PiecewiseReference", "setpoint_reference", "nominal_trajectory", "nominal_inputs",
     "NominalTrajectory", "TrajectoryError", "InputBoundsWarning",
     # optimal-control references
+    "CollocationOCP", "CollocationScheme", "OCPSolution", "collocation_scheme", "solve_ultra_local_ocp",
+    "NMPC", "NMPCSettings", "NMPCError",
 ]
 __version__ = "0.1.0"

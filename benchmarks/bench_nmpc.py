@@ -1,0 +1,152 @@
+"""NMPC step cost on the CSTR (horizon 20 min, Radau degree 3): warm vs cold, and vs do-mpc.
+
+Run: ``python benchmarks/bench_nmpc.py`` (our NMPC only), or in the benchmark environment
+that also has do-mpc (not a dependency of mfpc_casadi)::
+
+    python -m venv /work/bench-venv && /work/bench-venv/bin/pip install -e /work/main do-mpc
+    /work/bench-venv/bin/python benchmarks/bench_nmpc.py
+
+Every controller runs the paper's CSTR scenario (50 min, unmeasured F0 step at 10 min) in the
+same closed-loop engine; the step time is what the engine measures around each control call
+(ours includes the EKF update, the steady-state targets and the IPOPT solve). do-mpc gets the
+noise-free measured state (all three states are measured) and solves the same collocation NLP
+(Radau degree 3, one interval per control period, 20 periods, same weights and bounds), with
+its own defaults otherwise (its warm start reuses the previous primal solution).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import statistics
+import warnings
+
+import numpy as np
+
+import mfpc_casadi as mc
+from mfpc_casadi import plants
+from mfpc_casadi.controllers.base import Controller
+from mfpc_casadi.experiments.nmpc import CSTR_NMPC
+
+
+def machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    import casadi
+
+    return f"{os.cpu_count()} CPUs ({cpu}), Python {platform.python_version()}, casadi {casadi.__version__}"
+
+
+#: Runs per configuration; the run with the smallest median step is reported (the cores are
+#: shared, so the least disturbed run is the best estimate of the cost itself).
+REPEATS = 3
+
+
+def run_ours(mode):
+    best = None
+    for _ in range(REPEATS):
+        ctrl = mc.NMPC(dataclasses.replace(CSTR_NMPC, warm_start=mode))
+        res = mc.simulate(plants.cstr(), ctrl, plants.cstr_scenario())
+        its = np.array([e["iterations"] for e in ctrl.solver_log])
+        solve = np.array([e["solve_time"] for e in ctrl.solver_log])
+        assert all(e["success"] for e in ctrl.solver_log), "a solve failed"
+        if best is None or np.median(res.step_times) < np.median(best[0].step_times):
+            best = (res, its, solve)
+    return best
+
+
+class DoMPCController(Controller):
+    """do-mpc's MPC behind our Controller protocol (state feedback from the measured c, T, h)."""
+
+    name = "do-mpc"
+    knowledge = "full model"
+
+    def _reset(self, setup):
+        import do_mpc
+
+        plant = setup.model
+        op = plants.cstr_operating_point()
+        model = do_mpc.model.Model("continuous")
+        x = [model.set_variable("_x", n) for n in plant.state_names]
+        u = [model.set_variable("_u", n) for n in plant.input_names]
+        import casadi as ca
+
+        rhs = plant.ode_function(ca.vertcat(*x), ca.vertcat(*u), plant.param_vector())
+        for i, n in enumerate(plant.state_names):
+            model.set_rhs(n, rhs[i])
+        model.setup()
+        mpc = do_mpc.controller.MPC(model)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            mpc.set_param(n_horizon=CSTR_NMPC.horizon, t_step=setup.control_period,
+                          state_discretization="collocation", collocation_type="radau", collocation_deg=3,
+                          collocation_ni=1, store_full_solution=False,
+                          nlpsol_opts={"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": 0})
+        qc, _, qh = CSTR_NMPC.Q
+        rTc, rF = CSTR_NMPC.R
+        lterm = (qc * (x[0] - op["c"]) ** 2 + qh * (x[2] - op["h"]) ** 2
+                 + rTc * (u[0] - op["Tc"]) ** 2 + rF * (u[1] - op["F"]) ** 2)
+        mpc.set_objective(lterm=lterm, mterm=ca.DM(0.0))
+        mpc.set_rterm(Tc=0.0, F=0.0)
+        mpc.bounds["lower", "_x", "h"] = 0.0
+        mpc.bounds["lower", "_u", "F"] = 0.0
+        mpc.setup()
+        mpc.x0 = np.asarray(setup.x0, dtype=float)
+        mpc.u0 = np.asarray(setup.u0, dtype=float)
+        mpc.set_initial_guess()
+        self.mpc = mpc
+        self.iterations = []
+
+    def step(self, obs):
+        if not obs.control_instant:
+            return None
+        u = np.asarray(self.mpc.make_step(obs.y.reshape(-1, 1)), dtype=float).ravel()
+        self.iterations.append(int(self.mpc.solver_stats["iter_count"]))
+        return u
+
+
+def main() -> None:
+    print(f"machine: {machine()}; best median of {REPEATS} runs each")
+    results = {}
+    for label, mode in (("warm (primal+dual)", True), ("warm (primal only)", "primal"), ("cold", False)):
+        res, its, solve = run_ours(mode)
+        step = np.median(res.step_times)
+        results[label] = step
+        print(f"NMPC {label:20s}: median step {step * 1e3:6.2f} ms (max {res.step_times.max() * 1e3:6.2f}), "
+              f"IPOPT {np.median(solve) * 1e3:5.2f} ms; iterations median {statistics.median(its):.0f}, "
+              f"mean {its.mean():.2f}, mean after the F0 step {its[11:].mean():.2f}; "
+              f"final |e| c {res.metrics()['outputs']['c']['final_abs_error']:.1e}")
+    try:
+        import do_mpc
+    except ImportError:
+        print("do-mpc: not importable here; skipped (install it in a separate benchmark venv, see the docstring)")
+        return
+    best = None
+    for _ in range(REPEATS):
+        with warnings.catch_warnings():
+            # casadi 3.8 warns about numpy calls on casadi objects inside do-mpc
+            warnings.simplefilter("ignore", FutureWarning)
+            ctrl = DoMPCController()
+            res = mc.simulate(plants.cstr(), ctrl, plants.cstr_scenario())
+        if best is None or np.median(res.step_times) < np.median(best[1].step_times):
+            best = (ctrl, res)
+    ctrl, res = best
+    step = np.median(res.step_times)
+    print(f"do-mpc {do_mpc.__version__:>18s}: median step {step * 1e3:6.2f} ms (max {res.step_times.max() * 1e3:6.2f}); "
+          f"iterations median {statistics.median(ctrl.iterations):.0f}, mean {np.mean(ctrl.iterations):.2f}; "
+          f"final |e| c {res.metrics()['outputs']['c']['final_abs_error']:.1e}, "
+          f"h {res.metrics()['outputs']['h']['final_abs_error']:.1e} (no disturbance model)")
+    ratio = results["warm (primal+dual)"] / step
+    print(f"ratio ours warm / do-mpc: {ratio:.2f} (target <= 0.6)")
+
+
+if __name__ == "__main__":
+    main()

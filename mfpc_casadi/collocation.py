@@ -1,0 +1,711 @@
+"""Direct collocation of continuous-time optimal-control problems, solved with IPOPT.
+
+One builder, :class:`CollocationOCP`, turns ``dx/dt = f(x, u, p)`` on ``[0, H]`` into a sparse
+NLP: ``intervals`` mesh intervals, on each a state polynomial of ``degree`` through the interval
+start and the Legendre or Radau collocation points (CasADi ``collocation_points`` /
+``collocation_coeff``). Inputs are piecewise constant per interval (or per group of intervals,
+as an MPC needs) or collocated like the states (a continuous input, as the ultra-local OCP
+needs). The cost is a quadratic tracking integral (Gauss/Radau quadrature on the collocation
+points), an optional input-rate penalty and a terminal cost; terminal equalities and state /
+input bounds are constraints. The NLP is built once with ``nlpsol`` and re-solved as a
+parametric problem (initial state, model parameters, references), with warm starts from a
+previous solution shifted in time (primal *and* dual values).
+
+:func:`solve_ultra_local_ocp` is the numerical cross-check of
+:func:`mfpc_casadi.optimal.mfpc_closed_form` built on the same class.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .controllers.mpc_common import weight_matrix
+from .optimal import OptimalControlError, UltraLocalTrajectory
+
+SCHEMES = ("radau", "legendre")
+INPUT_MODES = ("piecewise_constant", "collocated")
+
+#: Largest ``lambda * h`` (per mesh interval) at which the ultra-local collocation resolves the
+#: closed form's exponentials (DESIGN §4); coarser meshes are warned about.
+RESOLVED_LAMBDA_H = 0.2
+
+#: IPOPT return statuses that count as a solution.
+SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+#: Numeric codes of IPOPT's return statuses (its ApplicationReturnStatus enumeration), so a
+#: status can be recorded in a float signal; unknown strings map to -999.
+IPOPT_STATUS_CODES = {
+    "Solve_Succeeded": 0, "Solved_To_Acceptable_Level": 1, "Infeasible_Problem_Detected": 2,
+    "Search_Direction_Becomes_Too_Small": 3, "Diverging_Iterates": 4,
+    "User_Requested_Stop": 5, "Feasible_Point_Found": 6, "Maximum_Iterations_Exceeded": -1,
+    "Restoration_Failed": -2, "Error_In_Step_Computation": -3, "Maximum_CpuTime_Exceeded": -4,
+    "Maximum_WallTime_Exceeded": -5, "Not_Enough_Degrees_Of_Freedom": -10,
+    "Invalid_Problem_Definition": -11, "Invalid_Option": -12, "Invalid_Number_Detected": -13,
+    "Unrecoverable_Exception": -100, "NonIpopt_Exception_Thrown": -101,
+    "Insufficient_Memory": -102, "Internal_Error": -199,
+}
+
+#: Quiet IPOPT with tight tolerances; callers may override any key.
+DEFAULT_IPOPT_OPTIONS = {
+    "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+    "ipopt.tol": 1e-10, "ipopt.acceptable_tol": 1e-8,
+}
+
+#: What a warm-started solve adds: start from the given primal-dual point, barely pushed off
+#: the bounds, with a small barrier parameter (otherwise IPOPT walks back to the centre).
+WARM_START_OPTIONS = {
+    "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-9,
+    "ipopt.warm_start_slack_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9,
+    "ipopt.mu_init": 1e-6,
+}
+
+
+# ---------------------------------------------------------------------------- the mesh
+@dataclass(frozen=True)
+class CollocationScheme:
+    """Collocation points and coefficients on the unit interval.
+
+    Attributes
+    ----------
+    scheme : str
+        ``"radau"`` (right end is a point) or ``"legendre"`` (interior points only).
+    degree : int
+        Number of collocation points ``d`` (the state polynomial has degree ``d``).
+    tau : numpy.ndarray
+        ``[0, tau_1, ..., tau_d]``: the interval start and the collocation points.
+    C : numpy.ndarray
+        ``(d+1, d)``: ``h x'(tau_j) = sum_r X_r C[r, j]``.
+    D : numpy.ndarray
+        ``(d+1,)``: ``x(1) = sum_r X_r D[r]``.
+    B : numpy.ndarray
+        ``(d,)``: quadrature weights on the collocation points (``int_0^1 g ~ sum_j B_j g(tau_j)``).
+    """
+
+    scheme: str
+    degree: int
+    tau: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    B: np.ndarray
+
+    def basis(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """Lagrange basis on ``tau`` and its derivative (per unit ``s``) at points ``s`` in [0, 1].
+
+        Returns two arrays of shape ``(len(s), d + 1)``.
+        """
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        nodes = self.tau
+        L = np.ones((s.size, nodes.size))
+        dL = np.zeros((s.size, nodes.size))
+        for r, tr in enumerate(nodes):
+            others = np.delete(nodes, r)
+            denom = np.prod(tr - others)
+            factors = s[:, None] - others[None, :]
+            L[:, r] = np.prod(factors, axis=1) / denom
+            # product rule: sum over the factor left out
+            for m in range(others.size):
+                dL[:, r] += np.prod(np.delete(factors, m, axis=1), axis=1) / denom
+        return L, dL
+
+
+@functools.lru_cache(maxsize=None)
+def collocation_scheme(degree: int = 3, scheme: str = "radau") -> CollocationScheme:
+    """The :class:`CollocationScheme` of a given degree (cached).
+
+    Examples
+    --------
+    >>> s = collocation_scheme(3, "radau")
+    >>> float(s.tau[-1]), round(float(s.B.sum()), 12)
+    (1.0, 1.0)
+    """
+    if scheme not in SCHEMES:
+        raise OptimalControlError(f"unknown collocation scheme {scheme!r}; use one of {SCHEMES}")
+    if not (isinstance(degree, (int, np.integer)) and 1 <= degree <= 9):
+        raise OptimalControlError(f"collocation degree must be an integer in 1..9, got {degree!r}")
+    points = ca.collocation_points(int(degree), scheme)
+    C, D, B = ca.collocation_coeff(points)
+    return CollocationScheme(
+        scheme=scheme, degree=int(degree), tau=np.concatenate([[0.0], points]),
+        C=np.array(C.full()), D=np.array(D.full()).ravel(), B=np.array(B.full()).ravel(),
+    )
+
+
+# ---------------------------------------------------------------------------- solutions
+@dataclass
+class OCPSolution:
+    """One solve of a :class:`CollocationOCP`.
+
+    Attributes
+    ----------
+    success : bool
+        IPOPT reported ``Solve_Succeeded`` or ``Solved_To_Acceptable_Level``.
+    status : str
+        IPOPT's return status.
+    iterations : int
+        IPOPT iterations.
+    cost : float
+        Objective value.
+    solve_time : float
+        Wall time of the solver call, in seconds.
+    warm : bool
+        Whether the solve was warm-started.
+    t_mesh : numpy.ndarray
+        Mesh times ``0, h, ..., H``.
+    x_nodes : numpy.ndarray
+        ``(intervals, d + 1, nx)``: states at each interval's start and collocation points.
+    x_final : numpy.ndarray
+        State at ``H``.
+    u_values : numpy.ndarray
+        Piecewise-constant inputs ``(n_moves, nu)``, or collocated ones ``(intervals, d, nu)``.
+    w, lam_g, lam_x : numpy.ndarray
+        Raw primal and dual vectors (what a warm start shifts).
+    """
+
+    success: bool
+    status: str
+    iterations: int
+    cost: float
+    solve_time: float
+    warm: bool
+    t_mesh: np.ndarray
+    x_nodes: np.ndarray
+    x_final: np.ndarray
+    u_values: np.ndarray
+    w: np.ndarray = field(repr=False)
+    lam_g: np.ndarray = field(repr=False)
+    lam_x: np.ndarray = field(repr=False)
+    _ocp: "CollocationOCP" = field(repr=False, default=None)
+
+    @property
+    def status_code(self) -> int:
+        """IPOPT's numeric return status (0 = solved, see ``IPOPT_STATUS_CODES``)."""
+        return IPOPT_STATUS_CODES.get(self.status, -999)
+
+    @property
+    def x_mesh(self) -> np.ndarray:
+        """States at the mesh times, ``(intervals + 1, nx)``."""
+        return np.vstack([self.x_nodes[:, 0, :], self.x_final[None, :]])
+
+    def costate_mesh(self) -> np.ndarray:
+        """Costate ``p(t_k) = dJ*/dx(t_k)`` at the mesh times, ``(intervals + 1, nx)``.
+
+        From the multipliers of the initial-condition and continuity constraints (IPOPT's
+        Lagrangian is ``f + lam_g' g`` with ``g = x_k - x_end(k-1)``, so ``p = -lam_g``). At the
+        mesh points these are superconvergent like the states, unlike the stage values.
+        """
+        ocp = self._ocp
+        rows = [self.lam_g[:ocp.nx]] + [self.lam_g[ocp._idx_g[k, ocp.degree]] for k in range(ocp.intervals)]
+        return -np.vstack(rows)
+
+    def _locate(self, t):
+        ocp = self._ocp
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        h = ocp.horizon / ocp.intervals
+        k = np.clip(np.floor(t / h).astype(int), 0, ocp.intervals - 1)
+        return k, (t - k * h) / h, h
+
+    def x(self, t) -> np.ndarray:
+        """The collocation polynomials at times ``t`` (``(len(t), nx)``)."""
+        k, s, _ = self._locate(t)
+        L, _ = self._ocp.mesh.basis(s)
+        return np.einsum("nr,nri->ni", L, self.x_nodes[k])
+
+    def xdot(self, t) -> np.ndarray:
+        """Time derivative of the collocation polynomials at ``t``."""
+        k, s, h = self._locate(t)
+        _, dL = self._ocp.mesh.basis(s)
+        return np.einsum("nr,nri->ni", dL, self.x_nodes[k]) / h
+
+    def u(self, t) -> np.ndarray:
+        """Inputs at ``t``: the held value, or the interpolated collocated inputs."""
+        ocp = self._ocp
+        k, s, _ = self._locate(t)
+        if ocp.input_mode == "piecewise_constant":
+            return self.u_values[k // ocp.intervals_per_input]
+        # collocated inputs: the degree d-1 polynomial through the d collocation values
+        pts = ocp.mesh.tau[1:]
+        out = np.zeros((k.size, ocp.nu))
+        for r, tr in enumerate(pts):
+            others = np.delete(pts, r)
+            lr = np.prod(s[:, None] - others[None, :], axis=1) / np.prod(tr - others)
+            out += lr[:, None] * self.u_values[k, r, :]
+        return out
+
+
+def _as_matrix(name: str, value, n: int, *, allow_none: bool = True) -> np.ndarray | None:
+    """A cost weight as an ``(n, n)`` symmetric PSD matrix (scalar, diagonal or full), checked."""
+    return weight_matrix(name, value, n, allow_none=allow_none, error=OptimalControlError)
+
+
+# ---------------------------------------------------------------------------- the builder
+class CollocationOCP:
+    """A continuous-time OCP by direct collocation, built once and solved many times.
+
+    Minimizes ``int_0^H (x - x_ref)' Q (x - x_ref) + (u - u_ref)' R (u - u_ref) dt
+    + sum_j (u_j - u_{j-1})' S (u_j - u_{j-1}) + (x(H) - x_ref_H)' P (x(H) - x_ref_H)``
+    subject to ``dx/dt = f(x, u, p)``, ``x(0) = x0``, bounds and ``x_i(H) = x_ref_H,i`` for the
+    terminal-equality states. ``x0``, ``p``, the references (one per interval) and the input
+    before the horizon are parameters of each :meth:`solve`.
+
+    Parameters
+    ----------
+    dynamics : casadi.Function
+        ``f(x, u, p) -> dx/dt`` (e.g. ``Plant.ode_function``); ``p`` may be empty.
+    horizon : float
+        ``H`` in the model's time unit.
+    intervals : int
+        Mesh intervals ``N`` (length ``h = H / N``).
+    degree : int
+        Collocation points per interval.
+    scheme : {"radau", "legendre"}
+    input_mode : {"piecewise_constant", "collocated"}
+        Inputs held per group of ``intervals_per_input`` intervals (MPC), or collocated like the
+        states (a continuous input; no input-rate penalty then).
+    intervals_per_input : int
+        Intervals sharing one held input (``intervals`` must be a multiple of it).
+    state_bounds, input_bounds : (lower, upper) arrays, optional
+        Bounds enforced at every collocation point (states) and on every input value.
+    Q, R, S, P : array_like, optional
+        State, input, input-rate and terminal weights (scalar, diagonal or full, PSD).
+    terminal_equality : sequence of int
+        Indices of states constrained to ``x_ref_H`` at ``H``.
+    solver_options : mapping, optional
+        ``nlpsol`` options on top of :data:`DEFAULT_IPOPT_OPTIONS` (e.g. ``{"ipopt.max_iter": 50}``).
+
+    Examples
+    --------
+    >>> import casadi as ca
+    >>> x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    >>> f = ca.Function("f", [x, u, ca.SX.sym("p", 0)], [-x + u])
+    >>> ocp = CollocationOCP(f, horizon=2.0, intervals=10, Q=1.0, R=0.1)
+    >>> sol = ocp.solve(x0=[1.0])
+    >>> sol.success, sol.u_values.shape
+    (True, (10, 1))
+    """
+
+    def __init__(
+        self,
+        dynamics: ca.Function,
+        horizon: float,
+        intervals: int,
+        degree: int = 3,
+        scheme: str = "radau",
+        input_mode: str = "piecewise_constant",
+        intervals_per_input: int = 1,
+        state_bounds: tuple[Sequence[float], Sequence[float]] | None = None,
+        input_bounds: tuple[Sequence[float], Sequence[float]] | None = None,
+        Q=None, R=None, S=None, P=None,
+        terminal_equality: Sequence[int] = (),
+        solver_options: Mapping | None = None,
+    ):
+        if not isinstance(dynamics, ca.Function) or dynamics.n_in() != 3:
+            raise OptimalControlError("dynamics must be a casadi.Function f(x, u, p) -> dx/dt")
+        if not (math.isfinite(horizon) and horizon > 0):
+            raise OptimalControlError(f"horizon must be positive and finite, got {horizon}")
+        if not (isinstance(intervals, (int, np.integer)) and intervals >= 1):
+            raise OptimalControlError(f"intervals must be a positive integer, got {intervals!r}")
+        if input_mode not in INPUT_MODES:
+            raise OptimalControlError(f"unknown input_mode {input_mode!r}; use one of {INPUT_MODES}")
+        if not (isinstance(intervals_per_input, (int, np.integer)) and intervals_per_input >= 1
+                and intervals % intervals_per_input == 0):
+            raise OptimalControlError(
+                f"intervals ({intervals}) must be a multiple of intervals_per_input ({intervals_per_input})")
+        self.mesh = collocation_scheme(degree, scheme)
+        self.horizon, self.intervals = float(horizon), int(intervals)
+        self.degree, self.scheme, self.input_mode = int(degree), scheme, input_mode
+        self.intervals_per_input = int(intervals_per_input)
+        self.nx = dynamics.size1_in(0)
+        self.nu = dynamics.size1_in(1)
+        self.np = dynamics.size1_in(2)
+        nx, nu, N, d = self.nx, self.nu, self.intervals, self.degree
+        self.Q = _as_matrix("Q", Q, nx, allow_none=False)
+        self.R = _as_matrix("R", R, nu, allow_none=False)
+        self.S = _as_matrix("S (input-rate weight)", S, nu)
+        self.P = _as_matrix("P (terminal weight)", P, nx)
+        if self.S is not None and input_mode == "collocated":
+            raise OptimalControlError("an input-rate weight needs piecewise-constant inputs")
+        self.terminal_equality = tuple(int(i) for i in terminal_equality)
+        for i in self.terminal_equality:
+            if not 0 <= i < nx:
+                raise OptimalControlError(f"terminal-equality state index {i} out of range 0..{nx - 1}")
+        x_lo, x_hi = self._bounds("state", state_bounds, nx)
+        u_lo, u_hi = self._bounds("input", input_bounds, nu)
+        self.n_moves = N // self.intervals_per_input if input_mode == "piecewise_constant" else N * d
+        self.dynamics = dynamics
+
+        # ---- parameters: x0, p, per-interval references, terminal reference, input before
+        p_x0 = ca.SX.sym("x0", nx)
+        p_p = ca.SX.sym("p", self.np)
+        p_xref = ca.SX.sym("xref", nx, N)
+        p_uref = ca.SX.sym("uref", nu, N)
+        p_xT = ca.SX.sym("xrefT", nx)
+        p_uprev = ca.SX.sym("uprev", nu)
+        params = [p_x0, p_p, ca.vec(p_xref), ca.vec(p_uref), p_xT, p_uprev]
+        sizes = [nx, self.np, nx * N, nu * N, nx, nu]
+        offsets = np.cumsum([0] + sizes)
+        self._p_slices = dict(zip(("x0", "p", "xref", "uref", "xT", "uprev"),
+                                  (slice(a, b) for a, b in zip(offsets[:-1], offsets[1:]))))
+        self.n_params = int(offsets[-1])
+
+        # ---- decision variables, with index tables for warm-start shifting
+        w, lbw, ubw = [], [], []
+        count = 0
+
+        def new(name, n, lo, hi):
+            nonlocal count
+            v = ca.SX.sym(name, n)
+            w.append(v)
+            lbw.append(np.broadcast_to(lo, (n,)))
+            ubw.append(np.broadcast_to(hi, (n,)))
+            idx = np.arange(count, count + n)
+            count += n
+            return v, idx
+
+        self._idx_x = np.zeros((N, d + 1, nx), dtype=int)
+        X = []
+        for k in range(N):
+            nodes = []
+            for j in range(d + 1):
+                # the very first node is x0 (an equality constraint); bounding it would make an
+                # estimate slightly outside the bounds infeasible
+                lo, hi = (-np.inf, np.inf) if (k == 0 and j == 0) else (x_lo, x_hi)
+                v, idx = new(f"x_{k}_{j}", nx, lo, hi)
+                nodes.append(v)
+                self._idx_x[k, j] = idx
+            X.append(nodes)
+        XN, self._idx_xN = new("x_N", nx, x_lo, x_hi)
+        if input_mode == "piecewise_constant":
+            U = []
+            self._idx_u = np.zeros((self.n_moves, nu), dtype=int)
+            for m in range(self.n_moves):
+                v, idx = new(f"u_{m}", nu, u_lo, u_hi)
+                U.append(v)
+                self._idx_u[m] = idx
+        else:
+            U = []
+            self._idx_u = np.zeros((N, d, nu), dtype=int)
+            for k in range(N):
+                row = []
+                for j in range(d):
+                    v, idx = new(f"u_{k}_{j}", nu, u_lo, u_hi)
+                    row.append(v)
+                    self._idx_u[k, j] = idx
+                U.append(row)
+        self.n_w = count
+
+        # ---- constraints and cost
+        g, gcount = [], 0
+        C, D, B = self.mesh.C, self.mesh.D, self.mesh.B
+        h = self.horizon / N
+        Qm, Rm = ca.DM(self.Q), ca.DM(self.R)
+        J = 0
+        g.append(X[0][0] - p_x0)
+        gcount += nx
+        self._idx_g = np.zeros((N, d + 1, nx), dtype=int)
+        for k in range(N):
+            xr, ur = p_xref[:, k], p_uref[:, k]
+            for j in range(1, d + 1):
+                xp = sum(C[r, j - 1] * X[k][r] for r in range(d + 1))
+                uk = U[k // self.intervals_per_input] if input_mode == "piecewise_constant" else U[k][j - 1]
+                g.append(xp - h * dynamics(X[k][j], uk, p_p))
+                self._idx_g[k, j - 1] = np.arange(gcount, gcount + nx)
+                gcount += nx
+                ex, eu = X[k][j] - xr, uk - ur
+                J += h * B[j - 1] * (ca.bilin(Qm, ex, ex) + ca.bilin(Rm, eu, eu))
+            x_end = sum(D[r] * X[k][r] for r in range(d + 1))
+            nxt = X[k + 1][0] if k + 1 < N else XN
+            g.append(nxt - x_end)
+            self._idx_g[k, d] = np.arange(gcount, gcount + nx)
+            gcount += nx
+        if self.S is not None:
+            Sm = ca.DM(self.S)
+            prev = p_uprev
+            for m in range(self.n_moves):
+                J += ca.bilin(Sm, U[m] - prev, U[m] - prev)
+                prev = U[m]
+        if self.P is not None:
+            e = XN - p_xT
+            J += ca.bilin(ca.DM(self.P), e, e)
+        for i in self.terminal_equality:
+            g.append(XN[i] - p_xT[i])
+            gcount += 1
+        self.n_g = gcount
+        self._lbw = np.concatenate(lbw)
+        self._ubw = np.concatenate(ubw)
+        self._nlp = {"x": ca.vertcat(*w), "p": ca.vertcat(*params), "f": J, "g": ca.vertcat(*g)}
+        self._shift_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.set_solver_options(solver_options)
+
+    @staticmethod
+    def _bounds(kind: str, bounds, n: int) -> tuple[np.ndarray, np.ndarray]:
+        if bounds is None:
+            return np.full(n, -np.inf), np.full(n, np.inf)
+        lo = np.broadcast_to(np.asarray(bounds[0], dtype=float), (n,)).copy()
+        hi = np.broadcast_to(np.asarray(bounds[1], dtype=float), (n,)).copy()
+        bad = np.nonzero(lo > hi)[0]
+        if bad.size:
+            raise OptimalControlError(
+                f"infeasible {kind} bounds: lower > upper at index {bad.tolist()} "
+                f"(lower {lo[bad].tolist()}, upper {hi[bad].tolist()})")
+        if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
+            raise OptimalControlError(f"{kind} bounds contain NaN")
+        return lo, hi
+
+    def set_solver_options(self, solver_options: Mapping | None = None) -> None:
+        """(Re)create the cold and warm IPOPT solvers with these ``nlpsol`` options."""
+        opts = {**DEFAULT_IPOPT_OPTIONS, **dict(solver_options or {})}
+        self.solver_options = opts
+        self._solver = ca.nlpsol("ocp_cold", "ipopt", self._nlp, opts)
+        self._warm_solver = ca.nlpsol("ocp_warm", "ipopt", self._nlp, {**opts, **WARM_START_OPTIONS, **{
+            k: v for k, v in dict(solver_options or {}).items() if k in WARM_START_OPTIONS}})
+
+    @property
+    def mesh_times(self) -> np.ndarray:
+        """``0, h, ..., H``."""
+        return np.linspace(0.0, self.horizon, self.intervals + 1)
+
+    def node_times(self) -> np.ndarray:
+        """Times of the interval starts and collocation points, ``(intervals, d + 1)``."""
+        h = self.horizon / self.intervals
+        return (np.arange(self.intervals)[:, None] + self.mesh.tau[None, :]) * h
+
+    # ---------------------------------------------------------------- solving
+    def parameter_vector(self, x0, p=None, x_ref=None, u_ref=None, x_ref_terminal=None, u_prev=None) -> np.ndarray:
+        """Pack the parameters of one solve (references: one row per interval, or one row for all)."""
+        nx, nu, N = self.nx, self.nu, self.intervals
+        out = np.zeros(self.n_params)
+
+        def rows(name, value, n):
+            arr = np.zeros((N, n)) if value is None else np.asarray(value, dtype=float)
+            if arr.ndim <= 1:
+                arr = np.broadcast_to(arr.reshape(-1), (N, n)) if arr.size == n else arr
+            if arr.shape != (N, n):
+                raise OptimalControlError(f"{name} must have shape ({N}, {n}) or ({n},), got {np.shape(value)}")
+            return arr
+
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        if x0.size != nx:
+            raise OptimalControlError(f"x0 has {x0.size} entries, expected {nx}")
+        out[self._p_slices["x0"]] = x0
+        pv = np.zeros(0) if p is None else np.asarray(p, dtype=float).reshape(-1)
+        if pv.size != self.np:
+            raise OptimalControlError(f"p has {pv.size} entries, expected {self.np}")
+        out[self._p_slices["p"]] = pv
+        xr = rows("x_ref", x_ref, nx)
+        out[self._p_slices["xref"]] = xr.reshape(-1)  # column k of the (nx, N) matrix = row k
+        out[self._p_slices["uref"]] = rows("u_ref", u_ref, nu).reshape(-1)
+        xT = xr[-1] if x_ref_terminal is None else np.asarray(x_ref_terminal, dtype=float).reshape(-1)
+        out[self._p_slices["xT"]] = xT
+        out[self._p_slices["uprev"]] = np.zeros(nu) if u_prev is None else np.asarray(u_prev, dtype=float).reshape(-1)
+        if not np.all(np.isfinite(out)):
+            raise OptimalControlError("OCP parameters (x0, p, references) must be finite")
+        return out
+
+    def initial_guess(self, x0, u=None) -> np.ndarray:
+        """A flat primal guess: every state node at ``x0``, every input at ``u`` (default 0)."""
+        w = np.zeros(self.n_w)
+        w[self._idx_x] = np.asarray(x0, dtype=float).reshape(-1)
+        w[self._idx_xN] = np.asarray(x0, dtype=float).reshape(-1)
+        w[self._idx_u] = 0.0 if u is None else np.asarray(u, dtype=float).reshape(-1)
+        return np.clip(w, self._lbw, self._ubw)
+
+    def shift_maps(self, intervals: int) -> tuple[np.ndarray, np.ndarray]:
+        """Index maps ``(w_map, g_map)`` moving a solution ``intervals`` ahead in time.
+
+        ``w_new = w_old[w_map]``: interval ``k`` takes interval ``k + s``'s values; the tail
+        intervals are filled with the old final state (a steady continuation) and the last input.
+        """
+        s = int(intervals)
+        if s in self._shift_cache:
+            return self._shift_cache[s]
+        N, d = self.intervals, self.degree
+        w_map = np.arange(self.n_w)
+        g_map = np.arange(self.n_g)
+        for k in range(N):
+            if k + s < N:
+                w_map[self._idx_x[k]] = self._idx_x[k + s]
+                g_map[self._idx_g[k]] = self._idx_g[k + s]
+            else:
+                w_map[self._idx_x[k]] = np.broadcast_to(self._idx_xN, (d + 1, self.nx))
+                g_map[self._idx_g[k]] = self._idx_g[N - 1]
+        if self.input_mode == "piecewise_constant":
+            if s % self.intervals_per_input:
+                raise OptimalControlError(
+                    f"a shift of {s} intervals does not align with inputs held for {self.intervals_per_input}")
+            sm = s // self.intervals_per_input
+            for m in range(self.n_moves):
+                w_map[self._idx_u[m]] = self._idx_u[min(m + sm, self.n_moves - 1)]
+        else:
+            for k in range(N):
+                w_map[self._idx_u[k]] = self._idx_u[min(k + s, N - 1)]
+        self._shift_cache[s] = (w_map, g_map)
+        return w_map, g_map
+
+    def shifted_guess(self, solution: OCPSolution, shift: int, x0) -> np.ndarray:
+        """The primal values of ``solution`` moved ``shift`` intervals ahead, starting at ``x0``."""
+        w_map, _ = self.shift_maps(shift) if shift else (slice(None), None)
+        w0 = solution.w[w_map].copy()
+        w0[self._idx_x[0, 0]] = np.asarray(x0, dtype=float).reshape(-1)  # pinned to x0 anyway
+        return np.clip(w0, self._lbw, self._ubw)
+
+    def solve(self, x0, p=None, x_ref=None, u_ref=None, x_ref_terminal=None, u_prev=None,
+              guess: np.ndarray | None = None, warm_start: OCPSolution | None = None,
+              shift: int = 0) -> OCPSolution:
+        """Solve once.
+
+        Parameters
+        ----------
+        x0 : array_like
+            Initial state.
+        p : array_like, optional
+            Model parameters passed to ``dynamics``.
+        x_ref, u_ref : array_like, optional
+            References per interval (``(intervals, n)``) or constant (``(n,)``); default 0.
+        x_ref_terminal : array_like, optional
+            Reference of ``x(H)`` (terminal cost and equalities); default ``x_ref``'s last row.
+        u_prev : array_like, optional
+            Input applied before the horizon (input-rate penalty).
+        guess : numpy.ndarray, optional
+            Primal starting point for a cold solve (default :meth:`initial_guess`).
+        warm_start : OCPSolution, optional
+            Previous solution: its primal and dual values, shifted ``shift`` intervals ahead,
+            start IPOPT with ``warm_start_init_point``.
+        shift : int
+            Intervals between the previous solve and this one.
+        """
+        pv = self.parameter_vector(x0, p, x_ref, u_ref, x_ref_terminal, u_prev)
+        lbg = np.zeros(self.n_g)
+        args = {"p": pv, "lbx": self._lbw, "ubx": self._ubw, "lbg": lbg, "ubg": lbg}
+        if warm_start is not None:
+            w_map, g_map = self.shift_maps(shift) if shift else (slice(None), slice(None))
+            args.update(x0=self.shifted_guess(warm_start, shift, x0), lam_x0=warm_start.lam_x[w_map],
+                        lam_g0=warm_start.lam_g[g_map])
+            solver = self._warm_solver
+        else:
+            args["x0"] = self.initial_guess(x0) if guess is None else guess
+            solver = self._solver
+        start = time.perf_counter()
+        out = solver(**args)
+        elapsed = time.perf_counter() - start
+        stats = solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        wv = np.asarray(out["x"]).ravel()
+        x_nodes = wv[self._idx_x]
+        u_values = wv[self._idx_u]
+        return OCPSolution(
+            success=status in SUCCESS_STATUSES and bool(np.all(np.isfinite(wv))), status=status,
+            iterations=int(stats.get("iter_count", -1)), cost=float(out["f"]), solve_time=elapsed,
+            warm=warm_start is not None, t_mesh=self.mesh_times, x_nodes=x_nodes, x_final=wv[self._idx_xN],
+            u_values=u_values, w=wv, lam_g=np.asarray(out["lam_g"]).ravel(),
+            lam_x=np.asarray(out["lam_x"]).ravel(), _ocp=self,
+        )
+
+    def __repr__(self) -> str:
+        return (f"CollocationOCP(nx={self.nx}, nu={self.nu}, horizon={self.horizon:g}, intervals={self.intervals}, "
+                f"{self.scheme} degree {self.degree}, inputs {self.input_mode})")
+
+
+# ---------------------------------------------------------------------------- ultra-local OCP
+@functools.lru_cache(maxsize=32)
+def _ultra_local_ocp(horizon: float, q: float, r: float, intervals: int, degree: int, scheme: str) -> CollocationOCP:
+    y, u, p = ca.SX.sym("y"), ca.SX.sym("u"), ca.SX.sym("p", 2)  # p = (a, alpha)
+    f = ca.Function("ultra_local", [y, u, p], [p[0] + p[1] * u])
+    # The cost weights are fixed here (part of the cache key); the set-point enters as x_ref.
+    return CollocationOCP(f, horizon, intervals, degree, scheme, input_mode="collocated",
+                          Q=q, R=r, terminal_equality=(0,))
+
+
+def default_intervals(lam: float, horizon: float, lam_h: float = 0.1, minimum: int = 10, maximum: int = 4000) -> int:
+    """Mesh intervals so that ``lambda * h <= lam_h`` (clipped to ``[minimum, maximum]``)."""
+    return int(min(maximum, max(minimum, math.ceil(lam * horizon / lam_h))))
+
+
+def solve_ultra_local_ocp(y0: float, setpoint: float, a: float, alpha: float, horizon: float,
+                          q: float = 1.0, r: float = 1.0, intervals: int | None = None, degree: int = 3,
+                          scheme: str = "radau") -> UltraLocalTrajectory:
+    """The ultra-local OCP solved numerically by direct collocation (IPOPT).
+
+    Same problem as :func:`mfpc_casadi.optimal.mfpc_closed_form`: ``dy/dt = a + alpha u``,
+    ``y(0) = y0``, ``y(H) = y_sp``, minimize ``int_0^H q (y - y_sp)^2 + r u^2 dt``. The input
+    is collocated (continuous in time) like ``y``.
+
+    Parameters
+    ----------
+    y0, setpoint, a, alpha, horizon, q, r : float
+        The problem (``horizon`` finite here).
+    intervals : int, optional
+        Mesh intervals; default: enough for ``lambda h <= 0.1`` (at least 10, at most 4000),
+        with ``lambda = |alpha| sqrt(q / r)``. A mesh with ``lambda h > 0.2`` does not resolve
+        the optimal exponentials: a ``UserWarning`` says so.
+    degree : int
+        Collocation points per interval.
+    scheme : {"radau", "legendre"}
+
+    Returns
+    -------
+    UltraLocalTrajectory
+        ``method = "collocation-<scheme>-<degree>"``; ``u0`` from the state polynomial's slope at
+        ``t = 0`` from the costate (constraint multipliers) and the stationarity condition
+        ``2 r u + alpha p = 0``; ``y``/``ydot`` interpolate the collocation polynomials (accurate
+        to the scheme's stage order between mesh points, so ``u(t)`` from ``ydot`` is less
+        accurate than ``u0``); ``info`` holds the solver status, iterations, mesh
+        (``intervals``, ``lambda_h``), solve time and the mesh values ``t_mesh``, ``y_mesh``,
+        ``u_mesh`` (superconvergent: ~1e-9 at ``lambda h = 0.2``, degree 3).
+
+    Examples
+    --------
+    >>> from mfpc_casadi.optimal import mfpc_closed_form
+    >>> num = solve_ultra_local_ocp(1.0, 0.0, a=0.5, alpha=-2.0, horizon=1.0)
+    >>> ref = mfpc_closed_form(1.0, 0.0, a=0.5, alpha=-2.0, horizon=1.0)
+    >>> abs(num.u0 - ref.u0) < 1e-6
+    True
+    """
+    y0, setpoint, a, alpha, horizon, q, r = map(float, (y0, setpoint, a, alpha, horizon, q, r))
+    if not math.isfinite(horizon):
+        raise OptimalControlError("the collocation cross-check needs a finite horizon")
+    for label, v in (("y0", y0), ("setpoint", setpoint), ("a", a)):
+        if not math.isfinite(v):
+            raise OptimalControlError(f"{label} must be finite, got {v}")
+    from .optimal import _check_problem
+
+    _check_problem(alpha, horizon, q, r)
+    lam = abs(alpha) * math.sqrt(q / r)
+    if intervals is None:
+        intervals = default_intervals(lam, horizon)
+    lam_h = lam * horizon / intervals
+    if lam_h > RESOLVED_LAMBDA_H:
+        warnings.warn(
+            f"coarse collocation mesh: lambda*h = {lam_h:.3g} > {RESOLVED_LAMBDA_H} (lambda = {lam:.4g}, "
+            f"h = H/N = {horizon:g}/{intervals}); the solution does not resolve exp(-lambda t). "
+            f"Use at least {math.ceil(lam * horizon / RESOLVED_LAMBDA_H)} intervals.",
+            UserWarning, stacklevel=2)
+    ocp = _ultra_local_ocp(horizon, q, r, int(intervals), int(degree), scheme)
+    sol = ocp.solve(x0=[y0], p=[a, alpha], x_ref=[setpoint], u_ref=[0.0], x_ref_terminal=[setpoint])
+    if not sol.success:
+        raise OptimalControlError(f"IPOPT did not solve the ultra-local OCP: {sol.status} after {sol.iterations} iterations")
+    # The first move from Pontryagin's stationarity dH/du = 2 r u + alpha p = 0, with the costate
+    # p from the constraint multipliers at the mesh points: there the collocation solution is
+    # superconvergent (Radau/Legendre degree 3 at lambda h = 0.2: ~1e-8), while the input's
+    # stage values and the polynomial slope at t = 0 are only stage-order accurate (~1e-4).
+    u_mesh = -alpha * sol.costate_mesh()[:, 0] / (2.0 * r)
+    u0 = float(u_mesh[0])
+    e0 = y0 - setpoint
+    gain = -(alpha * u0 + a) / e0 if e0 != 0 else math.nan
+    info = {"status": sol.status, "iterations": sol.iterations, "intervals": int(intervals), "degree": int(degree),
+            "scheme": scheme, "lambda_h": lam_h, "solve_time": sol.solve_time, "cost": sol.cost,
+            "t_mesh": sol.t_mesh, "y_mesh": sol.x_mesh[:, 0], "u_mesh": u_mesh, "solution": sol}
+    return UltraLocalTrajectory(
+        y0=y0, setpoint=setpoint, a=a, alpha=alpha, horizon=horizon, q=q, r=r, u0=u0, gain=gain,
+        method=f"collocation-{scheme}-{degree}",
+        _y=lambda t: sol.x(np.ravel(t))[:, 0].reshape(np.shape(t)),
+        _ydot=lambda t: sol.xdot(np.ravel(t))[:, 0].reshape(np.shape(t)),
+        info=info,
+    )

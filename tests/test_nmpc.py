@@ -1,0 +1,187 @@
+"""Nonlinear MPC: offset-free CSTR, the offset without a disturbance model, the noisy tanks,
+warm starts, solver failures and bad settings."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import mfpc_casadi as mc
+from mfpc_casadi import experiments, plants
+from mfpc_casadi.controllers.base import Controller
+from mfpc_casadi.controllers.nmpc import NMPC, NMPCError, NMPCSettings
+from mfpc_casadi.experiments.nmpc import CSTR_NMPC, TANKS_NMPC, tanks_nmpc_scenario
+
+
+@pytest.fixture(scope="module")
+def cstr_runs():
+    return {name: experiments.run(name) for name in ("cstr-nmpc", "cstr-nmpc-no-disturbance-model")}
+
+
+def test_cstr_nmpc_is_offset_free_after_the_inlet_flow_step(cstr_runs):
+    res = cstr_runs["cstr-nmpc"]
+    m = res.metrics()
+    assert res.status == "ok" and m["controller"] == "NMPC" and m["knowledge"] == "full model"
+    assert m["outputs"]["c"]["final_abs_error"] < 1e-3
+    assert m["outputs"]["h"]["final_abs_error"] < 1e-3
+    # the step did disturb the loop (the level rose ~6.6 cm in the minute before the next move)
+    assert m["outputs"]["h"]["max_abs_error"] > 0.03
+    assert np.all(res.series("solver_success")[::10][:-1] == 1)
+    # the disturbance estimate of the outflow channel converged to the inlet-flow change, -0.01
+    assert res.series("d_F")[-2] == pytest.approx(-0.01, abs=1e-4)
+
+
+def test_cstr_nmpc_without_disturbance_model_keeps_an_offset(cstr_runs):
+    res = cstr_runs["cstr-nmpc-no-disturbance-model"]
+    m = res.metrics()
+    assert res.status == "ok"
+    offset = m["outputs"]["h"]["final_abs_error"]
+    assert offset > 0.05  # the textbook result: a steady level offset, far above the 1e-3 above
+    e = res.errors[:, res.output_names.index("h")]
+    # it is a steady offset, not a slow transient: the same at 40 and at 50 min
+    assert abs(e[400]) == pytest.approx(abs(e[-1]), rel=1e-3)
+    assert not any(name.startswith("d_") for name in res.signals)
+
+
+@pytest.mark.parametrize("changes, disturbances", [
+    ({"input_disturbances": None, "output_disturbances": None}, ["d_Tc", "d_F", "d_c"]),  # chosen by the Hautus test
+    ({"scheme": "legendre"}, ["d_F", "d_c", "d_T"]),
+    ({"degree": 2, "intervals_per_period": 2, "input_rate_weight": [1e-2, 1e2]}, ["d_F", "d_c", "d_T"]),
+])
+def test_cstr_nmpc_variants_stay_offset_free(changes, disturbances):
+    ctrl = NMPC(dataclasses.replace(CSTR_NMPC, **changes))
+    m = mc.simulate(plants.cstr(), ctrl, plants.cstr_scenario()).metrics()
+    assert ctrl.disturbance_names == disturbances
+    assert m["outputs"]["c"]["final_abs_error"] < 1e-3 and m["outputs"]["h"]["final_abs_error"] < 1e-3
+    assert all(entry["success"] for entry in ctrl.solver_log)
+
+
+def test_warm_start_with_duals_cuts_iterations():
+    counts = {}
+    for mode in (True, "primal", False):
+        ctrl = NMPC(dataclasses.replace(CSTR_NMPC, warm_start=mode))
+        mc.simulate(plants.cstr(), ctrl, plants.cstr_scenario(duration=25.0))
+        counts[mode] = np.array([entry["iterations"] for entry in ctrl.solver_log])
+        assert all(entry["success"] for entry in ctrl.solver_log)
+    # after the disturbance (t >= 11): primal-dual warm starts need clearly fewer iterations;
+    # a primal-only warm start does not help (DESIGN §4)
+    assert counts[True][11:].mean() < 0.75 * counts[False][11:].mean()
+    assert counts["primal"][11:].mean() > 0.9 * counts[False][11:].mean()
+
+
+def segment_final_errors(res, segment=100.0):
+    out = []
+    for k in range(int(round(res.t[-1] / segment))):
+        # up to the last sample before the next set-point change
+        window = res.window(k * segment, (k + 1) * segment - 0.5 * 0.1)
+        out.append(window.metrics()["outputs"]["h2"]["final_abs_error"])
+    return out
+
+
+def test_tanks_nmpc_on_the_perturbed_noisy_plant_over_five_seeds():
+    exp = experiments.get("tanks-nmpc")
+    for seed in range(5):
+        res = exp.run(seed=seed)
+        assert res.status == "ok"
+        assert np.all((res.x >= 0.0) & (res.x <= 10.0)), f"seed {seed}: a level left [0, 10]"
+        assert np.all(res.u >= 0.0)
+        errors = segment_final_errors(res)
+        assert len(errors) == 4 and max(errors) < 0.05, (seed, errors)
+        assert np.all(res.series("solver_success")[::10][:-1] == 1)
+
+
+def test_setpoint_preview_anticipates_the_step():
+    scenario = tanks_nmpc_scenario(nabla=0.0, noise_std=0.0)
+    scenario = dataclasses.replace(scenario, duration=110.0)
+    runs = {p: mc.simulate(plants.two_tanks(), NMPC(dataclasses.replace(TANKS_NMPC, preview=p)), scenario)
+            for p in (True, False)}
+    before = (runs[True].t > 90) & (runs[True].t < 100)
+    # without preview the input sits at its steady value until the step; with it, it moves first
+    assert np.ptp(runs[False].u[before, 0]) < 1e-3
+    assert runs[True].u[before, 0].max() > runs[False].u[before, 0].max() + 0.1
+    assert runs[True].metrics()["outputs"]["h2"]["iae"] < runs[False].metrics()["outputs"]["h2"]["iae"]
+
+
+class BreakSolverAt(Controller):
+    """Wraps an NMPC and limits IPOPT to one iteration from time ``t_break`` on."""
+
+    def __init__(self, inner: NMPC, t_break: float):
+        super().__init__()
+        self.inner, self.t_break, self.name = inner, t_break, inner.name
+        self.plan_before_break = None
+
+    def _reset(self, setup):
+        self.inner.reset(setup)
+        self.signals = self.inner.signals
+
+    def step(self, obs):
+        if obs.control_instant and abs(obs.t - self.t_break) < 1e-9:
+            self.plan_before_break = self.inner.plan
+            self.inner.ocp.set_solver_options({**self.inner.settings.solver_options, "ipopt.max_iter": 1})
+        return self.inner.step(obs)
+
+
+def test_ipopt_failure_mid_run_is_recorded_and_the_shifted_plan_applied():
+    nmpc = NMPC(CSTR_NMPC)
+    wrapper = BreakSolverAt(nmpc, t_break=12.0)
+    res = mc.simulate(plants.cstr(), wrapper, plants.cstr_scenario(duration=16.0))
+    assert res.status == "ok"
+    log = nmpc.solver_log
+    assert [e["success"] for e in log[:12]] == [True] * 12
+    assert not log[12]["success"] and log[12]["status"] == "Maximum_Iterations_Exceeded" and log[12]["fallback"]
+    k12 = 120
+    assert res.series("solver_success")[k12] == 0 and res.series("fallback")[k12] == 1
+    assert res.series("solver_status")[k12] == -1 and res.series("solver_iterations")[k12] == 1
+    # the fallback is the last good plan (made at t = 11), shifted: its second move
+    plan = wrapper.plan_before_break
+    np.testing.assert_allclose(res.u[k12], plan.u_values[1], rtol=1e-12)
+    assert np.max(np.abs(plan.u_values[1] - plan.u_values[0])) > 1e-6  # a real shift, not a hold
+    # later failures keep walking along the same plan
+    for j, entry in enumerate(log[13:], start=2):
+        if not entry["fallback"]:
+            break  # a one-iteration solve succeeded: a new plan from here on
+        np.testing.assert_allclose(res.u[k12 + 10 * (j - 1)], plan.u_values[j], rtol=1e-12)
+    assert np.all(np.isfinite(res.u))
+
+
+def test_ipopt_failing_from_the_start_holds_the_input():
+    nmpc = NMPC(dataclasses.replace(CSTR_NMPC, solver_options={"ipopt.max_iter": 1}))
+    scenario = plants.cstr_scenario(duration=3.0, disturbance_time=0.0)
+    res = mc.simulate(plants.cstr(), nmpc, scenario)
+    assert res.status == "ok"
+    assert not any(e["success"] for e in nmpc.solver_log) and all(e["fallback"] for e in nmpc.solver_log)
+    np.testing.assert_allclose(res.u, np.tile(plants.cstr().input_vector(scenario.u0), (res.t.size, 1)))
+
+
+def test_bad_settings_give_clear_errors():
+    cstr, scenario = plants.cstr(), plants.cstr_scenario(duration=2.0)
+
+    def reset_with(**kw):
+        mc.simulate(cstr, NMPC(dataclasses.replace(CSTR_NMPC, **kw)), scenario)
+
+    with pytest.raises(NMPCError, match="horizon must be a whole number of control periods >= 1"):
+        NMPC(horizon=0)
+    with pytest.raises(NMPCError, match="shorter than one control period"):
+        NMPC(horizon=0.5)
+    with pytest.raises(NMPCError, match="unknown NMPC setting"):
+        NMPC(horizn=3)
+    with pytest.raises(NMPCError, match=r"infeasible input bounds for \['F'\]"):
+        reset_with(input_bounds={"F": (0.2, 0.1)})
+    with pytest.raises(NMPCError, match=r"infeasible state bounds for \['h'\]"):
+        reset_with(state_bounds={"h": (2.0, 1.0)})
+    with pytest.raises(NMPCError, match=r"Q has 2 diagonal entries, expected 3"):
+        reset_with(Q=[1.0, 1.0])
+    with pytest.raises(NMPCError, match=r"R has shape \(3, 3\), expected \(2, 2\)"):
+        reset_with(R=np.eye(3))
+    with pytest.raises(NMPCError, match="Q must be positive semidefinite"):
+        reset_with(Q=np.diag([1.0, -1.0, 1.0]))
+    with pytest.raises(NMPCError, match="R must be symmetric"):
+        reset_with(R=[[1.0, 1.0], [0.0, 1.0]])
+    with pytest.raises(NMPCError, match="not detectable"):
+        reset_with(input_disturbances=(), output_disturbances=("c", "T", "h"))
+    with pytest.raises(NMPCError, match="n_d = n_y = 3"):
+        reset_with(input_disturbances=("F",), output_disturbances=())
+    with pytest.raises(NMPCError, match="unknown input 'Fx'"):
+        reset_with(input_disturbances=("Fx",))
+    with pytest.raises(NMPCError, match="unknown collocation scheme"):
+        NMPCSettings(scheme="trapezoid")
