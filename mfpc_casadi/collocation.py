@@ -674,9 +674,9 @@ def solve_ultra_local_ocp(y0: float, setpoint: float, a: float, alpha: float, ho
     for label, v in (("y0", y0), ("setpoint", setpoint), ("a", a)):
         if not math.isfinite(v):
             raise OptimalControlError(f"{label} must be finite, got {v}")
-    from .optimal import _check_problem
+    from .optimal import check_ultra_local_problem
 
-    _check_problem(alpha, horizon, q, r)
+    check_ultra_local_problem(alpha, horizon, q, r)
     lam = abs(alpha) * math.sqrt(q / r)
     if intervals is None:
         intervals = default_intervals(lam, horizon)
@@ -705,7 +705,7 @@ def solve_ultra_local_ocp(y0: float, setpoint: float, a: float, alpha: float, ho
     return UltraLocalTrajectory(
         y0=y0, setpoint=setpoint, a=a, alpha=alpha, horizon=horizon, q=q, r=r, u0=u0, gain=gain,
         method=f"collocation-{scheme}-{degree}",
-        _y=lambda t: sol.x(np.ravel(t))[:, 0].reshape(np.shape(t)),
-        _ydot=lambda t: sol.xdot(np.ravel(t))[:, 0].reshape(np.shape(t)),
+        y_func=lambda t: sol.x(np.ravel(t))[:, 0].reshape(np.shape(t)),
+        ydot_func=lambda t: sol.xdot(np.ravel(t))[:, 0].reshape(np.shape(t)),
         info=info,
     )

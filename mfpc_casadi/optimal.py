@@ -38,6 +38,8 @@ class UltraLocalTrajectory:
         The equivalent iP gain ``K`` with ``u*(0) = -(a + K (y0 - y_sp)) / alpha``.
     method : str
         ``"closed-form"`` or the numerical method that produced it.
+    y_func, ydot_func : callable
+        ``y*(t)`` and ``dy*/dt(t)`` on arrays of ``t`` (use the methods ``y``, ``ydot``, ``u``).
     info : dict
         Solver details for numerical solutions (status, iterations, mesh).
     """
@@ -52,17 +54,17 @@ class UltraLocalTrajectory:
     u0: float
     gain: float
     method: str
-    _y: Callable[[np.ndarray], np.ndarray] = field(repr=False)
-    _ydot: Callable[[np.ndarray], np.ndarray] = field(repr=False)
+    y_func: Callable[[np.ndarray], np.ndarray] = field(repr=False)
+    ydot_func: Callable[[np.ndarray], np.ndarray] = field(repr=False)
     info: dict = field(default_factory=dict)
 
     def y(self, t):
         """Optimal output ``y*(t)``, for ``0 <= t <= horizon`` (a float for a scalar ``t``)."""
-        return _scalar_or_array(self._y, t)
+        return _scalar_or_array(self.y_func, t)
 
     def ydot(self, t):
         """Its derivative ``dy*/dt`` (a float for a scalar ``t``)."""
-        return _scalar_or_array(self._ydot, t)
+        return _scalar_or_array(self.ydot_func, t)
 
     def u(self, t):
         """Optimal input ``u*(t) = (dy*/dt - a) / alpha``."""
@@ -75,7 +77,7 @@ def _scalar_or_array(f, t):
     return float(out) if t.ndim == 0 else out
 
 
-def _check_problem(alpha: float, horizon: float, q: float, r: float) -> None:
+def check_ultra_local_problem(alpha: float, horizon: float, q: float, r: float) -> None:
     if not (math.isfinite(alpha) and alpha != 0):
         raise OptimalControlError(f"alpha must be finite and non-zero, got {alpha}")
     if not horizon > 0 or math.isnan(horizon):
@@ -92,7 +94,7 @@ def mfpc_gain(alpha: float, horizon: float, q: float = 1.0, r: float = 1.0) -> f
     ``K -> 1/H`` as ``lambda H -> 0`` and ``K = lambda`` for ``H = inf``; always
     ``K >= max(lambda, 1/H)``.
     """
-    _check_problem(alpha, horizon, q, r)
+    check_ultra_local_problem(alpha, horizon, q, r)
     lam = abs(alpha) * math.sqrt(q / r)
     if math.isinf(horizon):
         if lam == 0:
@@ -173,7 +175,7 @@ def mfpc_closed_form(y0: float, setpoint: float, a: float, alpha: float, horizon
     return UltraLocalTrajectory(
         y0=y0, setpoint=setpoint, a=a, alpha=alpha, horizon=horizon, q=q, r=r,
         u0=-(a + gain * e0) / alpha, gain=gain, method="closed-form",
-        _y=lambda t: setpoint + e0 * s(t), _ydot=lambda t: e0 * ds(t),
+        y_func=lambda t: setpoint + e0 * s(t), ydot_func=lambda t: e0 * ds(t),
     )
 
 

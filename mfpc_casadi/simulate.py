@@ -130,6 +130,9 @@ def simulate(plant: Plant, controller: Controller, scenario: Scenario, seed: int
             u_log[k + 1:] = np.nan
             break
 
+    # No controller call at the last instant: its signals keep their last value there.
+    for values in signal_log.values():
+        values[-1] = values[-2]
     y_true = x_log[:, out_idx]
     return Result(
         t=times, x=x_log, u=u_log, y_true=y_true, y_meas=y_meas, setpoints=setpoints,
