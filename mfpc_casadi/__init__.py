@@ -30,6 +30,7 @@ from .trajectories import (BezierTransition, ConstantReference, InputBoundsWarni
 from .controllers import HEOL
 
 # Optimal-control references: collocation, NMPC, linear MPC.
+from .controllers.linear_mpc import DisturbanceModel, LinearMPC, LinearMPCError, LinearMPCSettings
 from .collocation import CollocationOCP, CollocationScheme, OCPSolution, collocation_scheme, solve_ultra_local_ocp
 from .controllers.nmpc import NMPC, NMPCError, NMPCSettings
 
@@ -50,6 +51,7 @@ __all__ = [
     "ConstantReference", "PiecewiseReference", "setpoint_reference", "nominal_trajectory", "nominal_inputs",
     "NominalTrajectory", "TrajectoryError", "InputBoundsWarning",
     # optimal-control references
+    "LinearMPC", "LinearMPCSettings", "LinearMPCError", "DisturbanceModel",
     "CollocationOCP", "CollocationScheme", "OCPSolution", "collocation_scheme", "solve_ultra_local_ocp",
     "NMPC", "NMPCSettings", "NMPCError",
 ]

@@ -6,8 +6,10 @@ from .ip import IntelligentP, IPLoop
 from .mfpc import MFPC, MFPCLoop
 from .model_free import ModelFreeLoop, ModelFreeLoops
 from .heol import HEOL
+from .linear_mpc import DisturbanceModel, LinearMPC, LinearMPCError, LinearMPCSettings
 from .nmpc import NMPC, NMPCError, NMPCSettings
 
 __all__ = ["ControlSetup", "Controller", "ControllerError", "Observation", "PI", "ConstantInput", "PILoop",
            "IntelligentP", "IPLoop", "MFPC", "MFPCLoop", "ModelFreeLoop", "ModelFreeLoops", "HEOL",
-                  "NMPC", "NMPCSettings", "NMPCError"]
+           "LinearMPC", "LinearMPCSettings", "LinearMPCError", "DisturbanceModel",
+           "NMPC", "NMPCSettings", "NMPCError"]
