@@ -107,8 +107,8 @@ class Plant:
     ...     ode=lambda x, u, p: {"i": (u.v - p.R * x.i - p.K * x.w) / p.L,
     ...                          "w": (p.K * x.i - p.b * x.w) / p.J},
     ...     outputs=["w"])
-    >>> motor.rhs({"i": 1.0, "w": 0.0}, {"v": 1.0})
-    array([-0.,  1.])
+    >>> motor.rhs({"i": 1.0, "w": 0.0}, {"v": 1.0}).tolist()
+    [0.0, 1.0]
     """
 
     def __init__(
