@@ -91,12 +91,46 @@ class Result:
         """True output minus set-point, per output (NaN where there is no set-point)."""
         return self.y_true - self.setpoints
 
+    def segment_final_errors(self, output: str) -> list[float]:
+        """Mean |error| over the last 5 % of each constant-set-point segment of ``output``.
+
+        A segment runs from one set-point change to the sample before the next (the last one to
+        the end of the run), so a schedule 3 -> 5 -> 2 -> 6 gives four numbers: how well each
+        step was reached. Errors use the noise-free output.
+
+        Examples
+        --------
+        >>> import mfpc_casadi as mc
+        >>> from mfpc_casadi import plants
+        >>> res = mc.simulate(plants.two_tanks(), mc.PI([mc.PILoop("h2", "u", kp=0.3, ti=15.0)]),
+        ...                   plants.two_tanks_scenario())
+        >>> len(res.segment_final_errors("h2"))
+        4
+        """
+        if output not in self.output_names:
+            raise KeyError(f"no output {output!r}; outputs: {list(self.output_names)}")
+        j = self.output_names.index(output)
+        sp = self.setpoints[:, j]
+        if np.all(np.isnan(sp)):
+            raise ValueError(f"output {output!r} has no set-point")
+        changes = np.flatnonzero(sp[1:] != sp[:-1]) + 1
+        bounds = np.r_[0, changes, sp.size]
+        e = np.abs(self.errors[:, j])
+        finals = []
+        for start, end in zip(bounds[:-1], bounds[1:]):
+            seg = e[start:end]
+            tail = max(1, int(round(FINAL_FRACTION * seg.size)))
+            finals.append(float(np.mean(seg[-tail:])))
+        return finals
+
     # ------------------------------------------------------------------ metrics
     def metrics(self) -> dict:
         """The metrics dictionary (the JSON of ``mfpc-casadi run NAME --json``).
 
         Output errors use the noise-free outputs; IAE and ISE are trapezoidal integrals in the
-        plant's time unit; ``final_abs_error`` is the mean |error| over the last 5 % of samples.
+        plant's time unit; ``final_abs_error`` is the mean |error| over the last 5 % of samples,
+        and ``segments[output]["final_abs_error"]`` the same for each constant-set-point segment
+        (:meth:`segment_final_errors`), a list.
         Timing counts the controller calls that returned a new input.
         """
         n = self.t.size
@@ -136,6 +170,7 @@ class Result:
             "outputs": outputs,
             "inputs": inputs,
             "states": states,
+            "segments": {y: {"final_abs_error": [_num(v) for v in self.segment_final_errors(y)]} for y in outputs},
             "constraints": {"max_violation": _num(self.max_violation())},
             "timing": {
                 "controller_step_median_s": _num(np.median(self.step_times)) if self.step_times.size else None,

@@ -38,22 +38,11 @@ def test_cstr_heol_iae_compared_with_mfpc(cstr_heol):
     assert heol["h"]["iae"] <= mfpc["h"]["iae"]
 
 
-def segment_final_errors(result, step=100.0):
-    """Mean |e| over the last 5 % of each set-point segment."""
-    finals = []
-    for start in np.arange(0.0, result.t[-1] - 1e-9, step):
-        seg = result.window(start, min(start + step, result.t[-1]) - 1e-9)
-        e = np.abs(seg.errors[:, 0])
-        n = max(1, int(round(0.05 * e.size)))
-        finals.append(float(e[-n:].mean()))
-    return finals
-
-
 @pytest.mark.parametrize("seed", range(5))
 def test_tanks_heol_reaches_every_setpoint(seed):
     res = experiments.get("tanks-heol").run(seed=seed)
     assert res.status == "ok"
-    finals = segment_final_errors(res)
+    finals = res.segment_final_errors("h2")
     assert len(finals) == 4
     assert max(finals) < 0.05, finals
     assert res.x.min() >= 0.0 and res.x.max() <= 10.0

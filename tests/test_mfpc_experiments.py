@@ -44,23 +44,11 @@ def test_paper_literal_settings_diverge_on_the_level():
     assert not get("cstr-mfpc-paper-literal").in_comparison
 
 
-def segment_final_errors(res, step=100.0):
-    """Mean |e| over the last 5 % of each set-point segment (true h2)."""
-    out = []
-    t_end = res.t[-1]
-    for t0 in np.arange(0.0, t_end - 1e-9, step):
-        w = res.window(t0, min(t0 + step, t_end) - 1e-6)
-        e = np.abs(w.errors[:, 0])
-        tail = max(1, int(round(0.05 * e.size)))
-        out.append(float(np.mean(e[-tail:])))
-    return out
-
-
 @pytest.mark.parametrize("seed", range(5))
 def test_tanks_mfpc_reaches_every_setpoint(seed):
     res = get("tanks-mfpc").run(seed=seed)
     assert res.status == "ok"
-    errors = segment_final_errors(res)
+    errors = res.segment_final_errors("h2")
     assert len(errors) == 4 and max(errors) < 0.05, errors
     assert np.all(res.x >= 0) and np.all(res.x <= 10)   # true plant levels
     assert np.all(res.u[:-1] >= 0)
@@ -68,4 +56,4 @@ def test_tanks_mfpc_reaches_every_setpoint(seed):
 
 def test_tanks_ip_baseline_runs():
     res = get("tanks-ip").run(seed=0)
-    assert res.status == "ok" and max(segment_final_errors(res)) < 0.05
+    assert res.status == "ok" and max(res.segment_final_errors("h2")) < 0.05

@@ -69,15 +69,6 @@ def test_warm_start_with_duals_cuts_iterations():
     assert counts["primal"][11:].mean() > 0.9 * counts[False][11:].mean()
 
 
-def segment_final_errors(res, segment=100.0):
-    out = []
-    for k in range(int(round(res.t[-1] / segment))):
-        # up to the last sample before the next set-point change
-        window = res.window(k * segment, (k + 1) * segment - 0.5 * 0.1)
-        out.append(window.metrics()["outputs"]["h2"]["final_abs_error"])
-    return out
-
-
 def test_tanks_nmpc_on_the_perturbed_noisy_plant_over_five_seeds():
     exp = experiments.get("tanks-nmpc")
     for seed in range(5):
@@ -85,7 +76,7 @@ def test_tanks_nmpc_on_the_perturbed_noisy_plant_over_five_seeds():
         assert res.status == "ok"
         assert np.all((res.x >= 0.0) & (res.x <= 10.0)), f"seed {seed}: a level left [0, 10]"
         assert np.all(res.u >= 0.0)
-        errors = segment_final_errors(res)
+        errors = res.segment_final_errors("h2")
         assert len(errors) == 4 and max(errors) < 0.05, (seed, errors)
         assert np.all(res.series("solver_success")[::10][:-1] == 1)
 

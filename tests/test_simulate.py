@@ -77,6 +77,18 @@ def test_metrics_json_keys_and_final_error_definition():
     assert m["timing"]["steps"] == 1
 
 
+def test_segment_final_errors_follow_the_setpoint_changes():
+    res = mc.simulate(plants.two_tanks(), tanks_pi(), plants.two_tanks_scenario())
+    finals = res.segment_final_errors("h2")
+    assert len(finals) == 4
+    # the third segment (set-point 2 on [200, 300)) by hand: its last 5 % = 50 samples before t = 300
+    e = np.abs(res.y_true[2950:3000, 0] - 2.0)
+    assert finals[2] == pytest.approx(e.mean(), rel=1e-12)
+    assert res.metrics()["segments"]["h2"]["final_abs_error"] == pytest.approx(finals)
+    with pytest.raises(ValueError, match="no set-point"):
+        mc.simulate(plants.cstr(), mc.ConstantInput(), plants.cstr_scenario(duration=1.0)).segment_final_errors("T")
+
+
 def test_hold_between_control_updates():
     res = mc.simulate(plants.cstr(), mc.PI([mc.PILoop("c", "Tc", -40, 1.0), mc.PILoop("h", "F", -0.08, 3.0)]),
                       plants.cstr_scenario(duration=20.0))
