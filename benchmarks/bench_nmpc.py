@@ -3,8 +3,8 @@
 Run: ``python benchmarks/bench_nmpc.py`` (our NMPC only), or in the benchmark environment
 that also has do-mpc (not a dependency of mfpc_casadi)::
 
-    python -m venv /work/bench-venv && /work/bench-venv/bin/pip install -e /work/main do-mpc
-    /work/bench-venv/bin/python benchmarks/bench_nmpc.py
+    python -m venv ../bench-venv && ../bench-venv/bin/pip install -e . do-mpc
+    ../bench-venv/bin/python benchmarks/bench_nmpc.py
 
 Every controller runs the paper's CSTR scenario (50 min, unmeasured F0 step at 10 min) in the
 same closed-loop engine; the step time is what the engine measures around each control call
