@@ -56,7 +56,7 @@ def main() -> None:
 
     plant = mc.Plant(name="ultra_local", states=["y"], inputs=["u"], params={"F": F_true},
                      ode=lambda x, u, p: {"y": p.F + alpha * u.u})
-    ctrl = mc.MFPC([mc.MFPCLoop("y", "u", alpha, horizon, window, q, r)], check_stability=False)
+    ctrl = mc.MFPC([mc.MFPCLoop("y", "u", alpha, window, horizon=horizon, q=q, r=r)], check_stability=False)
     ctrl.reset(ControlSetup(plant, ts, ts, np.array([y_sp]), np.array([0.1]), np.array([-np.inf]),
                             np.array([np.inf]), lambda t: np.full((np.size(t), 1), y_sp)))
     k = [0]

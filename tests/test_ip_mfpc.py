@@ -65,7 +65,7 @@ def test_mfpc_hold_is_an_ip_with_gain_lambda_coth(alpha_true):
     loop = mc.MFPCLoop("y", "u", alpha=2.0, horizon=0.7, window=0.5, q=0.3, r=1.0)
     sc = scenario(period=0.5)
     mfpc = mc.simulate(plant, mc.MFPC([loop]), sc)
-    ip = mc.simulate(plant, mc.IntelligentP([mc.IPLoop("y", "u", 2.0, loop.gain, 0.5)]), sc)
+    ip = mc.simulate(plant, mc.IntelligentP([mc.IPLoop("y", "u", 2.0, 0.5, gain=loop.gain)]), sc)
     lam = 2.0 * math.sqrt(0.3)
     assert loop.gain == pytest.approx(lam / math.tanh(lam * 0.7), rel=1e-14)
     np.testing.assert_allclose(mfpc.series("u"), ip.series("u"), rtol=1e-13, atol=1e-13)
@@ -149,8 +149,8 @@ def test_a_nan_measurement_is_held_over():
     (lambda: mc.MFPCLoop("y", "u", alpha=1.0, horizon=1.0, window=0.5, startup="zeros"), "startup"),
     (lambda: mc.IPLoop("y", "u", alpha=0.0, gain=1.0, window=0.5), "alpha"),
     (lambda: mc.IPLoop("y", "u", alpha=1.0, gain=0.0, window=0.5), "gain"),
-    (lambda: mc.MFPC([mc.MFPCLoop("y", "u", 1.0, 1.0, 0.5)], update="replay"), "update mode"),
-    (lambda: mc.MFPC([mc.MFPCLoop("y", "u", 1.0, 1.0, 0.5)], horizon_mode="shrinking"), "final_time"),
+    (lambda: mc.MFPC([mc.MFPCLoop("y", "u", 1.0, 0.5, horizon=1.0)], update="replay"), "update mode"),
+    (lambda: mc.MFPC([mc.MFPCLoop("y", "u", 1.0, 0.5, horizon=1.0)], horizon_mode="shrinking"), "final_time"),
     (lambda: mc.MFPC([]), "at least one loop"),
 ])
 def test_bad_settings_are_clear_errors(make, match):

@@ -15,38 +15,25 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from .base import ControlSetup, ControllerError, Observation
-from .model_free import ModelFreeController, check_loop_settings
+from .model_free import ModelFreeController, ModelFreeLoop
 
 
-@dataclass(frozen=True)
-class IPLoop:
-    """One iP loop: ``output`` driven by ``input``.
+@dataclass(frozen=True, kw_only=True)
+class IPLoop(ModelFreeLoop):
+    """One iP loop: the settings of :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`
+    (``output``, ``input``, ``alpha``, ``window``, ``startup``) plus its gain.
 
     Attributes
     ----------
-    output : str
-        Measured output name.
-    input : str
-        Input name.
-    alpha : float
-        The ultra-local model's ``alpha`` (non-zero; its sign is the loop's sign).
     gain : float
-        ``K > 0``, the closed-loop rate on the ultra-local model (1 / time unit of the plant).
-    window : float
-        Estimator window ``T`` (plant time unit), a whole multiple (>= 2) of the sample time.
-    startup : {"hold", "steady"}
-        See :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`.
+        ``K > 0``, the closed-loop rate on the ultra-local model (1 / time unit of the plant);
+        keyword-only.
     """
 
-    output: str
-    input: str
-    alpha: float
     gain: float
-    window: float
-    startup: str = "hold"
 
     def __post_init__(self):
-        check_loop_settings(self)
+        super().__post_init__()
         if not (math.isfinite(self.gain) and self.gain > 0):
             raise ControllerError(f"iP loop {self.output}<-{self.input}: gain must be finite and > 0, got {self.gain}")
 

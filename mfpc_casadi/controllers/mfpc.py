@@ -29,47 +29,34 @@ import numpy as np
 
 from ..optimal import OptimalControlError, mfpc_closed_form, mfpc_gain
 from .base import ControlSetup, ControllerError, Observation
-from .model_free import ModelFreeController, check_loop_settings
+from .model_free import ModelFreeController, ModelFreeLoop
 
 UPDATE_MODES = ("hold", "play", "feedback")
 HORIZON_MODES = ("receding", "shrinking")
 
 
-@dataclass(frozen=True)
-class MFPCLoop:
-    """One MFPC loop: ``output`` driven by ``input``.
+@dataclass(frozen=True, kw_only=True)
+class MFPCLoop(ModelFreeLoop):
+    """One MFPC loop: the settings of :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`
+    (``output``, ``input``, ``alpha``, ``window``, ``startup``) plus the optimal-control problem.
 
     Attributes
     ----------
-    output : str
-        Measured output name.
-    input : str
-        Input name.
-    alpha : float
-        The ultra-local model's ``alpha`` (non-zero; its sign is the loop's sign).
     horizon : float
-        ``H > 0`` (plant time unit), or ``inf``; with a shrinking horizon, the shortest horizon used.
-    window : float
-        Estimator window ``T`` (plant time unit), a whole multiple (>= 2) of the sample time.
+        ``H > 0`` (plant time unit), or ``inf``; with a shrinking horizon, the shortest horizon
+        used. Keyword-only, like ``q`` and ``r``.
     q : float
         Weight of ``(y - y_sp)^2`` (>= 0; > 0 for an infinite horizon).
     r : float
         Weight of ``u^2`` (> 0).
-    startup : {"hold", "steady"}
-        See :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`.
     """
 
-    output: str
-    input: str
-    alpha: float
     horizon: float
-    window: float
     q: float = 1.0
     r: float = 1.0
-    startup: str = "hold"
 
     def __post_init__(self):
-        check_loop_settings(self)
+        super().__post_init__()
         try:
             mfpc_gain(self.alpha, self.horizon, self.q, self.r)
         except OptimalControlError as err:

@@ -68,7 +68,7 @@ def build_cstr_mfpc_paper_literal():
 
 def build_cstr_ip():
     """iP baseline with the gains of cstr-mfpc's first moves (K_c = 1.0, K_h = 0.51 /min)."""
-    loops = [IPLoop(lp.output, lp.input, lp.alpha, lp.gain, lp.window) for lp in CSTR_MFPC_LOOPS]
+    loops = [IPLoop(lp.output, lp.input, lp.alpha, lp.window, gain=lp.gain) for lp in CSTR_MFPC_LOOPS]
     return plants.cstr(), IntelligentP(loops, alpha_true=cstr_true_alpha()), plants.cstr_scenario()
 
 
@@ -79,7 +79,7 @@ def build_tanks_mfpc():
 
 def build_tanks_ip():
     """iP baseline on the perturbed, noisy tanks, with tanks-mfpc's first-move gain (0.20 /s)."""
-    loops = [IPLoop(lp.output, lp.input, lp.alpha, lp.gain, lp.window) for lp in TANKS_MFPC_LOOPS]
+    loops = [IPLoop(lp.output, lp.input, lp.alpha, lp.window, gain=lp.gain) for lp in TANKS_MFPC_LOOPS]
     return plants.two_tanks(), IntelligentP(loops), plants.two_tanks_scenario(nabla=0.2, noise_std=0.1)
 
 
