@@ -289,8 +289,6 @@ class FlatSystem:
         self._alpha_fn = ca.Function("homeostat_alpha", [x, u, p], [ca.vertcat(*chosen)])
         self._alpha_derived_fn = ca.Function("derived_alpha", [x, u, p], [ca.vertcat(*diag)])
         self._derivs_fn = ca.Function("output_derivatives", [x, u, p], [ca.vertcat(*[d for c in self._derivs for d in c])])
-        self._jac_fn = ca.Function("tangent_linear", [x, u, p], [ca.jacobian(self.plant.xdot_sym, x),
-                                                                 ca.jacobian(self.plant.xdot_sym, u)])
 
     def _parse_alpha(self, alpha) -> dict[str, ca.SX]:
         if alpha is None:
@@ -528,9 +526,9 @@ class FlatSystem:
         X, U, _ = self._xu_arrays(x, u)
         A, B = [], []
         for xk, uk in zip(X, U):
-            a, b = self._jac_fn(xk, uk, self._p)
-            A.append(np.asarray(a, dtype=float))
-            B.append(np.asarray(b, dtype=float))
+            a, b = self.plant.jacobians(xk, uk, self._p)
+            A.append(a)
+            B.append(b)
         return np.array(A), np.array(B)
 
     def _z_array(self, derivs: Mapping) -> tuple[np.ndarray, bool]:

@@ -43,7 +43,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..estimation import AlgebraicEstimator, EstimatorError
+from ..estimation import AlgebraicEstimator, EstimatorError, window_intervals
 from ..stability import check_loop, warn_if_unstable
 from .base import ControlSetup, Controller, ControllerError, Observation, loop_indices
 
@@ -134,10 +134,12 @@ class ModelFreeLoops:
         pairs = loop_indices(setup.model, [(lp.output, lp.input) for lp in self.loops])
         self.output_indices = tuple(i for i, _ in pairs)
         self.input_indices = tuple(j for _, j in pairs)
+        self._y_take, self._u_take = list(self.output_indices), list(self.input_indices)
         self.sample_time = float(setup.sample_time)
+        self._intervals = []
         for loop in self.loops:
             try:  # validate the window against the sample time now, not at the first sample
-                AlgebraicEstimator(loop.alpha, loop.window, self.sample_time)
+                self._intervals.append(window_intervals(loop.window, self.sample_time))
             except EstimatorError as err:
                 raise ControllerError(f"loop {loop.output}<-{loop.input}: {err}") from err
         self.estimators: tuple[AlgebraicEstimator, ...] = ()
@@ -146,9 +148,8 @@ class ModelFreeLoops:
 
     def _make_estimators(self, y_values: np.ndarray, u_values: np.ndarray) -> None:
         ests = []
-        for loop, y0, u0 in zip(self.loops, y_values, u_values):
+        for loop, n, y0, u0 in zip(self.loops, self._intervals, y_values, u_values):
             if loop.startup == "steady" and math.isfinite(y0):
-                n = int(round(loop.window / self.sample_time))
                 ests.append(AlgebraicEstimator(loop.alpha, loop.window, self.sample_time, startup="history",
                                                history=([y0] * (n + 1), [u0] * n)))
             else:  # "hold", or a steady start-up whose first sample is missing
@@ -190,7 +191,7 @@ class ModelFreeLoops:
 
     def update_from(self, obs: Observation) -> tuple[float | None, ...]:
         """Feed the measured outputs and the *applied* inputs of ``obs`` (iP, MFPC)."""
-        return self.update(obs.k, obs.y[list(self.output_indices)], obs.u_applied[list(self.input_indices)])
+        return self.update(obs.k, obs.y[self._y_take], obs.u_applied[self._u_take])
 
     @property
     def ready(self) -> bool:
