@@ -28,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from .controllers.mpc_common import weight_matrix
+from .interrupts import interrupt_guard
 from .optimal import OptimalControlError, UltraLocalTrajectory
 
 SCHEMES = ("radau", "legendre")
@@ -593,7 +594,8 @@ class CollocationOCP:
             args["x0"] = self.initial_guess(x0) if guess is None else guess
             solver = self._solver
         start = time.perf_counter()
-        out = solver(**args)
+        with interrupt_guard():  # CasADi turns Ctrl-C into a failed solve: raise it instead
+            out = solver(**args)
         elapsed = time.perf_counter() - start
         stats = solver.stats()
         status = str(stats.get("return_status", "unknown"))

@@ -18,6 +18,7 @@ deviation ``sigma`` gives an estimate noise of about ``sigma sqrt(12 Ts / T^3)``
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -26,6 +27,13 @@ import numpy as np
 
 class EstimatorError(ValueError):
     """An estimator setting is not usable."""
+
+
+#: Most sample intervals in one window (each costs a stored sample and two weights).
+MAX_INTERVALS = 10**7
+
+#: Relative accuracy the weights must keep: they are checked against their exact sums.
+_WEIGHT_RTOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -50,12 +58,18 @@ class EstimatorWeights:
 
 
 def window_intervals(window: float, sample_time: float) -> int:
-    """Number of sample intervals ``N`` in a window; a clear error unless ``window = N Ts``, N >= 2."""
+    """Number of sample intervals ``N`` in a window; a clear error unless ``window = N Ts``,
+    ``2 <= N <= MAX_INTERVALS``."""
     if not (math.isfinite(sample_time) and sample_time > 0):
         raise EstimatorError(f"sample_time must be positive, got {sample_time}")
     if not (math.isfinite(window) and window > 0):
         raise EstimatorError(f"window must be positive, got {window}")
     ratio = window / sample_time
+    if not ratio <= MAX_INTERVALS:
+        raise EstimatorError(
+            f"window {window} / sample_time {sample_time} = {ratio:.3g} sample intervals, more than the "
+            f"{MAX_INTERVALS:.0e} a window can hold; use a longer sample time or a shorter window"
+        )
     n = int(round(ratio))
     if abs(ratio - n) > 1e-9 * max(1.0, ratio):
         raise EstimatorError(f"window {window} is not a whole multiple of the sample time {sample_time}")
@@ -70,12 +84,19 @@ def estimator_weights(n_intervals: int, sample_time: float, rule: str = "exact")
     Parameters
     ----------
     n_intervals : int
-        ``N``, the window is ``T = N * sample_time`` (``N >= 2``).
+        ``N``, the window is ``T = N * sample_time`` (``2 <= N <= MAX_INTERVALS``; a float with
+        an integral value, ``3.0``, is accepted, ``2.9`` or ``True`` are not).
     sample_time : float
         ``Ts``.
     rule : {"exact", "trapezoid"}
         ``"exact"``: piecewise-linear ``y``, zero-order-hold ``u`` (exact for constant ``F``).
         ``"trapezoid"``: the trapezoid rule on both integrands, for comparison only (biased).
+
+    Raises
+    ------
+    EstimatorError
+        For a bad ``N`` or rule, and when the weights come out non-finite or lose their exact
+        sums (``T**3`` outside double precision: windows beyond about ``1e-100 .. 1e100``).
 
     Examples
     --------
@@ -83,15 +104,66 @@ def estimator_weights(n_intervals: int, sample_time: float, rule: str = "exact")
     >>> bool(abs(w.y_weights.sum()) < 1e-12)
     True
     """
-    n = int(n_intervals)
-    if n < 2:
-        raise EstimatorError(f"the estimator needs at least 2 sample intervals, got {n}")
+    n = _interval_count(n_intervals)
     ts = float(sample_time)
     if not (math.isfinite(ts) and ts > 0):
         raise EstimatorError(f"sample_time must be positive, got {sample_time}")
+    if rule not in ("exact", "trapezoid"):
+        raise EstimatorError(f"unknown rule {rule!r}; use 'exact' or 'trapezoid'")
     T = n * ts
     s = np.arange(n + 1) * ts
-    scale = -6.0 / T**3
+    try:
+        scale = -6.0 / T**3
+        with np.errstate(all="ignore"):
+            wy, wu = _raw_weights(n, ts, T, s, rule)
+            wy, wu = scale * wy, scale * wu
+    except (OverflowError, ZeroDivisionError):  # T**3 or ts**2 outside double precision
+        wy, wu = np.full(n + 1, math.nan), np.full(n, math.nan)
+    _check_weights(wy, wu, n, ts, T, rule)
+    return EstimatorWeights(wy, wu, ts)
+
+
+def _interval_count(n_intervals) -> int:
+    """``n_intervals`` as an int >= 2: an integer, or a float with an integral value (3.0)."""
+    if isinstance(n_intervals, (bool, np.bool_)) or not isinstance(n_intervals, numbers.Real):
+        raise EstimatorError(
+            f"n_intervals must be a whole number of sample intervals (>= 2), got {n_intervals!r} "
+            f"({type(n_intervals).__name__})"
+        )
+    if not isinstance(n_intervals, numbers.Integral):
+        v = float(n_intervals)
+        if not (math.isfinite(v) and v.is_integer()):
+            raise EstimatorError(
+                f"n_intervals must be a whole number of sample intervals (>= 2), got {n_intervals!r}; "
+                f"window_intervals(window, sample_time) gives it for a window"
+            )
+    n = int(n_intervals)
+    if n < 2:
+        raise EstimatorError(f"the estimator needs at least 2 sample intervals, got {n}")
+    if n > MAX_INTERVALS:
+        raise EstimatorError(f"n_intervals {n} is more than the {MAX_INTERVALS:.0e} sample intervals a window can hold")
+    return n
+
+
+def _check_weights(wy: np.ndarray, wu: np.ndarray, n: int, ts: float, T: float, rule: str) -> None:
+    """The weights must be finite and keep their exact sums: ``sum(wy) = 0``, ``sum(wu) = -1``
+    (``-(1 - 1/N^2)`` for the trapezoid rule). Fails where ``T**3`` under- or overflows."""
+    with np.errstate(all="ignore"):
+        ok = bool(np.all(np.isfinite(wy)) and np.all(np.isfinite(wu)))
+        if ok:
+            expected = -1.0 if rule == "exact" else -(1.0 - 1.0 / n**2)
+            ok = (abs(wu.sum() - expected) <= _WEIGHT_RTOL
+                  and abs(wy.sum()) <= _WEIGHT_RTOL * np.abs(wy).sum())
+    if not ok:
+        raise EstimatorError(
+            f"sample_time {ts!r} with {n} intervals (window T = {T:g}) gives non-finite or inaccurate estimator "
+            f"weights: their factor 6 / T**3 is outside double precision; express time in another unit so that "
+            f"the window lies within about 1e-100 .. 1e100"
+        )
+
+
+def _raw_weights(n: int, ts: float, T: float, s: np.ndarray, rule: str) -> tuple[np.ndarray, np.ndarray]:
+    """The weights before the factor ``-6 / T**3``."""
     if rule == "exact":
         wy = ts * (T - 2.0 * s)  # interior hats: int (T - 2 s) phi_j = Ts (T - 2 s_j)
         wy[0] = T * ts / 2 - ts**2 / 3
@@ -105,9 +177,7 @@ def estimator_weights(n_intervals: int, sample_time: float, rule: str = "exact")
         # trapezoid on s (T - s) u(s), with u(s_j) = u_j (the input held from s_j); the end
         # terms vanish since s (T - s) = 0 there
         wu = ts * s[:-1] * (T - s[:-1])
-    else:
-        raise EstimatorError(f"unknown rule {rule!r}; use 'exact' or 'trapezoid'")
-    return EstimatorWeights(scale * wy, scale * wu, ts)
+    return wy, wu
 
 
 def estimate_F(y, u, alpha: float, sample_time: float, window: float | None = None, rule: str = "exact"):
@@ -144,15 +214,36 @@ def estimate_F(y, u, alpha: float, sample_time: float, window: float | None = No
         raise EstimatorError(f"y needs one sample more than u (got {y.size} and {u.size})")
     if window is None:
         w = estimator_weights(u.size, sample_time, rule)
-        return float(w.y_weights @ y + alpha * (w.u_weights @ u))
+        with np.errstate(all="ignore"):
+            F = float(w.y_weights @ y + alpha * (w.u_weights @ u))
+        if not math.isfinite(F) and np.all(np.isfinite(y)) and np.all(np.isfinite(u)):
+            raise _overflow_error(alpha, sample_time, y, u)
+        return F
     n = window_intervals(window, sample_time)
     w = estimator_weights(n, sample_time, rule)
     out = np.full(y.size, np.nan)
     if y.size > n:
         yw = np.lib.stride_tricks.sliding_window_view(y, n + 1)
         uw = np.lib.stride_tricks.sliding_window_view(u, n)[: yw.shape[0]]
-        out[n:] = yw @ w.y_weights + alpha * (uw @ w.u_weights)
+        with np.errstate(all="ignore"):
+            out[n:] = yw @ w.y_weights + alpha * (uw @ w.u_weights)
+        if not np.all(np.isfinite(out[n:])):
+            # NaN data give NaN estimates (as documented); finite data must give finite ones
+            finite_data = np.all(np.isfinite(yw), axis=1) & np.all(np.isfinite(uw), axis=1)
+            if np.any(finite_data & ~np.isfinite(out[n:])):
+                raise _overflow_error(alpha, sample_time, y, u)
     return out
+
+
+def _overflow_error(alpha: float, sample_time: float, y, u) -> EstimatorError:
+    with np.errstate(all="ignore"):
+        y_max = float(np.nanmax(np.abs(y))) if np.size(y) else 0.0
+        u_max = float(np.nanmax(np.abs(u))) if np.size(u) else 0.0
+    return EstimatorError(
+        f"the estimate of F is not finite for finite data (alpha {alpha}, sample_time {sample_time}, "
+        f"largest |y| {y_max:.3g}, largest |u| {u_max:.3g}): y_weights @ y + alpha * u_weights @ u "
+        f"overflows double precision; rescale y, u or alpha (e.g. other units)"
+    )
 
 
 def _check_alpha(alpha: float) -> None:
@@ -271,7 +362,11 @@ class AlgebraicEstimator:
 
     def _estimate(self) -> float:
         py, pu, n = self._py + 1, self._pu + 1, self.n_intervals
-        return float(self._wy.dot(self._ybuf[py:py + n + 1]) + self.alpha * self._wu.dot(self._ubuf[pu:pu + n]))
+        # Python floats: an overflow gives inf without a warning (the same IEEE operations as numpy's)
+        F = float(self._wy.dot(self._ybuf[py:py + n + 1])) + self.alpha * float(self._wu.dot(self._ubuf[pu:pu + n]))
+        if not math.isfinite(F):  # the buffers hold finite values only
+            raise _overflow_error(self.alpha, self.sample_time, self._ybuf[py:py + n + 1], self._ubuf[pu:pu + n])
+        return F
 
     @property
     def ready(self) -> bool:
@@ -293,6 +388,11 @@ class AlgebraicEstimator:
             predicted = self._y_last
             if self.last is not None:
                 predicted += self.sample_time * (self.last + self.alpha * u_prev)
+                if not math.isfinite(predicted):
+                    raise EstimatorError(
+                        f"the ultra-local prediction of a missing sample overflows (alpha {self.alpha}, u_prev "
+                        f"{u_prev}, last estimate {self.last}, previous sample {self._y_last}); rescale y, u or alpha"
+                    )
             self._push_y(predicted)
             return self.last
         self._push_y(y)

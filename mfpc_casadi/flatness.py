@@ -4,7 +4,10 @@ Everything is derived from the plant's CasADi right-hand side, so a plant writte
 flatness maps and HEOL homeostat coefficients with no hand derivation:
 
 - the Lie derivatives ``y_i, dy_i/dt, ...`` of each flat output are differentiated until an
-  input appears, at order ``r_i`` (its *relative degree*);
+  input appears, at order ``r_i`` (its *relative degree*). An input "appears" when the
+  derivative's Jacobian in ``u`` is not identically zero, not merely when the expression graph
+  mentions ``u``: an input that cancels (e.g. the dilution rate ``D`` in ``d/dt X / (S_in - S)``
+  of a chemostat) is recognised at a few generic points within the plant's bounds;
 - the *decoupling matrix* ``D[i, j] = d y_i^(r_i) / d u_j`` must be invertible and the relative
   degrees must add up to the number of states: then ``x -> (y_i^(j), j < r_i)`` is invertible and
   ``(y, ..., y^(r))`` determines the states and the inputs (the outputs are *linearizing*, hence
@@ -37,6 +40,18 @@ _NEWTON_OPTIONS = {"error_on_fail": False, "abstol": 1e-13, "max_iter": 60, "sho
 #: Largest accepted relative residual of a flat map, ``|equation| / max(1, |value|)``.
 DEFAULT_TOLERANCE = 1e-8
 
+#: Generic points (states and inputs, fixed seed) where FlatSystem checks whether an input that
+#: the expression graph mentions really enters a derivative, and whether the decoupling matrix is
+#: singular everywhere.
+_GENERIC_POINTS = 8
+_GENERIC_SEED = 20250
+#: ``d y^(k)/d u_j`` counts as zero where it is at most this times the size of the terms that
+#: cancel in it, ``sum_i |d y^(k-1)/d x_i| |d f_i/d u_j|``.
+_CANCEL_RTOL = 1e-9
+#: The (row- and column-equilibrated) decoupling matrix is singular at a point where its
+#: smallest singular value is at most this times its largest.
+_SINGULAR_RTOL = 1e-10
+
 
 class FlatnessError(ValueError):
     """A choice of flat outputs, or a value given to a flat map, is not usable (reason in the message)."""
@@ -68,7 +83,9 @@ class FlatSystem:
         Parameter values overriding the plant's nominal ones.
     guess : mapping, optional
         Default starting point (states, inputs) of the Newton solves, e.g. an operating point.
-        Default: mid-points of finite bounds, else 1.
+        Default: mid-points of finite bounds, else 1. Unbounded variables are also sampled
+        around it (else around 1) to decide whether an input cancels; finite bounds are sampled
+        uniformly.
     explicit : mapping, optional
         User inverses ``{state: f(z, p) -> SX}`` where ``z = {output: [y, y', ...]}`` holds SX
         symbols and ``p`` is ``plant.p``; used instead of solving for that state.
@@ -91,7 +108,8 @@ class FlatSystem:
     FlatnessError
         When the outputs are not as many as the inputs, an output is neither a state name nor an
         expression of the states, an input never reaches an output, the decoupling matrix is
-        structurally singular, or the outputs and their derivatives cannot determine every state.
+        structurally singular or singular at every generic point (e.g. two inputs entering only
+        as their sum), or the outputs and their derivatives cannot determine every state.
 
     Examples
     --------
@@ -133,17 +151,28 @@ class FlatSystem:
                 f"output(s) {list(self.outputs)} were given: a flat output set has exactly one output per input"
             )
         self._exprs = exprs
-        # Lie derivatives until an input appears.
+        self._sample_x, self._sample_u = self._generic_points(guess)
+        # Lie derivatives until an input appears: d y^(k)/d u not identically zero (the graph
+        # mentioning u is not enough, the input may cancel).
         self._derivs: list[list[ca.SX]] = []
-        degrees = {}
+        degrees, present, scales = {}, [], []
         for name, h in zip(self.outputs, exprs):
             chain = [h]
             for order in range(1, n + 1):
                 d = ca.jtimes(chain[-1], self._x, plant.xdot_sym)
-                chain.append(d)
                 if ca.depends_on(d, self._u):
-                    degrees[name] = order
-                    break
+                    J = ca.jacobian(d, self._u)
+                    # roundoff scale of J = dh/dx . df/du (h is free of u): the size of the terms that cancel
+                    scale = ca.mtimes(ca.fabs(ca.jacobian(chain[-1], self._x)), ca.fabs(ca.jacobian(plant.xdot_sym, self._u)))
+                    nonzero = ~self._identically_zero(J, scale)[0]
+                    if nonzero.any():
+                        chain.append(d)
+                        degrees[name] = order
+                        present.append(nonzero)
+                        scales.append(scale)
+                        break
+                    d = self._drop_cancelled_inputs(d)
+                chain.append(d)
             else:
                 raise FlatnessError(
                     f"flat output {name!r}: no input appears in its first {n} time derivatives, so no input "
@@ -154,6 +183,8 @@ class FlatSystem:
         top = ca.vertcat(*[c[-1] for c in self._derivs])
         self._top = top
         self._D = ca.jacobian(top, self._u)
+        self._D_present = np.array(present, dtype=bool).reshape(m, m)
+        self._D_scale = ca.vertcat(*scales)
         self._check_decoupling_structure()
         self.inputs = self._pair_inputs(inputs)
         self._pair_cols = [plant.input_names.index(u) for u in self.inputs]
@@ -210,15 +241,84 @@ class FlatSystem:
             raise FlatnessError(f"flat output names must be distinct, got {names}")
         return tuple(names), exprs
 
+    def _generic_points(self, guess) -> tuple[np.ndarray, np.ndarray]:
+        """States and inputs at ``_GENERIC_POINTS`` random points (fixed seed), shapes ``(K, n)``, ``(K, m)``.
+
+        Uniform inside finite bounds (away from their ends); otherwise within +-50 % of the
+        guess (else of 1, or of 1 inside a one-sided bound), reflected into a one-sided bound.
+        """
+        plant = self.plant
+        rng = np.random.default_rng(_GENERIC_SEED)
+        guess = guess if isinstance(guess, Mapping) else {}
+        K = _GENERIC_POINTS
+        blocks = []
+        for names in (plant.state_names, plant.input_names):
+            block = np.empty((K, len(names)))
+            for j, name in enumerate(names):
+                b = plant.bounds.get(name)
+                lo, hi = (b.lower, b.upper) if b is not None else (-math.inf, math.inf)
+                draw = rng.uniform(-0.5, 0.5, K)
+                if math.isfinite(lo) and math.isfinite(hi):
+                    block[:, j] = lo + (hi - lo) * (0.5 + 0.9 * draw)
+                    continue
+                try:
+                    c = float(guess[name]) if name in guess else math.nan
+                except (TypeError, ValueError):
+                    c = math.nan
+                if not math.isfinite(c):
+                    c = lo + 1.0 if math.isfinite(lo) else (hi - 1.0 if math.isfinite(hi) else 1.0)
+                v = c + max(abs(c), 1.0) * draw
+                if math.isfinite(lo):
+                    v = np.where(v > lo, v, 2 * lo - v)
+                if math.isfinite(hi):
+                    v = np.where(v < hi, v, 2 * hi - v)
+                block[:, j] = v
+            blocks.append(block)
+        return blocks[0], blocks[1]
+
+    def _at_generic_points(self, *exprs) -> list[np.ndarray]:
+        """Each ``(rows, cols)`` SX of ``x, u, p`` evaluated at the generic points: shape ``(K, rows, cols)``."""
+        fn = ca.Function("at_generic_points", [self._x, self._u, self._psym], list(exprs))
+        points = [fn.call([xk, uk, self._p]) for xk, uk in zip(self._sample_x, self._sample_u)]
+        return [np.array([np.asarray(pt[i], dtype=float) for pt in points]).reshape(len(points), *e.shape)
+                for i, e in enumerate(exprs)]
+
+    def _identically_zero(self, J: ca.SX, scale: ca.SX) -> np.ndarray:
+        """Entry-wise, whether ``J`` (an SX of ``x, u, p``) is identically zero.
+
+        Structurally zero entries are; otherwise an entry is zero when it is at most
+        ``_CANCEL_RTOL * scale`` at every generic point where it is finite, ``scale`` (the size of
+        the terms that cancel in it) being positive at one of them at least. Points where
+        ``scale`` vanishes (e.g. an underflowing exponential) say nothing; when every point is
+        like that, ``ca.simplify`` decides, else the entry is taken as non-zero.
+        """
+        rows, cols = J.shape
+        zero = np.array([[ca.SX(J[i, j]).is_zero() for j in range(cols)] for i in range(rows)], dtype=bool)
+        if zero.all():
+            return zero
+        Jv, Sv = self._at_generic_points(J, ca.SX(scale))
+        with np.errstate(invalid="ignore", over="ignore"):
+            finite = np.isfinite(Jv) & np.isfinite(Sv)
+            nonzero_somewhere = (finite & (np.abs(Jv) > _CANCEL_RTOL * Sv)).any(axis=0)
+            informative = (finite & (Sv > 0)).any(axis=0)
+        for i in range(rows):
+            for j in range(cols):
+                if zero[i, j] or nonzero_somewhere[i, j]:
+                    continue
+                zero[i, j] = bool(informative[i, j]) or ca.simplify(J[i, j]).is_zero()
+        return zero
+
+    def _drop_cancelled_inputs(self, d: ca.SX) -> ca.SX:
+        """``d`` with the inputs it does not really depend on (they cancel) removed from its graph."""
+        simple = ca.simplify(d)
+        if not ca.depends_on(simple, self._u):
+            return simple
+        # identically independent of u: any value gives the same function; take a generic one
+        return ca.substitute(d, self._u, ca.DM(self._sample_u[0]))
+
     def _reach(self) -> list[list[str]]:
         """Per output, the inputs present in its r-th derivative (the decoupling matrix's structure)."""
-        sp = self._D.sparsity()
-        rows, cols = sp.get_triplet()
-        reach = [[] for _ in self.outputs]
-        for i, j in zip(rows, cols):
-            if not ca.SX(self._D[i, j]).is_zero():
-                reach[i].append(self.plant.input_names[j])
-        return reach
+        return [[u for u, present in zip(self.plant.input_names, row) if present] for row in self._D_present]
 
     def _check_decoupling_structure(self) -> None:
         reach = self._reach()
@@ -234,6 +334,28 @@ class FlatSystem:
             raise FlatnessError(
                 f"the decoupling matrix d y^(r)/d u of flat outputs {list(self.outputs)} is singular (structural rank "
                 f"{rank} < {len(self.outputs)}): {detail}. These outputs do not determine the inputs"
+            )
+        # Numerically singular at every generic point (e.g. inputs entering only as u1 + u2)?
+        Dv, Sv = self._at_generic_points(self._D, self._D_scale)
+        ratios = []
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            for Dk, Sk in zip(Dv, Sv):
+                # generic: finite, and every entry that is not identically zero is non-zero here
+                if not np.all(np.isfinite(Dk)) or np.any(self._D_present & ~(np.abs(Dk) > _CANCEL_RTOL * Sk)):
+                    continue
+                A = np.where(self._D_present, Dk, 0.0)
+                A = A / np.max(np.abs(A), axis=1, keepdims=True)
+                A = A / np.max(np.abs(A), axis=0, keepdims=True)
+                sv = np.linalg.svd(A, compute_uv=False)
+                ratios.append(sv[-1] / sv[0])
+        if ratios and max(ratios) <= _SINGULAR_RTOL:
+            degrees = ", ".join(f"{o}: {r}" for o, r in self.relative_degrees.items())
+            raise FlatnessError(
+                f"the decoupling matrix d y^(r)/d u of flat outputs {list(self.outputs)} (relative degrees {degrees}) "
+                f"with respect to inputs {list(self.plant.input_names)} is singular at every one of the {len(ratios)} "
+                f"generic points tried (smallest/largest singular value at most {max(ratios):.1e}), although every "
+                f"input appears: the inputs reach these derivatives only in fewer combinations than there are "
+                f"outputs (e.g. as a sum), so the outputs do not determine the inputs; choose other flat outputs"
             )
 
     def _pair_inputs(self, inputs) -> tuple[str, ...]:

@@ -86,6 +86,18 @@ def check_ultra_local_problem(alpha: float, horizon: float, q: float, r: float) 
         raise OptimalControlError(f"q must be finite and >= 0, got {q}")
     if not (math.isfinite(r) and r > 0):
         raise OptimalControlError(f"r must be finite and > 0, got {r}")
+    _decay_rate(alpha, q, r)
+
+
+def _decay_rate(alpha: float, q: float, r: float) -> float:
+    """``lambda = |alpha| sqrt(q / r)``; an :class:`OptimalControlError` when it overflows."""
+    lam = abs(alpha) * math.sqrt(q / r)
+    if not math.isfinite(lam):
+        raise OptimalControlError(
+            f"lambda = |alpha| sqrt(q / r) overflows for alpha {alpha}, q {q}, r {r}: only the ratio q / r "
+            f"matters, rescale q and r (or the units of y and u)"
+        )
+    return lam
 
 
 def mfpc_gain(alpha: float, horizon: float, q: float = 1.0, r: float = 1.0) -> float:
@@ -95,18 +107,30 @@ def mfpc_gain(alpha: float, horizon: float, q: float = 1.0, r: float = 1.0) -> f
     ``K >= max(lambda, 1/H)``.
     """
     check_ultra_local_problem(alpha, horizon, q, r)
-    lam = abs(alpha) * math.sqrt(q / r)
+    lam = _decay_rate(alpha, q, r)
     if math.isinf(horizon):
         if lam == 0:
+            if q > 0:
+                raise OptimalControlError(
+                    f"an infinite horizon needs lambda = |alpha| sqrt(q / r) > 0, but it underflows to 0 for "
+                    f"alpha {alpha}, q {q}, r {r}: rescale q and r, or use a finite horizon"
+                )
             raise OptimalControlError("an infinite horizon needs q > 0 (lambda = 0 has no decaying solution)")
         return lam
     x = lam * horizon
     if x == 0:
-        return 1.0 / horizon
-    if x < 1e-4:
+        K = 1.0 / horizon
+    elif x < 1e-4:
         # coth x = 1/x + x/3 - x^3/45 ...; tanh would lose nothing here, but keep it explicit
-        return (1.0 + x * x / 3.0) / horizon
-    return lam / math.tanh(x)
+        K = (1.0 + x * x / 3.0) / horizon
+    else:
+        K = lam / math.tanh(x)
+    if not math.isfinite(K):
+        raise OptimalControlError(
+            f"horizon {horizon} is too short: the gain K = lambda coth(lambda H) ~ 1/H is not finite "
+            f"(lambda = {lam}); use a longer horizon"
+        )
+    return K
 
 
 def decay_shape(lam: float, horizon: float):
@@ -115,22 +139,50 @@ def decay_shape(lam: float, horizon: float):
     ``y*(t) = y_sp + (y0 - y_sp) s(t)``. Evaluated without overflow or cancellation for any
     ``lam H`` (decaying exponentials for ``lam H >= 1``; ``exp(-lam t)`` for ``H = inf``;
     the straight line ``(H - t) / H`` for ``lam = 0``).
+
+    Raises :class:`OptimalControlError` for a negative or non-finite ``lam``, a horizon that is
+    not positive, or a shape whose slope ``s'(0)`` (its largest, ``-lam coth(lam H)``) is not
+    finite (a horizon too short for double precision).
     """
-    if math.isinf(horizon):
-        return (lambda t: np.exp(-lam * t)), (lambda t: -lam * np.exp(-lam * t))
+    lam, horizon = float(lam), float(horizon)
+    if not (math.isfinite(lam) and lam >= 0):
+        raise OptimalControlError(f"lam must be finite and >= 0, got {lam}")
+    if not horizon > 0:
+        raise OptimalControlError(f"horizon must be positive (or inf), got {horizon}")
     x = lam * horizon
-    if x < 1e-100:
+    if math.isinf(horizon) or x > 1e300:
+        # For lam H > 746 the second exponential below is exactly 0 on 0 <= t <= H and its
+        # denominator exactly 1: this is the same shape, without overflow when lam H does.
+        if lam == 0:
+            raise OptimalControlError("an infinite horizon needs lam > 0 (lam = 0 has no decaying solution)")
+
+        def s(t):
+            with np.errstate(over="ignore"):  # lam t beyond 1e308: exp(-inf) = 0, as it should
+                return np.exp(-lam * t)
+
+        def ds(t):
+            return -lam * s(t)
+    elif x < 1e-100:
         # the straight line is exact to O(x^2); sinh of a subnormal argument would not be
-        return (lambda t: (horizon - t) / horizon), (lambda t: np.full_like(t, -1.0 / horizon))
-    if x < 1.0:
+        s, ds = (lambda t: (horizon - t) / horizon), (lambda t: np.full_like(t, -1.0 / horizon))
+    elif x < 1.0:
         # sinh is accurate for small arguments; no cancellation in the ratio
-        return (lambda t: np.sinh(lam * (horizon - t)) / math.sinh(x),
-                lambda t: -lam * np.cosh(lam * (horizon - t)) / math.sinh(x))
-    # decaying exponentials: sinh(lam (H - t)) / sinh(lam H)
-    #   = (exp(-lam t) - exp(-lam (2H - t))) / (1 - exp(-2 lam H))
-    denom = -math.expm1(-2.0 * x)
-    return (lambda t: (np.exp(-lam * t) - np.exp(-lam * (2 * horizon - t))) / denom,
-            lambda t: -lam * (np.exp(-lam * t) + np.exp(-lam * (2 * horizon - t))) / denom)
+        s, ds = (lambda t: np.sinh(lam * (horizon - t)) / math.sinh(x),
+                 lambda t: -lam * np.cosh(lam * (horizon - t)) / math.sinh(x))
+    else:
+        # decaying exponentials: sinh(lam (H - t)) / sinh(lam H)
+        #   = (exp(-lam t) - exp(-lam (2H - t))) / (1 - exp(-2 lam H))
+        denom = -math.expm1(-2.0 * x)
+        s, ds = (lambda t: (np.exp(-lam * t) - np.exp(-lam * (2 * horizon - t))) / denom,
+                 lambda t: -lam * (np.exp(-lam * t) + np.exp(-lam * (2 * horizon - t))) / denom)
+    with np.errstate(all="ignore"):
+        slope = float(ds(np.zeros(1))[0])
+    if not math.isfinite(slope):
+        raise OptimalControlError(
+            f"the optimal error shape for lam {lam} and horizon {horizon} has a non-finite slope s'(0) = "
+            f"-lam coth(lam H): the horizon is too short for double precision; use a longer horizon"
+        )
+    return s, ds
 
 
 def mfpc_closed_form(y0: float, setpoint: float, a: float, alpha: float, horizon: float,
@@ -172,6 +224,16 @@ def mfpc_closed_form(y0: float, setpoint: float, a: float, alpha: float, horizon
     lam = abs(alpha) * math.sqrt(q / r)
     s, ds = decay_shape(lam, horizon)
     e0 = y0 - setpoint
+    if not math.isfinite(e0):
+        raise OptimalControlError(f"y0 - setpoint = {y0} - {setpoint} overflows; rescale y (e.g. other units)")
+    # |u*(t)| <= (|a| + K |e0|) / |alpha| on the horizon (|dy*/dt| is largest at t = 0, where it is K |e0|)
+    u_bound = (abs(a) + gain * abs(e0)) / abs(alpha)
+    if not math.isfinite(u_bound):
+        raise OptimalControlError(
+            f"the optimal input is not finite: |u*(t)| reaches (|a| + K |y0 - setpoint|) / |alpha| = "
+            f"({abs(a):g} + {gain:g} * {abs(e0):g}) / {abs(alpha):g}, beyond double precision (alpha {alpha}, "
+            f"horizon {horizon}, q {q}, r {r}); rescale y, u or t (other units), or use a longer horizon"
+        )
     return UltraLocalTrajectory(
         y0=y0, setpoint=setpoint, a=a, alpha=alpha, horizon=horizon, q=q, r=r,
         u0=-(a + gain * e0) / alpha, gain=gain, method="closed-form",

@@ -8,6 +8,8 @@ derives from that single definition, so no derivative is ever written by hand.
 from __future__ import annotations
 
 import math
+import numbers
+import warnings
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
@@ -19,6 +21,73 @@ ArrayLike = "Mapping[str, float] | Sequence[float] | np.ndarray"
 
 class PlantError(ValueError):
     """A plant definition or a value given to a plant is not usable."""
+
+
+class NonUniqueSteadyStateWarning(UserWarning):
+    """:meth:`Plant.steady_state` found a point of a family of steady states (singular Jacobian)."""
+
+
+class NotSteadyStateWarning(UserWarning):
+    """:meth:`Plant.linearize` was called at a point where ``dx/dt`` is not zero."""
+
+
+#: Default of ``Plant.linearize(drift_tol=...)``: a point drifts when some
+#: ``|dx_i/dt| > drift_tol * max(1, |x_i|)``.
+DRIFT_TOL = 1e-6
+
+#: Relative singular-value threshold under which the steady-state Jacobian counts as singular.
+_RANK_RTOL = 1e-10
+
+_MATH_HINT = (
+    "Python's math module turns CasADi symbols into NaN: "
+    "use casadi or numpy functions (e.g. casadi.exp / numpy.exp) instead of math.*"
+)
+
+
+def _is_real(value) -> bool:
+    """A real number (int, float, numpy scalar), not a bool, str or None."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _fmt_bounds(b: "Bounds") -> str:
+    return f"[{b.lower:g}, {b.upper:g}]"
+
+
+def _bounds(var: str, pair) -> "Bounds":
+    """Validated :class:`Bounds` of variable ``var`` from a ``(lower, upper)`` pair."""
+    try:
+        lower, upper = pair
+    except (TypeError, ValueError):
+        raise PlantError(f"bounds of {var!r} must be a (lower, upper) pair, got {_short(pair)}") from None
+    for side, v in (("lower", lower), ("upper", upper)):
+        if not _is_real(v) or math.isnan(v):
+            raise PlantError(
+                f"{side} bound of {var!r} must be a number (-inf/inf when unbounded), got {_short(v)}"
+            )
+    if lower > upper:
+        raise PlantError(f"bounds of {var!r}: lower bound {lower} exceeds upper bound {upper}")
+    return Bounds(float(lower), float(upper))
+
+
+def _check_substeps(substeps) -> int:
+    if not isinstance(substeps, numbers.Integral) or isinstance(substeps, (bool, np.bool_)):
+        raise PlantError(f"substeps must be a positive integer, got {_short(substeps)}")
+    if substeps < 1:
+        raise PlantError(f"substeps must be at least 1 (a positive integer), got {substeps!r}")
+    return int(substeps)
+
+
+def _rank(M: np.ndarray) -> int:
+    """Numerical rank: singular values above ``_RANK_RTOL`` times the largest."""
+    if M.size == 0:
+        return 0
+    s = np.linalg.svd(M, compute_uv=False)
+    return int(np.sum(s > _RANK_RTOL * s[0])) if s[0] > 0 else 0
 
 
 class Symbols:
@@ -70,6 +139,8 @@ class Bounds:
     upper: float = math.inf
 
     def __post_init__(self):
+        if math.isnan(self.lower) or math.isnan(self.upper):
+            raise PlantError(f"a bound is NaN ({self.lower}, {self.upper}); use -inf/inf when unbounded")
         if self.lower > self.upper:
             raise PlantError(f"lower bound {self.lower} exceeds upper bound {self.upper}")
 
@@ -132,6 +203,9 @@ class Plant:
         )
         if clash:
             raise PlantError(f"names used twice across states, inputs and params: {sorted(clash)}")
+        for k, v in params.items():
+            if not _is_real(v):
+                raise PlantError(f"parameter {k!r} must be a real number, got {_short(v)} ({type(v).__name__})")
         self.params = {k: float(v) for k, v in params.items()}
         for k, v in self.params.items():
             if not math.isfinite(v):
@@ -143,12 +217,16 @@ class Plant:
         self._all_names = set(self.state_names) | set(self.input_names) | set(self.param_names)
         self.units = dict(units or {})
         self.description = description
+        if not callable(ode):
+            raise PlantError(
+                f"plant {self.name!r}: ode must be callable as ode(x, u, p), got a {type(ode).__name__} {_short(ode)}"
+            )
         self._ode = ode
         self.bounds: dict[str, Bounds] = {}
         for var, b in (bounds or {}).items():
             if var not in self.state_names and var not in self.input_names:
                 raise PlantError(f"bound given for {var!r}, which is neither a state nor an input")
-            self.bounds[var] = Bounds(float(b[0]), float(b[1]))
+            self.bounds[var] = _bounds(var, b)
 
         self.x_sym = ca.SX.sym("x", len(self.state_names))
         self.u_sym = ca.SX.sym("u", len(self.input_names))
@@ -169,10 +247,34 @@ class Plant:
 
     # ------------------------------------------------------------------ definition
     def _build_ode(self) -> ca.SX:
+        rhs = self._derivative_list(self._call_ode())
+        expr = ca.vertcat(*[self._scalar_derivative(s, e) for s, e in zip(self.state_names, rhs)])
+        self._check_derivatives(expr)
+        return expr
+
+    def _call_ode(self):
         try:
-            rhs = self._ode(self.x, self.u, self.p)
+            return self._ode(self.x, self.u, self.p)
         except (AttributeError, KeyError) as err:
             raise PlantError(f"plant {self.name!r}: the ODE uses an unknown name: {err}") from None
+        except RuntimeError as err:
+            text = str(err)
+            if "truth value" in text:
+                raise PlantError(
+                    f"plant {self.name!r}: the ODE branches on a CasADi symbol (Python if/and/or/max/min "
+                    "need a True/False value a symbol does not have): use casadi.if_else / casadi.fmax / "
+                    "casadi.fmin instead of Python if, max and min"
+                ) from None
+            if "to_int" in text:
+                raise PlantError(
+                    f"plant {self.name!r}: the ODE converts a CasADi symbol to a Python number "
+                    f"(int(), math.*): {_MATH_HINT}"
+                ) from None
+            raise
+
+    def _derivative_list(self, rhs) -> list:
+        """The ODE's return value as one entry per state, in state order."""
+        n = len(self.state_names)
         if isinstance(rhs, Mapping):
             missing = [s for s in self.state_names if s not in rhs]
             extra = [s for s in rhs if s not in self.state_names]
@@ -180,17 +282,64 @@ class Plant:
                 raise PlantError(f"plant {self.name!r}: the ODE gives no derivative for state(s) {missing}")
             if extra:
                 raise PlantError(f"plant {self.name!r}: the ODE names unknown state(s) {extra}")
-            rhs = [rhs[s] for s in self.state_names]
-        rhs = list(rhs)
-        if len(rhs) != len(self.state_names):
+            return [rhs[s] for s in self.state_names]
+        if isinstance(rhs, (ca.SX, ca.DM)):
+            if min(rhs.shape) > 1:
+                raise PlantError(
+                    f"plant {self.name!r}: the ODE returned a {rhs.shape[0]}x{rhs.shape[1]} matrix; "
+                    f"return {{state: expression}} or a vector of {n} derivatives"
+                )
+            rhs = [rhs[i] for i in range(rhs.numel())]
+        elif isinstance(rhs, np.ndarray) and rhs.ndim > 1 and min(rhs.shape) > 1:
+            raise PlantError(f"plant {self.name!r}: the ODE returned a {'x'.join(map(str, rhs.shape))} array")
+        try:
+            if rhs is None or isinstance(rhs, (str, bytes)):
+                raise TypeError
+            rhs = list(np.ravel(rhs) if isinstance(rhs, np.ndarray) else rhs)
+        except TypeError:
             raise PlantError(
-                f"plant {self.name!r}: the ODE returns {len(rhs)} derivatives for "
-                f"{len(self.state_names)} states"
+                f"plant {self.name!r}: the ODE returned "
+                f"{'None' if rhs is None else f'a {type(rhs).__name__} {_short(rhs)}'}; "
+                "return {state: expression} or a sequence in state order"
+            ) from None
+        if len(rhs) != n:
+            raise PlantError(f"plant {self.name!r}: the ODE returns {len(rhs)} derivatives for {n} states")
+        return list(rhs)
+
+    def _scalar_derivative(self, state: str, e) -> ca.SX:
+        what = f"plant {self.name!r}: the derivative of state {state!r}"
+        if isinstance(e, np.ndarray) and e.ndim == 0 and e.dtype.kind in "iuf":
+            e = e.item()
+        if not isinstance(e, (ca.SX, ca.DM)) and not _is_real(e):
+            kind = "None" if e is None else f"a {type(e).__name__} {_short(e)}"
+            raise PlantError(f"{what} is {kind}, not a CasADi expression or a number")
+        e = ca.SX(e)
+        if e.shape != (1, 1):
+            raise PlantError(
+                f"{what} is a {e.shape[0]}x{e.shape[1]} matrix; each derivative must be a scalar expression"
             )
-        expr = ca.vertcat(*[ca.SX(e) if not isinstance(e, ca.SX) else e for e in rhs])
-        if expr.shape != (len(self.state_names), 1):
-            raise PlantError(f"plant {self.name!r}: each derivative must be a scalar expression")
-        return expr
+        return e
+
+    def _check_derivatives(self, expr: ca.SX) -> None:
+        """Reject NaN (what ``math.*`` makes of a symbol) and infinite constant derivatives."""
+        for i, state in enumerate(self.state_names):
+            e, what = expr[i], f"plant {self.name!r}: the derivative of state {state!r}"
+            if e.is_constant():
+                value = float(ca.DM(e))
+                if math.isinf(value):
+                    raise PlantError(f"{what} is the constant {value}; a derivative must be finite")
+                has_nan = math.isnan(value)
+            else:
+                try:
+                    f = ca.Function("check", [self.x_sym, self.u_sym, self.p_sym], [e])
+                except RuntimeError as err:
+                    raise PlantError(f"{what} uses CasADi symbols that are not this plant's x, u, p: {err}") from None
+                has_nan = any(
+                    f.instruction_id(k) == ca.OP_CONST and math.isnan(f.instruction_constant(k))
+                    for k in range(f.n_instructions())
+                )
+            if has_nan:
+                raise PlantError(f"{what} contains NaN ({_short(e)}); {_MATH_HINT}")
 
     def with_params(self, **changes: float) -> "Plant":
         """A copy of this plant with some nominal parameter values changed.
@@ -284,17 +433,16 @@ class Plant:
             expression graph (fast, a few microseconds a call). ``"cvodes"``/``"idas"``: CasADi's
             SUNDIALS integrators with adaptive steps (accurate, ~100x slower a call).
         substeps : int
-            RK4 substeps per ``dt``.
+            RK4 substeps per ``dt``, a positive integer (``2.5``, ``"10"`` or ``True`` are errors).
         """
         if not (dt > 0 and math.isfinite(dt)):
             raise PlantError(f"step length must be positive and finite, got {dt}")
-        key = (float(dt), method, int(substeps))
+        substeps = _check_substeps(substeps)
+        key = (float(dt), method, substeps)
         if key in self._steppers:
             return self._steppers[key]
         x, u, p = self.x_sym, self.u_sym, self.p_sym
         if method == "rk4":
-            if substeps < 1:
-                raise PlantError("substeps must be at least 1")
             h = dt / substeps
             xk = ca.SX.sym("xk", x.shape[0])
             f = self.ode_function
@@ -304,7 +452,7 @@ class Plant:
             k4 = f(xk + h * k3, u, p)
             one = ca.Function("rk4_substep", [xk, u, p], [xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
             xs = x
-            for _ in range(int(substeps)):
+            for _ in range(substeps):
                 xs = one(xs, u, p)
             step = ca.Function(f"{self.name}_rk4", [x, u, p], [xs], ["x", "u", "p"], ["xf"])
         elif method in ("cvodes", "idas"):
@@ -336,11 +484,69 @@ class Plant:
         A, B = self._jacobians(self.state_vector(x), self.input_vector(u), self.param_vector(p))
         return np.asarray(A, dtype=float), np.asarray(B, dtype=float)
 
-    def linearize(self, x, u, p=None):
+    def input_gain(self, output: str, input_name: str, x, u, p=None, rtol: float = 1e-9) -> tuple[int, float] | None:
+        """How ``input_name`` first acts on ``output`` at ``(x, u)``: ``(r, g)`` with
+        ``g = d y^(r) / d u``, the first time derivative of ``y`` that the input enters.
+
+        ``g`` is the high-frequency gain of the pair, the ``alpha`` of an ultra-local model of
+        order ``r`` (its sign is the sign a model-free loop needs). None when the input enters
+        none of the first ``n_states`` derivatives at this point (a coefficient below ``rtol``
+        times the size of the terms it is made of counts as zero).
+
+        Examples
+        --------
+        >>> from mfpc_casadi import plants
+        >>> tanks = plants.two_tanks()
+        >>> r, g = tanks.input_gain("h2", "u", {"h1": 2.0, "h2": 3.0}, {"u": 0.8})
+        >>> r, round(g, 6)          # d2h2/dt2 = k1 u / (2 s1 s2 sqrt(h1)) + ...
+        (2, 0.212132)
+        """
+        if output not in self.state_names:
+            raise PlantError(f"{output!r} is not a state of plant {self.name!r}; states: {list(self.state_names)}")
+        if input_name not in self.input_names:
+            raise PlantError(f"{input_name!r} is not an input of plant {self.name!r}; inputs: {list(self.input_names)}")
+        j = self.input_names.index(input_name)
+        xv, uv, pv = self.state_vector(x), self.input_vector(u), self.param_vector(p)
+        lie = self.x_sym[self.state_names.index(output)]
+        df_du = ca.fabs(ca.jacobian(self.xdot_sym, self.u_sym[j]))
+        for order in range(1, len(self.state_names) + 1):
+            scale = ca.mtimes(ca.fabs(ca.jacobian(lie, self.x_sym)), df_du)  # the terms the gain is made of
+            lie = ca.jtimes(lie, self.x_sym, self.xdot_sym)
+            gain_fn = ca.Function("input_gain", [self.x_sym, self.u_sym, self.p_sym],
+                                  [ca.jacobian(lie, self.u_sym[j]), scale])
+            g, size = (float(v) for v in gain_fn(xv, uv, pv))
+            if math.isfinite(g) and abs(g) > rtol * size and g != 0.0:
+                return order, g
+        return None
+
+    def linearize(self, x, u, p=None, *, allow_drift: bool = False, drift_tol: float = DRIFT_TOL):
         """The continuous-time linearization at ``(x, u)`` as a python-control ``StateSpace``.
 
-        The outputs are the measured outputs, with named signals. ``(x, u)`` need not be a
-        steady state; use :meth:`steady_state` to find one.
+        The outputs are the measured outputs, with named signals. Use :meth:`steady_state` to find
+        the point: elsewhere the linear model leaves out the drift ``f(x, u)``.
+
+        Parameters
+        ----------
+        x, u : mapping or array
+            The point (an operating point holding states and inputs can be passed for both).
+        p : mapping, optional
+            Parameter values (default nominal).
+        allow_drift : bool
+            Linearize at a point that is not a steady state without warning (e.g. along a
+            trajectory). Default ``False``: such a point warns.
+        drift_tol : float
+            The point is not steady when some ``|dx_i/dt| > drift_tol * max(1, |x_i|)``;
+            default ``DRIFT_TOL = 1e-6``.
+
+        Raises
+        ------
+        PlantError
+            When the Jacobian is not finite at the point (e.g. a square root at 0).
+
+        Warns
+        -----
+        NotSteadyStateWarning
+            When the point is not steady and ``allow_drift`` is false.
 
         Examples
         --------
@@ -352,7 +558,12 @@ class Plant:
         """
         import control
 
+        if not (_is_real(drift_tol) and drift_tol > 0):
+            raise PlantError(f"drift_tol must be a positive number, got {_short(drift_tol)}")
         A, B = self.jacobians(x, u, p)
+        self._check_finite_jacobians(A, B)
+        if not allow_drift:
+            self._warn_if_drifting(x, u, p, drift_tol)
         C = np.zeros((len(self.output_names), len(self.state_names)))
         for row, idx in enumerate(self.output_indices):
             C[row, idx] = 1.0
@@ -362,8 +573,40 @@ class Plant:
             outputs=list(self.output_names), name=f"{self.name}_lin",
         )
 
+    def _check_finite_jacobians(self, A: np.ndarray, B: np.ndarray) -> None:
+        bad = [
+            f"d(d{s}/dt)/d{v} = {M[i, j]:g}"
+            for M, names in ((A, self.state_names), (B, self.input_names))
+            for i, s in enumerate(self.state_names) for j, v in enumerate(names)
+            if not math.isfinite(M[i, j])
+        ]
+        if bad:
+            more = ", ..." if len(bad) > 4 else ""
+            raise PlantError(
+                f"the linearization of plant {self.name!r} is not finite at this point "
+                f"({', '.join(bad[:4])}{more}): the model is not differentiable there "
+                "(e.g. a square root at 0); linearize at another point"
+            )
+
+    def _warn_if_drifting(self, x, u, p, drift_tol: float) -> None:
+        xv = self.state_vector(x)
+        xdot = self.rhs(xv, u, p)
+        if not np.all(np.isfinite(xdot)):
+            raise PlantError(f"dx/dt of plant {self.name!r} is not finite at this point: {xdot.tolist()}")
+        scale = np.maximum(1.0, np.abs(xv))
+        worst = int(np.argmax(np.abs(xdot) / scale))
+        if abs(xdot[worst]) > drift_tol * scale[worst]:
+            s = self.state_names[worst]
+            warnings.warn(
+                f"linearizing plant {self.name!r} at a point that is not a steady state: "
+                f"d{s}/dt = {xdot[worst]:.3g} there (> {drift_tol:g} * max(1, |{s}|)); the linear model "
+                "leaves this drift out: find the point with plant.steady_state(...), or pass "
+                "allow_drift=True to linearize here on purpose",
+                NotSteadyStateWarning, stacklevel=3,
+            )
+
     def steady_state(self, u=None, fix=None, guess=None, p=None, tol: float = 1e-9) -> dict[str, float]:
-        """A steady state ``f(x, u, p) = 0``.
+        """A steady state ``f(x, u, p) = 0`` within the plant's bounds.
 
         Parameters
         ----------
@@ -386,7 +629,20 @@ class Plant:
         Raises
         ------
         PlantError
-            When no point with ``max |f| <= tol`` is found (the residual is in the message).
+            When a value in ``u``, ``fix`` or ``guess`` is not a finite number or lies outside its
+            bounds, when the only steady state found lies outside the bounds, or when no point
+            with ``max |f| <= tol`` is found (the residual is in the message).
+
+        Warns
+        -----
+        NonUniqueSteadyStateWarning
+            When the Jacobian of ``f`` with respect to the unknowns is singular at the point: it
+            belongs to a family of steady states (fix one more variable).
+
+        Notes
+        -----
+        The search is a least-squares problem (scipy ``least_squares``): Levenberg–Marquardt when
+        no unknown has a finite bound, the bounded trust-region reflective method otherwise.
 
         Examples
         --------
@@ -395,8 +651,6 @@ class Plant:
         >>> round(ss["c"], 5), round(ss["T"], 4)
         (0.87783, 324.4966)
         """
-        from scipy.optimize import least_squares
-
         u = dict(u or {})
         fix = dict(fix or {})
         for k in u:
@@ -412,36 +666,98 @@ class Plant:
         for k in guess:
             if k not in unknowns:
                 raise PlantError(f"guess given for {k!r}, which is not an unknown ({unknowns})")
+        u, fix, guess = (self._checked_values(label, v) for label, v in (("u", u), ("fix", fix), ("guess", guess)))
         pv = self.param_vector(p)
         if not unknowns:
             raise PlantError("nothing to solve for: every state and input is fixed")
 
-        def default_guess(name):
-            b = self.bounds.get(name, Bounds())
-            if math.isfinite(b.lower) and math.isfinite(b.upper):
-                return 0.5 * (b.lower + b.upper)
-            return 1.0
-
         z = ca.SX.sym("z", len(unknowns))
-        xs = ca.vertcat(*[z[unknowns.index(s)] if s in free_x else float(fix[s]) for s in self.state_names])
-        us = ca.vertcat(*[z[unknowns.index(s)] if s in free_u else float(u[s]) for s in self.input_names])
+        xs = ca.vertcat(*[z[unknowns.index(s)] if s in free_x else fix[s] for s in self.state_names])
+        us = ca.vertcat(*[z[unknowns.index(s)] if s in free_u else u[s] for s in self.input_names])
         res = self.ode_function(xs, us, pv)
         fun = ca.Function("res", [z], [res, ca.jacobian(res, z)])
-        z0 = np.array([float(guess.get(n, default_guess(n))) for n in unknowns])
-        sol = least_squares(
-            lambda v: np.asarray(fun(v)[0]).ravel(),
-            z0, jac=lambda v: np.asarray(fun(v)[1]),
-            xtol=1e-15, ftol=1e-15, gtol=1e-15, method="lm" if len(unknowns) <= len(self.state_names) else "trf",
-        )
-        resid = float(np.max(np.abs(sol.fun)))
-        if not np.isfinite(resid) or resid > tol:
-            raise PlantError(
-                f"no steady state found for plant {self.name!r} (max |dx/dt| = {resid:.3g} > {tol:g}); "
-                f"try another guess or fix fewer variables"
-            )
-        out = {**{k: float(v) for k, v in fix.items()}, **{k: float(v) for k, v in u.items()}}
-        out.update({n: float(v) for n, v in zip(unknowns, sol.x)})
+        z0 = np.array([guess.get(n, self._default_guess(n)) for n in unknowns])
+        zs = self._solve_steady(fun, z0, unknowns, tol)
+        self._warn_if_not_unique(np.asarray(fun(zs)[1], dtype=float), unknowns, zs)
+        out = {**fix, **u, **{n: float(v) for n, v in zip(unknowns, zs)}}
         return {n: out[n] for n in (*self.state_names, *self.input_names)}
+
+    def _checked_values(self, label: str, values: Mapping) -> dict[str, float]:
+        """``values`` as floats, each a finite number within its variable's bounds."""
+        out = {}
+        for k, v in values.items():
+            if not _is_real(v) or not math.isfinite(v):
+                raise PlantError(f"{label} value {k!r} = {_short(v)} is not a finite number")
+            b = self.bounds.get(k, Bounds())
+            if not b.lower <= v <= b.upper:
+                raise PlantError(
+                    f"{label} value {k!r} = {v:g} is outside its bounds {_fmt_bounds(b)} (plant {self.name!r})"
+                )
+            out[k] = float(v)
+        return out
+
+    def _default_guess(self, name: str) -> float:
+        b = self.bounds.get(name, Bounds())
+        if math.isfinite(b.lower) and math.isfinite(b.upper):
+            return 0.5 * (b.lower + b.upper)
+        return 1.0
+
+    def _least_squares(self, fun: ca.Function, z0: np.ndarray, bounds=None):
+        from scipy.optimize import least_squares
+
+        method = "lm" if bounds is None and z0.size <= len(self.state_names) else "trf"
+        return least_squares(
+            lambda v: np.asarray(fun(v)[0]).ravel(), z0, jac=lambda v: np.asarray(fun(v)[1]),
+            bounds=(-np.inf, np.inf) if bounds is None else bounds,
+            xtol=1e-15, ftol=1e-15, gtol=1e-15, method=method,
+        )
+
+    def _solve_steady(self, fun: ca.Function, z0: np.ndarray, unknowns: list, tol: float) -> np.ndarray:
+        """Unknowns with ``max |f| <= tol``, searched within their bounds."""
+        bnds = [self.bounds.get(n, Bounds()) for n in unknowns]
+        lb, ub = np.array([b.lower for b in bnds]), np.array([b.upper for b in bnds])
+        bounded = bool(np.any(np.isfinite(lb)) or np.any(np.isfinite(ub)))
+        sol = self._least_squares(fun, z0, (lb, ub) if bounded else None)
+        resid = float(np.max(np.abs(sol.fun)))
+        if np.isfinite(resid) and resid <= tol and np.all((lb <= sol.x) & (sol.x <= ub)):
+            return sol.x
+        if bounded:  # is there a steady state outside the bounds (or one the bounded search missed)?
+            free = self._least_squares(fun, z0)
+            if float(np.max(np.abs(free.fun))) <= tol:
+                outside = [(n, v, b) for n, v, b in zip(unknowns, free.x, bnds) if not b.lower <= v <= b.upper]
+                if not outside:
+                    return free.x
+                n, v, b = outside[0]
+                side = f"below its lower bound {b.lower:g}" if v < b.lower else f"above its upper bound {b.upper:g}"
+                raise PlantError(
+                    f"the steady state of plant {self.name!r} found from this guess lies outside the bounds: "
+                    f"{n!r} = {v:g} is {side} (bounds {_fmt_bounds(b)}); within them max |dx/dt| = {resid:.3g}: "
+                    "change the fixed values (u=..., fix=...) or the guess"
+                )
+        where = " within the bounds" if bounded else ""
+        raise PlantError(
+            f"no steady state found{where} for plant {self.name!r} (max |dx/dt| = {resid:.3g} > {tol:g}); "
+            f"try another guess or fix fewer variables"
+        )
+
+    def _warn_if_not_unique(self, J: np.ndarray, unknowns: list, z: np.ndarray) -> None:
+        """Warn when ``df/dz`` is rank-deficient at the solution: a family of steady states."""
+        if not np.all(np.isfinite(J)):
+            return  # not differentiable there (e.g. an empty tank): nothing certain to say
+        Js = J * np.maximum(1.0, np.abs(z))  # columns per relative change of each unknown
+        n = len(unknowns)
+        rank = _rank(Js)
+        if rank >= n:
+            return
+        pins = [name for j, name in enumerate(unknowns) if n > 1 and _rank(np.delete(Js, j, axis=1)) == n - 1]
+        hint = f"fixing one of {pins} makes it unique" if pins else "fix more variables"
+        warnings.warn(
+            f"the steady state of plant {self.name!r} is not unique: the Jacobian of dx/dt with respect "
+            f"to the unknowns {unknowns} is singular there (rank {rank} < {n}), so it is one point of a "
+            f"family of steady states (the one the search reached from the guess); {hint} "
+            "(fix=... for a state, u=... for an input)",
+            NonUniqueSteadyStateWarning, stacklevel=3,
+        )
 
     def __reduce__(self):
         # Rebuild from the definition (CasADi objects are re-derived), so plants whose ODE is a

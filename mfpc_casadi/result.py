@@ -10,8 +10,14 @@ from typing import Sequence
 
 import numpy as np
 
+from . import signals as sig
+from .files import atomic_path
+
 #: Fraction of the run (at its end) over which ``final_abs_error`` is averaged.
 FINAL_FRACTION = 0.05
+
+#: Relative tolerance under which a requested input counts as applied unchanged (not saturated).
+SATURATION_TOL = 1e-12
 
 
 def _finite(values: np.ndarray) -> np.ndarray:
@@ -24,14 +30,118 @@ def _num(value) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def _range(values: np.ndarray) -> dict:
+    v = _finite(values)
+    return {"min": _num(v.min()) if v.size else None, "max": _num(v.max()) if v.size else None}
+
+
+def _trapezoid(y: np.ndarray, x: np.ndarray) -> float:
+    """Trapezoidal integral (written out: ``np.trapz`` and ``np.trapezoid`` differ across numpy
+    versions)."""
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(x)))
+
+
+#: The error figures of one output (all None for a run that did not complete).
+_ERROR_KEYS = ("iae", "ise", "max_abs_error", "final_abs_error")
+
+
+@dataclass(frozen=True)
+class SolverHealth:
+    """How the optimization of a model-based controller went over a run.
+
+    Counted from the solver signals (:data:`mfpc_casadi.signals.SOLVER_HEALTH`) at the control
+    instants; all zero for a controller that solves nothing.
+    """
+
+    solves: int = 0
+    failures: int = 0
+    fallbacks: int = 0
+    target_failures: int = 0
+
+    @property
+    def ok(self) -> bool:
+        """No failed solve and no missing target."""
+        return self.failures == 0 and self.fallbacks == 0 and self.target_failures == 0
+
+    def describe(self) -> str:
+        """``"3 of 400 solves failed, 3 fallbacks, 1 target failure"`` (empty when ok)."""
+        parts = []
+        if self.failures:
+            parts.append(f"{self.failures} of {self.solves} solves failed")
+        if self.fallbacks:
+            parts.append(f"{self.fallbacks} fallback{'s' * (self.fallbacks != 1)}")
+        if self.target_failures:
+            parts.append(f"{self.target_failures} target failure{'s' * (self.target_failures != 1)}")
+        return ", ".join(parts)
+
+    def to_dict(self) -> dict:
+        """``{"solves", "failures", "fallbacks", "target_failures"}``."""
+        return {"solves": self.solves, "failures": self.failures, "fallbacks": self.fallbacks,
+                "target_failures": self.target_failures}
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How a run ended.
+
+    Attributes
+    ----------
+    diverged_at : float or None
+        Time at which a true state left its plausible range (:mod:`mfpc_casadi.limits`) or
+        became non-finite; the run stops there.
+    failed_at : float or None
+        Time at which the run could not go on: the controller raised or returned an unusable
+        input, or the integrator failed.
+    reason : str
+        What happened, in one line (empty for a run that completed).
+    end_time : float or None
+        The last sample instant that holds data (the run's duration when it completed).
+
+    Examples
+    --------
+    >>> Outcome(diverged_at=2.0, reason="state x = 1.2e+09 beyond 1e+06").completed
+    False
+    """
+
+    diverged_at: float | None = None
+    failed_at: float | None = None
+    reason: str = ""
+    end_time: float | None = None
+
+    @property
+    def completed(self) -> bool:
+        """The run reached its end without divergence or failure."""
+        return self.diverged_at is None and self.failed_at is None
+
+    @property
+    def diverged(self) -> bool:
+        return self.diverged_at is not None
+
+    @property
+    def failed(self) -> bool:
+        return self.failed_at is not None
+
+    def describe(self) -> str:
+        """``"ok"``, ``"diverged at t = 12.8: ..."`` or ``"failed at t = 3: ..."``."""
+        if self.diverged_at is not None:
+            return f"diverged at t = {self.diverged_at:g}: {self.reason}"
+        if self.failed_at is not None:
+            return f"failed at t = {self.failed_at:g}: {self.reason}"
+        return "ok"
+
+
 @dataclass
 class Result:
     """Time series of one run, sampled at ``t`` (``n + 1`` instants).
 
-    ``u[k]`` is the input applied on ``[t_k, t_{k+1})``; ``y_meas`` the noisy measurements the
-    controller saw; ``y_true`` the noise-free outputs the metrics use; ``setpoints`` NaN for
-    outputs without a set-point; ``signals`` what the controller reported (estimates,
-    references, solver status).
+    ``u[k]`` is the input applied on ``[t_k, t_{k+1})`` (after saturation); ``u_requested[k]``
+    what the controller asked for; ``y_meas`` the noisy measurements the controller saw;
+    ``y_true`` the noise-free outputs the metrics use; ``setpoints`` NaN for outputs without a
+    set-point; ``signals`` what the controller reported (estimates, references, solver
+    status). ``outcome`` says how the run ended (:class:`Outcome`); ``status`` is its one-line
+    text, with the solver trouble of a completed run. ``seed`` is the noise seed used (drawn
+    and recorded when ``simulate`` was given ``seed=None``). ``events`` lists the disturbance
+    times as ``(time, label)``.
     """
 
     t: np.ndarray
@@ -52,8 +162,41 @@ class Result:
     scenario_name: str = ""
     experiment_name: str = ""
     units: dict[str, str] = field(default_factory=dict)
-    status: str = "ok"
+    outcome: Outcome = field(default_factory=Outcome)
     knowledge: str = ""
+    u_requested: np.ndarray | None = None
+    seed: int | None = None
+    events: tuple[tuple[float, str], ...] = ()
+    integration: str = ""
+
+    def __post_init__(self):
+        if self.u_requested is None:
+            self.u_requested = self.u.copy()
+
+    @property
+    def status(self) -> str:
+        """One line: ``"ok"``, ``"diverged at t = ...: why"``, ``"failed at t = ...: why"``, or
+        ``"ok with solver trouble: 3 of 400 solves failed, ..."``."""
+        if not self.outcome.completed:
+            return self.outcome.describe()
+        trouble = self.solver_health().describe()
+        return f"ok with solver trouble: {trouble}" if trouble else "ok"
+
+    @property
+    def ok(self) -> bool:
+        """Completed, and every solve (if any) succeeded with a feasible target."""
+        return self.outcome.completed and self.solver_health().ok
+
+    def solver_health(self) -> SolverHealth:
+        """Solves, failures, fallbacks and target failures, counted from the solver signals."""
+        def count(name, value):
+            v = self.signals.get(name)
+            return 0 if v is None else int(np.sum(v == value))
+
+        success = self.signals.get(sig.SOLVER_SUCCESS)
+        solves = 0 if success is None else int(np.sum(np.isfinite(success)))
+        return SolverHealth(solves=solves, failures=count(sig.SOLVER_SUCCESS, 0.0),
+                            fallbacks=count(sig.FALLBACK, 1.0), target_failures=count(sig.TARGET_SUCCESS, 0.0))
 
     # ------------------------------------------------------------------ access
     def series(self, name: str) -> np.ndarray:
@@ -68,10 +211,13 @@ class Result:
             return self.u[:, self.input_names.index(name)]
         if name in self.signals:
             return self.signals[name]
+        if name.endswith("_requested") and name[: -len("_requested")] in self.input_names:
+            return self.u_requested[:, self.input_names.index(name[: -len("_requested")])]
         for suffix, data in (("_meas", self.y_meas), ("_sp", self.setpoints)):
             if name.endswith(suffix) and name[: -len(suffix)] in self.output_names:
                 return data[:, self.output_names.index(name[: -len(suffix)])]
-        known = [*self.state_names, *self.input_names, *(f"{y}_meas" for y in self.output_names),
+        known = [*self.state_names, *self.input_names, *(f"{u}_requested" for u in self.input_names),
+                 *(f"{y}_meas" for y in self.output_names),
                  *(f"{y}_sp" for y in self.output_names), *self.signals]
         raise KeyError(f"no series {name!r}; known: {known}")
 
@@ -80,10 +226,15 @@ class Result:
         keep = (self.t >= t_start - 1e-12) & (self.t <= t_end + 1e-12)
         if keep.sum() < 2:
             raise ValueError(f"window [{t_start}, {t_end}] holds fewer than two samples")
+        outcome = self.outcome
+        end = outcome.end_time
+        if not outcome.completed and end is not None and end >= self.t[keep][-1] - 1e-12:
+            outcome = Outcome(end_time=float(self.t[keep][-1]))  # the window ends before the trouble
         return replace(
             self, t=self.t[keep], x=self.x[keep], u=self.u[keep], y_true=self.y_true[keep],
-            y_meas=self.y_meas[keep], setpoints=self.setpoints[keep],
-            signals={k: v[keep] for k, v in self.signals.items()},
+            y_meas=self.y_meas[keep], setpoints=self.setpoints[keep], u_requested=self.u_requested[keep],
+            signals={k: v[keep] for k, v in self.signals.items()}, outcome=outcome,
+            events=tuple(e for e in self.events if t_start - 1e-12 <= e[0] <= t_end + 1e-12),
         )
 
     @property
@@ -130,48 +281,43 @@ class Result:
         Output errors use the noise-free outputs; IAE and ISE are trapezoidal integrals in the
         plant's time unit; ``final_abs_error`` is the mean |error| over the last 5 % of samples,
         and ``segments[output]["final_abs_error"]`` the same for each constant-set-point segment
-        (:meth:`segment_final_errors`), a list.
-        Timing counts the controller calls that returned a new input.
+        (:meth:`segment_final_errors`), a list. A run that diverged or failed has no error
+        figures (``null``: an integral over the part before the trouble would flatter it) and
+        says so in ``"diverged"``, ``"failed"`` and ``"outcome"``. ``constraints`` covers the
+        true states and the *requested* inputs against their bounds; ``inputs.<u>.
+        saturation_fraction`` is the fraction of the run's intervals in which the request was
+        saturated. ``solver`` counts solves, failures, fallbacks and target failures (all zero
+        for a controller that solves nothing). Timing counts the controller calls that returned
+        a new input.
         """
-        n = self.t.size
-        tail = max(1, int(round(FINAL_FRACTION * n)))
-        outputs = {}
-        for j, y in enumerate(self.output_names):
-            if np.all(np.isnan(self.setpoints[:, j])):
-                continue
-            e = self.errors[:, j]
-            ok = np.isfinite(e)
-            te, ee = self.t[ok], e[ok]
-            outputs[y] = {
-                "iae": _num(np.trapezoid(np.abs(ee), te)) if ee.size > 1 else None,
-                "ise": _num(np.trapezoid(ee**2, te)) if ee.size > 1 else None,
-                "max_abs_error": _num(np.max(np.abs(ee))) if ee.size else None,
-                "final_abs_error": _num(np.mean(np.abs(e[-tail:]))),
-            }
-        inputs = {}
-        for j, name in enumerate(self.input_names):
-            v = _finite(self.u[:, j])
-            inputs[name] = {
-                "min": _num(v.min()) if v.size else None,
-                "max": _num(v.max()) if v.size else None,
-                "total_variation": _num(np.sum(np.abs(np.diff(v)))) if v.size else None,
-            }
-        states = {}
-        for j, name in enumerate(self.state_names):
-            v = _finite(self.x[:, j])
-            states[name] = {"min": _num(v.min()) if v.size else None, "max": _num(v.max()) if v.size else None}
+        completed = self.outcome.completed
+        outputs = {y: self._error_metrics(j) if completed else dict.fromkeys(_ERROR_KEYS)
+                   for j, y in enumerate(self.output_names) if not np.all(np.isnan(self.setpoints[:, j]))}
+        segments = {y: {"final_abs_error": [_num(v) for v in self.segment_final_errors(y)] if completed else None}
+                    for y in outputs}
         return {
             "experiment": self.experiment_name,
             "plant": self.plant_name,
             "controller": self.controller_name,
             "scenario": self.scenario_name,
             "knowledge": self.knowledge,
+            "seed": self.seed,
             "status": self.status,
+            "diverged": self.outcome.diverged,
+            "failed": self.outcome.failed,
+            "outcome": {"completed": completed, "ok": self.ok, "diverged_at": self.outcome.diverged_at,
+                        "failed_at": self.outcome.failed_at, "reason": self.outcome.reason,
+                        "end_time": self.outcome.end_time},
             "outputs": outputs,
-            "inputs": inputs,
-            "states": states,
-            "segments": {y: {"final_abs_error": [_num(v) for v in self.segment_final_errors(y)]} for y in outputs},
-            "constraints": {"max_violation": _num(self.max_violation())},
+            "inputs": {name: self._input_metrics(j) for j, name in enumerate(self.input_names)},
+            "states": {name: _range(self.x[:, j]) for j, name in enumerate(self.state_names)},
+            "segments": segments,
+            "constraints": {"max_violation": _num(self.max_violation()),
+                            "max_state_violation": _num(self._violation(self.x, self.state_bounds)),
+                            "max_input_request_violation": _num(self._violation(self.u_requested, self.input_bounds))},
+            "solver": self.solver_health().to_dict(),
+            "dropouts": self.dropouts(),
+            "integration": self.integration,
             "timing": {
                 "controller_step_median_s": _num(np.median(self.step_times)) if self.step_times.size else None,
                 "controller_step_max_s": _num(np.max(self.step_times)) if self.step_times.size else None,
@@ -179,18 +325,54 @@ class Result:
             },
         }
 
+    def _error_metrics(self, j: int) -> dict:
+        n = self.t.size
+        tail = max(1, int(round(FINAL_FRACTION * n)))
+        e = self.errors[:, j]
+        ok = np.isfinite(e)
+        te, ee = self.t[ok], e[ok]
+        return {
+            "iae": _num(_trapezoid(np.abs(ee), te)) if ee.size > 1 else None,
+            "ise": _num(_trapezoid(ee**2, te)) if ee.size > 1 else None,
+            "max_abs_error": _num(np.max(np.abs(ee))) if ee.size else None,
+            "final_abs_error": _num(np.mean(np.abs(e[-tail:]))),
+        }
+
+    def _input_metrics(self, j: int) -> dict:
+        out = _range(self.u[:, j])
+        v = _finite(self.u[:, j])
+        out["total_variation"] = _num(np.sum(np.abs(np.diff(v)))) if v.size else None
+        applied, requested = self.u[:-1, j], self.u_requested[:-1, j]
+        ran = np.isfinite(applied)
+        with np.errstate(invalid="ignore"):
+            saturated = np.abs(requested - applied) > SATURATION_TOL * np.maximum(1.0, np.abs(applied))
+        out["saturation_fraction"] = _num(np.sum(saturated & ran) / ran.sum()) if ran.any() else None
+        return out
+
+    def dropouts(self) -> dict[str, int]:
+        """Per output, the measurements the controller skipped (NaN or rejected as implausible),
+        from its ``missing_<output>`` signal; outputs it does not report are left out."""
+        out = {}
+        for y in self.output_names:
+            v = self.signals.get(sig.missing(y))
+            if v is not None and np.any(np.isfinite(v)):
+                out[y] = int(np.nanmax(v))
+        return out
+
+    @staticmethod
+    def _violation(values: np.ndarray, bounds) -> float:
+        if bounds is None:
+            return 0.0
+        lo, hi = bounds
+        with np.errstate(invalid="ignore"):
+            below = np.nanmax(lo - values, initial=0.0) if np.any(np.isfinite(lo)) else 0.0
+            above = np.nanmax(values - hi, initial=0.0) if np.any(np.isfinite(hi)) else 0.0
+        return max(0.0, float(below), float(above))
+
     def max_violation(self) -> float:
-        """Largest amount by which a true state or an applied input left its bounds (0 if none)."""
-        worst = 0.0
-        for values, bounds in ((self.x, self.state_bounds), (self.u, self.input_bounds)):
-            if bounds is None:
-                continue
-            lo, hi = bounds
-            with np.errstate(invalid="ignore"):
-                below = np.nanmax(lo - values, initial=0.0) if np.any(np.isfinite(lo)) else 0.0
-                above = np.nanmax(values - hi, initial=0.0) if np.any(np.isfinite(hi)) else 0.0
-            worst = max(worst, float(below), float(above))
-        return worst
+        """Largest amount by which a true state or a *requested* input left its bounds (0 if
+        none; the applied input is saturated, so it is the request that shows a violation)."""
+        return max(self._violation(self.x, self.state_bounds), self._violation(self.u_requested, self.input_bounds))
 
     # ------------------------------------------------------------------ export
     def columns(self) -> dict[str, np.ndarray]:
@@ -198,6 +380,8 @@ class Result:
         cols = {"t": self.t}
         cols.update({s: self.series(s) for s in self.state_names})
         cols.update({s: self.series(s) for s in self.input_names})
+        cols.update({f"{u}_requested": self.u_requested[:, j] for j, u in enumerate(self.input_names)
+                     if not np.array_equal(self.u_requested[:, j], self.u[:, j], equal_nan=True)})
         cols.update({f"{y}_meas": self.series(f"{y}_meas") for y in self.output_names})
         cols.update({f"{y}_sp": self.series(f"{y}_sp") for y in self.output_names
                      if not np.all(np.isnan(self.series(f"{y}_sp")))})
@@ -205,10 +389,10 @@ class Result:
         return cols
 
     def to_csv(self, path: str | Path) -> Path:
-        """Write all columns to a CSV file; returns its path."""
+        """Write all columns to a CSV file (atomically: never half-written); returns its path."""
         path = Path(path)
         cols = self.columns()
-        with path.open("w", newline="") as fh:
+        with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
             writer = csv.writer(fh)
             writer.writerow(cols)
             writer.writerows(zip(*(np.asarray(c).tolist() for c in cols.values())))

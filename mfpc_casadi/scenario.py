@@ -67,6 +67,8 @@ def piecewise_constant(changes: Sequence[tuple[float, float]]) -> Schedule:
         raise ScenarioError("a piecewise-constant schedule needs at least one (time, value) pair")
     times = np.array([p[0] for p in pairs])
     values = np.array([p[1] for p in pairs])
+    if not np.all(np.isfinite(times)):
+        raise ScenarioError(f"schedule times must be finite, got {times.tolist()}")
     if np.any(np.diff(times) <= 0):
         raise ScenarioError(f"schedule times must increase strictly, got {times.tolist()}")
     if not np.all(np.isfinite(values)):
@@ -107,9 +109,47 @@ class InputBias:
 Disturbance = Union[ParameterStep, InputBias]
 
 
-@dataclass
+class FrozenMapping(dict):
+    """A read-only dict (a scenario's mappings), so an edit cannot be silently ignored."""
+
+    def _read_only(self, *args, **kwargs):
+        raise TypeError("scenario mappings are read-only; build a new one with dataclasses.replace(scenario, ...)")
+
+    __setitem__ = __delitem__ = update = pop = popitem = clear = setdefault = _read_only  # type: ignore[assignment]
+
+    def __reduce__(self):  # pickle through the constructor (the mutators above are disabled)
+        return (FrozenMapping, (dict(self),))
+
+
+def _finite_time(label: str, value) -> float:
+    try:
+        t = float(value)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{label} must be a number, got {value!r}") from None
+    if not math.isfinite(t):
+        raise ScenarioError(f"{label} must be finite, got {value!r}")
+    return t
+
+
+def _check_disturbances(disturbances) -> tuple:
+    disturbances = tuple(disturbances)
+    previous = -math.inf
+    for d in disturbances:
+        if not isinstance(d, (ParameterStep, InputBias)):
+            raise ScenarioError(f"unknown disturbance {d!r}; use ParameterStep or InputBias")
+        t = _finite_time(f"time of {d}", d.time)
+        _finite_time(f"value of {d}", d.value)
+        if t < previous:
+            raise ScenarioError(f"disturbances must be listed in time order: {d} comes after one at t = {previous:g}")
+        previous = t
+    return disturbances
+
+
+@dataclass(frozen=True)
 class Scenario:
     """One closed-loop run: time grid, initial point, set-points, disturbances, noise.
+
+    A scenario is immutable: ``dataclasses.replace(scenario, noise_std=0.2)`` makes a changed copy.
 
     Attributes
     ----------
@@ -131,10 +171,19 @@ class Scenario:
         Standard deviation of additive Gaussian noise on each measured output.
     true_plant : Plant, optional
         The plant simulated, when it differs from the controller's model.
-    integrator : {"rk4", "cvodes"}
+    integrator : {"rk4", "cvodes", "idas"}
         How the plant is integrated over one sample (RK4 with ``substeps`` by default).
-    substeps : int
-        RK4 substeps per sample.
+    substeps : int or None
+        RK4 substeps per sample. None (default): chosen from the spectral radius ``rho`` of the
+        true plant's Jacobian at the initial point so that ``rho * Ts / substeps <= 0.2``
+        (at least 10; a plant that would need more than
+        :data:`~mfpc_casadi.simulate.MAX_RK4_SUBSTEPS` is integrated with CVODES). A given
+        number that is too coarse by that rule is used, with an ``IntegrationWarning``.
+    divergence_limit : float or mapping, optional
+        Largest plausible ``|x|`` of the states without two finite bounds (a number for all or
+        ``{state: limit}``); beyond it the run ends as diverged. Default:
+        ``1e6 * max(1, |x0|, |finite bounds|)`` per state (:mod:`mfpc_casadi.limits`). A state
+        with two finite bounds diverges when it leaves them by more than their span.
     name : str
         Label used in results.
     """
@@ -149,16 +198,19 @@ class Scenario:
     noise_std: float | Mapping[str, float] = 0.0
     true_plant: Plant | None = None
     integrator: str = "rk4"
-    substeps: int = 10
+    substeps: int | None = None
+    divergence_limit: float | Mapping[str, float] | None = None
     name: str = ""
 
     def __post_init__(self):
         for label, value in (("duration", self.duration), ("sample_time", self.sample_time)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+                    and math.isfinite(value) and value > 0):
                 raise ScenarioError(f"{label} must be a positive finite number, got {value!r}")
         if self.control_period is None:
-            self.control_period = self.sample_time
-        if not (math.isfinite(self.control_period) and self.control_period > 0):
+            object.__setattr__(self, "control_period", self.sample_time)
+        if not (isinstance(self.control_period, (int, float)) and math.isfinite(self.control_period)
+                and self.control_period > 0):
             raise ScenarioError(f"control_period must be positive, got {self.control_period!r}")
         ratio = self.control_period / self.sample_time
         if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
@@ -169,11 +221,41 @@ class Scenario:
         if abs(n - round(n)) > 1e-9 * max(1.0, n):
             raise ScenarioError(f"duration {self.duration} is not a whole multiple of sample_time {self.sample_time}")
         if self.integrator not in ("rk4", "cvodes", "idas"):
-            raise ScenarioError(f"unknown integrator {self.integrator!r}")
-        self.schedules = {y: Schedule.from_any(v) for y, v in self.setpoints.items()}
-        for d in self.disturbances:
-            if not isinstance(d, (ParameterStep, InputBias)):
-                raise ScenarioError(f"unknown disturbance {d!r}; use ParameterStep or InputBias")
+            raise ScenarioError(f"unknown integrator {self.integrator!r}; use 'rk4', 'cvodes' or 'idas'")
+        if self.substeps is not None and (isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer))
+                                          or self.substeps < 1):
+            raise ScenarioError(f"substeps must be a whole number >= 1 or None (automatic), got {self.substeps!r}")
+        self._check_divergence_limit()
+        for label in ("x0", "u0", "setpoints"):
+            object.__setattr__(self, label, FrozenMapping(getattr(self, label)))
+        if isinstance(self.noise_std, Mapping):
+            object.__setattr__(self, "noise_std", FrozenMapping(self.noise_std))
+        object.__setattr__(self, "disturbances", _check_disturbances(self.disturbances))
+        object.__setattr__(self, "schedules", FrozenMapping({y: Schedule.from_any(v) for y, v in self.setpoints.items()}))
+
+    def _check_divergence_limit(self) -> None:
+        limit = self.divergence_limit
+        if limit is None:
+            return
+        values = limit.values() if isinstance(limit, Mapping) else [limit]
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or math.isnan(v):
+                raise ScenarioError(f"divergence_limit must be a positive number (or inf) per state, got {limit!r}")
+        if isinstance(limit, Mapping):
+            object.__setattr__(self, "divergence_limit", FrozenMapping(limit))
+
+    def divergence_limits(self, plant: Plant) -> np.ndarray | None:
+        """The ``divergence_limit`` per state of ``plant``; None if not set, NaN for a state a
+        mapping leaves out (the default applies to it)."""
+        limit = self.divergence_limit
+        if limit is None:
+            return None
+        if not isinstance(limit, Mapping):
+            return np.full(len(plant.state_names), float(limit))
+        unknown = [k for k in limit if k not in plant.state_names]
+        if unknown:
+            raise ScenarioError(f"divergence_limit given for {unknown}, not states of {plant.name!r} {plant.state_names}")
+        return np.array([float(limit.get(s, math.nan)) for s in plant.state_names])
 
     @property
     def n_samples(self) -> int:
@@ -213,6 +295,10 @@ class Scenario:
         for j, y in enumerate(plant.output_names):
             if y in self.schedules:
                 out[:, j] = self.schedules[y](t_arr)
+                bad = ~np.isfinite(out[:, j])
+                if bad.any():
+                    raise ScenarioError(f"the set-point of {y!r} is not finite at t = {t_arr[bad][0]:g} "
+                                        f"(got {out[bad, j][0]}); a set-point callable must return finite numbers")
         return out[0] if np.ndim(t) == 0 else out
 
     def validate(self, plant: Plant) -> None:

@@ -1,24 +1,59 @@
-"""The closed-loop engine: one plant, one controller, one scenario -> a :class:`Result`."""
+"""The closed-loop engine: one plant, one controller, one scenario -> a :class:`Result`.
+
+A run is set up (:func:`_set_up`: validation, the integrator, event tables, noise), looped
+(:func:`_loop`: measure, control, integrate, check) and assembled (:func:`_assemble`). It
+ends in one of three ways, recorded in ``result.outcome``:
+
+- it completes;
+- it **diverges**: a true state becomes non-finite or leaves its plausible range (its bounds
+  widened by their span, or a magnitude limit; :mod:`mfpc_casadi.limits`), or the integrator
+  fails; the run stops there and the result holds everything up to that instant;
+- it **fails**: the controller raises or returns an unusable input. With ``on_error="raise"``
+  (default) the exception propagates with the partial result attached as ``err.result``;
+  with ``on_error="record"`` the partial result is returned with ``outcome.failed_at`` set.
+
+Ctrl-C always stops a run (``KeyboardInterrupt`` propagates, with ``err.result`` attached),
+even inside CasADi, which would otherwise swallow it (:mod:`mfpc_casadi.interrupts`).
+"""
 
 from __future__ import annotations
 
+import math
 import time
+import warnings
 from concurrent.futures import Executor
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
 
+from . import signals as sig
 from .controllers.base import ControlSetup, Controller, Observation
+from .interrupts import interrupt_guard, raise_if_interrupted
+from .limits import magnitude_limits, plausible_range
 from .plant import Plant
-from .result import Result
-from .scenario import InputBias, ParameterStep, Scenario
+from .result import Outcome, Result
+from .scenario import InputBias, ParameterStep, Scenario, ScenarioError
 
-#: A state beyond this magnitude (or not finite) ends the run as diverged.
-DIVERGENCE_LIMIT = 1e8
+#: RK4 steps are chosen so that ``rho * h <= RK4_STEP_RATIO`` (``rho``: the Jacobian's spectral radius).
+RK4_STEP_RATIO = 0.2
+#: Substeps used when the scenario leaves the choice to the engine, unless more are needed.
+DEFAULT_RK4_SUBSTEPS = 10
+#: Beyond this many substeps per sample, an automatic choice switches to CVODES.
+MAX_RK4_SUBSTEPS = 200
+#: What ``simulate`` does when the controller raises or returns an unusable input.
+ON_ERROR = ("raise", "record")
 
 
 class SimulationError(RuntimeError):
-    """The closed loop could not be simulated (e.g. the controller returned a non-finite input)."""
+    """The closed loop could not be simulated (e.g. the controller returned a non-finite input).
+
+    ``err.result`` holds the run up to the failure.
+    """
+
+
+class IntegrationWarning(UserWarning):
+    """The integration step is too coarse for the plant's fastest mode."""
 
 
 def _event_tables(true: Plant, scenario: Scenario, times: np.ndarray):
@@ -35,7 +70,212 @@ def _event_tables(true: Plant, scenario: Scenario, times: np.ndarray):
     return p, bias
 
 
-def simulate(plant: Plant, controller: Controller, scenario: Scenario, seed: int | None = 0) -> Result:
+def spectral_radius_at(plant: Plant, x, u, p=None) -> float:
+    """The largest ``|eigenvalue|`` of ``df/dx`` at ``(x, u)`` (NaN where the Jacobian is not finite)."""
+    A, _ = plant.jacobians(x, u, p)
+    if not np.all(np.isfinite(A)):
+        return math.nan
+    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+
+
+def choose_integration(true: Plant, scenario: Scenario, x0, u0, p0) -> tuple[str, int]:
+    """``(method, substeps)`` for the run: RK4 fine enough for the fastest mode at the start.
+
+    Examples
+    --------
+    >>> import mfpc_casadi as mc
+    >>> stiff = mc.Plant("stiff", ["x"], ["u"], {}, ode=lambda x, u, p: {"x": -1000.0 * x.x + u.u})
+    >>> sc = mc.Scenario(duration=1.0, sample_time=0.1, x0={"x": 1.0}, u0={"u": 0.0})
+    >>> choose_integration(stiff, sc, [1.0], [0.0], None)
+    ('cvodes', 0)
+    """
+    if scenario.integrator != "rk4":
+        return scenario.integrator, 0
+    rho = spectral_radius_at(true, x0, u0, p0)
+    needed = 1 if not math.isfinite(rho) else max(1, math.ceil(rho * scenario.sample_time / RK4_STEP_RATIO - 1e-9))
+    if scenario.substeps is None:
+        if needed > MAX_RK4_SUBSTEPS:
+            return "cvodes", 0
+        return "rk4", max(DEFAULT_RK4_SUBSTEPS, needed)
+    if needed > scenario.substeps:
+        warnings.warn(
+            f"RK4 with {scenario.substeps} substeps of {scenario.sample_time / scenario.substeps:g} is too coarse for "
+            f"{true.name!r} (fastest mode {rho:.3g} /time unit at the initial point): use substeps >= {needed}, "
+            "substeps=None (automatic) or integrator='cvodes'", IntegrationWarning, stacklevel=4)
+    return "rk4", int(scenario.substeps)
+
+
+def _check_seed(seed) -> int:
+    if seed is None:
+        return int(np.random.SeedSequence().entropy)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ScenarioError(f"seed must be a non-negative integer or None (drawn and recorded), got {seed!r}")
+    return int(seed)
+
+
+@dataclass
+class _Run:
+    """Everything a run needs, fixed before the first sample."""
+
+    plant: Plant
+    scenario: Scenario
+    seed: int
+    step: Callable
+    integration: str
+    params: np.ndarray
+    bias: np.ndarray
+    noise: np.ndarray
+    setpoints: np.ndarray
+    u_bounds: tuple[np.ndarray, np.ndarray]
+    plausible: tuple[np.ndarray, np.ndarray]
+    x0: np.ndarray
+    u0: np.ndarray
+
+
+def _set_up(plant: Plant, scenario: Scenario, seed) -> _Run:
+    scenario.validate(plant)
+    seed = _check_seed(seed)
+    true = scenario.true_plant or plant
+    times = scenario.times
+    u_lo, u_hi = plant.bounds_array("input")
+    params, bias = _event_tables(true, scenario, times)
+    x0 = true.state_vector(scenario.x0)
+    u0 = np.clip(plant.input_vector(scenario.u0), u_lo, u_hi)
+    method, substeps = choose_integration(true, scenario, x0, u0, params[0])
+    step = true.stepper(scenario.sample_time, method=method, substeps=max(substeps, 1))
+    rng = np.random.default_rng(seed)
+    noise = rng.standard_normal((scenario.n_samples + 1, len(plant.output_names))) * scenario.noise_vector(plant)
+    x_lo, x_hi = true.bounds_array("state")
+    limit = magnitude_limits(x_lo, x_hi, x0)
+    given = scenario.divergence_limits(true)
+    if given is not None:
+        limit = np.where(np.isnan(given), limit, given)
+    # A run may start outside the bounds on purpose (a recovery test): the range then covers x0.
+    plausible = plausible_range(np.fmin(x_lo, x0), np.fmax(x_hi, x0), limit)
+    return _Run(
+        plant=plant, scenario=scenario, seed=seed, step=step,
+        integration=f"rk4, {substeps} substeps" if method == "rk4" else method,
+        params=params, bias=bias, noise=noise, setpoints=scenario.setpoint_vector(plant, times),
+        u_bounds=(u_lo, u_hi), plausible=plausible, x0=x0, u0=u0,
+    )
+
+
+class _Log:
+    """The arrays a run fills, sample by sample."""
+
+    def __init__(self, n: int, nx: int, nu: int, ny: int):
+        self.x = np.full((n + 1, nx), np.nan)
+        self.u = np.full((n + 1, nu), np.nan)
+        self.u_requested = np.full((n + 1, nu), np.nan)
+        self.y_meas = np.full((n + 1, ny), np.nan)
+        self.signals: dict[str, np.ndarray] = {}
+        self.step_times: list[float] = []
+        self.n = n
+
+    def record_signals(self, k: int, values: dict) -> None:
+        for name, value in values.items():
+            self.signals.setdefault(name, np.full(self.n + 1, np.nan))[k] = value
+
+    def close(self, k: int, u_applied: np.ndarray, u_requested: np.ndarray) -> None:
+        """The last instant ``k`` with data: the held input and the last signals carry to it."""
+        self.u[k], self.u_requested[k] = u_applied, u_requested
+        health = set(sig.SOLVER_HEALTH)
+        for name, values in self.signals.items():
+            if k > 0 and name not in health:  # no controller call at the last instant
+                values[k] = values[k - 1]
+
+
+def _implausible(run: _Run, x: np.ndarray) -> str | None:
+    """Why ``x`` ends the run (non-finite or outside its plausible range), or None."""
+    lo, hi = run.plausible
+    names = run.plant.state_names
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(x) | (x < lo) | (x > hi)
+    if not bad.any():
+        return None
+    i = int(np.flatnonzero(bad)[0])
+    if not math.isfinite(x[i]):
+        return f"state {names[i]} = {x[i]}"
+    return f"state {names[i]} = {x[i]:.6g} left its plausible range [{lo[i]:.6g}, {hi[i]:.6g}]"
+
+
+def _command(controller: Controller, command, nu: int, t: float) -> tuple[np.ndarray | None, str]:
+    """The controller's command as a vector, or None and the reason it is unusable."""
+    command = np.asarray(command, dtype=float).reshape(-1)
+    if command.size != nu:
+        return None, f"{controller.name} returned {command.size} inputs, the plant has {nu}"
+    if not np.all(np.isfinite(command)):
+        return None, f"{controller.name} returned a non-finite input {command.tolist()} at t = {t:g}"
+    return command, ""
+
+
+def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseException | None]:
+    """Run the samples; the outcome and the controller's exception (if it raised)."""
+    sc, plant = run.scenario, run.plant
+    times, n, nu = sc.times, sc.n_samples, len(plant.input_names)
+    out_idx = np.array(plant.output_indices)
+    hold = sc.hold_samples
+    x, u_applied, u_requested = run.x0.copy(), run.u0.copy(), run.u0.copy()
+    for k in range(n + 1):
+        t = float(times[k])
+        log.x[k] = x
+        log.y_meas[k] = x[out_idx] + run.noise[k]
+        if k == n:
+            break
+        obs = Observation(k=k, t=t, y=log.y_meas[k].copy(), u_applied=u_applied.copy(),
+                          setpoint=run.setpoints[k].copy(), control_instant=(k % hold == 0))
+        start = time.perf_counter()
+        try:
+            command = controller.step(obs)
+        except Exception as err:  # noqa: BLE001 - recorded in the outcome, re-raised by simulate
+            log.close(k, u_applied, u_requested)
+            return Outcome(failed_at=t, reason=f"{type(err).__name__} in {controller.name}: {err}", end_time=t), err
+        elapsed = time.perf_counter() - start
+        raise_if_interrupted()
+        if command is not None:
+            log.step_times.append(elapsed)
+            command, why = _command(controller, command, nu, t)
+            if command is None:
+                log.close(k, u_applied, u_requested)
+                return Outcome(failed_at=t, reason=why, end_time=t), SimulationError(why)
+            u_requested = command
+            u_applied = np.clip(command, *run.u_bounds)
+        log.u[k], log.u_requested[k] = u_applied, u_requested
+        log.record_signals(k, controller.signals)
+        try:
+            x = np.asarray(run.step(x, u_applied + run.bias[k], run.params[k]), dtype=float).reshape(-1)
+        except RuntimeError as err:  # CVODES/IDAS gave up: the plant could not be integrated further
+            log.close(k, u_applied, u_requested)
+            why = f"the integrator ({run.integration}) failed on [{t:g}, {times[k + 1]:g}]: {str(err).splitlines()[0]}"
+            return Outcome(diverged_at=t, reason=why, end_time=t), None
+        raise_if_interrupted()
+        why = _implausible(run, x)
+        if why is not None:
+            log.x[k + 1] = x
+            log.close(k + 1, u_applied, u_requested)
+            return Outcome(diverged_at=float(times[k + 1]), reason=why, end_time=float(times[k + 1])), None
+    log.close(n, u_applied, u_requested)
+    return Outcome(end_time=float(times[n])), None
+
+
+def _assemble(run: _Run, controller: Controller, log: _Log, outcome: Outcome) -> Result:
+    plant, sc = run.plant, run.scenario
+    true = sc.true_plant or plant
+    events = tuple((float(d.time), f"{d.name} {'=' if isinstance(d, ParameterStep) else '+='} {d.value:g}")
+                   for d in sc.disturbances)
+    return Result(
+        t=sc.times, x=log.x, u=log.u, y_true=log.x[:, plant.output_indices], y_meas=log.y_meas,
+        setpoints=run.setpoints, state_names=plant.state_names, input_names=plant.input_names,
+        output_names=plant.output_names, signals=log.signals, step_times=np.array(log.step_times),
+        state_bounds=true.bounds_array("state"), input_bounds=run.u_bounds,
+        plant_name=plant.name, controller_name=controller.name, scenario_name=sc.name,
+        units=dict(plant.units), outcome=outcome, knowledge=controller.knowledge,
+        u_requested=log.u_requested, seed=run.seed, events=events, integration=run.integration,
+    )
+
+
+def simulate(plant: Plant, controller: Controller, scenario: Scenario, seed: int | None = 0,
+             on_error: str = "raise") -> Result:
     """Run ``controller`` in closed loop on the scenario's true plant.
 
     At each sample ``t_k = k Ts`` the engine measures the true outputs plus noise, calls
@@ -51,97 +291,50 @@ def simulate(plant: Plant, controller: Controller, scenario: Scenario, seed: int
     scenario : Scenario
         Time grid, set-points, disturbances, noise and the true plant.
     seed : int or None
-        Seed of the measurement noise.
+        Seed of the measurement noise (a non-negative integer). None draws one from the
+        operating system; it is recorded in ``result.seed`` either way.
+    on_error : {"raise", "record"}
+        When the controller raises or returns an unusable input: ``"raise"`` re-raises (a
+        :class:`SimulationError` for an unusable input) with the partial result attached as
+        ``err.result``; ``"record"`` returns the partial result, ``result.outcome.failed_at``
+        set (for studies that must go on).
 
     Returns
     -------
     Result
-        Time series, metrics and plots. A run whose state diverges stops there, with
-        ``result.status`` saying when; the samples after are NaN.
+        Time series, metrics and plots. A run that diverges stops there, with
+        ``result.outcome`` and ``result.status`` saying when and why; the samples after are NaN.
 
     Examples
     --------
     >>> import mfpc_casadi as mc
     >>> from mfpc_casadi import plants
     >>> res = mc.simulate(plants.cstr(), mc.ConstantInput(), plants.cstr_scenario())
-    >>> sorted(res.metrics()["outputs"])
-    ['c', 'h']
+    >>> sorted(res.metrics()["outputs"]), res.status, res.seed
+    (['c', 'h'], 'ok', 0)
     """
-    scenario.validate(plant)
-    true = scenario.true_plant or plant
-    times = scenario.times
-    n = scenario.n_samples
-    nx, nu, ny = len(plant.state_names), len(plant.input_names), len(plant.output_names)
-    out_idx = np.array(plant.output_indices)
-    u_lo, u_hi = plant.bounds_array("input")
-
-    step = true.stepper(scenario.sample_time, method=scenario.integrator, substeps=scenario.substeps)
-    params, bias = _event_tables(true, scenario, times)
-    rng = np.random.default_rng(seed)
-    noise = rng.standard_normal((n + 1, ny)) * scenario.noise_vector(plant)
-    setpoints = scenario.setpoint_vector(plant, times)
-
-    x_log = np.full((n + 1, nx), np.nan)
-    u_log = np.full((n + 1, nu), np.nan)
-    y_meas = np.full((n + 1, ny), np.nan)
-    signal_log: dict[str, np.ndarray] = {}
-    step_times: list[float] = []
-
-    x = true.state_vector(scenario.x0)
-    u_applied = np.clip(plant.input_vector(scenario.u0), u_lo, u_hi)
-    controller.reset(
-        ControlSetup(
-            model=plant, sample_time=scenario.sample_time, control_period=scenario.control_period,
-            x0=x.copy(), u0=u_applied.copy(), input_lower=u_lo, input_upper=u_hi,
-            setpoint_preview=lambda t: scenario.setpoint_vector(plant, np.atleast_1d(t)),
-        )
-    )
-    hold = scenario.hold_samples
-    status = "ok"
-    for k in range(n + 1):
-        x_log[k] = x
-        y_meas[k] = x[out_idx] + noise[k]
-        if k == n:
-            u_log[k] = u_applied
-            break
-        obs = Observation(
-            k=k, t=float(times[k]), y=y_meas[k].copy(), u_applied=u_applied.copy(),
-            setpoint=setpoints[k].copy(), control_instant=(k % hold == 0),
-        )
-        start = time.perf_counter()
-        command = controller.step(obs)
-        elapsed = time.perf_counter() - start
-        if command is not None:
-            step_times.append(elapsed)
-            command = np.asarray(command, dtype=float).reshape(-1)
-            if command.size != nu:
-                raise SimulationError(f"{controller.name} returned {command.size} inputs, the plant has {nu}")
-            if not np.all(np.isfinite(command)):
-                raise SimulationError(
-                    f"{controller.name} returned a non-finite input {command.tolist()} at t = {times[k]:g}"
-                )
-            u_applied = np.clip(command, u_lo, u_hi)
-        u_log[k] = u_applied
-        for name, value in controller.signals.items():
-            signal_log.setdefault(name, np.full(n + 1, np.nan))[k] = value
-        x = np.asarray(step(x, u_applied + bias[k], params[k]), dtype=float).reshape(-1)
-        if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > DIVERGENCE_LIMIT:
-            status = f"diverged at t = {times[k + 1]:g}"
-            u_log[k + 1:] = np.nan
-            break
-
-    # No controller call at the last instant: its signals keep their last value there.
-    for values in signal_log.values():
-        values[-1] = values[-2]
-    y_true = x_log[:, out_idx]
-    return Result(
-        t=times, x=x_log, u=u_log, y_true=y_true, y_meas=y_meas, setpoints=setpoints,
-        state_names=plant.state_names, input_names=plant.input_names, output_names=plant.output_names,
-        signals=signal_log, step_times=np.array(step_times),
-        state_bounds=true.bounds_array("state"), input_bounds=(u_lo, u_hi),
-        plant_name=plant.name, controller_name=controller.name, scenario_name=scenario.name,
-        units=dict(plant.units), status=status, knowledge=controller.knowledge,
-    )
+    if on_error not in ON_ERROR:
+        raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
+    run = _set_up(plant, scenario, seed)
+    log = _Log(scenario.n_samples, len(plant.state_names), len(plant.input_names), len(plant.output_names))
+    controller.reset(ControlSetup(
+        model=plant, sample_time=scenario.sample_time, control_period=scenario.control_period,
+        x0=run.x0.copy(), u0=run.u0.copy(), input_lower=run.u_bounds[0], input_upper=run.u_bounds[1],
+        setpoint_preview=lambda t: scenario.setpoint_vector(plant, np.atleast_1d(t)),
+    ))
+    try:
+        with interrupt_guard():
+            outcome, error = _loop(run, controller, log)
+    except KeyboardInterrupt as err:
+        filled = np.flatnonzero(np.all(np.isfinite(log.x), axis=1))
+        t_last = float(scenario.times[filled[-1]]) if filled.size else 0.0
+        err.result = _assemble(run, controller, log, Outcome(failed_at=t_last, reason="interrupted", end_time=t_last))
+        raise
+    result = _assemble(run, controller, log, outcome)
+    if error is not None and on_error == "raise":
+        error.result = result
+        raise error
+    return result
 
 
 def _run_one(args):

@@ -132,7 +132,7 @@ def test_constrained_first_move_matches_python_control_on_the_tanks():
 def test_cstr_lmpc_is_offset_free_after_the_inlet_flow_step():
     res = experiments.run("cstr-lmpc")
     m = res.metrics()
-    assert res.status == "ok" and np.all(res.signals["qp_ok"] == 1)
+    assert res.ok and res.metrics()["solver"] == {"solves": 50, "failures": 0, "fallbacks": 0, "target_failures": 0}
     assert m["outputs"]["c"]["final_abs_error"] < 1e-3
     assert m["outputs"]["h"]["final_abs_error"] < 1e-3
     # the disturbance was felt (the loop did work), and the F disturbance estimate moved
@@ -204,11 +204,16 @@ def test_qp_failure_falls_back_to_the_shifted_plan():
     plant, op, sc = motor_outside_its_current_limit()
     mpc = mc.LinearMPC(op, 5, Q=[0.0, 100.0], R=0.01, state_constraint_penalty=None)
     res = mc.simulate(plant, mpc, sc)
-    ok = res.signals["qp_ok"][:-1]  # one entry per controller call (the last sample repeats the last)
+    ok = res.signals["solver_success"][:-1]  # one entry per controller call (the last sample repeats the last)
     assert ok[0] == 0.0 and mpc.failures == np.sum(ok == 0.0) >= 1
     assert res.series("v")[0] == pytest.approx(0.3)  # no plan yet: the input held
     assert np.all(ok[-10:] == 1.0)  # feasible again once the current has decayed
-    assert res.status == "ok" and np.all(np.abs(res.series("v")) <= 1.0)
+    assert np.all(np.abs(res.series("v")) <= 1.0)
+    # the run completed, but it is not plain "ok": the failed solves are counted and said
+    solver = res.metrics()["solver"]
+    assert res.outcome.completed and not res.ok
+    assert solver["failures"] == solver["fallbacks"] == mpc.failures and solver["solves"] == 30
+    assert res.status == f"ok with solver trouble: {mpc.failures} of 30 solves failed, {mpc.failures} fallbacks"
 
 
 def test_soft_state_bounds_keep_the_qp_feasible_and_push_back():
@@ -218,7 +223,7 @@ def test_soft_state_bounds_keep_the_qp_feasible_and_push_back():
     mpc = mc.LinearMPC(op, 5, Q=[0.0, 100.0], R=0.01)
     res = mc.simulate(plant, mpc, sc)
     slack = res.signals["state_slack"][:-1]
-    assert np.all(res.signals["qp_ok"][:-1] == 1.0) and mpc.failures == 0
+    assert np.all(res.signals["solver_success"][:-1] == 1.0) and mpc.failures == 0
     assert res.series("v")[0] == pytest.approx(-1.0)
     assert slack[0] > 1.0 and np.all(np.diff(slack[:5]) < 0) and np.all(slack[-10:] < 1e-9)
     assert np.all(np.abs(res.series("i")[15:]) <= 0.8 + 1e-6)

@@ -116,8 +116,10 @@ def test_ipopt_failure_mid_run_is_recorded_and_the_shifted_plan_applied():
     nmpc = NMPC(CSTR_NMPC)
     wrapper = BreakSolverAt(nmpc, t_break=12.0)
     res = mc.simulate(plants.cstr(), wrapper, plants.cstr_scenario(duration=16.0))
-    assert res.status == "ok"
     log = nmpc.solver_log
+    failed = sum(not e["success"] for e in log)
+    assert res.outcome.completed and not res.ok and failed >= 1
+    assert res.status == f"ok with solver trouble: {failed} of {len(log)} solves failed, {failed} fallbacks"
     assert [e["success"] for e in log[:12]] == [True] * 12
     assert not log[12]["success"] and log[12]["status"] == "Maximum_Iterations_Exceeded" and log[12]["fallback"]
     k12 = 120
@@ -139,7 +141,7 @@ def test_ipopt_failing_from_the_start_holds_the_input():
     nmpc = NMPC(dataclasses.replace(CSTR_NMPC, solver_options={"ipopt.max_iter": 1}))
     scenario = plants.cstr_scenario(duration=3.0, disturbance_time=0.0)
     res = mc.simulate(plants.cstr(), nmpc, scenario)
-    assert res.status == "ok"
+    assert res.metrics()["solver"] == {"solves": 3, "failures": 3, "fallbacks": 3, "target_failures": 0}
     assert not any(e["success"] for e in nmpc.solver_log) and all(e["fallback"] for e in nmpc.solver_log)
     np.testing.assert_allclose(res.u, np.tile(plants.cstr().input_vector(scenario.u0), (res.t.size, 1)))
 

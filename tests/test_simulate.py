@@ -1,5 +1,6 @@
 """Closed-loop engine, scenarios, results and the PI/constant baselines."""
 
+import dataclasses
 import json
 from concurrent.futures import ProcessPoolExecutor
 from functools import partial
@@ -42,7 +43,11 @@ def test_engine_saturates_inputs_and_reports_state_violations():
     # the levels rise above their bound of 10: the violation is the largest overshoot of a true level
     assert flood.x[:, 0].max() > 10
     assert m["constraints"]["max_violation"] == pytest.approx(flood.x.max() - 10, rel=1e-12)
-    assert res.metrics()["constraints"]["max_violation"] == 0.0
+    # the request u = -1 is applied as 0: no state left its bounds, but the request did, by 1
+    c = res.metrics()["constraints"]
+    assert c["max_state_violation"] == 0.0 and c["max_input_request_violation"] == 1.0 and c["max_violation"] == 1.0
+    assert res.metrics()["inputs"]["u"]["saturation_fraction"] == 1.0
+    assert flood.metrics()["inputs"]["u"]["saturation_fraction"] == 0.0
 
 
 def test_tanks_pi_stays_feasible_and_tracks():
@@ -68,7 +73,7 @@ def test_metrics_json_keys_and_final_error_definition():
     m = json.loads(json.dumps(res.metrics()))
     assert set(m) >= {"experiment", "plant", "controller", "outputs", "inputs", "states", "constraints", "timing"}
     assert set(m["outputs"]["c"]) == {"iae", "ise", "max_abs_error", "final_abs_error"}
-    assert set(m["inputs"]["Tc"]) == {"min", "max", "total_variation"}
+    assert set(m["inputs"]["Tc"]) == {"min", "max", "total_variation", "saturation_fraction"}
     e = np.abs(res.y_true[:, 2] - res.setpoints[:, 2])
     tail = int(round(0.05 * e.size))
     assert m["outputs"]["h"]["final_abs_error"] == pytest.approx(np.mean(e[-tail:]))
@@ -184,8 +189,7 @@ def test_to_dataframe_has_the_csv_columns():
 
 def test_rk4_engine_agrees_with_cvodes_engine():
     sc_rk4 = plants.cstr_scenario(duration=20.0)
-    sc_cv = plants.cstr_scenario(duration=20.0)
-    sc_cv.integrator = "cvodes"
+    sc_cv = dataclasses.replace(plants.cstr_scenario(duration=20.0), integrator="cvodes")
     pi = lambda: mc.PI([mc.PILoop("c", "Tc", -40, 1.0), mc.PILoop("h", "F", -0.08, 3.0)])  # noqa: E731
     a = mc.simulate(plants.cstr(), pi(), sc_rk4)
     b = mc.simulate(plants.cstr(), pi(), sc_cv)

@@ -13,11 +13,12 @@ A new controller subclasses :class:`Controller` and implements ``_reset`` and ``
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from ..limits import plausible_range, screen_measurements
 from ..plant import Plant
 
 
@@ -112,7 +113,24 @@ class Controller:
         """Prepare for a run; called by the engine before the first ``step``."""
         self.setup = setup
         self.signals = {}
+        lo, hi = setup.model.bounds_array("state")
+        idx = setup.model.output_indices
+        self._plausible_y = plausible_range(lo[idx], hi[idx])
+        self.dropouts = np.zeros(len(idx), dtype=int)
         self._reset(setup)
+
+    def screen(self, obs: Observation) -> Observation:
+        """``obs`` with implausible measurements replaced by NaN, and every NaN counted.
+
+        A measurement outside its output's bounds by more than the bounds' span (a tank level
+        of 0..10 m read as 1e6) is a sensor fault, not information: estimating controllers
+        call this first and treat it like a dropout. ``self.dropouts`` counts the NaN
+        measurements per output so far (faults and missing samples); see
+        :func:`~mfpc_casadi.limits.screen_measurements`.
+        """
+        y, rejected = screen_measurements(obs.y, *self._plausible_y)
+        self.dropouts += np.isnan(y)
+        return replace(obs, y=y) if rejected.any() else obs
 
     def _reset(self, setup: ControlSetup) -> None:  # pragma: no cover - trivial default
         pass

@@ -26,6 +26,7 @@ from typing import Mapping
 
 import numpy as np
 
+from .. import signals
 from ..flatness import FlatSystem
 from ..trajectories import ConstantReference, PiecewiseReference, nominal_trajectory
 from .base import ControlSetup, Controller, ControllerError, Observation
@@ -201,6 +202,7 @@ class HEOL(Controller):
 
     # ------------------------------------------------------------------ the loop
     def step(self, obs: Observation) -> np.ndarray | None:
+        obs = self.screen(obs)  # an implausible measurement is a dropout
         k = obs.k
         if self._online:
             self._track_setpoints(obs)
@@ -237,6 +239,8 @@ class HEOL(Controller):
             sig[f"{o}_ref"] = ystar[n]
             sig[f"alpha_{o}"] = alpha[n]
             sig[f"F_est_{o}"] = np.nan if F[n] is None else F[n]
+        for o, count in zip(self.flat.outputs, self.loops.missing_samples):
+            sig[signals.missing(o)] = float(count)
         for j, name in enumerate(self.setup.model.input_names):
             sig[f"{name}_nominal"] = ustar[j]
 

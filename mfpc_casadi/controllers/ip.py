@@ -90,6 +90,7 @@ class IntelligentP(ModelFreeController):
         return ref, dref
 
     def step(self, obs: Observation) -> np.ndarray | None:
+        obs = self.screen(obs)  # an implausible measurement is a dropout
         F = self._mf.update_from(obs)
         self.signals = self._mf.signals()
         if not (obs.control_instant and self._mf.ready):

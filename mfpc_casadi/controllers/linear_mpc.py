@@ -32,9 +32,10 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from .. import signals
 from ..plant import Plant
 from .base import ControlSetup, Controller, ControllerError, Observation
-from .mpc_common import weight_matrix
+from .mpc_common import TargetMonitor, target_violation, weight_matrix
 
 
 class LinearMPCError(ControllerError):
@@ -480,7 +481,11 @@ class LinearMPC(Controller):
     The model is built when the controller is reset with the engine's model and control period
     (or by calling :meth:`design`). At every control instant: one Kalman-filter correction with
     the measurement (prediction with the input actually applied), the target, one QP solve.
-    On a QP failure the previous plan is shifted and applied, and ``signals["qp_ok"]`` is 0.
+    On a QP failure the previous plan is shifted and applied; ``signals`` record
+    ``solver_success``, ``fallback`` and ``target_success`` (0 when the steady-state target for
+    the set-points lies outside the bounds: the QP then drives the plant as near as its
+    constraints allow; an :class:`~mfpc_casadi.controllers.mpc_common.InfeasibleTargetWarning`
+    is issued at the first one), the same names as :class:`~mfpc_casadi.NMPC`.
 
     Examples
     --------
@@ -548,7 +553,7 @@ class LinearMPC(Controller):
                 f"the operating point is not a steady state of {plant.name!r}: "
                 f"d{plant.state_names[worst]}/dt = {xdot[worst]:.3g} there (use plant.steady_state(...))"
             )
-        sysd = control.c2d(plant.linearize(x_op, u_op), control_period, method="zoh")
+        sysd = control.c2d(plant.linearize(x_op, u_op, allow_drift=True), control_period, method="zoh")
         A, B, C = (np.asarray(M, dtype=float) for M in (sysd.A, sysd.B, sysd.C))
         dm = s.disturbance_model or DisturbanceModel()
         Bd, Cd = dm.matrices(plant, B)
@@ -653,10 +658,16 @@ class LinearMPC(Controller):
         self._started = False
         self._last_plan = None
         self.failures = 0
+        self._target_monitor = TargetMonitor(self.name)
+        model = setup.model
+        self._bounds = (model.bounds_array("state"), model.bounds_array("input"))
+        self._names = [*model.state_names, *model.input_names]
 
     def step(self, obs: Observation) -> np.ndarray | None:
         if not obs.control_instant:
+            self.signals.update(dict.fromkeys(signals.SOLVER_HEALTH, math.nan))  # solves happen at control instants
             return None
+        obs = self.screen(obs)  # an implausible measurement is a dropout for the Kalman filter
         des, s = self.design_, self.settings
         nx = des.A.shape[0]
         if self._started:
@@ -679,6 +690,7 @@ class LinearMPC(Controller):
         r = sp - des.y_op[list(des.controlled)]
         if not np.all(np.isfinite(r)):
             return None
+        self._check_target(r[0], d, obs.t)
         U, ok = self.plan(x, d, r if r.shape[0] > 1 else r[0])
         if ok:
             self._last_plan = U
@@ -691,10 +703,20 @@ class LinearMPC(Controller):
                 U = np.vstack([self._last_plan[1:], self._last_plan[-1:]])
             self._last_plan = U
         self.signals = {f"d_{name}": float(v) for name, v in zip(self._d_names, d)}
-        self.signals["qp_ok"] = float(ok)
+        self.signals.update({signals.SOLVER_SUCCESS: float(ok), signals.FALLBACK: float(not ok),
+                             signals.TARGET_SUCCESS: float(self._target_ok)})
+        self.signals.update({signals.missing(y): float(n) for y, n in zip(self.setup.model.output_names, self.dropouts)})
         if self.qp.n_slack:
             self.signals["state_slack"] = float(np.max(self.qp.last_slack)) if ok else math.nan
         return des.u_op + U[0]
+
+    def _check_target(self, r_dev: np.ndarray, d: np.ndarray, t: float) -> None:
+        """Whether the current set-points have a steady-state target within the bounds."""
+        des = self.design_
+        xs, us = des.target(r_dev, d)
+        why = target_violation(xs + des.x_op, us + des.u_op, *self._bounds, self._names)
+        self._target_ok = not why
+        self._target_monitor.record(self._target_ok, t, f"the target has {why}, outside the bounds")
 
 
 def _stabilizable(A: np.ndarray, B: np.ndarray) -> bool:

@@ -150,6 +150,7 @@ class MFPC(ModelFreeController):
         return np.array([mfpc_gain(lp.alpha, h, lp.q, lp.r) for lp, h in zip(self.loops, self.horizons(t))])
 
     def step(self, obs: Observation) -> np.ndarray | None:
+        obs = self.screen(obs)  # an implausible measurement is a dropout
         F = self._mf.update_from(obs)
         self.signals = self._mf.signals()
         if not self._mf.ready:

@@ -38,13 +38,14 @@ Examples
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 
 from ..estimation import AlgebraicEstimator, EstimatorError, window_intervals
-from ..stability import check_loop, warn_if_unstable
+from ..stability import UnstableLoopWarning, check_loop, warn_if_unstable
 from .base import ControlSetup, Controller, ControllerError, Observation, loop_indices
 
 #: Start-up policies of a loop's estimator.
@@ -270,3 +271,23 @@ class ModelFreeController(Controller):
         if self.check_stability:
             # stacklevel: warn_if_unstable < _reset_loops < _reset < reset < simulate < its caller
             warn_if_unstable(self.stability(setup.sample_time, setup.control_period), self.name, stacklevel=6)
+            self._warn_on_wrong_signs(setup)
+
+    def _warn_on_wrong_signs(self, setup: ControlSetup) -> None:
+        """Warn when a loop's ``alpha`` has the opposite sign of the model's input gain at the
+        initial point (:meth:`~mfpc_casadi.plant.Plant.input_gain`): such a loop pushes the
+        output the wrong way and runs away, whatever its gain."""
+        for lp in self.loops:
+            try:
+                found = setup.model.input_gain(lp.output, lp.input, setup.x0, setup.u0)
+            except (ValueError, RuntimeError):  # the model cannot be evaluated there: nothing to compare
+                continue
+            if found is not None and found[1] * lp.alpha < 0:
+                order, gain = found
+                derivative = f"{lp.output}{chr(39) * order}"  # h2'' for a relative degree of 2
+                # stacklevel: here < _reset_loops < _reset < reset < simulate < its caller
+                warnings.warn(
+                    f"{self.name}: loop {lp.output}<-{lp.input}: alpha = {lp.alpha:g} has the opposite sign of the "
+                    f"model's input gain d{derivative}/d{lp.input} = {gain:.4g} at the initial point: the loop "
+                    f"will push {lp.output} the wrong way and diverge; use alpha of sign {'+' if gain > 0 else '-'}",
+                    UnstableLoopWarning, stacklevel=6)

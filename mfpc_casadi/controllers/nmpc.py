@@ -31,10 +31,11 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from .. import signals
 from ..collocation import IPOPT_STATUS_CODES, CollocationOCP, OCPSolution
 from ..optimal import OptimalControlError
 from .base import ControlSetup, Controller, ControllerError, Observation
-from .mpc_common import weight_matrix
+from .mpc_common import TargetMonitor, target_violation, weight_matrix
 
 
 class NMPCError(ControllerError):
@@ -226,6 +227,7 @@ class NMPC(Controller):
                 raise NMPCError(f"infeasible {kind} bounds for {bad}: lower {lo[[names.index(b) for b in bad]].tolist()} "
                                 f"> upper {hi[[names.index(b) for b in bad]].tolist()}")
         self._u_lo, self._u_hi = u_lo, u_hi
+        self._x_lo, self._x_hi = x_lo, x_hi
 
         # ---- which outputs are controlled: those with a set-point in the first horizon
         preview = np.atleast_2d(setup.setpoint_preview(np.linspace(0.0, N * period / m, N + 1)))
@@ -331,6 +333,7 @@ class NMPC(Controller):
         self._last_good: OCPSolution | None = None
         self._periods_since_good = 0
         self.solver_log = []
+        self._target_monitor = TargetMonitor(self.name)
 
     @property
     def plan(self) -> OCPSolution | None:
@@ -373,17 +376,28 @@ class NMPC(Controller):
             I_KH = np.eye(self._z.size) - K @ H
             self._Pk = I_KH @ self._Pk @ I_KH.T + K @ Rk @ K.T  # Joseph form: stays symmetric PSD
 
-    def _target(self, sp_ctrl: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, bool]:
+    def _target(self, sp_ctrl: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, bool, str]:
+        """The steady-state target for ``sp_ctrl``; whether it is feasible, and why not.
+
+        When the steady-state equations have no solution the last target is kept; a solution
+        outside the bounds is used (the OCP's constraints keep the plan feasible, so the plant
+        goes as near as it can) but is not a success either.
+        """
         tp = np.concatenate([self._p, d, sp_ctrl])
         zs = np.asarray(self._target_solver(self._targets_guess, tp), dtype=float).ravel()
         resid = np.asarray(self._target_residual(zs, tp), dtype=float).ravel()
-        ok = bool(np.all(np.isfinite(zs)) and np.max(np.abs(resid)) < 1e-8)
-        if ok:
-            self._targets_guess = zs
-        return (zs if ok else self._targets_guess), ok
+        if not (np.all(np.isfinite(zs)) and np.max(np.abs(resid)) < 1e-8):
+            return self._targets_guess, False, (f"the steady-state equations have no solution for set-point(s) "
+                                                f"{sp_ctrl.tolist()}; the last target is kept")
+        self._targets_guess = zs
+        model = self.setup.model
+        why = target_violation(zs[:self._nx], zs[self._nx:], (self._x_lo, self._x_hi), (self._u_lo, self._u_hi),
+                               [*model.state_names, *model.input_names])
+        return zs, not why, (f"the target for set-point(s) {sp_ctrl.tolist()} has {why}, outside the bounds" if why else "")
 
     # ---------------------------------------------------------------- step
     def step(self, obs: Observation) -> np.ndarray | None:
+        obs = self.screen(obs)  # an implausible measurement is a dropout for the EKF
         self._ekf(obs)
         model = self.setup.model
         nx, nd = self._nx, self._nd
@@ -393,8 +407,10 @@ class NMPC(Controller):
             sig[f"{name}_hat"] = float(xhat[i])
         for i, name in enumerate(self.disturbance_names):
             sig[name] = float(dhat[i])
+        for name, count in zip(model.output_names, self.dropouts):
+            sig[signals.missing(name)] = float(count)
         if not obs.control_instant:
-            for key in ("solver_status", "solver_iterations", "solver_success", "fallback", "target_success"):
+            for key in (signals.SOLVER_STATUS, signals.SOLVER_ITERATIONS, *signals.SOLVER_HEALTH):
                 sig[key] = math.nan
             return None
 
@@ -411,11 +427,12 @@ class NMPC(Controller):
         if not np.all(np.isfinite(sp[0])):
             raise NMPCError(f"no set-point for a controlled output at t = {obs.t:g}")
         targets = {}
-        target_ok = True
+        target_ok, why = True, ""
         for row in np.unique(sp, axis=0):
-            zs, ok = self._target(row, dhat)
-            target_ok &= ok
+            zs, ok, reason = self._target(row, dhat)
+            target_ok, why = target_ok and ok, why or reason
             targets[tuple(row)] = zs
+        self._target_monitor.record(target_ok, obs.t, why, stacklevel=5)
         Z = np.array([targets[tuple(r)] for r in sp])
         x_ref, u_ref = Z[:N, :nx], Z[:N, nx:]
         x_ref_T = Z[N, :nx]
@@ -453,8 +470,9 @@ class NMPC(Controller):
             else:
                 u = np.clip(obs.u_applied, self._u_lo, self._u_hi)
                 self._last_good = None
-        sig.update(solver_status=float(code), solver_iterations=float(iterations),
-                   solver_success=float(success), fallback=float(fallback), target_success=float(target_ok))
+        sig.update({signals.SOLVER_STATUS: float(code), signals.SOLVER_ITERATIONS: float(iterations),
+                    signals.SOLVER_SUCCESS: float(success), signals.FALLBACK: float(fallback),
+                    signals.TARGET_SUCCESS: float(target_ok)})
         for j, name in enumerate(model.input_names):
             sig[f"{name}_target"] = float(u_ref[0, j])
         self.solver_log.append({"t": obs.t, "status": status, "iterations": iterations, "success": success,
