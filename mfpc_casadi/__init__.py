@@ -10,10 +10,10 @@ Examples
 
 # Foundation: plants, scenarios, the closed-loop engine, results.
 from .controllers import PI, ConstantInput, ControlSetup, Controller, ControllerError, Observation, PILoop
-from .plant import Bounds, Plant, PlantError, Symbols
-from .result import Result
+from .plant import Bounds, NonUniqueSteadyStateWarning, NotSteadyStateWarning, Plant, PlantError, Symbols
+from .result import Outcome, Result, SolverHealth
 from .scenario import InputBias, ParameterStep, Scenario, ScenarioError, Schedule, piecewise_constant
-from .simulate import SimulationError, simulate, simulate_many
+from .simulate import IntegrationWarning, SimulationError, simulate, simulate_many
 
 # Model-free core: estimator, closed-form MFPC, iP/MFPC controllers, stability.
 from .estimation import AlgebraicEstimator, EstimatorError, EstimatorWeights, estimate_F, estimator_weights
@@ -31,14 +31,15 @@ from .controllers import HEOL
 
 # Optimal-control references: collocation, NMPC, linear MPC.
 from .controllers.linear_mpc import DisturbanceModel, LinearMPC, LinearMPCError, LinearMPCSettings
+from .controllers.mpc_common import InfeasibleTargetWarning
 from .collocation import CollocationOCP, CollocationScheme, OCPSolution, collocation_scheme, solve_ultra_local_ocp
 from .controllers.nmpc import NMPC, NMPCError, NMPCSettings
 
 __all__ = [
     # foundation
-    "Bounds", "Plant", "PlantError", "Symbols",
+    "Bounds", "Plant", "PlantError", "Symbols", "NotSteadyStateWarning", "NonUniqueSteadyStateWarning",
     "Scenario", "ScenarioError", "Schedule", "piecewise_constant", "ParameterStep", "InputBias",
-    "simulate", "simulate_many", "SimulationError", "Result",
+    "simulate", "simulate_many", "SimulationError", "IntegrationWarning", "Result", "Outcome", "SolverHealth",
     "Controller", "ControlSetup", "Observation", "ControllerError", "PI", "PILoop", "ConstantInput",
     # model-free core
     "AlgebraicEstimator", "EstimatorError", "EstimatorWeights", "estimate_F", "estimator_weights",
@@ -53,6 +54,6 @@ __all__ = [
     # optimal-control references
     "LinearMPC", "LinearMPCSettings", "LinearMPCError", "DisturbanceModel",
     "CollocationOCP", "CollocationScheme", "OCPSolution", "collocation_scheme", "solve_ultra_local_ocp",
-    "NMPC", "NMPCSettings", "NMPCError",
+    "NMPC", "NMPCSettings", "NMPCError", "InfeasibleTargetWarning",
 ]
 __version__ = "0.1.0"

@@ -27,7 +27,7 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from .controllers.mpc_common import weight_matrix
+from .checks import weight_matrix
 from .interrupts import interrupt_guard
 from .optimal import OptimalControlError, UltraLocalTrajectory
 

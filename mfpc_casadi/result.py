@@ -35,12 +35,6 @@ def _range(values: np.ndarray) -> dict:
     return {"min": _num(v.min()) if v.size else None, "max": _num(v.max()) if v.size else None}
 
 
-def _trapezoid(y: np.ndarray, x: np.ndarray) -> float:
-    """Trapezoidal integral (written out: ``np.trapz`` and ``np.trapezoid`` differ across numpy
-    versions)."""
-    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(x)))
-
-
 #: The error figures of one output (all None for a run that did not complete).
 _ERROR_KEYS = ("iae", "ise", "max_abs_error", "final_abs_error")
 
@@ -332,8 +326,8 @@ class Result:
         ok = np.isfinite(e)
         te, ee = self.t[ok], e[ok]
         return {
-            "iae": _num(_trapezoid(np.abs(ee), te)) if ee.size > 1 else None,
-            "ise": _num(_trapezoid(ee**2, te)) if ee.size > 1 else None,
+            "iae": _num(np.trapezoid(np.abs(ee), te)) if ee.size > 1 else None,
+            "ise": _num(np.trapezoid(ee**2, te)) if ee.size > 1 else None,
             "max_abs_error": _num(np.max(np.abs(ee))) if ee.size else None,
             "final_abs_error": _num(np.mean(np.abs(e[-tail:]))),
         }

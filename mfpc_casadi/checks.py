@@ -1,0 +1,156 @@
+"""Checks of settings shared by every module: one definition each, one wording of the error.
+
+Each function validates one kind of value and raises the ``ValueError`` subclass its caller
+names (``error=``), with a message that names the bad value and what would work. Foundation
+code: it imports nothing from the rest of the package, so any module may use it.
+
+Examples
+--------
+>>> check_alpha(5.0, "loop h2<-u")
+5.0
+>>> whole_multiple(3.0, 0.1, "window", "sample_time")
+30
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+import numpy as np
+
+
+def check_alpha(alpha, owner: str = "", error: type[ValueError] = ValueError) -> float:
+    """``alpha`` of an ultra-local model as a float: finite and non-zero (its sign is the loop's).
+
+    Examples
+    --------
+    >>> check_alpha(0.0, "loop y<-u")
+    Traceback (most recent call last):
+    ...
+    ValueError: loop y<-u: alpha must be finite and non-zero, got 0.0
+    """
+    prefix = f"{owner}: " if owner else ""
+    try:
+        value = float(alpha)
+    except (TypeError, ValueError):
+        raise error(f"{prefix}alpha must be a number, got {alpha!r}") from None
+    if isinstance(alpha, bool) or not math.isfinite(value) or value == 0.0:
+        raise error(f"{prefix}alpha must be finite and non-zero, got {alpha!r}")
+    return value
+
+
+def positive(name: str, value, error: type[ValueError] = ValueError, allow_inf: bool = False) -> float:
+    """A positive number (finite unless ``allow_inf``), as a float."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise error(f"{name} must be a positive number, got {value!r}") from None
+    if isinstance(value, bool) or not v > 0 or math.isnan(v) or (math.isinf(v) and not allow_inf):
+        raise error(f"{name} must be a positive{'' if allow_inf else ' finite'} number, got {value!r}")
+    return v
+
+
+def whole_multiple(value: float, base: float, value_name: str, base_name: str,
+                   error: type[ValueError] = ValueError, minimum: int = 1) -> int:
+    """``value / base`` as an integer ``>= minimum``; an error unless ``value`` is a whole multiple of ``base``.
+
+    Examples
+    --------
+    >>> whole_multiple(0.25, 0.1, "control_period", "sample_time")
+    Traceback (most recent call last):
+    ...
+    ValueError: control_period 0.25 is not a whole multiple of sample_time 0.1
+    """
+    positive(base_name, base, error)
+    positive(value_name, value, error)
+    ratio = float(value) / float(base)
+    if not math.isfinite(ratio):
+        raise error(f"{value_name} {value} / {base_name} {base} is not finite")
+    n = int(round(ratio))
+    if abs(ratio - n) > 1e-9 * max(1.0, ratio):
+        raise error(f"{value_name} {value} is not a whole multiple of {base_name} {base}")
+    if n < minimum:
+        raise error(f"{value_name} {value} spans {n} {base_name}(s); at least {minimum} needed")
+    return n
+
+
+def per_name(name: str, value, names: Sequence[str], error: type[ValueError] = ValueError,
+             default: float | None = None) -> np.ndarray:
+    """One float per name from a scalar, a sequence in ``names`` order or a ``{name: value}`` mapping.
+
+    A mapping may leave names out when ``default`` is given.
+
+    Examples
+    --------
+    >>> per_name("noise_std", {"h2": 0.1}, ["h1", "h2"], default=0.0).tolist()
+    [0.0, 0.1]
+    """
+    names = list(names)
+    if isinstance(value, Mapping):
+        unknown = [k for k in value if k not in names]
+        if unknown:
+            raise error(f"{name} given for {unknown}, not among {names}")
+        missing = [k for k in names if k not in value]
+        if missing and default is None:
+            raise error(f"{name} misses {missing}")
+        arr = np.array([float(value.get(k, default)) for k in names])
+    elif np.ndim(value) == 0:
+        arr = np.full(len(names), float(value))
+    else:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+        if arr.size != len(names):
+            raise error(f"{name} needs {len(names)} values {names}, got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise error(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def weight_matrix(name: str, value, n: int, definite: bool = False, allow_none: bool = False,
+                  error: type[ValueError] = ValueError) -> np.ndarray | None:
+    """A quadratic-cost weight as a symmetric ``(n, n)`` PSD (or PD) matrix, checked.
+
+    Parameters
+    ----------
+    name : str
+        Named in the error messages (``"Q"``, ``"R"``, ...).
+    value : float, sequence or array
+        A scalar (times the identity), ``n`` diagonal entries or an ``(n, n)`` matrix.
+    n : int
+        Expected size.
+    definite : bool
+        Require positive definite (e.g. an input weight that must make the QP strictly convex).
+    allow_none : bool
+        Return None for ``value=None`` (an optional weight) instead of a zero matrix.
+    error : type
+        The ``ValueError`` subclass raised (each caller names its own).
+
+    Examples
+    --------
+    >>> weight_matrix("R", [1.0, 2.0], 2)
+    array([[1., 0.],
+           [0., 2.]])
+    """
+    if value is None:
+        return None if allow_none else np.zeros((n, n))
+    M = np.asarray(value, dtype=float)
+    if M.ndim == 0:
+        M = float(M) * np.eye(n)
+    elif M.ndim == 1:
+        if M.size != n:
+            raise error(f"{name} has {M.size} diagonal entries, expected {n}")
+        M = np.diag(M)
+    elif M.shape != (n, n):
+        raise error(f"{name} has shape {M.shape}, expected ({n}, {n})")
+    if not np.all(np.isfinite(M)):
+        raise error(f"{name} has non-finite entries")
+    scale = max(1.0, float(np.abs(M).max()))
+    if not np.allclose(M, M.T, rtol=1e-10, atol=1e-12 * scale):
+        raise error(f"{name} must be symmetric, got {M.tolist()}")
+    M = 0.5 * (M + M.T)
+    low = float(np.linalg.eigvalsh(M).min())
+    if definite and low <= 1e-12 * scale:
+        raise error(f"{name} must be positive definite; smallest eigenvalue {low:.3g}")
+    if low < -1e-12 * scale:
+        raise error(f"{name} must be positive semidefinite; smallest eigenvalue {low:.3g}")
+    return M
