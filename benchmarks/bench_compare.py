@@ -2,7 +2,7 @@
 
 Run: ``python benchmarks/bench_compare.py [--repeat 3]``. For each plant key of the registry
 (``cstr``, ``tanks``, ...) every experiment that takes part in comparisons is run ``repeat``
-times; the median controller step (``Result.metrics()["timing"]``, only calls that computed a
+times; the median controller step (``Result.metrics().to_dict()["timing"]``, only calls that computed a
 new input) is taken over the runs' medians. Then the ratio MFPC update / NMPC step for each
 plant where both ``<plant>-mfpc`` and ``<plant>-nmpc`` are registered. Works with whatever is
 registered: missing experiments are reported, not faked.
@@ -39,7 +39,7 @@ def step_median(exp, repeat: int) -> tuple[float | None, float | None, int, str,
     medians, maxima, steps, controller = [], [], 0, ""
     start = time.perf_counter()
     for seed in range(repeat):
-        timing = exp.run(seed=seed).metrics()
+        timing = exp.run(seed=seed).metrics().to_dict()
         controller = timing["controller"]
         t = timing["timing"]
         steps = t["steps"]

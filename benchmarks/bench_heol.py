@@ -42,7 +42,7 @@ def main() -> None:
     batch = timed(lambda: flat.states_inputs(derivs), repeat=5)
     print(f"CSTR flat map (Newton on T), {n} points in one mapped call: {min(batch) / n * 1e6:.2f} us per point")
 
-    for name in ("cstr-heol", "tanks-heol"):
+    for name in ("cstr-heol", "two_tanks-heol"):
         exp = experiments.get(name)
         n_loops = len(exp.build()[1].flat.outputs)
         runs = [exp.run() for _ in range(3)]

@@ -1,6 +1,6 @@
 """LinearMPC's step vs python-control's ``create_mpc_iosystem`` step on the same problem.
 
-Run: ``python benchmarks/bench_lmpc.py [--horizon 10] [--steps 15]``. The problem: the CSTR
+Run: ``python benchmarks/bench_lmpc.py [--n-horizon 10] [--steps 15]``. The problem: the CSTR
 linearized at the paper's operating point, ZOH at 1 min, weights of ``cstr-lmpc``, LQR terminal
 cost, input bound F >= 0 and state bound h >= 0 (hard in both, so the problems are identical),
 regulating from the states a closed loop visits after the +10 % inlet-flow step. Both
@@ -45,7 +45,7 @@ def timed(func, *args) -> tuple[float, object]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--horizon", type=int, default=10, help="prediction horizon in control periods")
+    parser.add_argument("--n-horizon", type=int, default=10, help="prediction horizon, a count of control periods")
     parser.add_argument("--steps", type=int, default=15, help="states at which both controllers are timed")
     parser.add_argument("--accurate-steps", type=int, default=3,
                         help="states for python-control with tight SLSQP tolerance (seconds each)")
@@ -53,12 +53,12 @@ def main() -> None:
     print(f"machine: {machine()}; python-control {control.__version__}")
 
     cstr = plants.cstr()
-    ours = cstr_lmpc(horizon=args.horizon, state_constraint_penalty=None)
+    ours = cstr_lmpc(n_horizon=args.n_horizon, state_constraint_penalty=None)
     des = ours.design(cstr, 1.0, ["c", "h"])
     sysd = des.sysd
     u_lo, u_hi = cstr.bounds_array("input")
     x_lo, x_hi = cstr.bounds_array("state")
-    timepts = np.arange(args.horizon + 1) * sysd.dt
+    timepts = np.arange(args.n_horizon + 1) * sysd.dt
     cost = opt.quadratic_cost(sysd, des.Q, des.R)
     terminal = opt.quadratic_cost(sysd, des.P, None)
     # Finite stand-ins for infinite bounds (SLSQP ignores or mishandles infinite ones); none is active.
@@ -100,7 +100,7 @@ def main() -> None:
             ours_qp.append(timed(ours.plan, x)[0])
 
     qp_med = statistics.median(ours_qp)
-    print(f"problem: CSTR, horizon {args.horizon}, {sysd.ninputs} inputs, {len(states)} states after the F0 step")
+    print(f"problem: CSTR, n_horizon {args.n_horizon}, {sysd.ninputs} inputs, {len(states)} states after the F0 step")
     print(f"LinearMPC QP solve (qpOASES via CasADi conic): median {qp_med * 1e6:.1f} us over {len(ours_qp)} solves")
     print(f"LinearMPC full controller step in closed loop (cstr-lmpc, Kalman filter + target + QP): "
           f"median {step_median * 1e6:.1f} us over {res.step_times.size} steps")

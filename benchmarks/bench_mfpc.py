@@ -5,7 +5,7 @@ Run: ``python benchmarks/bench_mfpc.py``. Prints medians in microseconds, measur
 - ``estimator``: one :meth:`AlgebraicEstimator.update` (ring buffer, two dot products);
 - ``estimator + mfpc_closed_form``: the update plus the full closed-form optimum object;
 - ``estimator + first move``: the update plus ``u*(0) = -(F_est + K e) / alpha`` with the gain
-  ``K = lambda coth(lambda H)`` computed once (what :class:`MFPC` does in ``"hold"`` mode);
+  ``K = lambda coth(lambda H)`` computed once (what :class:`MFPC` does with ``update="hold"``);
 - ``MFPC.step``: the controller's whole call (observation in, input vector out, signals);
 - ``IPOPT``: :func:`mfpc_casadi.collocation.solve_ultra_local_ocp` of the same problem, the first
   call (transcription + solve) and the median of cached solves; the ratios use the cached solve.
@@ -69,13 +69,17 @@ def main() -> None:
 
     for _ in range(20):
         controller_step()
-
     rows = [
         ("estimator", median_us(estimator)),
         ("estimator + mfpc_closed_form", median_us(with_closed_form)),
         ("estimator + first move (MFPC hold)", median_us(with_first_move)),
         ("MFPC.step (whole call, incl. Observation)", median_us(controller_step)),
     ]
+    report(rows, alpha, horizon, q, r, y_sp, F_true)
+
+
+def report(rows, alpha, horizon, q, r, y_sp, F_true) -> None:
+    """Print the update timings beside one IPOPT solve of the same ultra-local OCP."""
     from mfpc_casadi.collocation import solve_ultra_local_ocp
 
     start = time.perf_counter()  # the first call transcribes the OCP (cached afterwards)
@@ -93,7 +97,7 @@ def main() -> None:
         print(f"{name:45s} {us:12.2f}")
     print(f"{'IPOPT ultra-local OCP, first call (build+solve)':45s} {first_us:12.0f}")
     print(f"{'IPOPT ultra-local OCP, cached (median of 5)':45s} {ipopt_us:12.0f}"
-          f"   ({sol.info['iterations']} iteration(s), {sol.info['intervals']} intervals, "
+          f"   ({sol.info['iterations']} iteration(s), {sol.info['n_intervals']} intervals, "
           f"|u0 - closed form| = {abs(sol.u0 - closed.u0):.1e})")
     update_us = rows[1][1]
     print(f"ratio IPOPT / (estimator + mfpc_closed_form) = {ipopt_us / update_us:,.0f}")

@@ -86,7 +86,7 @@ class DoMPCController(Controller):
         mpc = do_mpc.controller.MPC(model)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            mpc.set_param(n_horizon=CSTR_NMPC.horizon, t_step=setup.control_period,
+            mpc.set_param(n_horizon=CSTR_NMPC.n_horizon, t_step=setup.control_period,
                           state_discretization="collocation", collocation_type="radau", collocation_deg=3,
                           collocation_ni=1, store_full_solution=False,
                           nlpsol_opts={"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": 0})
@@ -123,7 +123,7 @@ def main() -> None:
         print(f"NMPC {label:20s}: median step {step * 1e3:6.2f} ms (max {res.step_times.max() * 1e3:6.2f}), "
               f"IPOPT {np.median(solve) * 1e3:5.2f} ms; iterations median {statistics.median(its):.0f}, "
               f"mean {its.mean():.2f}, mean after the F0 step {its[11:].mean():.2f}; "
-              f"final |e| c {res.metrics()['outputs']['c']['final_abs_error']:.1e}")
+              f"final |e| c {res.metrics().to_dict()['outputs']['c']['final_abs_error']:.1e}")
     try:
         import do_mpc
     except ImportError:
@@ -142,8 +142,8 @@ def main() -> None:
     step = np.median(res.step_times)
     print(f"do-mpc {do_mpc.__version__:>18s}: median step {step * 1e3:6.2f} ms (max {res.step_times.max() * 1e3:6.2f}); "
           f"iterations median {statistics.median(ctrl.iterations):.0f}, mean {np.mean(ctrl.iterations):.2f}; "
-          f"final |e| c {res.metrics()['outputs']['c']['final_abs_error']:.1e}, "
-          f"h {res.metrics()['outputs']['h']['final_abs_error']:.1e} (no disturbance model)")
+          f"final |e| c {res.metrics().to_dict()['outputs']['c']['final_abs_error']:.1e}, "
+          f"h {res.metrics().to_dict()['outputs']['h']['final_abs_error']:.1e} (no disturbance model)")
     ratio = results["warm (primal+dual)"] / step
     print(f"ratio ours warm / do-mpc: {ratio:.2f} (target <= 0.6)")
 

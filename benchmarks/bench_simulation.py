@@ -33,7 +33,7 @@ def per_call(func, n: int = 2000) -> float:
 
 
 def main() -> None:
-    for name in ("tanks-pi", "cstr-pi"):
+    for name in ("two_tanks-pi", "cstr-pi"):
         exp = experiments.get(name)
         model, _, scenario = exp.build()
         wall = best_of(lambda: exp.run())

@@ -25,14 +25,17 @@ from .stability import (LoopStability, StabilityError, UnstableLoopWarning, chec
 # Flatness and HEOL.
 from .flatness import FlatnessError, FlatSystem
 from .trajectories import (BezierTransition, ConstantReference, InputBoundsWarning, NominalTrajectory,
-                           PiecewiseReference, TrajectoryError, bezier_coefficients, bezier_transition,
+                           PiecewiseReference, Reference, TrajectoryError, bezier_coefficients, bezier_transition,
                            nominal_inputs, nominal_trajectory, setpoint_reference)
 from .controllers import HEOL
 
 # Optimal-control references: collocation, NMPC, linear MPC.
-from .controllers.linear_mpc import DisturbanceModel, LinearMPC, LinearMPCError, LinearMPCSettings
-from .controllers.mpc_common import InfeasibleTargetWarning
-from .collocation import CollocationOCP, CollocationScheme, OCPSolution, collocation_scheme, solve_ultra_local_ocp
+from .collocation import (CollocationNLP, CollocationOCP, CollocationScheme, DirectCollocation, OCPProblem, OCPSolution,
+                          collocation_scheme, solve_ultra_local_ocp)
+from .observers import ExtendedKalmanFilter, SteadyStateKalmanFilter
+from .controllers.mpc_common import DisturbanceModel, InfeasibleTargetWarning, MPCError
+from .controllers.mpc_settings import MPCSettings
+from .controllers.linear_mpc import LinearMPC, LinearMPCError, LinearMPCSettings
 from .controllers.nmpc import NMPC, NMPCError, NMPCSettings
 
 __all__ = [
@@ -49,11 +52,13 @@ __all__ = [
     "stable_gain_range",
     # flatness and HEOL
     "FlatSystem", "FlatnessError", "HEOL", "bezier_transition", "bezier_coefficients", "BezierTransition",
-    "ConstantReference", "PiecewiseReference", "setpoint_reference", "nominal_trajectory", "nominal_inputs",
+    "Reference", "ConstantReference", "PiecewiseReference", "setpoint_reference", "nominal_trajectory", "nominal_inputs",
     "NominalTrajectory", "TrajectoryError", "InputBoundsWarning",
     # optimal-control references
-    "LinearMPC", "LinearMPCSettings", "LinearMPCError", "DisturbanceModel",
-    "CollocationOCP", "CollocationScheme", "OCPSolution", "collocation_scheme", "solve_ultra_local_ocp",
-    "NMPC", "NMPCSettings", "NMPCError", "InfeasibleTargetWarning",
+    "MPCSettings", "MPCError", "DisturbanceModel", "InfeasibleTargetWarning",
+    "LinearMPC", "LinearMPCSettings", "LinearMPCError",
+    "OCPProblem", "DirectCollocation", "CollocationNLP", "CollocationOCP", "CollocationScheme", "OCPSolution",
+    "collocation_scheme", "solve_ultra_local_ocp", "ExtendedKalmanFilter", "SteadyStateKalmanFilter",
+    "NMPC", "NMPCSettings", "NMPCError",
 ]
-__version__ = "0.1.0"
+__version__ = "0.2.0"

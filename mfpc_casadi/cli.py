@@ -63,7 +63,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="print the metrics JSON on stdout")
     rep = sub.add_parser("reproduce", help="run every experiment: figures, comparison tables, manifest.json")
     cmp_ = sub.add_parser("compare", help="all controllers on one plant's scenario, one table")
-    cmp_.add_argument("plant", help="plant key, e.g. cstr or tanks")
+    cmp_.add_argument("plant", help="plant name, e.g. cstr or two_tanks")
     for command in (run, rep, cmp_):
         command.add_argument("--out", type=Path, default=Path("results"), help="output folder (default: results)")
         command.add_argument("--seed", type=_seed, default=0, help="measurement-noise seed (default 0)")
@@ -107,7 +107,7 @@ def _save_run(exp, result, out: Path) -> list[Path]:
             fig.savefig(tmp, dpi=110)
     finally:
         plt.close(fig)
-    atomic_write_text(metrics, json.dumps(result.metrics(), indent=2))
+    atomic_write_text(metrics, json.dumps(result.metrics().to_dict(), indent=2))
     return [png, metrics]
 
 
@@ -123,7 +123,7 @@ def _run(args: argparse.Namespace) -> int:
     result = exp.run(seed=args.seed)
     png, metrics = _save_run(exp, result, out)
     if args.json:
-        print(json.dumps(result.metrics(), indent=2))
+        print(json.dumps(result.metrics().to_dict(), indent=2))
     else:
         print(f"{exp.name}: {result.status}; wrote {png} and {metrics.name}")
     return 0
@@ -249,14 +249,14 @@ def _run_all(manifest: _Manifest, seed: int) -> tuple[list, list[str]]:
 def _write_tables(manifest: _Manifest, results: list) -> None:
     """``summary.csv/.md`` of every result and ``compare-PLANT.csv/.md`` per plant."""
     rows = summary_rows(results)
-    plants = sorted({experiments.get(r.experiment_name).plant for r in results})
+    plants = sorted({experiments.get(r.experiment_name).plant_key for r in results})
     stems = ["summary"] + [f"compare-{plant}" for plant in plants]
     manifest.data["summary_files"] = [stem + ext for stem in stems for ext in (".csv", ".md")]
     manifest.save()
     write_summary(rows, manifest.out)
     for plant in plants:
         plant_rows = [row for row, r in zip(rows, results)
-                      if experiments.get(r.experiment_name).plant == plant
+                      if experiments.get(r.experiment_name).plant_key == plant
                       and experiments.get(r.experiment_name).in_comparison]
         write_summary(plant_rows, manifest.out, stem=f"compare-{plant}")
 

@@ -1,15 +1,21 @@
 """Direct collocation of continuous-time optimal-control problems, solved with IPOPT.
 
-One builder, :class:`CollocationOCP`, turns ``dx/dt = f(x, u, p)`` on ``[0, H]`` into a sparse
-NLP: ``intervals`` mesh intervals, on each a state polynomial of ``degree`` through the interval
-start and the Legendre or Radau collocation points (CasADi ``collocation_points`` /
-``collocation_coeff``). Inputs are piecewise constant per interval (or per group of intervals,
-as an MPC needs) or collocated like the states (a continuous input, as the ultra-local OCP
-needs). The cost is a quadratic tracking integral (Gauss/Radau quadrature on the collocation
-points), an optional input-rate penalty and a terminal cost; terminal equalities and state /
-input bounds are constraints. The NLP is built once with ``nlpsol`` and re-solved as a
-parametric problem (initial state, model parameters, references), with warm starts from a
-previous solution shifted in time (primal *and* dual values).
+Three pieces, as rockit separates an ``Ocp`` from its ``method(DirectCollocation(...))``:
+
+- :class:`OCPProblem`: *what* is solved — ``dx/dt = f(x, u, p)`` on ``[0, horizon]``, a
+  quadratic tracking cost (state, input, input-rate and terminal weights), bounds and terminal
+  equalities;
+- :class:`DirectCollocation`: *how* it is transcribed — ``n_intervals`` mesh intervals, on each a
+  state polynomial of ``degree`` through the interval start and the Legendre or Radau collocation
+  points (CasADi ``collocation_points`` / ``collocation_coeff``); inputs piecewise constant per
+  interval (or per group of intervals, as an MPC needs) or collocated like the states (a
+  continuous input, as the ultra-local OCP needs); the cost integral by the matching quadrature.
+  :meth:`DirectCollocation.transcribe` gives the sparse NLP (a :class:`CollocationNLP`);
+- :class:`CollocationOCP`: the solver — the NLP built once with ``nlpsol`` (IPOPT, a cold and a
+  warm-start instance) and re-solved as a parametric problem (initial state, model parameters,
+  references), with warm starts from a previous solution shifted in time (primal *and* dual
+  values). ``CollocationOCP(dynamics, horizon, n_intervals, ...)`` builds all three at once;
+  :meth:`CollocationOCP.from_problem` takes a problem and a transcription.
 
 :func:`solve_ultra_local_ocp` is the numerical cross-check of
 :func:`mfpc_casadi.optimal.mfpc_closed_form` built on the same class.
@@ -29,7 +35,7 @@ import numpy as np
 
 from .checks import weight_matrix
 from .interrupts import interrupt_guard
-from .optimal import OptimalControlError, UltraLocalTrajectory
+from .optimal import OptimalControlError, UltraLocalTrajectory, check_ultra_local_problem
 
 SCHEMES = ("radau", "legendre")
 INPUT_MODES = ("piecewise_constant", "collocated")
@@ -100,7 +106,15 @@ class CollocationScheme:
     def basis(self, s) -> tuple[np.ndarray, np.ndarray]:
         """Lagrange basis on ``tau`` and its derivative (per unit ``s``) at points ``s`` in [0, 1].
 
-        Returns two arrays of shape ``(len(s), d + 1)``.
+        Parameters
+        ----------
+        s : float or array_like
+            Points of the unit interval.
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            The basis and its derivative, each of shape ``(len(s), d + 1)``.
         """
         s = np.atleast_1d(np.asarray(s, dtype=float))
         nodes = self.tau
@@ -121,6 +135,13 @@ class CollocationScheme:
 def collocation_scheme(degree: int = 3, scheme: str = "radau") -> CollocationScheme:
     """The :class:`CollocationScheme` of a given degree (cached).
 
+    Parameters
+    ----------
+    degree : int
+        Collocation points per interval, 1..9. Default: 3.
+    scheme : {"radau", "legendre"}
+        Radau IIA (the interval's end is a point) or Gauss-Legendre points. Default: ``"radau"``.
+
     Examples
     --------
     >>> s = collocation_scheme(3, "radau")
@@ -137,6 +158,345 @@ def collocation_scheme(degree: int = 3, scheme: str = "radau") -> CollocationSch
         scheme=scheme, degree=int(degree), tau=np.concatenate([[0.0], points]),
         C=np.array(C.full()), D=np.array(D.full()).ravel(), B=np.array(B.full()).ravel(),
     )
+
+
+
+# ---------------------------------------------------------------------------- the problem
+def _bounds(kind: str, bounds, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(lower, upper)`` arrays of size ``n`` (unbounded for None), checked."""
+    if bounds is None:
+        return np.full(n, -np.inf), np.full(n, np.inf)
+    lo = np.broadcast_to(np.asarray(bounds[0], dtype=float), (n,)).copy()
+    hi = np.broadcast_to(np.asarray(bounds[1], dtype=float), (n,)).copy()
+    bad = np.nonzero(lo > hi)[0]
+    if bad.size:
+        raise OptimalControlError(
+            f"infeasible {kind} bounds: lower > upper at index {bad.tolist()} "
+            f"(lower {lo[bad].tolist()}, upper {hi[bad].tolist()})")
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
+        raise OptimalControlError(f"{kind} bounds contain NaN")
+    return lo, hi
+
+
+@dataclass(frozen=True, eq=False)
+class OCPProblem:
+    """A continuous-time optimal-control problem with a quadratic tracking cost (what is solved).
+
+    Minimize ``int_0^H (x - x_ref)' Q (x - x_ref) + (u - u_ref)' R (u - u_ref) dt
+    + sum_j (u_j - u_(j-1))' rate_weight (u_j - u_(j-1)) + (x(H) - x_ref_H)' terminal_weight (x(H) - x_ref_H)``
+    subject to ``dx/dt = f(x, u, p)``, ``x(0) = x0``, the bounds and ``x_i(H) = x_ref_H,i`` for
+    the terminal-equality states. ``x0``, ``p``, the references and the input before the
+    horizon (``u_(-1)``) are parameters of each solve. The weights are normalized to matrices.
+
+    Parameters
+    ----------
+    dynamics : casadi.Function
+        ``f(x, u, p) -> dx/dt`` (e.g. ``Plant.ode_function``); ``p`` may be empty.
+    horizon : float
+        ``H``, in the model's time unit.
+    Q : array_like, optional
+        State weight (scalar, diagonal or full, PSD). Default: zero.
+    R : array_like, optional
+        Input weight. Default: zero.
+    rate_weight : array_like, optional
+        Weight of the moves between consecutive held inputs (piecewise-constant inputs only).
+        Default: None (no move penalty).
+    terminal_weight : array_like, optional
+        Weight of ``x(H) - x_ref_H``. Default: None.
+    state_bounds, input_bounds : (lower, upper) arrays, optional
+        Bounds (``inf`` where unbounded). Default: unbounded.
+    terminal_equality : sequence of int
+        Indices of states constrained to ``x_ref_H`` at ``H``. Default: none.
+
+    Examples
+    --------
+    >>> x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    >>> problem = OCPProblem(ca.Function("f", [x, u, ca.SX.sym("p", 0)], [-x + u]), horizon=2.0, Q=1.0, R=0.1)
+    >>> problem.nx, problem.nu, problem.R
+    (1, 1, array([[0.1]]))
+    """
+
+    dynamics: ca.Function
+    horizon: float
+    Q: np.ndarray | None = None
+    R: np.ndarray | None = None
+    rate_weight: np.ndarray | None = None
+    terminal_weight: np.ndarray | None = None
+    state_bounds: tuple[np.ndarray, np.ndarray] | None = None
+    input_bounds: tuple[np.ndarray, np.ndarray] | None = None
+    terminal_equality: Sequence[int] = ()
+
+    def __post_init__(self):
+        f = self.dynamics
+        if not isinstance(f, ca.Function) or f.n_in() != 3:
+            raise OptimalControlError("dynamics must be a casadi.Function f(x, u, p) -> dx/dt")
+        if not (math.isfinite(self.horizon) and self.horizon > 0):
+            raise OptimalControlError(f"horizon must be positive and finite, got {self.horizon}")
+        nx, nu = f.size1_in(0), f.size1_in(1)
+        normalized = {
+            "horizon": float(self.horizon),
+            "Q": weight_matrix("Q", self.Q, nx, error=OptimalControlError),
+            "R": weight_matrix("R", self.R, nu, error=OptimalControlError),
+            "rate_weight": weight_matrix("rate_weight", self.rate_weight, nu, allow_none=True,
+                                         error=OptimalControlError),
+            "terminal_weight": weight_matrix("terminal_weight", self.terminal_weight, nx, allow_none=True,
+                                             error=OptimalControlError),
+            "state_bounds": _bounds("state", self.state_bounds, nx),
+            "input_bounds": _bounds("input", self.input_bounds, nu),
+            "terminal_equality": tuple(int(i) for i in self.terminal_equality),
+        }
+        for i in normalized["terminal_equality"]:
+            if not 0 <= i < nx:
+                raise OptimalControlError(f"terminal-equality state index {i} out of range 0..{nx - 1}")
+        for name, value in normalized.items():
+            object.__setattr__(self, name, value)
+
+    @property
+    def nx(self) -> int:
+        """Number of states."""
+        return self.dynamics.size1_in(0)
+
+    @property
+    def nu(self) -> int:
+        """Number of inputs."""
+        return self.dynamics.size1_in(1)
+
+    @property
+    def n_p(self) -> int:
+        """Number of model parameters ``p``."""
+        return self.dynamics.size1_in(2)
+
+
+# ---------------------------------------------------------------------------- the transcription
+@dataclass(frozen=True, eq=False)
+class CollocationNLP:
+    """The NLP a :class:`DirectCollocation` makes of an :class:`OCPProblem`, with its index tables.
+
+    Attributes
+    ----------
+    nlp : dict
+        ``{"x", "p", "f", "g"}`` for ``casadi.nlpsol``: decision variables, parameters, cost,
+        equality constraints (``g = 0``).
+    lbw, ubw : numpy.ndarray
+        Bounds of the decision variables.
+    idx_x : numpy.ndarray
+        ``(n_intervals, degree + 1, nx)``: where each state node is in the decision vector.
+    idx_xN : numpy.ndarray
+        Where ``x(H)`` is.
+    idx_u : numpy.ndarray
+        ``(n_moves, nu)`` (held inputs) or ``(n_intervals, degree, nu)`` (collocated inputs).
+    idx_g : numpy.ndarray
+        ``(n_intervals, degree + 1, nx)``: the collocation equations of each interval and, last,
+        its continuity equation.
+    p_slices : dict
+        Where ``x0``, ``p``, ``xref``, ``uref``, ``xT`` and ``uprev`` are in the parameter vector.
+    n_params, n_w, n_g, n_moves : int
+        Sizes: parameters, decision variables, constraints, input values.
+    mesh : CollocationScheme
+        The collocation points and coefficients.
+    """
+
+    nlp: dict
+    lbw: np.ndarray
+    ubw: np.ndarray
+    idx_x: np.ndarray
+    idx_xN: np.ndarray
+    idx_u: np.ndarray
+    idx_g: np.ndarray
+    p_slices: dict
+    n_params: int
+    n_w: int
+    n_g: int
+    n_moves: int
+    mesh: CollocationScheme
+
+
+#: The parameter vector of every solve, in this order.
+_PARAMETERS = ("x0", "p", "xref", "uref", "xT", "uprev")
+
+
+class _Variables:
+    """Decision variables created one block at a time, with their bounds and indices."""
+
+    def __init__(self):
+        self.w, self.lbw, self.ubw, self.count = [], [], [], 0
+
+    def new(self, name: str, n: int, lo, hi):
+        v = ca.SX.sym(name, n)
+        self.w.append(v)
+        self.lbw.append(np.broadcast_to(lo, (n,)))
+        self.ubw.append(np.broadcast_to(hi, (n,)))
+        idx = np.arange(self.count, self.count + n)
+        self.count += n
+        return v, idx
+
+
+@dataclass(frozen=True)
+class DirectCollocation:
+    """Direct collocation of an :class:`OCPProblem` (how it is transcribed into an NLP).
+
+    Parameters
+    ----------
+    n_intervals : int
+        Mesh intervals ``N`` (length ``h = H / N``).
+    degree : int
+        Collocation points per interval. Default: 3.
+    scheme : {"radau", "legendre"}
+        Collocation points. Default: ``"radau"``.
+    input_mode : {"piecewise_constant", "collocated"}
+        Inputs held per group of ``intervals_per_input`` intervals (MPC), or collocated like the
+        states (a continuous input; no rate weight then). Default: ``"piecewise_constant"``.
+    intervals_per_input : int
+        Intervals sharing one held input (``n_intervals`` must be a multiple of it). Default: 1.
+
+    Examples
+    --------
+    >>> x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    >>> problem = OCPProblem(ca.Function("f", [x, u, ca.SX.sym("p", 0)], [-x + u]), horizon=2.0, Q=1.0, R=0.1)
+    >>> nlp = DirectCollocation(n_intervals=10).transcribe(problem)
+    >>> nlp.n_w, nlp.n_moves        # 10 intervals x 4 state nodes + x(H), 10 held inputs
+    (51, 10)
+    """
+
+    n_intervals: int
+    degree: int = 3
+    scheme: str = "radau"
+    input_mode: str = "piecewise_constant"
+    intervals_per_input: int = 1
+
+    def __post_init__(self):
+        N, m = self.n_intervals, self.intervals_per_input
+        if not (isinstance(N, (int, np.integer)) and N >= 1):
+            raise OptimalControlError(f"n_intervals must be a positive integer, got {N!r}")
+        if self.input_mode not in INPUT_MODES:
+            raise OptimalControlError(f"unknown input_mode {self.input_mode!r}; use one of {INPUT_MODES}")
+        if not (isinstance(m, (int, np.integer)) and m >= 1 and N % m == 0):
+            raise OptimalControlError(f"n_intervals ({N}) must be a multiple of intervals_per_input ({m})")
+        collocation_scheme(self.degree, self.scheme)  # checks scheme and degree
+        object.__setattr__(self, "n_intervals", int(N))
+        object.__setattr__(self, "degree", int(self.degree))
+        object.__setattr__(self, "intervals_per_input", int(m))
+
+    @property
+    def n_moves(self) -> int:
+        """Input values per input: one per held group, or one per collocation point."""
+        N = self.n_intervals
+        return N // self.intervals_per_input if self.input_mode == "piecewise_constant" else N * self.degree
+
+    def transcribe(self, problem: OCPProblem) -> CollocationNLP:
+        """The NLP of ``problem`` on this mesh.
+
+        Parameters
+        ----------
+        problem : OCPProblem
+            What to transcribe.
+        """
+        if problem.rate_weight is not None and self.input_mode == "collocated":
+            raise OptimalControlError("a rate weight needs piecewise-constant inputs")
+        mesh = collocation_scheme(self.degree, self.scheme)
+        params, p_slices, n_params = self._parameters(problem)
+        var = _Variables()
+        X, XN, idx_x, idx_xN = self._state_variables(problem, var)
+        U, idx_u = self._input_variables(problem, var)
+        g, J, idx_g = self._dynamics_and_stage_cost(problem, mesh, params, X, XN, U)
+        J = self._terminal_terms(problem, params, XN, U, g, J)
+        n_g = int(sum(gi.numel() for gi in g))
+        nlp = {"x": ca.vertcat(*var.w), "p": ca.vertcat(*(params[k] for k in _PARAMETERS)), "f": J,
+               "g": ca.vertcat(*g)}
+        return CollocationNLP(
+            nlp=nlp, lbw=np.concatenate(var.lbw), ubw=np.concatenate(var.ubw), idx_x=idx_x, idx_xN=idx_xN,
+            idx_u=idx_u, idx_g=idx_g, p_slices=p_slices, n_params=n_params, n_w=var.count, n_g=n_g,
+            n_moves=self.n_moves, mesh=mesh)
+
+    def _parameters(self, problem: OCPProblem):
+        """Symbols of x0, p, per-interval references, the terminal reference and the input before."""
+        nx, nu, N = problem.nx, problem.nu, self.n_intervals
+        xref, uref = ca.SX.sym("xref", nx, N), ca.SX.sym("uref", nu, N)
+        params = {"x0": ca.SX.sym("x0", nx), "p": ca.SX.sym("p", problem.n_p), "xref": ca.vec(xref),
+                  "uref": ca.vec(uref), "xT": ca.SX.sym("xrefT", nx), "uprev": ca.SX.sym("uprev", nu)}
+        sizes = [nx, problem.n_p, nx * N, nu * N, nx, nu]
+        offsets = np.cumsum([0] + sizes)
+        p_slices = dict(zip(_PARAMETERS, (slice(a, b) for a, b in zip(offsets[:-1], offsets[1:]))))
+        params["xref_matrix"], params["uref_matrix"] = xref, uref  # the same symbols, by interval
+        return params, p_slices, int(offsets[-1])
+
+    def _state_variables(self, problem: OCPProblem, var: _Variables):
+        N, d, nx = self.n_intervals, self.degree, problem.nx
+        x_lo, x_hi = problem.state_bounds
+        idx_x = np.zeros((N, d + 1, nx), dtype=int)
+        X = []
+        for k in range(N):
+            nodes = []
+            for j in range(d + 1):
+                # the very first node is x0 (an equality constraint); bounding it would make an
+                # estimate slightly outside the bounds infeasible
+                lo, hi = (-np.inf, np.inf) if (k == 0 and j == 0) else (x_lo, x_hi)
+                v, idx_x[k, j] = var.new(f"x_{k}_{j}", nx, lo, hi)
+                nodes.append(v)
+            X.append(nodes)
+        XN, idx_xN = var.new("x_N", nx, x_lo, x_hi)
+        return X, XN, idx_x, idx_xN
+
+    def _input_variables(self, problem: OCPProblem, var: _Variables):
+        nu, (u_lo, u_hi) = problem.nu, problem.input_bounds
+        if self.input_mode == "piecewise_constant":
+            idx_u = np.zeros((self.n_moves, nu), dtype=int)
+            U = []
+            for m in range(self.n_moves):
+                v, idx_u[m] = var.new(f"u_{m}", nu, u_lo, u_hi)
+                U.append(v)
+            return U, idx_u
+        idx_u = np.zeros((self.n_intervals, self.degree, nu), dtype=int)
+        U = []
+        for k in range(self.n_intervals):
+            row = []
+            for j in range(self.degree):
+                v, idx_u[k, j] = var.new(f"u_{k}_{j}", nu, u_lo, u_hi)
+                row.append(v)
+            U.append(row)
+        return U, idx_u
+
+    def _dynamics_and_stage_cost(self, problem: OCPProblem, mesh: CollocationScheme, params, X, XN, U):
+        """Initial condition, collocation and continuity equations; the quadrature of the stage cost."""
+        N, d, nx = self.n_intervals, self.degree, problem.nx
+        C, D, B = mesh.C, mesh.D, mesh.B
+        h = problem.horizon / N
+        Qm, Rm = ca.DM(problem.Q), ca.DM(problem.R)
+        J = 0
+        g = [X[0][0] - params["x0"]]
+        gcount = nx
+        idx_g = np.zeros((N, d + 1, nx), dtype=int)
+        for k in range(N):
+            xr, ur = params["xref_matrix"][:, k], params["uref_matrix"][:, k]
+            for j in range(1, d + 1):
+                xp = sum(C[r, j - 1] * X[k][r] for r in range(d + 1))
+                uk = U[k // self.intervals_per_input] if self.input_mode == "piecewise_constant" else U[k][j - 1]
+                g.append(xp - h * problem.dynamics(X[k][j], uk, params["p"]))
+                idx_g[k, j - 1] = np.arange(gcount, gcount + nx)
+                gcount += nx
+                ex, eu = X[k][j] - xr, uk - ur
+                J += h * B[j - 1] * (ca.bilin(Qm, ex, ex) + ca.bilin(Rm, eu, eu))
+            x_end = sum(D[r] * X[k][r] for r in range(d + 1))
+            nxt = X[k + 1][0] if k + 1 < N else XN
+            g.append(nxt - x_end)
+            idx_g[k, d] = np.arange(gcount, gcount + nx)
+            gcount += nx
+        return g, J, idx_g
+
+    def _terminal_terms(self, problem: OCPProblem, params, XN, U, g: list, J):
+        """The rate and terminal weights' terms of the cost; the terminal equalities (appended to ``g``)."""
+        if problem.rate_weight is not None:
+            Sm = ca.DM(problem.rate_weight)
+            prev = params["uprev"]
+            for m in range(self.n_moves):
+                J += ca.bilin(Sm, U[m] - prev, U[m] - prev)
+                prev = U[m]
+        if problem.terminal_weight is not None:
+            e = XN - params["xT"]
+            J += ca.bilin(ca.DM(problem.terminal_weight), e, e)
+        for i in problem.terminal_equality:
+            g.append(XN[i] - params["xT"][i])
+        return J
 
 
 # ---------------------------------------------------------------------------- solutions
@@ -161,13 +521,15 @@ class OCPSolution:
     t_mesh : numpy.ndarray
         Mesh times ``0, h, ..., H``.
     x_nodes : numpy.ndarray
-        ``(intervals, d + 1, nx)``: states at each interval's start and collocation points.
+        ``(n_intervals, d + 1, nx)``: states at each interval's start and collocation points.
     x_final : numpy.ndarray
         State at ``H``.
     u_values : numpy.ndarray
-        Piecewise-constant inputs ``(n_moves, nu)``, or collocated ones ``(intervals, d, nu)``.
+        Piecewise-constant inputs ``(n_moves, nu)``, or collocated ones ``(n_intervals, d, nu)``.
     w, lam_g, lam_x : numpy.ndarray
         Raw primal and dual vectors (what a warm start shifts).
+    ocp : CollocationOCP
+        The OCP solved (its mesh interpolates the solution).
     """
 
     success: bool
@@ -183,7 +545,7 @@ class OCPSolution:
     w: np.ndarray = field(repr=False)
     lam_g: np.ndarray = field(repr=False)
     lam_x: np.ndarray = field(repr=False)
-    _ocp: "CollocationOCP" = field(repr=False, default=None)
+    ocp: "CollocationOCP" = field(repr=False, default=None)
 
     @property
     def status_code(self) -> int:
@@ -192,42 +554,61 @@ class OCPSolution:
 
     @property
     def x_mesh(self) -> np.ndarray:
-        """States at the mesh times, ``(intervals + 1, nx)``."""
+        """States at the mesh times, ``(n_intervals + 1, nx)``."""
         return np.vstack([self.x_nodes[:, 0, :], self.x_final[None, :]])
 
     def costate_mesh(self) -> np.ndarray:
-        """Costate ``p(t_k) = dJ*/dx(t_k)`` at the mesh times, ``(intervals + 1, nx)``.
+        """Costate ``p(t_k) = dJ*/dx(t_k)`` at the mesh times, ``(n_intervals + 1, nx)``.
 
         From the multipliers of the initial-condition and continuity constraints (IPOPT's
         Lagrangian is ``f + lam_g' g`` with ``g = x_k - x_end(k-1)``, so ``p = -lam_g``). At the
         mesh points these are superconvergent like the states, unlike the stage values.
         """
-        ocp = self._ocp
-        rows = [self.lam_g[:ocp.nx]] + [self.lam_g[ocp._idx_g[k, ocp.degree]] for k in range(ocp.intervals)]
+        ocp = self.ocp
+        idx_g = ocp.nlp.idx_g
+        rows = [self.lam_g[:ocp.nx]] + [self.lam_g[idx_g[k, ocp.degree]] for k in range(ocp.n_intervals)]
         return -np.vstack(rows)
 
     def _locate(self, t):
-        ocp = self._ocp
+        ocp = self.ocp
         t = np.atleast_1d(np.asarray(t, dtype=float))
-        h = ocp.horizon / ocp.intervals
-        k = np.clip(np.floor(t / h).astype(int), 0, ocp.intervals - 1)
+        h = ocp.horizon / ocp.n_intervals
+        k = np.clip(np.floor(t / h).astype(int), 0, ocp.n_intervals - 1)
         return k, (t - k * h) / h, h
 
     def x(self, t) -> np.ndarray:
-        """The collocation polynomials at times ``t`` (``(len(t), nx)``)."""
+        """The collocation polynomials at times ``t`` (``(len(t), nx)``).
+
+        Parameters
+        ----------
+        t : float or array_like
+            Times in ``[0, H]``.
+        """
         k, s, _ = self._locate(t)
-        L, _ = self._ocp.mesh.basis(s)
+        L, _ = self.ocp.mesh.basis(s)
         return np.einsum("nr,nri->ni", L, self.x_nodes[k])
 
     def xdot(self, t) -> np.ndarray:
-        """Time derivative of the collocation polynomials at ``t``."""
+        """Time derivative of the collocation polynomials at ``t``.
+
+        Parameters
+        ----------
+        t : float or array_like
+            Times in ``[0, H]``.
+        """
         k, s, h = self._locate(t)
-        _, dL = self._ocp.mesh.basis(s)
+        _, dL = self.ocp.mesh.basis(s)
         return np.einsum("nr,nri->ni", dL, self.x_nodes[k]) / h
 
     def u(self, t) -> np.ndarray:
-        """Inputs at ``t``: the held value, or the interpolated collocated inputs."""
-        ocp = self._ocp
+        """Inputs at ``t``: the held value, or the interpolated collocated inputs.
+
+        Parameters
+        ----------
+        t : float or array_like
+            Times in ``[0, H]``.
+        """
+        ocp = self.ocp
         k, s, _ = self._locate(t)
         if ocp.input_mode == "piecewise_constant":
             return self.u_values[k // ocp.intervals_per_input]
@@ -241,20 +622,15 @@ class OCPSolution:
         return out
 
 
-def _as_matrix(name: str, value, n: int, *, allow_none: bool = True) -> np.ndarray | None:
-    """A cost weight as an ``(n, n)`` symmetric PSD matrix (scalar, diagonal or full), checked."""
-    return weight_matrix(name, value, n, allow_none=allow_none, error=OptimalControlError)
-
-
-# ---------------------------------------------------------------------------- the builder
+# ---------------------------------------------------------------------------- the solver
 class CollocationOCP:
-    """A continuous-time OCP by direct collocation, built once and solved many times.
+    """An :class:`OCPProblem` transcribed by :class:`DirectCollocation`, built once, solved many times.
 
-    Minimizes ``int_0^H (x - x_ref)' Q (x - x_ref) + (u - u_ref)' R (u - u_ref) dt
-    + sum_j (u_j - u_{j-1})' S (u_j - u_{j-1}) + (x(H) - x_ref_H)' P (x(H) - x_ref_H)``
-    subject to ``dx/dt = f(x, u, p)``, ``x(0) = x0``, bounds and ``x_i(H) = x_ref_H,i`` for the
-    terminal-equality states. ``x0``, ``p``, the references (one per interval) and the input
-    before the horizon are parameters of each :meth:`solve`.
+    ``CollocationOCP(dynamics, horizon, n_intervals, ...)`` makes the problem and the
+    transcription from its arguments; :meth:`from_problem` takes them ready-made. The NLP is
+    built once with ``nlpsol`` (IPOPT: a cold-start and a warm-start instance); ``x0``, ``p``,
+    the references (one per interval) and the input before the horizon are parameters of each
+    :meth:`solve`.
 
     Parameters
     ----------
@@ -262,31 +638,44 @@ class CollocationOCP:
         ``f(x, u, p) -> dx/dt`` (e.g. ``Plant.ode_function``); ``p`` may be empty.
     horizon : float
         ``H`` in the model's time unit.
-    intervals : int
+    n_intervals : int
         Mesh intervals ``N`` (length ``h = H / N``).
     degree : int
-        Collocation points per interval.
+        Collocation points per interval. Default: 3.
     scheme : {"radau", "legendre"}
+        Collocation points. Default: ``"radau"``.
     input_mode : {"piecewise_constant", "collocated"}
         Inputs held per group of ``intervals_per_input`` intervals (MPC), or collocated like the
-        states (a continuous input; no input-rate penalty then).
+        states (a continuous input; no rate weight then). Default: ``"piecewise_constant"``.
     intervals_per_input : int
-        Intervals sharing one held input (``intervals`` must be a multiple of it).
+        Intervals sharing one held input (``n_intervals`` must be a multiple of it). Default: 1.
     state_bounds, input_bounds : (lower, upper) arrays, optional
         Bounds enforced at every collocation point (states) and on every input value.
-    Q, R, S, P : array_like, optional
-        State, input, input-rate and terminal weights (scalar, diagonal or full, PSD).
+    Q, R : array_like, optional
+        State and input weights of the tracking integral (scalar, diagonal or full, PSD).
+    rate_weight : array_like, optional
+        Weight of the moves between consecutive held inputs, the first from ``u_prev``.
+    terminal_weight : array_like, optional
+        Weight of ``x(H) - x_ref_H``.
     terminal_equality : sequence of int
         Indices of states constrained to ``x_ref_H`` at ``H``.
     solver_options : mapping, optional
         ``nlpsol`` options on top of :data:`DEFAULT_IPOPT_OPTIONS` (e.g. ``{"ipopt.max_iter": 50}``).
 
+    Attributes
+    ----------
+    problem : OCPProblem
+        What is solved.
+    method : DirectCollocation
+        How it is transcribed.
+    nlp : CollocationNLP
+        The transcription.
+
     Examples
     --------
-    >>> import casadi as ca
     >>> x, u = ca.SX.sym("x"), ca.SX.sym("u")
     >>> f = ca.Function("f", [x, u, ca.SX.sym("p", 0)], [-x + u])
-    >>> ocp = CollocationOCP(f, horizon=2.0, intervals=10, Q=1.0, R=0.1)
+    >>> ocp = CollocationOCP(f, horizon=2.0, n_intervals=10, Q=1.0, R=0.1)
     >>> sol = ocp.solve(x0=[1.0])
     >>> sol.success, sol.u_values.shape
     (True, (10, 1))
@@ -296,193 +685,97 @@ class CollocationOCP:
         self,
         dynamics: ca.Function,
         horizon: float,
-        intervals: int,
+        n_intervals: int,
         degree: int = 3,
         scheme: str = "radau",
         input_mode: str = "piecewise_constant",
         intervals_per_input: int = 1,
         state_bounds: tuple[Sequence[float], Sequence[float]] | None = None,
         input_bounds: tuple[Sequence[float], Sequence[float]] | None = None,
-        Q=None, R=None, S=None, P=None,
+        Q=None, R=None, rate_weight=None, terminal_weight=None,
         terminal_equality: Sequence[int] = (),
         solver_options: Mapping | None = None,
     ):
-        if not isinstance(dynamics, ca.Function) or dynamics.n_in() != 3:
-            raise OptimalControlError("dynamics must be a casadi.Function f(x, u, p) -> dx/dt")
-        if not (math.isfinite(horizon) and horizon > 0):
-            raise OptimalControlError(f"horizon must be positive and finite, got {horizon}")
-        if not (isinstance(intervals, (int, np.integer)) and intervals >= 1):
-            raise OptimalControlError(f"intervals must be a positive integer, got {intervals!r}")
-        if input_mode not in INPUT_MODES:
-            raise OptimalControlError(f"unknown input_mode {input_mode!r}; use one of {INPUT_MODES}")
-        if not (isinstance(intervals_per_input, (int, np.integer)) and intervals_per_input >= 1
-                and intervals % intervals_per_input == 0):
-            raise OptimalControlError(
-                f"intervals ({intervals}) must be a multiple of intervals_per_input ({intervals_per_input})")
-        self.mesh = collocation_scheme(degree, scheme)
-        self.horizon, self.intervals = float(horizon), int(intervals)
-        self.degree, self.scheme, self.input_mode = int(degree), scheme, input_mode
-        self.intervals_per_input = int(intervals_per_input)
-        self.nx = dynamics.size1_in(0)
-        self.nu = dynamics.size1_in(1)
-        self.np = dynamics.size1_in(2)
-        nx, nu, N, d = self.nx, self.nu, self.intervals, self.degree
-        self.Q = _as_matrix("Q", Q, nx, allow_none=False)
-        self.R = _as_matrix("R", R, nu, allow_none=False)
-        self.S = _as_matrix("S (input-rate weight)", S, nu)
-        self.P = _as_matrix("P (terminal weight)", P, nx)
-        if self.S is not None and input_mode == "collocated":
-            raise OptimalControlError("an input-rate weight needs piecewise-constant inputs")
-        self.terminal_equality = tuple(int(i) for i in terminal_equality)
-        for i in self.terminal_equality:
-            if not 0 <= i < nx:
-                raise OptimalControlError(f"terminal-equality state index {i} out of range 0..{nx - 1}")
-        x_lo, x_hi = self._bounds("state", state_bounds, nx)
-        u_lo, u_hi = self._bounds("input", input_bounds, nu)
-        self.n_moves = N // self.intervals_per_input if input_mode == "piecewise_constant" else N * d
-        self.dynamics = dynamics
+        problem = OCPProblem(dynamics, horizon, Q=Q, R=R, rate_weight=rate_weight, terminal_weight=terminal_weight,
+                             state_bounds=state_bounds, input_bounds=input_bounds,
+                             terminal_equality=terminal_equality)
+        method = DirectCollocation(n_intervals, degree, scheme, input_mode, intervals_per_input)
+        self._build(problem, method, solver_options)
 
-        # ---- parameters: x0, p, per-interval references, terminal reference, input before
-        p_x0 = ca.SX.sym("x0", nx)
-        p_p = ca.SX.sym("p", self.np)
-        p_xref = ca.SX.sym("xref", nx, N)
-        p_uref = ca.SX.sym("uref", nu, N)
-        p_xT = ca.SX.sym("xrefT", nx)
-        p_uprev = ca.SX.sym("uprev", nu)
-        params = [p_x0, p_p, ca.vec(p_xref), ca.vec(p_uref), p_xT, p_uprev]
-        sizes = [nx, self.np, nx * N, nu * N, nx, nu]
-        offsets = np.cumsum([0] + sizes)
-        self._p_slices = dict(zip(("x0", "p", "xref", "uref", "xT", "uprev"),
-                                  (slice(a, b) for a, b in zip(offsets[:-1], offsets[1:]))))
-        self.n_params = int(offsets[-1])
+    @classmethod
+    def from_problem(cls, problem: OCPProblem, method: DirectCollocation,
+                     solver_options: Mapping | None = None) -> "CollocationOCP":
+        """The solver of ``problem`` transcribed by ``method``.
 
-        # ---- decision variables, with index tables for warm-start shifting
-        w, lbw, ubw = [], [], []
-        count = 0
+        Parameters
+        ----------
+        problem : OCPProblem
+            What to solve.
+        method : DirectCollocation
+            How to transcribe it.
+        solver_options : mapping, optional
+            ``nlpsol`` options on top of :data:`DEFAULT_IPOPT_OPTIONS`.
+        """
+        ocp = cls.__new__(cls)
+        ocp._build(problem, method, solver_options)
+        return ocp
 
-        def new(name, n, lo, hi):
-            nonlocal count
-            v = ca.SX.sym(name, n)
-            w.append(v)
-            lbw.append(np.broadcast_to(lo, (n,)))
-            ubw.append(np.broadcast_to(hi, (n,)))
-            idx = np.arange(count, count + n)
-            count += n
-            return v, idx
-
-        self._idx_x = np.zeros((N, d + 1, nx), dtype=int)
-        X = []
-        for k in range(N):
-            nodes = []
-            for j in range(d + 1):
-                # the very first node is x0 (an equality constraint); bounding it would make an
-                # estimate slightly outside the bounds infeasible
-                lo, hi = (-np.inf, np.inf) if (k == 0 and j == 0) else (x_lo, x_hi)
-                v, idx = new(f"x_{k}_{j}", nx, lo, hi)
-                nodes.append(v)
-                self._idx_x[k, j] = idx
-            X.append(nodes)
-        XN, self._idx_xN = new("x_N", nx, x_lo, x_hi)
-        if input_mode == "piecewise_constant":
-            U = []
-            self._idx_u = np.zeros((self.n_moves, nu), dtype=int)
-            for m in range(self.n_moves):
-                v, idx = new(f"u_{m}", nu, u_lo, u_hi)
-                U.append(v)
-                self._idx_u[m] = idx
-        else:
-            U = []
-            self._idx_u = np.zeros((N, d, nu), dtype=int)
-            for k in range(N):
-                row = []
-                for j in range(d):
-                    v, idx = new(f"u_{k}_{j}", nu, u_lo, u_hi)
-                    row.append(v)
-                    self._idx_u[k, j] = idx
-                U.append(row)
-        self.n_w = count
-
-        # ---- constraints and cost
-        g, gcount = [], 0
-        C, D, B = self.mesh.C, self.mesh.D, self.mesh.B
-        h = self.horizon / N
-        Qm, Rm = ca.DM(self.Q), ca.DM(self.R)
-        J = 0
-        g.append(X[0][0] - p_x0)
-        gcount += nx
-        self._idx_g = np.zeros((N, d + 1, nx), dtype=int)
-        for k in range(N):
-            xr, ur = p_xref[:, k], p_uref[:, k]
-            for j in range(1, d + 1):
-                xp = sum(C[r, j - 1] * X[k][r] for r in range(d + 1))
-                uk = U[k // self.intervals_per_input] if input_mode == "piecewise_constant" else U[k][j - 1]
-                g.append(xp - h * dynamics(X[k][j], uk, p_p))
-                self._idx_g[k, j - 1] = np.arange(gcount, gcount + nx)
-                gcount += nx
-                ex, eu = X[k][j] - xr, uk - ur
-                J += h * B[j - 1] * (ca.bilin(Qm, ex, ex) + ca.bilin(Rm, eu, eu))
-            x_end = sum(D[r] * X[k][r] for r in range(d + 1))
-            nxt = X[k + 1][0] if k + 1 < N else XN
-            g.append(nxt - x_end)
-            self._idx_g[k, d] = np.arange(gcount, gcount + nx)
-            gcount += nx
-        if self.S is not None:
-            Sm = ca.DM(self.S)
-            prev = p_uprev
-            for m in range(self.n_moves):
-                J += ca.bilin(Sm, U[m] - prev, U[m] - prev)
-                prev = U[m]
-        if self.P is not None:
-            e = XN - p_xT
-            J += ca.bilin(ca.DM(self.P), e, e)
-        for i in self.terminal_equality:
-            g.append(XN[i] - p_xT[i])
-            gcount += 1
-        self.n_g = gcount
-        self._lbw = np.concatenate(lbw)
-        self._ubw = np.concatenate(ubw)
-        self._nlp = {"x": ca.vertcat(*w), "p": ca.vertcat(*params), "f": J, "g": ca.vertcat(*g)}
+    def _build(self, problem: OCPProblem, method: DirectCollocation, solver_options) -> None:
+        self.problem, self.method = problem, method
+        self.nlp = method.transcribe(problem)
+        self.nx, self.nu, self.n_p = problem.nx, problem.nu, problem.n_p
+        self.horizon, self.n_intervals, self.degree = problem.horizon, method.n_intervals, method.degree
+        self.scheme, self.input_mode = method.scheme, method.input_mode
+        self.intervals_per_input, self.n_moves, self.mesh = method.intervals_per_input, self.nlp.n_moves, self.nlp.mesh
         self._shift_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.set_solver_options(solver_options)
 
-    @staticmethod
-    def _bounds(kind: str, bounds, n: int) -> tuple[np.ndarray, np.ndarray]:
-        if bounds is None:
-            return np.full(n, -np.inf), np.full(n, np.inf)
-        lo = np.broadcast_to(np.asarray(bounds[0], dtype=float), (n,)).copy()
-        hi = np.broadcast_to(np.asarray(bounds[1], dtype=float), (n,)).copy()
-        bad = np.nonzero(lo > hi)[0]
-        if bad.size:
-            raise OptimalControlError(
-                f"infeasible {kind} bounds: lower > upper at index {bad.tolist()} "
-                f"(lower {lo[bad].tolist()}, upper {hi[bad].tolist()})")
-        if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
-            raise OptimalControlError(f"{kind} bounds contain NaN")
-        return lo, hi
-
     def set_solver_options(self, solver_options: Mapping | None = None) -> None:
-        """(Re)create the cold and warm IPOPT solvers with these ``nlpsol`` options."""
+        """(Re)create the cold and warm IPOPT solvers with these ``nlpsol`` options.
+
+        Parameters
+        ----------
+        solver_options : mapping, optional
+            Options on top of :data:`DEFAULT_IPOPT_OPTIONS`; the warm solver adds
+            :data:`WARM_START_OPTIONS` (unless overridden here).
+        """
         opts = {**DEFAULT_IPOPT_OPTIONS, **dict(solver_options or {})}
         self.solver_options = opts
-        self._solver = ca.nlpsol("ocp_cold", "ipopt", self._nlp, opts)
-        self._warm_solver = ca.nlpsol("ocp_warm", "ipopt", self._nlp, {**opts, **WARM_START_OPTIONS, **{
+        nlp = self.nlp.nlp
+        self._solver = ca.nlpsol("ocp_cold", "ipopt", nlp, opts)
+        self._warm_solver = ca.nlpsol("ocp_warm", "ipopt", nlp, {**opts, **WARM_START_OPTIONS, **{
             k: v for k, v in dict(solver_options or {}).items() if k in WARM_START_OPTIONS}})
 
     @property
     def mesh_times(self) -> np.ndarray:
         """``0, h, ..., H``."""
-        return np.linspace(0.0, self.horizon, self.intervals + 1)
+        return np.linspace(0.0, self.horizon, self.n_intervals + 1)
 
     def node_times(self) -> np.ndarray:
-        """Times of the interval starts and collocation points, ``(intervals, d + 1)``."""
-        h = self.horizon / self.intervals
-        return (np.arange(self.intervals)[:, None] + self.mesh.tau[None, :]) * h
+        """Times of the interval starts and collocation points, ``(n_intervals, d + 1)``."""
+        h = self.horizon / self.n_intervals
+        return (np.arange(self.n_intervals)[:, None] + self.mesh.tau[None, :]) * h
 
     # ---------------------------------------------------------------- solving
     def parameter_vector(self, x0, p=None, x_ref=None, u_ref=None, x_ref_terminal=None, u_prev=None) -> np.ndarray:
-        """Pack the parameters of one solve (references: one row per interval, or one row for all)."""
-        nx, nu, N = self.nx, self.nu, self.intervals
-        out = np.zeros(self.n_params)
+        """Pack the parameters of one solve (see :meth:`solve` for the arguments).
+
+        Parameters
+        ----------
+        x0 : array_like
+            Initial state.
+        p : array_like, optional
+            Model parameters.
+        x_ref, u_ref : array_like, optional
+            References per interval (``(n_intervals, n)``) or constant (``(n,)``); default 0.
+        x_ref_terminal : array_like, optional
+            Reference of ``x(H)``; default ``x_ref``'s last row.
+        u_prev : array_like, optional
+            Input applied before the horizon; default 0.
+        """
+        nx, nu, N = self.nx, self.nu, self.n_intervals
+        slices = self.nlp.p_slices
+        out = np.zeros(self.nlp.n_params)
 
         def rows(name, value, n):
             arr = np.zeros((N, n)) if value is None else np.asarray(value, dtype=float)
@@ -495,67 +788,91 @@ class CollocationOCP:
         x0 = np.asarray(x0, dtype=float).reshape(-1)
         if x0.size != nx:
             raise OptimalControlError(f"x0 has {x0.size} entries, expected {nx}")
-        out[self._p_slices["x0"]] = x0
+        out[slices["x0"]] = x0
         pv = np.zeros(0) if p is None else np.asarray(p, dtype=float).reshape(-1)
-        if pv.size != self.np:
-            raise OptimalControlError(f"p has {pv.size} entries, expected {self.np}")
-        out[self._p_slices["p"]] = pv
+        if pv.size != self.n_p:
+            raise OptimalControlError(f"p has {pv.size} entries, expected {self.n_p}")
+        out[slices["p"]] = pv
         xr = rows("x_ref", x_ref, nx)
-        out[self._p_slices["xref"]] = xr.reshape(-1)  # column k of the (nx, N) matrix = row k
-        out[self._p_slices["uref"]] = rows("u_ref", u_ref, nu).reshape(-1)
+        out[slices["xref"]] = xr.reshape(-1)  # column k of the (nx, N) matrix = row k
+        out[slices["uref"]] = rows("u_ref", u_ref, nu).reshape(-1)
         xT = xr[-1] if x_ref_terminal is None else np.asarray(x_ref_terminal, dtype=float).reshape(-1)
-        out[self._p_slices["xT"]] = xT
-        out[self._p_slices["uprev"]] = np.zeros(nu) if u_prev is None else np.asarray(u_prev, dtype=float).reshape(-1)
+        out[slices["xT"]] = xT
+        out[slices["uprev"]] = np.zeros(nu) if u_prev is None else np.asarray(u_prev, dtype=float).reshape(-1)
         if not np.all(np.isfinite(out)):
             raise OptimalControlError("OCP parameters (x0, p, references) must be finite")
         return out
 
     def initial_guess(self, x0, u=None) -> np.ndarray:
-        """A flat primal guess: every state node at ``x0``, every input at ``u`` (default 0)."""
-        w = np.zeros(self.n_w)
-        w[self._idx_x] = np.asarray(x0, dtype=float).reshape(-1)
-        w[self._idx_xN] = np.asarray(x0, dtype=float).reshape(-1)
-        w[self._idx_u] = 0.0 if u is None else np.asarray(u, dtype=float).reshape(-1)
-        return np.clip(w, self._lbw, self._ubw)
+        """A flat primal guess: every state node at ``x0``, every input at ``u``.
 
-    def shift_maps(self, intervals: int) -> tuple[np.ndarray, np.ndarray]:
-        """Index maps ``(w_map, g_map)`` moving a solution ``intervals`` ahead in time.
-
-        ``w_new = w_old[w_map]``: interval ``k`` takes interval ``k + s``'s values; the tail
-        intervals are filled with the old final state (a steady continuation) and the last input.
+        Parameters
+        ----------
+        x0 : array_like
+            The state every node starts at.
+        u : array_like, optional
+            The input every input value starts at; default 0.
         """
-        s = int(intervals)
+        nlp = self.nlp
+        w = np.zeros(nlp.n_w)
+        w[nlp.idx_x] = np.asarray(x0, dtype=float).reshape(-1)
+        w[nlp.idx_xN] = np.asarray(x0, dtype=float).reshape(-1)
+        w[nlp.idx_u] = 0.0 if u is None else np.asarray(u, dtype=float).reshape(-1)
+        return np.clip(w, nlp.lbw, nlp.ubw)
+
+    def shift_maps(self, shift: int) -> tuple[np.ndarray, np.ndarray]:
+        """Index maps ``(w_map, g_map)`` moving a solution ``shift`` intervals ahead in time.
+
+        ``w_new = w_old[w_map]``: interval ``k`` takes interval ``k + shift``'s values; the tail
+        intervals are filled with the old final state (a steady continuation) and the last input.
+
+        Parameters
+        ----------
+        shift : int
+            Mesh intervals to move (a multiple of ``intervals_per_input`` for held inputs).
+        """
+        s = int(shift)
         if s in self._shift_cache:
             return self._shift_cache[s]
-        N, d = self.intervals, self.degree
-        w_map = np.arange(self.n_w)
-        g_map = np.arange(self.n_g)
+        nlp, N, d = self.nlp, self.n_intervals, self.degree
+        w_map = np.arange(nlp.n_w)
+        g_map = np.arange(nlp.n_g)
         for k in range(N):
             if k + s < N:
-                w_map[self._idx_x[k]] = self._idx_x[k + s]
-                g_map[self._idx_g[k]] = self._idx_g[k + s]
+                w_map[nlp.idx_x[k]] = nlp.idx_x[k + s]
+                g_map[nlp.idx_g[k]] = nlp.idx_g[k + s]
             else:
-                w_map[self._idx_x[k]] = np.broadcast_to(self._idx_xN, (d + 1, self.nx))
-                g_map[self._idx_g[k]] = self._idx_g[N - 1]
+                w_map[nlp.idx_x[k]] = np.broadcast_to(nlp.idx_xN, (d + 1, self.nx))
+                g_map[nlp.idx_g[k]] = nlp.idx_g[N - 1]
         if self.input_mode == "piecewise_constant":
             if s % self.intervals_per_input:
                 raise OptimalControlError(
                     f"a shift of {s} intervals does not align with inputs held for {self.intervals_per_input}")
             sm = s // self.intervals_per_input
             for m in range(self.n_moves):
-                w_map[self._idx_u[m]] = self._idx_u[min(m + sm, self.n_moves - 1)]
+                w_map[nlp.idx_u[m]] = nlp.idx_u[min(m + sm, self.n_moves - 1)]
         else:
             for k in range(N):
-                w_map[self._idx_u[k]] = self._idx_u[min(k + s, N - 1)]
+                w_map[nlp.idx_u[k]] = nlp.idx_u[min(k + s, N - 1)]
         self._shift_cache[s] = (w_map, g_map)
         return w_map, g_map
 
     def shifted_guess(self, solution: OCPSolution, shift: int, x0) -> np.ndarray:
-        """The primal values of ``solution`` moved ``shift`` intervals ahead, starting at ``x0``."""
+        """The primal values of ``solution`` moved ``shift`` intervals ahead, starting at ``x0``.
+
+        Parameters
+        ----------
+        solution : OCPSolution
+            A previous solution.
+        shift : int
+            Mesh intervals since it was computed.
+        x0 : array_like
+            The new initial state.
+        """
         w_map, _ = self.shift_maps(shift) if shift else (slice(None), None)
         w0 = solution.w[w_map].copy()
-        w0[self._idx_x[0, 0]] = np.asarray(x0, dtype=float).reshape(-1)  # pinned to x0 anyway
-        return np.clip(w0, self._lbw, self._ubw)
+        w0[self.nlp.idx_x[0, 0]] = np.asarray(x0, dtype=float).reshape(-1)  # pinned to x0 anyway
+        return np.clip(w0, self.nlp.lbw, self.nlp.ubw)
 
     def solve(self, x0, p=None, x_ref=None, u_ref=None, x_ref_terminal=None, u_prev=None,
               guess: np.ndarray | None = None, warm_start: OCPSolution | None = None,
@@ -569,11 +886,11 @@ class CollocationOCP:
         p : array_like, optional
             Model parameters passed to ``dynamics``.
         x_ref, u_ref : array_like, optional
-            References per interval (``(intervals, n)``) or constant (``(n,)``); default 0.
+            References per interval (``(n_intervals, n)``) or constant (``(n,)``); default 0.
         x_ref_terminal : array_like, optional
-            Reference of ``x(H)`` (terminal cost and equalities); default ``x_ref``'s last row.
+            Reference of ``x(H)`` (terminal weight and equalities); default ``x_ref``'s last row.
         u_prev : array_like, optional
-            Input applied before the horizon (input-rate penalty).
+            Input applied before the horizon (rate weight).
         guess : numpy.ndarray, optional
             Primal starting point for a cold solve (default :meth:`initial_guess`).
         warm_start : OCPSolution, optional
@@ -583,8 +900,8 @@ class CollocationOCP:
             Intervals between the previous solve and this one.
         """
         pv = self.parameter_vector(x0, p, x_ref, u_ref, x_ref_terminal, u_prev)
-        lbg = np.zeros(self.n_g)
-        args = {"p": pv, "lbx": self._lbw, "ubx": self._ubw, "lbg": lbg, "ubg": lbg}
+        lbg = np.zeros(self.nlp.n_g)
+        args = {"p": pv, "lbx": self.nlp.lbw, "ubx": self.nlp.ubw, "lbg": lbg, "ubg": lbg}
         if warm_start is not None:
             w_map, g_map = self.shift_maps(shift) if shift else (slice(None), slice(None))
             args.update(x0=self.shifted_guess(warm_start, shift, x0), lam_x0=warm_start.lam_x[w_map],
@@ -597,41 +914,69 @@ class CollocationOCP:
         with interrupt_guard():  # CasADi turns Ctrl-C into a failed solve: raise it instead
             out = solver(**args)
         elapsed = time.perf_counter() - start
-        stats = solver.stats()
+        return self._solution(out, solver.stats(), elapsed, warm_start is not None)
+
+    def _solution(self, out, stats, elapsed: float, warm: bool) -> OCPSolution:
         status = str(stats.get("return_status", "unknown"))
         wv = np.asarray(out["x"]).ravel()
-        x_nodes = wv[self._idx_x]
-        u_values = wv[self._idx_u]
         return OCPSolution(
             success=status in SUCCESS_STATUSES and bool(np.all(np.isfinite(wv))), status=status,
             iterations=int(stats.get("iter_count", -1)), cost=float(out["f"]), solve_time=elapsed,
-            warm=warm_start is not None, t_mesh=self.mesh_times, x_nodes=x_nodes, x_final=wv[self._idx_xN],
-            u_values=u_values, w=wv, lam_g=np.asarray(out["lam_g"]).ravel(),
-            lam_x=np.asarray(out["lam_x"]).ravel(), _ocp=self,
+            warm=warm, t_mesh=self.mesh_times, x_nodes=wv[self.nlp.idx_x], x_final=wv[self.nlp.idx_xN],
+            u_values=wv[self.nlp.idx_u], w=wv, lam_g=np.asarray(out["lam_g"]).ravel(),
+            lam_x=np.asarray(out["lam_x"]).ravel(), ocp=self,
         )
 
     def __repr__(self) -> str:
-        return (f"CollocationOCP(nx={self.nx}, nu={self.nu}, horizon={self.horizon:g}, intervals={self.intervals}, "
+        return (f"CollocationOCP(nx={self.nx}, nu={self.nu}, horizon={self.horizon:g}, n_intervals={self.n_intervals}, "
                 f"{self.scheme} degree {self.degree}, inputs {self.input_mode})")
 
 
 # ---------------------------------------------------------------------------- ultra-local OCP
 @functools.lru_cache(maxsize=32)
-def _ultra_local_ocp(horizon: float, q: float, r: float, intervals: int, degree: int, scheme: str) -> CollocationOCP:
+def _ultra_local_ocp(horizon: float, q: float, r: float, n_intervals: int, degree: int, scheme: str) -> CollocationOCP:
     y, u, p = ca.SX.sym("y"), ca.SX.sym("u"), ca.SX.sym("p", 2)  # p = (a, alpha)
     f = ca.Function("ultra_local", [y, u, p], [p[0] + p[1] * u])
     # The cost weights are fixed here (part of the cache key); the set-point enters as x_ref.
-    return CollocationOCP(f, horizon, intervals, degree, scheme, input_mode="collocated",
+    return CollocationOCP(f, horizon, n_intervals, degree, scheme, input_mode="collocated",
                           Q=q, R=r, terminal_equality=(0,))
 
 
 def default_intervals(lam: float, horizon: float, lam_h: float = 0.1, minimum: int = 10, maximum: int = 4000) -> int:
-    """Mesh intervals so that ``lambda * h <= lam_h`` (clipped to ``[minimum, maximum]``)."""
+    """Mesh intervals so that ``lambda * h <= lam_h`` (clipped to ``[minimum, maximum]``).
+
+    Parameters
+    ----------
+    lam : float
+        ``lambda = |alpha| sqrt(q / r)``, the rate of the optimal exponentials.
+    horizon : float
+        ``H``.
+    lam_h : float
+        Largest ``lambda * h``. Default: 0.1.
+    minimum, maximum : int
+        Clip range. Default: 10 and 4000.
+    """
     return int(min(maximum, max(minimum, math.ceil(lam * horizon / lam_h))))
 
 
+def _ultra_local_mesh(alpha: float, horizon: float, q: float, r: float,
+                      n_intervals: int | None) -> tuple[int, float, float]:
+    """The mesh (``n_intervals``, ``lambda``, ``lambda h``); warns when it does not resolve ``lambda``."""
+    lam = abs(alpha) * math.sqrt(q / r)
+    if n_intervals is None:
+        n_intervals = default_intervals(lam, horizon)
+    lam_h = lam * horizon / n_intervals
+    if lam_h > RESOLVED_LAMBDA_H:
+        warnings.warn(
+            f"coarse collocation mesh: lambda*h = {lam_h:.3g} > {RESOLVED_LAMBDA_H} (lambda = {lam:.4g}, "
+            f"h = H/N = {horizon:g}/{n_intervals}); the solution does not resolve exp(-lambda t). "
+            f"Use at least {math.ceil(lam * horizon / RESOLVED_LAMBDA_H)} intervals.",
+            UserWarning, stacklevel=3)
+    return int(n_intervals), lam, lam_h
+
+
 def solve_ultra_local_ocp(y0: float, setpoint: float, a: float, alpha: float, horizon: float,
-                          q: float = 1.0, r: float = 1.0, intervals: int | None = None, degree: int = 3,
+                          q: float = 1.0, r: float = 1.0, n_intervals: int | None = None, degree: int = 3,
                           scheme: str = "radau") -> UltraLocalTrajectory:
     """The ultra-local OCP solved numerically by direct collocation (IPOPT).
 
@@ -641,26 +986,33 @@ def solve_ultra_local_ocp(y0: float, setpoint: float, a: float, alpha: float, ho
 
     Parameters
     ----------
-    y0, setpoint, a, alpha, horizon, q, r : float
-        The problem (``horizon`` finite here).
-    intervals : int, optional
+    y0, setpoint : float
+        Initial output and ``y_sp``, reached at ``H``.
+    a, alpha : float
+        ``F`` (constant over the horizon) and the input gain (finite, non-zero).
+    horizon : float
+        ``H`` (finite here).
+    q, r : float
+        Weights of ``(y - y_sp)^2`` and ``u^2``. Default: 1.
+    n_intervals : int, optional
         Mesh intervals; default: enough for ``lambda h <= 0.1`` (at least 10, at most 4000),
         with ``lambda = |alpha| sqrt(q / r)``. A mesh with ``lambda h > 0.2`` does not resolve
         the optimal exponentials: a ``UserWarning`` says so.
     degree : int
-        Collocation points per interval.
+        Collocation points per interval. Default: 3.
     scheme : {"radau", "legendre"}
+        Collocation points. Default: ``"radau"``.
 
     Returns
     -------
     UltraLocalTrajectory
-        ``method = "collocation-<scheme>-<degree>"``; ``u0`` from the state polynomial's slope at
-        ``t = 0`` from the costate (constraint multipliers) and the stationarity condition
-        ``2 r u + alpha p = 0``; ``y``/``ydot`` interpolate the collocation polynomials (accurate
-        to the scheme's stage order between mesh points, so ``u(t)`` from ``ydot`` is less
-        accurate than ``u0``); ``info`` holds the solver status, iterations, mesh
-        (``intervals``, ``lambda_h``), solve time and the mesh values ``t_mesh``, ``y_mesh``,
-        ``u_mesh`` (superconvergent: ~1e-9 at ``lambda h = 0.2``, degree 3).
+        ``method = "collocation-<scheme>-<degree>"``; ``u0`` from the costate (constraint
+        multipliers) and the stationarity condition ``2 r u + alpha p = 0``; ``y``/``ydot``
+        interpolate the collocation polynomials (accurate to the scheme's stage order between
+        mesh points, so ``u(t)`` from ``ydot`` is less accurate than ``u0``); ``info`` holds the
+        solver status, iterations, mesh (``n_intervals``, ``lambda_h``), solve time and the mesh
+        values ``t_mesh``, ``y_mesh``, ``u_mesh`` (superconvergent: ~1e-9 at ``lambda h = 0.2``,
+        degree 3).
 
     Examples
     --------
@@ -676,23 +1028,18 @@ def solve_ultra_local_ocp(y0: float, setpoint: float, a: float, alpha: float, ho
     for label, v in (("y0", y0), ("setpoint", setpoint), ("a", a)):
         if not math.isfinite(v):
             raise OptimalControlError(f"{label} must be finite, got {v}")
-    from .optimal import check_ultra_local_problem
-
     check_ultra_local_problem(alpha, horizon, q, r)
-    lam = abs(alpha) * math.sqrt(q / r)
-    if intervals is None:
-        intervals = default_intervals(lam, horizon)
-    lam_h = lam * horizon / intervals
-    if lam_h > RESOLVED_LAMBDA_H:
-        warnings.warn(
-            f"coarse collocation mesh: lambda*h = {lam_h:.3g} > {RESOLVED_LAMBDA_H} (lambda = {lam:.4g}, "
-            f"h = H/N = {horizon:g}/{intervals}); the solution does not resolve exp(-lambda t). "
-            f"Use at least {math.ceil(lam * horizon / RESOLVED_LAMBDA_H)} intervals.",
-            UserWarning, stacklevel=2)
-    ocp = _ultra_local_ocp(horizon, q, r, int(intervals), int(degree), scheme)
+    n_intervals, lam, lam_h = _ultra_local_mesh(alpha, horizon, q, r, n_intervals)
+    ocp = _ultra_local_ocp(horizon, q, r, n_intervals, int(degree), scheme)
     sol = ocp.solve(x0=[y0], p=[a, alpha], x_ref=[setpoint], u_ref=[0.0], x_ref_terminal=[setpoint])
     if not sol.success:
-        raise OptimalControlError(f"IPOPT did not solve the ultra-local OCP: {sol.status} after {sol.iterations} iterations")
+        raise OptimalControlError(
+            f"IPOPT did not solve the ultra-local OCP: {sol.status} after {sol.iterations} iterations")
+    return _ultra_local_trajectory(sol, y0, setpoint, a, alpha, horizon, q, r, lam_h, int(degree), scheme)
+
+
+def _ultra_local_trajectory(sol: OCPSolution, y0, setpoint, a, alpha, horizon, q, r, lam_h, degree, scheme
+                            ) -> UltraLocalTrajectory:
     # The first move from Pontryagin's stationarity dH/du = 2 r u + alpha p = 0, with the costate
     # p from the constraint multipliers at the mesh points: there the collocation solution is
     # superconvergent (Radau/Legendre degree 3 at lambda h = 0.2: ~1e-8), while the input's
@@ -701,7 +1048,7 @@ def solve_ultra_local_ocp(y0: float, setpoint: float, a: float, alpha: float, ho
     u0 = float(u_mesh[0])
     e0 = y0 - setpoint
     gain = -(alpha * u0 + a) / e0 if e0 != 0 else math.nan
-    info = {"status": sol.status, "iterations": sol.iterations, "intervals": int(intervals), "degree": int(degree),
+    info = {"status": sol.status, "iterations": sol.iterations, "n_intervals": sol.ocp.n_intervals, "degree": degree,
             "scheme": scheme, "lambda_h": lam_h, "solve_time": sol.solve_time, "cost": sol.cost,
             "t_mesh": sol.t_mesh, "y_mesh": sol.x_mesh[:, 0], "u_mesh": u_mesh, "solution": sol}
     return UltraLocalTrajectory(

@@ -24,10 +24,15 @@ from typing import Sequence
 
 import numpy as np
 
+from .checks import check_alpha, positive, whole_multiple
+
 
 class EstimatorError(ValueError):
     """An estimator setting is not usable."""
 
+
+#: Start-up policies of the estimator (the model-free loops use the first two).
+STARTUPS = ("wait", "steady", "history")
 
 #: Most sample intervals in one window (each costs a stored sample and two weights).
 MAX_INTERVALS = 10**7
@@ -42,6 +47,15 @@ class EstimatorWeights:
 
     ``y`` holds the ``N + 1`` samples of the window, oldest first; ``u`` the ``N`` inputs held
     between them (``u[j]`` applied on ``[t_j, t_{j+1})``).
+
+    Parameters
+    ----------
+    y_weights : numpy.ndarray, shape (N + 1,)
+        Weights of the output samples (they sum to zero).
+    u_weights : numpy.ndarray, shape (N,)
+        Weights of the held inputs (they sum to -1).
+    sample_time : float
+        ``Ts``.
     """
 
     y_weights: np.ndarray
@@ -50,32 +64,45 @@ class EstimatorWeights:
 
     @property
     def n_intervals(self) -> int:
+        """``N``, the sample intervals of the window."""
         return self.u_weights.size
 
     @property
     def window(self) -> float:
+        """``T = N Ts``."""
         return self.n_intervals * self.sample_time
 
 
 def window_intervals(window: float, sample_time: float) -> int:
-    """Number of sample intervals ``N`` in a window; a clear error unless ``window = N Ts``,
-    ``2 <= N <= MAX_INTERVALS``."""
-    if not (math.isfinite(sample_time) and sample_time > 0):
-        raise EstimatorError(f"sample_time must be positive, got {sample_time}")
-    if not (math.isfinite(window) and window > 0):
-        raise EstimatorError(f"window must be positive, got {window}")
-    ratio = window / sample_time
+    """Number of sample intervals ``N`` in an estimator window.
+
+    Parameters
+    ----------
+    window : float
+        ``T``, the window's length in the plant's time unit.
+    sample_time : float
+        ``Ts``.
+
+    Returns
+    -------
+    int
+        ``N = T / Ts``; an :class:`EstimatorError` unless ``window = N Ts`` with
+        ``2 <= N <= MAX_INTERVALS``.
+
+    Examples
+    --------
+    >>> window_intervals(1.0, 0.1)
+    10
+    """
+    ts = positive("sample_time", sample_time, EstimatorError)
+    T = positive("window", window, EstimatorError)
+    ratio = T / ts
     if not ratio <= MAX_INTERVALS:
         raise EstimatorError(
             f"window {window} / sample_time {sample_time} = {ratio:.3g} sample intervals, more than the "
             f"{MAX_INTERVALS:.0e} a window can hold; use a longer sample time or a shorter window"
         )
-    n = int(round(ratio))
-    if abs(ratio - n) > 1e-9 * max(1.0, ratio):
-        raise EstimatorError(f"window {window} is not a whole multiple of the sample time {sample_time}")
-    if n < 2:
-        raise EstimatorError(f"window {window} spans {n} sample interval(s); the estimator needs at least 2")
-    return n
+    return whole_multiple(T, ts, "window", "sample_time", EstimatorError, minimum=2)
 
 
 def estimator_weights(n_intervals: int, sample_time: float, rule: str = "exact") -> EstimatorWeights:
@@ -105,9 +132,7 @@ def estimator_weights(n_intervals: int, sample_time: float, rule: str = "exact")
     True
     """
     n = _interval_count(n_intervals)
-    ts = float(sample_time)
-    if not (math.isfinite(ts) and ts > 0):
-        raise EstimatorError(f"sample_time must be positive, got {sample_time}")
+    ts = positive("sample_time", sample_time, EstimatorError)
     if rule not in ("exact", "trapezoid"):
         raise EstimatorError(f"unknown rule {rule!r}; use 'exact' or 'trapezoid'")
     T = n * ts
@@ -207,7 +232,7 @@ def estimate_F(y, u, alpha: float, sample_time: float, window: float | None = No
     >>> round(estimate_F(y, u, alpha=3.0, sample_time=0.1), 12)
     2.0
     """
-    _check_alpha(alpha)
+    alpha = check_alpha(alpha, error=EstimatorError)
     y = np.asarray(y, dtype=float).reshape(-1)
     u = np.asarray(u, dtype=float).reshape(-1)
     if y.size != u.size + 1:
@@ -246,37 +271,35 @@ def _overflow_error(alpha: float, sample_time: float, y, u) -> EstimatorError:
     )
 
 
-def _check_alpha(alpha: float) -> None:
-    if not (math.isfinite(alpha) and alpha != 0):
-        raise EstimatorError(f"alpha must be finite and non-zero, got {alpha}")
-
-
 class AlgebraicEstimator:
     """Online estimator of ``F`` in ``dy/dt = F + alpha u``, one sample at a time.
 
     Parameters
     ----------
     alpha : float
-        The ultra-local model's ``alpha`` (non-zero).
+        The ultra-local model's ``alpha`` (finite, non-zero).
     window : float
         ``T``, a whole multiple (>= 2) of ``sample_time``.
     sample_time : float
         ``Ts``, the period of ``update`` calls.
-    startup : {"hold", "history"}
-        ``"hold"``: ``update`` returns ``None`` until the window is full (the controller holds
-        its input meanwhile). ``"history"``: the window is pre-filled with ``history`` so an
-        estimate is available from the first sample.
+    startup : {"wait", "steady", "history"}
+        What the estimator does before its window is full (see :data:`STARTUPS`).
+        ``"wait"``: ``update`` returns ``None`` until the window is full (the controller holds
+        its input meanwhile). ``"steady"``: the first call fills the window with its ``y`` and
+        ``u_prev``, as if the plant had been at rest before the run, so an estimate
+        (``-alpha u_prev``) comes from the first sample on; a missing first sample falls back
+        to ``"wait"``. ``"history"``: the window is pre-filled with ``history``.
     history : (y, u), optional
         With ``startup="history"``: ``N + 1`` past outputs and ``N`` past inputs, oldest first
-        (e.g. a steady state: ``([y0] * (N + 1), [u0] * N)``).
+        (e.g. a steady state: ``([y0] * (N + 1), [u0] * N)``, what ``"steady"`` does).
 
     Notes
     -----
     Call ``update(y_k, u_prev)`` at every sample with ``y_k`` measured at ``t_k`` and ``u_prev``
     the input *actually applied* (after saturation) on ``[t_{k-1}, t_k)``. On the first call of a
-    ``"hold"`` start-up ``u_prev`` is ignored (there is no earlier sample); with ``"history"``
-    the history ends at ``t_{-1}``, so the first call needs the input applied on
-    ``[t_{-1}, t_0)``. The input being computed at ``t_k`` is not in the window.
+    ``"wait"`` start-up ``u_prev`` is ignored (there is no earlier sample); with ``"steady"``
+    and ``"history"`` the first call needs the input applied on ``[t_{-1}, t_0)`` (the input
+    held before the run). The input being computed at ``t_k`` is not in the window.
 
     A NaN measurement is replaced by the ultra-local model's prediction
     ``y_{k-1} + Ts (F_last + alpha u_prev)`` and the last estimate is returned unchanged;
@@ -291,19 +314,23 @@ class AlgebraicEstimator:
     ...     y += 0.1 * (F + 2.0 * 0.25)
     >>> round(F_est, 12)
     1.0
+    >>> at_rest = AlgebraicEstimator(alpha=2.0, window=0.5, sample_time=0.1, startup="steady")
+    >>> round(at_rest.update(3.0, 0.25), 12)       # at rest: F = -alpha u
+    -0.5
     """
 
-    def __init__(self, alpha: float, window: float, sample_time: float, startup: str = "hold",
+    def __init__(self, alpha: float, window: float, sample_time: float, startup: str = "wait",
                  history: tuple[Sequence[float], Sequence[float]] | None = None):
-        _check_alpha(alpha)
-        self.alpha = float(alpha)
+        self.alpha = check_alpha(alpha, error=EstimatorError)
         self.sample_time = float(sample_time)
         self.n_intervals = window_intervals(window, sample_time)
         self.window = self.n_intervals * self.sample_time
-        if startup not in ("hold", "history"):
-            raise EstimatorError(f"unknown startup policy {startup!r}; use 'hold' or 'history'")
+        if startup not in STARTUPS:
+            raise EstimatorError(f"unknown startup {startup!r}; use one of {STARTUPS}")
         if startup == "history" and history is None:
             raise EstimatorError("startup='history' needs history=(y_past, u_past)")
+        if startup != "history" and history is not None:
+            raise EstimatorError(f"history is only used with startup='history', not {startup!r}")
         self.startup = startup
         self._history = history
         w = estimator_weights(self.n_intervals, self.sample_time)
@@ -325,6 +352,7 @@ class AlgebraicEstimator:
         self._pu = -1
         self._ny = 0  # samples seen, capped at n + 1
         self._y_last = math.nan
+        self._first = True  # the next update is the run's first (a "steady" start-up fills the window there)
         self.last: float | None = None
         self.missing_samples = 0
         if self.startup == "history":
@@ -338,6 +366,20 @@ class AlgebraicEstimator:
             for v in y_past:
                 self._push_y(float(v))
             self.last = self._estimate()
+
+    def _start_at_rest(self, y: float, u_prev) -> float:
+        """The ``"steady"`` start-up: the window filled with ``y`` and ``u_prev``; its estimate."""
+        if u_prev is None or not math.isfinite(u_prev):
+            raise EstimatorError(f"startup='steady' needs u_prev, the finite input held before the run, at the "
+                                 f"first sample; got {u_prev}")
+        n = self.n_intervals
+        self._ybuf[:] = y
+        self._ubuf[:] = float(u_prev)
+        self._py, self._pu = n, n - 1  # the newest entries: the window is buf[n + 1 : 2 n + 2], buf[n : 2 n]
+        self._ny = n + 1
+        self._y_last = y
+        self.last = self._estimate()
+        return self.last
 
     def _push_y(self, y: float) -> None:
         L = self.n_intervals + 1
@@ -374,8 +416,21 @@ class AlgebraicEstimator:
         return self._ny == self.n_intervals + 1
 
     def update(self, y: float, u_prev: float | None) -> float | None:
-        """Add the sample ``y`` at ``t_k`` (and ``u_prev`` on ``[t_{k-1}, t_k)``); the estimate or None."""
+        """Add the sample ``y`` at ``t_k`` (and ``u_prev`` on ``[t_{k-1}, t_k)``); the estimate or None.
+
+        Parameters
+        ----------
+        y : float
+            The output measured at ``t_k`` (NaN for a missing sample).
+        u_prev : float or None
+            The input applied on ``[t_{k-1}, t_k)``; ignored at the first call of a ``"wait"``
+            start-up (None is accepted there).
+        """
         y = float(y)
+        if self._first:
+            self._first = False
+            if self.startup == "steady" and math.isfinite(y):
+                return self._start_at_rest(y, u_prev)
         if self._ny:
             if u_prev is None or not math.isfinite(u_prev):
                 raise EstimatorError(f"u_prev must be the finite input applied before this sample, got {u_prev}")

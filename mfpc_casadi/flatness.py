@@ -32,6 +32,7 @@ from typing import Callable, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from .checks import check_alpha
 from .plant import Plant
 
 #: Newton settings of the flat maps' rootfinders (a failed solve is caught by the residual check).
@@ -152,10 +153,31 @@ class FlatSystem:
             )
         self._exprs = exprs
         self._sample_x, self._sample_u = self._generic_points(guess)
-        # Lie derivatives until an input appears: d y^(k)/d u not identically zero (the graph
-        # mentioning u is not enough, the input may cancel).
-        self._derivs: list[list[ca.SX]] = []
-        degrees, present, scales = {}, [], []
+        self._derivs, degrees, present, scales = self._lie_chains(exprs)
+        self.relative_degrees: dict[str, int] = degrees
+        top = ca.vertcat(*[c[-1] for c in self._derivs])
+        self._top = top
+        self._D = ca.jacobian(top, self._u)
+        self._D_present = np.array(present, dtype=bool).reshape(m, m)
+        self._D_scale = ca.vertcat(*scales)
+        self._check_decoupling_structure()
+        self.inputs = self._pair_inputs(inputs)
+        self._pair_cols = [plant.input_names.index(u) for u in self.inputs]
+        self._check_state_recovery()
+        self._build_functions(alpha)
+        self._default_guess = self._make_default_guess(guess)
+        self._build_flat_map(explicit or {})
+        self.last_residual: float | None = None
+
+    # ------------------------------------------------------------------ construction
+    def _lie_chains(self, exprs) -> tuple[list, dict, list, list]:
+        """Per flat output, its Lie derivatives until an input appears: ``d y^(k)/d u`` not
+        identically zero (the graph mentioning ``u`` is not enough, the input may cancel).
+
+        Returns the chains ``[y, y', ..., y^(r)]``, the relative degrees, and per output the
+        inputs present in ``y^(r)`` and the roundoff scale of its Jacobian in ``u``."""
+        plant, n = self.plant, len(self.plant.state_names)
+        derivs, degrees, present, scales = [], {}, [], []
         for name, h in zip(self.outputs, exprs):
             chain = [h]
             for order in range(1, n + 1):
@@ -178,23 +200,9 @@ class FlatSystem:
                     f"flat output {name!r}: no input appears in its first {n} time derivatives, so no input "
                     f"can steer it (it is not a flat output of plant {plant.name!r})"
                 )
-            self._derivs.append(chain)
-        self.relative_degrees: dict[str, int] = degrees
-        top = ca.vertcat(*[c[-1] for c in self._derivs])
-        self._top = top
-        self._D = ca.jacobian(top, self._u)
-        self._D_present = np.array(present, dtype=bool).reshape(m, m)
-        self._D_scale = ca.vertcat(*scales)
-        self._check_decoupling_structure()
-        self.inputs = self._pair_inputs(inputs)
-        self._pair_cols = [plant.input_names.index(u) for u in self.inputs]
-        self._check_state_recovery()
-        self._build_functions(alpha)
-        self._default_guess = self._make_default_guess(guess)
-        self._build_flat_map(explicit or {})
-        self.last_residual: float | None = None
+            derivs.append(chain)
+        return derivs, degrees, present, scales
 
-    # ------------------------------------------------------------------ construction
     def _parse_outputs(self, flat_outputs) -> tuple[tuple[str, ...], list[ca.SX]]:
         plant = self.plant
         if isinstance(flat_outputs, (str, ca.SX, ca.MX)):
@@ -430,10 +438,7 @@ class FlatSystem:
                         raise FlatnessError(f"alpha for {name!r} uses the symbol {s}, not a state, input or parameter of the plant")
                 out[name] = value
             else:
-                v = float(value)
-                if not (math.isfinite(v) and v != 0):
-                    raise FlatnessError(f"alpha for {name!r} must be finite and non-zero, got {value}")
-                out[name] = ca.SX(v)
+                out[name] = ca.SX(check_alpha(value, f"FlatSystem output {name!r}", FlatnessError))
         return out
 
     def _make_default_guess(self, guess) -> tuple[np.ndarray, np.ndarray]:
@@ -458,23 +463,58 @@ class FlatSystem:
 
     def _build_flat_map(self, explicit: Mapping[str, Callable]) -> None:
         plant = self.plant
-        n, m = len(plant.state_names), len(plant.input_names)
-        x, u, p = self._x, self._u, self._psym
+        n = len(plant.state_names)
+        x, p = self._x, self._psym
         # z: the flat outputs' derivatives, output by output, orders 0..r_i.
         zsyms = {o: [ca.SX.sym(f"{o}_d{j}") for j in range(self.relative_degrees[o] + 1)] for o in self.outputs}
         z = ca.vertcat(*[s for o in self.outputs for s in zsyms[o]])
         z_low = ca.vertcat(*[s for o in self.outputs for s in zsyms[o][:-1]])
         z_top = ca.vertcat(*[zsyms[o][-1] for o in self.outputs])
         eqs = [self._Z[i] - z_low[i] for i in range(n)]
+        known = self._explicit_states(explicit, zsyms)
+        used = self._eliminate_affine_states(eqs, known)
+        remaining = [i for i in range(n) if i not in known]
+        self.explicit_states = tuple(plant.state_names[i] for i in sorted(known))
+        self.solved_states = tuple(plant.state_names[i] for i in remaining)
+        Z_, P_ = ca.MX.sym("z", z.numel()), ca.MX.sym("p", p.numel())
+        XG, UG = ca.MX.sym("x_guess", n), ca.MX.sym("u_guess", len(plant.input_names))
+        known_fn = ca.Function("known_states", [z, p], [ca.vertcat(*[known.get(i, ca.SX(0)) for i in range(n)])])
+        X = known_fn(Z_, P_)
+        if remaining:
+            cand = [self._substitute_known(eqs[e], known) for e in range(n) if e not in used]
+            xr = ca.vertcat(*[x[i] for i in remaining])
+            sel = self._select_equations(cand, xr, len(remaining))
+            rf = ca.rootfinder("flat_states", "newton", {"x": xr, "p": ca.vertcat(z, p), "g": ca.vertcat(*sel)},
+                               _NEWTON_OPTIONS)
+            sol = rf(XG[remaining], ca.vertcat(Z_, P_))
+            X = ca.vertcat(*[sol[remaining.index(i)] if i in remaining else X[i] for i in range(n)])
+        U = self._input_map(X, z, z_top, Z_, P_, UG)
+        # Substitution check: every defining equation, relative to the size of its value.
+        res_sym = ca.vertcat(self._Z - z_low, self._top - z_top)
+        res_fn = ca.Function("flat_residual", [x, self._u, z, p], [res_sym])
+        scale_fn = ca.Function("flat_scale", [z], [ca.fmax(1.0, ca.fabs(ca.vertcat(z_low, z_top)))])
+        R = ca.mmax(ca.fabs(res_fn(X, U, Z_, P_)) / scale_fn(Z_))
+        self._flat_map = ca.Function("flat_map", [Z_, P_, XG, UG], [X, U, R], ["z", "p", "x_guess", "u_guess"], ["x", "u", "residual"])
+        self._uses_newton = bool(remaining) or not self.explicit_inputs
+        self._zsyms = zsyms
+
+    def _explicit_states(self, explicit: Mapping[str, Callable], zsyms: dict) -> dict[int, ca.SX]:
+        """``{state index: SX of z, p}`` from the user's inverses, checked."""
+        plant = self.plant
         known: dict[int, ca.SX] = {}
         for state, fn in explicit.items():
             if state not in plant.state_names:
                 raise FlatnessError(f"explicit inverse given for {state!r}, which is not a state {list(plant.state_names)}")
             expr = ca.SX(fn(zsyms, plant.p))
-            if ca.depends_on(expr, x) or ca.depends_on(expr, u):
+            if ca.depends_on(expr, self._x) or ca.depends_on(expr, self._u):
                 raise FlatnessError(f"the explicit inverse of {state!r} must depend on the flat outputs and parameters only")
             known[plant.state_names.index(state)] = expr
-        # Eliminate, one at a time, states that an equation gives affinely as its only unknown.
+        return known
+
+    def _eliminate_affine_states(self, eqs: list, known: dict[int, ca.SX]) -> set[int]:
+        """Eliminate, one at a time, states that an equation gives affinely as its only unknown
+        (added to ``known``); the indices of the equations used."""
+        x, n = self._x, len(eqs)
         used: set[int] = set()
         progress = True
         while progress:
@@ -495,44 +535,24 @@ class FlatSystem:
                         known[i] = ca.simplify(-rest / coef)
                         used.add(e_idx)
                         progress = True
-        remaining = [i for i in range(n) if i not in known]
-        cand = [self._substitute_known(eqs[e], known) for e in range(n) if e not in used]
-        self.explicit_states = tuple(plant.state_names[i] for i in sorted(known))
-        self.solved_states = tuple(plant.state_names[i] for i in remaining)
-        zp = ca.vertcat(z, p)
-        Z_, P_ = ca.MX.sym("z", z.numel()), ca.MX.sym("p", p.numel())
-        XG, UG = ca.MX.sym("x_guess", n), ca.MX.sym("u_guess", m)
-        known_fn = ca.Function("known_states", [z, p], [ca.vertcat(*[known.get(i, ca.SX(0)) for i in range(n)])])
-        X = known_fn(Z_, P_)
-        if remaining:
-            xr = ca.vertcat(*[x[i] for i in remaining])
-            sel = self._select_equations(cand, xr, len(remaining))
-            g = ca.vertcat(*sel)
-            rf = ca.rootfinder("flat_states", "newton", {"x": xr, "p": zp, "g": g},
-                               _NEWTON_OPTIONS)
-            sol = rf(XG[remaining], ca.vertcat(Z_, P_))
-            X = ca.vertcat(*[sol[remaining.index(i)] if i in remaining else X[i] for i in range(n)])
-        # Inputs from the top derivatives: explicit when affine in u (always for control-affine plants).
+        return used
+
+    def _input_map(self, X, z, z_top, Z_, P_, UG):
+        """The inputs from the top derivatives (MX of ``Z_, P_, UG``): explicit when affine in ``u``
+        (always for control-affine plants), else a Newton solve from ``UG``."""
+        x, u, p = self._x, self._u, self._psym
+        m = len(self.plant.input_names)
         top_eq = self._top - z_top
         Dsym = ca.jacobian(top_eq, u)
         if not ca.depends_on(Dsym, u):
             u_expr = ca.solve(Dsym, -ca.substitute(top_eq, u, ca.SX.zeros(m)))
             u_fn = ca.Function("flat_inputs", [x, z, p], [u_expr])
-            U = u_fn(X, Z_, P_)
             self.explicit_inputs = True
-        else:
-            rf_u = ca.rootfinder("flat_inputs", "newton", {"x": u, "p": ca.vertcat(x, zp), "g": top_eq},
-                                 _NEWTON_OPTIONS)
-            U = rf_u(UG, ca.vertcat(X, Z_, P_))
-            self.explicit_inputs = False
-        # Substitution check: every defining equation, relative to the size of its value.
-        res_sym = ca.vertcat(self._Z - z_low, self._top - z_top)
-        res_fn = ca.Function("flat_residual", [x, u, z, p], [res_sym])
-        scale_fn = ca.Function("flat_scale", [z], [ca.fmax(1.0, ca.fabs(ca.vertcat(z_low, z_top)))])
-        R = ca.mmax(ca.fabs(res_fn(X, U, Z_, P_)) / scale_fn(Z_))
-        self._flat_map = ca.Function("flat_map", [Z_, P_, XG, UG], [X, U, R], ["z", "p", "x_guess", "u_guess"], ["x", "u", "residual"])
-        self._uses_newton = bool(remaining) or not self.explicit_inputs
-        self._zsyms = zsyms
+            return u_fn(X, Z_, P_)
+        rf_u = ca.rootfinder("flat_inputs", "newton", {"x": u, "p": ca.vertcat(x, ca.vertcat(z, p)), "g": top_eq},
+                             _NEWTON_OPTIONS)
+        self.explicit_inputs = False
+        return rf_u(UG, ca.vertcat(X, Z_, P_))
 
     @staticmethod
     def _select_equations(cand: list, xr: ca.SX, k: int) -> list:

@@ -19,6 +19,8 @@ from typing import Callable
 
 import numpy as np
 
+from .checks import check_alpha
+
 
 class OptimalControlError(ValueError):
     """An optimal-control problem setting is not usable."""
@@ -28,18 +30,32 @@ class OptimalControlError(ValueError):
 class UltraLocalTrajectory:
     """Optimal trajectory of the ultra-local OCP (closed form or numerical).
 
-    Attributes
+    Parameters
     ----------
-    y0, setpoint, a, alpha, horizon, q, r : float
-        The problem.
+    y0 : float
+        Output at the start of the horizon.
+    setpoint : float
+        ``y_sp``, reached at the end of the horizon.
+    a : float
+        ``F`` frozen over the horizon.
+    alpha : float
+        The ultra-local model's ``alpha``.
+    horizon : float
+        ``H`` (time).
+    q : float
+        Weight of ``(y - y_sp)^2``.
+    r : float
+        Weight of ``u^2``.
     u0 : float
         The first optimal input ``u*(0)`` (what a receding-horizon MFPC applies).
     gain : float
         The equivalent iP gain ``K`` with ``u*(0) = -(a + K (y0 - y_sp)) / alpha``.
     method : str
         ``"closed-form"`` or the numerical method that produced it.
-    y_func, ydot_func : callable
-        ``y*(t)`` and ``dy*/dt(t)`` on arrays of ``t`` (use the methods ``y``, ``ydot``, ``u``).
+    y_func : callable
+        ``y*(t)`` on arrays of ``t`` (use the method ``y``).
+    ydot_func : callable
+        ``dy*/dt(t)`` on arrays of ``t`` (use the methods ``ydot``, ``u``).
     info : dict
         Solver details for numerical solutions (status, iterations, mesh).
     """
@@ -78,8 +94,20 @@ def _scalar_or_array(f, t):
 
 
 def check_ultra_local_problem(alpha: float, horizon: float, q: float, r: float) -> None:
-    if not (math.isfinite(alpha) and alpha != 0):
-        raise OptimalControlError(f"alpha must be finite and non-zero, got {alpha}")
+    """An :class:`OptimalControlError` naming the bad value unless the problem is well posed.
+
+    Parameters
+    ----------
+    alpha : float
+        Finite and non-zero.
+    horizon : float
+        Positive (``inf`` allowed).
+    q : float
+        Finite and ``>= 0``.
+    r : float
+        Finite and ``> 0``; ``lambda = |alpha| sqrt(q / r)`` must not overflow.
+    """
+    check_alpha(alpha, error=OptimalControlError)
     if not horizon > 0 or math.isnan(horizon):
         raise OptimalControlError(f"horizon must be positive (or inf), got {horizon}")
     if not (math.isfinite(q) and q >= 0):
@@ -105,6 +133,22 @@ def mfpc_gain(alpha: float, horizon: float, q: float = 1.0, r: float = 1.0) -> f
 
     ``K -> 1/H`` as ``lambda H -> 0`` and ``K = lambda`` for ``H = inf``; always
     ``K >= max(lambda, 1/H)``.
+
+    Parameters
+    ----------
+    alpha : float
+        The ultra-local model's ``alpha`` (non-zero).
+    horizon : float
+        ``H > 0``, or ``inf``.
+    q : float
+        Weight of ``(y - y_sp)^2``.
+    r : float
+        Weight of ``u^2``.
+
+    Examples
+    --------
+    >>> mfpc_gain(-5.0, math.inf, q=0.01)
+    0.5
     """
     check_ultra_local_problem(alpha, horizon, q, r)
     lam = _decay_rate(alpha, q, r)
@@ -139,6 +183,13 @@ def decay_shape(lam: float, horizon: float):
     ``y*(t) = y_sp + (y0 - y_sp) s(t)``. Evaluated without overflow or cancellation for any
     ``lam H`` (decaying exponentials for ``lam H >= 1``; ``exp(-lam t)`` for ``H = inf``;
     the straight line ``(H - t) / H`` for ``lam = 0``).
+
+    Parameters
+    ----------
+    lam : float
+        ``lambda = |alpha| sqrt(q / r) >= 0``.
+    horizon : float
+        ``H > 0``, or ``inf``.
 
     Raises :class:`OptimalControlError` for a negative or non-finite ``lam``, a horizon that is
     not positive, or a shape whose slope ``s'(0)`` (its largest, ``-lam coth(lam H)``) is not
@@ -201,8 +252,10 @@ def mfpc_closed_form(y0: float, setpoint: float, a: float, alpha: float, horizon
         The ultra-local model's ``alpha`` (non-zero).
     horizon : float
         ``H > 0``, or ``inf`` (then ``y*`` decays as ``exp(-lambda t)``).
-    q, r : float
-        Weights of ``(y - y_sp)^2`` (``q >= 0``) and ``u^2`` (``r > 0``).
+    q : float
+        Weight of ``(y - y_sp)^2`` (``q >= 0``).
+    r : float
+        Weight of ``u^2`` (``r > 0``).
 
     Returns
     -------
@@ -245,12 +298,16 @@ def mfpc_closed_form(y0: float, setpoint: float, a: float, alpha: float, horizon
 class EulerLagrange:
     """The Euler–Lagrange equation of a Lagrangian ``L(y, ydot[, t])``, derived with CasADi.
 
-    Attributes
+    Parameters
     ----------
     lagrangian : casadi.SX
         ``L`` as given.
-    y, ydot, yddot : casadi.SX
-        The symbols of ``y``, ``dy/dt`` and of ``d2y/dt2`` (created here).
+    y : casadi.SX
+        The symbol of ``y``.
+    ydot : casadi.SX
+        The symbol of ``dy/dt``.
+    yddot : casadi.SX
+        The symbol of ``d2y/dt2`` (created here).
     residual : casadi.SX
         ``dL/dy - d/dt (dL/dydot)``, an expression in ``y, ydot, yddot`` (and ``t``): the
         equation is ``residual = 0``.
@@ -283,8 +340,10 @@ def euler_lagrange(L, y, ydot, t=None) -> EulerLagrange:
     L : casadi.SX
         Scalar Lagrangian, an expression of ``y``, ``ydot`` (and possibly ``t`` and free
         parameter symbols, which stay symbolic).
-    y, ydot : casadi.SX
-        Scalar symbols of the output and of its derivative.
+    y : casadi.SX
+        Scalar symbol of the output.
+    ydot : casadi.SX
+        Scalar symbol of its derivative.
     t : casadi.SX, optional
         The time symbol, for a time-varying Lagrangian.
 

@@ -91,7 +91,15 @@ def _rank(M: np.ndarray) -> int:
 
 
 class Symbols:
-    """Namespace of named CasADi symbols: ``x.c`` and ``x["c"]`` are the same symbol."""
+    """Namespace of named CasADi symbols: ``x.c`` and ``x["c"]`` are the same symbol.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The symbols' names, in vector order.
+    vector : casadi.SX
+        The column of symbols, one per name.
+    """
 
     def __init__(self, names: Sequence[str], vector: ca.SX):
         object.__setattr__(self, "_names", tuple(names))
@@ -133,7 +141,13 @@ def _check_names(kind: str, names: Sequence[str]) -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class Bounds:
-    """Lower and upper bound of one variable (``-inf``/``inf`` when unbounded)."""
+    """Lower and upper bound of one variable.
+
+    Attributes
+    ----------
+    lower, upper : float
+        The bounds, ``-inf``/``inf`` when unbounded; ``lower <= upper``.
+    """
 
     lower: float = -math.inf
     upper: float = math.inf

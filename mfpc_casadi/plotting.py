@@ -72,7 +72,7 @@ def _base_name(result, series: str) -> str:
     return series
 
 
-_SUFFIXES = ("sp", "meas", "ref", "nominal", "requested", "plan", "hat", "target")
+_SUFFIXES = signals.SUFFIXES
 
 
 def _bounds_of(result, name: str) -> tuple[float, float] | None:

@@ -12,6 +12,8 @@ import numpy as np
 
 from . import signals as sig
 from .files import atomic_path
+from .metrics import (ConstraintMetrics, InputMetrics, Metrics, OutputMetrics, RangeMetrics, SolverHealth,
+                      TimingMetrics)
 
 #: Fraction of the run (at its end) over which ``final_abs_error`` is averaged.
 FINAL_FRACTION = 0.05
@@ -37,41 +39,6 @@ def _range(values: np.ndarray) -> dict:
 
 #: The error figures of one output (all None for a run that did not complete).
 _ERROR_KEYS = ("iae", "ise", "max_abs_error", "final_abs_error")
-
-
-@dataclass(frozen=True)
-class SolverHealth:
-    """How the optimization of a model-based controller went over a run.
-
-    Counted from the solver signals (:data:`mfpc_casadi.signals.SOLVER_HEALTH`) at the control
-    instants; all zero for a controller that solves nothing.
-    """
-
-    solves: int = 0
-    failures: int = 0
-    fallbacks: int = 0
-    target_failures: int = 0
-
-    @property
-    def ok(self) -> bool:
-        """No failed solve and no missing target."""
-        return self.failures == 0 and self.fallbacks == 0 and self.target_failures == 0
-
-    def describe(self) -> str:
-        """``"3 of 400 solves failed, 3 fallbacks, 1 target failure"`` (empty when ok)."""
-        parts = []
-        if self.failures:
-            parts.append(f"{self.failures} of {self.solves} solves failed")
-        if self.fallbacks:
-            parts.append(f"{self.fallbacks} fallback{'s' * (self.fallbacks != 1)}")
-        if self.target_failures:
-            parts.append(f"{self.target_failures} target failure{'s' * (self.target_failures != 1)}")
-        return ", ".join(parts)
-
-    def to_dict(self) -> dict:
-        """``{"solves", "failures", "fallbacks", "target_failures"}``."""
-        return {"solves": self.solves, "failures": self.failures, "fallbacks": self.fallbacks,
-                "target_failures": self.target_failures}
 
 
 @dataclass(frozen=True)
@@ -136,6 +103,37 @@ class Result:
     text, with the solver trouble of a completed run. ``seed`` is the noise seed used (drawn
     and recorded when ``simulate`` was given ``seed=None``). ``events`` lists the disturbance
     times as ``(time, label)``.
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        Sample instants, ``(n + 1,)``.
+    x, u, u_requested : numpy.ndarray
+        True states ``(n + 1, n_states)``, applied and requested inputs ``(n + 1, n_inputs)``.
+    y_true, y_meas, setpoints : numpy.ndarray
+        Noise-free and measured outputs, set-points ``(n + 1, n_outputs)``.
+    state_names, input_names, output_names : tuple of str
+        Column names.
+    signals : dict of str to numpy.ndarray
+        What the controller logged (:mod:`mfpc_casadi.signals`), ``(n + 1,)`` each.
+    step_times : numpy.ndarray
+        Wall-clock seconds of each controller call that returned an input.
+    state_bounds, input_bounds : (numpy.ndarray, numpy.ndarray) or None
+        Lower and upper bounds (true plant's states, model's inputs).
+    plant_name, controller_name, scenario_name, experiment_name : str
+        Labels.
+    units : dict of str to str
+        Units of the plant's variables and ``"time"``.
+    outcome : Outcome
+        How the run ended.
+    knowledge : str
+        What the controller must know about the plant.
+    seed : int or None
+        The noise seed used.
+    events : tuple of (float, str)
+        Disturbance times and labels.
+    integration : str
+        How the plant was integrated (``"rk4, 10 substeps"``, ``"cvodes"``).
     """
 
     t: np.ndarray
@@ -269,55 +267,45 @@ class Result:
         return finals
 
     # ------------------------------------------------------------------ metrics
-    def metrics(self) -> dict:
-        """The metrics dictionary (the JSON of ``mfpc-casadi run NAME --json``).
+    def metrics(self) -> Metrics:
+        """The run's metrics (:class:`~mfpc_casadi.metrics.Metrics`; ``.to_dict()`` is the JSON of
+        ``mfpc-casadi run NAME --json``, ``.flat()`` a table row).
 
         Output errors use the noise-free outputs; IAE and ISE are trapezoidal integrals in the
         plant's time unit; ``final_abs_error`` is the mean |error| over the last 5 % of samples,
-        and ``segments[output]["final_abs_error"]`` the same for each constant-set-point segment
-        (:meth:`segment_final_errors`), a list. A run that diverged or failed has no error
-        figures (``null``: an integral over the part before the trouble would flatter it) and
-        says so in ``"diverged"``, ``"failed"`` and ``"outcome"``. ``constraints`` covers the
-        true states and the *requested* inputs against their bounds; ``inputs.<u>.
-        saturation_fraction`` is the fraction of the run's intervals in which the request was
-        saturated. ``solver`` counts solves, failures, fallbacks and target failures (all zero
-        for a controller that solves nothing). Timing counts the controller calls that returned
-        a new input.
+        and ``segment_final_abs_errors`` the same for each constant-set-point segment
+        (:meth:`segment_final_errors`). A run that diverged or failed has no error figures
+        (None: an integral over the part before the trouble would flatter it) and says so in its
+        ``outcome``. ``constraints`` covers the true states and the *requested* inputs against
+        their bounds; ``inputs[u].saturation_fraction`` is the fraction of the run's intervals in
+        which the request was saturated. ``solver`` counts solves, failures, fallbacks and target
+        failures (all zero for a controller that solves nothing). Timing counts the controller
+        calls that returned a new input.
         """
         completed = self.outcome.completed
-        outputs = {y: self._error_metrics(j) if completed else dict.fromkeys(_ERROR_KEYS)
-                   for j, y in enumerate(self.output_names) if not np.all(np.isnan(self.setpoints[:, j]))}
-        segments = {y: {"final_abs_error": [_num(v) for v in self.segment_final_errors(y)] if completed else None}
-                    for y in outputs}
-        return {
-            "experiment": self.experiment_name,
-            "plant": self.plant_name,
-            "controller": self.controller_name,
-            "scenario": self.scenario_name,
-            "knowledge": self.knowledge,
-            "seed": self.seed,
-            "status": self.status,
-            "diverged": self.outcome.diverged,
-            "failed": self.outcome.failed,
-            "outcome": {"completed": completed, "ok": self.ok, "diverged_at": self.outcome.diverged_at,
-                        "failed_at": self.outcome.failed_at, "reason": self.outcome.reason,
-                        "end_time": self.outcome.end_time},
-            "outputs": outputs,
-            "inputs": {name: self._input_metrics(j) for j, name in enumerate(self.input_names)},
-            "states": {name: _range(self.x[:, j]) for j, name in enumerate(self.state_names)},
-            "segments": segments,
-            "constraints": {"max_violation": _num(self.max_violation()),
-                            "max_state_violation": _num(self._violation(self.x, self.state_bounds)),
-                            "max_input_request_violation": _num(self._violation(self.u_requested, self.input_bounds))},
-            "solver": self.solver_health().to_dict(),
-            "dropouts": self.dropouts(),
-            "integration": self.integration,
-            "timing": {
-                "controller_step_median_s": _num(np.median(self.step_times)) if self.step_times.size else None,
-                "controller_step_max_s": _num(np.max(self.step_times)) if self.step_times.size else None,
-                "steps": int(self.step_times.size),
-            },
-        }
+        outputs = {}
+        for j, y in enumerate(self.output_names):
+            if np.all(np.isnan(self.setpoints[:, j])):
+                continue
+            errors = self._error_metrics(j) if completed else dict.fromkeys(_ERROR_KEYS)
+            segments = [_num(v) for v in self.segment_final_errors(y)] if completed else None
+            outputs[y] = OutputMetrics(**errors, segment_final_abs_errors=segments)
+        return Metrics(
+            experiment=self.experiment_name, plant=self.plant_name, controller=self.controller_name,
+            scenario=self.scenario_name, knowledge=self.knowledge, seed=self.seed, status=self.status,
+            outcome=self.outcome, ok=self.ok, outputs=outputs,
+            inputs={name: InputMetrics(**self._input_metrics(j)) for j, name in enumerate(self.input_names)},
+            states={name: RangeMetrics(**_range(self.x[:, j])) for j, name in enumerate(self.state_names)},
+            constraints=ConstraintMetrics(
+                max_violation=_num(self.max_violation()),
+                max_state_violation=_num(self._violation(self.x, self.state_bounds)),
+                max_input_request_violation=_num(self._violation(self.u_requested, self.input_bounds))),
+            solver=self.solver_health(), dropouts=self.dropouts(), integration=self.integration,
+            timing=TimingMetrics(
+                step_median_s=_num(np.median(self.step_times)) if self.step_times.size else None,
+                step_max_s=_num(np.max(self.step_times)) if self.step_times.size else None,
+                steps=int(self.step_times.size)),
+        )
 
     def _error_metrics(self, j: int) -> dict:
         n = self.t.size
@@ -345,7 +333,7 @@ class Result:
 
     def dropouts(self) -> dict[str, int]:
         """Per output, the measurements the controller skipped (NaN or rejected as implausible),
-        from its ``missing_<output>`` signal; outputs it does not report are left out."""
+        from its ``<output>_missing`` signal; outputs it does not report are left out."""
         out = {}
         for y in self.output_names:
             v = self.signals.get(sig.missing(y))

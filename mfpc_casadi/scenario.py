@@ -18,8 +18,14 @@ class ScenarioError(ValueError):
 class Schedule:
     """A signal of time, ``schedule(t)``, for scalars or arrays of ``t``.
 
-    Build one with :func:`piecewise_constant` or from any callable; ``change_times`` lists the
-    times of step changes (empty for smooth signals).
+    Build one with :func:`piecewise_constant` or from any callable.
+
+    Parameters
+    ----------
+    func : callable
+        ``func(t_array) -> values`` (same shape as ``t_array``).
+    change_times : sequence of float
+        Times of step changes (empty for smooth signals).
     """
 
     def __init__(self, func: Callable[[np.ndarray], np.ndarray], change_times: Sequence[float] = ()):
@@ -56,6 +62,11 @@ def piecewise_constant(changes: Sequence[tuple[float, float]]) -> Schedule:
 
     The value is ``v_i`` on ``[t_i, t_{i+1})``; before ``t0`` it is ``v0``.
 
+    Parameters
+    ----------
+    changes : sequence of (float, float)
+        ``(time, value)`` pairs, times finite and strictly increasing, values finite.
+
     Examples
     --------
     >>> s = piecewise_constant([(0, 3.0), (100, 5.0)])
@@ -90,7 +101,17 @@ class _Steps:
 
 @dataclass(frozen=True)
 class ParameterStep:
-    """The true plant's parameter ``name`` takes ``value`` from ``time`` on (unmeasured)."""
+    """The true plant's parameter ``name`` takes ``value`` from ``time`` on (unmeasured).
+
+    Attributes
+    ----------
+    name : str
+        A parameter of the true plant.
+    time : float
+        When the step happens (plant time unit); it acts from the first sample at or after it.
+    value : float
+        The parameter's new value.
+    """
 
     name: str
     time: float
@@ -99,7 +120,17 @@ class ParameterStep:
 
 @dataclass(frozen=True)
 class InputBias:
-    """``value`` is added to input ``name`` on its way to the plant from ``time`` on (unmeasured)."""
+    """``value`` is added to input ``name`` on its way to the plant from ``time`` on (unmeasured).
+
+    Attributes
+    ----------
+    name : str
+        An input of the plant.
+    time : float
+        When the bias starts (plant time unit).
+    value : float
+        Added to the applied input (after saturation).
+    """
 
     name: str
     time: float
@@ -263,7 +294,7 @@ class Scenario:
         return int(round(self.duration / self.sample_time))
 
     @property
-    def hold_samples(self) -> int:
+    def samples_per_period(self) -> int:
         """Samples per control period."""
         return int(round(self.control_period / self.sample_time))
 

@@ -214,7 +214,7 @@ def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseEx
     sc, plant = run.scenario, run.plant
     times, n, nu = sc.times, sc.n_samples, len(plant.input_names)
     out_idx = np.array(plant.output_indices)
-    hold = sc.hold_samples
+    per_period = sc.samples_per_period
     x, u_applied, u_requested = run.x0.copy(), run.u0.copy(), run.u0.copy()
     for k in range(n + 1):
         t = float(times[k])
@@ -223,7 +223,7 @@ def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseEx
         if k == n:
             break
         obs = Observation(k=k, t=t, y=log.y_meas[k].copy(), u_applied=u_applied.copy(),
-                          setpoint=run.setpoints[k].copy(), control_instant=(k % hold == 0))
+                          setpoint=run.setpoints[k].copy(), control_instant=(k % per_period == 0))
         start = time.perf_counter()
         try:
             command = controller.step(obs)
@@ -310,7 +310,7 @@ def simulate(plant: Plant, controller: Controller, scenario: Scenario, seed: int
     >>> import mfpc_casadi as mc
     >>> from mfpc_casadi import plants
     >>> res = mc.simulate(plants.cstr(), mc.ConstantInput(), plants.cstr_scenario())
-    >>> sorted(res.metrics()["outputs"]), res.status, res.seed
+    >>> sorted(res.metrics().outputs), res.status, res.seed
     (['c', 'h'], 'ok', 0)
     """
     if on_error not in ON_ERROR:

@@ -4,7 +4,7 @@ The loop analysed is the one the controller believes in, with an uncertain gain:
 ``dy/dt = F + alpha_true u`` (``F`` constant), sampled every ``Ts`` with a zero-order-hold input;
 the controller's estimator is the FIR filter of :mod:`mfpc_casadi.estimation` over the last
 ``N + 1`` outputs and ``N`` applied inputs (with the controller's ``alpha``), refreshed at every
-control instant (every ``M = hold / Ts`` samples), and the input law is
+control instant (every ``M = control_period / Ts`` samples), and the input law (``update``) is
 
 - ``"hold"``: ``u = -(F_est + K e_c) / alpha`` computed at the control instant and held for the
   period (an iP, or an MFPC applying ``u*(0)``; MFPC: ``K = lambda coth(lambda H)``);
@@ -23,9 +23,9 @@ controller's settings against the ultra-local model and a gain uncertainty ``alp
 Examples
 --------
 >>> from mfpc_casadi.stability import spectral_radius
->>> spectral_radius(alpha=-5.0, gain=5.0, window=1.0, sample_time=0.1, hold=1.0) > 1   # paper's h loop
+>>> spectral_radius(alpha=-5.0, gain=5.0, window=1.0, sample_time=0.1, control_period=1.0) > 1   # paper's h loop
 True
->>> spectral_radius(alpha=-5.0, gain=0.5, window=1.0, sample_time=0.1, hold=1.0) < 1
+>>> spectral_radius(alpha=-5.0, gain=0.5, window=1.0, sample_time=0.1, control_period=1.0) < 1
 True
 """
 
@@ -37,10 +37,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import check_alpha, positive, whole_multiple
 from .estimation import estimator_weights, window_intervals
 from .optimal import OptimalControlError, decay_shape, mfpc_gain
 
-MODES = ("hold", "feedback", "play")
+#: How a model-free move is applied between control instants (the glossary's ``update``).
+UPDATE_MODES = ("hold", "play", "feedback")
 
 
 class StabilityError(ValueError):
@@ -51,16 +53,42 @@ class UnstableLoopWarning(UserWarning):
     """A configured model-free loop is predicted unstable on its ultra-local model."""
 
 
-def _hold_samples(hold: float, sample_time: float) -> int:
-    ratio = hold / sample_time
-    m = int(round(ratio))
-    if m < 1 or abs(ratio - m) > 1e-9 * max(1.0, ratio):
-        raise StabilityError(f"hold {hold} must be a whole positive multiple of the sample time {sample_time}")
-    return m
+def _samples_per_period(control_period: float, sample_time: float) -> int:
+    return whole_multiple(control_period, sample_time, "control_period", "sample_time", StabilityError)
 
 
-def closed_loop_matrix(alpha: float, gain: float, window: float, sample_time: float, hold: float,
-                       alpha_true: float | None = None, mode: str = "hold", horizon: float | None = None,
+def _check_law(alpha: float, gain: float, alpha_true: float | None, update: str) -> tuple[float, float, float]:
+    """``alpha``, ``gain`` and ``alpha_true`` (default ``alpha``) as checked floats."""
+    if update not in UPDATE_MODES:
+        raise StabilityError(f"unknown update {update!r}; use one of {UPDATE_MODES}")
+    alpha = check_alpha(alpha, error=StabilityError)
+    alpha_true = alpha if alpha_true is None else float(alpha_true)
+    if not math.isfinite(alpha_true):
+        raise StabilityError(f"alpha_true must be finite, got {alpha_true}")
+    if not (math.isfinite(gain) and gain >= 0):
+        raise StabilityError(f"gain must be finite and >= 0, got {gain}")
+    return alpha, float(gain), alpha_true
+
+
+def _play_slopes(alpha: float, horizon: float | None, q: float, r: float, m: int, sample_time: float) -> np.ndarray:
+    """Per sample of a period, the slope of the MFPC plan's error shape (``"play"``): ``y*`` moves
+    by ``slope * e_c * Ts`` over that sample."""
+    if horizon is None:
+        raise StabilityError("update 'play' needs the MFPC horizon (and q, r)")
+    try:
+        mfpc_gain(alpha, horizon, q, r)  # validates the problem
+    except OptimalControlError as err:
+        raise StabilityError(str(err)) from err
+    lam = abs(alpha) * math.sqrt(q / r)
+    shape, _ = decay_shape(lam, horizon)
+    tau = np.minimum(np.arange(m + 1) * sample_time, horizon)
+    # y* stays at the set-point after the horizon: s = 0 there
+    s = np.where(np.arange(m + 1) * sample_time >= horizon, 0.0, shape(tau))
+    return np.diff(s) / sample_time
+
+
+def closed_loop_matrix(alpha: float, gain: float, window: float, sample_time: float, control_period: float,
+                       alpha_true: float | None = None, update: str = "hold", horizon: float | None = None,
                        q: float = 1.0, r: float = 1.0) -> np.ndarray:
     """The linear map of one control period, on ``z = [y_{c-N} .. y_c, u_{c-N} .. u_{c-1}]``.
 
@@ -74,53 +102,42 @@ def closed_loop_matrix(alpha: float, gain: float, window: float, sample_time: fl
         Estimator window ``T = N Ts`` (time units of the plant).
     sample_time : float
         ``Ts``.
-    hold : float
-        Control period ``Delta = M Ts``.
+    control_period : float
+        ``Delta = M Ts``, the time between two control instants.
     alpha_true : float, optional
         The plant's true high-frequency gain (default: ``alpha``, no uncertainty).
-    mode : {"hold", "feedback", "play"}
-        See the module docstring.
-    horizon, q, r : float
-        The MFPC problem, needed by ``"play"`` (the shape of ``y*``).
+    update : {"hold", "play", "feedback"}
+        How the move is applied between control instants (module docstring).
+    horizon : float, optional
+        The MFPC horizon, needed by ``"play"`` (the shape of ``y*``).
+    q : float
+        The MFPC weight of ``(y - y_sp)^2`` (``"play"``).
+    r : float
+        The MFPC weight of ``u^2`` (``"play"``).
 
     Returns
     -------
     numpy.ndarray, shape (2N + 1, 2N + 1)
+
+    Examples
+    --------
+    >>> phi = closed_loop_matrix(alpha=2.0, gain=1.0, window=0.2, sample_time=0.1, control_period=0.1)
+    >>> phi.shape
+    (5, 5)
     """
-    if mode not in MODES:
-        raise StabilityError(f"unknown mode {mode!r}; use one of {MODES}")
-    if not (math.isfinite(alpha) and alpha != 0):
-        raise StabilityError(f"alpha must be finite and non-zero, got {alpha}")
-    alpha_true = alpha if alpha_true is None else float(alpha_true)
-    if not math.isfinite(alpha_true):
-        raise StabilityError(f"alpha_true must be finite, got {alpha_true}")
-    if not (math.isfinite(gain) and gain >= 0):
-        raise StabilityError(f"gain must be finite and >= 0, got {gain}")
+    alpha, gain, alpha_true = _check_law(alpha, gain, alpha_true, update)
     n = window_intervals(window, sample_time)
-    m = _hold_samples(hold, sample_time)
+    m = _samples_per_period(control_period, sample_time)
     w = estimator_weights(n, sample_time)
-    if mode == "play":
-        if horizon is None:
-            raise StabilityError("mode 'play' needs the MFPC horizon (and q, r)")
-        try:
-            mfpc_gain(alpha, horizon, q, r)  # validates the problem
-        except OptimalControlError as err:
-            raise StabilityError(str(err)) from err
-        lam = abs(alpha) * math.sqrt(q / r)
-        shape, _ = decay_shape(lam, horizon)
-        tau = np.minimum(np.arange(m + 1) * sample_time, horizon)
-        # y* stays at the set-point after the horizon: s = 0 there
-        s = np.where(np.arange(m + 1) * sample_time >= horizon, 0.0, shape(tau))
-        slopes = np.diff(s) / sample_time
-    dim = 2 * n + 1
-    z = np.eye(dim)
+    slopes = _play_slopes(alpha, horizon, q, r, m, sample_time) if update == "play" else None
+    z = np.eye(2 * n + 1)
     yh, uh = z[: n + 1].copy(), z[n + 1:].copy()  # rows: samples; columns: basis directions
     f_est = w.y_weights @ yh + alpha * (w.u_weights @ uh)
     e_c = yh[-1].copy()
     for i in range(m):
-        if mode == "hold":
+        if update == "hold":
             u = -(f_est + gain * e_c) / alpha
-        elif mode == "feedback":
+        elif update == "feedback":
             u = -(f_est + gain * yh[-1]) / alpha
         else:
             u = (slopes[i] * e_c - f_est) / alpha
@@ -130,22 +147,45 @@ def closed_loop_matrix(alpha: float, gain: float, window: float, sample_time: fl
     return np.vstack([yh, uh])
 
 
-def spectral_radius(alpha: float, gain: float, window: float, sample_time: float, hold: float,
-                    alpha_true: float | None = None, mode: str = "hold", horizon: float | None = None,
+def spectral_radius(alpha: float, gain: float, window: float, sample_time: float, control_period: float,
+                    alpha_true: float | None = None, update: str = "hold", horizon: float | None = None,
                     q: float = 1.0, r: float = 1.0) -> float:
     """Spectral radius of :func:`closed_loop_matrix` (per control period); < 1 means stable.
 
+    Parameters
+    ----------
+    alpha : float
+        The controller's ``alpha``.
+    gain : float
+        ``K`` of the law (``"hold"`` and ``"feedback"``).
+    window : float
+        Estimator window ``T``.
+    sample_time : float
+        ``Ts``.
+    control_period : float
+        ``Delta``, a whole multiple of ``sample_time``.
+    alpha_true : float, optional
+        The plant's true high-frequency gain (default: ``alpha``).
+    update : {"hold", "play", "feedback"}
+        How the move is applied between control instants.
+    horizon : float, optional
+        The MFPC horizon (``"play"``).
+    q : float
+        The MFPC weight of ``(y - y_sp)^2`` (``"play"``).
+    r : float
+        The MFPC weight of ``u^2`` (``"play"``).
+
     Examples
     --------
-    >>> round(spectral_radius(alpha=1.0, gain=0.0, window=1.0, sample_time=0.1, hold=0.1), 9)   # K = 0: marginal
+    >>> round(spectral_radius(alpha=1.0, gain=0.0, window=1.0, sample_time=0.1, control_period=0.1), 9)   # K = 0: marginal
     1.0
     """
-    phi = closed_loop_matrix(alpha, gain, window, sample_time, hold, alpha_true, mode, horizon, q, r)
+    phi = closed_loop_matrix(alpha, gain, window, sample_time, control_period, alpha_true, update, horizon, q, r)
     return float(np.max(np.abs(np.linalg.eigvals(phi))))
 
 
-def stable_gain_range(alpha: float, window: float, sample_time: float, hold: float,
-                      alpha_true: float | None = None, mode: str = "hold", gain_max: float | None = None,
+def stable_gain_range(alpha: float, window: float, sample_time: float, control_period: float,
+                      alpha_true: float | None = None, update: str = "hold", gain_max: float | None = None,
                       points: int = 200, rtol: float = 1e-6) -> tuple[float, float] | None:
     """The interval of gains ``K > 0`` for which the loop is stable (``"hold"``/``"feedback"``).
 
@@ -155,20 +195,47 @@ def stable_gain_range(alpha: float, window: float, sample_time: float, hold: flo
     ``alpha_true / alpha`` is too large or of the wrong sign). ``K_low`` is the grid's first
     point when the loop is stable down to ``K -> 0`` (where it becomes marginal).
 
+    Parameters
+    ----------
+    alpha : float
+        The controller's ``alpha``.
+    window : float
+        Estimator window ``T``.
+    sample_time : float
+        ``Ts``.
+    control_period : float
+        ``Delta``, a whole multiple of ``sample_time``.
+    alpha_true : float, optional
+        The plant's true high-frequency gain (default: ``alpha``).
+    update : {"hold", "feedback"}
+        How the move is applied between control instants (``"play"`` has no gain to scan).
+    gain_max : float, optional
+        Largest gain scanned.
+    points : int
+        Points of the log grid.
+    rtol : float
+        Relative accuracy of the two ends.
+
     Examples
     --------
-    >>> lo, hi = stable_gain_range(alpha=-5.0, window=1.0, sample_time=0.1, hold=1.0)
+    >>> lo, hi = stable_gain_range(alpha=-5.0, window=1.0, sample_time=0.1, control_period=1.0)
     >>> 0.5 < hi < 5.0      # the paper's level loop (K >= 5) is outside
     True
     """
-    if mode == "play":
-        raise StabilityError("stable_gain_range scans K: use mode 'hold' or 'feedback'")
-    gain_max = 1e3 / hold if gain_max is None else float(gain_max)
-    gains = np.geomspace(1e-4 / hold, gain_max, points)
+    if update == "play":
+        raise StabilityError("stable_gain_range scans K: use update 'hold' or 'feedback'")
+    control_period = positive("control_period", control_period, StabilityError)
+    gain_max = 1e3 / control_period if gain_max is None else float(gain_max)
+    gains = np.geomspace(1e-4 / control_period, gain_max, points)
 
     def stable(k):
-        return spectral_radius(alpha, k, window, sample_time, hold, alpha_true, mode) < 1.0
+        return spectral_radius(alpha, k, window, sample_time, control_period, alpha_true, update) < 1.0
 
+    return _first_stable_interval(stable, gains, rtol)
+
+
+def _first_stable_interval(stable, gains: np.ndarray, rtol: float) -> tuple[float, float] | None:
+    """The first run of stable grid gains, both ends refined by geometric bisection."""
     flags = np.array([stable(k) for k in gains])
     if not flags.any():
         return None
@@ -192,7 +259,7 @@ def stable_gain_range(alpha: float, window: float, sample_time: float, hold: flo
 class LoopStability:
     """The stability verdict of one configured loop.
 
-    Attributes
+    Parameters
     ----------
     loop : str
         ``"output<-input"``.
@@ -218,17 +285,58 @@ class LoopStability:
                 f"(alpha_true/alpha = {self.alpha_ratio:g}) -> {verdict}")
 
 
-def check_loop(loop: str, alpha: float, gain: float, window: float, sample_time: float, hold: float,
-               alpha_true: float | None = None, mode: str = "hold", horizon: float | None = None,
+def check_loop(loop: str, alpha: float, gain: float, window: float, sample_time: float, control_period: float,
+               alpha_true: float | None = None, update: str = "hold", horizon: float | None = None,
                q: float = 1.0, r: float = 1.0) -> LoopStability:
-    """:func:`spectral_radius` of one loop, as a :class:`LoopStability` verdict."""
-    rho = spectral_radius(alpha, gain, window, sample_time, hold, alpha_true, mode, horizon, q, r)
+    """:func:`spectral_radius` of one loop, as a :class:`LoopStability` verdict.
+
+    Parameters
+    ----------
+    loop : str
+        The loop's name in the verdict, ``"output<-input"``.
+    alpha : float
+        The controller's ``alpha``.
+    gain : float
+        The equivalent gain ``K`` (MFPC: ``lambda coth(lambda H)``).
+    window : float
+        Estimator window ``T``.
+    sample_time : float
+        ``Ts``.
+    control_period : float
+        ``Delta``, a whole multiple of ``sample_time``.
+    alpha_true : float, optional
+        The plant's true high-frequency gain (default: ``alpha``).
+    update : {"hold", "play", "feedback"}
+        How the move is applied between control instants.
+    horizon : float, optional
+        The MFPC horizon (``"play"``).
+    q : float
+        The MFPC weight of ``(y - y_sp)^2`` (``"play"``).
+    r : float
+        The MFPC weight of ``u^2`` (``"play"``).
+
+    Examples
+    --------
+    >>> check_loop("h<-F", alpha=-5.0, gain=5.0, window=1.0, sample_time=0.1, control_period=1.0).stable
+    False
+    """
+    rho = spectral_radius(alpha, gain, window, sample_time, control_period, alpha_true, update, horizon, q, r)
     ratio = 1.0 if alpha_true is None else float(alpha_true) / float(alpha)
     return LoopStability(loop, float(gain), rho, rho < 1.0, ratio)
 
 
 def warn_if_unstable(verdicts, who: str, stacklevel: int = 3) -> None:
-    """``warnings.warn(UnstableLoopWarning)`` for each unstable verdict, saying what to change."""
+    """``warnings.warn(UnstableLoopWarning)`` for each unstable verdict, saying what to change.
+
+    Parameters
+    ----------
+    verdicts : iterable of LoopStability
+        The loops' verdicts (:func:`check_loop`).
+    who : str
+        The controller named in the warning.
+    stacklevel : int
+        Passed to :func:`warnings.warn` (the frame the warning points at).
+    """
     for v in verdicts:
         if not v.stable:
             warnings.warn(

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import math
 from pathlib import Path
 from typing import Sequence
 
@@ -12,31 +11,13 @@ from .result import Result
 
 
 def summary_rows(results: Sequence[Result]) -> list[dict]:
-    """One flat row per result: errors per output, input variation, violation, solver health,
-    timing.
+    """One flat row per result (:meth:`~mfpc_casadi.metrics.Metrics.flat`): labels, outcome,
+    ``<output>.<error>``, ``<input>.total_variation``, violation, solver health, timing.
 
     A run that diverged or failed has no error figures of its own; its row holds ``inf``
-    there, so that sorting a table by any error puts it last, and ``diverged`` says why.
+    there, so that sorting a table by any error puts it last, and ``diverged``/``failed`` say so.
     """
-    rows = []
-    for res in results:
-        m = res.metrics()
-        row = {"experiment": m["experiment"], "controller": m["controller"], "knowledge": m["knowledge"],
-               "status": m["status"], "diverged": m["diverged"], "failed": m["failed"]}
-        worst = None if m["outcome"]["completed"] else math.inf  # a missing error figure, in a table
-        for y, e in m["outputs"].items():
-            for key in ("iae", "ise", "max_abs_error", "final_abs_error"):
-                row[f"{y}_{key}"] = e[key] if e[key] is not None else worst
-        for u, v in m["inputs"].items():
-            row[f"{u}_total_variation"] = v["total_variation"]
-        violation = m["constraints"]["max_violation"]
-        row["max_violation"] = violation if violation is not None else math.inf
-        if m["solver"]["solves"]:
-            row.update({f"solver_{k}": v for k, v in m["solver"].items()})
-        row["step_median_s"] = m["timing"]["controller_step_median_s"]
-        row["step_max_s"] = m["timing"]["controller_step_max_s"]
-        rows.append(row)
-    return rows
+    return [res.metrics().flat() for res in results]
 
 
 def _fmt(value) -> str:

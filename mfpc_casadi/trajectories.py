@@ -10,17 +10,21 @@ of degree ``2 s + 1`` whose first and last ``s + 1`` control points are 0 and 1:
 so the reference is ``C^s`` and a flat map needing derivatives up to the relative degree ``r``
 gives a nominal input that starts and ends at rest when ``s >= r``.
 
-References here are pure objects with ``derivatives(t, order) -> [y, y', ..., y^(order)]``
-(analytic, any order, scalars or arrays of ``t``) and ``smoothness`` (how many derivatives are
-continuous). Time is in the plant's unit.
+A reference is any object of the :class:`Reference` protocol: ``derivatives(t, order) ->
+[y, y', ..., y^(order)]`` (analytic, any order, scalars or arrays of ``t``) and ``smoothness``
+(how many derivatives are continuous). The classes here are references; so is a user's class
+with these two members. :class:`~mfpc_casadi.controllers.ip.IntelligentP`,
+:class:`~mfpc_casadi.controllers.mfpc.MFPC` and :class:`~mfpc_casadi.controllers.heol.HEOL` take
+``references={output: Reference}`` (a number is a constant reference). Time is in the plant's unit.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 import warnings
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -33,8 +37,77 @@ class InputBoundsWarning(UserWarning):
     """A nominal input computed from the flat maps leaves the plant's input bounds."""
 
 
+@runtime_checkable
+class Reference(Protocol):
+    """A smooth reference trajectory ``y*(t)`` with analytic derivatives (a typing protocol).
+
+    Any object with these two members is one (``isinstance(obj, Reference)`` checks them):
+    :class:`BezierTransition`, :class:`PiecewiseReference` (what :func:`setpoint_reference`
+    returns), :class:`ConstantReference`, or a class of your own.
+
+    Parameters
+    ----------
+    smoothness : float
+        How many derivatives of ``y*`` are continuous (``math.inf`` for a smooth one). HEOL needs
+        at least the flat output's relative degree; iP and MFPC use ``y*`` and ``dy*/dt``.
+
+    Examples
+    --------
+    >>> import math
+    >>> class Ramp:
+    ...     smoothness = math.inf
+    ...     def derivatives(self, t, order):
+    ...         return [0.3 * t, 0.3 + 0 * t] + [0 * t] * (order - 1)
+    >>> isinstance(Ramp(), Reference), isinstance(setpoint_reference(3.0, transition=1.0), Reference)
+    (True, True)
+    """
+
+    smoothness: float
+
+    def derivatives(self, t, order: int) -> list:
+        """``[y*(t), dy*/dt(t), ..., d^order y*/dt^order(t)]``: floats for a scalar ``t``, arrays for an array."""
+        ...
+
+
+def as_reference(value, owner: str = "reference", error: type[ValueError] = None) -> Reference:
+    """``value`` as a :class:`Reference`: a reference as it is, a number as a :class:`ConstantReference`.
+
+    Parameters
+    ----------
+    value : Reference or float
+        The reference, or a constant.
+    owner : str
+        What the reference is for, named in the error (e.g. ``"the reference of 'h2'"``).
+    error : type, optional
+        The ``ValueError`` subclass raised for anything else (default :class:`TrajectoryError`).
+
+    Examples
+    --------
+    >>> as_reference(3.0)
+    ConstantReference(value=3.0, smoothness=inf)
+    """
+    if isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)):
+        v = float(value)
+        if not math.isfinite(v):
+            raise (error or TrajectoryError)(f"{owner} must be finite, got {value!r}")
+        return ConstantReference(v)
+    if isinstance(value, Reference):
+        s = value.smoothness
+        if isinstance(s, numbers.Real) and not isinstance(s, (bool, np.bool_)) and s >= 0:
+            return value
+        raise (error or TrajectoryError)(f"{owner}: smoothness must be a number >= 0 (or inf), got {s!r}")
+    raise (error or TrajectoryError)(
+        f"{owner} must be a Reference (an object with derivatives(t, order) and smoothness, e.g. "
+        f"setpoint_reference(...)) or a number, got {value!r}")
+
+
 def bezier_coefficients(smoothness: int) -> np.ndarray:
     """Monomial coefficients (lowest degree first) of ``phi_s``, exact integers as floats.
+
+    Parameters
+    ----------
+    smoothness : int
+        ``s >= 0``.
 
     Examples
     --------
@@ -70,7 +143,7 @@ def _shape_like(t, values: np.ndarray):
 class BezierTransition:
     """Rest-to-rest transition from ``y0`` at ``t0`` to ``y1`` at ``t1`` (constant outside).
 
-    Attributes
+    Parameters
     ----------
     y0, y1 : float
         Start and end values.
@@ -116,12 +189,25 @@ class BezierTransition:
         return _shape_like(t, np.asarray(value, dtype=float))
 
     def derivatives(self, t, order: int) -> list:
-        """``[y(t), y'(t), ..., y^(order)(t)]``."""
+        """``[y(t), y'(t), ..., y^(order)(t)]`` (the :class:`Reference` protocol)."""
         return [self(t, j) for j in range(_check_order(order) + 1)]
 
 
 def bezier_transition(y0: float, y1: float, t0: float, t1: float, smoothness: int = 2) -> BezierTransition:
     """A rest-to-rest Bézier transition (see :class:`BezierTransition`).
+
+    Parameters
+    ----------
+    y0 : float
+        Start value.
+    y1 : float
+        End value.
+    t0 : float
+        Start time.
+    t1 : float
+        End time (``t1 > t0``).
+    smoothness : int
+        ``s``: derivatives 1..s vanish at both ends.
 
     Examples
     --------
@@ -134,16 +220,26 @@ def bezier_transition(y0: float, y1: float, t0: float, t1: float, smoothness: in
 
 @dataclass(frozen=True)
 class ConstantReference:
-    """A constant reference (infinitely smooth)."""
+    """A constant reference (infinitely smooth).
+
+    Parameters
+    ----------
+    value : float
+        ``y*``.
+    smoothness : float
+        ``inf``.
+    """
 
     value: float
     smoothness: float = math.inf
 
     def __call__(self, t, order: int = 0):
+        """The ``order``-th time derivative at ``t`` (``value``, then zeros)."""
         order = _check_order(order)
         return _shape_like(t, np.full(np.shape(t), float(self.value) if order == 0 else 0.0))
 
     def derivatives(self, t, order: int) -> list:
+        """``[y(t), 0, ..., 0]`` (the :class:`Reference` protocol)."""
         return [self(t, j) for j in range(_check_order(order) + 1)]
 
 
@@ -154,7 +250,7 @@ class PiecewiseReference:
     Overlapping transitions superpose, so the reference stays as smooth as its least smooth
     transition and ends at ``initial + sum(y1 - y0)``.
 
-    Attributes
+    Parameters
     ----------
     initial : float
         Value before the first transition.
@@ -176,6 +272,7 @@ class PiecewiseReference:
         return max((tr.t1 for tr in self.transitions), default=-math.inf)
 
     def __call__(self, t, order: int = 0):
+        """The ``order``-th time derivative at ``t`` (scalar or array)."""
         order = _check_order(order)
         total = np.full(np.shape(t), float(self.initial) if order == 0 else 0.0)
         for tr in self.transitions:
@@ -183,17 +280,30 @@ class PiecewiseReference:
         return _shape_like(t, np.asarray(total, dtype=float))
 
     def derivatives(self, t, order: int) -> list:
+        """``[y(t), y'(t), ..., y^(order)(t)]`` (the :class:`Reference` protocol)."""
         return [self(t, j) for j in range(_check_order(order) + 1)]
 
-    def with_step(self, time: float, value: float, duration: float, smoothness: int = 2) -> "PiecewiseReference":
-        """This reference with one more transition, starting at ``time``, to the final ``value``."""
+    def with_step(self, time: float, value: float, transition: float, smoothness: int = 2) -> "PiecewiseReference":
+        """This reference with one more transition, starting at ``time``, to the final ``value``.
+
+        Parameters
+        ----------
+        time : float
+            When the transition starts.
+        value : float
+            The value the reference ends at.
+        transition : float
+            The transition's length (> 0).
+        smoothness : int
+            ``s`` of the transition.
+        """
         start = self.initial + sum(tr.y1 - tr.y0 for tr in self.transitions)
         return PiecewiseReference(self.initial, self.transitions + (
-            bezier_transition(start, value, time, time + duration, smoothness),))
+            bezier_transition(start, value, time, time + transition, smoothness),))
 
 
-def setpoint_reference(changes, duration: float, smoothness: int = 2) -> PiecewiseReference:
-    """A smooth reference through a set-point schedule: a Bézier transition of ``duration``
+def setpoint_reference(changes, transition: float, smoothness: int = 2) -> PiecewiseReference:
+    """A smooth reference through a set-point schedule: a Bézier transition of length ``transition``
     starting at each step change.
 
     Parameters
@@ -201,14 +311,14 @@ def setpoint_reference(changes, duration: float, smoothness: int = 2) -> Piecewi
     changes : sequence of (time, value), or a constant
         The schedule as :func:`~mfpc_casadi.scenario.piecewise_constant` takes it (the first
         value holds from the start); e.g. ``plants.TWO_TANKS_SCHEDULE``.
-    duration : float
-        Length of each transition, in the plant's time unit (> 0).
+    transition : float
+        Length of each transition, in the plant's time unit (> 0); HEOL's ``transition``.
     smoothness : int
         ``s`` of each transition (choose ``s >=`` the output's relative degree).
 
     Examples
     --------
-    >>> ref = setpoint_reference([(0.0, 3.0), (100.0, 5.0)], duration=20.0)
+    >>> ref = setpoint_reference([(0.0, 3.0), (100.0, 5.0)], transition=20.0)
     >>> ref(50.0), ref(110.0), ref(130.0)
     (3.0, 4.0, 5.0)
     """
@@ -217,14 +327,14 @@ def setpoint_reference(changes, duration: float, smoothness: int = 2) -> Piecewi
     pairs = [(float(t), float(v)) for t, v in changes]
     if not pairs:
         raise TrajectoryError("a set-point schedule needs at least one (time, value) pair")
-    if not (math.isfinite(duration) and duration > 0):
-        raise TrajectoryError(f"transition duration must be positive, got {duration}")
+    if not (math.isfinite(transition) and transition > 0):
+        raise TrajectoryError(f"transition must be a positive duration, got {transition}")
     times = [t for t, _ in pairs]
     if any(b <= a for a, b in zip(times, times[1:])):
         raise TrajectoryError(f"schedule times must increase strictly, got {times}")
     ref = PiecewiseReference(pairs[0][1])
     for t, v in pairs[1:]:
-        ref = ref.with_step(t, v, duration, smoothness)
+        ref = ref.with_step(t, v, transition, smoothness)
     return ref
 
 
@@ -232,14 +342,16 @@ def setpoint_reference(changes, duration: float, smoothness: int = 2) -> Piecewi
 class NominalTrajectory:
     """A flat reference and what the model says it needs, on a time grid.
 
-    Attributes
+    Parameters
     ----------
     t : numpy.ndarray
         Times.
     outputs : dict
         ``{output: [y*, y*', ..., y*^(r)]}`` (arrays).
-    states, inputs : dict
-        ``x*(t)`` and ``u*(t)`` by name, from the flat maps.
+    states : dict
+        ``x*(t)`` by name, from the flat maps.
+    inputs : dict
+        ``u*(t)`` by name, from the flat maps.
     alpha : dict
         Homeostat coefficient of each output along the reference.
     residual : float
@@ -262,8 +374,8 @@ def nominal_trajectory(flat, references: Mapping, t, guess=None, check_bounds: b
     flat : FlatSystem
         The flat outputs and their maps.
     references : mapping
-        ``{output: reference}``, each a number or an object with ``derivatives(t, order)`` and
-        ``smoothness`` (e.g. :func:`bezier_transition`, :func:`setpoint_reference`).
+        ``{output: Reference or number}`` (:class:`Reference`: e.g. :func:`bezier_transition`,
+        :func:`setpoint_reference`).
     t : array
         Times.
     guess : mapping, optional
@@ -283,59 +395,79 @@ def nominal_trajectory(flat, references: Mapping, t, guess=None, check_bounds: b
     >>> import mfpc_casadi as mc
     >>> from mfpc_casadi import plants
     >>> flat = mc.FlatSystem(plants.two_tanks(), ["h2"])
-    >>> ref = mc.setpoint_reference([(0, 3.0), (100, 5.0)], duration=50.0, smoothness=2)
+    >>> ref = mc.setpoint_reference([(0, 3.0), (100, 5.0)], transition=50.0, smoothness=2)
     >>> nom = mc.nominal_trajectory(flat, {"h2": ref}, np.linspace(0, 200, 5), guess={"h1": 3.0})
     >>> round(float(nom.inputs["u"][-1]), 6)       # k2 sqrt(5)
     1.118034
     """
     t = np.atleast_1d(np.asarray(t, dtype=float))
-    refs = {}
-    unknown = [k for k in references if k not in flat.outputs]
-    if unknown:
-        raise TrajectoryError(f"references given for {unknown}, which are not flat outputs {list(flat.outputs)}")
-    for o in flat.outputs:
-        if o not in references:
-            raise TrajectoryError(f"no reference for flat output {o!r}")
-        ref = references[o]
-        if isinstance(ref, (int, float, np.integer, np.floating)):
-            ref = ConstantReference(float(ref))
-        r = flat.relative_degrees[o]
-        s = getattr(ref, "smoothness", None)
-        if s is None or not hasattr(ref, "derivatives"):
-            raise TrajectoryError(f"the reference of {o!r} must have derivatives(t, order) and smoothness, got {ref!r}")
-        if s < r:
-            raise TrajectoryError(
-                f"the reference of {o!r} has only {s} continuous derivative(s), but {o!r} has relative degree {r}: "
-                f"the nominal input needs {o}^({r}) and would jump; use a reference of smoothness >= {r}"
-            )
-        refs[o] = ref
+    refs = _flat_references(flat, references)
     derivs = {o: [np.asarray(v, dtype=float) * np.ones_like(t) for v in refs[o].derivatives(t, flat.relative_degrees[o])]
               for o in flat.outputs}
     states, inputs = flat.states_inputs(derivs, guess=guess)
     alpha = flat.homeostat_alpha(states, inputs)
     alpha = {o: np.broadcast_to(np.asarray(a, dtype=float), t.shape).copy() for o, a in alpha.items()}
     if check_bounds:
-        for name in flat.plant.input_names:
-            b = flat.plant.bounds.get(name)
-            if b is None:
-                continue
-            v = np.asarray(inputs[name])
-            if np.any(v < b.lower) or np.any(v > b.upper):
-                warnings.warn(
-                    f"nominal input {name!r} leaves its bounds [{b.lower:g}, {b.upper:g}] (range {v.min():.4g} .. "
-                    f"{v.max():.4g}): the reference asks more than the plant can do; slow the transitions",
-                    InputBoundsWarning, stacklevel=2,
-                )
+        _warn_outside_bounds(flat.plant, inputs)
     return NominalTrajectory(t, derivs, states, inputs, alpha, float(flat.last_residual))
 
 
+def _flat_references(flat, references: Mapping) -> dict:
+    """One :class:`Reference` per flat output, each smooth enough for the output's relative degree."""
+    unknown = [k for k in references if k not in flat.outputs]
+    if unknown:
+        raise TrajectoryError(f"references given for {unknown}, which are not flat outputs {list(flat.outputs)}")
+    refs = {}
+    for o in flat.outputs:
+        if o not in references:
+            raise TrajectoryError(f"no reference for flat output {o!r}")
+        ref = as_reference(references[o], f"the reference of {o!r}")
+        r, s = flat.relative_degrees[o], ref.smoothness
+        if s < r:
+            raise TrajectoryError(
+                f"the reference of {o!r} has only {s} continuous derivative(s), but {o!r} has relative degree {r}: "
+                f"the nominal input needs {o}^({r}) and would jump; use a reference of smoothness >= {r}"
+            )
+        refs[o] = ref
+    return refs
+
+
+def _warn_outside_bounds(plant, inputs: Mapping) -> None:
+    """:class:`InputBoundsWarning` for each nominal input leaving the plant's bounds."""
+    for name in plant.input_names:
+        b = plant.bounds.get(name)
+        if b is None:
+            continue
+        v = np.asarray(inputs[name])
+        if np.any(v < b.lower) or np.any(v > b.upper):
+            warnings.warn(
+                f"nominal input {name!r} leaves its bounds [{b.lower:g}, {b.upper:g}] (range {v.min():.4g} .. "
+                f"{v.max():.4g}): the reference asks more than the plant can do; slow the transitions",
+                InputBoundsWarning, stacklevel=3,
+            )
+
+
 def nominal_inputs(flat, references: Mapping, t, guess=None, check_bounds: bool = True) -> dict:
-    """``u*(t)`` by name (see :func:`nominal_trajectory`)."""
+    """``u*(t)`` by name (see :func:`nominal_trajectory`).
+
+    Parameters
+    ----------
+    flat : FlatSystem
+        The flat outputs and their maps.
+    references : mapping
+        ``{output: Reference or number}``.
+    t : array
+        Times.
+    guess : mapping, optional
+        Starting point of the flat maps' Newton solves.
+    check_bounds : bool
+        Warn (:class:`InputBoundsWarning`) when ``u*`` leaves the plant's input bounds.
+    """
     return nominal_trajectory(flat, references, t, guess=guess, check_bounds=check_bounds).inputs
 
 
 __all__ = [
-    "TrajectoryError", "InputBoundsWarning", "bezier_coefficients", "BezierTransition", "bezier_transition",
-    "ConstantReference", "PiecewiseReference", "setpoint_reference", "NominalTrajectory", "nominal_trajectory",
+    "Reference", "as_reference", "TrajectoryError", "InputBoundsWarning", "bezier_coefficients", "BezierTransition",
+    "bezier_transition", "ConstantReference", "PiecewiseReference", "setpoint_reference", "NominalTrajectory", "nominal_trajectory",
     "nominal_inputs",
 ]

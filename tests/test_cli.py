@@ -13,19 +13,19 @@ from mfpc_casadi.cli import main
 def test_list_shows_the_registered_experiments(capsys):
     assert main(["list"]) == 0
     out = capsys.readouterr().out
-    assert "cstr-pi" in out and "tanks-pi" in out
+    assert "cstr-pi" in out and "two_tanks-pi" in out
 
 
 def test_run_tanks_pi_json_prints_metrics(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "mfpc_casadi", "run", "tanks-pi", "--json", "--out", str(tmp_path)],
+        [sys.executable, "-m", "mfpc_casadi", "run", "two_tanks-pi", "--json", "--out", str(tmp_path)],
         capture_output=True, text=True, check=True,
     )
     metrics = json.loads(proc.stdout)
-    assert metrics["experiment"] == "tanks-pi" and metrics["controller"] == "PI"
+    assert metrics["experiment"] == "two_tanks-pi" and metrics["controller"] == "PI"
     assert metrics["outputs"]["h2"]["final_abs_error"] < 0.05
-    assert (tmp_path / "tanks-pi.png").stat().st_size > 10_000
-    assert json.loads((tmp_path / "tanks-pi.json").read_text()) == metrics
+    assert (tmp_path / "two_tanks-pi.png").stat().st_size > 10_000
+    assert json.loads((tmp_path / "two_tanks-pi.json").read_text()) == metrics
 
 
 def test_run_cstr_pi_writes_figure(tmp_path, capsys):
@@ -56,4 +56,4 @@ def test_every_experiment_has_a_plant_key_and_builds():
         exp = experiments.get(name)
         model, controller, scenario = exp.build()
         scenario.validate(model)
-        assert exp.plant in ("cstr", "tanks")
+        assert exp.plant_key in ("cstr", "two_tanks") and exp.plant.name == model.name == exp.plant_key

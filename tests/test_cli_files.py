@@ -71,7 +71,7 @@ class FakeExperiment:
     """Duck-typed Experiment: returns a precomputed result, draws a tiny figure."""
 
     def __init__(self, name, base, plant="cstr", error=None, in_comparison=True):
-        self.name, self.plant, self.in_comparison = name, plant, in_comparison
+        self.name, self.plant_key, self.in_comparison = name, plant, in_comparison
         self.description, self._base, self._error = f"fake {name}", base, error
         self.runs = 0
 
@@ -89,7 +89,7 @@ class FakeExperiment:
 
 @pytest.fixture(scope="module")
 def base_results():
-    return {"cstr": experiments.get("cstr-pi").run(), "tanks": experiments.get("tanks-pi").run()}
+    return {"cstr": experiments.get("cstr-pi").run(), "tanks": experiments.get("two_tanks-pi").run()}
 
 
 @pytest.fixture
@@ -109,7 +109,7 @@ def registry(monkeypatch, base_results):
         return reg[name]
 
     def for_plant(plant):
-        found = sorted((e for e in reg.values() if e.plant == plant), key=lambda e: e.name)
+        found = sorted((e for e in reg.values() if e.plant_key == plant), key=lambda e: e.name)
         if not found:
             raise experiments.UnknownExperimentError(f"no experiments for plant {plant!r}")
         return found
@@ -223,18 +223,18 @@ def test_ctrl_c_while_saving_keeps_the_previous_figure(tmp_path, registry, monke
 def test_run_json_into_a_closed_pipe_exits_quietly(tmp_path):
     """The reader is gone before anything is printed: no BrokenPipeError, no traceback."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "mfpc_casadi", "run", "tanks-pi", "--json", "--out", str(tmp_path)],
+        [sys.executable, "-m", "mfpc_casadi", "run", "two_tanks-pi", "--json", "--out", str(tmp_path)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     proc.stdout.close()  # like `| head -n 0`, deterministic
     err = proc.stderr.read().decode()
     proc.wait(timeout=120)
     assert "Traceback" not in err and "BrokenPipeError" not in err and "Exception ignored" not in err
     assert proc.returncode == 1  # the Python docs' convention for EPIPE
-    assert (tmp_path / "tanks-pi.json").exists()
+    assert (tmp_path / "two_tanks-pi.json").exists()
 
 
 def test_run_json_piped_into_head(tmp_path):
-    command = (f"'{sys.executable}' -m mfpc_casadi run tanks-pi --json --out '{tmp_path}' "
+    command = (f"'{sys.executable}' -m mfpc_casadi run two_tanks-pi --json --out '{tmp_path}' "
                "| head -n 1")
     proc = subprocess.run(["sh", "-c", command], capture_output=True, text=True, timeout=120)
     assert proc.stdout == "{\n"

@@ -30,7 +30,7 @@ def test_collocation_matches_closed_form_where_the_mesh_resolves_lambda(scheme):
         N = max(2, math.ceil(lam * H / 0.2))  # lambda * h <= 0.2
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # a resolved mesh must not warn
-            num = solve_ultra_local_ocp(y0, sp, a, alpha, H, q, r, intervals=N, degree=3, scheme=scheme)
+            num = solve_ultra_local_ocp(y0, sp, a, alpha, H, q, r, n_intervals=N, degree=3, scheme=scheme)
         ref = mfpc_closed_form(y0, sp, a, alpha, H, q, r)
         assert num.method == f"collocation-{scheme}-3" and num.info["status"] == "Solve_Succeeded"
         assert num.info["lambda_h"] <= 0.2
@@ -52,7 +52,7 @@ def test_interpolated_polynomials_converge_at_the_stage_order():
     t = np.linspace(0.0, H, 997)
     errors = []
     for N in (30, 60):
-        num = solve_ultra_local_ocp(y0, sp, a, alpha, H, intervals=N, degree=3, scheme="radau")
+        num = solve_ultra_local_ocp(y0, sp, a, alpha, H, n_intervals=N, degree=3, scheme="radau")
         errors.append(np.max(np.abs(num.y(t) - ref.y(t))))
     assert errors[1] < 1e-5
     assert errors[0] / errors[1] > 2 ** 3.5
@@ -61,7 +61,7 @@ def test_interpolated_polynomials_converge_at_the_stage_order():
 def test_coarse_mesh_is_warned_about():
     # lambda = 10, H = 2, 10 intervals: lambda * h = 2
     with pytest.warns(UserWarning, match=r"coarse collocation mesh: lambda\*h = 2 > 0.2"):
-        num = solve_ultra_local_ocp(1.0, 0.0, a=0.0, alpha=10.0, horizon=2.0, intervals=10)
+        num = solve_ultra_local_ocp(1.0, 0.0, a=0.0, alpha=10.0, horizon=2.0, n_intervals=10)
     assert num.info["lambda_h"] == pytest.approx(2.0)
     # and the coarse answer is indeed off by much more than a resolved one
     ref = mfpc_closed_form(1.0, 0.0, a=0.0, alpha=10.0, horizon=2.0)
@@ -115,8 +115,8 @@ def test_plant_ocp_with_riccati_terminal_cost_gives_the_sampled_lqr_move():
     A, B = plant.jacobians([0, 0], [0])
     Q, R, h = np.diag([2.0, 0.5]), np.array([[0.3]]), 0.1
     P, K = zoh_lqr(A, B, Q, R, h)
-    ocp = CollocationOCP(plant.ode_function, horizon=2.0, intervals=20, degree=3, scheme="radau",
-                         Q=Q, R=R, P=P)
+    ocp = CollocationOCP(plant.ode_function, horizon=2.0, n_intervals=20, degree=3, scheme="radau",
+                         Q=Q, R=R, terminal_weight=P)
     x0 = np.array([1.0, -0.5])
     sol = ocp.solve(x0, p=plant.param_vector())
     assert sol.success
@@ -129,7 +129,7 @@ def test_plant_ocp_with_riccati_terminal_cost_gives_the_sampled_lqr_move():
 
 def test_bounds_warm_start_and_bad_input():
     plant = mc.Plant("int", ["x"], ["u"], {}, lambda x, u, p: {"x": u.u})
-    ocp = CollocationOCP(plant.ode_function, horizon=4.0, intervals=8, Q=1.0, R=0.01,
+    ocp = CollocationOCP(plant.ode_function, horizon=4.0, n_intervals=8, Q=1.0, R=0.01,
                          input_bounds=([-0.5], [0.5]))
     cold = ocp.solve([2.0], x_ref=[0.0])
     assert cold.success and np.all(np.abs(cold.u_values) <= 0.5 + 1e-8)

@@ -89,6 +89,40 @@ def test_history_startup_gives_an_estimate_at_once():
     assert est.update(0.659, 0.1) == pytest.approx(0.5, rel=1e-12)
 
 
+def test_steady_startup_fills_the_window_at_rest_from_the_first_sample():
+    rng = np.random.default_rng(7)
+    ts, n, alpha = 0.1, 10, -5.0
+    y = 0.659 + 0.01 * rng.standard_normal(60)
+    u = 0.1 + 0.01 * rng.standard_normal(60)
+    steady = mc.AlgebraicEstimator(alpha, window=n * ts, sample_time=ts, startup="steady")
+    history = mc.AlgebraicEstimator(alpha, window=n * ts, sample_time=ts, startup="history",
+                                    history=([y[0]] * (n + 1), [u[0]] * n))
+    assert steady.last is None and not steady.ready
+    # the first call takes u_prev as the input held before the run: at rest, F = -alpha u
+    first = steady.update(y[0], u[0])
+    assert first == pytest.approx(-alpha * u[0], rel=1e-12) and steady.ready
+    # and from then on it is exactly the explicit history of a plant at rest
+    got = [first] + [steady.update(y[k], u[k]) for k in range(1, y.size)]
+    want = [history.update(y[k], u[k]) for k in range(y.size)]
+    assert got == want
+    # reset empties the window: the next first sample fills it again
+    steady.reset()
+    assert steady.last is None and steady.update(2.0, 0.3) == pytest.approx(1.5, rel=1e-12)
+
+
+def test_steady_startup_with_a_missing_first_sample_waits_for_a_full_window():
+    est = mc.AlgebraicEstimator(2.0, window=0.3, sample_time=0.1, startup="steady")
+    assert est.update(np.nan, 0.25) is None and est.missing_samples == 1
+    out = [est.update(1.0 + 0.1 * k * (1.0 + 2.0 * 0.25), 0.25) for k in range(4)]
+    assert out[:3] == [None, None, None] and out[3] == pytest.approx(1.0, rel=1e-9)
+
+
+def test_wait_startup_is_the_default_and_ignores_the_first_input():
+    est = mc.AlgebraicEstimator(2.0, window=0.3, sample_time=0.1)
+    assert est.startup == "wait"
+    assert est.update(1.0, None) is None      # no input before the first sample is needed
+
+
 @pytest.mark.parametrize("kwargs,match", [
     (dict(alpha=0.0, window=1.0, sample_time=0.1), "alpha"),
     (dict(alpha=1.0, window=0.1, sample_time=0.1), "at least 2"),
@@ -96,6 +130,9 @@ def test_history_startup_gives_an_estimate_at_once():
     (dict(alpha=1.0, window=1.0, sample_time=-0.1), "sample_time"),
     (dict(alpha=1.0, window=1.0, sample_time=0.1, startup="zeros"), "startup"),
     (dict(alpha=1.0, window=1.0, sample_time=0.1, startup="history"), "history"),
+    (dict(alpha=1.0, window=1.0, sample_time=0.1, startup="hold"), r"unknown startup 'hold'.*'wait', 'steady'"),
+    (dict(alpha=1.0, window=0.3, sample_time=0.1, startup="steady", history=([0.0] * 4, [0.0] * 3)),
+     "only used with startup='history'"),
 ])
 def test_bad_settings_are_clear_errors(kwargs, match):
     with pytest.raises(mc.EstimatorError, match=match):
@@ -132,3 +169,6 @@ def test_nan_in_a_history_startup_and_a_nan_input_is_an_error():
     assert est.missing_samples == 1
     with pytest.raises(mc.EstimatorError, match="u_prev"):
         est.update(1.0, np.nan)
+    steady = mc.AlgebraicEstimator(1.0, window=0.3, sample_time=0.1, startup="steady")
+    with pytest.raises(mc.EstimatorError, match="startup='steady' needs u_prev.*got None"):
+        steady.update(1.0, None)

@@ -7,8 +7,20 @@ import numpy as np
 import pytest
 
 import mfpc_casadi as mc
-from mfpc_casadi import plants
+from mfpc_casadi import plants, signals
 from mfpc_casadi.controllers.base import ControlSetup, Observation
+
+
+class Ramp:
+    """A user's reference (the Reference protocol): y*(t) = y0 + slope t."""
+
+    smoothness = math.inf
+
+    def __init__(self, slope, y0=0.0):
+        self.slope, self.y0 = slope, y0
+
+    def derivatives(self, t, order):
+        return [self.y0 + self.slope * t, self.slope + 0 * t] + [0 * t] * (order - 1)
 
 
 def ultra_local_plant(alpha_true=2.0, F=0.5, u_bounds=(-math.inf, math.inf)):
@@ -33,7 +45,7 @@ def test_ip_tracks_and_estimates_F():
     res = mc.simulate(plant, ip, scenario())
     assert res.status == "ok"
     assert abs(res.series("y")[49] - 1.0) < 1e-3 and abs(res.series("y")[-1] + 1.0) < 1e-3
-    F_est = res.series("F_est_y")
+    F_est = res.series(signals.estimate_F("y"))
     assert np.all(np.isnan(F_est[:5])) and np.allclose(F_est[5:-1], 0.5, rtol=1e-9)  # none recorded at the end
     # start-up: u0 held until the window is full
     assert np.all(res.series("u")[:5] == 0.0)
@@ -46,17 +58,63 @@ def test_saturation_is_fed_back_to_the_estimator():
     res = mc.simulate(plant, ip, scenario(duration=5.0, setpoints={"y": 0.0}))
     u = res.series("u")
     assert np.all(u[5:-1] == -0.3)
-    np.testing.assert_allclose(res.series("F_est_y")[5:-1], 1.0, rtol=1e-9)
+    np.testing.assert_allclose(res.series("y_F_est")[5:-1], 1.0, rtol=1e-9)
 
 
 def test_ip_with_a_reference_derivative_tracks_a_ramp_exactly():
     plant = ultra_local_plant(F=0.2)
-    ref = {"y": lambda t: (0.3 * t, 0.3)}
-    ip = mc.IntelligentP([mc.IPLoop("y", "u", alpha=2.0, gain=1.0, window=0.3, startup="steady")], references=ref)
+    assert isinstance(Ramp(0.3), mc.Reference)
+    ip = mc.IntelligentP([mc.IPLoop("y", "u", alpha=2.0, gain=1.0, window=0.3, startup="steady")],
+                         references={"y": Ramp(0.3)})
     sc = mc.Scenario(duration=5.0, sample_time=0.1, x0={"y": 0.0}, u0={"u": -0.1}, setpoints={"y": 0.0})
     res = mc.simulate(plant, ip, sc)
     # with the exact alpha and dy*/dt fed forward, the error is zero from the first sample on
     np.testing.assert_allclose(res.series("y"), 0.3 * res.t, atol=1e-9)
+    np.testing.assert_allclose(res.series(signals.reference("y"))[:-1], 0.3 * res.t[:-1], atol=1e-12)
+
+
+def test_ip_takes_a_number_as_a_constant_reference_and_rejects_a_bare_callable():
+    plant = ultra_local_plant()
+    loop = mc.IPLoop("y", "u", alpha=2.0, gain=2.0, window=0.5)
+    # a loop with a reference needs no set-point from the scenario
+    sc = mc.Scenario(duration=10.0, sample_time=0.1, x0={"y": 0.0}, u0={"u": 0.0})
+    res = mc.simulate(plant, mc.IntelligentP([loop], references={"y": 0.7}), sc)
+    assert abs(res.series("y")[-1] - 0.7) < 1e-6
+    with pytest.raises(mc.ControllerError, match=r"iP reference of 'y' must be a Reference .*derivatives\(t, order\)"):
+        mc.IntelligentP([loop], references={"y": lambda t: (0.3 * t, 0.3)})
+    with pytest.raises(mc.ControllerError, match=r"references for outputs without a loop: \['z'\]"):
+        mc.MFPC([mc.MFPCLoop("y", "u", alpha=2.0, horizon=1.0, window=0.5)], references={"z": 1.0})
+
+
+@pytest.mark.parametrize("update", ["hold", "play", "feedback"])
+def test_mfpc_tracks_a_ramp_reference_without_offset(update):
+    # dy/dt = F + alpha u, F constant, alpha exact; the reference is a ramp from y = 1 (not the start, 0)
+    plant = ultra_local_plant(alpha_true=2.0, F=0.5)
+    loop = mc.MFPCLoop("y", "u", alpha=2.0, horizon=1.0, window=0.5, q=0.25)   # K = 1.31 /s
+    sc = mc.Scenario(duration=20.0, sample_time=0.1, control_period=0.5, x0={"y": 0.0}, u0={"u": 0.0})
+    res = mc.simulate(plant, mc.MFPC([loop], update=update, references={"y": Ramp(0.3, y0=1.0)}), sc)
+    e = np.abs(res.series("y") - (1.0 + 0.3 * res.t))
+    assert e[0] == pytest.approx(1.0)
+    assert np.max(e[res.t >= 15.0]) < 1e-6, (update, np.max(e[res.t >= 15.0]))
+    # the error decays, it does not settle at an offset: tenfold smaller every few seconds
+    assert np.max(e[(res.t >= 12.0) & (res.t < 13.0)]) < 0.1 * np.max(e[(res.t >= 4.0) & (res.t < 5.0)])
+    ref = res.series(signals.reference("y"))[:-1]   # the last sample repeats the last signals
+    logged = np.isfinite(ref)
+    np.testing.assert_allclose(ref[logged], 1.0 + 0.3 * res.t[:-1][logged], rtol=1e-12)
+    if update == "feedback":
+        assert logged[10:].all()    # recomputed, and logged, at every sample
+
+
+def test_mfpc_moves_with_a_reference_are_the_ip_moves_with_feedforward():
+    # MFPC "hold" = iP with K = lambda coth(lambda H), also when tracking a moving reference
+    plant = ultra_local_plant(alpha_true=2.6, F=0.5)
+    loop = mc.MFPCLoop("y", "u", alpha=2.0, horizon=0.7, window=0.5, q=0.3)
+    ref = mc.setpoint_reference([(0.0, 0.0), (2.0, 1.5)], transition=4.0)
+    sc = mc.Scenario(duration=12.0, sample_time=0.1, control_period=0.5, x0={"y": 0.0}, u0={"u": 0.0})
+    mfpc = mc.simulate(plant, mc.MFPC([loop], references={"y": ref}), sc)
+    ip = mc.simulate(plant, mc.IntelligentP([mc.IPLoop("y", "u", 2.0, 0.5, gain=loop.gain)], references={"y": ref}), sc)
+    np.testing.assert_allclose(mfpc.series("u"), ip.series("u"), rtol=1e-12, atol=1e-12)
+    assert np.max(np.abs(mfpc.series("u")[:-1] - mfpc.series("u")[0])) > 0.1
 
 
 @pytest.mark.parametrize("alpha_true", [2.0, 3.0])
@@ -113,9 +171,9 @@ def test_multi_loop_cstr_pairs_inputs_to_outputs():
              mc.MFPCLoop("c", "Tc", alpha=-0.05, horizon=1.0, window=1.0)]   # order differs from inputs
     res = mc.simulate(plants.cstr(), mc.MFPC(loops), plants.cstr_scenario(duration=30.0))
     assert res.status == "ok"
-    m = res.metrics()["outputs"]
+    m = res.metrics().to_dict()["outputs"]
     assert m["c"]["max_abs_error"] < 0.01 and m["h"]["max_abs_error"] < 0.1
-    assert set(res.signals) >= {"F_est_c", "F_est_h"}
+    assert set(res.signals) >= {"c_F_est", "h_F_est", "c_missing", "h_missing"}
 
 
 def test_a_nan_measurement_is_held_over():
@@ -131,12 +189,12 @@ def test_a_nan_measurement_is_held_over():
         cmd = ctrl.step(obs)
         if cmd is not None:
             u = float(cmd[0])
-        outs.append((cmd, ctrl.signals["F_est_y"]))
+        outs.append((cmd, ctrl.signals[signals.estimate_F("y")]))
         y += 0.1 * (0.5 + 2.0 * u)
     assert outs[12][0] is None and outs[30][0] is None       # input held at the NaN samples
     F = np.array([f for _, f in outs[5:]])
     assert np.all(np.isfinite(F)) and np.allclose(F, 0.5, rtol=1e-9)
-    assert ctrl._mf.missing_samples == (3,) and ctrl.signals["missing_y"] == 3.0
+    assert ctrl._mf.missing_samples == (3,) and ctrl.signals[signals.missing("y")] == 3.0
     assert abs(y - 1.0) < 1e-6
 
 
@@ -147,9 +205,12 @@ def test_a_nan_measurement_is_held_over():
     (lambda: mc.MFPCLoop("y", "u", alpha=1.0, horizon=1.0, window=0.0), "window"),
     (lambda: mc.MFPCLoop("y", "u", alpha=1.0, horizon=1.0, window=0.5, r=0.0), "r must"),
     (lambda: mc.MFPCLoop("y", "u", alpha=1.0, horizon=1.0, window=0.5, startup="zeros"), "startup"),
+    (lambda: mc.MFPCLoop("y", "u", alpha=1.0, horizon=1.0, window=0.5, startup="hold"),
+     r"unknown startup 'hold'; use one of \('wait', 'steady'\)"),
     (lambda: mc.IPLoop("y", "u", alpha=0.0, gain=1.0, window=0.5), "alpha"),
     (lambda: mc.IPLoop("y", "u", alpha=1.0, gain=0.0, window=0.5), "gain"),
-    (lambda: mc.MFPC([mc.MFPCLoop("y", "u", 1.0, 0.5, horizon=1.0)], update="replay"), "update mode"),
+    (lambda: mc.MFPC([mc.MFPCLoop("y", "u", 1.0, 0.5, horizon=1.0)], update="replay"),
+     r"unknown update 'replay'; use one of \('hold', 'play', 'feedback'\)"),
     (lambda: mc.MFPC([mc.MFPCLoop("y", "u", 1.0, 0.5, horizon=1.0)], horizon_mode="shrinking"), "final_time"),
     (lambda: mc.MFPC([]), "at least one loop"),
 ])
@@ -182,8 +243,10 @@ def test_unstable_configuration_warns_at_reset():
 
 
 def test_model_free_loops_feed_any_signal_and_check_the_sample_order():
+    assert mc.ModelFreeLoop("y", "u", alpha=2.0, window=0.3).startup == "wait"
     loops = mc.ModelFreeLoops([mc.ModelFreeLoop("y", "u", alpha=2.0, window=0.3, startup="steady")])
     loops.reset(setup_for(ultra_local_plant()))
+    assert loops.estimators[0].startup == "steady"   # the estimator implements the start-up itself
     # a steady start-up has an estimate at once: at rest, F = -alpha u
     assert loops.update(0, [0.0], [0.25])[0] == pytest.approx(-0.5, rel=1e-12)
     with pytest.raises(mc.ControllerError, match="every sample"):

@@ -32,7 +32,7 @@ def cstr_weights():
 def test_zoh_model_matches_matrix_exponential():
     op, Q, R = cstr_weights()
     cstr = plants.cstr()
-    des = mc.LinearMPC(op, 5, Q, R).design(cstr, 1.0, ["c", "h"])
+    des = mc.LinearMPC(op, n_horizon=5, Q=Q, R=R).design(cstr, 1.0, ["c", "h"])
     A, B = cstr.jacobians(op, op)
     M = scipy.linalg.expm(np.block([[A, B], [np.zeros((2, 5))]]) * 1.0)
     np.testing.assert_allclose(des.A, M[:3, :3], rtol=1e-9, atol=1e-12)
@@ -44,7 +44,7 @@ def test_unconstrained_first_move_is_the_dlqr_feedback(horizon):
     # With the Riccati terminal cost the finite-horizon optimum is the infinite-horizon one,
     # whatever the horizon: the first move is -K x (K from control.dlqr, computed here).
     op, Q, R = cstr_weights()
-    mpc = mc.LinearMPC(op, horizon, Q, R, disturbance_model=CSTR_DISTURBANCES)
+    mpc = mc.LinearMPC(op, n_horizon=horizon, Q=Q, R=R, disturbance_model=CSTR_DISTURBANCES)
     des = mpc.design(plants.cstr(), 1.0, ["c", "h"])
     K, _, _ = control.dlqr(des.sysd.A, des.sysd.B, np.diag(Q), np.diag(R))
     rng = np.random.default_rng(0)
@@ -61,7 +61,8 @@ def test_unconstrained_first_move_is_the_dlqr_feedback(horizon):
 
 def test_steady_state_target_is_an_equilibrium_on_the_setpoints():
     op, Q, R = cstr_weights()
-    des = mc.LinearMPC(op, 5, Q, R, disturbance_model=CSTR_DISTURBANCES).design(plants.cstr(), 1.0, ["c", "h"])
+    mpc = mc.LinearMPC(op, n_horizon=5, Q=Q, R=R, disturbance_model=CSTR_DISTURBANCES)
+    des = mpc.design(plants.cstr(), 1.0, ["c", "h"])
     r, d = np.array([0.01, -0.02]), np.array([0.003, -0.2, 0.004])
     xs, us = des.target(r, d)
     np.testing.assert_allclose(des.A @ xs + des.B @ us + des.Bd @ d, xs, atol=1e-10)
@@ -70,8 +71,9 @@ def test_steady_state_target_is_an_equilibrium_on_the_setpoints():
 
 def test_kalman_gain_is_the_filter_form_of_control_dlqe():
     op, Q, R = cstr_weights()
-    s = dict(process_noise=1e-4, disturbance_noise=1e-2, measurement_noise=1e-4)
-    des = mc.LinearMPC(op, 5, Q, R, disturbance_model=CSTR_DISTURBANCES, **s).design(plants.cstr(), 1.0, ["c", "h"])
+    s = dict(process_noise_std=1e-2, disturbance_noise_std=1e-1, measurement_noise_std=1e-2)  # variances 1e-4, 1e-2
+    des = mc.LinearMPC(op, n_horizon=5, Q=Q, R=R, disturbance_model=CSTR_DISTURBANCES, **s).design(
+        plants.cstr(), 1.0, ["c", "h"])
     Aa = np.block([[des.A, des.Bd], [np.zeros((3, 3)), np.eye(3)]])
     Ca = np.hstack([des.C, des.Cd])
     L_pred, _, _ = control.dlqe(Aa, np.eye(6), Ca, np.diag([1e-4] * 3 + [1e-2] * 3), 1e-4 * np.eye(3))
@@ -99,14 +101,15 @@ def test_constrained_first_move_matches_python_control_optimal():
     plant = motor()
     op = plant.steady_state(u={"v": 0.0}, guess={"i": 0.0, "w": 0.0})
     horizon = 8
-    mpc = mc.LinearMPC(op, horizon, Q=[0.0, 100.0], R=0.01)
+    mpc = mc.LinearMPC(op, n_horizon=horizon, Q=100.0, R=0.01)  # Q on the output w
     des = mpc.design(plant, 0.1, ["w"])
+    nd = des.Bd.shape[1]  # the default "auto" disturbance model: an input disturbance on v
     # high current, set-point needing more: the current limit makes the first move interior
     # but far from the LQR move; the second case saturates the voltage.
     for x0, r in (([0.79, -0.05], 0.06), ([0.0, 0.05], -0.08)):
         x0, r = np.array(x0), np.array([r])
         U, ok = mpc.plan(x0, r_dev=r)
-        xs, us = des.target(r, np.zeros(0))
+        xs, us = des.target(r, np.zeros(nd))
         lqr = us - des.K @ (x0 - xs)
         assert ok and abs(U[0, 0] - lqr[0]) > 0.5  # the constraints matter
         ref = _python_control_first_move(des, x0, xs, us, horizon, ([-1.0], [1.0]), ([-0.8, -np.inf], [0.8, np.inf]))
@@ -117,11 +120,11 @@ def test_constrained_first_move_matches_python_control_on_the_tanks():
     tanks = plants.two_tanks()
     op = tanks.steady_state(fix={"h2": 4.0}, guess={"h1": 3.0, "u": 1.0})
     horizon = 10
-    mpc = mc.LinearMPC(op, horizon, Q=[0.0, 10.0], R=0.1, state_constraints=False)
+    mpc = mc.LinearMPC(op, n_horizon=horizon, Q=10.0, R=0.1, state_constraints=False)  # Q on the output h2
     des = mpc.design(tanks, 1.0, ["h2"])
     x0, r = np.array([1.0, 1.0]), np.array([-1.5])  # too high and asked to go lower: u hits 0
     U, ok = mpc.plan(x0, r_dev=r)
-    xs, us = des.target(r, np.zeros(0))
+    xs, us = des.target(r, np.zeros(des.Bd.shape[1]))
     assert ok and U[0, 0] == pytest.approx(-op["u"], abs=1e-9)  # u = 0 exactly
     assert (U[:, 0] > -op["u"] + 1e-3).any()  # ... and not for the whole horizon
     # (a finite, inactive upper bound: SLSQP handles one-sided bounds poorly)
@@ -131,18 +134,18 @@ def test_constrained_first_move_matches_python_control_on_the_tanks():
 
 def test_cstr_lmpc_is_offset_free_after_the_inlet_flow_step():
     res = experiments.run("cstr-lmpc")
-    m = res.metrics()
-    assert res.ok and res.metrics()["solver"] == {"solves": 50, "failures": 0, "fallbacks": 0, "target_failures": 0}
+    m = res.metrics().to_dict()
+    assert res.ok and res.metrics().to_dict()["solver"] == {"solves": 50, "failures": 0, "fallbacks": 0, "target_failures": 0}
     assert m["outputs"]["c"]["final_abs_error"] < 1e-3
     assert m["outputs"]["h"]["final_abs_error"] < 1e-3
     # the disturbance was felt (the loop did work), and the F disturbance estimate moved
     assert m["outputs"]["h"]["max_abs_error"] > 1e-2
-    assert abs(res.signals["d_F"][-2]) > 1e-3
+    assert abs(res.signals["F_disturbance"][-2]) > 1e-3
 
 
 def test_without_disturbance_model_an_offset_remains():
     res = experiments.run("cstr-lmpc-no-disturbance-model")
-    m = res.metrics()
+    m = res.metrics().to_dict()
     assert res.status == "ok"
     # the textbook result: a constant unmeasured disturbance without a disturbance model
     # leaves a steady offset in the level (and in c)
@@ -153,8 +156,8 @@ def test_without_disturbance_model_an_offset_remains():
 
 
 def test_tanks_lmpc_stays_feasible_and_tracks():
-    res = experiments.run("tanks-lmpc")
-    m = res.metrics()
+    res = experiments.run("two_tanks-lmpc")
+    m = res.metrics().to_dict()
     assert res.status == "ok" and m["constraints"]["max_violation"] == 0.0
     assert m["inputs"]["u"]["min"] >= 0.0
     assert m["outputs"]["h2"]["final_abs_error"] < 0.05
@@ -164,31 +167,40 @@ def test_bad_settings_give_clear_errors():
     op, Q, R = cstr_weights()
     cstr = plants.cstr()
     with pytest.raises(mc.LinearMPCError, match="not a steady state"):
-        mc.LinearMPC({**op, "T": op["T"] + 1.0}, 5, Q, R).design(cstr, 1.0)
+        mc.LinearMPC({**op, "T": op["T"] + 1.0}, n_horizon=5, Q=Q, R=R).design(cstr, 1.0)
     with pytest.raises(mc.LinearMPCError, match=r"Q has shape \(2, 2\), expected \(3, 3\)"):
-        mc.LinearMPC(op, 5, np.eye(2), R).design(cstr, 1.0)
+        mc.LinearMPC(op, n_horizon=5, Q=np.eye(2), R=R).design(cstr, 1.0)
     with pytest.raises(mc.LinearMPCError, match=r"R has 3 diagonal entries, expected 2"):
-        mc.LinearMPC(op, 5, Q, np.ones(3)).design(cstr, 1.0)
+        mc.LinearMPC(op, n_horizon=5, Q=Q, R=np.ones(3)).design(cstr, 1.0)
     with pytest.raises(mc.LinearMPCError, match="Q must be positive semidefinite"):
-        mc.LinearMPC(op, 5, [1.0, -1.0, 1.0], R)
+        mc.LinearMPC(op, n_horizon=5, Q=[1.0, -1.0, 1.0], R=R)
     with pytest.raises(mc.LinearMPCError, match="R must be positive definite"):
-        mc.LinearMPC(op, 5, Q, [1.0, 0.0])
+        mc.LinearMPC(op, n_horizon=5, Q=Q, R=[1.0, 0.0])
     with pytest.raises(mc.LinearMPCError, match="Q must be symmetric"):
-        mc.LinearMPC(op, 5, [[1.0, 0.5, 0], [0, 1, 0], [0, 0, 1]], R)
+        mc.LinearMPC(op, n_horizon=5, Q=[[1.0, 0.5, 0], [0, 1, 0], [0, 0, 1]], R=R)
     with pytest.raises(mc.LinearMPCError, match=r"Q has shape \(3, 2\)"):
-        mc.LinearMPC(op, 5, np.ones((3, 2)), R)
-    for horizon in (0, -3, 2.5):
-        with pytest.raises(mc.LinearMPCError, match="horizon"):
-            mc.LinearMPC(op, horizon, Q, R)
-    with pytest.raises(mc.LinearMPCError, match="unknown LinearMPC option"):
-        mc.LinearMPC(op, 5, Q, R, horizon_length=3)
+        mc.LinearMPC(op, n_horizon=5, Q=np.ones((3, 2)), R=R)
+    for n_horizon in (0, -3, 2.5):
+        with pytest.raises(mc.LinearMPCError, match="n_horizon must be a whole number of control periods"):
+            mc.LinearMPC(op, n_horizon=n_horizon, Q=Q, R=R)
+    with pytest.raises(mc.LinearMPCError, match=r"unknown LinearMPC setting\(s\) \['horizon_length'\]"):
+        mc.LinearMPC(op, n_horizon=5, Q=Q, R=R, horizon_length=3)
+    with pytest.raises(mc.LinearMPCError,
+                       match="renamed: process_noise -> process_noise_std; terminal_cost -> terminal_weight"):
+        mc.LinearMPC(op, process_noise=1e-4, terminal_cost="lqr")
+    with pytest.raises(mc.LinearMPCError, match="LinearMPC settings must be a LinearMPCSettings"):
+        mc.LinearMPC(op, 5)
+    with pytest.raises(mc.LinearMPCError, match="terminal_weight must be 'lqr', a weight or None"):
+        mc.LinearMPC(op, terminal_weight="none")
     with pytest.raises(mc.LinearMPCError, match="not detectable"):
-        mc.LinearMPC(op, 5, Q, R, disturbance_model=mc.DisturbanceModel(inputs=("Tc", "F"), outputs=("c", "T"))
-                     ).design(cstr, 1.0)
+        mc.LinearMPC(op, n_horizon=5, Q=Q, R=R,
+                     disturbance_model=mc.DisturbanceModel(inputs=("Tc", "F"), outputs=("c", "T"))).design(cstr, 1.0)
     with pytest.raises(mc.LinearMPCError, match="not an input"):
-        mc.LinearMPC(op, 5, Q, R, disturbance_model=mc.DisturbanceModel(inputs=("F0",))).design(cstr, 1.0)
+        mc.LinearMPC(op, n_horizon=5, Q=Q, R=R, disturbance_model=mc.DisturbanceModel(inputs=("F0",))).design(cstr, 1.0)
     with pytest.raises(mc.LinearMPCError, match="controlled output"):
-        mc.LinearMPC(op, 5, Q, R).design(cstr, 1.0, ["c", "T", "h"])
+        mc.LinearMPC(op, n_horizon=5, Q=Q, R=R).design(cstr, 1.0, ["c", "T", "h"])
+    with pytest.raises(mc.LinearMPCError, match="measurement_noise_std must be > 0"):
+        mc.LinearMPC(op, n_horizon=5, Q=Q, R=R, measurement_noise_std=0.0).design(cstr, 1.0)
 
 
 def motor_outside_its_current_limit():
@@ -202,7 +214,7 @@ def test_qp_failure_falls_back_to_the_shifted_plan():
     # Start the motor far outside its current limit: no input keeps |i| <= 0.8 at the next
     # sample, the hard-constrained QP is infeasible, and the controller applies its fallback.
     plant, op, sc = motor_outside_its_current_limit()
-    mpc = mc.LinearMPC(op, 5, Q=[0.0, 100.0], R=0.01, state_constraint_penalty=None)
+    mpc = mc.LinearMPC(op, n_horizon=5, Q=100.0, R=0.01, state_constraint_penalty=None)
     res = mc.simulate(plant, mpc, sc)
     ok = res.signals["solver_success"][:-1]  # one entry per controller call (the last sample repeats the last)
     assert ok[0] == 0.0 and mpc.failures == np.sum(ok == 0.0) >= 1
@@ -210,7 +222,7 @@ def test_qp_failure_falls_back_to_the_shifted_plan():
     assert np.all(ok[-10:] == 1.0)  # feasible again once the current has decayed
     assert np.all(np.abs(res.series("v")) <= 1.0)
     # the run completed, but it is not plain "ok": the failed solves are counted and said
-    solver = res.metrics()["solver"]
+    solver = res.metrics().to_dict()["solver"]
     assert res.outcome.completed and not res.ok
     assert solver["failures"] == solver["fallbacks"] == mpc.failures and solver["solves"] == 30
     assert res.status == f"ok with solver trouble: {mpc.failures} of 30 solves failed, {mpc.failures} fallbacks"
@@ -220,7 +232,7 @@ def test_soft_state_bounds_keep_the_qp_feasible_and_push_back():
     # The same start with the default soft bounds: every QP solves, the first move drives the
     # current down as hard as the voltage bound allows, and the slack shrinks to zero.
     plant, op, sc = motor_outside_its_current_limit()
-    mpc = mc.LinearMPC(op, 5, Q=[0.0, 100.0], R=0.01)
+    mpc = mc.LinearMPC(op, n_horizon=5, Q=100.0, R=0.01)
     res = mc.simulate(plant, mpc, sc)
     slack = res.signals["state_slack"][:-1]
     assert np.all(res.signals["solver_success"][:-1] == 1.0) and mpc.failures == 0
@@ -234,10 +246,10 @@ def test_preview_acts_before_a_scheduled_setpoint_change():
     op = tanks.steady_state(fix={"h2": 4.0}, guess={"h1": 3.0, "u": 1.0})
     sc = mc.Scenario(duration=8.0, sample_time=0.1, x0={"h1": op["h1"], "h2": op["h2"]}, u0={"u": op["u"]},
                      setpoints={"h2": [(0.0, 4.0), (5.0, 4.5)]})
-    runs = {p: mc.simulate(tanks, mc.LinearMPC(op, 30, Q=[0.0, 1.0], R=1.0, preview=p), sc) for p in (False, True)}
+    runs = {p: mc.simulate(tanks, mc.LinearMPC(op, n_horizon=30, Q=1.0, R=1.0, preview=p), sc) for p in (False, True)}
     before = runs[False].t < 5.0 - 1e-9
     # without preview nothing moves before the change; with it the input rises ahead of it
     assert np.max(np.abs(runs[False].series("u")[before] - op["u"])) < 1e-9
     assert runs[True].series("u")[before].max() > op["u"] + 1e-2
     # and the preview tracks better (smaller IAE)
-    assert runs[True].metrics()["outputs"]["h2"]["iae"] < runs[False].metrics()["outputs"]["h2"]["iae"]
+    assert runs[True].metrics().to_dict()["outputs"]["h2"]["iae"] < runs[False].metrics().to_dict()["outputs"]["h2"]["iae"]

@@ -21,7 +21,7 @@ def test_cstr_mfpc_rejects_the_inlet_flow_step(cstr_mfpc):
     res = cstr_mfpc
     assert res.status == "ok"
     assert np.all(np.isfinite(res.x)) and np.all(np.isfinite(res.u[:-1]))
-    m = res.metrics()["outputs"]
+    m = res.metrics().to_dict()["outputs"]
     assert m["c"]["final_abs_error"] < 1e-3 and m["h"]["final_abs_error"] < 1e-3
     c, h, T = res.series("c"), res.series("h"), res.series("T")
     assert np.max(np.abs(c - C_OP)) < 0.01
@@ -46,7 +46,7 @@ def test_paper_literal_settings_diverge_on_the_level():
 
 @pytest.mark.parametrize("seed", range(5))
 def test_tanks_mfpc_reaches_every_setpoint(seed):
-    res = get("tanks-mfpc").run(seed=seed)
+    res = get("two_tanks-mfpc").run(seed=seed)
     assert res.status == "ok"
     errors = res.segment_final_errors("h2")
     assert len(errors) == 4 and max(errors) < 0.05, errors
@@ -55,5 +55,5 @@ def test_tanks_mfpc_reaches_every_setpoint(seed):
 
 
 def test_tanks_ip_baseline_runs():
-    res = get("tanks-ip").run(seed=0)
+    res = get("two_tanks-ip").run(seed=0)
     assert res.status == "ok" and max(res.segment_final_errors("h2")) < 0.05

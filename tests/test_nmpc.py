@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import mfpc_casadi as mc
-from mfpc_casadi import experiments, plants
+from mfpc_casadi import experiments, plants, signals
 from mfpc_casadi.controllers.base import Controller
 from mfpc_casadi.controllers.nmpc import NMPC, NMPCError, NMPCSettings
-from mfpc_casadi.experiments.nmpc import CSTR_NMPC, TANKS_NMPC, tanks_nmpc_scenario
+from mfpc_casadi.experiments.nmpc import CSTR_NMPC, TANKS_CONTROL_PERIOD, TANKS_NMPC
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +20,7 @@ def cstr_runs():
 
 def test_cstr_nmpc_is_offset_free_after_the_inlet_flow_step(cstr_runs):
     res = cstr_runs["cstr-nmpc"]
-    m = res.metrics()
+    m = res.metrics().to_dict()
     assert res.status == "ok" and m["controller"] == "NMPC" and m["knowledge"] == "full model"
     assert m["outputs"]["c"]["final_abs_error"] < 1e-3
     assert m["outputs"]["h"]["final_abs_error"] < 1e-3
@@ -28,30 +28,33 @@ def test_cstr_nmpc_is_offset_free_after_the_inlet_flow_step(cstr_runs):
     assert m["outputs"]["h"]["max_abs_error"] > 0.03
     assert np.all(res.series("solver_success")[::10][:-1] == 1)
     # the disturbance estimate of the outflow channel converged to the inlet-flow change, -0.01
-    assert res.series("d_F")[-2] == pytest.approx(-0.01, abs=1e-4)
+    assert res.series(signals.disturbance("F"))[-2] == pytest.approx(-0.01, abs=1e-4)
 
 
 def test_cstr_nmpc_without_disturbance_model_keeps_an_offset(cstr_runs):
     res = cstr_runs["cstr-nmpc-no-disturbance-model"]
-    m = res.metrics()
+    m = res.metrics().to_dict()
     assert res.status == "ok"
     offset = m["outputs"]["h"]["final_abs_error"]
     assert offset > 0.05  # the textbook result: a steady level offset, far above the 1e-3 above
     e = res.errors[:, res.output_names.index("h")]
     # it is a steady offset, not a slow transient: the same at 40 and at 50 min
     assert abs(e[400]) == pytest.approx(abs(e[-1]), rel=1e-3)
-    assert not any(name.startswith("d_") for name in res.signals)
+    assert not any(name.endswith("_disturbance") for name in res.signals)
 
 
 @pytest.mark.parametrize("changes, disturbances", [
-    ({"input_disturbances": None, "output_disturbances": None}, ["d_Tc", "d_F", "d_c"]),  # chosen by the Hautus test
-    ({"scheme": "legendre"}, ["d_F", "d_c", "d_T"]),
-    ({"degree": 2, "intervals_per_period": 2, "input_rate_weight": [1e-2, 1e2]}, ["d_F", "d_c", "d_T"]),
+    ({"disturbance_model": "auto"}, (("Tc", "F"), ("c",))),  # chosen by the Hautus test
+    ({"scheme": "legendre"}, (("F",), ("c", "T"))),
+    ({"degree": 2, "intervals_per_period": 2, "rate_weight": [1e-2, 1e2]}, (("F",), ("c", "T"))),
 ])
 def test_cstr_nmpc_variants_stay_offset_free(changes, disturbances):
     ctrl = NMPC(dataclasses.replace(CSTR_NMPC, **changes))
-    m = mc.simulate(plants.cstr(), ctrl, plants.cstr_scenario()).metrics()
-    assert ctrl.disturbance_names == disturbances
+    res = mc.simulate(plants.cstr(), ctrl, plants.cstr_scenario())
+    m = res.metrics().to_dict()
+    assert ctrl.design_.disturbance_model == mc.DisturbanceModel(*disturbances)
+    assert [f"{n}_disturbance" for n in (*disturbances[0], *disturbances[1])] == [
+        name for name in res.signals if name.endswith("_disturbance")]
     assert m["outputs"]["c"]["final_abs_error"] < 1e-3 and m["outputs"]["h"]["final_abs_error"] < 1e-3
     assert all(entry["success"] for entry in ctrl.solver_log)
 
@@ -70,7 +73,7 @@ def test_warm_start_with_duals_cuts_iterations():
 
 
 def test_tanks_nmpc_on_the_perturbed_noisy_plant_over_five_seeds():
-    exp = experiments.get("tanks-nmpc")
+    exp = experiments.get("two_tanks-nmpc")
     for seed in range(5):
         res = exp.run(seed=seed)
         assert res.status == "ok"
@@ -82,7 +85,7 @@ def test_tanks_nmpc_on_the_perturbed_noisy_plant_over_five_seeds():
 
 
 def test_setpoint_preview_anticipates_the_step():
-    scenario = tanks_nmpc_scenario(nabla=0.0, noise_std=0.0)
+    scenario = plants.two_tanks_scenario(nabla=0.0, noise_std=0.0, control_period=TANKS_CONTROL_PERIOD)
     scenario = dataclasses.replace(scenario, duration=110.0)
     runs = {p: mc.simulate(plants.two_tanks(), NMPC(dataclasses.replace(TANKS_NMPC, preview=p)), scenario)
             for p in (True, False)}
@@ -90,7 +93,7 @@ def test_setpoint_preview_anticipates_the_step():
     # without preview the input sits at its steady value until the step; with it, it moves first
     assert np.ptp(runs[False].u[before, 0]) < 1e-3
     assert runs[True].u[before, 0].max() > runs[False].u[before, 0].max() + 0.1
-    assert runs[True].metrics()["outputs"]["h2"]["iae"] < runs[False].metrics()["outputs"]["h2"]["iae"]
+    assert runs[True].metrics().to_dict()["outputs"]["h2"]["iae"] < runs[False].metrics().to_dict()["outputs"]["h2"]["iae"]
 
 
 class BreakSolverAt(Controller):
@@ -141,7 +144,7 @@ def test_ipopt_failing_from_the_start_holds_the_input():
     nmpc = NMPC(dataclasses.replace(CSTR_NMPC, solver_options={"ipopt.max_iter": 1}))
     scenario = plants.cstr_scenario(duration=3.0, disturbance_time=0.0)
     res = mc.simulate(plants.cstr(), nmpc, scenario)
-    assert res.metrics()["solver"] == {"solves": 3, "failures": 3, "fallbacks": 3, "target_failures": 0}
+    assert res.metrics().to_dict()["solver"] == {"solves": 3, "failures": 3, "fallbacks": 3, "target_failures": 0}
     assert not any(e["success"] for e in nmpc.solver_log) and all(e["fallback"] for e in nmpc.solver_log)
     np.testing.assert_allclose(res.u, np.tile(plants.cstr().input_vector(scenario.u0), (res.t.size, 1)))
 
@@ -152,12 +155,18 @@ def test_bad_settings_give_clear_errors():
     def reset_with(**kw):
         mc.simulate(cstr, NMPC(dataclasses.replace(CSTR_NMPC, **kw)), scenario)
 
-    with pytest.raises(NMPCError, match="horizon must be a whole number of control periods >= 1"):
-        NMPC(horizon=0)
+    with pytest.raises(NMPCError, match="n_horizon must be a whole number of control periods >= 1"):
+        NMPC(n_horizon=0)
     with pytest.raises(NMPCError, match="shorter than one control period"):
-        NMPC(horizon=0.5)
-    with pytest.raises(NMPCError, match="unknown NMPC setting"):
+        NMPC(n_horizon=0.5)
+    with pytest.raises(NMPCError, match=r"unknown NMPC setting\(s\) \['horizn'\]; valid settings: n_horizon, Q, R"):
         NMPC(horizn=3)
+    with pytest.raises(NMPCError, match=r"renamed: horizon -> n_horizon"):
+        NMPC(horizon=3)
+    with pytest.raises(NMPCError, match=r"renamed: offset_free -> disturbance_model"):
+        NMPC(offset_free=True)
+    with pytest.raises(NMPCError, match="NMPC settings must be a NMPCSettings"):
+        NMPC(mc.LinearMPCSettings())
     with pytest.raises(NMPCError, match=r"infeasible input bounds for \['F'\]"):
         reset_with(input_bounds={"F": (0.2, 0.1)})
     with pytest.raises(NMPCError, match=r"infeasible state bounds for \['h'\]"):
@@ -171,10 +180,12 @@ def test_bad_settings_give_clear_errors():
     with pytest.raises(NMPCError, match="R must be symmetric"):
         reset_with(R=[[1.0, 1.0], [0.0, 1.0]])
     with pytest.raises(NMPCError, match="not detectable"):
-        reset_with(input_disturbances=(), output_disturbances=("c", "T", "h"))
-    with pytest.raises(NMPCError, match="n_d = n_y = 3"):
-        reset_with(input_disturbances=("F",), output_disturbances=())
+        reset_with(disturbance_model=mc.DisturbanceModel(outputs=("c", "T", "h")))
+    with pytest.raises(NMPCError, match=r"4 disturbances for 3 measured output\(s\)"):
+        reset_with(disturbance_model=mc.DisturbanceModel(inputs=("Tc", "F"), outputs=("c", "T")))
     with pytest.raises(NMPCError, match="unknown input 'Fx'"):
-        reset_with(input_disturbances=("Fx",))
+        reset_with(disturbance_model=mc.DisturbanceModel(inputs=("Fx",)))
+    with pytest.raises(NMPCError, match="disturbance_model must be a DisturbanceModel, 'auto' or None"):
+        NMPC(disturbance_model="automatic")
     with pytest.raises(NMPCError, match="unknown collocation scheme"):
         NMPCSettings(scheme="trapezoid")

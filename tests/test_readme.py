@@ -15,5 +15,5 @@ def test_readme_python_blocks_run():
     namespace: dict = {}
     for block in blocks:
         exec(compile(block, str(README), "exec"), namespace)  # noqa: S102 - our own documentation
-    assert namespace["res"].metrics()["outputs"]["c"]["final_abs_error"] < 1e-3
+    assert namespace["res"].metrics().to_dict()["outputs"]["c"]["final_abs_error"] < 1e-3
     assert namespace["flat"].relative_degrees == {"c": 2, "h": 1}

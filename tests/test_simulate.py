@@ -39,20 +39,20 @@ def test_engine_saturates_inputs_and_reports_state_violations():
     res = mc.simulate(tanks, mc.ConstantInput({"u": -1.0}), sc)
     assert np.all(res.u >= 0.0) and res.series("u")[0] == 0.0
     flood = mc.simulate(tanks, mc.ConstantInput({"u": 3.0}), sc)
-    m = flood.metrics()
+    m = flood.metrics().to_dict()
     # the levels rise above their bound of 10: the violation is the largest overshoot of a true level
     assert flood.x[:, 0].max() > 10
     assert m["constraints"]["max_violation"] == pytest.approx(flood.x.max() - 10, rel=1e-12)
     # the request u = -1 is applied as 0: no state left its bounds, but the request did, by 1
-    c = res.metrics()["constraints"]
+    c = res.metrics().to_dict()["constraints"]
     assert c["max_state_violation"] == 0.0 and c["max_input_request_violation"] == 1.0 and c["max_violation"] == 1.0
-    assert res.metrics()["inputs"]["u"]["saturation_fraction"] == 1.0
-    assert flood.metrics()["inputs"]["u"]["saturation_fraction"] == 0.0
+    assert res.metrics().to_dict()["inputs"]["u"]["saturation_fraction"] == 1.0
+    assert flood.metrics().to_dict()["inputs"]["u"]["saturation_fraction"] == 0.0
 
 
 def test_tanks_pi_stays_feasible_and_tracks():
     res = mc.simulate(plants.two_tanks(), tanks_pi(), plants.two_tanks_scenario())
-    m = res.metrics()
+    m = res.metrics().to_dict()
     assert res.status == "ok"
     assert m["inputs"]["u"]["min"] >= 0.0
     assert m["states"]["h1"]["max"] <= 10 and m["states"]["h2"]["min"] >= 0
@@ -64,13 +64,13 @@ def test_metrics_are_computed_on_true_outputs_not_noisy_ones():
     sc = plants.two_tanks_scenario(nabla=0.0, noise_std=0.5, duration=20.0)
     res = mc.simulate(plants.two_tanks(), mc.ConstantInput(), sc, seed=3)
     # open loop at the nominal steady state: the true output never moves
-    assert res.metrics()["outputs"]["h2"]["max_abs_error"] < 1e-9
+    assert res.metrics().to_dict()["outputs"]["h2"]["max_abs_error"] < 1e-9
     assert np.std(res.y_meas[:, 0] - res.y_true[:, 0]) == pytest.approx(0.5, rel=0.1)
 
 
 def test_metrics_json_keys_and_final_error_definition():
     res = mc.simulate(plants.cstr(), mc.ConstantInput(), plants.cstr_scenario())
-    m = json.loads(json.dumps(res.metrics()))
+    m = json.loads(json.dumps(res.metrics().to_dict()))
     assert set(m) >= {"experiment", "plant", "controller", "outputs", "inputs", "states", "constraints", "timing"}
     assert set(m["outputs"]["c"]) == {"iae", "ise", "max_abs_error", "final_abs_error"}
     assert set(m["inputs"]["Tc"]) == {"min", "max", "total_variation", "saturation_fraction"}
@@ -89,7 +89,7 @@ def test_segment_final_errors_follow_the_setpoint_changes():
     # the third segment (set-point 2 on [200, 300)) by hand: its last 5 % = 50 samples before t = 300
     e = np.abs(res.y_true[2950:3000, 0] - 2.0)
     assert finals[2] == pytest.approx(e.mean(), rel=1e-12)
-    assert res.metrics()["segments"]["h2"]["final_abs_error"] == pytest.approx(finals)
+    assert res.metrics().to_dict()["segments"]["h2"]["final_abs_error"] == pytest.approx(finals)
     with pytest.raises(ValueError, match="no set-point"):
         mc.simulate(plants.cstr(), mc.ConstantInput(), plants.cstr_scenario(duration=1.0)).segment_final_errors("T")
 
@@ -99,7 +99,7 @@ def test_hold_between_control_updates():
                       plants.cstr_scenario(duration=20.0))
     tc = res.series("Tc")[:-1].reshape(-1, 10)
     assert np.all(tc == tc[:, :1])  # constant within each 1-min period
-    assert res.metrics()["timing"]["steps"] == 20
+    assert res.metrics().to_dict()["timing"]["steps"] == 20
 
 
 def test_input_bias_disturbance_shifts_the_applied_input():
@@ -117,7 +117,7 @@ def test_divergence_is_reported_not_hidden():
     res = mc.simulate(blowup, mc.ConstantInput(), mc.Scenario(duration=2.0, sample_time=0.01, x0={"x": 1.0}, u0={"u": 0.0}))
     assert res.status.startswith("diverged at t = 1.0") or res.status.startswith("diverged at t = 0.9")
     assert np.isnan(res.x[-1, 0]) and np.isnan(res.u[-1, 0])
-    assert json.dumps(res.metrics())  # still valid JSON
+    assert json.dumps(res.metrics().to_dict())  # still valid JSON
 
 
 def test_simulate_many_in_order_and_with_a_process_pool():

@@ -8,7 +8,7 @@ import pytest
 
 import mfpc_casadi as mc
 from mfpc_casadi.experiments import get
-from mfpc_casadi.experiments.mfpc import cstr_true_alpha
+from mfpc_casadi.plants import cstr_true_alpha
 
 
 def ultra_local_plant(alpha_true):
@@ -16,28 +16,29 @@ def ultra_local_plant(alpha_true):
                     ode=lambda x, u, p: {"y": p.F + p.a * u.u})
 
 
-def simulated_growth(alpha_true, gain, ts=0.1, hold=0.5, window=0.5, periods=60):
+def simulated_growth(alpha_true, gain, ts=0.1, control_period=0.5, window=0.5, periods=60):
     """max |y - y_sp| over the last 10 control periods / over the first 10 after start-up."""
-    sc = mc.Scenario(duration=periods * hold, sample_time=ts, control_period=hold, x0={"y": 0.0}, u0={"u": 0.0},
-                     setpoints={"y": 1.0}, disturbances=[mc.ParameterStep("F", 5 * hold, -0.3)])
+    sc = mc.Scenario(duration=periods * control_period, sample_time=ts, control_period=control_period,
+                     x0={"y": 0.0}, u0={"u": 0.0}, setpoints={"y": 1.0},
+                     disturbances=[mc.ParameterStep("F", 5 * control_period, -0.3)])
     ip = mc.IntelligentP([mc.IPLoop("y", "u", alpha=1.0, gain=gain, window=window)], check_stability=False)
     res = mc.simulate(ultra_local_plant(alpha_true), ip, sc)
     if res.status != "ok":
         return math.inf
     e = np.abs(res.errors[:, 0])
-    m = int(round(hold / ts))
+    m = int(round(control_period / ts))
     return np.max(e[-10 * m:]) / np.max(e[5 * m:15 * m])
 
 
 @pytest.mark.parametrize("ratio", [1.0, 1.6])
 @pytest.mark.parametrize("k_delta", [0.2, 0.6, 1.0, 1.5, 1.9, 2.1, 2.5, 4.0])
 def test_prediction_agrees_with_simulation_on_a_grid_of_k_delta(ratio, k_delta):
-    hold = 0.5
-    gain = k_delta / hold
-    rho = mc.spectral_radius(alpha=1.0, gain=gain, window=0.5, sample_time=0.1, hold=hold, alpha_true=ratio)
+    period = 0.5
+    gain = k_delta / period
+    rho = mc.spectral_radius(alpha=1.0, gain=gain, window=0.5, sample_time=0.1, control_period=period, alpha_true=ratio)
     if abs(rho - 1) < 0.05:
         pytest.skip(f"spectral radius {rho:.3f} too close to 1 to tell in 60 periods")
-    growth = simulated_growth(ratio, gain, hold=hold)
+    growth = simulated_growth(ratio, gain, control_period=period)
     if rho < 1:
         assert growth < 0.5, (rho, growth)
     else:
@@ -45,11 +46,11 @@ def test_prediction_agrees_with_simulation_on_a_grid_of_k_delta(ratio, k_delta):
 
 
 def test_exact_alpha_gives_the_textbook_limit_k_delta_below_two():
-    for hold in (0.1, 0.5, 1.0):
-        lo, hi = mc.stable_gain_range(alpha=-5.0, window=1.0, sample_time=0.1, hold=hold)
-        assert hi * hold == pytest.approx(2.0, rel=1e-5)
+    for period in (0.1, 0.5, 1.0):
+        lo, hi = mc.stable_gain_range(alpha=-5.0, window=1.0, sample_time=0.1, control_period=period)
+        assert hi * period == pytest.approx(2.0, rel=1e-5)
     # and 1 - K Delta is an eigenvalue of the period map
-    phi = mc.closed_loop_matrix(alpha=2.0, gain=1.2, window=0.5, sample_time=0.1, hold=0.5)
+    phi = mc.closed_loop_matrix(alpha=2.0, gain=1.2, window=0.5, sample_time=0.1, control_period=0.5)
     assert np.min(np.abs(np.linalg.eigvals(phi) - (1 - 1.2 * 0.5))) < 1e-9
 
 
@@ -61,10 +62,23 @@ def test_gain_uncertainty_shrinks_the_stable_range():
     assert mc.stable_gain_range(-5.0, 1.0, 0.1, 1.0, alpha_true=5.0) is None
 
 
-def test_feedback_mode_is_stable_where_hold_is_not():
-    kw = dict(alpha=-5.0, gain=5.0, window=1.0, sample_time=0.1, hold=1.0, alpha_true=-6.637)
-    assert mc.spectral_radius(**kw, mode="hold") > 1
-    assert mc.spectral_radius(**kw, mode="feedback") < 1
+def test_feedback_update_is_stable_where_hold_is_not():
+    kw = dict(alpha=-5.0, gain=5.0, window=1.0, sample_time=0.1, control_period=1.0, alpha_true=-6.637)
+    assert mc.spectral_radius(**kw, update="hold") > 1
+    assert mc.spectral_radius(**kw, update="feedback") < 1
+
+
+def test_the_stability_functions_take_control_period_and_update_by_name():
+    kw = dict(alpha=-5.0, window=1.0, sample_time=0.1, control_period=1.0)
+    assert mc.stable_gain_range(**kw, update="feedback")[1] > mc.stable_gain_range(**kw, update="hold")[1]
+    play = mc.spectral_radius(**kw, gain=0.0, update="play", horizon=5.0, q=0.01)
+    verdict = mc.check_loop("h<-F", gain=0.0, update="play", horizon=5.0, q=0.01, **kw)
+    assert verdict.radius == play and verdict.stable
+    # the retired names are gone (no aliases)
+    with pytest.raises(TypeError, match="'hold'"):
+        mc.spectral_radius(alpha=-5.0, gain=1.0, window=1.0, sample_time=0.1, hold=1.0)
+    with pytest.raises(TypeError, match="'mode'"):
+        mc.spectral_radius(gain=1.0, mode="hold", **kw)
 
 
 def _verdicts(name):
@@ -84,12 +98,16 @@ def test_predicts_divergence_of_the_paper_literal_settings_and_stability_of_cstr
 
 
 def test_bad_settings_are_clear_errors():
-    with pytest.raises(mc.StabilityError, match="mode"):
-        mc.spectral_radius(1.0, 1.0, 0.5, 0.1, 0.5, mode="sometimes")
-    with pytest.raises(mc.StabilityError, match="hold"):
+    with pytest.raises(mc.StabilityError, match="unknown update 'sometimes'"):
+        mc.spectral_radius(1.0, 1.0, 0.5, 0.1, 0.5, update="sometimes")
+    with pytest.raises(mc.StabilityError, match="control_period 0.25 is not a whole multiple of sample_time 0.1"):
         mc.spectral_radius(1.0, 1.0, 0.5, 0.1, 0.25)
     with pytest.raises(mc.StabilityError, match="horizon"):
-        mc.spectral_radius(1.0, 1.0, 0.5, 0.1, 0.5, mode="play")
+        mc.spectral_radius(1.0, 1.0, 0.5, 0.1, 0.5, update="play")
+    with pytest.raises(mc.StabilityError, match="alpha must be finite and non-zero, got 0.0"):
+        mc.spectral_radius(0.0, 1.0, 0.5, 0.1, 0.5)
+    with pytest.raises(mc.StabilityError, match="use update 'hold' or 'feedback'"):
+        mc.stable_gain_range(1.0, 0.5, 0.1, 0.5, update="play")
     with pytest.raises(mc.EstimatorError, match="whole multiple"):
         mc.spectral_radius(1.0, 1.0, 0.55, 0.1, 0.5)
 

@@ -74,7 +74,7 @@ def test_bad_transition_settings(bad):
 
 
 def test_setpoint_reference_through_a_schedule():
-    ref = mc.setpoint_reference(plants.TWO_TANKS_SCHEDULE, duration=50.0, smoothness=2)
+    ref = mc.setpoint_reference(plants.TWO_TANKS_SCHEDULE, transition=50.0, smoothness=2)
     assert ref.smoothness == 2 and ref.end_time == 350.0
     t = np.array([0.0, 99.0, 100.0, 125.0, 150.0, 199.0, 225.0, 250.0, 350.0, 400.0])
     np.testing.assert_allclose(ref(t), [3, 3, 3, 4, 5, 5, 3.5, 2, 6, 6], atol=1e-14)
@@ -86,7 +86,7 @@ def test_setpoint_reference_through_a_schedule():
 
 
 def test_overlapping_transitions_superpose_and_end_at_the_last_value():
-    ref = mc.setpoint_reference([(0.0, 0.0), (10.0, 1.0), (15.0, 3.0)], duration=20.0, smoothness=1)
+    ref = mc.setpoint_reference([(0.0, 0.0), (10.0, 1.0), (15.0, 3.0)], transition=20.0, smoothness=1)
     assert ref(100.0) == pytest.approx(3.0, abs=1e-15)
     t = np.linspace(0.0, 40.0, 401)
     np.testing.assert_allclose(ref(t), mc.bezier_transition(0, 1, 10, 30, 1)(t) + mc.bezier_transition(1, 3, 15, 35, 1)(t) - 1.0)
@@ -95,7 +95,7 @@ def test_overlapping_transitions_superpose_and_end_at_the_last_value():
 def test_nominal_inputs_of_the_tanks_match_the_closed_form():
     tanks = plants.two_tanks()
     flat = mc.FlatSystem(tanks, ["h2"])
-    ref = mc.setpoint_reference(plants.TWO_TANKS_SCHEDULE, duration=50.0, smoothness=2)
+    ref = mc.setpoint_reference(plants.TWO_TANKS_SCHEDULE, transition=50.0, smoothness=2)
     t = np.linspace(0.0, 400.0, 801)
     nom = mc.nominal_trajectory(flat, {"h2": ref}, t, guess={"h1": 3.0})
     p = tanks.params
@@ -112,7 +112,7 @@ def test_nominal_inputs_of_the_tanks_match_the_closed_form():
 
 def test_reference_not_smooth_enough_for_the_relative_degree():
     flat = mc.FlatSystem(plants.two_tanks(), ["h2"])  # relative degree 2
-    ref = mc.setpoint_reference(plants.TWO_TANKS_SCHEDULE, duration=50.0, smoothness=1)
+    ref = mc.setpoint_reference(plants.TWO_TANKS_SCHEDULE, transition=50.0, smoothness=1)
     with pytest.raises(mc.TrajectoryError, match="'h2' has only 1 continuous derivative.*relative degree 2"):
         mc.nominal_trajectory(flat, {"h2": ref}, np.linspace(0, 400, 11))
 
@@ -139,3 +139,46 @@ def test_nominal_input_outside_the_bounds_warns():
         warnings.simplefilter("error")
         nom = mc.nominal_trajectory(flat, {"c": op["c"], "h": slow_fill}, t)
     np.testing.assert_allclose(nom.inputs["F"], cstr.params["F0"] - math.pi * cstr.params["r"] ** 2 * slow_fill(t, 1))
+
+
+def test_every_reference_class_is_a_reference_and_a_number_becomes_a_constant_one():
+    from mfpc_casadi.trajectories import as_reference
+
+    refs = [mc.bezier_transition(0.0, 1.0, 0.0, 1.0), mc.setpoint_reference(3.0, transition=1.0),
+            mc.ConstantReference(2.0)]
+    assert all(isinstance(r, mc.Reference) for r in refs)
+    assert not isinstance(lambda t: 1.0, mc.Reference)
+    assert as_reference(refs[0]) is refs[0]
+    const = as_reference(np.float64(2.5))
+    assert const == mc.ConstantReference(2.5) and const.derivatives(1.0, 2) == [2.5, 0.0, 0.0]
+    with pytest.raises(mc.TrajectoryError, match=r"must be a Reference .*got 'h2'"):
+        as_reference("h2")
+    with pytest.raises(mc.TrajectoryError, match="must be finite, got nan"):
+        as_reference(math.nan)
+
+
+def test_a_user_reference_class_drives_the_flat_maps():
+    class Sine:
+        """Not one of the package's classes: only derivatives(t, order) and smoothness."""
+
+        smoothness = math.inf
+
+        def derivatives(self, t, order):
+            return [4.0 + 0.5 * np.sin(0.05 * t + k * math.pi / 2) * 0.05**k for k in range(order + 1)]
+
+    flat = mc.FlatSystem(plants.two_tanks(), ["h2"])
+    t = np.linspace(0.0, 100.0, 11)
+    nom = mc.nominal_trajectory(flat, {"h2": Sine()}, t, guess={"h1": 4.0})
+    y, dy, ddy = Sine().derivatives(t, 2)
+    p = plants.two_tanks().params
+    q = p["s2"] * dy + p["k2"] * np.sqrt(y)
+    np.testing.assert_allclose(nom.states["h1"], (q / p["k1"]) ** 2, rtol=1e-10)
+    with pytest.raises(mc.TrajectoryError, match="the reference of 'h2' must be a Reference"):
+        mc.nominal_trajectory(flat, {"h2": lambda t: 4.0}, t)
+
+
+def test_the_transition_length_is_called_transition():
+    with pytest.raises(TypeError, match="duration"):
+        mc.setpoint_reference([(0.0, 3.0), (10.0, 4.0)], duration=5.0)
+    with pytest.raises(mc.TrajectoryError, match="transition must be a positive duration, got 0.0"):
+        mc.setpoint_reference([(0.0, 3.0), (10.0, 4.0)], transition=0.0)

@@ -15,10 +15,10 @@ import pytest
 import mfpc_casadi as mc
 from mfpc_casadi import plants
 from mfpc_casadi.controllers.mpc_common import InfeasibleTargetWarning
-from mfpc_casadi.experiments.heol import TANKS_HEOL_GAIN, TANKS_HEOL_WINDOW, tanks_flat_system
+from mfpc_casadi.experiments.heol import TANKS_HEOL_GAIN, TANKS_HEOL_WINDOW
 from mfpc_casadi.experiments.lmpc import tanks_lmpc
 from mfpc_casadi.experiments.mfpc import TANKS_MFPC_LOOPS
-from mfpc_casadi.experiments.nmpc import CSTR_NMPC, TANKS_NMPC, tanks_nmpc_scenario
+from mfpc_casadi.experiments.nmpc import CSTR_NMPC, TANKS_CONTROL_PERIOD, TANKS_NMPC
 from mfpc_casadi.simulate import IntegrationWarning
 from mfpc_casadi.summary import summary_rows
 
@@ -46,13 +46,13 @@ def test_a_run_that_diverges_early_has_no_error_figures_and_ranks_last():
     good = mc.simulate(plants.two_tanks(), tanks_pi(), sc)
     flood = mc.simulate(plants.two_tanks(), Requests(50.0, t_on=1.0), sc)  # floods tank 1 within seconds
     assert flood.outcome.diverged and flood.outcome.diverged_at < 5.0 and good.ok
-    m = flood.metrics()
+    m = flood.metrics().to_dict()
     assert m["diverged"] is True and m["outcome"]["completed"] is False
     assert m["outputs"]["h2"] == {"iae": None, "ise": None, "max_abs_error": None, "final_abs_error": None}
     assert json.dumps(m)
     rows = summary_rows([flood, good])
-    assert rows[0]["h2_iae"] == np.inf and rows[0]["diverged"] is True
-    assert sorted(rows, key=lambda r: r["h2_iae"])[-1]["controller"] == "requests"
+    assert rows[0]["h2.iae"] == np.inf and rows[0]["diverged"] is True
+    assert sorted(rows, key=lambda r: r["h2.iae"])[-1]["controller"] == "requests"
     # the state that left the world is a constraint violation, not 0
     assert rows[0]["max_violation"] > 10.0
 
@@ -72,7 +72,7 @@ def test_requested_input_is_logged_and_its_saturation_counted():
     res = mc.simulate(plants.two_tanks(), Requests(-0.5, t_on=10.0), sc)
     u, req = res.series("u"), res.series("u_requested")
     assert np.all(u[100:-1] == 0.0) and np.all(req[100:-1] == -0.5)
-    m = res.metrics()
+    m = res.metrics().to_dict()
     assert m["inputs"]["u"]["saturation_fraction"] == pytest.approx(0.5)
     assert m["constraints"]["max_input_request_violation"] == 0.5 == m["constraints"]["max_violation"]
     assert "u_requested" in res.columns()
@@ -80,8 +80,8 @@ def test_requested_input_is_logged_and_its_saturation_counted():
 
 # ---------------------------------------------------------------- 3. solver health
 @pytest.mark.parametrize("make", [
-    lambda: mc.NMPC(dataclasses.replace(CSTR_NMPC, horizon=5)),
-    lambda: mc.LinearMPC(plants.cstr_operating_point(), 5, Q=[1e2, 1e-2, 1e2], R=[1e-4, 1e2],
+    lambda: mc.NMPC(dataclasses.replace(CSTR_NMPC, n_horizon=5)),
+    lambda: mc.LinearMPC(plants.cstr_operating_point(), n_horizon=5, Q=[1e2, 1e-2, 1e2], R=[1e-4, 1e2],
                          disturbance_model=mc.DisturbanceModel(inputs=("F",), outputs=("c", "T"))),
 ])
 def test_both_mpcs_record_the_same_solver_signals_and_metrics(make):
@@ -89,19 +89,19 @@ def test_both_mpcs_record_the_same_solver_signals_and_metrics(make):
     for name in mc.signals.SOLVER_HEALTH:
         v = res.signals[name]
         assert np.all(np.isfinite(v[:-1:10])) and np.all(np.isnan(v[1:-1][np.arange(1, 30) % 10 != 0]))
-    assert res.metrics()["solver"] == {"solves": 3, "failures": 0, "fallbacks": 0, "target_failures": 0}
-    assert summary_rows([res])[0]["solver_failures"] == 0
+    assert res.metrics().to_dict()["solver"] == {"solves": 3, "failures": 0, "fallbacks": 0, "target_failures": 0}
+    assert summary_rows([res])[0]["solver.failures"] == 0
 
 
 # ---------------------------------------------------------------- 4. infeasible NMPC targets
 @pytest.mark.parametrize("setpoint", [-1.0, 12.0])
 def test_nmpc_without_a_feasible_target_warns_and_counts(setpoint):
-    sc = dataclasses.replace(tanks_nmpc_scenario(nabla=0.0, noise_std=0.0), duration=5.0, setpoints={"h2": setpoint})
+    sc = dataclasses.replace(plants.two_tanks_scenario(nabla=0.0, noise_std=0.0, control_period=TANKS_CONTROL_PERIOD), duration=5.0, setpoints={"h2": setpoint})
     with pytest.warns(InfeasibleTargetWarning, match="no feasible steady-state target"):
         res = mc.simulate(plants.two_tanks(), mc.NMPC(TANKS_NMPC), sc)
     health = res.solver_health()
     assert health.target_failures == health.solves == 5 and not res.ok
-    assert "5 target failures" in res.status and res.metrics()["solver"]["target_failures"] == 5
+    assert "5 target failures" in res.status and res.metrics().to_dict()["solver"]["target_failures"] == 5
 
 
 def test_linear_mpc_counts_infeasible_targets_too():
@@ -149,8 +149,8 @@ def test_a_run_that_fails_late_keeps_its_samples():
     assert partial.outcome.failed_at == pytest.approx(399.9)
     assert np.all(np.isfinite(partial.x[:4000])) and np.all(np.isfinite(partial.u[:3999]))
     recorded = mc.simulate(plants.two_tanks(), NaNAt(399.9), sc, on_error="record")
-    assert recorded.outcome.failed and recorded.metrics()["failed"] is True
-    assert recorded.metrics()["outputs"]["h2"]["iae"] is None
+    assert recorded.outcome.failed and recorded.metrics().to_dict()["failed"] is True
+    assert recorded.metrics().to_dict()["outputs"]["h2"]["iae"] is None
     np.testing.assert_array_equal(recorded.x[:4000], partial.x[:4000])
 
 
@@ -171,7 +171,7 @@ def test_a_controller_exception_carries_the_partial_result():
 def test_the_seed_is_recorded_even_when_drawn():
     sc = plants.two_tanks_scenario(duration=5.0, noise_std=0.1)
     drawn = mc.simulate(plants.two_tanks(), tanks_pi(), sc, seed=None)
-    assert isinstance(drawn.seed, int) and drawn.metrics()["seed"] == drawn.seed
+    assert isinstance(drawn.seed, int) and drawn.metrics().to_dict()["seed"] == drawn.seed
     again = mc.simulate(plants.two_tanks(), tanks_pi(), sc, seed=drawn.seed)
     np.testing.assert_array_equal(drawn.y_meas, again.y_meas)
     assert mc.simulate(plants.two_tanks(), tanks_pi(), sc, seed=3).seed == 3
@@ -207,9 +207,9 @@ class Outlier(mc.Controller):
     (lambda: mc.MFPC(TANKS_MFPC_LOOPS), lambda: plants.two_tanks_scenario(duration=60.0)),
     (lambda: mc.IntelligentP([mc.IPLoop("h2", "u", alpha=5.0, gain=0.2, window=3.0)]),
      lambda: plants.two_tanks_scenario(duration=60.0)),
-    (lambda: mc.HEOL(tanks_flat_system(), gain=TANKS_HEOL_GAIN, window=TANKS_HEOL_WINDOW, transition=20.0),
+    (lambda: mc.HEOL(plants.two_tanks_flat_system(), gain=TANKS_HEOL_GAIN, window=TANKS_HEOL_WINDOW, transition=20.0),
      lambda: plants.two_tanks_scenario(duration=60.0)),
-    (lambda: mc.NMPC(TANKS_NMPC), lambda: dataclasses.replace(tanks_nmpc_scenario(nabla=0.0, noise_std=0.0),
+    (lambda: mc.NMPC(TANKS_NMPC), lambda: dataclasses.replace(plants.two_tanks_scenario(nabla=0.0, noise_std=0.0, control_period=TANKS_CONTROL_PERIOD),
                                                               duration=60.0)),
     (lambda: tanks_lmpc(), lambda: plants.two_tanks_scenario(duration=60.0)),
 ], ids=["MFPC", "iP", "HEOL", "NMPC", "LinearMPC"])
@@ -218,7 +218,7 @@ def test_one_wild_measurement_is_a_dropout_for_every_estimating_controller(make,
     clean = mc.simulate(plants.two_tanks(), make(), sc)
     faulty = mc.simulate(plants.two_tanks(), Outlier(make(), k_bad=300), sc)
     assert faulty.ok and np.nanmax(faulty.x) < 10.0
-    assert faulty.metrics()["dropouts"] == {"h2": 1} and clean.metrics()["dropouts"] == {"h2": 0}
+    assert faulty.metrics().to_dict()["dropouts"] == {"h2": 1} and clean.metrics().to_dict()["dropouts"] == {"h2": 0}
     # one skipped sample barely changes the run
     assert np.max(np.abs(faulty.x - clean.x)) < 0.05
 
@@ -345,7 +345,7 @@ def test_plots_have_units_bounds_events_and_mark_a_divergence():
     assert 10.0 in vertical and res.outcome.diverged_at in vertical  # the event and the divergence
     assert "diverged at t" in fig._suptitle.get_text()
     plt.close(fig)
-    heol = mc.simulate(plants.two_tanks(), mc.HEOL(tanks_flat_system(), gain=0.1, window=10.0, transition=20.0),
+    heol = mc.simulate(plants.two_tanks(), mc.HEOL(plants.two_tanks_flat_system(), gain=0.1, window=10.0, transition=20.0),
                        plants.two_tanks_scenario(duration=40.0))
     fig = heol.plot()
     labels = [ln.get_label() for ln in fig.axes[0].get_lines()] + [ln.get_label() for ln in fig.axes[1].get_lines()]
@@ -360,7 +360,7 @@ def test_a_loop_with_the_wrong_sign_warns_and_ends_as_diverged():
         res = mc.simulate(plants.two_tanks(), wrong, plants.two_tanks_scenario())
     assert res.outcome.diverged and ("h1" in res.outcome.reason or "h2" in res.outcome.reason)
     assert np.nanmax(res.x) <= 20.0 + 5.0  # stopped once a level left 0..10 m by more than 10 m
-    assert res.metrics()["outputs"]["h2"]["iae"] is None
+    assert res.metrics().to_dict()["outputs"]["h2"]["iae"] is None
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the right sign: no warning
         mc.simulate(plants.two_tanks(), mc.MFPC(TANKS_MFPC_LOOPS), plants.two_tanks_scenario(duration=10.0))

@@ -60,7 +60,7 @@ class ControlSetup:
     setpoint_preview: Callable[[np.ndarray], np.ndarray]
 
     @property
-    def hold_samples(self) -> int:
+    def samples_per_period(self) -> int:
         """Measurement samples per control period."""
         return int(round(self.control_period / self.sample_time))
 

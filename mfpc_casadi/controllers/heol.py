@@ -27,24 +27,22 @@ from typing import Mapping
 import numpy as np
 
 from .. import signals
+from ..checks import check_alpha, per_name
 from ..flatness import FlatSystem
-from ..trajectories import ConstantReference, PiecewiseReference, nominal_trajectory
+from ..trajectories import PiecewiseReference, as_reference, nominal_trajectory
 from .base import ControlSetup, Controller, ControllerError, Observation
 from .model_free import STARTUP_POLICIES, ModelFreeLoop, ModelFreeLoops
 
 #: Samples of nominal trajectory computed at a time (one batched flat-map evaluation).
 CHUNK_SAMPLES = 500
 
+#: HEOL's ``update`` between control instants: ``"play"`` u*(t) + du (du held), ``"hold"`` u held.
+HEOL_UPDATES = ("play", "hold")
 
-def _per_output(value, outputs, what: str) -> dict:
-    if isinstance(value, Mapping):
-        unknown = [k for k in value if k not in outputs]
-        missing = [o for o in outputs if o not in value]
-        if unknown or missing:
-            raise ControllerError(f"HEOL {what}: give one value per flat output {list(outputs)} "
-                                  f"(unknown {unknown}, missing {missing})")
-        return {o: value[o] for o in outputs}
-    return {o: value for o in outputs}
+
+def _per_output(what: str, value, outputs) -> dict[str, float]:
+    """``{output: float}`` from one number for all, a sequence in ``outputs`` order or a mapping."""
+    return dict(zip(outputs, per_name(f"HEOL {what}", value, outputs, error=ControllerError).tolist()))
 
 
 class HEOL(Controller):
@@ -60,23 +58,26 @@ class HEOL(Controller):
     window : float or mapping
         Estimator window ``T`` per loop, a whole multiple (>= 2) of the sample time.
     references : mapping, optional
-        ``{output: reference}`` (objects with ``derivatives(t, order)`` and ``smoothness``, e.g.
-        :func:`~mfpc_casadi.trajectories.setpoint_reference`, or numbers). Default: built online
-        from the scenario's set-points, a Bézier transition of ``transition`` starting at each
-        step change (piecewise-constant set-points).
+        ``{output: Reference}`` for every flat output
+        (:class:`~mfpc_casadi.trajectories.Reference`, e.g.
+        :func:`~mfpc_casadi.trajectories.setpoint_reference`; a number is a constant), each at least
+        as smooth as the output's relative degree. Default: built online from the scenario's
+        set-points, a Bézier transition of ``transition`` starting at each step change
+        (piecewise-constant set-points).
     transition : float or mapping, optional
-        Duration of those transitions (time unit); default 20 control periods.
+        Length of those transitions (time unit); default 20 control periods.
     smoothness : int, optional
         ``s`` of those transitions; default the largest relative degree (so ``u*`` starts and
         ends at rest).
     alpha : {"reference", "initial"} or float or mapping
         ``"reference"``: ``alpha(t)`` along the reference (from the flat system, including its
         user override); ``"initial"``: that value at the start, held; numbers: constants.
-    startup : {"steady", "hold"}
+    startup : {"steady", "wait"}
         Estimator start-up (see :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`);
         without an estimate the controller applies ``u*``.
-    hold : {"deviation", "input"}
-        Between control instants: play ``u*(t) + du`` with ``du`` held (default), or hold ``u``.
+    update : {"play", "hold"}
+        Between control instants: ``"play"`` applies ``u*(t) + du`` with ``du`` held from the last
+        control instant (the nominal input keeps moving); ``"hold"`` holds the input ``u``.
     guess : mapping, optional
         Starting point of the flat maps' Newton solves; default the run's initial state and input.
 
@@ -94,50 +95,59 @@ class HEOL(Controller):
 
     def __init__(self, flat: FlatSystem, gain=1.0, window=1.0, references: Mapping | None = None,
                  transition=None, smoothness: int | None = None, alpha="reference", startup: str = "steady",
-                 hold: str = "deviation", guess: Mapping[str, float] | None = None):
+                 update: str = "play", guess: Mapping[str, float] | None = None):
         super().__init__()
         if not isinstance(flat, FlatSystem):
             raise ControllerError(f"HEOL needs a FlatSystem, got {type(flat).__name__}")
         self.flat = flat
         outs = flat.outputs
-        self.gains = {o: float(k) for o, k in _per_output(gain, outs, "gain").items()}
+        self.gains = _per_output("gain", gain, outs)
         for o, k in self.gains.items():
-            if not (math.isfinite(k) and k > 0):
+            if not k > 0:
                 raise ControllerError(f"HEOL loop {o}: the gain K must be positive (the error obeys (d/dt + K) dy = 0), got {k}")
-        self.windows = {o: float(w) for o, w in _per_output(window, outs, "window").items()}
+        self.windows = _per_output("window", window, outs)
         if startup not in STARTUP_POLICIES:
-            raise ControllerError(f"unknown startup policy {startup!r}; use one of {STARTUP_POLICIES}")
-        if hold not in ("deviation", "input"):
-            raise ControllerError(f"unknown hold mode {hold!r}; use 'deviation' or 'input'")
-        self.startup, self.hold = startup, hold
-        self.references = None if references is None else dict(references)
-        if self.references is not None:
-            unknown = [k for k in self.references if k not in outs]
-            missing = [o for o in outs if o not in self.references]
-            if unknown or missing:
-                raise ControllerError(f"HEOL references: one per flat output {list(outs)} (unknown {unknown}, missing {missing})")
-        self.transition = None if transition is None else _per_output(transition, outs, "transition")
+            raise ControllerError(f"HEOL: unknown startup {startup!r}; use one of {STARTUP_POLICIES}")
+        if update not in HEOL_UPDATES:
+            raise ControllerError(f"HEOL: unknown update {update!r}; use one of {HEOL_UPDATES}")
+        self.startup, self.update = startup, update
+        self.references = None if references is None else self._checked_references(references)
+        self.transition = None if transition is None else _per_output("transition", transition, outs)
         for o, d in (self.transition or {}).items():
-            if not (math.isfinite(float(d)) and float(d) > 0):
+            if not d > 0:
                 raise ControllerError(f"HEOL transition of {o!r} must be a positive duration, got {d}")
-        r_max = max(flat.relative_degrees.values())
-        self.smoothness = r_max if smoothness is None else int(smoothness)
-        if self.smoothness < r_max:
-            low = [o for o, r in flat.relative_degrees.items() if r > self.smoothness]
-            raise ControllerError(f"HEOL smoothness {self.smoothness} is below the relative degree of {low} "
-                                  f"({flat.relative_degrees}): u* would jump; use smoothness >= {r_max}")
-        if isinstance(alpha, str):
-            if alpha not in ("reference", "initial"):
-                raise ControllerError(f"unknown alpha mode {alpha!r}; use 'reference', 'initial' or numbers")
-            self.alpha_mode, self._alpha_const = alpha, None
-        else:
-            self.alpha_mode = "constant"
-            self._alpha_const = np.array([float(a) for a in _per_output(alpha, outs, "alpha").values()])
-            if not np.all(np.isfinite(self._alpha_const)) or np.any(self._alpha_const == 0):
-                raise ControllerError(f"HEOL alpha must be finite and non-zero, got {alpha}")
+        self.smoothness = self._checked_smoothness(smoothness)
+        self.alpha_mode, self._alpha_const = self._checked_alpha(alpha)
         self.guess = dict(guess) if guess else None
         # alpha = 1 in the estimators: they are fed alpha(t) du (see the module docstring).
         self.loops = ModelFreeLoops([ModelFreeLoop(o, u, 1.0, self.windows[o], startup) for o, u in zip(outs, flat.inputs)])
+
+    def _checked_references(self, references: Mapping) -> dict:
+        outs = self.flat.outputs
+        unknown = [k for k in references if k not in outs]
+        missing = [o for o in outs if o not in references]
+        if unknown or missing:
+            raise ControllerError(f"HEOL references: one per flat output {list(outs)} (unknown {unknown}, missing {missing})")
+        return {o: as_reference(references[o], f"HEOL reference of {o!r}", ControllerError) for o in outs}
+
+    def _checked_smoothness(self, smoothness) -> int:
+        degrees = self.flat.relative_degrees
+        r_max = max(degrees.values())
+        s = r_max if smoothness is None else int(smoothness)
+        if s < r_max:
+            low = [o for o, r in degrees.items() if r > s]
+            raise ControllerError(f"HEOL smoothness {s} is below the relative degree of {low} "
+                                  f"({degrees}): u* would jump; use smoothness >= {r_max}")
+        return s
+
+    def _checked_alpha(self, alpha) -> tuple[str, np.ndarray | None]:
+        """``(alpha_mode, constants)``: ``"reference"``/``"initial"`` (constants None) or ``"constant"``."""
+        if isinstance(alpha, str):
+            if alpha not in ("reference", "initial"):
+                raise ControllerError(f"unknown alpha mode {alpha!r}; use 'reference', 'initial' or numbers")
+            return alpha, None
+        values = _per_output("alpha", alpha, self.flat.outputs)
+        return "constant", np.array([check_alpha(a, f"HEOL loop {o}", ControllerError) for o, a in values.items()])
 
     # ------------------------------------------------------------------ set-up
     def _reset(self, setup: ControlSetup) -> None:
@@ -155,12 +165,15 @@ class HEOL(Controller):
             self._transition = {o: float(d) for o, d in self.transition.items()}
         self._guess = self.guess or {**dict(zip(model.state_names, setup.x0)), **dict(zip(model.input_names, setup.u0))}
         self._online = self.references is None
-        self._refs = None if self._online else {
-            o: ConstantReference(float(r)) if isinstance(r, (int, float)) else r for o, r in self.references.items()}
+        self._refs = None if self._online else dict(self.references)
         self._last_sp = None
         self._cache_k0, self._cache_len = 0, 0
         self._du = np.zeros(len(flat.outputs))
         self._ustar_prev = self._alpha_prev = None
+        self._signal_names = [(signals.reference(o), signals.alpha(o), signals.estimate_F(o), signals.missing(o))
+                              for o in flat.outputs]
+        self._missing_names = [names[3] for names in self._signal_names]
+        self._nominal_names = [signals.nominal(u) for u in model.input_names]
 
     def _nominal_chunk(self, k: int) -> None:
         """Compute ``y*``, ``u*``, ``alpha`` on samples ``k .. k + CHUNK_SAMPLES`` (one batch)."""
@@ -225,7 +238,7 @@ class HEOL(Controller):
                 pass  # a missing measurement: keep the last correction
             else:
                 self._du = np.zeros_like(self._du)  # no estimate yet: the nominal input alone
-        elif self.hold == "input":
+        elif self.update == "hold":
             self._record(ystar, ustar, alpha, F)
             return None
         u = ustar.copy()
@@ -235,14 +248,14 @@ class HEOL(Controller):
 
     def _record(self, ystar, ustar, alpha, F) -> None:
         sig = self.signals
-        for n, o in enumerate(self.flat.outputs):
-            sig[f"{o}_ref"] = ystar[n]
-            sig[f"alpha_{o}"] = alpha[n]
-            sig[f"F_est_{o}"] = np.nan if F[n] is None else F[n]
-        for o, count in zip(self.flat.outputs, self.loops.missing_samples):
-            sig[signals.missing(o)] = float(count)
-        for j, name in enumerate(self.setup.model.input_names):
-            sig[f"{name}_nominal"] = ustar[j]
+        for n, (ref, alp, est, miss) in enumerate(self._signal_names):
+            sig[ref] = ystar[n]
+            sig[alp] = alpha[n]
+            sig[est] = np.nan if F[n] is None else F[n]
+        for miss, count in zip(self._missing_names, self.loops.missing_samples):
+            sig[miss] = float(count)
+        for j, name in enumerate(self._nominal_names):
+            sig[name] = ustar[j]
 
     def __repr__(self) -> str:
         return f"HEOL(outputs={list(self.flat.outputs)}, gain={self.gains}, window={self.windows}, alpha={self.alpha_mode!r})"

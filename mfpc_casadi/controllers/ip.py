@@ -2,18 +2,20 @@
 
 Per loop, with the ultra-local model ``dy/dt = F + alpha u`` and ``F_est`` from the algebraic
 estimator: ``u = -(F_est - dy*/dt + K e) / alpha``, ``e = y - y*``. Then ``de/dt = -K e`` on the
-ultra-local model. The estimator is fed the input *actually applied* (after saturation), so a
-saturated loop does not wind up: ``F_est`` absorbs what the input could not do.
+ultra-local model. ``y*`` is the scenario's set-point (``dy*/dt = 0``) or a smooth
+:class:`~mfpc_casadi.trajectories.Reference` (``y*`` and ``dy*/dt`` from ``derivatives(t, 1)``).
+The estimator is fed the input *actually applied* (after saturation), so a saturated loop does
+not wind up: ``F_est`` absorbs what the input could not do.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..checks import positive
 from .base import ControlSetup, ControllerError, Observation
 from .model_free import ModelFreeController, ModelFreeLoop
 
@@ -23,8 +25,18 @@ class IPLoop(ModelFreeLoop):
     """One iP loop: the settings of :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`
     (``output``, ``input``, ``alpha``, ``window``, ``startup``) plus its gain.
 
-    Attributes
+    Parameters
     ----------
+    output : str
+        Measured output name.
+    input : str
+        Input name.
+    alpha : float
+        The ultra-local model's ``alpha``, finite and non-zero.
+    window : float
+        Estimator window ``T``, a whole multiple (>= 2) of the sample time.
+    startup : {"wait", "steady"}
+        Estimator start-up (see :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`).
     gain : float
         ``K > 0``, the closed-loop rate on the ultra-local model (1 / time unit of the plant);
         keyword-only.
@@ -34,8 +46,7 @@ class IPLoop(ModelFreeLoop):
 
     def __post_init__(self):
         super().__post_init__()
-        if not (math.isfinite(self.gain) and self.gain > 0):
-            raise ControllerError(f"iP loop {self.output}<-{self.input}: gain must be finite and > 0, got {self.gain}")
+        positive(f"iP loop {self.output}<-{self.input}: gain", self.gain, ControllerError)
 
 
 class IntelligentP(ModelFreeController):
@@ -47,8 +58,11 @@ class IntelligentP(ModelFreeController):
     Parameters
     ----------
     loops : sequence of IPLoop
+        One loop per output/input pair.
     references : mapping, optional
-        ``{output: reference(t) -> (y*, dy*/dt)}`` for loops tracking a smooth reference. Other
+        ``{output: Reference}`` (:class:`~mfpc_casadi.trajectories.Reference`, e.g.
+        :func:`~mfpc_casadi.trajectories.setpoint_reference`; a number is a constant) for loops
+        tracking a smooth reference: ``y*`` and ``dy*/dt`` from ``derivatives(t, 1)``. Other
         loops track the scenario's set-point with ``dy*/dt = 0`` (piecewise-constant set-points).
     check_stability : bool
         Warn (:class:`~mfpc_casadi.stability.UnstableLoopWarning`) at ``reset`` when a loop is
@@ -57,37 +71,30 @@ class IntelligentP(ModelFreeController):
         ``{output: true high-frequency gain}`` for that check, where it is known (e.g. an
         experiment on a known plant); default: the loop's own ``alpha`` (no gain error).
 
+    Notes
+    -----
+    ``<y>_ref`` (:func:`~mfpc_casadi.signals.reference`) logs the ``y*`` of each move.
+
     Examples
     --------
     >>> import mfpc_casadi as mc
     >>> from mfpc_casadi import plants
     >>> ip = mc.IntelligentP([mc.IPLoop("h2", "u", alpha=5.0, gain=0.2, window=3.0)])
     >>> res = mc.simulate(plants.two_tanks(), ip, plants.two_tanks_scenario(duration=20.0))
+    >>> ramp = mc.setpoint_reference([(0.0, 3.0), (10.0, 3.5)], transition=20.0)
+    >>> ip = mc.IntelligentP([mc.IPLoop("h2", "u", alpha=5.0, gain=0.2, window=3.0)], references={"h2": ramp})
     """
 
     name = "iP"
     knowledge = "nothing (alpha, gain, estimator window)"
     loop_type = IPLoop
 
-    def __init__(self, loops: Sequence[IPLoop],
-                 references: Mapping[str, Callable[[float], tuple[float, float]]] | None = None,
+    def __init__(self, loops: Sequence[IPLoop], references: Mapping | None = None,
                  check_stability: bool = True, alpha_true: Mapping[str, float] | None = None):
-        super().__init__(loops, check_stability, alpha_true)
-        self.references = dict(references or {})
-        unknown = set(self.references) - {lp.output for lp in self.loops}
-        if unknown:
-            raise ControllerError(f"references for outputs without a loop: {sorted(unknown)}")
+        super().__init__(loops, references, check_stability, alpha_true)
 
     def _reset(self, setup: ControlSetup) -> None:
-        self._reset_loops(setup, without_setpoint=tuple(self.references))
-
-    def _targets(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
-        ref = obs.setpoint[self._y_idx].astype(float)
-        dref = np.zeros(len(self.loops))
-        for n, lp in enumerate(self.loops):
-            if lp.output in self.references:
-                ref[n], dref[n] = self.references[lp.output](obs.t)
-        return ref, dref
+        self._reset_loops(setup)
 
     def step(self, obs: Observation) -> np.ndarray | None:
         obs = self.screen(obs)  # an implausible measurement is a dropout
@@ -101,6 +108,6 @@ class IntelligentP(ModelFreeController):
             return None  # a missing measurement: hold rather than act on NaN
         u = obs.u_applied.copy()
         u[self._u_idx] = -(np.asarray(F) - dref + self._gain * e) / self._alpha
-        for n, lp in enumerate(self.loops):
-            self.signals[f"{lp.output}_ref"] = ref[n]
+        for name, value in zip(self._ref_names, ref):
+            self.signals[name] = value
         return u

@@ -7,12 +7,25 @@ over the horizon with ``y(t_c) = y`` measured and ``y(t_c + H) = y_sp``
 control instant (``update``):
 
 - ``"hold"``: ``u*(0)`` held for the control period (the paper's scheme). ``u*(0)`` is exactly an
-  iP with gain ``K = lambda coth(lambda H)``, so with a hold ``Delta`` the ultra-local loop is
-  stable only for ``K Delta < 2`` (see :mod:`mfpc_casadi.stability`).
+  iP with gain ``K = lambda coth(lambda H)``, so with a control period ``Delta`` the ultra-local
+  loop is stable only for ``K Delta < 2`` (see :mod:`mfpc_casadi.stability`).
 - ``"play"``: ``u*(t)`` played open loop inside the period (sample-averaged: the zero-order-hold
   input that puts ``y`` on ``y*`` at the samples if the model holds).
 - ``"feedback"``: the closed-form feedback ``u = -(a + K (y - y_sp)) / alpha`` recomputed at
   every sample, ``a`` refreshed each control period (stable for ``K Ts < 2``).
+
+A moving reference ``y*(t)`` (``references={output: Reference}``) is tracked the way ``F`` is
+handled: frozen to first order over the horizon. At ``t_c`` the reference is taken as the ramp
+``y*(t_c) + dy*/dt(t_c) tau``, and the problem is posed on the error ``e = y - y*``, whose
+ultra-local model is ``de/dt = (a - dy*/dt(t_c)) + alpha u``: minimize ``int q e^2 + r u^2``
+with ``e(H) = 0`` -- the plan ends on the extrapolated reference at ``t_c + H``. Its closed form
+is :func:`~mfpc_casadi.optimal.mfpc_closed_form` with ``y_sp = y*(t_c)`` and
+``a - dy*/dt(t_c)`` for ``a``, so the first move is the iP's, with its feedforward:
+``u*(0) = -(a - dy*/dt + K (y - y*)) / alpha`` (``"hold"``; ``"feedback"`` takes ``y*`` and
+``dy*/dt`` at every sample; ``"play"`` plays ``u*`` plus the ramp's ``dy*/dt / alpha``). On the
+ultra-local model the error obeys ``de/dt = -K e`` and vanishes on any ramp. Taking
+``y_sp = y*(t_c + H)`` instead would leave a steady error on a ramp: ``H dy*/dt`` with the
+feedforward, ``(H - 1/K) dy*/dt`` without it.
 
 Horizons: ``"receding"`` (a fixed ``H`` per loop) or ``"shrinking"`` (towards fixed final
 times: ``H(t) = t_f - t``, never below the loop's ``horizon``, which becomes a receding horizon
@@ -27,11 +40,12 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from .. import signals
 from ..optimal import OptimalControlError, mfpc_closed_form, mfpc_gain
+from ..stability import UPDATE_MODES
 from .base import ControlSetup, ControllerError, Observation
 from .model_free import ModelFreeController, ModelFreeLoop
 
-UPDATE_MODES = ("hold", "play", "feedback")
 HORIZON_MODES = ("receding", "shrinking")
 
 
@@ -40,8 +54,18 @@ class MFPCLoop(ModelFreeLoop):
     """One MFPC loop: the settings of :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`
     (``output``, ``input``, ``alpha``, ``window``, ``startup``) plus the optimal-control problem.
 
-    Attributes
+    Parameters
     ----------
+    output : str
+        Measured output name.
+    input : str
+        Input name.
+    alpha : float
+        The ultra-local model's ``alpha``, finite and non-zero.
+    window : float
+        Estimator window ``T``, a whole multiple (>= 2) of the sample time.
+    startup : {"wait", "steady"}
+        Estimator start-up (see :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`).
     horizon : float
         ``H > 0`` (plant time unit), or ``inf``; with a shrinking horizon, the shortest horizon
         used. Keyword-only, like ``q`` and ``r``.
@@ -74,12 +98,20 @@ class MFPC(ModelFreeController):
     Parameters
     ----------
     loops : sequence of MFPCLoop
+        One loop per output/input pair.
     update : {"hold", "play", "feedback"}
         How the optimum is applied between control instants (module docstring).
     horizon_mode : {"receding", "shrinking"}
+        A fixed horizon per loop, or one shrinking towards ``final_time``.
     final_time : float or sequence of float, optional
         With ``horizon_mode="shrinking"``: the final time(s) ``t_f`` (plant time unit); at ``t`` the
         horizon is ``t_f - t`` for the next ``t_f > t``, never below the loop's ``horizon``.
+    references : mapping, optional
+        ``{output: Reference}`` (:class:`~mfpc_casadi.trajectories.Reference`, e.g.
+        :func:`~mfpc_casadi.trajectories.setpoint_reference`; a number is a constant) for loops
+        tracking a smooth reference ``y*(t)`` (module docstring: the reference is extrapolated
+        linearly over the horizon, its slope fed forward). Other loops track the scenario's
+        set-point.
     check_stability : bool
         Warn (:class:`~mfpc_casadi.stability.UnstableLoopWarning`) at ``reset`` when a loop is
         predicted unstable on its ultra-local model with the run's periods.
@@ -91,7 +123,8 @@ class MFPC(ModelFreeController):
     -----
     Until every estimator window is full the controller holds ``u0``. A NaN measurement is
     skipped by the estimator (its last estimate is kept); at a control instant with a NaN
-    measurement the input is held.
+    measurement the input is held. ``<y>_ref`` (:func:`~mfpc_casadi.signals.reference`) logs the
+    ``y*`` of each move, ``<y>_plan`` (``"play"``) the planned output.
 
     Examples
     --------
@@ -106,11 +139,11 @@ class MFPC(ModelFreeController):
     loop_type = MFPCLoop
 
     def __init__(self, loops: Sequence[MFPCLoop], update: str = "hold", horizon_mode: str = "receding",
-                 final_time: float | Sequence[float] | None = None, check_stability: bool = True,
-                 alpha_true: Mapping[str, float] | None = None):
-        super().__init__(loops, check_stability, alpha_true)
+                 final_time: float | Sequence[float] | None = None, references: Mapping | None = None,
+                 check_stability: bool = True, alpha_true: Mapping[str, float] | None = None):
+        super().__init__(loops, references, check_stability, alpha_true)
         if update not in UPDATE_MODES:
-            raise ControllerError(f"unknown update mode {update!r}; use one of {UPDATE_MODES}")
+            raise ControllerError(f"MFPC: unknown update {update!r}; use one of {UPDATE_MODES}")
         if horizon_mode not in HORIZON_MODES:
             raise ControllerError(f"unknown horizon mode {horizon_mode!r}; use one of {HORIZON_MODES}")
         finals = () if final_time is None else tuple(sorted(np.atleast_1d(np.asarray(final_time, dtype=float))))
@@ -127,7 +160,7 @@ class MFPC(ModelFreeController):
 
     def _stability_options(self, loop) -> dict:
         # with a shrinking horizon the shortest horizon (the largest gain) is checked
-        return {"mode": self.update, "horizon": loop.horizon, "q": loop.q, "r": loop.r}
+        return {"update": self.update, "horizon": loop.horizon, "q": loop.q, "r": loop.r}
 
     def _reset(self, setup: ControlSetup) -> None:
         self._reset_loops(setup)  # receding-horizon gains computed once, in self._gain
@@ -135,9 +168,18 @@ class MFPC(ModelFreeController):
         self._a = None  # F frozen at the last control instant, per loop
         self._plans = None  # "play": the trajectories planned at the last control instant
         self._t_plan = 0.0
+        self._no_slope = np.zeros(len(self.loops))
+        self._plan_slope = self._no_slope  # "play": dy*/dt at the last control instant
+        self._plan_names = [signals.plan(lp.output) for lp in self.loops]
 
     def horizons(self, t: float) -> np.ndarray:
-        """The horizon of each loop at time ``t``."""
+        """The horizon of each loop at time ``t``.
+
+        Parameters
+        ----------
+        t : float
+            Time (plant time unit).
+        """
         base = np.array([lp.horizon for lp in self.loops], dtype=float)
         if self.horizon_mode == "receding":
             return base
@@ -149,6 +191,12 @@ class MFPC(ModelFreeController):
             return self._gain
         return np.array([mfpc_gain(lp.alpha, h, lp.q, lp.r) for lp, h in zip(self.loops, self.horizons(t))])
 
+    def _setpoints(self, obs: Observation) -> tuple[np.ndarray, np.ndarray | None]:
+        """``y*`` of each loop and ``dy*/dt`` (None when no loop tracks a reference: 0)."""
+        if not self._tracked:
+            return obs.setpoint[self._y_idx], None
+        return self._targets(obs)
+
     def step(self, obs: Observation) -> np.ndarray | None:
         obs = self.screen(obs)  # an implausible measurement is a dropout
         F = self._mf.update_from(obs)
@@ -159,31 +207,47 @@ class MFPC(ModelFreeController):
             self._a = np.array(F, dtype=float)
         if self._a is None:
             return None  # ready between two control instants: wait for the next one
-        y = obs.y[self._y_idx]
-        sp = obs.setpoint[self._y_idx]
-        u = obs.u_applied.copy()
         if self.update == "play":
-            if obs.control_instant:
-                if not np.all(np.isfinite(y)):
-                    self._plans = None
-                    return None
-                self._plans = [mfpc_closed_form(y[n], sp[n], self._a[n], lp.alpha, h, lp.q, lp.r)
-                               for n, (lp, h) in enumerate(zip(self.loops, self.horizons(obs.t)))]
-                self._t_plan = obs.t
-            if self._plans is None:
-                return None
-            tau = obs.t - self._t_plan
-            for n, plan in enumerate(self._plans):
-                # sample average of u* over [tau, tau + Ts]; y* stays at the set-point after H
-                t0, t1 = min(tau, plan.horizon), min(tau + self._ts, plan.horizon)
-                dy = float(plan.y(t1) - plan.y(t0))
-                u[self._u_idx[n]] = (dy / self._ts - plan.a) / plan.alpha
-                self.signals[f"{self.loops[n].output}_plan"] = float(plan.y(t0))
-            return u
+            return self._play(obs)
         if self.update == "hold" and not obs.control_instant:
             return None
-        e = y - sp
+        sp, slope = self._setpoints(obs)
+        e = obs.y[self._y_idx] - sp
         if not np.all(np.isfinite(e)):
             return None  # a missing measurement: hold rather than act on NaN
-        u[self._u_idx] = -(self._a + self._gains(obs.t) * e) / self._alpha
+        a = self._a if slope is None else self._a - slope  # the error's ultra-local F: a - dy*/dt
+        u = obs.u_applied.copy()
+        u[self._u_idx] = -(a + self._gains(obs.t) * e) / self._alpha
+        self._log_references(sp)
         return u
+
+    def _play(self, obs: Observation) -> np.ndarray | None:
+        """``update="play"``: plan at a control instant, then play the plan's sample averages."""
+        if obs.control_instant:
+            y = obs.y[self._y_idx]
+            if not np.all(np.isfinite(y)):
+                self._plans = None
+                return None
+            sp, slope = self._setpoints(obs)
+            a = self._a if slope is None else self._a - slope  # the error's ultra-local F
+            self._plan_slope = self._no_slope if slope is None else slope
+            self._plans = [mfpc_closed_form(y[n], sp[n], a[n], lp.alpha, h, lp.q, lp.r)
+                           for n, (lp, h) in enumerate(zip(self.loops, self.horizons(obs.t)))]
+            self._t_plan = obs.t
+            self._log_references(sp)
+        if self._plans is None:
+            return None
+        u = obs.u_applied.copy()
+        tau = obs.t - self._t_plan
+        for n, plan in enumerate(self._plans):
+            # sample average of u* over [tau, tau + Ts]; y* stays at the set-point after H. With a
+            # reference, plan.a is a - dy*/dt: the ramp's slope is in the input.
+            t0, t1 = min(tau, plan.horizon), min(tau + self._ts, plan.horizon)
+            dy = float(plan.y(t1) - plan.y(t0))
+            u[self._u_idx[n]] = (dy / self._ts - plan.a) / plan.alpha
+            self.signals[self._plan_names[n]] = float(plan.y(t0)) + self._plan_slope[n] * tau
+        return u
+
+    def _log_references(self, sp: np.ndarray) -> None:
+        for name, value in zip(self._ref_names, sp):
+            self.signals[name] = float(value)

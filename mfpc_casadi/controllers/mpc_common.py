@@ -1,23 +1,408 @@
-"""Helpers shared by the model-based controllers (NMPC, linear MPC) and the collocation builder."""
+"""What the model-based controllers (NMPC, LinearMPC) share, defined once.
+
+- :class:`DisturbanceModel`: the integrating disturbances of an offset-free design, with the
+  automatic choice (:func:`choose_disturbances`) and the detectability check
+  (:func:`check_detectable`, the Hautus test at ``s = 0`` / ``z = 1``);
+- the controlled outputs (:func:`controlled_indices`) and tightened bounds (:func:`tightened_bounds`);
+- the steady-state target checks (:func:`target_violation`, :class:`TargetMonitor`);
+- the fallback policy on a failed solve (:class:`Fallback`) and the signals both record
+  (:func:`record_solve`, :func:`clear_solve`, :func:`record_estimates`).
+
+Examples
+--------
+>>> dm = DisturbanceModel(inputs=("F",), outputs=("c", "T"))
+>>> dm.size, dm.names
+(3, ('F', 'c', 'T'))
+"""
 
 from __future__ import annotations
 
+import math
 import warnings
-from typing import Sequence
+from dataclasses import dataclass
+from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..checks import weight_matrix  # noqa: F401 - re-exported for the controllers
+from .. import signals
+from ..checks import per_name
+from ..plant import Plant
+from .base import ControllerError
+
+
+class MPCError(ControllerError):
+    """An MPC setting does not fit the plant, the scenario or itself (base of NMPCError, LinearMPCError)."""
 
 
 class InfeasibleTargetWarning(UserWarning):
     """No feasible steady state reaches the set-points (counted in ``signals["target_success"]``)."""
 
 
+# ---------------------------------------------------------------------------- disturbance model
+@dataclass(frozen=True)
+class DisturbanceModel:
+    """Integrating disturbances for offset-free control (Pannocchia & Rawlings 2003).
+
+    Each name adds one constant disturbance to the model: an *input* disturbance enters the
+    dynamics like that input (``f(x, u + d)``; in a linear model the ``Bd`` column is the ``B``
+    column of the input), an *output* disturbance is added to that measured output
+    (``y = C x + d``). Offset-free tracking of every measured output needs as many disturbances
+    as measured outputs, and the augmented model must be detectable (:func:`check_detectable`,
+    checked when the controller is built). NMPC and LinearMPC take it as their
+    ``disturbance_model`` setting, or ``"auto"`` (:meth:`auto`) or None (no disturbances).
+
+    Parameters
+    ----------
+    inputs : sequence of str
+        Inputs that carry an input disturbance (e.g. ``("F",)`` for the CSTR's outlet flow).
+        Default: none.
+    outputs : sequence of str
+        Measured outputs that carry an output disturbance. Default: none.
+
+    Examples
+    --------
+    >>> import mfpc_casadi as mc
+    >>> cstr_model = mc.DisturbanceModel(inputs=("F",), outputs=("c", "T"))  # n_d = 3
+    """
+
+    inputs: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        for kind in ("inputs", "outputs"):
+            value = getattr(self, kind)
+            if isinstance(value, str):
+                raise MPCError(f"DisturbanceModel {kind} must be a sequence of names, got the string {value!r}")
+            object.__setattr__(self, kind, tuple(value))
+        if len(set(self.inputs)) != len(self.inputs) or len(set(self.outputs)) != len(self.outputs):
+            raise MPCError(f"disturbance model names a signal twice: {self}")
+
+    @property
+    def size(self) -> int:
+        """Number of disturbances ``n_d``."""
+        return len(self.inputs) + len(self.outputs)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The disturbed inputs, then the disturbed outputs (the order of the disturbance vector)."""
+        return (*self.inputs, *self.outputs)
+
+    def check(self, plant: Plant, error: type[ValueError] = MPCError) -> None:
+        """Raise ``error`` unless every name is an input / a measured output of ``plant``.
+
+        Parameters
+        ----------
+        plant : Plant
+            The controller's model.
+        error : type
+            The ``ValueError`` subclass raised (each controller names its own).
+        """
+        for name in self.inputs:
+            if name not in plant.input_names:
+                raise error(f"disturbance model: unknown input {name!r}, not an input of {plant.name!r} "
+                            f"{list(plant.input_names)}")
+        for name in self.outputs:
+            if name not in plant.output_names:
+                raise error(f"disturbance model: unknown output {name!r}, not a measured output of "
+                            f"{plant.name!r} {list(plant.output_names)}")
+
+    def input_map(self, plant: Plant, error: type[ValueError] = MPCError) -> np.ndarray:
+        """``(nu, n_d)``: which input channel each disturbance enters (``u + input_map @ d``).
+
+        Parameters
+        ----------
+        plant : Plant
+            The controller's model.
+        error : type
+            The ``ValueError`` subclass raised for an unknown name.
+        """
+        self.check(plant, error)
+        E = np.zeros((len(plant.input_names), self.size))
+        for j, name in enumerate(self.inputs):
+            E[plant.input_names.index(name), j] = 1.0
+        return E
+
+    def output_map(self, plant: Plant, error: type[ValueError] = MPCError) -> np.ndarray:
+        """``Cd`` of shape ``(ny, n_d)``: which measured output each disturbance is added to.
+
+        Parameters
+        ----------
+        plant : Plant
+            The controller's model.
+        error : type
+            The ``ValueError`` subclass raised for an unknown name.
+        """
+        self.check(plant, error)
+        Cd = np.zeros((len(plant.output_names), self.size))
+        for j, name in enumerate(self.outputs, start=len(self.inputs)):
+            Cd[plant.output_names.index(name), j] = 1.0
+        return Cd
+
+    def matrices(self, plant: Plant, B: np.ndarray, error: type[ValueError] = MPCError
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """``(Bd, Cd)`` of a linear model of ``plant`` whose input matrix is ``B``.
+
+        Parameters
+        ----------
+        plant : Plant
+            The controller's model.
+        B : numpy.ndarray
+            ``(nx, nu)`` input matrix (continuous or discrete); ``Bd`` takes its columns.
+        error : type
+            The ``ValueError`` subclass raised for an unknown name.
+        """
+        self.check(plant, error)
+        Bd = np.zeros((B.shape[0], self.size))
+        for j, name in enumerate(self.inputs):
+            Bd[:, j] = B[:, plant.input_names.index(name)]
+        return Bd, self.output_map(plant, error)
+
+    @classmethod
+    def auto(cls, plant: Plant, A: np.ndarray, B: np.ndarray) -> "DisturbanceModel":
+        """The automatic choice (``disturbance_model="auto"``) for the continuous model ``(A, B)``.
+
+        Parameters
+        ----------
+        plant : Plant
+            The controller's model (for the names).
+        A, B : numpy.ndarray
+            Continuous-time Jacobians at the linearization point.
+
+        See :func:`choose_disturbances`.
+        """
+        inputs, outputs = choose_disturbances(A, B, plant.output_indices)
+        return cls(inputs=tuple(plant.input_names[j] for j in inputs),
+                   outputs=tuple(plant.output_names[i] for i in outputs))
+
+
+def detectable(A: np.ndarray, Bd: np.ndarray, C: np.ndarray, Cd: np.ndarray, discrete: bool = False) -> bool:
+    """Whether integrating disturbances are detectable: the Hautus test at ``s = 0`` (``z = 1``).
+
+    ``rank [[A, Bd], [C, Cd]] = nx + nd`` for a continuous model, ``rank [[A - I, Bd], [C, Cd]]``
+    for a discrete one (Pannocchia & Rawlings 2003, Lemma 1); ``A`` itself is assumed detectable.
+
+    Parameters
+    ----------
+    A, Bd, C, Cd : numpy.ndarray
+        The model ``x' = A x + Bd d`` (plus inputs), ``y = C x + Cd d``.
+    discrete : bool
+        ``A`` of a discrete-time model. Default: False.
+
+    Examples
+    --------
+    >>> A, C = np.array([[0.0]]), np.array([[1.0]])          # an integrator, measured
+    >>> detectable(A, np.zeros((1, 1)), C, np.eye(1))      # output disturbance on it: no
+    False
+    """
+    A = np.asarray(A, dtype=float)
+    M = np.block([[A - np.eye(A.shape[0]) if discrete else A, Bd], [C, Cd]])
+    return bool(np.linalg.matrix_rank(M, tol=1e-9 * max(1.0, np.abs(M).max())) == M.shape[1])
+
+
+def check_detectable(model: DisturbanceModel, A: np.ndarray, Bd: np.ndarray, C: np.ndarray, Cd: np.ndarray,
+                     discrete: bool = False, error: type[ValueError] = MPCError) -> None:
+    """Raise ``error`` unless ``model`` can be estimated: ``n_d <= n_y`` and :func:`detectable`.
+
+    Parameters
+    ----------
+    model : DisturbanceModel
+        The disturbances (named in the message).
+    A, Bd, C, Cd : numpy.ndarray
+        The augmented model (see :func:`detectable`).
+    discrete : bool
+        ``A`` of a discrete-time model. Default: False.
+    error : type
+        The ``ValueError`` subclass raised.
+    """
+    ny = C.shape[0]
+    if model.size > ny:
+        raise error(f"disturbance model {model} has {model.size} disturbances for {ny} measured output(s): "
+                    "the augmented model is not detectable (at most one disturbance per measured output)")
+    if model.size and not detectable(A, Bd, C, Cd, discrete=discrete):
+        raise error(f"disturbance model {model} is not detectable at steady state (the Hautus test: rank "
+                    "[[A - lambda I, Bd], [C, Cd]] < nx + nd at lambda = 0, or 1 for a discrete model); choose "
+                    "other inputs/outputs for the disturbances (an output disturbance on an integrating state, "
+                    "e.g., is not detectable)")
+
+
+def choose_disturbances(A: np.ndarray, B: np.ndarray, out_idx: Sequence[int]) -> tuple[list[int], list[int]]:
+    """The automatic disturbance model: indices of the disturbed inputs and outputs.
+
+    Input disturbances on the first ``min(nu, ny)`` inputs, each kept only while the augmented
+    model stays detectable, then output disturbances (in output order) likewise, until
+    ``nd = ny``.
+
+    Parameters
+    ----------
+    A, B : numpy.ndarray
+        Continuous-time Jacobians ``(nx, nx)`` and ``(nx, nu)``.
+    out_idx : sequence of int
+        State index of each measured output.
+    """
+    nx, nu = B.shape
+    ny = len(out_idx)
+    C = np.zeros((ny, nx))
+    C[np.arange(ny), list(out_idx)] = 1.0
+    inputs, outputs = [], []
+    for j in range(min(nu, ny)):
+        trial = inputs + [j]
+        if detectable(A, B[:, trial], C, np.zeros((ny, len(trial)))):
+            inputs = trial
+    for i in range(ny):
+        if len(inputs) + len(outputs) == ny:
+            break
+        trial = outputs + [i]
+        Bd = np.hstack([B[:, inputs], np.zeros((nx, len(trial)))])
+        Cd = np.hstack([np.zeros((ny, len(inputs))), np.eye(ny)[:, trial]])
+        if detectable(A, Bd, C, Cd):
+            outputs = trial
+    return inputs, outputs
+
+
+def resolve_disturbance_model(setting, plant: Plant, A: np.ndarray, B: np.ndarray,
+                              error: type[ValueError] = MPCError) -> DisturbanceModel:
+    """The ``disturbance_model`` setting as a :class:`DisturbanceModel` (None: an empty one).
+
+    Parameters
+    ----------
+    setting : DisturbanceModel, "auto" or None
+        The setting.
+    plant : Plant
+        The controller's model.
+    A, B : numpy.ndarray
+        Continuous-time Jacobians for ``"auto"`` (:meth:`DisturbanceModel.auto`).
+    error : type
+        The ``ValueError`` subclass raised for unknown names.
+    """
+    if setting is None:
+        return DisturbanceModel()
+    model = DisturbanceModel.auto(plant, A, B) if isinstance(setting, str) else setting
+    model.check(plant, error)
+    return model
+
+
+def check_disturbance_setting(setting, error: type[ValueError] = MPCError) -> None:
+    """Raise ``error`` unless ``setting`` is a DisturbanceModel, ``"auto"`` or None.
+
+    Parameters
+    ----------
+    setting : object
+        The ``disturbance_model`` setting.
+    error : type
+        The ``ValueError`` subclass raised.
+    """
+    if not (setting is None or isinstance(setting, DisturbanceModel)
+            or (isinstance(setting, str) and setting == "auto")):
+        raise error(f"disturbance_model must be a DisturbanceModel, 'auto' or None, got {setting!r}")
+
+
+# ---------------------------------------------------------------------------- outputs and bounds
+def controlled_indices(plant: Plant, names: Sequence[str] | None, setpoints: np.ndarray,
+                       error: type[ValueError] = MPCError) -> tuple[int, ...]:
+    """Indices of the controlled outputs: ``names``, or those with a set-point (``setpoints`` finite).
+
+    Parameters
+    ----------
+    plant : Plant
+        The controller's model.
+    names : sequence of str or None
+        The ``controlled_outputs`` setting.
+    setpoints : numpy.ndarray
+        Set-points at the start of the run, one per measured output (NaN: none).
+    error : type
+        The ``ValueError`` subclass raised.
+    """
+    if names is None:
+        names = [y for y, v in zip(plant.output_names, np.asarray(setpoints, dtype=float)) if np.isfinite(v)]
+        if not names:
+            raise error("no measured output has a set-point: nothing for the MPC to control")
+    unknown = [y for y in names if y not in plant.output_names]
+    if unknown:
+        raise error(f"controlled output(s) {unknown} are not measured outputs {list(plant.output_names)}")
+    return tuple(plant.output_names.index(y) for y in names)
+
+
+def output_matrix(plant: Plant) -> np.ndarray:
+    """``C`` of shape ``(ny, nx)``: the measured outputs are states (``y = C x``).
+
+    Parameters
+    ----------
+    plant : Plant
+        The controller's model.
+    """
+    ny, nx = len(plant.output_names), len(plant.state_names)
+    C = np.zeros((ny, nx))
+    C[np.arange(ny), list(plant.output_indices)] = 1.0
+    return C
+
+
+def tightened_bounds(kind: str, names: Sequence[str], lower: np.ndarray, upper: np.ndarray,
+                     extra: Mapping[str, tuple[float, float]], error: type[ValueError] = MPCError
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's bounds ``(lower, upper)`` tightened by ``extra`` (``{name: (lower, upper)}``).
+
+    Parameters
+    ----------
+    kind : str
+        ``"input"`` or ``"state"``, for the messages.
+    names : sequence of str
+        The variables' names, in order.
+    lower, upper : numpy.ndarray
+        The plant's bounds.
+    extra : mapping
+        The setting (``input_bounds`` or ``state_bounds``).
+    error : type
+        The ``ValueError`` subclass raised.
+    """
+    lo, hi = np.array(lower, dtype=float), np.array(upper, dtype=float)
+    names = list(names)
+    for var, (a, b) in dict(extra).items():
+        if var not in names:
+            raise error(f"bound given for unknown {kind} {var!r}; {kind}s: {names}")
+        i = names.index(var)
+        lo[i], hi[i] = max(lo[i], float(a)), min(hi[i], float(b))
+    bad = [i for i in range(len(names)) if lo[i] > hi[i]]
+    if bad:
+        raise error(f"infeasible {kind} bounds for {[names[i] for i in bad]}: lower {lo[bad].tolist()} "
+                    f"> upper {hi[bad].tolist()}")
+    return lo, hi
+
+
+def noise_std(name: str, value, names: Sequence[str], positive: bool = False,
+              error: type[ValueError] = MPCError) -> np.ndarray:
+    """A noise standard deviation per name (scalar, sequence or ``{name: std}``), finite and >= 0.
+
+    Parameters
+    ----------
+    name : str
+        The setting's name, for the messages.
+    value : float, sequence or mapping
+        The setting.
+    names : sequence of str
+        What the values belong to (states, disturbances, outputs).
+    positive : bool
+        Require > 0 (a measurement noise: the Kalman gain divides by it). Default: False.
+    error : type
+        The ``ValueError`` subclass raised.
+    """
+    std = per_name(name, value, names, error=error)
+    if np.any(std < 0) or (positive and np.any(std == 0)):
+        raise error(f"{name} must be {'> 0' if positive else '>= 0'}, got {std.tolist()}")
+    return std
+
+
+# ---------------------------------------------------------------------------- targets
 def target_violation(xs: np.ndarray, us: np.ndarray, x_bounds, u_bounds, names: Sequence[str]) -> str:
     """Which bound a steady-state target breaks (``""`` when it is within all of them).
 
-    ``names``: the state names then the input names, for the message.
+    Parameters
+    ----------
+    xs, us : numpy.ndarray
+        The target's states and inputs (absolute values).
+    x_bounds, u_bounds : (lower, upper) arrays
+        The bounds.
+    names : sequence of str
+        The state names then the input names, for the message.
 
     Examples
     --------
@@ -40,15 +425,32 @@ def target_violation(xs: np.ndarray, us: np.ndarray, x_bounds, u_bounds, names: 
 
 
 class TargetMonitor:
-    """Counts steady-state target failures and warns once per run, at the first one."""
+    """Counts steady-state target failures and warns once per run, at the first one.
+
+    Parameters
+    ----------
+    controller_name : str
+        Named in the warning.
+    """
 
     def __init__(self, controller_name: str):
         self.controller_name = controller_name
         self.failures = 0
 
     def record(self, ok: bool, t: float, why: str, stacklevel: int = 5) -> None:
-        """Count a failure (``ok`` False) and warn at the first; ``stacklevel`` 5 points at the
-        caller of ``simulate`` (record < step < the engine loop < simulate < caller)."""
+        """Count a failure (``ok`` False) and warn at the first.
+
+        Parameters
+        ----------
+        ok : bool
+            Whether the target was feasible.
+        t : float
+            Time of the control instant.
+        why : str
+            What was wrong, for the warning.
+        stacklevel : int
+            5 points at the caller of ``simulate`` (record < step < the engine loop < simulate < caller).
+        """
         if ok:
             return
         self.failures += 1
@@ -56,3 +458,128 @@ class TargetMonitor:
             warnings.warn(f"{self.controller_name}: no feasible steady-state target for the set-points at t = {t:g} "
                           f"({why}); counted in signals['target_success'] and in the result's solver health",
                           InfeasibleTargetWarning, stacklevel=stacklevel)
+
+
+# ---------------------------------------------------------------------------- fallback and signals
+class Fallback:
+    """The fallback policy on a failed solve, shared by NMPC and LinearMPC.
+
+    After a successful solve its plan (one input per control period) is kept. When a solve
+    fails, the move that plan made for now is applied (the plan *shifted*); once it is used up
+    (as many failures in a row as it has moves), or before any success, the input applied last
+    is held. The input of a failed solve is never applied.
+
+    Examples
+    --------
+    >>> fb = Fallback()
+    >>> fb.failed(np.array([1.0]))            # no plan yet: hold
+    array([1.])
+    >>> fb.succeeded(np.array([[2.0], [3.0]]))
+    array([2.])
+    >>> fb.failed(np.array([2.0]))            # the plan's move for now
+    array([3.])
+    """
+
+    def __init__(self):
+        self.moves: np.ndarray | None = None
+        self.solution = None
+        self.periods_since_success = 0
+
+    def succeeded(self, moves: np.ndarray, solution=None) -> np.ndarray:
+        """Keep a successful plan; returns its first move.
+
+        Parameters
+        ----------
+        moves : numpy.ndarray
+            ``(n_moves, nu)``: the planned input of each control period.
+        solution : object, optional
+            What the controller wants back with the plan (NMPC: the OCP solution for warm starts).
+        """
+        self.moves, self.solution, self.periods_since_success = moves, solution, 0
+        return moves[0]
+
+    def failed(self, u_applied: np.ndarray) -> np.ndarray:
+        """The input to apply after a failed solve.
+
+        Parameters
+        ----------
+        u_applied : numpy.ndarray
+            The input applied over the last period (held when no plan is left).
+        """
+        self.periods_since_success += 1
+        if self.moves is not None and self.periods_since_success < len(self.moves):
+            return self.moves[self.periods_since_success]
+        self.moves = self.solution = None
+        return np.asarray(u_applied, dtype=float)
+
+
+def clear_solve(sig: dict, with_status: bool = False) -> None:
+    """Between control instants: the solver signals are NaN (solves happen at control instants).
+
+    Parameters
+    ----------
+    sig : dict
+        The controller's ``signals``.
+    with_status : bool
+        Also the solver's status code and iteration count (NMPC). Default: False.
+    """
+    keys = (signals.SOLVER_STATUS, signals.SOLVER_ITERATIONS) if with_status else ()
+    sig.update(dict.fromkeys((*keys, *signals.SOLVER_HEALTH), math.nan))
+
+
+def record_solve(sig: dict, success: bool, target_ok: bool, input_names: Sequence[str], u_target: np.ndarray,
+                 status_code: float | None = None, iterations: float | None = None) -> None:
+    """At a control instant: the solver's health and the input targets, under the shared names.
+
+    Parameters
+    ----------
+    sig : dict
+        The controller's ``signals``.
+    success : bool
+        Whether the solve succeeded (a failure means the fallback was applied).
+    target_ok : bool
+        Whether the steady-state target was feasible.
+    input_names : sequence of str
+        The inputs, in order.
+    u_target : numpy.ndarray
+        Their steady-state targets (absolute values).
+    status_code, iterations : float, optional
+        The solver's numeric status and iteration count, when it reports them.
+    """
+    if status_code is not None:
+        sig[signals.SOLVER_STATUS] = float(status_code)
+        sig[signals.SOLVER_ITERATIONS] = float(iterations)
+    sig.update({signals.SOLVER_SUCCESS: float(success), signals.FALLBACK: float(not success),
+                signals.TARGET_SUCCESS: float(target_ok)})
+    for name, value in zip(input_names, u_target):
+        sig[signals.input_target(name)] = float(value)
+
+
+def record_estimates(sig: dict, plant: Plant, x_hat: np.ndarray, disturbance_model: DisturbanceModel,
+                     d_hat: np.ndarray, estimator_ok: bool, dropouts: np.ndarray) -> None:
+    """The observer's estimates and the dropout counts, under the shared names.
+
+    Parameters
+    ----------
+    sig : dict
+        The controller's ``signals``.
+    plant : Plant
+        The controller's model (for the names).
+    x_hat : numpy.ndarray
+        State estimate (absolute values).
+    disturbance_model : DisturbanceModel
+        The disturbances, in the order of ``d_hat``.
+    d_hat : numpy.ndarray
+        Disturbance estimate.
+    estimator_ok : bool
+        Whether the last update used a measurement.
+    dropouts : numpy.ndarray
+        Skipped measurements so far, per measured output.
+    """
+    for name, value in zip(plant.state_names, x_hat):
+        sig[signals.state_estimate(name)] = float(value)
+    for name, value in zip(disturbance_model.names, d_hat):
+        sig[signals.disturbance(name)] = float(value)
+    sig[signals.ESTIMATOR_OK] = float(estimator_ok)
+    for name, count in zip(plant.output_names, dropouts):
+        sig[signals.missing(name)] = float(count)

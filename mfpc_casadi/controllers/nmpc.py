@@ -2,100 +2,92 @@
 
 At every control instant the controller
 1. has an estimate of the state and of integrating disturbances from an extended Kalman filter
-   on the augmented model, run at every measurement sample;
+   (:class:`~mfpc_casadi.observers.ExtendedKalmanFilter`) on the augmented model, run at every
+   measurement sample;
 2. computes steady-state targets ``(x_s, u_s)`` for the previewed set-points and the current
-   disturbance estimate (a Newton rootfinder on ``f(x_s, u_s + d) = 0``, controlled outputs at
-   their set-points);
+   disturbance estimate (:class:`SteadyStateTarget`: a Newton rootfinder on
+   ``f(x_s, u_s + d) = 0``, controlled outputs at their set-points);
 3. solves the collocation OCP (:class:`~mfpc_casadi.collocation.CollocationOCP`, built once at
    reset) as a parametric NLP, warm-started with the previous solution shifted by one control
    period, primal *and* dual, with IPOPT's ``warm_start_init_point``;
 4. applies the first input. When IPOPT fails (any status other than solved / solved to an
-   acceptable level) it applies the **previous successful plan, shifted** to the current time
-   (or holds the applied input when there is none), and says so in ``signals`` and
-   ``solver_log``; it never applies the input of a failed solve.
+   acceptable level) it applies the shared fallback
+   (:class:`~mfpc_casadi.controllers.mpc_common.Fallback`: the previous successful plan, shifted
+   to the current time, or the applied input held when there is none), and says so in
+   ``signals`` and ``solver_log``; it never applies the input of a failed solve.
+
+What is derived from the plant at reset is one frozen :class:`NMPCDesign` (:func:`nmpc_design`).
 
 Offset-free tracking (Pannocchia & Rawlings 2003): constant disturbances added to some inputs
 (``f(x, u + d_u)``) and to some measured outputs (``y = x_y + d_y``), ``n_d = n_y`` in total,
-estimated with the states. At a closed-loop steady state the innovation vanishes, so the
-measured outputs equal the model's and hence the set-points. Without the disturbance model a
-plant-model mismatch (the CSTR's unmeasured inlet-flow step) leaves an offset.
+estimated with the states (the ``disturbance_model`` setting). At a closed-loop steady state the
+innovation vanishes, so the measured outputs equal the model's and hence the set-points.
+Without the disturbance model a plant-model mismatch (the CSTR's unmeasured inlet-flow step)
+leaves an offset.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
+import scipy.linalg
 
-from .. import signals
+from ..checks import weight_matrix
 from ..collocation import IPOPT_STATUS_CODES, CollocationOCP, OCPSolution
+from ..observers import ExtendedKalmanFilter
 from ..optimal import OptimalControlError
-from .base import ControlSetup, Controller, ControllerError, Observation
-from .mpc_common import TargetMonitor, target_violation, weight_matrix
+from ..plant import Plant
+from .base import ControlSetup, Controller, Observation
+from .mpc_common import (DisturbanceModel, Fallback, MPCError, TargetMonitor, check_detectable, clear_solve,
+                         controlled_indices, noise_std, output_matrix, record_estimates, record_solve,
+                         resolve_disturbance_model, target_violation, tightened_bounds)
+from .mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
 
 
-class NMPCError(ControllerError):
+class NMPCError(MPCError):
     """An NMPC setting does not fit the plant, the scenario or itself."""
 
 
 @dataclass(frozen=True)
-class NMPCSettings:
-    """Settings of :class:`NMPC` (time in the plant's unit; weights on deviations squared)."""
+class NMPCSettings(MPCSettings):
+    __doc__ = """Settings of :class:`NMPC`: the shared :class:`~mfpc_casadi.MPCSettings` and the collocation's.
 
-    #: Prediction horizon in control periods (an integer >= 1).
-    horizon: int = 20
-    #: Weight of the output tracking errors: scalar, one per measured output, or a matrix
-    #: ``(n_outputs, n_outputs)``; outputs without a set-point are not weighted.
-    Q: float | Sequence[float] | np.ndarray = 1.0
-    #: Weight of the input's deviation from its steady-state target: scalar, per input or matrix.
-    R: float | Sequence[float] | np.ndarray = 0.0
-    #: Optional weight of input moves ``u_j - u_{j-1}`` (per control period), same shapes as R.
-    input_rate_weight: float | Sequence[float] | np.ndarray | None = None
-    #: Optional terminal weight on ``x(H) - x_s`` (scalar, per state or matrix).
-    terminal_weight: float | Sequence[float] | np.ndarray | None = None
-    #: Use the scenario's future set-points over the horizon (False: the current one throughout,
-    #: like the model-free controllers, which see only the present set-point).
-    preview: bool = True
-    #: Collocation scheme, ``"radau"`` or ``"legendre"``.
+    Attributes
+    ----------""" + SHARED_FIELDS_DOC + """
+    scheme : {"radau", "legendre"}
+        Collocation scheme. Default: ``"radau"``.
+    degree : int
+        Collocation points per mesh interval, 1..9. Default: 3.
+    intervals_per_period : int
+        Mesh intervals per control period (the input is held over a control period). Default: 1.
+    initial_std : float
+        EKF initial standard deviation of the states and of the disturbances (> 0). Default: 1e-2.
+    warm_start : bool or "primal"
+        Warm-start each solve from the previous one: True (shifted primal and dual values,
+        IPOPT's ``warm_start_init_point``), ``"primal"`` (shifted primal values only, as a plain
+        initial guess; for comparison) or False (a flat guess at the current estimate).
+        Default: True.
+
+    Examples
+    --------
+    >>> NMPCSettings(n_horizon=10, Q=[1e4, 0.0, 1e4], R=[1e-2, 1e2]).scheme
+    'radau'
+    """
+
+    _error: ClassVar[type[ValueError]] = NMPCError
+
     scheme: str = "radau"
-    #: Collocation points per mesh interval.
     degree: int = 3
-    #: Mesh intervals per control period (the input is held over a control period).
     intervals_per_period: int = 1
-    #: Estimate integrating disturbances and aim at disturbance-aware targets (no offset).
-    offset_free: bool = True
-    #: Inputs with an additive disturbance ``f(x, u + d)``; None: chosen automatically.
-    input_disturbances: Sequence[str] | None = None
-    #: Measured outputs with an additive disturbance ``y = x + d``; None: chosen automatically.
-    output_disturbances: Sequence[str] | None = None
-    #: EKF process-noise standard deviation of each state per sample (scalar or per state).
-    process_noise_std: float | Sequence[float] = 1e-3
-    #: EKF random-walk standard deviation of each disturbance per sample (scalar or per disturbance).
-    disturbance_noise_std: float | Sequence[float] = 1e-3
-    #: EKF measurement-noise standard deviation (scalar or per output).
-    measurement_noise_std: float | Sequence[float] = 1e-2
-    #: EKF initial standard deviation of the state and of the disturbances.
     initial_std: float = 1e-2
-    #: Tighter input bounds than the plant's, ``{name: (lower, upper)}``.
-    input_bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
-    #: Tighter state bounds than the plant's, ``{name: (lower, upper)}``.
-    state_bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
-    #: Warm-start each solve from the previous one: True (shifted primal and dual values, IPOPT's
-    #: ``warm_start_init_point``), ``"primal"`` (shifted primal values only, as a plain initial
-    #: guess; for comparison) or False (a flat guess at the current estimate).
     warm_start: bool | str = True
-    #: Extra ``nlpsol`` options, e.g. ``{"ipopt.max_iter": 50}``.
-    solver_options: Mapping = field(default_factory=dict)
 
     def __post_init__(self):
-        if not (isinstance(self.horizon, (int, np.integer)) and self.horizon >= 1):
-            raise NMPCError(
-                f"horizon must be a whole number of control periods >= 1, got {self.horizon!r} "
-                "(a horizon shorter than one control period cannot hold a single input)")
+        super().__post_init__()
         if not (isinstance(self.intervals_per_period, (int, np.integer)) and self.intervals_per_period >= 1):
             raise NMPCError(f"intervals_per_period must be an integer >= 1, got {self.intervals_per_period!r}")
         if self.scheme not in ("radau", "legendre"):
@@ -108,377 +100,370 @@ class NMPCSettings:
             raise NMPCError(f"initial_std must be positive, got {self.initial_std}")
 
 
-def _std_vector(name: str, value, n: int) -> np.ndarray:
-    arr = np.broadcast_to(np.asarray(value, dtype=float), (n,)) if np.ndim(value) == 0 else np.asarray(value, dtype=float)
-    if arr.shape != (n,):
-        raise NMPCError(f"{name} needs {n} values, got {np.shape(value)}")
-    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise NMPCError(f"{name} must be finite and >= 0, got {arr.tolist()}")
-    return arr.astype(float)
+# ---------------------------------------------------------------------------- the steady-state target
+class SteadyStateTarget:
+    """The steady state ``(x_s, u_s)`` that puts the controlled outputs at their set-points.
 
+    Solves ``f(x_s, u_s + Bd_u d) = 0``, ``y_c(x_s) + Cd_c d = sp`` (a Newton rootfinder; as many
+    controlled outputs as inputs).
 
-def _weight(name: str, value, n: int, allow_none: bool = False) -> np.ndarray | None:
-    return weight_matrix(name, value, n, allow_none=allow_none, error=NMPCError)
-
-
-def detectable_at_zero(A: np.ndarray, Bd: np.ndarray, C: np.ndarray, Cd: np.ndarray) -> bool:
-    """Whether integrating disturbances are detectable: ``rank [[A, Bd], [C, Cd]] = nx + nd``.
-
-    The Hautus test at ``s = 0`` of the augmented continuous-time model (Pannocchia & Rawlings
-    2003, Lemma 1); ``A`` itself is assumed detectable.
+    Parameters
+    ----------
+    model : Plant
+        The controller's model.
+    Bd_u : numpy.ndarray
+        ``(nu, nd)``: the input channel of each disturbance.
+    Cd : numpy.ndarray
+        ``(ny, nd)``: the output of each output disturbance.
+    controlled : tuple of int
+        Indices of the controlled outputs.
+    bounds : tuple
+        ``((x_lo, x_hi), (u_lo, u_hi))``: a target outside them is not a success.
     """
-    M = np.block([[A, Bd], [C, Cd]])
-    return np.linalg.matrix_rank(M, tol=1e-9 * max(1.0, np.abs(M).max())) == M.shape[1]
+
+    def __init__(self, model: Plant, Bd_u: np.ndarray, Cd: np.ndarray, controlled: tuple[int, ...], bounds):
+        nx, nu, nd = len(model.state_names), len(model.input_names), Bd_u.shape[1]
+        self.model, self.bounds, self.p = model, bounds, model.param_vector()
+        n_p = self.p.size
+        C = output_matrix(model)
+        z = ca.SX.sym("z", nx + nu)
+        tp = ca.SX.sym("tp", n_p + nd + len(controlled))
+        d = tp[n_p:n_p + nd]
+        res = ca.vertcat(
+            model.ode_function(z[:nx], z[nx:] + ca.DM(Bd_u) @ d, tp[:n_p]),
+            ca.DM(C[list(controlled)]) @ z[:nx] + ca.DM(Cd[list(controlled)]) @ d - tp[n_p + nd:])
+        self.residual = ca.Function("target_res", [z, tp], [res])
+        self.rootfinder = ca.rootfinder("nmpc_target", "newton", self.residual,
+                                        {"error_on_fail": False, "abstol": 1e-12, "max_iter": 50})
+
+    def solve(self, setpoints: np.ndarray, d: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, bool, str]:
+        """``[x_s; u_s]``, whether it is a feasible target, and why not.
+
+        When the steady-state equations have no solution ``guess`` is returned (the last target
+        is kept); a solution outside the bounds is returned (the OCP's constraints keep the plan
+        feasible, so the plant goes as near as it can) but is not a success either.
+
+        Parameters
+        ----------
+        setpoints : numpy.ndarray
+            Set-points of the controlled outputs.
+        d : numpy.ndarray
+            Disturbance estimate.
+        guess : numpy.ndarray
+            Starting point of the Newton iteration (the last target).
+        """
+        tp = np.concatenate([self.p, d, setpoints])
+        zs = np.asarray(self.rootfinder(guess, tp), dtype=float).ravel()
+        resid = np.asarray(self.residual(zs, tp), dtype=float).ravel()
+        if not (np.all(np.isfinite(zs)) and np.max(np.abs(resid)) < 1e-8):
+            return guess, False, (f"the steady-state equations have no solution for set-point(s) "
+                                  f"{setpoints.tolist()}; the last target is kept")
+        nx = len(self.model.state_names)
+        why = target_violation(zs[:nx], zs[nx:], *self.bounds, [*self.model.state_names, *self.model.input_names])
+        reason = f"the target for set-point(s) {setpoints.tolist()} has {why}, outside the bounds" if why else ""
+        return zs, not why, reason
 
 
-def choose_disturbances(A: np.ndarray, B: np.ndarray, out_idx: Sequence[int]) -> tuple[list[int], list[int]]:
-    """Input disturbances on the first ``min(nu, ny)`` inputs, then output disturbances
-    (in output order) kept only while the augmented model stays detectable, until ``nd = ny``."""
-    nx, nu = B.shape
-    ny = len(out_idx)
-    C = np.zeros((ny, nx))
-    C[np.arange(ny), list(out_idx)] = 1.0
-    inputs, outputs = [], []
-    for j in range(min(nu, ny)):
-        trial = inputs + [j]
-        if detectable_at_zero(A, B[:, trial], C, np.zeros((ny, len(trial)))):
-            inputs = trial
-    for i in range(ny):
-        if len(inputs) + len(outputs) == ny:
-            break
-        trial = outputs + [i]
-        Bd = np.hstack([B[:, inputs], np.zeros((nx, len(trial)))])
-        Cd = np.hstack([np.zeros((ny, len(inputs))), np.eye(ny)[:, trial]])
-        if detectable_at_zero(A, Bd, C, Cd):
-            outputs = trial
-    return inputs, outputs
+# ---------------------------------------------------------------------------- the design
+@dataclass(frozen=True, eq=False)
+class NMPCDesign:
+    """Everything :class:`NMPC` derives from the plant and the run at reset.
+
+    Attributes
+    ----------
+    model : Plant
+        The controller's model.
+    p : numpy.ndarray
+        Its (nominal) parameter vector.
+    controlled : tuple of int
+        Indices of the controlled outputs.
+    x_bounds, u_bounds : (lower, upper) arrays
+        The plant's bounds tightened by the settings.
+    Q, R : numpy.ndarray
+        Stage weights of the OCP: ``Q`` on the states (``C' Q_y C``), ``R`` on the inputs.
+    rate_weight, terminal_weight : numpy.ndarray or None
+        Move and terminal weights of the OCP.
+    disturbance_model : DisturbanceModel
+        The disturbances estimated (``"auto"`` resolved; empty without).
+    Bd_u, Cd : numpy.ndarray
+        ``(nu, nd)`` input channel and ``(ny, nd)`` output of each disturbance.
+    intervals_per_period : int
+        Mesh intervals per control period.
+    n_intervals : int
+        Mesh intervals of the horizon.
+    control_period : float
+        Time between moves.
+    ocp : CollocationOCP
+        The OCP, parameters ``(model parameters, input disturbances)``.
+    target : SteadyStateTarget
+        The steady-state target problem.
+    """
+
+    model: Plant
+    p: np.ndarray
+    controlled: tuple[int, ...]
+    x_bounds: tuple[np.ndarray, np.ndarray]
+    u_bounds: tuple[np.ndarray, np.ndarray]
+    Q: np.ndarray
+    R: np.ndarray
+    rate_weight: np.ndarray | None
+    terminal_weight: np.ndarray | None
+    disturbance_model: DisturbanceModel
+    Bd_u: np.ndarray
+    Cd: np.ndarray
+    intervals_per_period: int
+    n_intervals: int
+    control_period: float
+    ocp: CollocationOCP
+    target: SteadyStateTarget
 
 
+def nmpc_design(settings: NMPCSettings, setup: ControlSetup) -> NMPCDesign:
+    """Build the :class:`NMPCDesign` of ``settings`` for the run ``setup`` describes.
+
+    Parameters
+    ----------
+    settings : NMPCSettings
+        The controller's settings.
+    setup : ControlSetup
+        The run (model, control period, initial state and input, set-points, input bounds).
+    """
+    s, model = settings, setup.model
+    u_bounds = tightened_bounds("input", model.input_names, setup.input_lower, setup.input_upper,
+                                s.input_bounds, NMPCError)
+    x_bounds = tightened_bounds("state", model.state_names, *model.bounds_array("state"), s.state_bounds, NMPCError)
+    controlled = controlled_indices(model, s.controlled_outputs, setup.setpoint_preview(np.array([0.0]))[0], NMPCError)
+    if len(controlled) != len(model.input_names):
+        raise NMPCError(
+            f"the steady-state target needs as many controlled outputs as inputs: {len(controlled)} outputs "
+            f"{[model.output_names[i] for i in controlled]} with set-points for {len(model.input_names)} inputs "
+            f"{list(model.input_names)}")
+    A, B = model.jacobians(np.asarray(setup.x0, dtype=float), np.asarray(setup.u0, dtype=float))
+    Q, R, rate, terminal = _weights(s, model, A, B)
+    dm = resolve_disturbance_model(s.disturbance_model, model, A, B, NMPCError)
+    Bd_u, Cd = dm.input_map(model, NMPCError), dm.output_map(model, NMPCError)
+    check_detectable(dm, A, B @ Bd_u, output_matrix(model), Cd, error=NMPCError)
+    m = int(s.intervals_per_period)
+    N = int(s.n_horizon) * m
+    ocp = _collocation_ocp(model, s, Bd_u, N, setup.control_period, x_bounds, u_bounds, (Q, R, rate, terminal))
+    target = SteadyStateTarget(model, Bd_u, Cd, controlled, (x_bounds, u_bounds))
+    return NMPCDesign(
+        model=model, p=model.param_vector(), controlled=controlled, x_bounds=x_bounds, u_bounds=u_bounds, Q=Q, R=R,
+        rate_weight=rate, terminal_weight=terminal, disturbance_model=dm, Bd_u=Bd_u, Cd=Cd, intervals_per_period=m,
+        n_intervals=N, control_period=setup.control_period, ocp=ocp, target=target)
+
+
+def _weights(s: NMPCSettings, model: Plant, A: np.ndarray, B: np.ndarray):
+    """The OCP's weights: ``Q`` on the outputs as ``C' Q C`` on the states; ``"lqr"`` from the CARE."""
+    nx, nu, ny = len(model.state_names), len(model.input_names), len(model.output_names)
+    C = output_matrix(model)
+    Q = C.T @ weight_matrix("Q", s.Q, ny, error=NMPCError) @ C
+    R = weight_matrix("R", s.R, nu, error=NMPCError)
+    rate = weight_matrix("rate_weight", s.rate_weight, nu, allow_none=True, error=NMPCError)
+    if isinstance(s.terminal_weight, str):  # "lqr": the continuous-time Riccati cost-to-go at (x0, u0)
+        try:
+            terminal = scipy.linalg.solve_continuous_are(A, B, Q, R)
+        except (np.linalg.LinAlgError, ValueError) as err:
+            raise NMPCError(f"no LQR terminal weight for the model linearized at the initial point: {err}") from None
+    else:
+        terminal = weight_matrix("terminal_weight", s.terminal_weight, nx, allow_none=True, error=NMPCError)
+    return Q, R, rate, terminal
+
+
+def _collocation_ocp(model: Plant, s: NMPCSettings, Bd_u: np.ndarray, N: int, period: float,
+                     x_bounds, u_bounds, weights) -> CollocationOCP:
+    """The OCP on ``f(x, u + Bd_u d, p)``, its parameters the model parameters and ``d``."""
+    nx, nu, nd = len(model.state_names), len(model.input_names), Bd_u.shape[1]
+    n_p = model.param_vector().size
+    m = int(s.intervals_per_period)
+    xs, us = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+    pp = ca.SX.sym("p", n_p + nd)
+    xdot = model.ode_function(xs, us + ca.DM(Bd_u) @ pp[n_p:], pp[:n_p])
+    f = ca.Function("nmpc_model", [xs, us, pp], [xdot])
+    Q, R, rate, terminal = weights
+    try:
+        return CollocationOCP(
+            f, horizon=N * period / m, n_intervals=N, degree=s.degree, scheme=s.scheme,
+            input_mode="piecewise_constant", intervals_per_input=m, state_bounds=x_bounds, input_bounds=u_bounds,
+            Q=Q, R=R, rate_weight=rate, terminal_weight=terminal, solver_options=s.solver_options)
+    except OptimalControlError as err:
+        raise NMPCError(str(err)) from None
+
+
+def nmpc_observer(settings: NMPCSettings, design: NMPCDesign, setup: ControlSetup) -> ExtendedKalmanFilter:
+    """The EKF on the disturbance-augmented model ``(x, d)`` over one measurement sample.
+
+    Parameters
+    ----------
+    settings : NMPCSettings
+        Noise standard deviations and the initial spread.
+    design : NMPCDesign
+        The model and its disturbances.
+    setup : ControlSetup
+        The sample time and the initial state.
+    """
+    s, model, dm = settings, design.model, design.disturbance_model
+    nx, nu, nd = len(model.state_names), len(model.input_names), dm.size
+    step = model.stepper(setup.sample_time)
+    za, ua = ca.SX.sym("za", nx + nd), ca.SX.sym("ua", nu)
+    xn = step(za[:nx], ua + ca.DM(design.Bd_u) @ za[nx:], ca.DM(model.param_vector()))
+    zn = ca.vertcat(xn, za[nx:])
+    transition = ca.Function("ekf_predict", [za, ua], [zn, ca.jacobian(zn, za)])
+    qw = noise_std("process_noise_std", s.process_noise_std, model.state_names, error=NMPCError)
+    qd = noise_std("disturbance_noise_std", s.disturbance_noise_std, dm.names, error=NMPCError) if nd else np.zeros(0)
+    rv = noise_std("measurement_noise_std", s.measurement_noise_std, model.output_names, positive=True, error=NMPCError)
+    return ExtendedKalmanFilter(
+        transition, H=np.hstack([output_matrix(model), design.Cd]), process_cov=np.diag(np.concatenate([qw, qd]) ** 2),
+        measurement_cov=np.diag(rv**2), z0=np.concatenate([np.asarray(setup.x0, dtype=float), np.zeros(nd)]),
+        P0=np.eye(nx + nd) * s.initial_std**2)
+
+
+# ---------------------------------------------------------------------------- the controller
 class NMPC(Controller):
     """Nonlinear MPC on the full model, by direct collocation and IPOPT.
 
     Parameters
     ----------
     settings : NMPCSettings, optional
-    **overrides
-        Fields of :class:`NMPCSettings` (``NMPC(horizon=20, Q=[1, 0, 1])``).
+        Start from these settings (default ``NMPCSettings()``).
+    **fields
+        Fields of :class:`NMPCSettings` that replace the settings' (``NMPC(n_horizon=20,
+        Q=[1, 0, 1])``); an unknown name is an :class:`NMPCError` listing the valid ones.
 
+    Notes
+    -----
     The model is ``setup.model`` (the nominal plant handed over at reset); its input bounds and
     state bounds are constraints of the OCP. After a run, ``solver_log`` lists every solve
     (time, status, iterations, success, whether the fallback was applied) and ``signals`` hold
     ``solver_status`` (IPOPT's numeric code, 0 = solved), ``solver_iterations``,
     ``solver_success``, ``fallback`` and ``target_success`` at control instants (NaN between),
-    plus the estimates ``<state>_hat`` and ``d_<input>``/``d_<output>``, ``estimator_ok`` and the
-    targets ``<input>_target``.
+    plus the estimates ``<state>_hat`` and ``<input or output>_disturbance``, ``estimator_ok``,
+    ``<output>_missing`` and the targets ``<input>_target`` (:mod:`mfpc_casadi.signals`).
 
     Fallback on a failed solve (IPOPT status other than solved / acceptable, or an exception):
     the move planned for now by the last successful solve; once that plan is used up (after
-    ``horizon`` failures in a row), the input applied last is held.
+    ``n_horizon`` failures in a row), the input applied last is held.
 
     Examples
     --------
     >>> import mfpc_casadi as mc
     >>> from mfpc_casadi import plants
-    >>> nmpc = mc.NMPC(horizon=10, Q=[1e4, 0, 1e4], R=[1e-2, 1e2])
+    >>> nmpc = mc.NMPC(n_horizon=10, Q=[1e4, 0, 1e4], R=[1e-2, 1e2])
     >>> res = mc.simulate(plants.cstr(), nmpc, plants.cstr_scenario(duration=3.0))
+    >>> nmpc.horizon                     # 10 control periods of 1 min
+    10.0
     """
 
     name = "NMPC"
     knowledge = "full model"
 
-    def __init__(self, settings: NMPCSettings | None = None, **overrides):
+    def __init__(self, settings: NMPCSettings | None = None, **fields):
         super().__init__()
-        base = settings if settings is not None else NMPCSettings()
-        try:
-            self.settings = dataclasses.replace(base, **overrides) if overrides else base
-        except TypeError as err:
-            raise NMPCError(f"unknown NMPC setting: {err}") from None
-        self.ocp: CollocationOCP | None = None
+        self.settings: NMPCSettings = settings_from(NMPCSettings, settings, fields, "NMPC")
+        self.design_: NMPCDesign | None = None
+        self.observer: ExtendedKalmanFilter | None = None
+        self.fallback = Fallback()
         self.solver_log: list[dict] = []
-        self._last_good: OCPSolution | None = None
 
-    # ---------------------------------------------------------------- reset
     def _reset(self, setup: ControlSetup) -> None:
-        s = self.settings
-        model = setup.model
-        nx, nu, ny = len(model.state_names), len(model.input_names), len(model.output_names)
-        self._nx, self._nu, self._ny = nx, nu, ny
-        out_idx = np.array(model.output_indices)
-        self._out_idx = out_idx
-        m = int(s.intervals_per_period)
-        period = setup.control_period
-        self._m = m
-        self._period = period
-        N = int(s.horizon) * m
-        self._N = N
-
-        # ---- bounds (the plant's, tightened by the settings)
-        x_lo, x_hi = model.bounds_array("state")
-        u_lo, u_hi = np.array(setup.input_lower, dtype=float), np.array(setup.input_upper, dtype=float)
-        for kind, extra, names, lo, hi in (("input", s.input_bounds, model.input_names, u_lo, u_hi),
-                                           ("state", s.state_bounds, model.state_names, x_lo, x_hi)):
-            for var, (a, b) in dict(extra).items():
-                if var not in names:
-                    raise NMPCError(f"bound given for unknown {kind} {var!r}; {kind}s: {list(names)}")
-                i = names.index(var)
-                lo[i], hi[i] = max(lo[i], float(a)), min(hi[i], float(b))
-            bad = [names[i] for i in range(len(names)) if lo[i] > hi[i]]
-            if bad:
-                raise NMPCError(f"infeasible {kind} bounds for {bad}: lower {lo[[names.index(b) for b in bad]].tolist()} "
-                                f"> upper {hi[[names.index(b) for b in bad]].tolist()}")
-        self._u_lo, self._u_hi = u_lo, u_hi
-        self._x_lo, self._x_hi = x_lo, x_hi
-
-        # ---- which outputs are controlled: those with a set-point in the first horizon
-        preview = np.atleast_2d(setup.setpoint_preview(np.linspace(0.0, N * period / m, N + 1)))
-        controlled = np.all(np.isfinite(preview), axis=0)
-        if not controlled.any():
-            raise NMPCError("no measured output has a set-point; NMPC has nothing to track")
-        self._controlled = np.nonzero(controlled)[0]
-        n_ctrl = self._controlled.size
-        if n_ctrl != nu:
-            raise NMPCError(
-                f"the steady-state target needs as many controlled outputs as inputs: {n_ctrl} outputs "
-                f"{[model.output_names[i] for i in self._controlled]} with set-points for {nu} inputs "
-                f"{list(model.input_names)}")
-
-        # ---- weights
-        Qy = _weight("Q", s.Q, ny)
-        Qy = Qy * np.outer(controlled, controlled)  # outputs without a set-point are not weighted
-        C = np.zeros((ny, nx))
-        C[np.arange(ny), out_idx] = 1.0
-        Qx = C.T @ Qy @ C
-        R = _weight("R", s.R, nu)
-        S = _weight("input_rate_weight", s.input_rate_weight, nu, allow_none=True)
-        P = _weight("terminal_weight", s.terminal_weight, nx, allow_none=True)
-
-        # ---- disturbance model
-        x0 = np.asarray(setup.x0, dtype=float)
-        u0 = np.asarray(setup.u0, dtype=float)
-        p_nom = model.param_vector()
-        self._p = p_nom
-        A, B = model.jacobians(x0, u0)
-        if s.offset_free:
-            if s.input_disturbances is None and s.output_disturbances is None:
-                din, dout = choose_disturbances(A, B, out_idx)
-            else:
-                din = [model.input_names.index(self._known(n, model.input_names, "input"))
-                       for n in (s.input_disturbances or ())]
-                dout = [model.output_names.index(self._known(n, model.output_names, "output"))
-                        for n in (s.output_disturbances or ())]
-        else:
-            din, dout = [], []
-        nd = len(din) + len(dout)
-        Bd_u = np.zeros((nu, nd))  # disturbance -> input channel
-        Bd_u[din, np.arange(len(din))] = 1.0
-        Cd = np.zeros((ny, nd))
-        Cd[dout, len(din) + np.arange(len(dout))] = 1.0
-        if s.offset_free:
-            if nd != ny:
-                raise NMPCError(f"offset-free tracking needs n_d = n_y = {ny} disturbances, got {nd} "
-                                f"(inputs {[model.input_names[j] for j in din]}, outputs {[model.output_names[i] for i in dout]})")
-            if not detectable_at_zero(A, B @ Bd_u, C, Cd):
-                raise NMPCError(
-                    "the disturbance model is not detectable (rank [[A, Bd], [C, Cd]] < nx + nd) with input "
-                    f"disturbances {[model.input_names[j] for j in din]} and output disturbances "
-                    f"{[model.output_names[i] for i in dout]}; e.g. an output disturbance on an integrating state is not")
-        self._nd, self._Bd_u, self._Cd = nd, Bd_u, Cd
-        self.disturbance_names = [f"d_{model.input_names[j]}" for j in din] + [f"d_{model.output_names[i]}" for i in dout]
-
-        # ---- the OCP: parameters (model parameters, input disturbances)
-        xs, us = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
-        pp = ca.SX.sym("p", p_nom.size + nd)
-        p_model, dd = pp[:p_nom.size], pp[p_nom.size:]
-        xdot = model.ode_function(xs, us + ca.DM(Bd_u) @ dd, p_model)
-        f = ca.Function("nmpc_model", [xs, us, pp], [xdot])
-        try:
-            self.ocp = CollocationOCP(
-                f, horizon=N * period / m, intervals=N, degree=s.degree, scheme=s.scheme,
-                input_mode="piecewise_constant", intervals_per_input=m,
-                state_bounds=(x_lo, x_hi), input_bounds=(u_lo, u_hi), Q=Qx, R=R, S=S, P=P,
-                solver_options=s.solver_options)
-        except OptimalControlError as err:
-            raise NMPCError(str(err)) from None
-
-        # ---- steady-state target: f(x_s, u_s + Bd d) = 0, y_ctrl(x_s) + Cd d = sp
-        z = ca.SX.sym("z", nx + nu)
-        tp = ca.SX.sym("tp", p_nom.size + nd + n_ctrl)
-        res = ca.vertcat(
-            model.ode_function(z[:nx], z[nx:] + ca.DM(Bd_u) @ tp[p_nom.size:p_nom.size + nd], tp[:p_nom.size]),
-            ca.DM(C[self._controlled]) @ z[:nx] + ca.DM(Cd[self._controlled]) @ tp[p_nom.size:p_nom.size + nd]
-            - tp[p_nom.size + nd:])
-        self._target_residual = ca.Function("target_res", [z, tp], [res])
-        self._target_solver = ca.rootfinder("nmpc_target", "newton", self._target_residual,
-                                            {"error_on_fail": False, "abstol": 1e-12, "max_iter": 50})
-
-        # ---- EKF on the augmented model over one measurement sample
-        step = model.stepper(setup.sample_time)
-        za = ca.SX.sym("za", nx + nd)
-        ua = ca.SX.sym("ua", nu)
-        xn = step(za[:nx], ua + ca.DM(Bd_u) @ za[nx:], ca.DM(p_nom))
-        zn = ca.vertcat(xn, za[nx:])
-        self._ekf_predict = ca.Function("ekf_predict", [za, ua], [zn, ca.jacobian(zn, za)])
-        self._H = np.hstack([C, Cd])
-        qw = _std_vector("process_noise_std", s.process_noise_std, nx)
-        qd = _std_vector("disturbance_noise_std", s.disturbance_noise_std, nd) if nd else np.zeros(0)
-        self._Qk = np.diag(np.concatenate([qw, qd]) ** 2)
-        rv = _std_vector("measurement_noise_std", s.measurement_noise_std, ny)
-        if np.any(rv == 0):
-            raise NMPCError("measurement_noise_std must be > 0 for the Kalman filter")
-        self._Rk = np.diag(rv**2)
-        self._z = np.concatenate([x0, np.zeros(nd)])
-        self._Pk = np.eye(nx + nd) * s.initial_std**2
-
-        self._targets_guess = np.concatenate([x0, u0])
-        self._last_good: OCPSolution | None = None
-        self._periods_since_good = 0
+        self.design_ = nmpc_design(self.settings, setup)
+        self.observer = nmpc_observer(self.settings, self.design_, setup)
+        self._target_guess = np.concatenate([setup.x0, setup.u0]).astype(float)
+        self.fallback = Fallback()
         self.solver_log = []
         self._target_monitor = TargetMonitor(self.name)
 
     @property
+    def horizon(self) -> float | None:
+        """The horizon as a time, ``n_horizon * control_period`` (None before a run)."""
+        return None if self.setup is None else self.settings.n_horizon * self.setup.control_period
+
+    @property
+    def ocp(self) -> CollocationOCP | None:
+        """The collocation OCP of the current run (None before a run)."""
+        return None if self.design_ is None else self.design_.ocp
+
+    @property
     def plan(self) -> OCPSolution | None:
         """The last successful OCP solution (what the fallback shifts), or None."""
-        return self._last_good
-
-    @staticmethod
-    def _known(name: str, names: Sequence[str], kind: str) -> str:
-        if name not in names:
-            raise NMPCError(f"disturbance on unknown {kind} {name!r}; {kind}s: {list(names)}")
-        return name
-
-    # ---------------------------------------------------------------- estimation
-    def _ekf(self, obs: Observation) -> None:
-        saved = (self._z.copy(), self._Pk.copy())
-        try:
-            self._ekf_update(obs)
-        except np.linalg.LinAlgError:
-            self._z = np.full_like(self._z, np.nan)
-        if not (np.all(np.isfinite(self._z)) and np.all(np.isfinite(self._Pk))):
-            # e.g. an infinite Jacobian (a sqrt outflow at an empty tank): keep the last estimate
-            self._z, self._Pk = saved
-            self.signals["estimator_ok"] = 0.0
-        else:
-            self.signals["estimator_ok"] = 1.0
-
-    def _ekf_update(self, obs: Observation) -> None:
-        if obs.k > 0:
-            zn, F = self._ekf_predict(self._z, obs.u_applied)
-            self._z = np.asarray(zn, dtype=float).ravel()
-            F = np.asarray(F, dtype=float)
-            self._Pk = F @ self._Pk @ F.T + self._Qk
-        ok = np.isfinite(obs.y)
-        if ok.any():
-            H, Rk = self._H[ok], self._Rk[np.ix_(ok, ok)]
-            innov = obs.y[ok] - H @ self._z
-            Sm = H @ self._Pk @ H.T + Rk
-            K = np.linalg.solve(Sm, H @ self._Pk).T
-            self._z = self._z + K @ innov
-            I_KH = np.eye(self._z.size) - K @ H
-            self._Pk = I_KH @ self._Pk @ I_KH.T + K @ Rk @ K.T  # Joseph form: stays symmetric PSD
-
-    def _target(self, sp_ctrl: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, bool, str]:
-        """The steady-state target for ``sp_ctrl``; whether it is feasible, and why not.
-
-        When the steady-state equations have no solution the last target is kept; a solution
-        outside the bounds is used (the OCP's constraints keep the plan feasible, so the plant
-        goes as near as it can) but is not a success either.
-        """
-        tp = np.concatenate([self._p, d, sp_ctrl])
-        zs = np.asarray(self._target_solver(self._targets_guess, tp), dtype=float).ravel()
-        resid = np.asarray(self._target_residual(zs, tp), dtype=float).ravel()
-        if not (np.all(np.isfinite(zs)) and np.max(np.abs(resid)) < 1e-8):
-            return self._targets_guess, False, (f"the steady-state equations have no solution for set-point(s) "
-                                                f"{sp_ctrl.tolist()}; the last target is kept")
-        self._targets_guess = zs
-        model = self.setup.model
-        why = target_violation(zs[:self._nx], zs[self._nx:], (self._x_lo, self._x_hi), (self._u_lo, self._u_hi),
-                               [*model.state_names, *model.input_names])
-        return zs, not why, (f"the target for set-point(s) {sp_ctrl.tolist()} has {why}, outside the bounds" if why else "")
+        return self.fallback.solution
 
     # ---------------------------------------------------------------- step
     def step(self, obs: Observation) -> np.ndarray | None:
         obs = self.screen(obs)  # an implausible measurement is a dropout for the EKF
-        self._ekf(obs)
-        model = self.setup.model
-        nx, nd = self._nx, self._nd
-        xhat, dhat = self._z[:nx], self._z[nx:]
-        sig = self.signals
-        for i, name in enumerate(model.state_names):
-            sig[f"{name}_hat"] = float(xhat[i])
-        for i, name in enumerate(self.disturbance_names):
-            sig[name] = float(dhat[i])
-        for name, count in zip(model.output_names, self.dropouts):
-            sig[signals.missing(name)] = float(count)
+        des = self.design_
+        ok = self.observer.update(obs.y, obs.u_applied if obs.k > 0 else None)
+        nx = len(des.model.state_names)
+        xhat, dhat = self.observer.z[:nx], self.observer.z[nx:]
+        record_estimates(self.signals, des.model, xhat, des.disturbance_model, dhat, ok, self.dropouts)
         if not obs.control_instant:
-            for key in (signals.SOLVER_STATUS, signals.SOLVER_ITERATIONS, *signals.SOLVER_HEALTH):
-                sig[key] = math.nan
+            clear_solve(self.signals, with_status=True)
             return None
-
-        # ---- previewed set-points per mesh interval (at its midpoint) and at the horizon's end
-        N, h = self._N, self._period / self._m
-        times = obs.t + np.concatenate([(np.arange(N) + 0.5) * h, [N * h]])
-        if self.settings.preview:
-            sp = np.array(np.atleast_2d(self.setup.setpoint_preview(times))[:, self._controlled], dtype=float)
+        x_ref, u_ref, x_ref_T, target_ok = self._targets(self._setpoint_rows(obs), dhat, obs.t)
+        sol, entry = self._solve(xhat, dhat, x_ref, u_ref, x_ref_T, obs.u_applied)
+        if entry["success"]:
+            u = self.fallback.succeeded(sol.u_values, sol)
         else:
-            sp = np.tile(np.asarray(obs.setpoint, dtype=float)[self._controlled], (times.size, 1))
+            u = self.fallback.failed(obs.u_applied)
+        record_solve(self.signals, entry["success"], target_ok, des.model.input_names, u_ref[0],
+                     status_code=entry.pop("status_code"), iterations=entry["iterations"])
+        self.solver_log.append({"t": obs.t, **entry, "fallback": not entry["success"]})
+        return np.clip(u, *des.u_bounds)
+
+    def _setpoint_rows(self, obs: Observation) -> np.ndarray:
+        """Set-points of the controlled outputs at each mesh interval's midpoint and at the end."""
+        des = self.design_
+        N, h = des.n_intervals, des.control_period / des.intervals_per_period
+        times = obs.t + np.concatenate([(np.arange(N) + 0.5) * h, [N * h]])
+        ctrl = list(des.controlled)
+        if self.settings.preview:
+            sp = np.array(np.atleast_2d(self.setup.setpoint_preview(times))[:, ctrl], dtype=float)
+        else:
+            sp = np.tile(np.asarray(obs.setpoint, dtype=float)[ctrl], (times.size, 1))
         for k in range(1, sp.shape[0]):
             # a set-point missing later in the preview: keep the previous one
             sp[k] = np.where(np.isfinite(sp[k]), sp[k], sp[k - 1])
         if not np.all(np.isfinite(sp[0])):
             raise NMPCError(f"no set-point for a controlled output at t = {obs.t:g}")
-        targets = {}
-        target_ok, why = True, ""
+        return sp
+
+    def _targets(self, sp: np.ndarray, dhat: np.ndarray, t: float):
+        """State and input references per interval, the terminal state reference, feasibility."""
+        des = self.design_
+        targets, target_ok, why = {}, True, ""
         for row in np.unique(sp, axis=0):
-            zs, ok, reason = self._target(row, dhat)
+            zs, ok, reason = des.target.solve(row, dhat, self._target_guess)
+            self._target_guess = zs
             target_ok, why = target_ok and ok, why or reason
             targets[tuple(row)] = zs
-        self._target_monitor.record(target_ok, obs.t, why, stacklevel=5)
+        self._target_monitor.record(target_ok, t, why, stacklevel=5)
         Z = np.array([targets[tuple(r)] for r in sp])
-        x_ref, u_ref = Z[:N, :nx], Z[:N, nx:]
-        x_ref_T = Z[N, :nx]
-        p_ocp = np.concatenate([self._p, dhat])  # output disturbances have zero columns in the model
-        warm = None
-        shift = 0
-        if self.settings.warm_start and self._last_good is not None:
-            shift = self._m * (self._periods_since_good + 1)
-            warm = self._last_good if shift < N else None
+        N, nx = des.n_intervals, len(des.model.state_names)
+        return Z[:N, :nx], Z[:N, nx:], Z[N, :nx], target_ok
+
+    def _solve(self, xhat, dhat, x_ref, u_ref, x_ref_T, u_applied) -> tuple[OCPSolution | None, dict]:
+        """One OCP solve, warm-started from the last good plan when there is one; never raises."""
+        des, ocp, mode = self.design_, self.design_.ocp, self.settings.warm_start
+        p_ocp = np.concatenate([des.p, dhat])  # output disturbances: zero columns in the model
+        warm, shift = None, 0
+        if mode and self.fallback.solution is not None:
+            shift = des.intervals_per_period * (self.fallback.periods_since_success + 1)
+            warm = self.fallback.solution if shift < des.n_intervals else None
         try:
-            if warm is None or self.settings.warm_start == "primal":
-                guess = (self.ocp.initial_guess(xhat, obs.u_applied) if warm is None
-                         else self.ocp.shifted_guess(warm, shift, xhat))
-                sol = self.ocp.solve(xhat, p_ocp, x_ref, u_ref, x_ref_T, u_prev=obs.u_applied, guess=guess)
+            if warm is None or mode == "primal":
+                guess = ocp.initial_guess(xhat, u_applied) if warm is None else ocp.shifted_guess(warm, shift, xhat)
+                sol = ocp.solve(xhat, p_ocp, x_ref, u_ref, x_ref_T, u_prev=u_applied, guess=guess)
             else:
-                sol = self.ocp.solve(xhat, p_ocp, x_ref, u_ref, x_ref_T, u_prev=obs.u_applied,
-                                     warm_start=warm, shift=shift)
-            status, code, iterations, success, warm_used, solve_time = (
-                sol.status, sol.status_code, sol.iterations, sol.success, sol.warm, sol.solve_time)
+                sol = ocp.solve(xhat, p_ocp, x_ref, u_ref, x_ref_T, u_prev=u_applied, warm_start=warm, shift=shift)
         except (RuntimeError, OptimalControlError) as err:
             # CasADi raised (e.g. a NaN in a function evaluation): a failed solve like any other
-            sol = None
-            status, code, iterations, success, warm_used, solve_time = (
-                f"exception: {err}".splitlines()[0][:200], IPOPT_STATUS_CODES["NonIpopt_Exception_Thrown"],
-                -1, False, warm is not None, math.nan)
-        fallback = not success
-        if success:
-            u = np.clip(sol.u_values[0], self._u_lo, self._u_hi)
-            self._last_good, self._periods_since_good = sol, 0
-        else:
-            self._periods_since_good += 1
-            if self._last_good is not None and self._periods_since_good < self.settings.horizon:
-                # the previous successful plan, shifted to now
-                u = np.clip(self._last_good.u_values[self._periods_since_good], self._u_lo, self._u_hi)
-            else:
-                u = np.clip(obs.u_applied, self._u_lo, self._u_hi)
-                self._last_good = None
-        sig.update({signals.SOLVER_STATUS: float(code), signals.SOLVER_ITERATIONS: float(iterations),
-                    signals.SOLVER_SUCCESS: float(success), signals.FALLBACK: float(fallback),
-                    signals.TARGET_SUCCESS: float(target_ok)})
-        for j, name in enumerate(model.input_names):
-            sig[f"{name}_target"] = float(u_ref[0, j])
-        self.solver_log.append({"t": obs.t, "status": status, "iterations": iterations, "success": success,
-                                "fallback": fallback, "warm": warm_used, "solve_time": solve_time})
-        return u
+            return None, {"status": f"exception: {err}".splitlines()[0][:200], "iterations": -1, "success": False,
+                          "warm": warm is not None, "solve_time": math.nan,
+                          "status_code": IPOPT_STATUS_CODES["NonIpopt_Exception_Thrown"]}
+        return sol, {"status": sol.status, "iterations": sol.iterations, "success": sol.success, "warm": sol.warm,
+                     "solve_time": sol.solve_time, "status_code": sol.status_code}
 
     def __repr__(self) -> str:
         s = self.settings
-        return (f"NMPC(horizon={s.horizon}, {s.scheme} degree {s.degree}, offset_free={s.offset_free})")
+        return (f"NMPC(n_horizon={s.n_horizon}, {s.scheme} degree {s.degree}, "
+                f"disturbance_model={s.disturbance_model!r})")

@@ -14,6 +14,11 @@ from .base import ControlSetup, Controller, ControllerError, Observation, input_
 class ConstantInput(Controller):
     """Applies a constant input (default: the scenario's ``u0``) for the whole run.
 
+    Parameters
+    ----------
+    u : mapping, optional
+        ``{input: value}`` for the inputs not held at the scenario's ``u0``.
+
     Examples
     --------
     >>> import mfpc_casadi as mc
@@ -41,10 +46,12 @@ class ConstantInput(Controller):
 class PILoop:
     """One PI loop: ``output`` is driven by ``input``.
 
-    Attributes
+    Parameters
     ----------
-    output, input : str
-        Paired measured output and input names.
+    output : str
+        Measured output name.
+    input : str
+        The input paired with it.
     kp : float
         Proportional gain (input units per output unit; its sign is the loop's sign).
     ti : float
@@ -73,6 +80,7 @@ class PI(Controller):
     Parameters
     ----------
     loops : sequence of PILoop
+        One loop per output/input pair.
 
     Examples
     --------

@@ -34,9 +34,10 @@ class Experiment:
     Attributes
     ----------
     name : str
-        ``<plant>-<controller>[-variant]``, e.g. ``"cstr-mfpc"``.
-    plant : str
-        The plant key used by ``mfpc-casadi compare PLANT`` (``"cstr"``, ``"tanks"``).
+        ``<plant>-<controller>[-variant]``, e.g. ``"cstr-mfpc"``, ``"two_tanks-nmpc"``.
+    plant : Plant
+        The experiment's plant (the controller's model); its ``name`` is the key of
+        ``mfpc-casadi compare PLANT`` (``"cstr"``, ``"two_tanks"``).
     description : str
         One line for ``mfpc-casadi list``.
     build : callable
@@ -50,12 +51,23 @@ class Experiment:
     """
 
     name: str
-    plant: str
+    plant: Plant
     description: str
     build: Callable[[], tuple[Plant, Controller, Scenario]]
     panels: Callable[[Result], list[Panel]]
     title: str = ""
     in_comparison: bool = True
+
+    def __post_init__(self):
+        if not isinstance(self.plant, Plant):
+            raise TypeError(f"experiment {self.name!r}: plant must be a Plant, got {self.plant!r}")
+        if not self.name.startswith(f"{self.plant.name}-"):
+            raise ValueError(f"experiment {self.name!r} must be named '{self.plant.name}-<controller>[-variant]'")
+
+    @property
+    def plant_key(self) -> str:
+        """The plant's name, the key ``mfpc-casadi compare`` takes."""
+        return self.plant.name
 
     def run(self, seed: int = 0) -> Result:
         """Build and simulate it; the result carries the experiment's name."""
@@ -104,11 +116,11 @@ def get(name: str) -> Experiment:
 
 
 def for_plant(plant: str) -> list[Experiment]:
-    """The experiments of one plant key that take part in comparisons."""
+    """The experiments of one plant (by its name) that take part in comparisons."""
     _discover()
-    found = [e for e in _REGISTRY.values() if e.plant == plant and e.in_comparison]
+    found = [e for e in _REGISTRY.values() if e.plant_key == plant and e.in_comparison]
     if not found:
-        plants = sorted({e.plant for e in _REGISTRY.values()})
+        plants = sorted({e.plant_key for e in _REGISTRY.values()})
         raise UnknownExperimentError(f"no experiments for plant {plant!r}; plants: {', '.join(plants)}")
     return sorted(found, key=lambda e: e.name)
 

@@ -4,18 +4,20 @@
 Mayne & Diehl (Example 1.11): three integrating disturbances (an input disturbance on the outlet
 flow F, output disturbances on c and T) estimated by a steady-state Kalman filter.
 ``cstr-lmpc-no-disturbance-model`` drops them, and the unmeasured inlet-flow step then leaves a
-steady offset (the textbook result). ``tanks-lmpc`` linearizes the *nominal* tanks at h2 = 4 and
+steady offset (the textbook result). ``two_tanks-lmpc`` linearizes the *nominal* tanks at h2 = 4 and
 controls the perturbed (nabla = 0.2), noisy true plant over set-points 2-6.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .. import plants
-from ..controllers.linear_mpc import DisturbanceModel, LinearMPC
+from ..controllers.linear_mpc import LinearMPC
+from ..controllers.mpc_common import DisturbanceModel
 from . import Experiment, register
-from .layouts import cstr_panels, tanks_panels
 
 #: The Pannocchia-Rawlings n_d = 3 model: F input disturbance, c and T output disturbances.
 CSTR_DISTURBANCES = DisturbanceModel(inputs=("F",), outputs=("c", "T"))
@@ -24,23 +26,24 @@ CSTR_DISTURBANCES = DisturbanceModel(inputs=("F",), outputs=("c", "T"))
 TANKS_LINEARIZATION_LEVEL = 4.0
 
 
-def cstr_lmpc(disturbance_model: DisturbanceModel | None = CSTR_DISTURBANCES, horizon: int = 10,
-              **options) -> LinearMPC:
+def cstr_lmpc(disturbance_model: DisturbanceModel | None = CSTR_DISTURBANCES, n_horizon: int = 10,
+              **fields) -> LinearMPC:
     """LinearMPC for the CSTR at the paper's operating point, 1-min ZOH model.
 
     Weights are the inverse squared operating values (each deviation counts relative to its
     size, as in Rawlings, Mayne & Diehl); the LQR terminal cost makes the 10-min horizon act
     like an infinite one whenever no bound is active. The scenario's measurements are
-    noise-free, so the Kalman filter trusts them (variance 1e-4) and lets the disturbances move
-    fast (increment variance 1: the F disturbance is identified within a few control periods;
-    with 1e-2 the level's IAE is 3x larger). ``options`` override LinearMPCSettings fields.
+    noise-free, so the Kalman filter trusts them (std 1e-2) and lets the disturbances move
+    fast (increment std 1: the F disturbance is identified within a few control periods; with
+    0.1 the level's IAE is 3x larger). ``fields`` override LinearMPCSettings fields.
     """
     op = plants.cstr_operating_point()
     x_op = np.array([op[s] for s in ("c", "T", "h")])
     u_op = np.array([op[u] for u in ("Tc", "F")])
-    settings = dict(disturbance_model=disturbance_model, process_noise=1e-4, disturbance_noise=1.0,
-                    measurement_noise=1e-4)
-    return LinearMPC(op, horizon, Q=1.0 / x_op**2, R=1.0 / u_op**2, **{**settings, **options})
+    # The three outputs c, T, h are the three states: Q weighs them relative to their size.
+    settings = dict(n_horizon=n_horizon, Q=1.0 / x_op**2, R=1.0 / u_op**2, disturbance_model=disturbance_model,
+                    process_noise_std=1e-2, disturbance_noise_std=1.0, measurement_noise_std=1e-2, preview=False)
+    return LinearMPC(op, **{**settings, **fields})
 
 
 def build_cstr_lmpc():
@@ -53,20 +56,23 @@ def build_cstr_lmpc_no_disturbance_model():
     return plants.cstr(), cstr_lmpc(disturbance_model=None), plants.cstr_scenario()
 
 
-def tanks_lmpc(level: float = TANKS_LINEARIZATION_LEVEL, horizon: int = 30) -> LinearMPC:
+def tanks_lmpc(level: float = TANKS_LINEARIZATION_LEVEL, n_horizon: int = 30) -> LinearMPC:
     """LinearMPC for the two tanks, linearized (nominal model) at ``h2 = level``.
 
     An output disturbance on h2 absorbs both the nabla = 0.2 mismatch and the linearization
     error away from ``level``. The Kalman filter assumes the scenario's noise (std 0.1 on h2);
-    small process/disturbance variances (1e-5) keep the noise out of the input. Horizon 30
-    samples (3 s) with the LQR terminal cost; Q weighs h2 only, R = 1. An input disturbance on
-    u instead (same variances, seed 0) tracks a little faster (h2 IAE 45 vs 52) but passes
-    twice the noise to the input (total variation 49 vs 26) and ends noisier (0.030 vs 0.018).
+    small process/disturbance noise (std sqrt(1e-5), 3.2e-3) keeps the noise out of the input.
+    Horizon 30 samples (3 s) with the LQR terminal weight; Q = 1 on the output h2, R = 1. No
+    set-point preview (the model-free controllers see only the present set-point). An input
+    disturbance on u instead (same noise, seed 0) tracks a little faster (h2 IAE 45 vs 52) but
+    passes twice the noise to the input (total variation 49 vs 26) and ends noisier (0.030 vs
+    0.018).
     """
     nominal = plants.two_tanks()
     op = nominal.steady_state(fix={"h2": level}, guess={"h1": level, "u": 1.0})
-    return LinearMPC(op, horizon, Q=[0.0, 1.0], R=1.0, disturbance_model=DisturbanceModel(outputs=("h2",)),
-                     process_noise=1e-5, disturbance_noise=1e-5, measurement_noise=0.1**2)
+    return LinearMPC(op, n_horizon=n_horizon, Q=1.0, R=1.0, disturbance_model=DisturbanceModel(outputs=("h2",)),
+                     process_noise_std=math.sqrt(1e-5), disturbance_noise_std=math.sqrt(1e-5),
+                     measurement_noise_std=0.1, preview=False)
 
 
 def build_tanks_lmpc():
@@ -75,18 +81,18 @@ def build_tanks_lmpc():
 
 
 register(Experiment(
-    name="cstr-lmpc", plant="cstr", build=build_cstr_lmpc, panels=cstr_panels,
+    name="cstr-lmpc", plant=plants.cstr(), build=build_cstr_lmpc, panels=plants.cstr_panels,
     description="CSTR, unmeasured +10 % inlet-flow step, offset-free linear MPC (n_d = 3, Kalman filter)",
     title="Chemical reactor: linear MPC (offset-free)",
 ))
 register(Experiment(
-    name="cstr-lmpc-no-disturbance-model", plant="cstr", build=build_cstr_lmpc_no_disturbance_model,
-    panels=cstr_panels, in_comparison=False,
+    name="cstr-lmpc-no-disturbance-model", plant=plants.cstr(), build=build_cstr_lmpc_no_disturbance_model,
+    panels=plants.cstr_panels, in_comparison=False,
     description="CSTR, linear MPC without a disturbance model: the inlet-flow step leaves an offset",
     title="Chemical reactor: linear MPC without disturbance model",
 ))
 register(Experiment(
-    name="tanks-lmpc", plant="tanks", build=build_tanks_lmpc, panels=tanks_panels,
+    name="two_tanks-lmpc", plant=plants.two_tanks(), build=build_tanks_lmpc, panels=plants.two_tanks_panels,
     description="two tanks, nabla = 0.2, noise std 0.1, linear MPC on the nominal model at h2 = 4",
     title="Two tanks: linear MPC (linearized at h2 = 4)",
 ))

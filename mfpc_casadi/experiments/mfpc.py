@@ -14,19 +14,16 @@ Two tanks (time in seconds; 0.1 s sampling and control; nabla = 0.2; noise std 0
 relative degree 2 in ``u`` (through ``h1``, a lag of about 5 s), which the first-order
 ultra-local model lumps into ``F``: the first-move gain must stay well below the tank lag's
 bandwidth. The paper's 2-s horizon forces ``K >= 1/H = 0.5 /s`` and oscillates with
-``alpha = 1`` (levels beyond 10); ``tanks-mfpc`` uses ``alpha = 5``, ``H = 5 s``,
+``alpha = 1`` (levels beyond 10); ``two_tanks-mfpc`` uses ``alpha = 5``, ``H = 5 s``,
 ``q/r = 1e-4`` (``K = 0.20 /s``) and a 3-s estimator window (noise on ``F_est`` ~0.02).
 """
 
 from __future__ import annotations
 
-import math
-
 from .. import plants
 from ..controllers.ip import IntelligentP, IPLoop
 from ..controllers.mfpc import MFPC, MFPCLoop
 from . import Experiment, register
-from .layouts import cstr_panels, tanks_panels
 
 #: cstr-mfpc: the paper's alphas and 1-min hold; level weight and horizon tuned (module docstring).
 CSTR_MFPC_LOOPS = (
@@ -41,35 +38,25 @@ CSTR_PAPER_LITERAL_LOOPS = (
     MFPCLoop("h", "F", alpha=-5.0, horizon=1.0, window=1.0),
 )
 
-#: tanks-mfpc (module docstring).
+#: two_tanks-mfpc (module docstring).
 TANKS_MFPC_LOOPS = (MFPCLoop("h2", "u", alpha=5.0, horizon=5.0, window=3.0, q=1e-4, r=1.0),)
-
-
-def cstr_true_alpha() -> dict[str, float]:
-    """The true ``d(dh/dt)/dF = -1/(pi r^2)`` of the level loop (``c`` has relative degree 2 in
-    ``Tc``: its first-order ultra-local model has no true alpha, so it is checked with its own).
-
-    The CSTR experiments pass it to their controllers, so the stability warning at ``reset``
-    accounts for the level loop's gain error (``-5`` vs ``-6.64``)."""
-    r = plants.cstr().params["r"]
-    return {"h": -1.0 / (math.pi * r**2)}
 
 
 def build_cstr_mfpc():
     """MFPC, hold u*(0) for 1 min, c <- Tc and h <- F."""
-    return plants.cstr(), MFPC(CSTR_MFPC_LOOPS, update="hold", alpha_true=cstr_true_alpha()), plants.cstr_scenario()
+    return plants.cstr(), MFPC(CSTR_MFPC_LOOPS, update="hold", alpha_true=plants.cstr_true_alpha()), plants.cstr_scenario()
 
 
 def build_cstr_mfpc_paper_literal():
     """MFPC with the paper's printed settings (q = r = 1), hold u*(0) for 1 min: the level diverges."""
-    controller = MFPC(CSTR_PAPER_LITERAL_LOOPS, update="hold", alpha_true=cstr_true_alpha())
+    controller = MFPC(CSTR_PAPER_LITERAL_LOOPS, update="hold", alpha_true=plants.cstr_true_alpha())
     return plants.cstr(), controller, plants.cstr_scenario()
 
 
 def build_cstr_ip():
     """iP baseline with the gains of cstr-mfpc's first moves (K_c = 1.0, K_h = 0.51 /min)."""
     loops = [IPLoop(lp.output, lp.input, lp.alpha, lp.window, gain=lp.gain) for lp in CSTR_MFPC_LOOPS]
-    return plants.cstr(), IntelligentP(loops, alpha_true=cstr_true_alpha()), plants.cstr_scenario()
+    return plants.cstr(), IntelligentP(loops, alpha_true=plants.cstr_true_alpha()), plants.cstr_scenario()
 
 
 def build_tanks_mfpc():
@@ -78,33 +65,33 @@ def build_tanks_mfpc():
 
 
 def build_tanks_ip():
-    """iP baseline on the perturbed, noisy tanks, with tanks-mfpc's first-move gain (0.20 /s)."""
+    """iP baseline on the perturbed, noisy tanks, with two_tanks-mfpc's first-move gain (0.20 /s)."""
     loops = [IPLoop(lp.output, lp.input, lp.alpha, lp.window, gain=lp.gain) for lp in TANKS_MFPC_LOOPS]
     return plants.two_tanks(), IntelligentP(loops), plants.two_tanks_scenario(nabla=0.2, noise_std=0.1)
 
 
 register(Experiment(
-    name="cstr-mfpc", plant="cstr", build=build_cstr_mfpc, panels=cstr_panels,
+    name="cstr-mfpc", plant=plants.cstr(), build=build_cstr_mfpc, panels=plants.cstr_panels,
     description="CSTR, +10 % inlet-flow step, MFPC (paper alphas, 1-min hold, level weight q/r = 0.01, H = 1/5 min)",
     title="Chemical reactor: MFPC",
 ))
 register(Experiment(
-    name="cstr-mfpc-paper-literal", plant="cstr", build=build_cstr_mfpc_paper_literal, panels=cstr_panels,
+    name="cstr-mfpc-paper-literal", plant=plants.cstr(), build=build_cstr_mfpc_paper_literal, panels=plants.cstr_panels,
     description="CSTR, MFPC with the paper's printed settings (q = r = 1, 1-min hold): the level loop diverges",
     title="Chemical reactor: MFPC, paper's printed settings", in_comparison=False,
 ))
 register(Experiment(
-    name="cstr-ip", plant="cstr", build=build_cstr_ip, panels=cstr_panels,
+    name="cstr-ip", plant=plants.cstr(), build=build_cstr_ip, panels=plants.cstr_panels,
     description="CSTR, +10 % inlet-flow step, iP per loop (the gains of cstr-mfpc's first moves)",
     title="Chemical reactor: iP",
 ))
 register(Experiment(
-    name="tanks-mfpc", plant="tanks", build=build_tanks_mfpc, panels=tanks_panels,
+    name="two_tanks-mfpc", plant=plants.two_tanks(), build=build_tanks_mfpc, panels=plants.two_tanks_panels,
     description="two tanks, nabla = 0.2, noise std 0.1, set-points 3-5-2-6, MFPC (alpha 5, H 5 s, K 0.20 /s)",
     title="Two tanks: MFPC",
 ))
 register(Experiment(
-    name="tanks-ip", plant="tanks", build=build_tanks_ip, panels=tanks_panels,
+    name="two_tanks-ip", plant=plants.two_tanks(), build=build_tanks_ip, panels=plants.two_tanks_panels,
     description="two tanks, nabla = 0.2, noise std 0.1, set-points 3-5-2-6, iP (alpha 5, K 0.20 /s)",
     title="Two tanks: iP",
 ))

@@ -4,7 +4,7 @@
 disturbance on F and output disturbances on c and T (n_d = n_y = 3; an output disturbance on
 the integrating level h would not be detectable). ``cstr-nmpc-no-disturbance-model``: the same
 without it; the unmeasured inlet-flow step leaves an offset (the textbook result).
-``tanks-nmpc``: the nominal model (``two_tanks()``) controls the nabla = 0.2, noisy tanks.
+``two_tanks-nmpc``: the nominal model (``two_tanks()``) controls the nabla = 0.2, noisy tanks.
 """
 
 from __future__ import annotations
@@ -12,16 +12,16 @@ from __future__ import annotations
 import dataclasses
 
 from .. import plants
+from ..controllers.mpc_common import DisturbanceModel
 from ..controllers.nmpc import NMPC, NMPCSettings
 from . import Experiment, register
-from .layouts import cstr_panels, tanks_panels
 
 #: CSTR tuning. Weights scaled by the size of a tolerable deviation (c, h: 0.01; Tc: 10 K;
 #: F: 0.1 m^3/min). The EKF trusts the noise-free measurements (std 1e-3 on c and h, 1e-2 K)
-#: and lets the disturbances walk by 1e-3 (1e-2 for d_T) per 0.1-min sample.
+#: and lets the disturbances walk by 1e-3 (1e-2 for the one on T) per 0.1-min sample.
 CSTR_NMPC = NMPCSettings(
-    horizon=20, Q=[1e4, 0.0, 1e4], R=[1e-2, 1e2], scheme="radau", degree=3,
-    offset_free=True, input_disturbances=("F",), output_disturbances=("c", "T"),
+    n_horizon=20, Q=[1e4, 0.0, 1e4], R=[1e-2, 1e2], scheme="radau", degree=3,
+    disturbance_model=DisturbanceModel(inputs=("F",), outputs=("c", "T")),
     process_noise_std=[1e-4, 1e-2, 1e-4], disturbance_noise_std=[1e-3, 1e-3, 1e-2],
     measurement_noise_std=[1e-3, 1e-2, 1e-3],
 )
@@ -30,13 +30,15 @@ CSTR_NMPC = NMPCSettings(
 #: constants are 5-7 s, so 1 s resolves them, and a 400-s run then takes 400 IPOPT solves
 #: (~2 s) instead of 4000 (~15 s). Horizon 30 s. The EKF runs at the 0.1-s sampling with the
 #: scenario's noise (std 0.1) and a wide initial spread (0.1), since the true tanks start off
-#: their equilibrium (the run starts at the nominal steady state). A minimum inflow of 0.02 m^3/s: with u = 0 during the 5 -> 2 m
-#: step the true tank 1 (k1 20 % higher than the model's) runs dry, and the engine's fixed-step
-#: RK4 then overshoots h1 to about -2.5e-6 (the sqrt outflow has an infinite slope at 0).
+#: their equilibrium (the run starts at the nominal steady state). A minimum inflow of
+#: 0.02 m^3/s: with u = 0 during the 5 -> 2 m step the true tank 1 (k1 20 % higher than the
+#: model's) runs dry, and the engine's fixed-step RK4 then overshoots h1 to about -2.5e-6 (the
+#: sqrt outflow has an infinite slope at 0). The disturbance model is chosen automatically (an
+#: input disturbance on u).
 #: No set-point preview: the model-free controllers it is compared with see only the present
 #: set-point, and with preview the NMPC leaves each set-point ~5 s before the step.
 TANKS_NMPC = NMPCSettings(
-    horizon=30, Q=1.0, R=1.0, offset_free=True, preview=False,
+    n_horizon=30, Q=1.0, R=1.0, disturbance_model="auto", preview=False,
     process_noise_std=1e-3, disturbance_noise_std=1e-3, measurement_noise_std=0.1, initial_std=0.1,
     input_bounds={"u": (0.02, float("inf"))},
 )
@@ -52,34 +54,28 @@ def build_cstr_nmpc():
 
 def build_cstr_nmpc_no_disturbance_model():
     """The same NMPC without the disturbance model (nominal EKF and targets)."""
-    settings = dataclasses.replace(CSTR_NMPC, offset_free=False, input_disturbances=None, output_disturbances=None)
+    settings = dataclasses.replace(CSTR_NMPC, disturbance_model=None)
     return plants.cstr(), NMPC(settings), plants.cstr_scenario()
-
-
-def tanks_nmpc_scenario(nabla: float = 0.2, noise_std: float = 0.1):
-    """The paper's two-tank run with a 1-s control period (sampling stays 0.1 s)."""
-    return dataclasses.replace(plants.two_tanks_scenario(nabla=nabla, noise_std=noise_std),
-                               control_period=TANKS_CONTROL_PERIOD)
 
 
 def build_tanks_nmpc():
     """The nominal tank model (nabla = 0) in the NMPC, the nabla = 0.2 tanks in the simulation."""
-    return plants.two_tanks(), NMPC(TANKS_NMPC), tanks_nmpc_scenario()
+    return plants.two_tanks(), NMPC(TANKS_NMPC), plants.two_tanks_scenario(control_period=TANKS_CONTROL_PERIOD)
 
 
 register(Experiment(
-    name="cstr-nmpc", plant="cstr", build=build_cstr_nmpc, panels=cstr_panels,
+    name="cstr-nmpc", plant=plants.cstr(), build=build_cstr_nmpc, panels=plants.cstr_panels,
     description="CSTR, unmeasured +10 % inlet-flow step, offset-free NMPC (Radau 3, horizon 20 min, EKF, n_d = 3)",
     title="Chemical reactor: nonlinear MPC (offset-free)",
 ))
 register(Experiment(
-    name="cstr-nmpc-no-disturbance-model", plant="cstr", build=build_cstr_nmpc_no_disturbance_model,
-    panels=cstr_panels, in_comparison=False,
+    name="cstr-nmpc-no-disturbance-model", plant=plants.cstr(), build=build_cstr_nmpc_no_disturbance_model,
+    panels=plants.cstr_panels, in_comparison=False,
     description="CSTR, NMPC without a disturbance model: the inlet-flow step leaves an offset",
     title="Chemical reactor: nonlinear MPC without disturbance model",
 ))
 register(Experiment(
-    name="tanks-nmpc", plant="tanks", build=build_tanks_nmpc, panels=tanks_panels,
+    name="two_tanks-nmpc", plant=plants.two_tanks(), build=build_tanks_nmpc, panels=plants.two_tanks_panels,
     description="two tanks, nabla = 0.2, noise std 0.1, NMPC on the nominal model (1-s control period)",
     title="Two tanks: nonlinear MPC (nominal model)",
 ))

@@ -9,7 +9,6 @@ from __future__ import annotations
 from .. import plants
 from ..controllers.pi import PI, PILoop
 from . import Experiment, register
-from .layouts import cstr_panels, tanks_panels
 
 
 def build_cstr_pi():
@@ -25,12 +24,12 @@ def build_tanks_pi():
 
 
 register(Experiment(
-    name="cstr-pi", plant="cstr", build=build_cstr_pi, panels=cstr_panels,
+    name="cstr-pi", plant=plants.cstr(), build=build_cstr_pi, panels=plants.cstr_panels,
     description="CSTR, unmeasured +10 % inlet-flow step at 10 min, two PI loops (baseline)",
     title="Chemical reactor: PI",
 ))
 register(Experiment(
-    name="tanks-pi", plant="tanks", build=build_tanks_pi, panels=tanks_panels,
+    name="two_tanks-pi", plant=plants.two_tanks(), build=build_tanks_pi, panels=plants.two_tanks_panels,
     description="two tanks, nabla = 0.2, noise std 0.1, set-points 3-5-2-6, one PI loop (baseline)",
     title="Two tanks: PI",
 ))

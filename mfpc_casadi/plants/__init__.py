@@ -1,9 +1,13 @@
-"""Ready plants of the paper and their scenarios."""
+"""Ready plants of the paper: the model, its scenarios, its flat outputs and its figure layout."""
 
-from .cstr import CSTR_PARAMS, CSTR_PAPER_PRINTED_PARAMS, cstr, cstr_operating_point, cstr_scenario
-from .two_tanks import TWO_TANKS_PARAMS, TWO_TANKS_SCHEDULE, two_tanks, two_tanks_scenario
+from .cstr import (CSTR_FLAT_OUTPUTS, CSTR_PAPER_PRINTED_PARAMS, CSTR_PARAMS, cstr, cstr_flat_system,
+                   cstr_operating_point, cstr_panels, cstr_scenario, cstr_true_alpha)
+from .two_tanks import (TWO_TANKS_FLAT_OUTPUTS, TWO_TANKS_PARAMS, TWO_TANKS_SCHEDULE, two_tanks,
+                        two_tanks_flat_system, two_tanks_panels, two_tanks_scenario)
 
 __all__ = [
-    "CSTR_PARAMS", "CSTR_PAPER_PRINTED_PARAMS", "cstr", "cstr_operating_point", "cstr_scenario",
-    "TWO_TANKS_PARAMS", "TWO_TANKS_SCHEDULE", "two_tanks", "two_tanks_scenario",
+    "CSTR_PARAMS", "CSTR_PAPER_PRINTED_PARAMS", "CSTR_FLAT_OUTPUTS", "cstr", "cstr_operating_point", "cstr_scenario",
+    "cstr_flat_system", "cstr_true_alpha", "cstr_panels",
+    "TWO_TANKS_PARAMS", "TWO_TANKS_SCHEDULE", "TWO_TANKS_FLAT_OUTPUTS", "two_tanks", "two_tanks_scenario",
+    "two_tanks_flat_system", "two_tanks_panels",
 ]

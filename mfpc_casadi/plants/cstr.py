@@ -7,9 +7,13 @@ is a parameter: the paper's unmeasured disturbance is a +10 % step of it.
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 
+from ..flatness import FlatSystem
 from ..plant import Plant
+from ..plotting import Line, Panel, measured, reference
 from ..scenario import ParameterStep, Scenario
 
 #: Published parameters (Pannocchia & Rawlings 2003; Rawlings, Mayne & Diehl, Example 1.11).
@@ -96,3 +100,53 @@ def cstr_scenario(duration: float = 50.0, disturbance_time: float = 10.0, inlet_
         disturbances=[ParameterStep("F0", disturbance_time, CSTR_PARAMS["F0"] * (1 + inlet_flow_step))],
         name="cstr-inlet-flow-step",
     )
+
+
+#: The CSTR's flat outputs (relative degrees 2 and 1), paired with (Tc, F).
+CSTR_FLAT_OUTPUTS = ("c", "h")
+
+
+def cstr_flat_system() -> FlatSystem:
+    """The CSTR's flat outputs (c, h), Newton solves started at the operating point."""
+    return FlatSystem(cstr(), list(CSTR_FLAT_OUTPUTS), guess=cstr_operating_point())
+
+
+def cstr_true_alpha() -> dict[str, float]:
+    """The true ``d(dh/dt)/dF = -1/(pi r^2)`` of the level loop (``c`` has relative degree 2 in
+    ``Tc``: its first-order ultra-local model has no true alpha, so it is checked with its own).
+
+    The CSTR experiments pass it to their controllers, so the stability warning at ``reset``
+    accounts for the level loop's gain error (``-5`` vs ``-6.64``)."""
+    r = cstr().params["r"]
+    return {"h": -1.0 / (math.pi * r**2)}
+
+
+def cstr_panels(result, nominal: dict[str, str] | None = None, references: dict[str, str] | None = None) -> list[Panel]:
+    """The paper's figure layout: Tc, F (with nominal controls if given); c, T, h with their
+    set-points or references.
+
+    Parameters
+    ----------
+    result : Result
+        The run.
+    nominal : mapping, optional
+        Input -> the signal holding its nominal value (HEOL's u*).
+    references : mapping, optional
+        Output -> a reference-trajectory signal (default: the set-point).
+    """
+    nominal = nominal or {}
+    references = references or {}
+
+    def input_panel(u):
+        lines = [Line(u, u, "-", "tab:blue")]
+        if u in nominal:
+            lines.append(reference(nominal[u], "nominal control"))
+        return Panel(f"{u} ({result.units.get(u, '')})", tuple(lines))
+
+    def output_panel(y):
+        ref = references.get(y, f"{y}_sp")
+        label = "reference trajectory" if y in references else "set-point"
+        return Panel(f"{y} ({result.units.get(y, '')})", (measured(y), reference(ref, label)))
+
+    return [input_panel("Tc"), input_panel("F"), output_panel("c"),
+            Panel(f"T ({result.units.get('T', '')})", (measured("T"),)), output_panel("h")]

@@ -9,7 +9,9 @@ from typing import Sequence
 
 import casadi as ca
 
+from ..flatness import FlatSystem
 from ..plant import Plant
+from ..plotting import Line, Panel, reference
 from ..scenario import Scenario
 
 TWO_TANKS_PARAMS = {"s1": 1.0, "s2": 1.0, "k1": 0.6, "k2": 0.5}
@@ -73,20 +75,55 @@ def two_tanks_scenario(
     noise_std: float = 0.1,
     schedule: Sequence[tuple[float, float]] = TWO_TANKS_SCHEDULE,
     duration: float = 400.0,
+    control_period: float = 0.1,
 ) -> Scenario:
     """The paper's two-tank run: 400 s, 0.1 s sampling, noisy h2, the true plant perturbed by ``nabla``.
 
     The run starts at the *nominal* steady state of the first set-point, so with ``nabla != 0``
-    the true plant starts off its equilibrium.
+    the true plant starts off its equilibrium. ``control_period`` (a multiple of the 0.1-s
+    sampling; the NMPC experiment uses 1 s) is the time between control moves.
     """
     nominal = two_tanks()
     first = float(schedule[0][1])
     op = nominal.steady_state(fix={"h2": first}, guess={"h1": first, "u": 1.0})
     return Scenario(
-        duration=duration, sample_time=0.1, control_period=0.1,
+        duration=duration, sample_time=0.1, control_period=control_period,
         x0={"h1": op["h1"], "h2": op["h2"]}, u0={"u": op["u"]},
         setpoints={"h2": list(schedule)},
         noise_std=noise_std,
         true_plant=two_tanks(nabla=nabla),
         name=f"two-tanks-nabla{nabla:g}-noise{noise_std:g}",
     )
+
+
+#: The flat output of the tanks (relative degree 2 in u).
+TWO_TANKS_FLAT_OUTPUTS = ("h2",)
+
+
+def two_tanks_flat_system() -> FlatSystem:
+    """The nominal tanks' flat output h2 with the paper's homeostat ``alpha = 1/s2``."""
+    model = two_tanks()
+    return FlatSystem(model, list(TWO_TANKS_FLAT_OUTPUTS), alpha={"h2": 1 / model.p.s2})
+
+
+def two_tanks_panels(result, nominal_input: str | None = None, reference_output: str | None = None) -> list[Panel]:
+    """The paper's figure layout: u (with u* if given); set-point or reference y* and y; h1 and h2.
+
+    Parameters
+    ----------
+    result : Result
+        The run.
+    nominal_input : str, optional
+        The signal of the nominal input ``u*`` (HEOL).
+    reference_output : str, optional
+        The signal of the reference ``y*`` (default: the set-point).
+    """
+    u_lines = [Line("u", "u", "-", "tab:blue")]
+    if nominal_input:
+        u_lines.append(reference(nominal_input, "u*"))
+    y_ref = reference(reference_output, "y*") if reference_output else reference("h2_sp", "set-point")
+    return [
+        Panel("u", tuple(u_lines)),
+        Panel("y = h2", (Line("h2", "y", "-", "black"), y_ref)),
+        Panel("tank levels", (Line("h1", "h1", "-", "tab:blue"), Line("h2", "h2", "-", "tab:orange"))),
+    ]

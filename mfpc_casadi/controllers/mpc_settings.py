@@ -1,0 +1,182 @@
+"""The settings NMPC and LinearMPC share, and the one way both are built from them.
+
+:class:`MPCSettings` holds the fields both controllers have (horizon, weights, controlled
+outputs, disturbance model, estimator noise, preview, bounds, solver options);
+:class:`~mfpc_casadi.NMPCSettings` and :class:`~mfpc_casadi.LinearMPCSettings` add their own.
+Both controllers take ``settings=None, **fields`` (:func:`settings_from`), so one dictionary of
+shared fields builds either::
+
+    common = dict(n_horizon=10, Q=[1e4, 0.0, 1e4], R=[1e-2, 1e2], disturbance_model="auto")
+    mc.NMPC(**common), mc.LinearMPC(operating_point, **common)
+
+Examples
+--------
+>>> s = MPCSettings(n_horizon=10, Q=[1.0, 2.0])
+>>> s.n_horizon, s.disturbance_model
+(10, 'auto')
+>>> MPCSettings(n_horizon=0)  # doctest: +ELLIPSIS
+Traceback (most recent call last):
+...
+mfpc_casadi.controllers.mpc_common.MPCError: n_horizon must be a whole number of control periods >= 1, got 0 ...
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import ClassVar, Mapping, Sequence
+
+import numpy as np
+
+from ..checks import weight_matrix
+from ..glossary import RETIRED
+from .mpc_common import DisturbanceModel, MPCError, check_disturbance_setting
+
+#: The numpydoc entries of the shared fields; each settings class's docstring includes them.
+SHARED_FIELDS_DOC = """
+    n_horizon : int
+        Prediction horizon, a count of control periods (>= 1); the horizon as a time is the
+        controller's ``horizon`` property, ``n_horizon * control_period``. Default: 20.
+    Q : float, sequence or matrix
+        Weight of the measured outputs' deviations from their steady-state targets: a scalar (times
+        the identity), one entry per measured output or an ``(ny, ny)`` symmetric PSD matrix. The
+        targets put the controlled outputs at their set-points; the others where the steady
+        state puts them. Default: 1.
+    R : float, sequence or matrix
+        Weight of the inputs' deviations from their steady-state targets (scalar, per input or
+        ``(nu, nu)``; positive definite for LinearMPC). Default: 1.
+    rate_weight : float, sequence, matrix or None
+        Weight of the input moves ``u_k - u_(k-1)`` per control period, ``u_(-1)`` being the
+        input applied before the solve (same shapes as R). Default: None (no move penalty).
+    terminal_weight : "lqr", matrix or None
+        Weight of the state's deviation from its target at the horizon's end (scalar, per state
+        or ``(nx, nx)``). ``"lqr"``: the Riccati cost-to-go of the linearized model (discrete
+        ``control.dare`` in LinearMPC; continuous-time, at the initial state and input, in NMPC).
+        None: no terminal term (LinearMPC then weighs ``x_N`` like the other predicted states).
+        Default: None in NMPC, ``"lqr"`` in LinearMPC (its unconstrained first move is then the
+        LQR feedback).
+    controlled_outputs : sequence of str or None
+        The outputs driven to their set-points; None: those with a set-point at t = 0.
+        NMPC needs as many as inputs; LinearMPC at most as many. Default: None.
+    disturbance_model : DisturbanceModel, "auto" or None
+        Integrating disturbances estimated for offset-free tracking; ``"auto"``: chosen from the
+        linearized model (:func:`~mfpc_casadi.controllers.mpc_common.choose_disturbances`:
+        input disturbances first, then output disturbances, while detectable, up to one per
+        measured output); None: none (a constant unmeasured disturbance then leaves an offset).
+        Default: ``"auto"``.
+    process_noise_std : float, sequence or mapping
+        Estimator process-noise standard deviation of each state per estimator sample (NMPC's
+        EKF runs at the sample time, LinearMPC's Kalman filter at the control period).
+        Default: 1e-3.
+    disturbance_noise_std : float, sequence or mapping
+        Standard deviation of each disturbance's random-walk step per estimator sample (larger:
+        faster disturbance estimates, noisier inputs). Default: 1e-3.
+    measurement_noise_std : float, sequence or mapping
+        Measurement-noise standard deviation per measured output (> 0). Default: 1e-2.
+    preview : bool
+        Use the scenario's future set-points over the horizon (False: the current one
+        throughout, as the model-free controllers see it). Default: True.
+    input_bounds : mapping
+        Tighter input bounds than the plant's, ``{name: (lower, upper)}``. Default: none.
+    state_bounds : mapping
+        Tighter state bounds than the plant's, ``{name: (lower, upper)}``. Default: none.
+    solver_options : mapping
+        Options of the CasADi solver plugin (``nlpsol``/IPOPT for NMPC, ``conic`` for LinearMPC),
+        over quiet defaults. Default: none."""
+
+
+def _check_weight(name: str, value, error, definite: bool = False, allow_none: bool = False) -> None:
+    """Symmetry and (semi)definiteness now; the size is checked against the plant at reset."""
+    if value is None and allow_none:
+        return
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim > 2 or (arr.ndim == 2 and arr.shape[0] != arr.shape[1]):
+        raise error(f"{name} has shape {arr.shape}, expected a square matrix")
+    weight_matrix(name, value, 1 if arr.ndim == 0 else arr.shape[0], definite=definite, error=error)
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    __doc__ = """The settings NMPC and LinearMPC share (time in the plant's unit; weights on squared deviations).
+
+    The weights act on deviations from the steady-state target ``(x_s, u_s)`` that puts the
+    controlled outputs at their set-points (given the disturbance estimate). Plant-independent
+    checks run here; sizes are checked against the plant when the controller is reset.
+
+    Attributes
+    ----------""" + SHARED_FIELDS_DOC + "\n"
+
+    #: The error raised for a bad setting (each controller's settings class names its own).
+    _error: ClassVar[type[ValueError]] = MPCError
+
+    n_horizon: int = 20
+    Q: float | Sequence[float] | np.ndarray = 1.0
+    R: float | Sequence[float] | np.ndarray = 1.0
+    rate_weight: float | Sequence[float] | np.ndarray | None = None
+    terminal_weight: str | float | Sequence[float] | np.ndarray | None = None
+    controlled_outputs: Sequence[str] | None = None
+    disturbance_model: DisturbanceModel | str | None = "auto"
+    process_noise_std: float | Sequence[float] | Mapping[str, float] = 1e-3
+    disturbance_noise_std: float | Sequence[float] | Mapping[str, float] = 1e-3
+    measurement_noise_std: float | Sequence[float] | Mapping[str, float] = 1e-2
+    preview: bool = True
+    input_bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    state_bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    solver_options: Mapping = field(default_factory=dict)
+
+    def __post_init__(self):
+        error = self._error
+        n = self.n_horizon
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise error(f"n_horizon must be a whole number of control periods >= 1, got {n!r} "
+                        "(a horizon shorter than one control period cannot hold a single input)")
+        _check_weight("Q", self.Q, error)
+        _check_weight("R", self.R, error)
+        _check_weight("rate_weight", self.rate_weight, error, allow_none=True)
+        if not (isinstance(self.terminal_weight, str) and self.terminal_weight == "lqr"):
+            if isinstance(self.terminal_weight, str):
+                raise error(f"terminal_weight must be 'lqr', a weight or None, got {self.terminal_weight!r}")
+            _check_weight("terminal_weight", self.terminal_weight, error, allow_none=True)
+        if self.controlled_outputs is not None:
+            if isinstance(self.controlled_outputs, str):
+                raise error(f"controlled_outputs must be a sequence of names, got the string "
+                            f"{self.controlled_outputs!r}")
+            object.__setattr__(self, "controlled_outputs", tuple(self.controlled_outputs))
+        check_disturbance_setting(self.disturbance_model, error)
+        if not isinstance(self.preview, (bool, np.bool_)):
+            raise error(f"preview must be True or False, got {self.preview!r}")
+
+
+def settings_from(cls: type[MPCSettings], settings: MPCSettings | None, fields: Mapping, owner: str) -> MPCSettings:
+    """``settings`` (default ``cls()``) with ``fields`` replaced; a clear error for an unknown field.
+
+    Parameters
+    ----------
+    cls : type
+        The controller's settings class (a subclass of :class:`MPCSettings`).
+    settings : MPCSettings or None
+        An instance of ``cls`` to start from.
+    fields : mapping
+        Fields to replace (the controller's keyword arguments).
+    owner : str
+        The controller's name, for the messages.
+    """
+    error = cls._error
+    if settings is None:
+        settings = cls()
+    elif not isinstance(settings, cls):
+        raise error(f"{owner} settings must be a {cls.__name__}, got {type(settings).__name__} {settings!r} "
+                    f"(give the other settings by keyword, e.g. {owner}(n_horizon=10))")
+    valid = [f.name for f in dataclasses.fields(cls)]
+    unknown = [k for k in fields if k not in valid]
+    if unknown:
+        hints = []
+        for k in unknown:
+            if k == "horizon":
+                hints.append("horizon -> n_horizon (a count of control periods; the controller's horizon "
+                             "property is the time n_horizon * control_period)")
+            elif k in RETIRED and RETIRED[k] in valid:
+                hints.append(f"{k} -> {RETIRED[k]}")
+        renamed = f" (renamed: {'; '.join(hints)})" if hints else ""
+        raise error(f"unknown {owner} setting(s) {unknown}{renamed}; valid settings: {', '.join(valid)}")
+    return dataclasses.replace(settings, **fields) if fields else settings
