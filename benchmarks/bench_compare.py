@@ -1,7 +1,7 @@
 """Controller step time of every registered comparison experiment, per plant, in one run.
 
 Run: ``python benchmarks/bench_compare.py [--repeat 3]``. For each plant key of the registry
-(``cstr``, ``tanks``, ...) every experiment that takes part in comparisons is run ``repeat``
+(``cstr``, ``two_tanks``, ...) every experiment that takes part in comparisons is run ``repeat``
 times; the median controller step (``Result.metrics().to_dict()["timing"]``, only calls that computed a
 new input) is taken over the runs' medians. Then the ratio MFPC update / NMPC step for each
 plant where both ``<plant>-mfpc`` and ``<plant>-nmpc`` are registered. Works with whatever is
@@ -31,7 +31,7 @@ def machine() -> str:
 
 
 def plant_keys() -> list[str]:
-    return sorted({experiments.get(name).plant for name in experiments.names()})
+    return sorted({experiments.get(name).plant_key for name in experiments.names()})
 
 
 def step_median(exp, repeat: int) -> tuple[float | None, float | None, int, str, float]:

@@ -14,6 +14,8 @@ from .plant import Bounds, NonUniqueSteadyStateWarning, NotSteadyStateWarning, P
 from .result import Outcome, Result, SolverHealth
 from .scenario import InputBias, ParameterStep, Scenario, ScenarioError, Schedule, piecewise_constant
 from .simulate import IntegrationWarning, SimulationError, simulate, simulate_many
+from .grids import (Axis, disturbance_axis, noise_axis, param_axis, scenario_grid, setpoint_axis,
+                    true_plant_axis)
 
 # Model-free core: estimator, closed-form MFPC, iP/MFPC controllers, stability.
 from .estimation import AlgebraicEstimator, EstimatorError, EstimatorWeights, estimate_F, estimator_weights
@@ -38,6 +40,9 @@ from .controllers.mpc_settings import MPCSettings
 from .controllers.linear_mpc import LinearMPC, LinearMPCError, LinearMPCSettings
 from .controllers.nmpc import NMPC, NMPCError, NMPCSettings
 
+# Comparisons at scale: many runs, one table.
+from .study import Comparison, StudyError, compare
+
 __all__ = [
     # foundation
     "Bounds", "Plant", "PlantError", "Symbols", "NotSteadyStateWarning", "NonUniqueSteadyStateWarning",
@@ -60,5 +65,8 @@ __all__ = [
     "OCPProblem", "DirectCollocation", "CollocationNLP", "CollocationOCP", "CollocationScheme", "OCPSolution",
     "collocation_scheme", "solve_ultra_local_ocp", "ExtendedKalmanFilter", "SteadyStateKalmanFilter",
     "NMPC", "NMPCSettings", "NMPCError",
+    # comparisons at scale
+    "compare", "Comparison", "StudyError", "scenario_grid", "Axis", "true_plant_axis", "param_axis", "noise_axis",
+    "disturbance_axis", "setpoint_axis",
 ]
 __version__ = "0.2.0"

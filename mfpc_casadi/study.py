@@ -1,0 +1,421 @@
+"""Comparisons of controllers on any plant: many runs, one table, resumable.
+
+:func:`compare` runs every controller on every scenario for every seed — one run per
+``(controller, scenario, seed)`` — here, on a process pool or on a dask cluster (any
+``concurrent.futures.Executor``), and returns a :class:`Comparison`: a pandas table with one row
+per run (the outcome and the flat metrics, :meth:`~mfpc_casadi.metrics.Metrics.flat`), summaries,
+figures and files. With ``store=DIR`` every finished run is written at once (atomically), and
+a second call with the same store runs only what is missing: an interrupted study resumes.
+
+Examples
+--------
+>>> import functools
+>>> import mfpc_casadi as mc
+>>> from mfpc_casadi import plants
+>>> controllers = {"PI": functools.partial(mc.PI, [mc.PILoop("h2", "u", kp=0.5, ti=20.0)])}
+>>> cmp = mc.compare(plants.two_tanks(), controllers, plants.two_tanks_scenario(duration=20.0), seeds=2,
+...                  progress=False)
+>>> cmp.table[["controller", "seed", "ok"]].values.tolist()
+[['PI', 0, True], ['PI', 1, True]]
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+from concurrent.futures import Executor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+from .controllers.base import Controller
+from .files import atomic_write_text
+from .plant import Plant
+from .result import Result
+from .scenario import Scenario
+from .simulate import simulate
+
+#: What a comparison keeps of each run: the metrics row only, or the whole Result too.
+KEEP = ("metrics", "results")
+
+
+class StudyError(ValueError):
+    """A comparison's settings are not usable (the message names the bad value)."""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run of a study: which controller, which scenario, which seed."""
+
+    controller: str
+    scenario: str
+    seed: int
+
+    @property
+    def key(self) -> str:
+        """File-name-safe identity of the run (``<controller>__<scenario>__<seed>``)."""
+        raw = f"{self.controller}__{self.scenario}__{self.seed}"
+        safe = "".join(c if c.isalnum() or c in "-_.=+" else "_" for c in raw)
+        return safe if safe == raw else f"{safe}-{hashlib.sha1(raw.encode()).hexdigest()[:8]}"
+
+
+def _check_controllers(controllers) -> dict[str, Callable[[], Controller]]:
+    if isinstance(controllers, Mapping):
+        items = list(controllers.items())
+    elif isinstance(controllers, Sequence) and all(isinstance(i, tuple) and len(i) == 2 for i in controllers):
+        items = list(controllers)
+    else:
+        raise StudyError("controllers must map a name to a factory, e.g. {'MFPC': lambda: mc.MFPC([...])}")
+    names = [n for n, _ in items]
+    if len(set(names)) != len(names):
+        raise StudyError(f"controller names must be unique, got {names}")
+    for name, factory in items:
+        if not isinstance(name, str) or not name:
+            raise StudyError(f"controller names must be non-empty strings, got {name!r}")
+        if not callable(factory) or isinstance(factory, Controller):
+            raise StudyError(f"controller {name!r}: give a factory (a callable returning a fresh controller), "
+                             f"not {type(factory).__name__}; e.g. functools.partial(mc.MFPC, loops)")
+        made = factory()
+        if not isinstance(made, Controller):
+            raise StudyError(f"controller {name!r}: the factory returned {type(made).__name__}, not a Controller")
+    return dict(items)
+
+
+def _check_scenarios(plant: Plant, scenarios) -> dict[str, Scenario]:
+    if isinstance(scenarios, Scenario):
+        scenarios = {scenarios.name or "scenario": scenarios}
+    if isinstance(scenarios, Mapping):
+        items = list(scenarios.items())
+    elif isinstance(scenarios, Sequence) and all(isinstance(i, tuple) and len(i) == 2 for i in scenarios):
+        items = list(scenarios)
+    else:
+        raise StudyError("scenarios must be a Scenario or map a name to a Scenario (see mc.scenario_grid)")
+    names = [n for n, _ in items]
+    if len(set(names)) != len(names):
+        raise StudyError(f"scenario names must be unique, got {names}")
+    for name, sc in items:
+        if not isinstance(sc, Scenario):
+            raise StudyError(f"scenario {name!r} is a {type(sc).__name__}, not a Scenario")
+        try:
+            sc.validate(plant)
+        except ValueError as err:
+            raise StudyError(f"scenario {name!r} does not fit plant {plant.name!r}: {err}") from None
+    return dict(items)
+
+
+def _check_seeds(seeds) -> list[int]:
+    if seeds is None:
+        return [0]
+    if isinstance(seeds, bool):
+        raise StudyError(f"seeds must be a count or a sequence of non-negative integers, got {seeds!r}")
+    if isinstance(seeds, int):
+        if seeds < 1:
+            raise StudyError(f"seeds must be a positive count, got {seeds}")
+        return list(range(seeds))
+    if isinstance(seeds, (str, bytes)) or not isinstance(seeds, Sequence):
+        raise StudyError(f"seeds must be a count or a sequence of non-negative integers, got {seeds!r}")
+    out = list(seeds)
+    if not out or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in out):
+        raise StudyError(f"seeds must be non-negative integers, got {out}")
+    if len(set(out)) != len(out):
+        raise StudyError(f"seeds must be distinct, got {out}")
+    return out
+
+
+def run_job(plant: Plant, factory: Callable[[], Controller], scenario: Scenario, job: Job,
+            keep: str = "metrics") -> tuple[dict, Result | None]:
+    """Run one job; its table row and (with ``keep="results"``) its Result.
+
+    A run that fails — the controller raises, at reset or later — is a row with ``failed`` set
+    and the reason in ``status``; it never stops the study.
+
+    Parameters
+    ----------
+    plant : Plant
+        The controllers' model.
+    factory : callable
+        Makes the controller.
+    scenario : Scenario
+        The run's scenario.
+    job : Job
+        Its identity (the seed is used).
+    keep : {"metrics", "results"}
+        Whether the Result comes back too.
+    """
+    base = {"controller": job.controller, "scenario": job.scenario, "seed": job.seed}
+    try:
+        result = simulate(plant, factory(), scenario, seed=job.seed, on_error="record")
+    except Exception as err:  # noqa: BLE001 - recorded: a study goes on
+        return {**base, "ok": False, "diverged": False, "failed": True,
+                "status": f"failed before the run: {type(err).__name__}: {err}"}, None
+    row = {**result.metrics().flat(), **base}
+    return row, (result if keep == "results" else None)
+
+
+def _fingerprint(plant: Plant, controllers: Mapping, scenarios: Mapping) -> dict:
+    """What identifies a study in its store: the plant, the scenarios, the controllers' names."""
+    def plant_id(p: Plant) -> dict:
+        return {"name": p.name, "states": list(p.state_names), "inputs": list(p.input_names),
+                "outputs": list(p.output_names), "params": p.params,
+                "bounds": {k: [b.lower, b.upper] for k, b in sorted(p.bounds.items())}}
+
+    def scenario_id(sc: Scenario) -> str:
+        text = repr(sc) + json.dumps(plant_id(sc.true_plant) if sc.true_plant else None, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    return {"plant": plant_id(plant), "controllers": sorted(controllers),
+            "scenarios": {name: scenario_id(sc) for name, sc in scenarios.items()}}
+
+
+class _Store:
+    """A folder of finished runs: ``study.json`` (the fingerprint) and ``runs/<job>.json``."""
+
+    def __init__(self, directory, fingerprint: dict):
+        self.dir = Path(directory)
+        self.runs = self.dir / "runs"
+        self.runs.mkdir(parents=True, exist_ok=True)
+        meta = self.dir / "study.json"
+        if meta.exists():
+            known = json.loads(meta.read_text())
+            if known.get("plant") != fingerprint["plant"] or any(
+                    known.get("scenarios", {}).get(k, v) != v for k, v in fingerprint["scenarios"].items()):
+                raise StudyError(f"store {self.dir} holds a different study (another plant or other scenarios "
+                                 "under the same names); use a new store folder")
+            merged = {**fingerprint, "controllers": sorted(set(known.get("controllers", [])) | set(fingerprint["controllers"])),
+                      "scenarios": {**known.get("scenarios", {}), **fingerprint["scenarios"]}}
+        else:
+            merged = fingerprint
+        atomic_write_text(meta, json.dumps(merged, indent=1, default=str))
+
+    def load(self, job: Job) -> dict | None:
+        path = self.runs / f"{job.key}.json"
+        return json.loads(path.read_text()) if path.exists() else None
+
+    def save(self, job: Job, row: dict) -> None:
+        atomic_write_text(self.runs / f"{job.key}.json", json.dumps(row, default=_json_default))
+
+
+def _json_default(value):
+    if hasattr(value, "item"):  # numpy scalars
+        return value.item()
+    return str(value)
+
+
+def _progress_bar(total: int, progress):
+    if progress is None:
+        progress = sys.stderr.isatty() and not os.environ.get("CI")
+    if not progress or total == 0:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc="runs", unit="run")
+
+
+def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Executor | None = None,
+            store=None, progress: bool | None = None, keep: str = "metrics") -> "Comparison":
+    """Run every controller on every scenario for every seed; one table row per run.
+
+    Parameters
+    ----------
+    plant : Plant
+        The controllers' model (a scenario's ``true_plant`` is what is simulated).
+    controllers : mapping of str to callable
+        Name -> factory returning a fresh controller (module-level functions or
+        ``functools.partial`` for process and distributed executors, which pickle them).
+    scenarios : Scenario or mapping of str to Scenario
+        One scenario, or named ones (e.g. from :func:`~mfpc_casadi.grids.scenario_grid`).
+    seeds : int or sequence of int, optional
+        Noise seeds: a count ``N`` (seeds ``0 .. N-1``) or the seeds themselves (default ``[0]``).
+    executor : concurrent.futures.Executor, optional
+        Where runs go: default here, one after the other; a ``ProcessPoolExecutor``; a dask
+        ``Client.get_executor(pure=False)`` (``pure=True`` would merge runs with equal
+        arguments).
+    store : path, optional
+        A folder where every finished run is written at once; runs found there are not run again.
+    progress : bool, optional
+        A progress bar (default: on in a terminal, off under CI).
+    keep : {"metrics", "results"}
+        ``"results"`` keeps every run's whole :class:`~mfpc_casadi.result.Result` (memory!);
+        default only the metrics.
+
+    Returns
+    -------
+    Comparison
+    """
+    if keep not in KEEP:
+        raise StudyError(f"keep must be one of {KEEP}, got {keep!r}")
+    if not isinstance(plant, Plant):
+        raise StudyError(f"compare needs a Plant, got {type(plant).__name__}")
+    controllers = _check_controllers(controllers)
+    scenarios = _check_scenarios(plant, scenarios)
+    seeds = _check_seeds(seeds)
+    jobs = [Job(c, s, seed) for c in controllers for s in scenarios for seed in seeds]
+    stored = _Store(store, _fingerprint(plant, controllers, scenarios)) if store is not None else None
+    rows: dict[Job, dict] = {}
+    results: dict[Job, Result] = {}
+    todo = []
+    for job in jobs:
+        found = stored.load(job) if stored is not None and keep == "metrics" else None
+        if found is not None:
+            rows[job] = found
+        else:
+            todo.append(job)
+    bar = _progress_bar(len(todo), progress)
+    try:
+        for job, (row, result) in _execute(plant, controllers, scenarios, todo, executor, keep):
+            rows[job] = row
+            if result is not None:
+                results[job] = result
+            if stored is not None:
+                stored.save(job, row)
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return Comparison.from_rows([rows[j] for j in jobs], results={j: results[j] for j in jobs if j in results},
+                                plant_name=plant.name)
+
+
+def _execute(plant, controllers, scenarios, jobs, executor, keep):
+    """``(job, (row, result))`` as runs finish."""
+    if executor is None:
+        for job in jobs:
+            yield job, run_job(plant, controllers[job.controller], scenarios[job.scenario], job, keep)
+        return
+    futures = {executor.submit(run_job, plant, controllers[j.controller], scenarios[j.scenario], j, keep): j
+               for j in jobs}
+    try:
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        raise
+
+
+@dataclass
+class Comparison:
+    """The outcome of :func:`compare`.
+
+    Attributes
+    ----------
+    table : pandas.DataFrame
+        One row per run: ``controller``, ``scenario``, ``seed``, the outcome (``ok``,
+        ``diverged``, ``failed``, ``status``), what the controller must know (``knowledge``) and
+        the flat metrics (``h2.iae``, ``h2.final_abs_error``, ``u.total_variation``,
+        ``solver.failures``, ``step_median_s``, ...).
+    results : dict
+        ``Job -> Result`` when ``compare(..., keep="results")``.
+    plant_name : str
+        The plant's name.
+    """
+
+    table: object
+    results: dict = field(default_factory=dict)
+    plant_name: str = ""
+
+    @classmethod
+    def from_rows(cls, rows: list[dict], results: dict | None = None, plant_name: str = "") -> "Comparison":
+        """Build from table rows (what :func:`run_job` returns)."""
+        import pandas as pd
+
+        front = ["controller", "scenario", "seed", "ok", "diverged", "failed", "status", "knowledge"]
+        table = pd.DataFrame(rows)
+        table = table[[c for c in front if c in table] + [c for c in table if c not in front]]
+        return cls(table=table, results=dict(results or {}), plant_name=plant_name)
+
+    def error_columns(self) -> list[str]:
+        """The ``<output>.<error>`` columns (IAE, ISE, max and final error)."""
+        return [c for c in self.table.columns
+                if c.endswith((".iae", ".ise", ".max_abs_error", ".final_abs_error"))]
+
+    def summary(self, by: Sequence[str] = ("controller", "scenario"), columns: Sequence[str] | None = None):
+        """Per controller (and scenario): mean, std, median and worst of each error column, the
+        number of runs and of diverged or failed ones.
+
+        Parameters
+        ----------
+        by : sequence of str
+            Grouping columns.
+        columns : sequence of str, optional
+            Metric columns (default: :meth:`error_columns`).
+        """
+        import pandas as pd
+
+        t = self.table
+        cols = list(columns or self.error_columns())
+        grouped = t.groupby(list(by), sort=False)
+        stats = grouped[cols].agg(["mean", "std", "median", "max"]).rename(columns={"max": "worst"}, level=1)
+        stats.columns = [f"{c}.{s}" for c, s in stats.columns]
+        counts = pd.DataFrame({"runs": grouped.size(), "diverged": grouped["diverged"].sum(),
+                               "failed": grouped["failed"].sum()})
+        return counts.join(stats).reset_index()
+
+    def to_markdown(self, by: Sequence[str] = ("controller", "scenario"), columns: Sequence[str] | None = None) -> str:
+        """The summary as a GitHub Markdown table.
+
+        Parameters
+        ----------
+        by : sequence of str
+            Grouping columns.
+        columns : sequence of str, optional
+            Metric columns (default: :meth:`error_columns`).
+        """
+        from .summary import markdown_table
+
+        return markdown_table(self.summary(by, columns).to_dict("records"))
+
+    def save(self, directory) -> list[Path]:
+        """Write ``runs.csv``, ``runs.parquet`` (where pyarrow is installed), ``summary.md`` and the
+        figures in ``directory`` (atomically); returns the paths.
+
+        Parameters
+        ----------
+        directory : path
+            Output folder (created).
+        """
+        from .files import atomic_path
+
+        out = Path(directory)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = [atomic_write_text(out / "runs.csv", self.table.to_csv(index=False)),
+                 atomic_write_text(out / "summary.md", self.to_markdown())]
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            pass
+        else:
+            with atomic_path(out / "runs.parquet") as tmp:
+                self.table.to_parquet(tmp, index=False)
+            paths.append(out / "runs.parquet")
+        paths += self._save_figures(out)
+        return paths
+
+    def _save_figures(self, out: Path) -> list[Path]:
+        import matplotlib.pyplot as plt
+
+        from .files import atomic_path
+
+        paths = []
+        for name, fig in self.plot().items():
+            with atomic_path(out / f"{name}.png") as tmp:
+                fig.savefig(tmp, dpi=110)
+            plt.close(fig)
+            paths.append(out / f"{name}.png")
+        return paths
+
+    def plot(self) -> dict:
+        """Figures by name: ``"overlay"`` (outputs and inputs of each controller, first seed and
+        scenario; needs ``keep="results"``) and, with several seeds or scenarios,
+        ``"distributions"`` (box plots of each error column per controller)."""
+        from .comparison_plots import distribution_figure, overlay_figure
+
+        figs = {}
+        if self.results:
+            figs["overlay"] = overlay_figure(self)
+        if len(self.table) > self.table["controller"].nunique():
+            figs["distributions"] = distribution_figure(self)
+        return figs
