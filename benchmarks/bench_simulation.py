@@ -14,6 +14,7 @@ import numpy as np
 
 import mfpc_casadi as mc
 from mfpc_casadi import experiments, plants
+from mfpc_casadi.simulate import choose_integration
 
 
 def best_of(func, repeat: int = 5) -> float:
@@ -41,7 +42,8 @@ def main() -> None:
         x = true.state_vector(scenario.x0)
         u = model.input_vector(scenario.u0)
         p = true.param_vector()
-        rk4 = true.stepper(scenario.sample_time, "rk4", scenario.substeps)
+        _, substeps = choose_integration(true, scenario, x, u, p)  # what simulate uses
+        rk4 = true.stepper(scenario.sample_time, "rk4", substeps)
         cvodes = true.stepper(scenario.sample_time, "cvodes")
         t_rk4 = per_call(lambda: rk4(x, u, p))
         t_cv = per_call(lambda: cvodes(x, u, p), n=300)

@@ -17,6 +17,7 @@ deviation ``sigma`` gives an estimate noise of about ``sigma sqrt(12 Ts / T^3)``
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 from dataclasses import dataclass
@@ -135,6 +136,13 @@ def estimator_weights(n_intervals: int, sample_time: float, rule: str = "exact")
     ts = positive("sample_time", sample_time, EstimatorError)
     if rule not in ("exact", "trapezoid"):
         raise EstimatorError(f"unknown rule {rule!r}; use 'exact' or 'trapezoid'")
+    wy, wu = _weights(n, float(ts), rule)
+    return EstimatorWeights(wy.copy(), wu.copy(), ts)
+
+
+@functools.lru_cache(maxsize=256)
+def _weights(n: int, ts: float, rule: str) -> tuple[np.ndarray, np.ndarray]:
+    """The checked weights (read-only; a pure function of its arguments, computed once per window)."""
     T = n * ts
     s = np.arange(n + 1) * ts
     try:
@@ -145,7 +153,9 @@ def estimator_weights(n_intervals: int, sample_time: float, rule: str = "exact")
     except (OverflowError, ZeroDivisionError):  # T**3 or ts**2 outside double precision
         wy, wu = np.full(n + 1, math.nan), np.full(n, math.nan)
     _check_weights(wy, wu, n, ts, T, rule)
-    return EstimatorWeights(wy, wu, ts)
+    wy.setflags(write=False)
+    wu.setflags(write=False)
+    return wy, wu
 
 
 def _interval_count(n_intervals) -> int:
@@ -205,6 +215,67 @@ def _raw_weights(n: int, ts: float, T: float, s: np.ndarray, rule: str) -> tuple
     return wy, wu
 
 
+def fir_estimate(y_weights: np.ndarray, u_weights: np.ndarray, alpha, y_window, u_window):
+    """The estimator's FIR filter: ``F = y_window @ y_weights + alpha * (u_window @ u_weights)``.
+
+    The one formula of the estimate, shared by :class:`AlgebraicEstimator` (one window),
+    :func:`estimate_F` (every window of a record) and :class:`BatchAlgebraicEstimator` (one
+    window per run, a leading batch axis: one matrix product over ``(B, N + 1)``).
+
+    Parameters
+    ----------
+    y_weights : numpy.ndarray, shape (N + 1,)
+        Weights of the output samples (:func:`estimator_weights`).
+    u_weights : numpy.ndarray, shape (N,)
+        Weights of the held inputs.
+    alpha : float or numpy.ndarray
+        The ultra-local model's ``alpha`` (one per row for a batch).
+    y_window : numpy.ndarray, shape (N + 1,) or (B, N + 1)
+        The window's output samples, oldest first.
+    u_window : numpy.ndarray, shape (N,) or (B, N)
+        The inputs held between them.
+
+    Returns
+    -------
+    float or numpy.ndarray
+        A float for one window (Python floats: an overflow gives ``inf`` without a warning),
+        an array of ``B`` estimates for a batch.
+
+    Examples
+    --------
+    >>> w = estimator_weights(4, 0.1)
+    >>> y = 1.0 + 0.1 * np.arange(5)                 # dy/dt = 1 with u = 0: F = 1
+    >>> round(fir_estimate(w.y_weights, w.u_weights, 2.0, y, np.zeros(4)), 12)
+    1.0
+    >>> fir_estimate(w.y_weights, w.u_weights, np.array([2.0, 3.0]), np.stack([y, y]), np.zeros((2, 4))).round(12)
+    array([1., 1.])
+    """
+    yw, uw = y_window.dot(y_weights), u_window.dot(u_weights)
+    if isinstance(yw, np.ndarray):
+        return yw + alpha * uw
+    return float(yw) + alpha * float(uw)
+
+
+def ultra_local_prediction(y_last, F, alpha, u_prev, sample_time: float):
+    """``y_last + Ts (F + alpha u_prev)``: the ultra-local model's next sample, which replaces a
+    missing measurement (scalars, or arrays with a leading batch axis).
+
+    Parameters
+    ----------
+    y_last : float or numpy.ndarray
+        The previous sample.
+    F : float or numpy.ndarray
+        The last estimate of ``F``.
+    alpha : float or numpy.ndarray
+        The ultra-local model's ``alpha``.
+    u_prev : float or numpy.ndarray
+        The input applied since the previous sample.
+    sample_time : float
+        ``Ts``.
+    """
+    return y_last + sample_time * (F + alpha * u_prev)
+
+
 def estimate_F(y, u, alpha: float, sample_time: float, window: float | None = None, rule: str = "exact"):
     """Batch estimates of ``F`` from sampled data.
 
@@ -240,7 +311,7 @@ def estimate_F(y, u, alpha: float, sample_time: float, window: float | None = No
     if window is None:
         w = estimator_weights(u.size, sample_time, rule)
         with np.errstate(all="ignore"):
-            F = float(w.y_weights @ y + alpha * (w.u_weights @ u))
+            F = fir_estimate(w.y_weights, w.u_weights, alpha, y, u)
         if not math.isfinite(F) and np.all(np.isfinite(y)) and np.all(np.isfinite(u)):
             raise _overflow_error(alpha, sample_time, y, u)
         return F
@@ -251,13 +322,29 @@ def estimate_F(y, u, alpha: float, sample_time: float, window: float | None = No
         yw = np.lib.stride_tricks.sliding_window_view(y, n + 1)
         uw = np.lib.stride_tricks.sliding_window_view(u, n)[: yw.shape[0]]
         with np.errstate(all="ignore"):
-            out[n:] = yw @ w.y_weights + alpha * (uw @ w.u_weights)
+            out[n:] = fir_estimate(w.y_weights, w.u_weights, alpha, yw, uw)
         if not np.all(np.isfinite(out[n:])):
             # NaN data give NaN estimates (as documented); finite data must give finite ones
             finite_data = np.all(np.isfinite(yw), axis=1) & np.all(np.isfinite(uw), axis=1)
             if np.any(finite_data & ~np.isfinite(out[n:])):
                 raise _overflow_error(alpha, sample_time, y, u)
     return out
+
+
+def _prediction_error(alpha, u_prev, last, y_last) -> EstimatorError:
+    return EstimatorError(
+        f"the ultra-local prediction of a missing sample overflows (alpha {alpha}, u_prev "
+        f"{u_prev}, last estimate {last}, previous sample {y_last}); rescale y, u or alpha"
+    )
+
+
+def _steady_start_error(u_prev) -> EstimatorError:
+    return EstimatorError(f"startup='steady' needs u_prev, the finite input held before the run, at the "
+                          f"first sample; got {u_prev}")
+
+
+def _input_error(u_prev) -> EstimatorError:
+    return EstimatorError(f"u_prev must be the finite input applied before this sample, got {u_prev}")
 
 
 def _overflow_error(alpha: float, sample_time: float, y, u) -> EstimatorError:
@@ -370,8 +457,7 @@ class AlgebraicEstimator:
     def _start_at_rest(self, y: float, u_prev) -> float:
         """The ``"steady"`` start-up: the window filled with ``y`` and ``u_prev``; its estimate."""
         if u_prev is None or not math.isfinite(u_prev):
-            raise EstimatorError(f"startup='steady' needs u_prev, the finite input held before the run, at the "
-                                 f"first sample; got {u_prev}")
+            raise _steady_start_error(u_prev)
         n = self.n_intervals
         self._ybuf[:] = y
         self._ubuf[:] = float(u_prev)
@@ -404,8 +490,7 @@ class AlgebraicEstimator:
 
     def _estimate(self) -> float:
         py, pu, n = self._py + 1, self._pu + 1, self.n_intervals
-        # Python floats: an overflow gives inf without a warning (the same IEEE operations as numpy's)
-        F = float(self._wy.dot(self._ybuf[py:py + n + 1])) + self.alpha * float(self._wu.dot(self._ubuf[pu:pu + n]))
+        F = fir_estimate(self._wy, self._wu, self.alpha, self._ybuf[py:py + n + 1], self._ubuf[pu:pu + n])
         if not math.isfinite(F):  # the buffers hold finite values only
             raise _overflow_error(self.alpha, self.sample_time, self._ybuf[py:py + n + 1], self._ubuf[pu:pu + n])
         return F
@@ -433,7 +518,7 @@ class AlgebraicEstimator:
                 return self._start_at_rest(y, u_prev)
         if self._ny:
             if u_prev is None or not math.isfinite(u_prev):
-                raise EstimatorError(f"u_prev must be the finite input applied before this sample, got {u_prev}")
+                raise _input_error(u_prev)
             u_prev = float(u_prev)
             self._push_u(u_prev)
         if not math.isfinite(y):
@@ -442,16 +527,174 @@ class AlgebraicEstimator:
                 return self.last
             predicted = self._y_last
             if self.last is not None:
-                predicted += self.sample_time * (self.last + self.alpha * u_prev)
+                predicted = ultra_local_prediction(predicted, self.last, self.alpha, u_prev, self.sample_time)
                 if not math.isfinite(predicted):
-                    raise EstimatorError(
-                        f"the ultra-local prediction of a missing sample overflows (alpha {self.alpha}, u_prev "
-                        f"{u_prev}, last estimate {self.last}, previous sample {self._y_last}); rescale y, u or alpha"
-                    )
+                    raise _prediction_error(self.alpha, u_prev, self.last, self._y_last)
             self._push_y(predicted)
             return self.last
         self._push_y(y)
         if self._ny <= self.n_intervals:
             return None
         self.last = self._estimate()
+        return self.last
+
+
+class BatchAlgebraicEstimator:
+    """``B`` :class:`AlgebraicEstimator` s of one window and start-up, updated together.
+
+    The batched engine (:func:`~mfpc_casadi.batch.simulate_batch`) runs one per model-free loop:
+    row ``b`` behaves exactly as the ``b``-th estimator would, sample by sample (start-up,
+    missing samples replaced by :func:`ultra_local_prediction`, the estimate
+    :func:`fir_estimate`, now one matrix product over the ``(B, N + 1)`` windows). An error the
+    estimator would raise (an overflow, a non-finite input) ends that row only: it is put in
+    ``failures`` and the other rows go on.
+
+    Parameters
+    ----------
+    estimators : sequence of AlgebraicEstimator
+        One per run, freshly reset (or in any state), all with the same window, sample time
+        and start-up; ``alpha`` may differ from run to run.
+
+    Attributes
+    ----------
+    last : numpy.ndarray, shape (B,)
+        Latest estimate per row, NaN where the estimator has none yet (``None``).
+    has_estimate : numpy.ndarray of bool, shape (B,)
+        Rows with an estimate.
+    missing_samples : numpy.ndarray of int, shape (B,)
+        NaN samples skipped per row.
+    failures : dict of int to EstimatorError
+        Rows whose last update raised (filled by :meth:`update`, emptied by the caller).
+    """
+
+    def __init__(self, estimators: Sequence[AlgebraicEstimator]):
+        estimators = list(estimators)
+        if not estimators:
+            raise EstimatorError("a batch of estimators needs at least one")
+        first = estimators[0]
+        for est in estimators[1:]:
+            if (est.n_intervals, est.sample_time, est.startup) != (first.n_intervals, first.sample_time, first.startup):
+                raise EstimatorError("the estimators of a batch must share their window, sample time and start-up")
+        n, L = first.n_intervals, first.n_intervals + 1
+        self.n_intervals, self.sample_time, self.startup = n, first.sample_time, first.startup
+        self._wy, self._wu = first._wy, first._wu
+        self.alpha = np.array([est.alpha for est in estimators], dtype=float)
+        B = len(estimators)
+        # Ring buffers as in AlgebraicEstimator (written twice, the window a contiguous slice), one
+        # column per run (a sample of all runs is one row) and one write position for all: every
+        # run is pushed at every sample (a run the scalar estimator would not push yet holds no
+        # sample: it only pads before its first).
+        self._ybuf = np.zeros((2 * L, B))
+        self._ubuf = np.zeros((2 * n, B))
+        self._py, self._pu = L - 1, n - 1
+        for b, est in enumerate(estimators):
+            if est._ny:
+                y_win, u_win = est._ybuf[est._py + 1:est._py + 1 + L], est._ubuf[est._pu + 1:est._pu + 1 + n]
+                self._ybuf[:, b], self._ubuf[:, b] = np.concatenate([y_win, y_win]), np.concatenate([u_win, u_win])
+        self._ny = np.array([est._ny for est in estimators])
+        self._y_last = np.array([est._y_last for est in estimators], dtype=float)
+        self.last = np.array([np.nan if est.last is None else est.last for est in estimators], dtype=float)
+        self.has_estimate = np.array([est.last is not None for est in estimators])
+        self.missing_samples = np.array([est.missing_samples for est in estimators])
+        self._first = first._first
+        self.failures: dict[int, EstimatorError] = {}
+
+    _ROWS = ("alpha", "_ny", "_y_last", "last", "has_estimate", "missing_samples")
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the rows ``rows`` (a boolean mask), e.g. when the other runs have ended.
+
+        Parameters
+        ----------
+        rows : numpy.ndarray of bool
+            One entry per current row.
+        """
+        for name in self._ROWS:
+            setattr(self, name, getattr(self, name)[rows])
+        self._ybuf, self._ubuf = np.ascontiguousarray(self._ybuf[:, rows]), np.ascontiguousarray(self._ubuf[:, rows])
+
+    def _window(self) -> tuple[np.ndarray, np.ndarray]:
+        """The windows ``(B, N + 1)`` and ``(B, N)``, oldest sample first (views)."""
+        py, pu, n = self._py + 1, self._pu + 1, self.n_intervals
+        return self._ybuf[py:py + n + 1].T, self._ubuf[pu:pu + n].T
+
+    def _push(self, y: np.ndarray, u: np.ndarray) -> None:
+        L, n = self.n_intervals + 1, self.n_intervals
+        self._pu = pu = 0 if self._pu + 1 == n else self._pu + 1
+        self._ubuf[pu] = u
+        self._ubuf[pu + n] = u
+        self._py = py = 0 if self._py + 1 == L else self._py + 1
+        self._ybuf[py] = y
+        self._ybuf[py + L] = y
+
+    def _estimate(self, rows: np.ndarray) -> None:
+        """New estimates for the rows ``rows`` (boolean mask); an overflow fails its row."""
+        y_win, u_win = self._window()
+        F = fir_estimate(self._wy, self._wu, self.alpha, y_win, u_win)
+        bad = rows & ~np.isfinite(F)
+        for b in np.flatnonzero(bad):  # the buffers hold finite values only
+            self.failures[int(b)] = _overflow_error(self.alpha[b], self.sample_time, y_win[b], u_win[b])
+        self.last = np.where(rows, F, self.last)
+        self.has_estimate = self.has_estimate | rows
+
+    def _fail_where(self, bad: np.ndarray, error, *values) -> None:
+        for b in np.flatnonzero(bad):
+            self.failures.setdefault(int(b), error(*(v[b] for v in values)))
+
+    def update(self, y, u_prev) -> np.ndarray:
+        """Add one sample per row (``AlgebraicEstimator.update`` on every row); the estimates.
+
+        Parameters
+        ----------
+        y : numpy.ndarray, shape (B,)
+            The outputs measured at ``t_k`` (NaN for a missing sample).
+        u_prev : numpy.ndarray, shape (B,)
+            The inputs applied on ``[t_{k-1}, t_k)``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B,)
+            ``last``: the latest estimate per row, NaN where there is none (``has_estimate``).
+        """
+        y = np.asarray(y, dtype=float)
+        u_prev = np.asarray(u_prev, dtype=float)
+        finite = np.isfinite(y)
+        L = self.n_intervals + 1
+        if self._first:
+            self._first = False
+            if self.startup == "steady":
+                # the "steady" start-up: rows with a first sample are filled as if at rest; the
+                # others (a missing first sample) wait, and nothing is pushed at this sample
+                self._fail_where(finite & ~np.isfinite(u_prev), _steady_start_error, u_prev)
+                self._ybuf = np.where(finite, y, self._ybuf)
+                self._ubuf = np.where(finite, u_prev, self._ubuf)
+                self._ny = np.where(finite, L, self._ny)
+                self._y_last = np.where(finite, y, self._y_last)
+                self.missing_samples = self.missing_samples + ~finite
+                self._estimate(finite)
+                return self.last
+        started = self._ny > 0
+        self._fail_where(started & ~np.isfinite(u_prev), _input_error, u_prev)
+        pushed = y
+        if not finite.all():
+            missing = ~finite
+            self.missing_samples = self.missing_samples + missing
+            # a missing sample: the ultra-local prediction (the previous sample before any estimate)
+            predicted = np.where(self.has_estimate,
+                                 ultra_local_prediction(self._y_last, self.last, self.alpha, u_prev, self.sample_time),
+                                 self._y_last)
+            predicting = missing & started & self.has_estimate
+            self._fail_where(predicting & ~np.isfinite(predicted), _prediction_error,
+                             self.alpha, u_prev, self.last, self._y_last)
+            pushed = np.where(finite, y, predicted)
+            counted = finite | started
+            self._ny = np.minimum(self._ny + counted, L)
+            self._y_last = np.where(counted, pushed, self._y_last)
+        else:
+            self._ny = np.minimum(self._ny + 1, L)
+            self._y_last = y
+        self._push(pushed, u_prev)
+        fresh = finite & (self._ny == L)
+        if fresh.any():
+            self._estimate(fresh)
         return self.last

@@ -130,9 +130,19 @@ class _Run:
     plausible: tuple[np.ndarray, np.ndarray]
     x0: np.ndarray
     u0: np.ndarray
+    method: str = "rk4"
+    substeps: int = 1
 
 
-def _set_up(plant: Plant, scenario: Scenario, seed) -> _Run:
+def _noise(plant: Plant, scenario: Scenario, seed: int) -> np.ndarray:
+    """The run's measurement noise, ``(n_samples + 1, n_outputs)``, drawn from ``seed``."""
+    rng = np.random.default_rng(seed)
+    return rng.standard_normal((scenario.n_samples + 1, len(plant.output_names))) * scenario.noise_vector(plant)
+
+
+def _set_up(plant: Plant, scenario: Scenario, seed, build_step: bool = True) -> _Run:
+    """Everything a run needs; ``build_step=False`` leaves ``step`` None (the batched engine maps
+    one stepper over many runs, :mod:`mfpc_casadi.batch`)."""
     scenario.validate(plant)
     seed = _check_seed(seed)
     true = scenario.true_plant or plant
@@ -142,9 +152,8 @@ def _set_up(plant: Plant, scenario: Scenario, seed) -> _Run:
     x0 = true.state_vector(scenario.x0)
     u0 = np.clip(plant.input_vector(scenario.u0), u_lo, u_hi)
     method, substeps = choose_integration(true, scenario, x0, u0, params[0])
-    step = true.stepper(scenario.sample_time, method=method, substeps=max(substeps, 1))
-    rng = np.random.default_rng(seed)
-    noise = rng.standard_normal((scenario.n_samples + 1, len(plant.output_names))) * scenario.noise_vector(plant)
+    step = true.stepper(scenario.sample_time, method=method, substeps=max(substeps, 1)) if build_step else None
+    noise = _noise(plant, scenario, seed)
     x_lo, x_hi = true.bounds_array("state")
     limit = magnitude_limits(x_lo, x_hi, x0)
     given = scenario.divergence_limits(true)
@@ -156,7 +165,17 @@ def _set_up(plant: Plant, scenario: Scenario, seed) -> _Run:
         plant=plant, scenario=scenario, seed=seed, step=step,
         integration=f"rk4, {substeps} substeps" if method == "rk4" else method,
         params=params, bias=bias, noise=noise, setpoints=scenario.setpoint_vector(plant, times),
-        u_bounds=(u_lo, u_hi), plausible=plausible, x0=x0, u0=u0,
+        u_bounds=(u_lo, u_hi), plausible=plausible, x0=x0, u0=u0, method=method, substeps=max(substeps, 1),
+    )
+
+
+def _control_setup(run: _Run) -> ControlSetup:
+    """What the controller is told before the run (:class:`ControlSetup`)."""
+    plant, scenario = run.plant, run.scenario
+    return ControlSetup(
+        model=plant, sample_time=scenario.sample_time, control_period=scenario.control_period,
+        x0=run.x0.copy(), u0=run.u0.copy(), input_lower=run.u_bounds[0], input_upper=run.u_bounds[1],
+        setpoint_preview=lambda t: scenario.setpoint_vector(plant, np.atleast_1d(t)),
     )
 
 
@@ -172,9 +191,20 @@ class _Log:
         self.step_times: list[float] = []
         self.n = n
 
+    @classmethod
+    def of(cls, x, u, u_requested, y_meas, signals: dict, step_times) -> "_Log":
+        """A log holding given arrays (the batched engine's slice of one run)."""
+        log = cls.__new__(cls)
+        log.x, log.u, log.u_requested, log.y_meas = x, u, u_requested, y_meas
+        log.signals, log.step_times, log.n = signals, step_times, x.shape[0] - 1
+        return log
+
     def record_signals(self, k: int, values: dict) -> None:
+        signals = self.signals
         for name, value in values.items():
-            self.signals.setdefault(name, np.full(self.n + 1, np.nan))[k] = value
+            if name not in signals:
+                signals[name] = np.full(self.n + 1, np.nan)
+            signals[name][k] = value
 
     def close(self, k: int, u_applied: np.ndarray, u_requested: np.ndarray) -> None:
         """The last instant ``k`` with data: the held input and the last signals carry to it."""
@@ -189,14 +219,24 @@ def _implausible(run: _Run, x: np.ndarray) -> str | None:
     """Why ``x`` ends the run (non-finite or outside its plausible range), or None."""
     lo, hi = run.plausible
     names = run.plant.state_names
-    with np.errstate(invalid="ignore"):
-        bad = ~np.isfinite(x) | (x < lo) | (x > hi)
-    if not bad.any():
+    if ((x >= lo) & (x <= hi)).all() and np.isfinite(x).all():  # the usual case, fast (NaN fails it)
         return None
+    bad = ~np.isfinite(x) | ~((x >= lo) & (x <= hi))
     i = int(np.flatnonzero(bad)[0])
     if not math.isfinite(x[i]):
         return f"state {names[i]} = {x[i]}"
     return f"state {names[i]} = {x[i]:.6g} left its plausible range [{lo[i]:.6g}, {hi[i]:.6g}]"
+
+
+def _controller_failure(controller, err: BaseException, t: float) -> Outcome:
+    """The outcome of a run whose controller raised ``err`` at ``t``."""
+    return Outcome(failed_at=t, reason=f"{type(err).__name__} in {controller.name}: {err}", end_time=t)
+
+
+def _integration_failure(run: _Run, t: float, t_next: float, err: BaseException) -> Outcome:
+    """The outcome of a run whose integrator gave up on ``[t, t_next]``."""
+    why = f"the integrator ({run.integration}) failed on [{t:g}, {t_next:g}]: {str(err).splitlines()[0]}"
+    return Outcome(diverged_at=t, reason=why, end_time=t)
 
 
 def _command(controller: Controller, command, nu: int, t: float) -> tuple[np.ndarray | None, str]:
@@ -229,7 +269,7 @@ def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseEx
             command = controller.step(obs)
         except Exception as err:  # noqa: BLE001 - recorded in the outcome, re-raised by simulate
             log.close(k, u_applied, u_requested)
-            return Outcome(failed_at=t, reason=f"{type(err).__name__} in {controller.name}: {err}", end_time=t), err
+            return _controller_failure(controller, err, t), err
         elapsed = time.perf_counter() - start
         raise_if_interrupted()
         if command is not None:
@@ -246,8 +286,7 @@ def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseEx
             x = np.asarray(run.step(x, u_applied + run.bias[k], run.params[k]), dtype=float).reshape(-1)
         except RuntimeError as err:  # CVODES/IDAS gave up: the plant could not be integrated further
             log.close(k, u_applied, u_requested)
-            why = f"the integrator ({run.integration}) failed on [{t:g}, {times[k + 1]:g}]: {str(err).splitlines()[0]}"
-            return Outcome(diverged_at=t, reason=why, end_time=t), None
+            return _integration_failure(run, t, float(times[k + 1]), err), None
         raise_if_interrupted()
         why = _implausible(run, x)
         if why is not None:
@@ -317,11 +356,7 @@ def simulate(plant: Plant, controller: Controller, scenario: Scenario, seed: int
         raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
     run = _set_up(plant, scenario, seed)
     log = _Log(scenario.n_samples, len(plant.state_names), len(plant.input_names), len(plant.output_names))
-    controller.reset(ControlSetup(
-        model=plant, sample_time=scenario.sample_time, control_period=scenario.control_period,
-        x0=run.x0.copy(), u0=run.u0.copy(), input_lower=run.u_bounds[0], input_upper=run.u_bounds[1],
-        setpoint_preview=lambda t: scenario.setpoint_vector(plant, np.atleast_1d(t)),
-    ))
+    controller.reset(_control_setup(run))
     try:
         with interrupt_guard():
             outcome, error = _loop(run, controller, log)

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
+from .batch import simulate_batch, supports_batch
 from .controllers.base import Controller
 from .files import atomic_write_text
 from .plant import Plant
@@ -39,6 +40,8 @@ from .simulate import simulate
 
 #: What a comparison keeps of each run: the metrics row only, or the whole Result too.
 KEEP = ("metrics", "results")
+#: Most runs of one controller that go to one task of the batched engine.
+BATCH_SIZE = 500
 
 
 class StudyError(ValueError):
@@ -152,6 +155,36 @@ def run_job(plant: Plant, factory: Callable[[], Controller], scenario: Scenario,
                 "status": f"failed before the run: {type(err).__name__}: {err}"}, None
     row = {**result.metrics().flat(), **base}
     return row, (result if keep == "results" else None)
+
+
+def run_batch(plant: Plant, factory: Callable[[], Controller], scenarios: Sequence[Scenario], jobs: Sequence[Job],
+              keep: str = "metrics") -> list[tuple[dict, Result | None]]:
+    """Run the jobs of one batchable controller in one pass of :func:`~mfpc_casadi.batch.simulate_batch`;
+    ``(row, result)`` per job, as :func:`run_job` gives them (which it falls back to, per job, when
+    the batch cannot be run, e.g. a controller that fails at reset).
+
+    Parameters
+    ----------
+    plant : Plant
+        The controllers' model.
+    factory : callable
+        Makes one controller per run.
+    scenarios : sequence of Scenario
+        One per job.
+    jobs : sequence of Job
+        Their identities (the seeds are used).
+    keep : {"metrics", "results"}
+        Whether the Results come back too.
+    """
+    try:
+        results = simulate_batch(plant, factory, list(scenarios), seeds=[j.seed for j in jobs], on_error="record")
+    except Exception:  # noqa: BLE001 - each run then gets its own outcome (or failed row) from run_job
+        return [run_job(plant, factory, sc, job, keep) for sc, job in zip(scenarios, jobs)]
+    out = []
+    for job, result in zip(jobs, results):
+        row = {**result.metrics().flat(), "controller": job.controller, "scenario": job.scenario, "seed": job.seed}
+        out.append((row, result if keep == "results" else None))
+    return out
 
 
 def _fingerprint(plant: Plant, controllers: Mapping, scenarios: Mapping) -> dict:
@@ -279,21 +312,50 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
                                 plant_name=plant.name)
 
 
+def _tasks(controllers, jobs) -> list[tuple[str, list[Job]]]:
+    """``("batch", jobs)`` for up to :data:`BATCH_SIZE` runs of a batchable controller (one pass of
+    the batched engine), ``("run", [job])`` for the others."""
+    tasks = []
+    for name, factory in controllers.items():
+        mine = [j for j in jobs if j.controller == name]
+        if mine and supports_batch(factory()):
+            tasks += [("batch", mine[i:i + BATCH_SIZE]) for i in range(0, len(mine), BATCH_SIZE)]
+        else:
+            tasks += [("run", [j]) for j in mine]
+    return tasks
+
+
+def _task_args(plant, controllers, scenarios, kind, jobs, keep):
+    factory = controllers[jobs[0].controller]
+    if kind == "batch":
+        return run_batch, (plant, factory, [scenarios[j.scenario] for j in jobs], jobs, keep)
+    return run_job, (plant, factory, scenarios[jobs[0].scenario], jobs[0], keep)
+
+
 def _execute(plant, controllers, scenarios, jobs, executor, keep):
-    """``(job, (row, result))`` as runs finish."""
+    """``(job, (row, result))`` as runs finish; model-free runs go in batches (one task each)."""
+    tasks = _tasks(controllers, jobs)
     if executor is None:
-        for job in jobs:
-            yield job, run_job(plant, controllers[job.controller], scenarios[job.scenario], job, keep)
+        for kind, group in tasks:
+            fn, args = _task_args(plant, controllers, scenarios, kind, group, keep)
+            yield from _pairs(kind, group, fn(*args))
         return
-    futures = {executor.submit(run_job, plant, controllers[j.controller], scenarios[j.scenario], j, keep): j
-               for j in jobs}
+    futures = {}
+    for kind, group in tasks:
+        fn, args = _task_args(plant, controllers, scenarios, kind, group, keep)
+        futures[executor.submit(fn, *args)] = (kind, group)
     try:
         for fut in as_completed(futures):
-            yield futures[fut], fut.result()
+            kind, group = futures[fut]
+            yield from _pairs(kind, group, fut.result())
     except BaseException:
         for fut in futures:
             fut.cancel()
         raise
+
+
+def _pairs(kind: str, jobs: list[Job], output):
+    return zip(jobs, output) if kind == "batch" else [(jobs[0], output)]
 
 
 @dataclass

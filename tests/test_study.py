@@ -80,6 +80,7 @@ def test_a_second_call_with_the_same_store_runs_nothing(tmp_path, monkeypatch):
         raise AssertionError("a stored run was computed again")
 
     monkeypatch.setattr("mfpc_casadi.study.run_job", no_runs)
+    monkeypatch.setattr("mfpc_casadi.study.run_batch", no_runs)
     again = mc.compare(plant, controllers, grid, seeds=2, store=tmp_path, progress=False)
     same_table(first, again)
     assert again.table[TIMING].equals(first.table[TIMING])  # stored rows come back as they were
@@ -90,20 +91,20 @@ def test_an_interrupted_study_resumes_to_the_complete_table(tmp_path, monkeypatc
     complete = mc.compare(plant, controllers, grid, progress=False)
     import mfpc_casadi.study as study
 
-    real = study.run_job
+    real = study.run_batch
     calls = {"n": 0}
 
-    def interrupted(*args, **kwargs):
+    def interrupted(*args, **kwargs):  # Ctrl-C during the second batch (PI's), after MFPC's
         calls["n"] += 1
-        if calls["n"] == 4:
+        if calls["n"] == 2:
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(study, "run_job", interrupted)
+    monkeypatch.setattr(study, "run_batch", interrupted)
     with pytest.raises(KeyboardInterrupt):
         mc.compare(plant, controllers, grid, store=tmp_path, progress=False)
-    assert len(list((tmp_path / "runs").glob("*.json"))) == 3  # the finished runs are kept
-    monkeypatch.setattr(study, "run_job", real)
+    assert len(list((tmp_path / "runs").glob("*.json"))) == 4  # MFPC's four finished runs are kept
+    monkeypatch.setattr(study, "run_batch", real)
     resumed = mc.compare(plant, controllers, grid, store=tmp_path, progress=False)
     same_table(complete, resumed)
 
@@ -123,6 +124,19 @@ class Explodes(mc.Controller):
 
     def step(self, obs):
         raise RuntimeError("boom")
+
+
+def test_model_free_runs_go_in_batches_and_equal_the_per_run_engine(monkeypatch):
+    plant, controllers, grid = study_parts()
+    import mfpc_casadi.study as study
+
+    batched = mc.compare(plant, controllers, grid, seeds=2, progress=False)
+    monkeypatch.setattr(study, "supports_batch", lambda controller: False)
+    per_run = mc.compare(plant, controllers, grid, seeds=2, progress=False)
+    cols = [c for c in batched.table.columns if c not in TIMING and batched.table[c].dtype.kind == "f"]
+    np.testing.assert_allclose(batched.table[cols].to_numpy(float), per_run.table[cols].to_numpy(float),
+                               rtol=1e-9, atol=1e-12)
+    assert (batched.table["status"] == per_run.table["status"]).all()
 
 
 def test_a_failing_run_is_recorded_and_the_study_goes_on():

@@ -9,6 +9,15 @@ see the saturated value (anti-windup by construction).
 
 A new controller subclasses :class:`Controller` and implements ``_reset`` and ``step``; see
 :mod:`mfpc_casadi.controllers.pi` for a complete small example.
+
+Batches. :func:`~mfpc_casadi.batch.simulate_batch` runs ``B`` closed loops in one pass. A
+controller class that can take part implements the classmethod ``batched(controllers)``, next to
+its per-run code and sharing its maths: it takes the ``B`` per-run controllers (each reset for its
+own run, so every check and warning of a run happens as in ``simulate``) and returns a
+:class:`BatchController`, whose ``step`` takes a :class:`BatchObservation` (arrays with a leading
+batch axis) and updates all runs with numpy. :func:`batch_class` says whether a controller can
+(a subclass that overrides the per-run behaviour cannot: its batched version would not run the
+override).
 """
 
 from __future__ import annotations
@@ -24,6 +33,10 @@ from ..plant import Plant
 
 class ControllerError(ValueError):
     """A controller setting does not fit the plant or the scenario."""
+
+
+class BatchError(ControllerError):
+    """A controller cannot run in a batch (:func:`~mfpc_casadi.batch.simulate_batch`)."""
 
 
 @dataclass(frozen=True)
@@ -128,7 +141,11 @@ class Controller:
         measurements per output so far (faults and missing samples); see
         :func:`~mfpc_casadi.limits.screen_measurements`.
         """
-        y, rejected = screen_measurements(obs.y, *self._plausible_y)
+        lo, hi = self._plausible_y
+        y = obs.y
+        if ((y >= lo) & (y <= hi)).all():  # the usual case: nothing to count or replace (NaN fails it)
+            return obs
+        y, rejected = screen_measurements(y, lo, hi)
         self.dropouts += np.isnan(y)
         return replace(obs, y=y) if rejected.any() else obs
 
@@ -139,8 +156,174 @@ class Controller:
         """The input to apply from ``obs.t`` on, or ``None`` to hold the previous one."""
         raise NotImplementedError
 
+    @classmethod
+    def batched(cls, controllers: Sequence["Controller"]) -> "BatchController":
+        """The runs of ``controllers`` (each reset for its run) as one :class:`BatchController`.
+
+        Controllers that can run in a batch override this (see the module docstring); this one
+        cannot.
+
+        Parameters
+        ----------
+        controllers : sequence of Controller
+            One per run, of this class, each reset with its run's setup.
+        """
+        raise BatchError(_cannot_batch(cls, f"{cls.__name__} has no batched version"))
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
+
+
+#: Methods a subclass may redefine and keep its parent's batched version (they do not act in a run).
+_BATCH_NEUTRAL = frozenset({"__init__", "__repr__", "__str__", "batched"})
+
+
+def _cannot_batch(cls, why: str) -> str:
+    name = getattr(cls, "name", cls.__name__)
+    return (f"controller {name!r} ({cls.__name__}) cannot run in simulate_batch: {why}; run it with "
+            f"mc.simulate / mc.simulate_many, or mc.compare (which runs such controllers one run at a time)")
+
+
+def batch_class(controller) -> type:
+    """The class whose ``batched`` runs ``controller`` in a batch; a :class:`BatchError` if none can.
+
+    A class can when it (or a parent) defines ``batched`` and no class below that one redefines a
+    method that acts in a run (``step``, ``_reset``, ...): the batched version would not run it.
+
+    Parameters
+    ----------
+    controller : Controller
+        A controller (a factory's product).
+
+    Examples
+    --------
+    >>> from mfpc_casadi.controllers.pi import PI, PILoop
+    >>> batch_class(PI([PILoop("h2", "u", kp=0.5, ti=20.0)])).__name__
+    'PI'
+    """
+    cls = type(controller)
+    if not isinstance(controller, Controller):
+        raise BatchError(_cannot_batch(cls, "it is not a mfpc_casadi Controller (only the built-in model-free "
+                                            "controllers and PI have batched versions)"))
+    mro = cls.__mro__
+    provider = next(k for k in mro if "batched" in vars(k))
+    if provider is Controller:
+        raise BatchError(_cannot_batch(cls, f"{cls.__name__} has no batched version (only iP, MFPC, HEOL, PI "
+                                            "and ConstantInput have)"))
+    for k in mro[:mro.index(provider)]:
+        redefined = sorted(m for m, v in vars(k).items() if callable(v) and m not in _BATCH_NEUTRAL)
+        if redefined:
+            raise BatchError(_cannot_batch(cls, f"{k.__name__} redefines {', '.join(redefined)} of "
+                                                f"{provider.__name__}, which its batched version would not run"))
+    return provider
+
+
+@dataclass(frozen=True)
+class BatchObservation:
+    """What the controllers of ``B`` runs see at sample ``k``: an :class:`Observation` per row.
+
+    Attributes
+    ----------
+    k : int
+        Sample index (the same for every run of a batch).
+    t : float
+        Time of the measurement.
+    y : numpy.ndarray, shape (B, n_outputs)
+        Measured (noisy) outputs; NaN for a missing sample.
+    u_applied : numpy.ndarray, shape (B, n_inputs)
+        The inputs applied on ``[t - Ts, t)`` after saturation.
+    setpoint : numpy.ndarray, shape (B, n_outputs)
+        Current set-points (NaN for outputs without one).
+    control_instant : bool
+        True at multiples of the control period.
+    """
+
+    k: int
+    t: float
+    y: np.ndarray
+    u_applied: np.ndarray
+    setpoint: np.ndarray
+    control_instant: bool
+
+
+class BatchController:
+    """The controllers of ``B`` runs, stepped together (what ``Controller.batched`` returns).
+
+    Row ``b`` of every array is run ``b``; a subclass keeps its per-run state in arrays with a
+    leading batch axis, lists their attribute names in ``_rows`` (and sub-objects with their
+    own ``keep`` in ``_parts``) and implements :meth:`step`, applying the same functions as its
+    per-run controller.
+
+    Parameters
+    ----------
+    controllers : sequence of Controller
+        The per-run controllers, each reset for its run.
+
+    Attributes
+    ----------
+    signals : dict of str to numpy.ndarray
+        What the runs report after a step, one value per row (as ``Controller.signals``).
+    signal_rows : dict of str to numpy.ndarray
+        For a signal only some rows reported at this step: those rows (boolean mask).
+    failures : dict of int to Exception
+        Rows whose controller would have raised at this step (they end there; the engine
+        empties it).
+    """
+
+    _rows: tuple[str, ...] = ()
+    _parts: tuple[str, ...] = ()
+
+    def __init__(self, controllers: Sequence[Controller]):
+        self.controllers = list(controllers)
+        first = self.controllers[0]
+        self.name, self.knowledge = first.name, first.knowledge
+        self._plausible_y = first._plausible_y
+        self.signals: dict[str, np.ndarray] = {}
+        self.signal_rows: dict[str, np.ndarray] = {}
+        self.failures: dict[int, BaseException] = {}
+
+    @property
+    def size(self) -> int:
+        """The number of runs (rows)."""
+        return len(self.controllers)
+
+    def screen(self, obs: BatchObservation) -> BatchObservation:
+        """``obs`` with implausible measurements replaced by NaN (as :meth:`Controller.screen`).
+
+        Parameters
+        ----------
+        obs : BatchObservation
+            The sample.
+        """
+        y, rejected = screen_measurements(obs.y, *self._plausible_y)
+        return replace(obs, y=y) if rejected.any() else obs
+
+    def step(self, obs: BatchObservation) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """``(u, moved)``: the inputs ``(B, n_inputs)`` of the rows ``moved`` (boolean mask) that
+        return one; the others hold theirs. ``(None, None)`` when no row moves.
+
+        Parameters
+        ----------
+        obs : BatchObservation
+            The sample.
+        """
+        raise NotImplementedError
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the rows ``rows`` (boolean mask): the other runs have ended.
+
+        Parameters
+        ----------
+        rows : numpy.ndarray of bool
+            One entry per current row.
+        """
+        self.controllers = [c for c, keep in zip(self.controllers, rows) if keep]
+        for name in self._rows:
+            value = getattr(self, name)
+            if value is not None:
+                setattr(self, name, value[rows])
+        for name in self._parts:
+            getattr(self, name).keep(rows)
 
 
 def output_index(model: Plant, name: str) -> int:

@@ -21,6 +21,7 @@ the FIR filter's input part is a dot product with the past ``alpha du`` values, 
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Mapping
 
@@ -30,8 +31,9 @@ from .. import signals
 from ..checks import check_alpha, per_name
 from ..flatness import FlatSystem
 from ..trajectories import PiecewiseReference, as_reference, nominal_trajectory
-from .base import ControlSetup, Controller, ControllerError, Observation
-from .model_free import STARTUP_POLICIES, ModelFreeLoop, ModelFreeLoops
+from .base import BatchController, BatchObservation, ControlSetup, Controller, ControllerError, Observation
+from .ip import ip_law
+from .model_free import STARTUP_POLICIES, BatchModelFreeLoops, ModelFreeLoop, ModelFreeLoops, same_across_runs
 
 #: Samples of nominal trajectory computed at a time (one batched flat-map evaluation).
 CHUNK_SAMPLES = 500
@@ -196,8 +198,8 @@ class HEOL(Controller):
         self._guess = {**{s: v[-1] for s, v in nom.states.items()}, **dict(zip(model.input_names, self._ustar[-1]))}
         self._cache_k0, self._cache_len = k, CHUNK_SAMPLES
 
-    def _track_setpoints(self, obs: Observation) -> None:
-        sp = obs.setpoint[self._out_idx]
+    def _track_setpoints(self, t: float, setpoint: np.ndarray) -> None:
+        sp = setpoint[self._out_idx]
         if self._last_sp is None:
             if not np.all(np.isfinite(sp)):
                 missing = [o for o, v in zip(self.flat.outputs, sp) if not math.isfinite(v)]
@@ -209,21 +211,25 @@ class HEOL(Controller):
         if changed.size:
             for i in changed:
                 o = self.flat.outputs[i]
-                self._refs[o] = self._refs[o].with_step(obs.t, float(sp[i]), self._transition[o], self.smoothness)
+                self._refs[o] = self._refs[o].with_step(t, float(sp[i]), self._transition[o], self.smoothness)
             self._last_sp = np.where(np.isfinite(sp), sp, self._last_sp)
             self._cache_len = 0  # the nominal trajectory changes from now on
 
     # ------------------------------------------------------------------ the loop
-    def step(self, obs: Observation) -> np.ndarray | None:
-        obs = self.screen(obs)  # an implausible measurement is a dropout
-        k = obs.k
+    def _nominal(self, k: int, t: float, setpoint: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``y*``, ``u*`` and ``alpha`` at sample ``k`` (references built online from the set-points)."""
         if self._online:
-            self._track_setpoints(obs)
+            self._track_setpoints(t, setpoint)
         i = k - self._cache_k0
         if not 0 <= i < self._cache_len:
             self._nominal_chunk(k)
             i = 0
-        ystar, ustar, alpha = self._ystar[i], self._ustar[i], self._alpha[i]
+        return self._ystar[i], self._ustar[i], self._alpha[i]
+
+    def step(self, obs: Observation) -> np.ndarray | None:
+        obs = self.screen(obs)  # an implausible measurement is a dropout
+        k = obs.k
+        ystar, ustar, alpha = self._nominal(k, obs.t, obs.setpoint)
         u_star_loops = ustar[self._in_idx]
         dy = obs.y[self._out_idx] - ystar
         if self._ustar_prev is None:  # k = 0: the input held before the run, relative to u*(0)
@@ -233,7 +239,7 @@ class HEOL(Controller):
         self._ustar_prev, self._alpha_prev = u_star_loops, alpha
         if obs.control_instant:
             if all(f is not None for f in F) and np.all(np.isfinite(dy)):
-                self._du = -(np.array(F, dtype=float) + self._gain * dy) / alpha
+                self._du = ip_law(np.array(F, dtype=float), self._gain, dy, alpha)
             elif not np.all(np.isfinite(dy)):
                 pass  # a missing measurement: keep the last correction
             else:
@@ -259,3 +265,154 @@ class HEOL(Controller):
 
     def __repr__(self) -> str:
         return f"HEOL(outputs={list(self.flat.outputs)}, gain={self.gains}, window={self.windows}, alpha={self.alpha_mode!r})"
+
+    def _nominal_settings(self):
+        """What makes two runs' nominal trajectories the same, given the same set-points."""
+        refs = None if self.references is None else tuple(id(r) for r in self.references.values())
+        alpha = None if self._alpha_const is None else tuple(self._alpha_const.tolist())
+        return (id(self.flat), refs, tuple(sorted(self._transition.items())), self.smoothness, self.alpha_mode, alpha,
+                tuple(sorted(self._guess.items())), self._ts)
+
+    @classmethod
+    def batched(cls, controllers) -> "BatchHEOL":
+        """The runs of ``controllers`` (each reset for its run) as one batch.
+
+        Parameters
+        ----------
+        controllers : sequence of HEOL
+            One per run, with the same flat outputs, windows, start-up and ``update`` (gains may
+            differ). Runs whose controllers share one :class:`~mfpc_casadi.flatness.FlatSystem`
+            and settings and see the same set-points share one nominal trajectory.
+        """
+        return BatchHEOL(controllers)
+
+
+class BatchHEOL(BatchController):
+    """:class:`HEOL` over the rows of a batch: ``step`` is its ``step`` on every row.
+
+    The nominal ``y*``, ``u*``, ``alpha`` come from the per-run controllers' own machinery
+    (``HEOL._nominal``), once per group of rows with the same nominal settings and set-points so
+    far (a group splits when its set-points part); the loops (estimators, iP law) run over rows.
+
+    Parameters
+    ----------
+    controllers : sequence of HEOL
+        The per-run controllers, reset.
+    """
+
+    _rows = ("_gain", "_du", "_ustar_prev", "_alpha_prev", "_group")
+    _parts = ("loops",)
+
+    def __init__(self, controllers):
+        super().__init__(controllers)
+        same_across_runs(controllers, "loops (flat outputs, inputs, windows, start-up, update)",
+                         lambda c: (c.loops.output_indices, c.loops.input_indices, tuple(c.windows.items()),
+                                    c.startup, c.update))
+        first = controllers[0]
+        self.update = first.update
+        self.loops = BatchModelFreeLoops([c.loops for c in controllers])
+        self._out_idx, self._in_idx = first._out_idx, first._in_idx
+        self._gain = np.array([c._gain for c in controllers], dtype=float)
+        self._du = np.array([c._du for c in controllers], dtype=float)
+        self._ustar_prev = self._alpha_prev = None
+        keys: dict = {}
+        self._group = np.array([keys.setdefault(c._nominal_settings(), len(keys)) for c in controllers])
+        self._trackers = [None] * len(keys)  # per group: the controller whose nominal machinery it uses
+        for c, g in zip(controllers, self._group):
+            if self._trackers[g] is None:
+                self._trackers[g] = c
+        self._signal_names = first._signal_names
+        self._nominal_names = first._nominal_names
+
+    def _split_groups(self, sp: np.ndarray) -> None:
+        """Split the groups whose rows see different set-points (each part goes on from a copy of
+        the group's nominal state: their pasts were the same)."""
+        for g in range(len(self._trackers)):
+            rows = np.flatnonzero(self._group == g)
+            if rows.size < 2:
+                continue
+            spg = sp[rows]
+            same = np.all((spg == spg[0]) | (np.isnan(spg) & np.isnan(spg[0])), axis=1)
+            if same.all():
+                continue
+            tracker = self._trackers[g]
+            for r in rows[~same]:
+                if self._group[r] != g:
+                    continue
+                part = rows[np.all((spg == sp[r]) | (np.isnan(spg) & np.isnan(sp[r])), axis=1)]
+                clone = copy.copy(tracker)
+                clone._refs = None if tracker._refs is None else dict(tracker._refs)
+                clone._last_sp = None if tracker._last_sp is None else tracker._last_sp.copy()
+                self._group[part] = len(self._trackers)
+                self._trackers.append(clone)
+
+    def _nominals(self, obs: BatchObservation):
+        """Per row ``y*``, ``u*``, ``alpha``; a group whose nominal trajectory fails fails its rows."""
+        sp = obs.setpoint[:, self._out_idx]
+        if len(self._group) > 1:
+            self._split_groups(sp)
+        present = np.unique(self._group)
+        values = {}
+        for g in present:
+            row = int(np.flatnonzero(self._group == g)[0])
+            try:
+                values[g] = self._trackers[g]._nominal(obs.k, obs.t, obs.setpoint[row])
+            except Exception as err:  # noqa: BLE001 - each run of the group would raise it
+                for b in np.flatnonzero(self._group == g):
+                    self.failures.setdefault(int(b), err)
+        if len(values) == 1 and len(present) == 1:
+            ystar, ustar, alpha = values[present[0]]
+            B = len(self._group)
+            return (np.broadcast_to(ystar, (B, ystar.size)), np.broadcast_to(ustar, (B, ustar.size)),
+                    np.broadcast_to(alpha, (B, alpha.size)))
+        first = next(iter(values.values()), None)
+        if first is None:
+            return None
+        out = [np.full((len(self._group), v.size), np.nan) for v in first]
+        for g, vals in values.items():
+            rows = self._group == g
+            for arr, v in zip(out, vals):
+                arr[rows] = v
+        return out
+
+    def step(self, obs: BatchObservation):
+        obs = self.screen(obs)  # an implausible measurement is a dropout
+        self.failures = {}
+        nominal = self._nominals(obs)
+        if nominal is None:  # every group failed
+            return None, None
+        ystar, ustar, alpha = nominal
+        u_star_loops = ustar[:, self._in_idx]
+        dy = obs.y[:, self._out_idx] - ystar
+        if self._ustar_prev is None:  # k = 0: the input held before the run, relative to u*(0)
+            self._ustar_prev, self._alpha_prev = u_star_loops, alpha
+        du_applied = obs.u_applied[:, self._in_idx] - self._ustar_prev
+        F = self.loops.update(dy, self._alpha_prev * du_applied)
+        for b, err in self.loops.failures.items():
+            self.failures.setdefault(b, err)
+        self.loops.failures = {}
+        self._ustar_prev, self._alpha_prev = u_star_loops, np.asarray(alpha)
+        if obs.control_instant:
+            finite = np.isfinite(dy).all(axis=1)
+            act = self.loops.ready & finite
+            new = ip_law(F, self._gain, dy, alpha)
+            # no estimate yet: the nominal input alone; a missing measurement: keep the last correction
+            self._du = np.where(act[:, None], new, np.where(finite[:, None], 0.0, self._du))
+        elif self.update == "hold":
+            self._record(ystar, ustar, alpha, F)
+            return None, None
+        u = np.array(ustar)
+        u[:, self._in_idx] += self._du
+        self._record(ystar, ustar, alpha, F)
+        return u, np.ones(len(u), dtype=bool)
+
+    def _record(self, ystar, ustar, alpha, F) -> None:
+        sig = self.signals
+        for n, (ref, alp, est, miss) in enumerate(self._signal_names):
+            sig[ref] = ystar[:, n]
+            sig[alp] = alpha[:, n]
+            sig[est] = F[:, n]
+        for miss, est in zip((names[3] for names in self._signal_names), self.loops.estimators):
+            sig[miss] = est.missing_samples.astype(float)
+        for j, name in enumerate(self._nominal_names):
+            sig[name] = ustar[:, j]

@@ -16,8 +16,37 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..checks import positive
-from .base import ControlSetup, ControllerError, Observation
-from .model_free import ModelFreeController, ModelFreeLoop
+from .base import BatchObservation, ControlSetup, ControllerError, Observation
+from .model_free import BatchModelFreeController, ModelFreeController, ModelFreeLoop
+
+
+def ip_law(F, gain, error, alpha, slope=None):
+    """The iP move ``u = -(F - dy*/dt + K e) / alpha`` (``slope`` is ``dy*/dt``; None: 0).
+
+    The one formula of the model-free moves: the iP's, the MFPC's first optimal move (``F``
+    frozen at its estimate) and HEOL's correction (on the homeostat). Scalars, per-loop arrays
+    or arrays with a leading batch axis.
+
+    Parameters
+    ----------
+    F : float or numpy.ndarray
+        The estimate of ``F`` in ``dy/dt = F + alpha u``.
+    gain : float or numpy.ndarray
+        ``K``, the closed-loop rate.
+    error : float or numpy.ndarray
+        ``e = y - y*``.
+    alpha : float or numpy.ndarray
+        The ultra-local model's ``alpha``.
+    slope : float or numpy.ndarray, optional
+        ``dy*/dt``, fed forward (a reference's slope).
+
+    Examples
+    --------
+    >>> ip_law(0.5, 2.0, 0.25, 5.0)          # -(0.5 + 2 * 0.25) / 5
+    -0.2
+    """
+    a = F if slope is None else F - slope
+    return -(a + gain * error) / alpha
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -107,7 +136,46 @@ class IntelligentP(ModelFreeController):
         if not np.all(np.isfinite(e)):
             return None  # a missing measurement: hold rather than act on NaN
         u = obs.u_applied.copy()
-        u[self._u_idx] = -(np.asarray(F) - dref + self._gain * e) / self._alpha
+        u[self._u_idx] = ip_law(np.asarray(F), self._gain, e, self._alpha, dref)
         for name, value in zip(self._ref_names, ref):
             self.signals[name] = value
         return u
+
+    @classmethod
+    def batched(cls, controllers: Sequence["IntelligentP"]) -> "BatchIntelligentP":
+        """The runs of ``controllers`` (each reset for its run) as one batch (:func:`ip_law` over rows).
+
+        Parameters
+        ----------
+        controllers : sequence of IntelligentP
+            One per run, with the same loop structure (``alpha`` and gains may differ).
+        """
+        return BatchIntelligentP(controllers)
+
+
+class BatchIntelligentP(BatchModelFreeController):
+    """:class:`IntelligentP` over the rows of a batch: ``step`` is its ``step`` on every row.
+
+    Parameters
+    ----------
+    controllers : sequence of IntelligentP
+        The per-run controllers, reset.
+    """
+
+    def step(self, obs: BatchObservation):
+        obs = self.screen(obs)  # an implausible measurement is a dropout
+        F = self._mf.update_from(obs)
+        self.failures, self._mf.failures = self._mf.failures, {}
+        self.signals, self.signal_rows = self._mf.signals(), {}
+        if not obs.control_instant:
+            return None, None  # between control instants: hold
+        moved = self._mf.ready  # start-up: hold
+        if not moved.any():
+            return None, None
+        ref, dref = self._targets(obs)
+        e = obs.y[:, self._y_idx] - ref
+        moved = moved & np.isfinite(e).all(axis=1)  # a missing measurement: hold rather than act on NaN
+        u = obs.u_applied.copy()
+        u[:, self._u_idx] = ip_law(F, self._gain, e, self._alpha, dref)
+        self._log_references(ref, moved)
+        return u, moved

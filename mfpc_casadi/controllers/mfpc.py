@@ -41,12 +41,39 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .. import signals
-from ..optimal import OptimalControlError, mfpc_closed_form, mfpc_gain
+from ..optimal import OptimalControlError, decay_shape, mfpc_closed_form, mfpc_gain
 from ..stability import UPDATE_MODES
-from .base import ControlSetup, ControllerError, Observation
-from .model_free import ModelFreeController, ModelFreeLoop
+from .base import BatchObservation, ControlSetup, ControllerError, Observation
+from .ip import ip_law
+from .model_free import BatchModelFreeController, ModelFreeController, ModelFreeLoop, same_across_runs
 
 HORIZON_MODES = ("receding", "shrinking")
+
+
+def played_input(y_start, y_end, a, alpha, sample_time: float):
+    """The zero-order-hold input that takes ``dy/dt = a + alpha u`` from ``y_start`` to ``y_end``
+    in one sample: ``((y_end - y_start) / Ts - a) / alpha``, the sample average of the plan's
+    ``u*`` (``update="play"``; scalars or arrays with a leading batch axis).
+
+    Parameters
+    ----------
+    y_start : float or numpy.ndarray
+        The plan's output at the start of the sample.
+    y_end : float or numpy.ndarray
+        The plan's output one sample later.
+    a : float or numpy.ndarray
+        The plan's frozen ``F`` (minus the reference's slope when one is tracked).
+    alpha : float or numpy.ndarray
+        The ultra-local model's ``alpha``.
+    sample_time : float
+        ``Ts``.
+
+    Examples
+    --------
+    >>> played_input(1.0, 1.25, 0.5, 2.0, 0.25)   # ((0.25 / 0.25) - 0.5) / 2
+    0.25
+    """
+    return ((y_end - y_start) / sample_time - a) / alpha
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -215,9 +242,8 @@ class MFPC(ModelFreeController):
         e = obs.y[self._y_idx] - sp
         if not np.all(np.isfinite(e)):
             return None  # a missing measurement: hold rather than act on NaN
-        a = self._a if slope is None else self._a - slope  # the error's ultra-local F: a - dy*/dt
-        u = obs.u_applied.copy()
-        u[self._u_idx] = -(a + self._gains(obs.t) * e) / self._alpha
+        u = obs.u_applied.copy()  # with a reference, the error's ultra-local F is a - dy*/dt
+        u[self._u_idx] = ip_law(self._a, self._gains(obs.t), e, self._alpha, slope)
         self._log_references(sp)
         return u
 
@@ -243,11 +269,181 @@ class MFPC(ModelFreeController):
             # sample average of u* over [tau, tau + Ts]; y* stays at the set-point after H. With a
             # reference, plan.a is a - dy*/dt: the ramp's slope is in the input.
             t0, t1 = min(tau, plan.horizon), min(tau + self._ts, plan.horizon)
-            dy = float(plan.y(t1) - plan.y(t0))
-            u[self._u_idx[n]] = (dy / self._ts - plan.a) / plan.alpha
-            self.signals[self._plan_names[n]] = float(plan.y(t0)) + self._plan_slope[n] * tau
+            y0 = plan.y(t0)
+            u[self._u_idx[n]] = played_input(y0, plan.y(t1), plan.a, plan.alpha, self._ts)
+            self.signals[self._plan_names[n]] = float(y0) + self._plan_slope[n] * tau
         return u
 
     def _log_references(self, sp: np.ndarray) -> None:
         for name, value in zip(self._ref_names, sp):
             self.signals[name] = float(value)
+
+    def _batch_settings(self):
+        """What the rows of a batch may share a plan's shape and gains by."""
+        return self.loops, self.final_times
+
+    @classmethod
+    def batched(cls, controllers: Sequence["MFPC"]) -> "BatchMFPC":
+        """The runs of ``controllers`` (each reset for its run) as one batch.
+
+        Parameters
+        ----------
+        controllers : sequence of MFPC
+            One per run, with the same loop structure, ``update`` and ``horizon_mode``
+            (``alpha``, horizons and weights may differ).
+        """
+        return BatchMFPC(controllers)
+
+
+class BatchMFPC(BatchModelFreeController):
+    """:class:`MFPC` over the rows of a batch: ``step`` is its ``step`` on every row.
+
+    The moves are :func:`~mfpc_casadi.controllers.ip.ip_law` (``"hold"``, ``"feedback"``) and
+    :func:`played_input` on the plans' ``y*(t) = y_sp + e0 s(t)`` (``"play"``, ``s`` from
+    :func:`~mfpc_casadi.optimal.decay_shape`, the shape of
+    :func:`~mfpc_casadi.optimal.mfpc_closed_form`), per group of rows with the same loop settings.
+
+    Parameters
+    ----------
+    controllers : sequence of MFPC
+        The per-run controllers, reset.
+    """
+
+    _rows = BatchModelFreeController._rows + ("_a", "_has_a", "_group", "_plan_sp", "_plan_e0", "_plan_a",
+                                              "_has_plan", "_plan_slope")
+
+    def __init__(self, controllers: Sequence[MFPC]):
+        super().__init__(controllers)
+        same_across_runs(controllers, "update and horizon mode", lambda c: (c.update, c.horizon_mode))
+        first = controllers[0]
+        self.update, self.horizon_mode = first.update, first.horizon_mode
+        self._ts = first._ts
+        B, L = len(controllers), len(first.loops)
+        # rows with the same loops and final times share horizons, gains and plan shapes
+        keys: dict = {}
+        self._group = np.array([keys.setdefault(c._batch_settings(), len(keys)) for c in controllers])
+        self._representatives = [None] * len(keys)
+        for c, g in zip(controllers, self._group):
+            if self._representatives[g] is None:
+                self._representatives[g] = c
+        self._a = np.zeros((B, L))
+        self._has_a = np.zeros(B, dtype=bool)
+        self._plan_sp, self._plan_e0, self._plan_a = np.zeros((B, L)), np.zeros((B, L)), np.zeros((B, L))
+        self._has_plan = np.zeros(B, dtype=bool)
+        self._plan_slope = np.zeros((B, L))
+        self._t_plan = 0.0
+        self._plan_shapes: list = [None] * len(keys)  # per group: per loop, (horizon, shape)
+        self._plan_names = [signals.plan(lp.output) for lp in first.loops]
+
+    def _groups(self):
+        """``(group, representative, rows)`` per group with rows (rows: a slice or a boolean mask)."""
+        if len(self._representatives) == 1:
+            return [(0, self._representatives[0], slice(None))]
+        out = []
+        for g, rep in enumerate(self._representatives):
+            rows = self._group == g
+            if rows.any():
+                out.append((g, rep, rows))
+        return out
+
+    def _gains(self, t: float) -> np.ndarray:
+        if self.horizon_mode == "receding":
+            return self._gain
+        gains = np.empty_like(self._gain)
+        for _, rep, rows in self._groups():
+            gains[rows] = rep._gains(t)
+        return gains
+
+    def _setpoints(self, obs: BatchObservation):
+        if not self._tracked:
+            return obs.setpoint[:, self._y_idx], None
+        return self._targets(obs)
+
+    def step(self, obs: BatchObservation):
+        obs = self.screen(obs)  # an implausible measurement is a dropout
+        F = self._mf.update_from(obs)
+        self.failures, self._mf.failures = self._mf.failures, {}
+        self.signals, self.signal_rows = self._mf.signals(), {}
+        ready = self._mf.ready  # start-up: hold u0 until every window is full
+        if obs.control_instant:
+            self._a = np.where(ready[:, None], F, self._a)
+            self._has_a = self._has_a | ready
+        moved = ready & self._has_a  # ready between two control instants: wait for the next one
+        if not moved.any():
+            return None, None
+        if self.update == "play":
+            return self._play(obs, moved)
+        if self.update == "hold" and not obs.control_instant:
+            return None, None
+        sp, slope = self._setpoints(obs)
+        e = obs.y[:, self._y_idx] - sp
+        moved = moved & np.isfinite(e).all(axis=1)  # a missing measurement: hold rather than act on NaN
+        u = obs.u_applied.copy()
+        u[:, self._u_idx] = ip_law(self._a, self._gains(obs.t), e, self._alpha, slope)
+        self._log_references(sp, moved)
+        return u, moved
+
+    def _play(self, obs: BatchObservation, moved: np.ndarray):
+        """``update="play"`` (:meth:`MFPC._play` on every row)."""
+        if obs.control_instant:
+            y = obs.y[:, self._y_idx]
+            planning = moved & np.isfinite(y).all(axis=1)
+            self._has_plan = planning  # a missing measurement drops the plan
+            if planning.any():
+                sp, slope = self._setpoints(obs)
+                a = self._a if slope is None else self._a - slope  # the error's ultra-local F
+                self._plan_slope = np.zeros_like(a) if slope is None else slope
+                self._plan_sp, self._plan_e0, self._plan_a = sp, y - sp, a
+                self._t_plan = obs.t
+                self._check_plans(planning, obs.t, y)
+                self._log_references(sp, planning)
+        moved = moved & self._has_plan
+        if not moved.any():
+            return None, None
+        u = obs.u_applied.copy()
+        tau = obs.t - self._t_plan
+        for g, _, sel in self._groups():
+            if self._plan_shapes[g] is None or not moved[sel].any():
+                continue
+            for n, (horizon, shape) in enumerate(self._plan_shapes[g]):
+                # sample average of u* over [tau, tau + Ts], y*(t) = y_sp + e0 s(t) (mfpc_closed_form)
+                t0, t1 = min(tau, horizon), min(tau + self._ts, horizon)
+                s0, s1 = shape(np.asarray(t0)), shape(np.asarray(t1))
+                sp, e0 = self._plan_sp[sel, n], self._plan_e0[sel, n]
+                y0 = sp + e0 * s0
+                u[sel, self._u_idx[n]] = played_input(y0, sp + e0 * s1, self._plan_a[sel, n], self._alpha[sel, n],
+                                                      self._ts)
+                self.signals.setdefault(self._plan_names[n], np.full(len(u), np.nan))[sel] = (
+                    y0 + self._plan_slope[sel, n] * tau)
+        for name in self._plan_names:
+            self.signal_rows[name] = moved
+        return u, moved
+
+    def _check_plans(self, planning: np.ndarray, t: float, y: np.ndarray) -> None:
+        """The plans' shapes per group; a row whose plan :func:`mfpc_closed_form` would refuse fails."""
+        for g, rep in enumerate(self._representatives):
+            rows = planning if len(self._representatives) == 1 else planning & (self._group == g)
+            if not rows.any():
+                continue
+            horizons = rep.horizons(t)
+            try:
+                shapes = [(h, decay_shape(abs(lp.alpha) * math.sqrt(lp.q / lp.r), h)[0])
+                          for lp, h in zip(rep.loops, horizons)]
+                gains = np.array([mfpc_gain(lp.alpha, h, lp.q, lp.r) for lp, h in zip(rep.loops, horizons)])
+            except OptimalControlError as err:
+                for b in np.flatnonzero(rows):
+                    self.failures.setdefault(int(b), err)
+                continue
+            self._plan_shapes[g] = shapes
+            a, e0, sp = self._plan_a[rows], self._plan_e0[rows], self._plan_sp[rows]
+            u_bound = (np.abs(a) + gains * np.abs(e0)) / np.abs(self._alpha[rows])
+            ok = np.isfinite(sp) & np.isfinite(a) & np.isfinite(e0) & np.isfinite(u_bound)
+            for b, row_ok in zip(np.flatnonzero(rows), ok):
+                if not row_ok.all():  # mfpc_closed_form raises the error the run would end with
+                    try:
+                        for n, (lp, h) in enumerate(zip(rep.loops, horizons)):
+                            mfpc_closed_form(y[b, n], self._plan_sp[b, n],
+                                             self._plan_a[b, n], lp.alpha, h, lp.q, lp.r)
+                    except OptimalControlError as err:
+                        self.failures.setdefault(int(b), err)
+

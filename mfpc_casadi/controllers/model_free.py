@@ -38,8 +38,10 @@ Examples
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
+import weakref
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -47,10 +49,11 @@ import numpy as np
 
 from .. import signals
 from ..checks import check_alpha, positive
-from ..estimation import AlgebraicEstimator, EstimatorError
+from ..estimation import AlgebraicEstimator, BatchAlgebraicEstimator, EstimatorError
 from ..stability import UnstableLoopWarning, check_loop, warn_if_unstable
 from ..trajectories import as_reference
-from .base import ControlSetup, Controller, ControllerError, Observation, loop_indices
+from .base import (BatchController, BatchError, BatchObservation, ControlSetup, Controller, ControllerError,
+                   Observation, loop_indices)
 
 #: Start-up policies of a loop's estimator (the glossary's ``startup``).
 STARTUP_POLICIES = ("wait", "steady")
@@ -103,6 +106,40 @@ def check_loop_settings(loop) -> None:
     positive(f"{name}: window", loop.window, ControllerError)
     if loop.startup not in STARTUP_POLICIES:
         raise ControllerError(f"{name}: unknown startup {loop.startup!r}; use one of {STARTUP_POLICIES}")
+
+
+@functools.lru_cache(maxsize=1024)
+def _cached_verdict(loop: str, alpha, gain, window, sample_time, control_period, alpha_true, options: tuple):
+    return check_loop(loop, alpha, gain, window, sample_time, control_period, alpha_true, **dict(options))
+
+
+def _loop_verdict(loop: str, alpha, gain, window, sample_time, control_period, alpha_true, options: dict):
+    """:func:`~mfpc_casadi.stability.check_loop`, remembered: a pure function of its settings,
+    computed once for the many identical controllers of a study."""
+    try:
+        return _cached_verdict(loop, alpha, gain, window, sample_time, control_period, alpha_true,
+                               tuple(sorted(options.items())))
+    except TypeError:  # an unhashable setting: compute it
+        return check_loop(loop, alpha, gain, window, sample_time, control_period, alpha_true, **options)
+
+
+#: Plant.input_gain at the runs' initial points, per model (pure; many runs share their start).
+_INPUT_GAINS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_NO_GAIN = object()
+
+
+def _input_gain(model, output: str, input_name: str, x0, u0):
+    """``model.input_gain(output, input_name, x0, u0)``, remembered; ``_NO_GAIN`` where the model
+    cannot be evaluated."""
+    key = (output, input_name, np.asarray(x0, dtype=float).tobytes(), np.asarray(u0, dtype=float).tobytes(),
+           model.param_vector().tobytes())
+    known = _INPUT_GAINS.setdefault(model, {})
+    if key not in known:
+        try:
+            known[key] = model.input_gain(output, input_name, x0, u0)
+        except (ValueError, RuntimeError):  # the model cannot be evaluated there: nothing to compare
+            known[key] = _NO_GAIN
+    return known[key]
 
 
 class ModelFreeLoops:
@@ -289,8 +326,8 @@ class ModelFreeController(Controller):
             the controller's ``alpha``.
         """
         alpha_true = self.alpha_true if alpha_true is None else alpha_true
-        return [check_loop(f"{lp.output}<-{lp.input}", lp.alpha, lp.gain, lp.window, sample_time, control_period,
-                           alpha_true.get(lp.output), **self._stability_options(lp)) for lp in self.loops]
+        return [_loop_verdict(f"{lp.output}<-{lp.input}", lp.alpha, lp.gain, lp.window, sample_time, control_period,
+                              alpha_true.get(lp.output), self._stability_options(lp)) for lp in self.loops]
 
     def _reset_loops(self, setup: ControlSetup) -> None:
         """Resolve the loops, check each has a set-point or a reference and warn when one is
@@ -315,9 +352,8 @@ class ModelFreeController(Controller):
         initial point (:meth:`~mfpc_casadi.plant.Plant.input_gain`): such a loop pushes the
         output the wrong way and runs away, whatever its gain."""
         for lp in self.loops:
-            try:
-                found = setup.model.input_gain(lp.output, lp.input, setup.x0, setup.u0)
-            except (ValueError, RuntimeError):  # the model cannot be evaluated there: nothing to compare
+            found = _input_gain(setup.model, lp.output, lp.input, setup.x0, setup.u0)
+            if found is _NO_GAIN:
                 continue
             if found is not None and found[1] * lp.alpha < 0:
                 order, gain = found
@@ -328,3 +364,218 @@ class ModelFreeController(Controller):
                     f"model's input gain d{derivative}/d{lp.input} = {gain:.4g} at the initial point: the loop "
                     f"will push {lp.output} the wrong way and diverge; use alpha of sign {'+' if gain > 0 else '-'}",
                     UnstableLoopWarning, stacklevel=6)
+
+
+# ---------------------------------------------------------------------------------------- batches
+def same_across_runs(controllers: Sequence, what: str, value) -> None:
+    """A :class:`~mfpc_casadi.controllers.base.BatchError` unless ``value(c)`` is equal for every
+    controller of a batch (a structural setting, e.g. the loops' pairing or windows).
+
+    Parameters
+    ----------
+    controllers : sequence of Controller
+        The batch's per-run controllers.
+    what : str
+        The setting, named in the error.
+    value : callable
+        ``value(controller)`` -> the setting.
+    """
+    first = value(controllers[0])
+    for c in controllers[1:]:
+        if value(c) != first:
+            raise BatchError(f"the runs of a {controllers[0].name} batch must share their {what} "
+                             f"({first!r} and {value(c)!r}); run such runs in separate simulate_batch calls")
+
+
+class BatchModelFreeLoops:
+    """The model-free loops of ``B`` runs (their :class:`ModelFreeLoops`), fed together: one
+    :class:`~mfpc_casadi.estimation.BatchAlgebraicEstimator` per loop.
+
+    Parameters
+    ----------
+    loop_sets : sequence of ModelFreeLoops
+        One per run, reset, with the same loops (pairing, windows, start-ups); ``alpha`` may differ.
+
+    Attributes
+    ----------
+    ready : numpy.ndarray of bool, shape (B,)
+        Rows where every loop has an estimate (:attr:`ModelFreeLoops.ready`).
+    failures : dict of int to Exception
+        Rows whose estimator raised at the last update (the first loop's error first).
+    """
+
+    def __init__(self, loop_sets: Sequence[ModelFreeLoops]):
+        first = loop_sets[0]
+        self.loops = first.loops
+        self.output_indices, self.input_indices = first.output_indices, first.input_indices
+        self._y_take, self._u_take = first._y_take, first._u_take
+        self.estimators = tuple(BatchAlgebraicEstimator([ls.estimators[n] for ls in loop_sets])
+                                for n in range(len(self.loops)))
+        self._f_names = [signals.estimate_F(lp.output) for lp in self.loops]
+        self._missing_names = [signals.missing(lp.output) for lp in self.loops]
+        self.ready = np.all([est.has_estimate for est in self.estimators], axis=0)
+        self.estimates = np.column_stack([est.last for est in self.estimators])
+        self.failures: dict[int, BaseException] = {}
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the rows ``rows`` (boolean mask).
+
+        Parameters
+        ----------
+        rows : numpy.ndarray of bool
+            One entry per current row.
+        """
+        for est in self.estimators:
+            est.keep(rows)
+        self.ready, self.estimates = self.ready[rows], self.estimates[rows]
+
+    def update(self, y_values: np.ndarray, u_values: np.ndarray) -> np.ndarray:
+        """Feed one sample of every loop of every row; the estimates ``(B, n_loops)``, NaN where
+        a loop has none (:meth:`ModelFreeLoops.update` on each row).
+
+        Parameters
+        ----------
+        y_values : numpy.ndarray, shape (B, n_loops)
+            Per loop, the signal playing ``y`` at ``t_k``.
+        u_values : numpy.ndarray, shape (B, n_loops)
+            Per loop, the signal playing ``u`` on ``[t_{k-1}, t_k)``.
+        """
+        F = [est.update(y_values[:, n], u_values[:, n]) for n, est in enumerate(self.estimators)]
+        for est in self.estimators:  # in loop order: a row's first failing loop is the error it raises
+            for b, err in est.failures.items():
+                self.failures.setdefault(b, err)
+            est.failures = {}
+        self.estimates = F[0][:, None] if len(F) == 1 else np.column_stack(F)
+        if len(F) == 1:
+            self.ready = self.estimators[0].has_estimate
+        else:
+            self.ready = np.all([est.has_estimate for est in self.estimators], axis=0)
+        return self.estimates
+
+    def update_from(self, obs: BatchObservation) -> np.ndarray:
+        """Feed the measured outputs and the *applied* inputs of ``obs`` (iP, MFPC).
+
+        Parameters
+        ----------
+        obs : BatchObservation
+            The sample (screened).
+        """
+        return self.update(obs.y[:, self._y_take], obs.u_applied[:, self._u_take])
+
+    def signals(self) -> dict[str, np.ndarray]:
+        """The rows' :meth:`ModelFreeLoops.signals`: estimates (NaN where none) and missing counts."""
+        out = {name: self.estimates[:, n] for n, name in enumerate(self._f_names)}
+        for name, est in zip(self._missing_names, self.estimators):
+            out[name] = est.missing_samples.astype(float)
+        return out
+
+
+#: Samples of a reference evaluated at a time, for every distinct reference of a batch.
+REFERENCE_CHUNK = 512
+
+
+class BatchReferences:
+    """``y*`` and ``dy*/dt`` of one loop's references over the rows of a batch, evaluated in chunks
+    of samples (one ``derivatives(t, 1)`` call per distinct reference and chunk).
+
+    Parameters
+    ----------
+    references : sequence of Reference
+        Per row, the loop's reference.
+    sample_time : float
+        ``Ts``: the sample ``k`` is at ``t = k Ts``.
+    """
+
+    def __init__(self, references: Sequence, sample_time: float):
+        distinct, ids = [], []
+        index: dict = {}
+        for ref in references:
+            try:
+                key = ("value", ref, type(ref))
+                hash(key)
+            except TypeError:
+                key = ("id", id(ref))
+            if key not in index:
+                index[key] = len(distinct)
+                distinct.append(ref)
+            ids.append(index[key])
+        self._distinct, self._row_ref = distinct, np.array(ids)
+        self._ts = float(sample_time)
+        self._k0, self._values = 0, None
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the rows ``rows`` (boolean mask).
+
+        Parameters
+        ----------
+        rows : numpy.ndarray of bool
+            One entry per current row.
+        """
+        self._row_ref = self._row_ref[rows]
+
+    def at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(y*, dy*/dt)`` per row at sample ``k``.
+
+        Parameters
+        ----------
+        k : int
+            The sample index.
+        """
+        if self._values is None or not 0 <= k - self._k0 < REFERENCE_CHUNK:
+            t = (k + np.arange(REFERENCE_CHUNK)) * self._ts
+            values = np.empty((2, len(self._distinct), REFERENCE_CHUNK))
+            for r, ref in enumerate(self._distinct):
+                y, dy = ref.derivatives(t, 1)[:2]
+                values[0, r], values[1, r] = y, dy
+            self._k0, self._values = k, values
+        i = k - self._k0
+        if len(self._distinct) == 1:
+            return self._values[0, 0, i], self._values[1, 0, i]
+        return self._values[0, self._row_ref, i], self._values[1, self._row_ref, i]
+
+
+class BatchModelFreeController(BatchController):
+    """The shared batch machinery of iP and MFPC (:class:`ModelFreeController` over ``B`` rows):
+    their loops' estimators, ``alpha`` and gains per row, and the loops' targets.
+
+    Parameters
+    ----------
+    controllers : sequence of ModelFreeController
+        The per-run controllers, reset, with the same loop structure and tracked outputs.
+    """
+
+    _rows = ("_alpha", "_gain")
+    _parts = ("_mf",)
+
+    def __init__(self, controllers: Sequence[ModelFreeController]):
+        super().__init__(controllers)
+        first = controllers[0]
+        same_across_runs(controllers, "loops (pairs, windows, start-ups)",
+                         lambda c: [(lp.output, lp.input, lp.window, lp.startup) for lp in c.loops])
+        same_across_runs(controllers, "tracked outputs", lambda c: [n for n, _ in c._tracked])
+        self._mf = BatchModelFreeLoops([c._mf for c in controllers])
+        self._y_idx, self._u_idx = first._y_idx, first._u_idx
+        self._alpha = np.array([c._alpha for c in controllers])
+        self._gain = np.array([c._gain for c in controllers])
+        self._ref_names = first._ref_names
+        ts = float(first.setup.sample_time)
+        self._tracked = [(n, BatchReferences([dict(c._tracked)[n] for c in controllers], ts))
+                         for n, _ in first._tracked]
+        self._parts = self._parts + tuple(f"_ref{n}" for n, _ in self._tracked)
+        for n, refs in self._tracked:
+            setattr(self, f"_ref{n}", refs)
+        self._n_loops = len(first.loops)
+
+    def _targets(self, obs: BatchObservation) -> tuple[np.ndarray, np.ndarray]:
+        """Per row and loop, ``y*`` and ``dy*/dt`` (:meth:`ModelFreeController._targets`)."""
+        ref = obs.setpoint[:, self._y_idx].astype(float)
+        dref = np.zeros((ref.shape[0], self._n_loops))
+        for n, refs in self._tracked:
+            ref[:, n], dref[:, n] = refs.at(obs.k)
+        return ref, dref
+
+    def _log_references(self, sp: np.ndarray, rows: np.ndarray) -> None:
+        """``<y>_ref`` of the rows ``rows`` that moved (the others record none at this step)."""
+        for n, name in enumerate(self._ref_names):
+            self.signals[name] = sp[:, n]
+            self.signal_rows[name] = rows

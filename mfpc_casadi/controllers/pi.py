@@ -8,7 +8,33 @@ from typing import Mapping
 
 import numpy as np
 
-from .base import ControlSetup, Controller, ControllerError, Observation, input_index, loop_indices
+from .base import (BatchController, BatchError, BatchObservation, ControlSetup, Controller, ControllerError,
+                   Observation, input_index, loop_indices)
+
+
+def pi_increment(error, previous_error, kp, ti, control_period: float):
+    """The velocity-form PI move ``kp (e_k - e_{k-1}) + kp h / ti e_k`` (scalars, or arrays with
+    a leading batch axis).
+
+    Parameters
+    ----------
+    error : float or numpy.ndarray
+        ``e_k = setpoint - y``.
+    previous_error : float or numpy.ndarray
+        ``e_{k-1}`` (the error itself at the first move).
+    kp : float or numpy.ndarray
+        Proportional gain.
+    ti : float or numpy.ndarray
+        Integral time (``inf`` for P only).
+    control_period : float
+        ``h``, the time between two moves.
+
+    Examples
+    --------
+    >>> pi_increment(1.0, 0.5, kp=2.0, ti=10.0, control_period=1.0)   # 2 * 0.5 + 0.2 * 1
+    1.2
+    """
+    return kp * (error - previous_error) + kp * control_period / ti * error
 
 
 class ConstantInput(Controller):
@@ -40,6 +66,32 @@ class ConstantInput(Controller):
 
     def step(self, obs: Observation) -> np.ndarray | None:
         return self._value.copy() if obs.k == 0 else None
+
+    @classmethod
+    def batched(cls, controllers) -> "BatchController":
+        """The runs of ``controllers`` (each reset for its run) as one batch.
+
+        Parameters
+        ----------
+        controllers : sequence of ConstantInput
+            One per run.
+        """
+        return _BatchConstantInput(controllers)
+
+
+class _BatchConstantInput(BatchController):
+    """:class:`ConstantInput` over the rows of a batch."""
+
+    _rows = ("_value",)
+
+    def __init__(self, controllers):
+        super().__init__(controllers)
+        self._value = np.array([c._value for c in controllers], dtype=float)
+
+    def step(self, obs: BatchObservation):
+        if obs.k != 0:
+            return None, None
+        return self._value.copy(), np.ones(len(self._value), dtype=bool)
 
 
 @dataclass(frozen=True)
@@ -112,6 +164,56 @@ class PI(Controller):
             return None
         previous = self._previous_error if self._previous_error is not None else errors
         for n, (loop, (_, j)) in enumerate(zip(self.loops, self._pairs)):
-            u[j] += loop.kp * (errors[n] - previous[n]) + loop.kp * h / loop.ti * errors[n]
+            u[j] += pi_increment(errors[n], previous[n], loop.kp, loop.ti, h)
         self._previous_error = errors
         return u
+
+    @classmethod
+    def batched(cls, controllers) -> "BatchPI":
+        """The runs of ``controllers`` (each reset for its run) as one batch (:func:`pi_increment` over rows).
+
+        Parameters
+        ----------
+        controllers : sequence of PI
+            One per run, with the same output/input pairs (gains may differ).
+        """
+        return BatchPI(controllers)
+
+
+class BatchPI(BatchController):
+    """:class:`PI` over the rows of a batch: ``step`` is its ``step`` on every row.
+
+    Parameters
+    ----------
+    controllers : sequence of PI
+        The per-run controllers, reset.
+    """
+
+    _rows = ("_kp", "_ti", "_previous", "_has_previous")
+
+    def __init__(self, controllers):
+        super().__init__(controllers)
+        pairs = controllers[0]._pairs
+        for c in controllers[1:]:
+            if c._pairs != pairs:
+                raise BatchError(f"the runs of a PI batch must share their output/input pairs ({pairs} and {c._pairs})")
+        self._y_take = [i for i, _ in pairs]
+        self._u_take = [j for _, j in pairs]
+        self._h = controllers[0].setup.control_period
+        self._kp = np.array([[lp.kp for lp in c.loops] for c in controllers], dtype=float)
+        self._ti = np.array([[lp.ti for lp in c.loops] for c in controllers], dtype=float)
+        self._previous = np.zeros_like(self._kp)
+        self._has_previous = np.array([c._previous_error is not None for c in controllers])
+
+    def step(self, obs: BatchObservation):
+        if not obs.control_instant:
+            return None, None
+        errors = obs.setpoint[:, self._y_take] - obs.y[:, self._y_take]
+        # A missing measurement or set-point: hold the input rather than act on NaN.
+        moved = ~np.isnan(errors).any(axis=1)
+        previous = np.where(self._has_previous[:, None], self._previous, errors)
+        u = obs.u_applied.copy()
+        u[:, self._u_take] += pi_increment(errors, previous, self._kp, self._ti, self._h)
+        self._previous = np.where(moved[:, None], errors, self._previous)
+        self._has_previous = self._has_previous | moved
+        return u, moved
