@@ -11,23 +11,45 @@ after every experiment, and ``complete`` becomes true only when every experiment
 tables were written. A new ``reproduce`` first deletes the files the previous manifest lists (and
 no others), so old results never stay next to a new summary. An experiment that raises is recorded
 as ``"failed"`` with its error, reported in one line, and the others still run (exit code 1).
+After the experiments it runs the robustness studies (:mod:`mfpc_casadi.studies`; listed under
+``"studies"`` in the manifest) at a reduced size, or at full size with ``--full``; ``--seeds N``
+sets their number of noise seeds and ``--workers N`` / ``--scheduler ADDRESS`` where their runs go.
+
+``compare PLANT`` runs the registered experiments of a built-in plant (``cstr``, ``two_tanks``),
+one run each, and writes ``compare-PLANT.csv/.md``. ``compare path/to/study.py[:function]`` or
+``compare package.module[:function]`` calls the function (default ``study``), which returns
+``(plant, controllers, scenarios)``, runs :func:`mfpc_casadi.compare` on it (``--seeds N``,
+``--workers N`` for a process pool, ``--scheduler ADDRESS`` for a running dask scheduler,
+``--store DIR`` to keep every finished run and resume), saves the :class:`~mfpc_casadi.Comparison`
+in ``--out`` (default ``results/<study name>``) and prints its Markdown summary (``--json``: the
+summary as JSON, and no progress bar). A study that cannot be loaded, a function that does not
+return the triple and settings :func:`~mfpc_casadi.compare` refuses are usage errors (exit 2);
+a run that fails inside the study is a row of the table, not an error.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib
+import importlib.util
 import json
+import math
 import os
+import pickle
 import stat
 import sys
 import tempfile
+import time
+import traceback
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from . import experiments
+from . import experiments, studies
 from .files import atomic_path, atomic_write_text
 from .summary import markdown_table, summary_rows, write_summary
 
@@ -54,18 +76,55 @@ def _seed(text: str) -> int:
     return value
 
 
+def _count(option: str) -> Callable[[str], int]:
+    """An argparse type: a positive whole number (``--seeds 20``, ``--workers 2``)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = 0
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"invalid {option} {text!r}: a positive whole number, e.g. {option} 2")
+        return value
+    return parse
+
+
+def _executor_options(command: argparse.ArgumentParser) -> None:
+    where = command.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_count("--workers"), metavar="N",
+                       help="run on N worker processes (a ProcessPoolExecutor; default: here, one after the other)")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run on a running dask scheduler, e.g. tcp://127.0.0.1:8786 (pip install mfpc-casadi[distributed])")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="mfpc-casadi", description="Model-free predictive control, HEOL and MPC experiments.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    sub.add_parser("list", help="list the experiment names")
+    sub.add_parser("list", help="list the experiment and study names")
     run = sub.add_parser("run", help="run one experiment, write its figure and metrics")
     run.add_argument("name")
     run.add_argument("--json", action="store_true", help="print the metrics JSON on stdout")
-    rep = sub.add_parser("reproduce", help="run every experiment: figures, comparison tables, manifest.json")
-    cmp_ = sub.add_parser("compare", help="all controllers on one plant's scenario, one table")
-    cmp_.add_argument("plant", help="plant name, e.g. cstr or two_tanks")
+    rep = sub.add_parser("reproduce", help="run every experiment and robustness study: figures, tables, manifest.json")
+    rep.add_argument("--full", action="store_true",
+                     help="robustness studies at full size (the whole grids, 20 noise seeds; default: reduced)")
+    rep.add_argument("--seeds", type=_count("--seeds"), metavar="N",
+                     help="noise seeds of the robustness studies: --seed .. --seed+N-1 (default 1, with --full 20)")
+    _executor_options(rep)
+    cmp_ = sub.add_parser("compare", help="compare controllers: a built-in plant's experiments, or your own study")
+    cmp_.add_argument("target", metavar="PLANT|STUDY",
+                      help="a built-in plant (cstr, two_tanks), or a study: path/to/study.py[:function] or "
+                           "package.module[:function], whose function (default: study) returns "
+                           "(plant, controllers, scenarios)")
+    cmp_.add_argument("--seeds", type=_count("--seeds"), metavar="N",
+                      help="a study's noise seeds: --seed .. --seed+N-1 (default 1)")
+    _executor_options(cmp_)
+    cmp_.add_argument("--store", type=Path, metavar="DIR",
+                      help="keep every finished run of a study in DIR; the same command again runs only what is missing")
+    cmp_.add_argument("--json", action="store_true", help="print the table (a study: its summary) as JSON, no progress bar")
     for command in (run, rep, cmp_):
-        command.add_argument("--out", type=Path, default=Path("results"), help="output folder (default: results)")
+        default = None if command is cmp_ else Path("results")
+        command.add_argument("--out", type=Path, default=default,
+                             help="output folder (default: results" + (", a study: results/<study name>)" if command is cmp_ else ")"))
         command.add_argument("--seed", type=_seed, default=0, help="measurement-noise seed (default 0)")
     return parser
 
@@ -114,6 +173,8 @@ def _save_run(exp, result, out: Path) -> list[Path]:
 def _list(args: argparse.Namespace) -> int:
     for name in experiments.names():
         print(f"{name:28s} {experiments.get(name).description}")
+    for name in studies.names():
+        print(f"{name:28s} (study, in reproduce) {studies.get(name).description}")
     return 0
 
 
@@ -129,12 +190,279 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------------- compare
+
+_STUDY_ONLY = ("seeds", "workers", "scheduler", "store")
+
+
+def _jsonable(value):
+    """``value`` with non-finite floats as ``None`` (JSON has no NaN or Infinity)."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "item") and not isinstance(value, (str, bytes)):  # numpy scalars
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
 def _compare(args: argparse.Namespace) -> int:
-    exps = experiments.for_plant(args.plant)
-    out = _writable_out(args.out)
+    target = _StudyTarget.parse(args.target)
+    if target is None:
+        return _compare_plant(args)
+    return _compare_study(args, target)
+
+
+def _compare_plant(args: argparse.Namespace) -> int:
+    """``compare PLANT``: the registered experiments of a built-in plant, one run each."""
+    given = [f"--{name}" for name in _STUDY_ONLY if getattr(args, name) is not None]
+    try:
+        exps = experiments.for_plant(args.target)
+    except experiments.UnknownExperimentError as err:
+        raise UsageError(f"{err}; or give a study: path/to/study.py or package.module:function") from None
+    if given:
+        raise UsageError(f"{', '.join(given)} apply to a study (path/to/study.py or package.module:function); "
+                         f"`compare {args.target}` runs the registered {args.target} experiments once each (--seed)")
+    out = _writable_out(args.out or Path("results"))
     rows = summary_rows([e.run(seed=args.seed) for e in exps])
-    write_summary(rows, out, stem=f"compare-{args.plant}")
-    print(markdown_table(rows))
+    write_summary(rows, out, stem=f"compare-{args.target}")
+    print(json.dumps(_jsonable(rows), indent=2) if args.json else markdown_table(rows))
+    return 0
+
+
+@dataclass(frozen=True)
+class _StudyTarget:
+    """Where a study function lives: a file (``path``) or a module (``module``), and its name."""
+
+    text: str
+    function: str
+    path: Path | None = None
+    module: str | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> "_StudyTarget | None":
+        """The study ``text`` names, or None for a plant name (no ``.py``, ``/``, ``.`` or ``:``)."""
+        source, function = text, "study"
+        if ":" in text:
+            left, _, right = text.rpartition(":")
+            if right.isidentifier() and left:
+                source, function = left, right
+            elif not Path(text).is_file():
+                raise UsageError(f"study {text!r}: after the ':' comes a function name, "
+                                 "e.g. path/to/study.py:study or package.module:study")
+        if source.endswith(".py") or "/" in source or os.sep in source or Path(source).is_file():
+            path = Path(source)
+            if not path.is_file():
+                raise UsageError(f"study file {source} not found (give path/to/study.py or package.module:function)")
+            return cls(text, function, path=path)
+        if ":" in text or "." in source:
+            if not all(part.isidentifier() for part in source.split(".")):
+                raise UsageError(f"study {text!r}: {source!r} is not a module name (package.module:function)")
+            return cls(text, function, module=source)
+        return None
+
+    @property
+    def name(self) -> str:
+        """The study's name: the function's, or the file's (module's) for the default ``study``."""
+        if self.function != "study":
+            return self.function
+        return self.path.stem if self.path is not None else self.module.rpartition(".")[2]
+
+    @property
+    def module_name(self) -> str:
+        """The name a study file is imported under (also in worker processes)."""
+        stem = "".join(c if c.isalnum() else "_" for c in self.path.stem)
+        return f"_mfpc_study_{stem}"
+
+
+def _import_study_file(path: str, name: str):
+    """Import the file ``path`` as module ``name`` (kept in ``sys.modules``, so its functions
+    pickle by reference); its folder goes first on ``sys.path``, as for ``python path``. Also the
+    initializer of worker processes."""
+    known = sys.modules.get(name)
+    if known is not None and Path(getattr(known, "__file__", "")).resolve() == Path(path).resolve():
+        return known  # e.g. a forked worker process
+    folder = str(Path(path).resolve().parent)
+    if folder not in sys.path:
+        sys.path.insert(0, folder)
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return module
+
+
+def _where(err: BaseException) -> str:
+    """`` (file:line)`` of the innermost frame of an error (or of a SyntaxError's location)."""
+    if isinstance(err, SyntaxError) and err.filename:
+        return f" ({err.filename}:{err.lineno})"
+    frames = traceback.extract_tb(err.__traceback__)
+    return f" ({frames[-1].filename}:{frames[-1].lineno})" if frames else ""
+
+
+def _load_study(target: _StudyTarget):
+    """Import the study and call its function; ``(plant, controllers, scenarios)``."""
+    try:
+        if target.path is not None:
+            module = _import_study_file(str(target.path), target.module_name)
+        else:
+            if os.getcwd() not in sys.path:  # `package.module` relative to here, as `python -m` does
+                sys.path.insert(0, os.getcwd())
+            module = importlib.import_module(target.module)
+    except KeyboardInterrupt:
+        raise
+    except Exception as err:  # noqa: BLE001 - the user's code: one line, exit 2
+        raise UsageError(f"cannot import study {target.text}: {_one_line(err, 300)}{_where(err)}") from None
+    function = getattr(module, target.function, None)
+    if not callable(function):
+        raise UsageError(f"study {target.text}: no function {target.function!r} in it (define "
+                         f"`def {target.function}(): return plant, controllers, scenarios`)")
+    try:
+        parts = function()
+    except KeyboardInterrupt:
+        raise
+    except Exception as err:  # noqa: BLE001
+        raise UsageError(f"study {target.text}: {target.function}() raised {_one_line(err, 300)}{_where(err)}") from None
+    if not (isinstance(parts, tuple) and len(parts) == 3):
+        got = f"a tuple of {len(parts)}" if isinstance(parts, tuple) else type(parts).__name__
+        raise UsageError(f"study {target.text}: {target.function}() returned {got}; "
+                         "it must return (plant, controllers, scenarios)")
+    return parts
+
+
+def _scenario_items(scenarios) -> list:
+    """``[(name, Scenario), ...]`` of what compare takes (a Scenario, a mapping, pairs)."""
+    from .scenario import Scenario
+
+    if isinstance(scenarios, Scenario):
+        return [(scenarios.name or "scenario", scenarios)]
+    return list(scenarios.items()) if hasattr(scenarios, "items") else list(scenarios)
+
+
+def _check_picklable(plant, controllers, scenarios, dumps, where: str) -> None:
+    """Everything sent to workers must pickle: say which item does not, before any run."""
+    items = [("the plant", plant)]
+    items += [(f"controller {name!r}", f) for name, f in (controllers.items() if hasattr(controllers, "items") else controllers)]
+    items += [(f"scenario {name!r}", sc) for name, sc in _scenario_items(scenarios)]
+    for label, item in items:
+        try:
+            dumps(item)
+        except Exception as err:  # noqa: BLE001 - pickle raises several kinds
+            raise UsageError(f"{where}: {label} cannot be sent to the workers ({_one_line(err, 200)}); make "
+                             "controller factories and the plant's ODE module-level functions "
+                             "(or functools.partial of them), not lambdas or local functions") from None
+
+
+def _need_distributed(args: argparse.Namespace) -> None:
+    if getattr(args, "scheduler", None) and importlib.util.find_spec("distributed") is None:
+        raise UsageError("--scheduler needs dask's distributed scheduler, which is not installed: "
+                         "pip install mfpc-casadi[distributed]")
+
+
+def _stop_pool(pool) -> None:
+    """Cancel what has not started and end the worker processes (Ctrl-C, an error)."""
+    processes = list(getattr(pool, "_processes", {}).values())  # no public way to end running workers
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        with contextlib.suppress(Exception):
+            process.terminate()
+
+
+@contextlib.contextmanager
+def _executor(args: argparse.Namespace, check=None, target: _StudyTarget | None = None):
+    """The executor ``--workers`` or ``--scheduler`` asks for (None: run here).
+
+    ``check(dumps, where)`` is called with the serializer the executor uses, before any run.
+    """
+    if getattr(args, "workers", None):
+        if check is not None:
+            check(pickle.dumps, f"--workers {args.workers}")
+        from concurrent.futures import ProcessPoolExecutor
+
+        init = dict(initializer=_import_study_file, initargs=(str(target.path), target.module_name)) \
+            if target is not None and target.path is not None else {}
+        pool = ProcessPoolExecutor(max_workers=args.workers, **init)
+        try:
+            yield pool
+        except BaseException:
+            _stop_pool(pool)
+            raise
+        pool.shutdown(wait=True)
+    elif getattr(args, "scheduler", None):
+        _need_distributed(args)
+        import cloudpickle
+        import distributed
+
+        if check is not None:
+            check(cloudpickle.dumps, f"--scheduler {args.scheduler}")
+        try:
+            client = distributed.Client(args.scheduler, timeout=10, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as err:
+            raise UsageError(f"--scheduler {args.scheduler}: cannot connect ({_one_line(err, 200)}); start one "
+                             "with `dask scheduler` and `dask worker ADDRESS`, and give its address, "
+                             "e.g. tcp://127.0.0.1:8786") from None
+        try:
+            if target is not None and target.path is not None:
+                _upload_study_file(client, target)
+            yield client.get_executor(pure=False)  # pure=True would merge runs with equal arguments
+        finally:
+            client.close()
+    else:
+        yield None
+
+
+def _upload_study_file(client, target: _StudyTarget) -> None:
+    """Send a study file to the dask workers under the module name it has here, so that what
+    pickles by reference to it (factories, the plant's ODE) unpickles there."""
+    with tempfile.TemporaryDirectory(prefix="mfpc-casadi-study-") as folder:
+        copy = Path(folder) / f"{target.module_name}.py"
+        copy.write_text(target.path.read_text(encoding="utf-8"), encoding="utf-8")
+        client.upload_file(str(copy), load=False)
+
+
+def _compare_study(args: argparse.Namespace, target: _StudyTarget) -> int:
+    """``compare path/to/study.py[:function]`` / ``package.module[:function]``: mc.compare and save."""
+    from .study import StudyError, compare
+
+    _need_distributed(args)
+    out = _writable_out(args.out or Path("results") / target.name)
+    plant, controllers, scenarios = _load_study(target)
+    seeds = list(range(args.seed, args.seed + (args.seeds or 1)))
+    check = lambda dumps, where: _check_picklable(plant, controllers, scenarios, dumps, where)  # noqa: E731
+    started = time.perf_counter()
+    try:
+        with _executor(args, check, target) as executor:
+            cmp = compare(plant, controllers, scenarios, seeds=seeds, executor=executor, store=args.store,
+                          progress=False if args.json else None)
+    except StudyError as err:
+        raise UsageError(f"study {target.text}: {err}") from None
+    except KeyboardInterrupt as err:
+        if args.store is not None:
+            err.hint = f"finished runs are kept in {args.store}; the same command resumes"
+        raise
+    seconds = time.perf_counter() - started
+    # The overlay figure needs time series: the first scenario's first seed again, kept whole.
+    first_name = cmp.table["scenario"].iloc[0]
+    first = dict(_scenario_items(scenarios))[first_name]
+    cmp.results = compare(plant, controllers, {first_name: first}, seeds=seeds[:1], keep="results",
+                          progress=False).results
+    files = cmp.save(out)
+    t = cmp.table
+    counts = dict(runs=len(t), diverged=int(t["diverged"].sum()), failed=int(t["failed"].sum()))
+    if args.json:
+        print(json.dumps(_jsonable({"study": target.name, "plant": plant.name, **counts, "seeds": seeds,
+                                    "seconds": round(seconds, 3), "out": str(out), "files": [p.name for p in files],
+                                    "summary": cmp.summary().to_dict("records")}), indent=2))
+    else:
+        print(cmp.to_markdown())
+        print(f"{target.name}: {counts['runs']} runs ({counts['diverged']} diverged, {counts['failed']} failed) "
+              f"in {seconds:.1f} s; wrote {', '.join(p.name for p in files)} in {out}")
     return 0
 
 
@@ -156,7 +484,8 @@ class _Manifest:
     pruned to those that exist once an experiment or the run has ended.
     """
 
-    def __init__(self, out: Path, names: list[str], seed: int) -> None:
+    def __init__(self, out: Path, names: list[str], seed: int, study_names: list[str] | None = None,
+                 study_size: str = "reduced", study_seeds: list[int] | None = None) -> None:
         import platform
 
         import casadi
@@ -170,6 +499,8 @@ class _Manifest:
                                        "numpy": np.__version__, "casadi": casadi.__version__},
             "experiments": [{"name": name, "status": "pending", "files": []} for name in names],
             "summary_files": [],
+            "studies": [{"name": name, "status": "pending", "files": []} for name in study_names or []],
+            "study_size": study_size, "study_seeds": list(study_seeds or []),
         }
         self.save()
 
@@ -179,14 +510,14 @@ class _Manifest:
     def existing(self, files: list[str]) -> list[str]:
         return [name for name in files if (self.out / name).is_file()]
 
-    def start(self, index: int, files: list[str]) -> dict:
-        entry = self.data["experiments"][index]
+    def start(self, index: int, files: list[str], kind: str = "experiments") -> dict:
+        entry = self.data[kind][index]
         entry.update(status="running", files=files)
         self.save()
         return entry
 
     def finish(self, complete: bool) -> None:
-        for entry in self.data["experiments"]:
+        for entry in self.data["experiments"] + self.data["studies"]:
             entry["files"] = self.existing(entry["files"])
             if entry["status"] == "running":
                 entry["status"] = "interrupted"
@@ -202,7 +533,7 @@ def _previous_files(out: Path) -> list[str]:
         return []
     try:
         old = json.loads(path.read_text(encoding="utf-8"))
-        lists = [e["files"] for e in old["experiments"]] + [old.get("summary_files", [])]
+        lists = [e["files"] for e in old["experiments"] + old.get("studies", [])] + [old.get("summary_files", [])]
         if not all(isinstance(names, list) and all(isinstance(n, str) for n in names) for names in lists):
             raise ValueError("'files' must be lists of file names")
     except (OSError, ValueError, KeyError, TypeError) as err:
@@ -261,24 +592,84 @@ def _write_tables(manifest: _Manifest, results: list) -> None:
         write_summary(plant_rows, manifest.out, stem=f"compare-{plant}")
 
 
+def _save_study(study, cmp, out: Path, heading: str) -> None:
+    """``NAME.csv`` (every run), ``NAME.md`` (the summary) and ``NAME.png`` (the bands), atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    csv_name, md_name, png_name = study.files
+    atomic_write_text(out / csv_name, cmp.table.to_csv(index=False))
+    atomic_write_text(out / md_name, f"{heading}\n\n{study.summary_markdown(cmp)}")
+    fig = study.figure(cmp)
+    try:
+        with atomic_path(out / png_name) as tmp:
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)
+
+
+def _run_studies(manifest: _Manifest, args: argparse.Namespace) -> list[str]:
+    """Run every robustness study of the manifest; returns the names that failed."""
+    failed = []
+    size = studies.FULL if args.full else studies.REDUCED
+    seeds = manifest.data["study_seeds"]
+    with _executor(args) as executor:
+        for index, entry in enumerate(manifest.data["studies"]):
+            name = entry["name"]
+            study = studies.get(name)
+            manifest.start(index, study.files, kind="studies")
+            started = time.perf_counter()
+            try:
+                cmp = study.run(size, seeds=seeds, executor=executor)
+                t = cmp.table
+                which = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {seeds[0]}..{seeds[-1]}"
+                heading = (f"{name}: {manifest.data['study_size']} size, {len(t)} runs, noise {which} "
+                           f"(noise-free scenarios: seed {seeds[0]} only); "
+                           f"`mfpc-casadi reproduce{' --full' if args.full else ''}`")
+                _save_study(study, cmp, manifest.out, heading)
+            except Exception as err:  # recorded, reported, and the other studies still run
+                entry.update(status="failed", error=_one_line(err), files=manifest.existing(entry["files"]))
+                manifest.save()
+                failed.append(name)
+                print(f"mfpc-casadi: error: study {name} failed ({_one_line(err, 300)})", file=sys.stderr)
+                continue
+            seconds = time.perf_counter() - started
+            entry.update(status="ok", runs=len(t), diverged=int(t["diverged"].sum()),
+                         failed_runs=int(t["failed"].sum()), seconds=round(seconds, 1))
+            manifest.save()
+            print(f"{name}: ok, {len(t)} runs ({entry['diverged']} diverged, {entry['failed_runs']} failed) "
+                  f"in {seconds:.0f} s", flush=True)
+    return failed
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     names = experiments.names()
+    study_names = studies.names()
     out = _writable_out(args.out)
+    _need_distributed(args)
     for name in _previous_files(out):
         _remove_written(out, name)
-    manifest = _Manifest(out, names, args.seed)
+    size = "full" if args.full else "reduced"
+    n_seeds = args.seeds or (studies.FULL if args.full else studies.REDUCED).seeds
+    manifest = _Manifest(out, names, args.seed, study_names, size, list(range(args.seed, args.seed + n_seeds)))
     try:
         results, failed = _run_all(manifest, args.seed)
         _write_tables(manifest, results)
+        failed_studies = _run_studies(manifest, args) if study_names else []
     except BaseException:
         manifest.finish(complete=False)
         raise
-    manifest.finish(complete=not failed)
+    manifest.finish(complete=not failed and not failed_studies)
     print(f"wrote {out / 'summary.csv'}, {out / 'summary.md'} and {out / MANIFEST}")
     if failed:
         print(f"mfpc-casadi: error: {len(failed)} of {len(names)} experiments failed: {', '.join(failed)}",
               file=sys.stderr)
-    return 1 if failed else 0
+    if failed_studies:
+        print(f"mfpc-casadi: error: {len(failed_studies)} of {len(study_names)} studies failed: "
+              f"{', '.join(failed_studies)}", file=sys.stderr)
+    return 1 if failed or failed_studies else 0
 
 
 _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
@@ -302,8 +693,9 @@ def main(argv: list[str] | None = None) -> int:
         code = _COMMANDS[args.command](args)
         sys.stdout.flush()  # inside the try: a closed pipe must fail here, not at exit
         return code
-    except KeyboardInterrupt:
-        print("mfpc-casadi: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as err:
+        hint = getattr(err, "hint", None)
+        print("mfpc-casadi: interrupted" + (f" ({hint})" if hint else ""), file=sys.stderr)
         return 130
     except BrokenPipeError:  # the reader went away (`| head`): stop quietly, see "Note on SIGPIPE"
         _silence_stdout()

@@ -13,7 +13,7 @@ import pytest
 from matplotlib.figure import Figure
 
 import mfpc_casadi
-from mfpc_casadi import experiments
+from mfpc_casadi import experiments, studies
 from mfpc_casadi.cli import main
 from mfpc_casadi.files import atomic_path, atomic_write_bytes, atomic_write_text
 
@@ -114,6 +114,7 @@ def registry(monkeypatch, base_results):
             raise experiments.UnknownExperimentError(f"no experiments for plant {plant!r}")
         return found
 
+    monkeypatch.setattr(studies, "names", lambda: [])  # the robustness studies: tests/test_studies.py
     monkeypatch.setattr(experiments, "names", lambda: sorted(reg))
     monkeypatch.setattr(experiments, "get", get)
     monkeypatch.setattr(experiments, "for_plant", for_plant)
