@@ -179,6 +179,10 @@ def _list(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.name in studies.names():
+        function = args.name.replace("-", "_")
+        raise UsageError(f"{args.name} is a robustness study: `mfpc-casadi reproduce` runs it (--full for the "
+                         f"whole grid), `mfpc-casadi compare mfpc_casadi.studies:{function}` runs its grid")
     exp = experiments.get(args.name)
     out = _writable_out(args.out)
     result = exp.run(seed=args.seed)

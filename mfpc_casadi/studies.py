@@ -22,6 +22,8 @@ at full size (:data:`FULL`; ``--seeds N`` sets the number of noise seeds of eith
 writes ``NAME.csv`` (one row per run, with the grid's axes as columns), ``NAME.md`` (summary
 per controller and axis value) and ``NAME.png`` (error against the axis, one band per
 controller). Noise-free scenarios are run for one seed only (every seed gives the same run).
+The NMPCs are the experiments' with CasADi's evaluation warnings off (``show_eval_warnings``): a
+diverging run would print them by the dozen, and its outcome records it anyway.
 
 The functions :func:`two_tanks_robustness` and :func:`cstr_robustness` return
 ``(plant, controllers, scenarios)`` (the full grids), the form ``mfpc-casadi compare`` takes::
@@ -163,7 +165,8 @@ class Size:
 FULL = Size(nabla=(-0.4, -0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3, 0.4), noise=(0.0, 0.1, 0.2), seeds=20,
             f0_step=(-0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3), mismatch=(-0.2, 0.0, 0.2))
 
-#: Reduced size (``mfpc-casadi reproduce``): about 100 s here (``--seeds 2``: +35 s).
+#: Reduced size (``mfpc-casadi reproduce``): 60 + 162 runs, 110 s on the 2-core development
+#: machine (``--seeds 2``: 30 more two-tank runs, about +40 s).
 REDUCED = Size(nabla=(-0.4, -0.2, 0.0, 0.2, 0.4), noise=(0.0, 0.2), seeds=1,
                f0_step=(-0.3, 0.1, 0.3), mismatch=(-0.2, 0.0, 0.2))
 

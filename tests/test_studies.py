@@ -200,3 +200,9 @@ def test_reproduce_refuses_a_scheduler_without_dask(tiny_reproduce, tmp_path, mo
     assert main(["reproduce", "--scheduler", "tcp://127.0.0.1:8786", "--out", str(tmp_path)]) == 2
     assert "pip install mfpc-casadi[distributed]" in capsys.readouterr().err
     assert tiny_reproduce == [] and not (tmp_path / "manifest.json").exists()
+
+
+def test_run_of_a_study_name_says_where_it_runs(capsys):
+    assert main(["run", "cstr-robustness"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "mfpc-casadi reproduce" in err and "mfpc_casadi.studies:cstr_robustness" in err
