@@ -1,7 +1,7 @@
 """Many runs at once: the batched engine (:func:`mfpc_casadi.simulate_batch`) against one run at a time.
 
-Run: ``python benchmarks/bench_scale.py [--runs 1000] [--subset 20]``. Everything is measured in
-this run, on this machine:
+Run: ``python benchmarks/bench_scale.py [--runs 1000] [--subset 20] [--nmpc-runs 16]
+[--nmpc-duration 200]``. Everything is measured in this run, on this machine:
 
 - ``simulate_many`` (sequential, one run at a time) on ``--subset`` runs: seconds per run;
 - ``simulate_batch`` on ``--runs`` runs, the first call of the process (it compiles the plant's
@@ -10,18 +10,28 @@ this run, on this machine:
   the loop's plant steps and controller updates, the rest of the loop, assembly);
 - the plant step alone for ``--runs`` runs (one CasADi call per sample): mapped, the JIT-compiled
   step mapped, and the vectorized kernel — whether compiling pays;
-- that the batch gives the sequential runs' inputs and states (largest difference).
+- that the batch gives the sequential runs' inputs and states (largest difference);
+- ``--nmpc-runs`` NMPC runs (the ``two_tanks-nmpc`` experiment's, 1-s control period, one noise
+  seed each) through :func:`mfpc_casadi.compare`: sequential, and on a 2-worker dask
+  ``LocalCluster`` (``Client.get_executor(pure=False)``), cold (the workers import the package and
+  load IPOPT during the timing) and warm (a running cluster: one short NMPC run per worker
+  before the timing); that both give the same IAE column;
+- memory per run of a metrics-only comparison (the table's ``memory_usage(deep=True)`` per row)
+  and the size of one stored run file.
 
 The runs: the ``two_tanks-mfpc`` experiment's controller (``TANKS_MFPC_LOOPS``) on
 ``plants.two_tanks_scenario()`` (400 s, 4,000 samples, noise 0.1, nabla = 0.2), seeds 0, 1, ...
-Targets: 1,000 runs in under 5 s, and >= 50x faster per run than ``simulate_many``.
+Targets: 1,000 runs in under 5 s, >= 50x faster per run than ``simulate_many``; NMPC on 2
+workers >= 1.6x faster than sequential; under 5 kB per stored run.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -29,6 +39,7 @@ import mfpc_casadi as mc
 from mfpc_casadi import batch as batch_module
 from mfpc_casadi import plants
 from mfpc_casadi.experiments.mfpc import TANKS_MFPC_LOOPS
+from mfpc_casadi.experiments.nmpc import TANKS_CONTROL_PERIOD, TANKS_NMPC
 from mfpc_casadi.plant import jit_compiled
 
 
@@ -89,10 +100,60 @@ def step_cost(plant, scenario, n_runs, repeat=200):
     return out
 
 
+def nmpc() -> mc.NMPC:
+    return mc.NMPC(TANKS_NMPC)
+
+
+def _warm_worker() -> bool:
+    """One short NMPC run in a worker: the package imported and IPOPT loaded, as in a running cluster."""
+    scenario = plants.two_tanks_scenario(duration=2.0, control_period=TANKS_CONTROL_PERIOD)
+    return mc.simulate(plants.two_tanks(), nmpc(), scenario).outcome.completed
+
+
+def timed_compare(scenario, runs: int, executor=None) -> tuple[float, mc.Comparison]:
+    start = time.perf_counter()
+    cmp = mc.compare(plants.two_tanks(), {"NMPC": nmpc}, scenario, seeds=runs, executor=executor, progress=False)
+    return time.perf_counter() - start, cmp
+
+
+def nmpc_on_dask(runs: int, duration: float) -> None:
+    """NMPC runs sequential and on a 2-worker LocalCluster (cold, then warm), in this run."""
+    import distributed
+
+    scenario = plants.two_tanks_scenario(duration=duration, control_period=TANKS_CONTROL_PERIOD)
+    sequential, table = timed_compare(scenario, runs)
+    timings = {}
+    for label in ("cold", "warm"):
+        with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
+                                      dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+            if label == "warm":
+                client.run(_warm_worker)
+            timings[label], on_dask = timed_compare(scenario, runs, client.get_executor(pure=False))
+    same = np.allclose(table.table["h2.iae"].to_numpy(),
+                       on_dask.table.sort_values("seed")["h2.iae"].to_numpy(), rtol=1e-12, atol=0.0)
+    print(f"{runs} NMPC runs of {duration:g} s: sequential {sequential:.2f} s; 2-worker LocalCluster cold "
+          f"{timings['cold']:.2f} s ({sequential / timings['cold']:.2f}x), warm {timings['warm']:.2f} s "
+          f"({sequential / timings['warm']:.2f}x; target >= 1.6x); same IAE column: {same}")
+
+
+def stored_run_size() -> None:
+    pi = functools.partial(mc.PI, [mc.PILoop("h2", "u", kp=0.5, ti=20.0)])
+    short = plants.two_tanks_scenario(duration=20.0)
+    with tempfile.TemporaryDirectory() as store:
+        cmp = mc.compare(plants.two_tanks(), {"PI": pi}, short, seeds=200, store=store, progress=False)
+        per_row = cmp.table.memory_usage(deep=True).sum() / len(cmp.table)
+        files = list((Path(store) / "runs").glob("*.json"))
+        per_file = sum(f.stat().st_size for f in files) / len(files)
+    print(f"metrics-only table: {per_row / 1e3:.2f} kB per run in memory; stored run file {per_file / 1e3:.2f} kB "
+          f"(target < 5 kB)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=1000)
     parser.add_argument("--subset", type=int, default=20)
+    parser.add_argument("--nmpc-runs", type=int, default=16)
+    parser.add_argument("--nmpc-duration", type=float, default=200.0)
     args = parser.parse_args()
     plant, scenario = plants.two_tanks(), plants.two_tanks_scenario()
     make = functools.partial(mc.MFPC, TANKS_MFPC_LOOPS)
@@ -121,6 +182,8 @@ def main() -> None:
     base = costs["mapped (CasADi VM)"]
     print(f"plant step for {args.runs} runs, one CasADi call: " + ", ".join(
         f"{name} {c * 1e3:.3f} ms ({base / c:.1f}x)" for name, c in costs.items()))
+    nmpc_on_dask(args.nmpc_runs, args.nmpc_duration)
+    stored_run_size()
 
 
 if __name__ == "__main__":
