@@ -41,6 +41,10 @@ from .controllers.mpc_settings import MPCSettings
 from .controllers.linear_mpc import LinearMPC, LinearMPCError, LinearMPCSettings
 from .controllers.nmpc import NMPC, NMPCError, NMPCSettings
 
+# Data and learned models.
+from .dataset import DataError, Dataset
+from . import datasets
+
 # Comparisons at scale: many runs, one table.
 from .study import Comparison, StudyError, compare
 
@@ -67,6 +71,8 @@ __all__ = [
     "OCPProblem", "DirectCollocation", "CollocationNLP", "CollocationOCP", "CollocationScheme", "OCPSolution",
     "collocation_scheme", "solve_ultra_local_ocp", "ExtendedKalmanFilter", "SteadyStateKalmanFilter",
     "NMPC", "NMPCSettings", "NMPCError",
+    # data and learned models
+    "Dataset", "DataError", "datasets",
     # comparisons at scale
     "compare", "Comparison", "StudyError", "scenario_grid", "Axis", "true_plant_axis", "param_axis", "noise_axis",
     "disturbance_axis", "setpoint_axis",
