@@ -64,19 +64,27 @@ class Job:
         return safe if safe == raw else f"{safe}-{hashlib.sha1(raw.encode()).hexdigest()[:8]}"
 
 
-def _check_controllers(controllers) -> dict[str, Callable[[], Controller]]:
-    if isinstance(controllers, Mapping):
-        items = list(controllers.items())
-    elif isinstance(controllers, Sequence) and all(isinstance(i, tuple) and len(i) == 2 for i in controllers):
-        items = list(controllers)
+def _named_items(value, what: str, hint: str) -> list[tuple[str, object]]:
+    """``(name, item)`` pairs of a mapping or a sequence of pairs, with unique non-empty string names."""
+    if isinstance(value, Mapping):
+        items = list(value.items())
+    elif isinstance(value, Sequence) and all(isinstance(i, tuple) and len(i) == 2 for i in value):
+        items = list(value)
     else:
-        raise StudyError("controllers must map a name to a factory, e.g. {'MFPC': lambda: mc.MFPC([...])}")
+        raise StudyError(f"{what}s must {hint}")
     names = [n for n, _ in items]
     if len(set(names)) != len(names):
-        raise StudyError(f"controller names must be unique, got {names}")
-    for name, factory in items:
+        raise StudyError(f"{what} names must be unique, got {names}")
+    for name, _ in items:
         if not isinstance(name, str) or not name:
-            raise StudyError(f"controller names must be non-empty strings, got {name!r}")
+            raise StudyError(f"{what} names must be non-empty strings, got {name!r}")
+    return items
+
+
+def _check_controllers(controllers) -> dict[str, Callable[[], Controller]]:
+    items = _named_items(controllers, "controller",
+                         "map a name to a factory, e.g. {'MFPC': lambda: mc.MFPC([...])}")
+    for name, factory in items:
         if not callable(factory) or isinstance(factory, Controller):
             raise StudyError(f"controller {name!r}: give a factory (a callable returning a fresh controller), "
                              f"not {type(factory).__name__}; e.g. functools.partial(mc.MFPC, loops)")
@@ -89,15 +97,7 @@ def _check_controllers(controllers) -> dict[str, Callable[[], Controller]]:
 def _check_scenarios(plant: Plant, scenarios) -> dict[str, Scenario]:
     if isinstance(scenarios, Scenario):
         scenarios = {scenarios.name or "scenario": scenarios}
-    if isinstance(scenarios, Mapping):
-        items = list(scenarios.items())
-    elif isinstance(scenarios, Sequence) and all(isinstance(i, tuple) and len(i) == 2 for i in scenarios):
-        items = list(scenarios)
-    else:
-        raise StudyError("scenarios must be a Scenario or map a name to a Scenario (see mc.scenario_grid)")
-    names = [n for n, _ in items]
-    if len(set(names)) != len(names):
-        raise StudyError(f"scenario names must be unique, got {names}")
+    items = _named_items(scenarios, "scenario", "be a Scenario or map a name to a Scenario (see mc.scenario_grid)")
     for name, sc in items:
         if not isinstance(sc, Scenario):
             raise StudyError(f"scenario {name!r} is a {type(sc).__name__}, not a Scenario")
@@ -397,6 +397,10 @@ class Comparison:
     def summary(self, by: Sequence[str] = ("controller", "scenario"), columns: Sequence[str] | None = None):
         """Per controller (and scenario): mean, std, median and worst of each error column, the
         number of runs and of diverged or failed ones.
+
+        A diverged run's errors are ``inf``, so a group with one has an infinite mean and worst
+        (and a NaN std): a bad run is never averaged away. The median and the ``diverged``
+        count say how typical it was.
 
         Parameters
         ----------

@@ -8,6 +8,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from cli_helpers import one_error_line as _one_error_line
+from cli_helpers import run_cli as _code
 from mfpc_casadi.cli import main
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -38,19 +40,6 @@ def study():
 def one():
     return plants.two_tanks(), {"PI": pi}, plants.two_tanks_scenario(duration=10.0)
 '''
-
-
-def _code(argv):
-    try:
-        return main(argv)
-    except SystemExit as exc:  # argparse's own errors
-        return exc.code
-
-
-def _one_error_line(capsys) -> str:
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    return err
 
 
 @pytest.fixture

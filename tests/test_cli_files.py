@@ -14,21 +14,10 @@ from matplotlib.figure import Figure
 
 import mfpc_casadi
 from mfpc_casadi import experiments, studies
+from cli_helpers import one_error_line as _one_error_line
+from cli_helpers import run_cli as _code
 from mfpc_casadi.cli import main
 from mfpc_casadi.files import atomic_path, atomic_write_bytes, atomic_write_text
-
-
-def _code(argv):
-    try:
-        return main(argv)
-    except SystemExit as exc:  # argparse's own errors
-        return exc.code
-
-
-def _one_error_line(capsys) -> str:
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    return err
 
 
 # ---------------------------------------------------------------------------- atomic helpers
