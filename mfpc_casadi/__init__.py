@@ -44,6 +44,9 @@ from .controllers.nmpc import NMPC, NMPCError, NMPCSettings
 # Data and learned models.
 from .dataset import DataError, Dataset
 from . import datasets
+from .excitation import (Dithered, Excitation, ExcitationError, PlayedInput, collect, multisine, prbs,
+                         random_steps)
+from .linear_models import ArxModel, ArxOrderSearch, LinearModelError, arx_order_search, fit_arx, zoh_to_continuous
 
 # Comparisons at scale: many runs, one table.
 from .study import Comparison, StudyError, compare
@@ -72,7 +75,9 @@ __all__ = [
     "collocation_scheme", "solve_ultra_local_ocp", "ExtendedKalmanFilter", "SteadyStateKalmanFilter",
     "NMPC", "NMPCSettings", "NMPCError",
     # data and learned models
-    "Dataset", "DataError", "datasets",
+    "Dataset", "DataError", "datasets", "Excitation", "ExcitationError", "random_steps", "prbs", "multisine",
+    "collect", "PlayedInput", "Dithered", "ArxModel", "ArxOrderSearch", "LinearModelError", "fit_arx",
+    "arx_order_search", "zoh_to_continuous",
     # comparisons at scale
     "compare", "Comparison", "StudyError", "scenario_grid", "Axis", "true_plant_axis", "param_axis", "noise_axis",
     "disturbance_axis", "setpoint_axis",

@@ -58,6 +58,8 @@ GLOSSARY: dict[str, Term] = {
     "references": Term("{output: Reference}: smooth trajectories y*(t) a controller tracks", "-"),
     "solver_options": Term("options passed to the CasADi solver plugin", "-"),
     "seed": Term("seed of the simulated measurement noise (recorded in the result)", "-"),
+    "model": Term("a controller's own model when it is not the scenario's nominal plant (identified, learned)", "-"),
+    "initial_state": Term("the model's state at the start of a run (a model with its own states)", "state"),
 }
 
 #: Names a concept had before 0.2 (or in another class), and the one name it has now.

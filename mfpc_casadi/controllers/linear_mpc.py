@@ -18,7 +18,9 @@ With as many disturbances as measured outputs (and the augmented system detectab
 controlled outputs reach their set-points despite constant unmeasured disturbances and model
 mismatch.
 
-What is derived from the plant is one frozen :class:`LinearMPCDesign` (:func:`linear_mpc_design`).
+What is derived from the plant is one frozen :class:`LinearMPCDesign` (:func:`linear_mpc_design`),
+for the scenario's nominal plant or the ``model`` setting (a model with states of its own, seen
+through :func:`~mfpc_casadi.controllers.mpc_common.model_view`; the operating point is then its).
 All quantities inside are deviations from the operating point; inputs returned are absolute.
 """
 
@@ -40,9 +42,10 @@ from ..checks import weight_matrix
 from ..observers import SteadyStateKalmanFilter
 from ..plant import Plant
 from .base import ControlSetup, Controller, Observation
-from .mpc_common import (DisturbanceModel, Fallback, MPCError, TargetMonitor, check_detectable, clear_solve,
-                         controlled_indices, noise_std, record_estimates, record_solve, resolve_disturbance_model,
-                         target_violation, tightened_bounds)
+from .mpc_common import (DisturbanceModel, Fallback, ModelView, MPCError, TargetMonitor, check_detectable,
+                         check_model_detectable, clear_solve, controlled_indices, model_view, noise_std,
+                         record_estimates, record_solve, resolve_disturbance_model, target_violation,
+                         tightened_bounds)
 from .mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
 
 
@@ -271,7 +274,10 @@ def linear_mpc_design(settings: LinearMPCSettings, operating_point: Mapping[str,
     A, B, C = (np.asarray(M, dtype=float) for M in (sysd.A, sysd.B, sysd.C))
     Q = C.T @ weight_matrix("Q", s.Q, ny, error=LinearMPCError) @ C
     R = weight_matrix("R", s.R, nu, definite=True, error=LinearMPCError)
-    dm = resolve_disturbance_model(s.disturbance_model, plant, *plant.jacobians(x_op, u_op), LinearMPCError)
+    A_c, B_c = plant.jacobians(x_op, u_op)
+    if s.model is not None and plant is s.model:  # a model of its own (hidden states?): can the filter track it?
+        check_model_detectable(plant, A_c, LinearMPCError)
+    dm = resolve_disturbance_model(s.disturbance_model, plant, A_c, B_c, LinearMPCError)
     Bd, Cd = dm.matrices(plant, B, LinearMPCError)
     check_detectable(dm, A, Bd, C, Cd, discrete=True, error=LinearMPCError)
     K, P = _terminal_weight(s.terminal_weight, A, B, Q, R)
@@ -580,7 +586,8 @@ class LinearMPC(Controller):
     Parameters
     ----------
     operating_point : mapping
-        A steady state of the controller's model: every state and input by name (what
+        A steady state of the controller's model (the ``model`` setting when given, else the
+        scenario's nominal plant): every state and input by name (what
         :meth:`~mfpc_casadi.plant.Plant.steady_state` returns). Not a steady state → error.
     settings : LinearMPCSettings, optional
         Start from these settings (default ``LinearMPCSettings()``).
@@ -590,8 +597,10 @@ class LinearMPC(Controller):
 
     Notes
     -----
-    The model is built when the controller is reset with the engine's model and control period
-    (or by calling :meth:`design`). At every control instant: one Kalman-filter prediction with
+    The model is built when the controller is reset with the ``model`` setting (default: the
+    engine's model) and the control period (or by calling :meth:`design`). A model of its own
+    sees the scenario through :attr:`view_` (measurements and set-points mapped to its outputs
+    by name, its own initial state; ``<state>_hat`` carry its state names). At every control instant: one Kalman-filter prediction with
     the input actually applied and one correction with the measurement, the target, one QP
     solve. On a QP failure the shared fallback applies (the previous plan shifted, or the input
     held); ``signals`` record ``solver_success``, ``fallback`` and ``target_success`` (0 when the
@@ -623,6 +632,9 @@ class LinearMPC(Controller):
         if not isinstance(operating_point, Mapping):
             raise LinearMPCError("operating_point must map every state and input name to its value")
         self.operating_point = dict(operating_point)
+        if self.settings.model is not None:
+            self.knowledge = f"linear model of its own model {self.settings.model.name!r} (at an operating point)"
+        self.view_: ModelView | None = None
         self.design_: LinearMPCDesign | None = None
         self.qp: CondensedQP | None = None
         self.observer: SteadyStateKalmanFilter | None = None
@@ -701,15 +713,17 @@ class LinearMPC(Controller):
 
     # ------------------------------------------------------------------ protocol
     def _reset(self, setup: ControlSetup) -> None:
-        model = setup.model
-        idx = controlled_indices(model, self.settings.controlled_outputs,
-                                 setup.setpoint_preview(np.array([0.0]))[0], LinearMPCError)
-        des = self.design(model, setup.control_period, [model.output_names[i] for i in idx])
+        s = self.settings
+        self.view_ = model_view(s.model, s.initial_state, s.controlled_outputs, setup, LinearMPCError)
+        run = self.view_.setup  # the run in the model's terms
+        model = run.model
+        idx = controlled_indices(model, s.controlled_outputs, run.setpoint_preview(np.array([0.0]))[0], LinearMPCError)
+        des = self.design(model, run.control_period, [model.output_names[i] for i in idx])
         nx, nd, nu = des.A.shape[0], des.Bd.shape[1], des.B.shape[1]
         Aa = np.block([[des.A, des.Bd], [np.zeros((nd, nx)), np.eye(nd)]])
         self.observer = SteadyStateKalmanFilter(
             Aa, np.vstack([des.B, np.zeros((nd, nu))]), np.hstack([des.C, des.Cd]), des.L,
-            np.concatenate([setup.x0 - des.x_op, np.zeros(nd)]))
+            np.concatenate([run.x0 - des.x_op, np.zeros(nd)]))
         self._started = False
         self.fallback = Fallback()
         self.failures = 0
@@ -719,8 +733,9 @@ class LinearMPC(Controller):
         if not obs.control_instant:
             clear_solve(self.signals)  # solves (and the filter) run at control instants
             return None
-        obs = self.screen(obs)  # an implausible measurement is a dropout for the Kalman filter
-        des = self.design_
+        # an implausible measurement is a dropout for the Kalman filter; then the model's outputs, by name
+        obs = self.view_.observe(self.screen(obs))
+        des, model = self.design_, self.view_.model
         if self._started:  # predict over the last control period with the input actually applied
             self.observer.predict(obs.u_applied - des.u_op)
         self._started = True
@@ -737,9 +752,9 @@ class LinearMPC(Controller):
         else:
             self.failures += 1
             u = self.fallback.failed(obs.u_applied - des.u_op)
-        record_estimates(self.signals, self.setup.model, des.x_op + x, des.disturbance_model, d, estimator_ok,
-                         self.dropouts)
-        record_solve(self.signals, ok, self._target_ok, self.setup.model.input_names, des.u_op + us)
+        record_estimates(self.signals, model, des.x_op + x, des.disturbance_model, d, estimator_ok,
+                         self.dropouts, self.setup.model.output_names)
+        record_solve(self.signals, ok, self._target_ok, model.input_names, des.u_op + us)
         if self.qp.n_slack:
             self.signals[signals.STATE_SLACK] = float(np.max(self.qp.last_slack)) if ok else math.nan
         return des.u_op + u
@@ -750,7 +765,7 @@ class LinearMPC(Controller):
         ctrl = list(des.controlled)
         if self.settings.preview:
             times = obs.t + self.setup.control_period * np.arange(self.settings.n_horizon + 1)
-            sp = self.setup.setpoint_preview(times)[:, ctrl]
+            sp = self.view_.setup.setpoint_preview(times)[:, ctrl]
         else:
             sp = obs.setpoint[ctrl][None, :]
         r = sp - des.y_op[ctrl]
@@ -758,7 +773,7 @@ class LinearMPC(Controller):
 
     def _check_target(self, r_dev: np.ndarray, d: np.ndarray, t: float) -> np.ndarray:
         """Whether the current set-points have a steady-state target within the bounds; its input."""
-        des, model = self.design_, self.setup.model
+        des, model = self.design_, self.view_.model
         xs, us = des.target(r_dev, d)
         why = target_violation(xs + des.x_op, us + des.u_op, des.x_bounds, des.u_bounds,
                                [*model.state_names, *model.input_names])

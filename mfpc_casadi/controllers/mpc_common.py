@@ -3,6 +3,8 @@
 - :class:`DisturbanceModel`: the integrating disturbances of an offset-free design, with the
   automatic choice (:func:`choose_disturbances`) and the detectability check
   (:func:`check_detectable`, the Hautus test at ``s = 0`` / ``z = 1``);
+- the controller's own model, when it is not the scenario's nominal plant (:func:`model_view`: the
+  run in the model's terms, the scenario's outputs mapped to the model's by name);
 - the controlled outputs (:func:`controlled_indices`) and tightened bounds (:func:`tightened_bounds`);
 - the steady-state target checks (:func:`target_violation`, :class:`TargetMonitor`);
 - the fallback policy on a failed solve (:class:`Fallback`) and the signals both record
@@ -19,15 +21,15 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
-from typing import Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
 from .. import signals
 from ..checks import per_name
-from ..plant import Plant
-from .base import ControllerError
+from ..plant import Plant, PlantError
+from .base import ControllerError, ControlSetup, Observation
 
 
 class MPCError(ControllerError):
@@ -296,6 +298,204 @@ def check_disturbance_setting(setting, error: type[ValueError] = MPCError) -> No
         raise error(f"disturbance_model must be a DisturbanceModel, 'auto' or None, got {setting!r}")
 
 
+# ---------------------------------------------------------------------------- the controller's model
+@dataclass(frozen=True)
+class ModelView:
+    """The run as the controller's model sees it (:func:`model_view`).
+
+    Attributes
+    ----------
+    setup : ControlSetup
+        The run in the model's terms: ``model`` the controller's model, ``x0`` its initial
+        state, ``setpoint_preview`` in its output order; the rest is the scenario's.
+    outputs : tuple of int or None
+        Index among the scenario's measured outputs of each of the model's outputs; None: the
+        same outputs in the same order (nothing to map).
+
+    Examples
+    --------
+    >>> view = ModelView(setup=None, outputs=(1,))  # the model measures the scenario's 2nd output
+    >>> obs = Observation(k=0, t=0.0, y=np.array([1.0, 2.0]), u_applied=np.zeros(1),
+    ...                   setpoint=np.array([np.nan, 3.0]), control_instant=True)
+    >>> view.observe(obs).y.tolist(), view.observe(obs).setpoint.tolist()
+    ([2.0], [3.0])
+    """
+
+    setup: ControlSetup
+    outputs: tuple[int, ...] | None = None
+
+    @property
+    def model(self) -> Plant:
+        """The controller's model."""
+        return self.setup.model
+
+    def observe(self, obs: Observation) -> Observation:
+        """``obs`` with its measurements and set-points in the model's output order.
+
+        Parameters
+        ----------
+        obs : Observation
+            What the engine handed over (the scenario's output order).
+        """
+        if self.outputs is None:
+            return obs
+        idx = list(self.outputs)
+        return replace(obs, y=np.asarray(obs.y)[idx], setpoint=np.asarray(obs.setpoint)[idx])
+
+
+class _OutputColumns:
+    """``preview(t)[:, idx]``: the set-point preview in the model's output order (picklable)."""
+
+    def __init__(self, preview: Callable[[np.ndarray], np.ndarray], idx: tuple[int, ...]):
+        self.preview, self.idx = preview, list(idx)
+
+    def __call__(self, times) -> np.ndarray:
+        return np.atleast_2d(self.preview(times))[:, self.idx]
+
+
+def check_initial_state(initial_state, model: Plant | None, error: type[ValueError] = MPCError) -> None:
+    """Raise ``error`` unless ``initial_state`` maps names to finite numbers (every state of ``model``).
+
+    Parameters
+    ----------
+    initial_state : mapping
+        The ``initial_state`` setting.
+    model : Plant or None
+        The controller's model (None: not known yet; only the values are checked).
+    error : type
+        The ``ValueError`` subclass raised.
+    """
+    if not isinstance(initial_state, Mapping):
+        raise error(f"initial_state must map each state of the model to its value, got "
+                    f"{type(initial_state).__name__} {initial_state!r}")
+    bad = {k: v for k, v in initial_state.items()
+           if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v)}
+    if bad:
+        raise error(f"initial_state values must be finite numbers, got {bad}")
+    if model is None:
+        return
+    unknown = [k for k in initial_state if k not in model.state_names]
+    missing = [k for k in model.state_names if k not in initial_state]
+    if unknown or missing:
+        what = "; ".join(part for part in (f"unknown state(s) {unknown}" if unknown else "",
+                                           f"missing state(s) {missing}" if missing else "") if part)
+        raise error(f"initial_state {dict(initial_state)}: {what}; the states of the model {model.name!r} "
+                    f"are {list(model.state_names)} (give a value for each)")
+
+
+def _initial_model_state(model: Plant, initial_state, setup: ControlSetup, error) -> np.ndarray:
+    """The model's state at the start: the setting, the scenario's (same states), or a steady state at ``u0``."""
+    if initial_state is not None:
+        check_initial_state(initial_state, model, error)
+        return model.state_vector(initial_state)
+    nominal = setup.model
+    if set(model.state_names) == set(nominal.state_names):  # the true state is the model's, by name
+        x0 = dict(zip(nominal.state_names, np.asarray(setup.x0, dtype=float)))
+        return np.array([x0[n] for n in model.state_names])
+    u0 = dict(zip(model.input_names, np.asarray(setup.u0, dtype=float).tolist()))
+    try:
+        steady = model.steady_state(u=u0)
+    except PlantError as err:
+        raise error(f"no initial state for the model {model.name!r}: its states {list(model.state_names)} are "
+                    f"not the scenario's {list(nominal.state_names)}, and it has no steady state at the initial "
+                    f"input {u0} ({err}); give it with the initial_state setting, e.g. initial_state="
+                    f"{dict.fromkeys(model.state_names, 0.0)}") from None
+    return model.state_vector(steady)
+
+
+def _check_model_signals(model: Plant, nominal: Plant, controlled: Sequence[str], error) -> None:
+    """The model takes the scenario's inputs, its outputs are measured, it has every controlled output."""
+    if tuple(model.input_names) != tuple(nominal.input_names):
+        raise error(f"the model {model.name!r} has inputs {list(model.input_names)}, the scenario's plant "
+                    f"{nominal.name!r} {list(nominal.input_names)}: the controller's model must take the same "
+                    "inputs, by name and in the same order")
+    unmeasured = [y for y in model.output_names if y not in nominal.output_names]
+    if unmeasured:
+        measured = [y for y in model.output_names if y in nominal.output_names]
+        raise error(f"the model {model.name!r} has output(s) {unmeasured} that the scenario does not measure "
+                    f"(its measured outputs: {list(nominal.output_names)}); declare the model's measured "
+                    f"outputs by name, e.g. Plant(..., outputs={measured})")
+    missing = [y for y in controlled if y not in model.output_names]
+    if missing:
+        raise error(f"the controlled output(s) {missing} are not outputs of the model {model.name!r} (its outputs: "
+                    f"{list(model.output_names)}); give the model a state of that name among its outputs, or set "
+                    "controlled_outputs to some of them")
+
+
+def model_view(model: Plant | None, initial_state, controlled_outputs: Sequence[str] | None, setup: ControlSetup,
+               error: type[ValueError] = MPCError) -> ModelView:
+    """The run ``setup`` in the terms of the controller's model (the ``model`` setting).
+
+    With ``model`` None and ``initial_state`` None it is ``setup`` itself. Otherwise the model
+    (default ``setup.model``) is checked against the scenario: the same inputs (names and
+    order), each of its outputs a measured output of the scenario, each controlled output
+    (``controlled_outputs``, default those with a set-point at t = 0) one of its outputs. The
+    scenario's measurements and set-points are mapped to the model's outputs by name; the
+    initial state is ``initial_state``, else the scenario's when the model has the scenario
+    plant's states (by name), else the model's steady state at ``setup.u0``.
+
+    Parameters
+    ----------
+    model : Plant or None
+        The ``model`` setting.
+    initial_state : mapping or None
+        The ``initial_state`` setting.
+    controlled_outputs : sequence of str or None
+        The ``controlled_outputs`` setting.
+    setup : ControlSetup
+        The run, as the engine describes it (the scenario's nominal plant and outputs).
+    error : type
+        The ``ValueError`` subclass raised.
+    """
+    if model is None and initial_state is None:
+        return ModelView(setup)
+    nominal = setup.model
+    model = nominal if model is None else model
+    if controlled_outputs is None:
+        sp = np.asarray(setup.setpoint_preview(np.array([0.0]))[0], dtype=float)
+        controlled_outputs = [y for y, v in zip(nominal.output_names, sp) if np.isfinite(v)]
+    _check_model_signals(model, nominal, controlled_outputs, error)
+    x0 = _initial_model_state(model, initial_state, setup, error)
+    idx = None
+    if tuple(model.output_names) != tuple(nominal.output_names):
+        idx = tuple(nominal.output_names.index(y) for y in model.output_names)
+    preview = setup.setpoint_preview if idx is None else _OutputColumns(setup.setpoint_preview, idx)
+    return ModelView(replace(setup, model=model, x0=x0, setpoint_preview=preview), idx)
+
+
+def check_model_detectable(model: Plant, A: np.ndarray, error: type[ValueError] = MPCError) -> None:
+    """Raise ``error`` when a mode of ``A`` that is not stable is unobservable from the model's outputs.
+
+    The disturbance model's Hautus test (:func:`detectable`) assumes the model itself is
+    detectable; a learned model with hidden states may not be (an estimator cannot track such a
+    mode). The test is the Hautus test ``rank [A - lambda I; C] = nx`` at each eigenvalue with
+    ``Re(lambda) >= 0``; Jacobians that are not finite are not tested.
+
+    Parameters
+    ----------
+    model : Plant
+        The controller's model (its outputs and names).
+    A : numpy.ndarray
+        Its continuous-time state Jacobian at the design point.
+    error : type
+        The ``ValueError`` subclass raised.
+    """
+    A = np.asarray(A, dtype=float)
+    if not np.all(np.isfinite(A)):
+        return
+    C, nx = output_matrix(model), A.shape[0]
+    for lam in np.linalg.eigvals(A):
+        if lam.real < -1e-9 * max(1.0, np.abs(A).max()):
+            continue
+        M = np.vstack([A - lam * np.eye(nx), C])
+        if np.linalg.matrix_rank(M, tol=1e-9 * max(1.0, np.abs(M).max())) < nx:
+            vec = np.abs(np.linalg.svd(M)[2][-1])  # the unobservable direction
+            states = [model.state_names[i] for i in np.flatnonzero(vec > 0.1 * vec.max())]
+            raise error(f"the model {model.name!r} is not detectable from its outputs {list(model.output_names)}: "
+                        f"its mode at eigenvalue {lam:.3g} (mostly states {states}) is unobservable and not stable, "
+                        "so no estimator can track it; measure more of its states or drop that state from the model")
+
+
 # ---------------------------------------------------------------------------- outputs and bounds
 def controlled_indices(plant: Plant, names: Sequence[str] | None, setpoints: np.ndarray,
                        error: type[ValueError] = MPCError) -> tuple[int, ...]:
@@ -556,7 +756,8 @@ def record_solve(sig: dict, success: bool, target_ok: bool, input_names: Sequenc
 
 
 def record_estimates(sig: dict, plant: Plant, x_hat: np.ndarray, disturbance_model: DisturbanceModel,
-                     d_hat: np.ndarray, estimator_ok: bool, dropouts: np.ndarray) -> None:
+                     d_hat: np.ndarray, estimator_ok: bool, dropouts: np.ndarray,
+                     measured: Sequence[str] | None = None) -> None:
     """The observer's estimates and the dropout counts, under the shared names.
 
     Parameters
@@ -564,7 +765,7 @@ def record_estimates(sig: dict, plant: Plant, x_hat: np.ndarray, disturbance_mod
     sig : dict
         The controller's ``signals``.
     plant : Plant
-        The controller's model (for the names).
+        The controller's model (for the names: ``<state>_hat`` carry its state names).
     x_hat : numpy.ndarray
         State estimate (absolute values).
     disturbance_model : DisturbanceModel
@@ -574,12 +775,14 @@ def record_estimates(sig: dict, plant: Plant, x_hat: np.ndarray, disturbance_mod
     estimator_ok : bool
         Whether the last update used a measurement.
     dropouts : numpy.ndarray
-        Skipped measurements so far, per measured output.
+        Skipped measurements so far, per measured output of the scenario.
+    measured : sequence of str, optional
+        The scenario's measured outputs, the order of ``dropouts``. Default: ``plant.output_names``.
     """
     for name, value in zip(plant.state_names, x_hat):
         sig[signals.state_estimate(name)] = float(value)
     for name, value in zip(disturbance_model.names, d_hat):
         sig[signals.disturbance(name)] = float(value)
     sig[signals.ESTIMATOR_OK] = float(estimator_ok)
-    for name, count in zip(plant.output_names, dropouts):
+    for name, count in zip(plant.output_names if measured is None else measured, dropouts):
         sig[signals.missing(name)] = float(count)

@@ -1,7 +1,8 @@
 """The settings NMPC and LinearMPC share, and the one way both are built from them.
 
 :class:`MPCSettings` holds the fields both controllers have (horizon, weights, controlled
-outputs, disturbance model, estimator noise, preview, bounds, solver options);
+outputs, disturbance model, estimator noise, preview, bounds, solver options, the controller's
+own model and its initial state);
 :class:`~mfpc_casadi.NMPCSettings` and :class:`~mfpc_casadi.LinearMPCSettings` add their own.
 Both controllers take ``settings=None, **fields`` (:func:`settings_from`), so one dictionary of
 shared fields builds either::
@@ -30,7 +31,8 @@ import numpy as np
 
 from ..checks import weight_matrix
 from ..glossary import RETIRED
-from .mpc_common import DisturbanceModel, MPCError, check_disturbance_setting
+from ..plant import Plant
+from .mpc_common import DisturbanceModel, MPCError, check_disturbance_setting, check_initial_state
 
 #: The numpydoc entries of the shared fields; each settings class's docstring includes them.
 SHARED_FIELDS_DOC = """
@@ -82,7 +84,24 @@ SHARED_FIELDS_DOC = """
         Tighter state bounds than the plant's, ``{name: (lower, upper)}``. Default: none.
     solver_options : mapping
         Options of the CasADi solver plugin (``nlpsol``/IPOPT for NMPC, ``conic`` for LinearMPC),
-        over quiet defaults. Default: none."""
+        over quiet defaults. Default: none.
+    model : Plant or None
+        The controller's own model, when it is not the scenario's nominal plant (an identified or
+        learned model: its own states, the same input names, the measured outputs by name). It
+        is used for everything (OCP, estimator, steady-state target, ``"auto"`` disturbances);
+        each of its outputs must be a measured output of the scenario, and each controlled
+        output one of its outputs (checked at reset; :func:`~mfpc_casadi.controllers.mpc_common.model_view`).
+        The other settings then refer to it (``Q``, ``measurement_noise_std``: its outputs;
+        ``process_noise_std``, ``state_bounds``: its states). Offset-free tracking despite its
+        errors comes from ``disturbance_model``: ``"auto"`` is chosen and checked on the model's
+        own linearization, hidden states included, so it is detectable whenever the model is
+        (an unobservable mode that is not stable is an error at reset). Default: None
+        (``setup.model``).
+    initial_state : mapping or None
+        The model's state at the start, ``{state: value}`` for every state of the model.
+        Default: None: the scenario's initial state when the model has the scenario plant's
+        states (by name), else the model's steady state at the initial input ``setup.u0``
+        (``model.steady_state(u=...)``; an error asks for this setting when there is none)."""
 
 
 def _check_weight(name: str, value, error, definite: bool = False, allow_none: bool = False) -> None:
@@ -123,6 +142,8 @@ class MPCSettings:
     input_bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
     state_bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
     solver_options: Mapping = field(default_factory=dict)
+    model: Plant | None = None
+    initial_state: Mapping[str, float] | None = None
 
     def __post_init__(self):
         error = self._error
@@ -145,6 +166,11 @@ class MPCSettings:
         check_disturbance_setting(self.disturbance_model, error)
         if not isinstance(self.preview, (bool, np.bool_)):
             raise error(f"preview must be True or False, got {self.preview!r}")
+        if self.model is not None and not isinstance(self.model, Plant):
+            raise error(f"model must be a Plant (the controller's own model) or None, got "
+                        f"{type(self.model).__name__} {self.model!r}")
+        if self.initial_state is not None:
+            check_initial_state(self.initial_state, self.model, error)
 
 
 def settings_from(cls: type[MPCSettings], settings: MPCSettings | None, fields: Mapping, owner: str) -> MPCSettings:

@@ -17,6 +17,9 @@ At every control instant the controller
    ``signals`` and ``solver_log``; it never applies the input of a failed solve.
 
 What is derived from the plant at reset is one frozen :class:`NMPCDesign` (:func:`nmpc_design`).
+The model is the scenario's nominal plant, or the ``model`` setting (an identified or learned
+model with states of its own; the run is seen in its terms through
+:func:`~mfpc_casadi.controllers.mpc_common.model_view`).
 
 Offset-free tracking (Pannocchia & Rawlings 2003): constant disturbances added to some inputs
 (``f(x, u + d_u)``) and to some measured outputs (``y = x_y + d_y``), ``n_d = n_y`` in total,
@@ -42,9 +45,9 @@ from ..observers import ExtendedKalmanFilter
 from ..optimal import OptimalControlError
 from ..plant import Plant
 from .base import ControlSetup, Controller, Observation
-from .mpc_common import (DisturbanceModel, Fallback, MPCError, TargetMonitor, check_detectable, clear_solve,
-                         controlled_indices, noise_std, output_matrix, record_estimates, record_solve,
-                         resolve_disturbance_model, target_violation, tightened_bounds)
+from .mpc_common import (DisturbanceModel, Fallback, ModelView, MPCError, TargetMonitor, check_detectable,
+                         check_model_detectable, clear_solve, controlled_indices, model_view, noise_std, output_matrix,
+                         record_estimates, record_solve, resolve_disturbance_model, target_violation, tightened_bounds)
 from .mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
 
 
@@ -226,7 +229,8 @@ def nmpc_design(settings: NMPCSettings, setup: ControlSetup) -> NMPCDesign:
     settings : NMPCSettings
         The controller's settings.
     setup : ControlSetup
-        The run (model, control period, initial state and input, set-points, input bounds).
+        The run in the model's terms (model, control period, initial state and input, set-points,
+        input bounds): :attr:`ModelView.setup <mfpc_casadi.controllers.mpc_common.ModelView>`.
     """
     s, model = settings, setup.model
     u_bounds = tightened_bounds("input", model.input_names, setup.input_lower, setup.input_upper,
@@ -239,6 +243,8 @@ def nmpc_design(settings: NMPCSettings, setup: ControlSetup) -> NMPCDesign:
             f"{[model.output_names[i] for i in controlled]} with set-points for {len(model.input_names)} inputs "
             f"{list(model.input_names)}")
     A, B = model.jacobians(np.asarray(setup.x0, dtype=float), np.asarray(setup.u0, dtype=float))
+    if s.model is not None:  # a model of its own (hidden states?): can its estimator track it?
+        check_model_detectable(model, A, NMPCError)
     Q, R, rate, terminal = _weights(s, model, A, B)
     dm = resolve_disturbance_model(s.disturbance_model, model, A, B, NMPCError)
     Bd_u, Cd = dm.input_map(model, NMPCError), dm.output_map(model, NMPCError)
@@ -300,7 +306,7 @@ def nmpc_observer(settings: NMPCSettings, design: NMPCDesign, setup: ControlSetu
     design : NMPCDesign
         The model and its disturbances.
     setup : ControlSetup
-        The sample time and the initial state.
+        The sample time and the model's initial state (the run in the model's terms).
     """
     s, model, dm = settings, design.model, design.disturbance_model
     nx, nu, nd = len(model.state_names), len(model.input_names), dm.size
@@ -332,8 +338,11 @@ class NMPC(Controller):
 
     Notes
     -----
-    The model is ``setup.model`` (the nominal plant handed over at reset); its input bounds and
-    state bounds are constraints of the OCP. After a run, ``solver_log`` lists every solve
+    The model is the ``model`` setting, or ``setup.model`` (the nominal plant handed over at
+    reset); its input bounds and state bounds are constraints of the OCP. A model of its own
+    (a learned one, with other states) sees the scenario through :attr:`view_`: the measured
+    outputs and set-points mapped to its outputs by name, its own initial state; the estimates
+    ``<state>_hat`` then carry its state names. After a run, ``solver_log`` lists every solve
     (time, status, iterations, success, whether the fallback was applied) and ``signals`` hold
     ``solver_status`` (IPOPT's numeric code, 0 = solved), ``solver_iterations``,
     ``solver_success``, ``fallback`` and ``target_success`` at control instants (NaN between),
@@ -360,15 +369,21 @@ class NMPC(Controller):
     def __init__(self, settings: NMPCSettings | None = None, **fields):
         super().__init__()
         self.settings: NMPCSettings = settings_from(NMPCSettings, settings, fields, "NMPC")
+        if self.settings.model is not None:
+            self.knowledge = f"its own model {self.settings.model.name!r}"
+        self.view_: ModelView | None = None
         self.design_: NMPCDesign | None = None
         self.observer: ExtendedKalmanFilter | None = None
         self.fallback = Fallback()
         self.solver_log: list[dict] = []
 
     def _reset(self, setup: ControlSetup) -> None:
-        self.design_ = nmpc_design(self.settings, setup)
-        self.observer = nmpc_observer(self.settings, self.design_, setup)
-        self._target_guess = np.concatenate([setup.x0, setup.u0]).astype(float)
+        s = self.settings
+        self.view_ = model_view(s.model, s.initial_state, s.controlled_outputs, setup, NMPCError)
+        run = self.view_.setup  # the run in the model's terms
+        self.design_ = nmpc_design(s, run)
+        self.observer = nmpc_observer(s, self.design_, run)
+        self._target_guess = np.concatenate([run.x0, run.u0]).astype(float)
         self.fallback = Fallback()
         self.solver_log = []
         self._target_monitor = TargetMonitor(self.name)
@@ -390,12 +405,14 @@ class NMPC(Controller):
 
     # ---------------------------------------------------------------- step
     def step(self, obs: Observation) -> np.ndarray | None:
-        obs = self.screen(obs)  # an implausible measurement is a dropout for the EKF
+        # an implausible measurement is a dropout for the EKF; then the model's outputs, by name
+        obs = self.view_.observe(self.screen(obs))
         des = self.design_
         ok = self.observer.update(obs.y, obs.u_applied if obs.k > 0 else None)
         nx = len(des.model.state_names)
         xhat, dhat = self.observer.z[:nx], self.observer.z[nx:]
-        record_estimates(self.signals, des.model, xhat, des.disturbance_model, dhat, ok, self.dropouts)
+        record_estimates(self.signals, des.model, xhat, des.disturbance_model, dhat, ok, self.dropouts,
+                         self.setup.model.output_names)
         if not obs.control_instant:
             clear_solve(self.signals, with_status=True)
             return None
@@ -417,7 +434,7 @@ class NMPC(Controller):
         times = obs.t + np.concatenate([(np.arange(N) + 0.5) * h, [N * h]])
         ctrl = list(des.controlled)
         if self.settings.preview:
-            sp = np.array(np.atleast_2d(self.setup.setpoint_preview(times))[:, ctrl], dtype=float)
+            sp = np.array(np.atleast_2d(self.view_.setup.setpoint_preview(times))[:, ctrl], dtype=float)
         else:
             sp = np.tile(np.asarray(obs.setpoint, dtype=float)[ctrl], (times.size, 1))
         for k in range(1, sp.shape[0]):
