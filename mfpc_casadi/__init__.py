@@ -46,6 +46,8 @@ from .dataset import DataError, Dataset
 from . import datasets
 from .excitation import (Dithered, Excitation, ExcitationError, PlayedInput, collect, multisine, prbs,
                          random_steps)
+from .identification import (FitError, FitResult, FitWarning, Validation, estimate_initial_state, fit_parameters,
+                             simulate_model, validate_model)
 from .linear_models import ArxModel, ArxOrderSearch, LinearModelError, arx_order_search, fit_arx, zoh_to_continuous
 
 # Comparisons at scale: many runs, one table.
@@ -77,7 +79,8 @@ __all__ = [
     # data and learned models
     "Dataset", "DataError", "datasets", "Excitation", "ExcitationError", "random_steps", "prbs", "multisine",
     "collect", "PlayedInput", "Dithered", "ArxModel", "ArxOrderSearch", "LinearModelError", "fit_arx",
-    "arx_order_search", "zoh_to_continuous",
+    "arx_order_search", "zoh_to_continuous", "fit_parameters", "FitResult", "FitError", "FitWarning", "Validation",
+    "estimate_initial_state", "simulate_model", "validate_model",
     # comparisons at scale
     "compare", "Comparison", "StudyError", "scenario_grid", "Axis", "true_plant_axis", "param_axis", "noise_axis",
     "disturbance_axis", "setpoint_axis",

@@ -1,5 +1,8 @@
 """Ready plants of the paper: the model, its scenarios, its flat outputs and its figure layout."""
 
+from .cascaded_tanks import (CASCADED_TANKS_BOUNDS, CASCADED_TANKS_LEVELS, CASCADED_TANKS_START,
+                             cascaded_tanks_measurement, cascaded_tanks_model, cascaded_tanks_params,
+                             fit_cascaded_tanks, fit_cascaded_tanks_ladder)
 from .cstr import (CSTR_FLAT_OUTPUTS, CSTR_PAPER_PRINTED_PARAMS, CSTR_PARAMS, cstr, cstr_flat_system,
                    cstr_operating_point, cstr_panels, cstr_scenario, cstr_true_alpha)
 from .two_tanks import (TWO_TANKS_FLAT_OUTPUTS, TWO_TANKS_PARAMS, TWO_TANKS_SCHEDULE, two_tanks,
@@ -10,4 +13,6 @@ __all__ = [
     "cstr_flat_system", "cstr_true_alpha", "cstr_panels",
     "TWO_TANKS_PARAMS", "TWO_TANKS_SCHEDULE", "TWO_TANKS_FLAT_OUTPUTS", "two_tanks", "two_tanks_scenario",
     "two_tanks_flat_system", "two_tanks_panels",
+    "CASCADED_TANKS_BOUNDS", "CASCADED_TANKS_LEVELS", "CASCADED_TANKS_START", "cascaded_tanks_measurement",
+    "cascaded_tanks_model", "cascaded_tanks_params", "fit_cascaded_tanks", "fit_cascaded_tanks_ladder",
 ]
