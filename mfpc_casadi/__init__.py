@@ -48,6 +48,7 @@ from .excitation import (Dithered, Excitation, ExcitationError, PlayedInput, col
                          random_steps)
 from .identification import (FitError, FitResult, FitWarning, Validation, estimate_initial_state, fit_parameters,
                              simulate_model, validate_model)
+from .neural import NeuralError, NeuralFit, NeuralStateSpace, Normalization
 from .linear_models import ArxModel, ArxOrderSearch, LinearModelError, arx_order_search, fit_arx, zoh_to_continuous
 
 # Comparisons at scale: many runs, one table.
@@ -80,7 +81,8 @@ __all__ = [
     "Dataset", "DataError", "datasets", "Excitation", "ExcitationError", "random_steps", "prbs", "multisine",
     "collect", "PlayedInput", "Dithered", "ArxModel", "ArxOrderSearch", "LinearModelError", "fit_arx",
     "arx_order_search", "zoh_to_continuous", "fit_parameters", "FitResult", "FitError", "FitWarning", "Validation",
-    "estimate_initial_state", "simulate_model", "validate_model",
+    "estimate_initial_state", "simulate_model", "validate_model", "NeuralStateSpace", "NeuralFit", "Normalization",
+    "NeuralError",
     # comparisons at scale
     "compare", "Comparison", "StudyError", "scenario_grid", "Axis", "true_plant_axis", "param_axis", "noise_axis",
     "disturbance_axis", "setpoint_axis",

@@ -14,6 +14,8 @@ as ``"failed"`` with its error, reported in one line, and the others still run (
 After the experiments it runs the robustness studies (:mod:`mfpc_casadi.studies`; listed under
 ``"studies"`` in the manifest) at a reduced size, or at full size with ``--full``; ``--seeds N``
 sets their number of noise seeds and ``--workers N`` / ``--scheduler ADDRESS`` where their runs go.
+Last come the identification studies (:mod:`mfpc_casadi.identification_studies`; under
+``"identifications"``): models fitted to data, scored free-run; ``run NAME`` runs one of them.
 
 ``compare PLANT`` runs the registered experiments of a built-in plant (``cstr``, ``two_tanks``),
 one run each, and writes ``compare-PLANT.csv/.md``. ``compare path/to/study.py[:function]`` or
@@ -49,9 +51,9 @@ from typing import Callable
 
 import numpy as np
 
-from . import experiments, studies
+from . import experiments, identification_studies, studies
 from .files import atomic_path, atomic_write_text
-from .summary import markdown_table, summary_rows, write_summary
+from .summary import markdown_table, write_summary
 
 MANIFEST = "manifest.json"
 
@@ -175,7 +177,19 @@ def _list(args: argparse.Namespace) -> int:
         print(f"{name:28s} {experiments.get(name).description}")
     for name in studies.names():
         print(f"{name:28s} (study, in reproduce) {studies.get(name).description}")
+    for name in identification_studies.names():
+        print(f"{name:28s} (identification, in reproduce) {identification_studies.get(name).description}")
     return 0
+
+
+def _run_identification(name: str, out: Path) -> list[Path]:
+    """Run the identification study ``name`` and write its files in ``out``."""
+    study = identification_studies.get(name)
+    report = study.run()
+    for m in report.models:
+        print(f"{name}: {m.name}: validation RMSE {m.rmse_after_warmup:.3f} after the warm-up "
+              f"({m.rmse_all:.3f} over all), {m.parameters} parameters, {m.training_s:.1f} s", flush=True)
+    return study.save(report, out)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -183,6 +197,10 @@ def _run(args: argparse.Namespace) -> int:
         function = args.name.replace("-", "_")
         raise UsageError(f"{args.name} is a robustness study: `mfpc-casadi reproduce` runs it (--full for the "
                          f"whole grid), `mfpc-casadi compare mfpc_casadi.studies:{function}` runs its grid")
+    if args.name in identification_studies.names():
+        paths = _run_identification(args.name, _writable_out(args.out))
+        print(f"{args.name}: wrote {', '.join(str(p) for p in paths)}")
+        return 0
     exp = experiments.get(args.name)
     out = _writable_out(args.out)
     result = exp.run(seed=args.seed)
@@ -230,7 +248,7 @@ def _compare_plant(args: argparse.Namespace) -> int:
         raise UsageError(f"{', '.join(given)} apply to a study (path/to/study.py or package.module:function); "
                          f"`compare {args.target}` runs the registered {args.target} experiments once each (--seed)")
     out = _writable_out(args.out or Path("results"))
-    rows = summary_rows([e.run(seed=args.seed) for e in exps])
+    rows = experiments.comparison_rows([e.run(seed=args.seed) for e in exps])
     write_summary(rows, out, stem=f"compare-{args.target}")
     print(json.dumps(_jsonable(rows), indent=2) if args.json else markdown_table(rows))
     return 0
@@ -489,7 +507,8 @@ class _Manifest:
     """
 
     def __init__(self, out: Path, names: list[str], seed: int, study_names: list[str] | None = None,
-                 study_size: str = "reduced", study_seeds: list[int] | None = None) -> None:
+                 study_size: str = "reduced", study_seeds: list[int] | None = None,
+                 identification_names: list[str] | None = None) -> None:
         import platform
 
         import casadi
@@ -505,6 +524,8 @@ class _Manifest:
             "summary_files": [],
             "studies": [{"name": name, "status": "pending", "files": []} for name in study_names or []],
             "study_size": study_size, "study_seeds": list(study_seeds or []),
+            "identifications": [{"name": name, "status": "pending", "files": []}
+                                for name in identification_names or []],
         }
         self.save()
 
@@ -521,7 +542,7 @@ class _Manifest:
         return entry
 
     def finish(self, complete: bool) -> None:
-        for entry in self.data["experiments"] + self.data["studies"]:
+        for entry in self.data["experiments"] + self.data["studies"] + self.data["identifications"]:
             entry["files"] = self.existing(entry["files"])
             if entry["status"] == "running":
                 entry["status"] = "interrupted"
@@ -537,7 +558,8 @@ def _previous_files(out: Path) -> list[str]:
         return []
     try:
         old = json.loads(path.read_text(encoding="utf-8"))
-        lists = [e["files"] for e in old["experiments"] + old.get("studies", [])] + [old.get("summary_files", [])]
+        entries = old["experiments"] + old.get("studies", []) + old.get("identifications", [])
+        lists = [e["files"] for e in entries] + [old.get("summary_files", [])]
         if not all(isinstance(names, list) and all(isinstance(n, str) for n in names) for names in lists):
             raise ValueError("'files' must be lists of file names")
     except (OSError, ValueError, KeyError, TypeError) as err:
@@ -583,7 +605,7 @@ def _run_all(manifest: _Manifest, seed: int) -> tuple[list, list[str]]:
 
 def _write_tables(manifest: _Manifest, results: list) -> None:
     """``summary.csv/.md`` of every result and ``compare-PLANT.csv/.md`` per plant."""
-    rows = summary_rows(results)
+    rows = experiments.comparison_rows(results)
     plants = sorted({experiments.get(r.experiment_name).plant_key for r in results})
     stems = ["summary"] + [f"compare-{plant}" for plant in plants]
     manifest.data["summary_files"] = [stem + ext for stem in stems for ext in (".csv", ".md")]
@@ -648,6 +670,27 @@ def _run_studies(manifest: _Manifest, args: argparse.Namespace) -> list[str]:
     return failed
 
 
+def _run_identifications(manifest: _Manifest) -> list[str]:
+    """Run every identification study of the manifest; returns the names that failed."""
+    failed = []
+    for index, entry in enumerate(manifest.data["identifications"]):
+        name = entry["name"]
+        manifest.start(index, identification_studies.get(name).files, kind="identifications")
+        started = time.perf_counter()
+        try:
+            _run_identification(name, manifest.out)
+        except Exception as err:  # recorded, reported, and the rest still runs
+            entry.update(status="failed", error=_one_line(err), files=manifest.existing(entry["files"]))
+            manifest.save()
+            failed.append(name)
+            print(f"mfpc-casadi: error: identification {name} failed ({_one_line(err, 300)}); "
+                  f"`mfpc-casadi run {name}` shows the traceback", file=sys.stderr)
+            continue
+        entry.update(status="ok", seconds=round(time.perf_counter() - started, 1))
+        manifest.save()
+    return failed
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     names = experiments.names()
     study_names = studies.names()
@@ -657,11 +700,13 @@ def _reproduce(args: argparse.Namespace) -> int:
         _remove_written(out, name)
     size = "full" if args.full else "reduced"
     n_seeds = args.seeds or (studies.FULL if args.full else studies.REDUCED).seeds
-    manifest = _Manifest(out, names, args.seed, study_names, size, list(range(args.seed, args.seed + n_seeds)))
+    manifest = _Manifest(out, names, args.seed, study_names, size, list(range(args.seed, args.seed + n_seeds)),
+                         identification_studies.names())
     try:
         results, failed = _run_all(manifest, args.seed)
         _write_tables(manifest, results)
         failed_studies = _run_studies(manifest, args) if study_names else []
+        failed_studies += _run_identifications(manifest)
     except BaseException:
         manifest.finish(complete=False)
         raise
@@ -671,7 +716,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         print(f"mfpc-casadi: error: {len(failed)} of {len(names)} experiments failed: {', '.join(failed)}",
               file=sys.stderr)
     if failed_studies:
-        print(f"mfpc-casadi: error: {len(failed_studies)} of {len(study_names)} studies failed: "
+        n_studies = len(study_names) + len(identification_studies.names())
+        print(f"mfpc-casadi: error: {len(failed_studies)} of {n_studies} studies failed: "
               f"{', '.join(failed_studies)}", file=sys.stderr)
     return 1 if failed or failed_studies else 0
 

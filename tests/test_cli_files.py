@@ -13,7 +13,7 @@ import pytest
 from matplotlib.figure import Figure
 
 import mfpc_casadi
-from mfpc_casadi import experiments, studies
+from mfpc_casadi import experiments, identification_studies, studies
 from cli_helpers import one_error_line as _one_error_line
 from cli_helpers import run_cli as _code
 from mfpc_casadi.cli import main
@@ -104,6 +104,7 @@ def registry(monkeypatch, base_results):
         return found
 
     monkeypatch.setattr(studies, "names", lambda: [])  # the robustness studies: tests/test_studies.py
+    monkeypatch.setattr(identification_studies, "names", lambda: [])  # tests/test_identification_studies.py
     monkeypatch.setattr(experiments, "names", lambda: sorted(reg))
     monkeypatch.setattr(experiments, "get", get)
     monkeypatch.setattr(experiments, "for_plant", for_plant)

@@ -12,7 +12,7 @@ import pytest
 from matplotlib.figure import Figure
 
 import mfpc_casadi as mc
-from mfpc_casadi import experiments, plants, studies
+from mfpc_casadi import experiments, identification_studies, plants, studies
 from mfpc_casadi.cli import main
 from mfpc_casadi.experiments.mfpc import TANKS_MFPC_LOOPS
 from mfpc_casadi.experiments.nmpc import TANKS_CONTROL_PERIOD, TANKS_NMPC
@@ -159,6 +159,7 @@ def tiny_reproduce(monkeypatch):
 
     stand_ins["cstr-robustness"] = dataclasses.replace(real["cstr-robustness"], run=boom)
     monkeypatch.setattr(studies, "get", lambda name: stand_ins[name])
+    monkeypatch.setattr(identification_studies, "names", lambda: [])
     return calls
 
 

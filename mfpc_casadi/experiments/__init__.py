@@ -48,6 +48,9 @@ class Experiment:
         Figure title.
     in_comparison : bool
         Whether ``compare`` includes it (variants such as paper-literal settings do not).
+    model_info : callable or None
+        ``model_info() -> dict``: columns a comparison table adds for a controller whose model
+        was learned from data (samples, training time, parameters, check RMSE).
     """
 
     name: str
@@ -57,6 +60,7 @@ class Experiment:
     panels: Callable[[Result], list[Panel]]
     title: str = ""
     in_comparison: bool = True
+    model_info: Callable[[], dict] | None = None
 
     def __post_init__(self):
         if not isinstance(self.plant, Plant):
@@ -123,6 +127,18 @@ def for_plant(plant: str) -> list[Experiment]:
         plants = sorted({e.plant_key for e in _REGISTRY.values()})
         raise UnknownExperimentError(f"no experiments for plant {plant!r}; plants: {', '.join(plants)}")
     return sorted(found, key=lambda e: e.name)
+
+
+def comparison_rows(results: list[Result]) -> list[dict]:
+    """Summary rows of experiment runs, with the learned models' columns where an experiment has them."""
+    from ..summary import summary_rows
+
+    rows = summary_rows(results)
+    for row, res in zip(rows, results):
+        exp = _REGISTRY.get(res.experiment_name)
+        if exp is not None and exp.model_info is not None:
+            row.update(exp.model_info())
+    return rows
 
 
 def run(name: str, seed: int = 0) -> Result:
