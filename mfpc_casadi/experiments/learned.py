@@ -138,8 +138,21 @@ def learned_model(kind: str) -> LearnedModel:
 
 
 def learned_nmpc(kind: str) -> NMPC:
-    """The two-tank NMPC with the learned model of ``kind`` as its model."""
-    return NMPC(dataclasses.replace(TANKS_NMPC, model=learned_model(kind).plant))
+    """The two-tank NMPC with the learned model of ``kind`` as its model.
+
+    The nominal NMPC's state bounds apply where the learned model has those states (the grey-box
+    model's ``h1``; the neural model's latent state has none).
+    """
+    learned = learned_model(kind)
+    bounds = {k: v for k, v in (TANKS_NMPC.state_bounds or {}).items() if k in learned.plant.state_names}
+    controller = NMPC(dataclasses.replace(TANKS_NMPC, model=learned.plant, state_bounds=bounds))
+    controller.knowledge = _KNOWLEDGE[kind].format(samples=f"{learned.data_samples:,}", n=learned.parameters)
+    return controller
+
+
+#: What each learned-model NMPC must know (the comparison table's ``knowledge`` column).
+_KNOWLEDGE = {"greybox": "the tank equations + {samples} samples of data ({n} parameters fitted)",
+              "nn": "{samples} samples of data (neural model, {n} weights)"}
 
 
 def _build(kind: str):

@@ -37,10 +37,15 @@ CSTR_NMPC = NMPCSettings(
 #: input disturbance on u).
 #: No set-point preview: the model-free controllers it is compared with see only the present
 #: set-point, and with preview the NMPC leaves each set-point ~5 s before the step.
+#: A lower bound of 0.05 m on the *predicted* h1: a plan that empties tank 1 puts the collocation
+#: points on the square root's infinite slope at 0, and IPOPT stops with Invalid_Number_Detected.
+#: Without it, a model whose tank 1 drains faster than the nominal one (nabla = -0.3, or the
+#: fitted grey-box model) failed 29-100 of 400 solves in the 5 -> 2 m step (IAE 372 instead of
+#: 151 at nabla = -0.3); at nabla = 0.2 the run is unchanged.
 TANKS_NMPC = NMPCSettings(
     n_horizon=30, Q=1.0, R=1.0, disturbance_model="auto", preview=False,
     process_noise_std=1e-3, disturbance_noise_std=1e-3, measurement_noise_std=0.1, initial_std=0.1,
-    input_bounds={"u": (0.02, float("inf"))},
+    input_bounds={"u": (0.02, float("inf"))}, state_bounds={"h1": (0.05, float("inf"))},
 )
 
 #: The two-tank NMPC's control period, s.
