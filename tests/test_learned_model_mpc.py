@@ -16,6 +16,10 @@ import mfpc_casadi as mc
 from mfpc_casadi import plants, signals
 from mfpc_casadi.experiments.nmpc import TANKS_CONTROL_PERIOD, TANKS_NMPC
 
+#: The tanks NMPC for models that name their states otherwise: its bound on the predicted h1
+#: (TANKS_NMPC.state_bounds) names a state these models lack.
+OWN_STATES = dataclasses.replace(TANKS_NMPC, state_bounds={})
+
 SCHEDULE = ((0.0, 3.0), (60.0, 5.0), (120.0, 2.0))
 
 
@@ -68,7 +72,7 @@ def assert_same_run(a, b):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_nmpc_on_a_learned_three_state_model_tracks_the_true_tanks_offset_free(seed):
     model = learned_tanks()
-    nmpc = mc.NMPC(TANKS_NMPC, model=model)
+    nmpc = mc.NMPC(OWN_STATES, model=model)
     sc = scenario()
     res = mc.simulate(plants.two_tanks(), nmpc, sc, seed=seed)
     assert_tracks(res)
@@ -89,7 +93,7 @@ def test_nmpc_maps_the_measured_outputs_to_the_model_by_name():
     model = learned_tanks(upper="h1", outputs=("h2", "h1"))
     nominal = tanks_measuring_both()
     sc = dataclasses.replace(scenario(schedule=SCHEDULE[:2], duration=120.0), true_plant=tanks_measuring_both(0.2))
-    nmpc = mc.NMPC(TANKS_NMPC, model=model, Q=[1.0, 0.0], measurement_noise_std=[0.1, 0.1])
+    nmpc = mc.NMPC(OWN_STATES, model=model, Q=[1.0, 0.0], measurement_noise_std=[0.1, 0.1])
     res = mc.simulate(nominal, nmpc, sc, seed=0)
     assert nmpc.view_.outputs == (1, 0) and nmpc.design_.controlled == (0,)  # h2 is the model's first output
     assert_tracks(res)
@@ -139,7 +143,7 @@ def short():
 
 
 def test_a_model_with_other_inputs_is_an_error_naming_them():
-    for ctrl, error in ((mc.NMPC(TANKS_NMPC, model=learned_tanks(input_name="q")), mc.NMPCError),
+    for ctrl, error in ((mc.NMPC(OWN_STATES, model=learned_tanks(input_name="q")), mc.NMPCError),
                         (mc.LinearMPC({"z": 1.0, "a": 1.0, "h2": 1.0, "q": 1.0}, model=learned_tanks(input_name="q")),
                          mc.LinearMPCError)):
         with pytest.raises(error, match=r"has inputs \['q'\], the scenario's plant 'two_tanks' \['u'\]"):
@@ -151,25 +155,25 @@ def test_a_model_lacking_the_controlled_output_or_measuring_more_is_an_error():
     only_h1 = learned_tanks(upper="h1", lower="b", outputs=("h1",))  # h1 measured, but h2 (controlled) absent
     with pytest.raises(mc.NMPCError, match=r"controlled output\(s\) \['h2'\] are not outputs of the model "
                                            r"'learned_tanks' \(its outputs: \['h1'\]\)"):
-        mc.simulate(tanks_measuring_both(), mc.NMPC(TANKS_NMPC, model=only_h1), sc)
+        mc.simulate(tanks_measuring_both(), mc.NMPC(OWN_STATES, model=only_h1), sc)
     all_states = learned_tanks(outputs=None)  # outputs default to every state: z and a are not measured
     with pytest.raises(mc.NMPCError, match=r"output\(s\) \['z', 'a'\] that the scenario does not measure.*"
                                            r"outputs=\['h2'\]"):
-        mc.simulate(plants.two_tanks(), mc.NMPC(TANKS_NMPC, model=all_states), short())
+        mc.simulate(plants.two_tanks(), mc.NMPC(OWN_STATES, model=all_states), short())
 
 
 def test_a_bad_initial_state_is_an_error_naming_the_states():
     full = {"z": 1.0, "a": 3.0, "h2": 3.0}
     with pytest.raises(mc.NMPCError, match=r"unknown state\(s\) \['h1'\].*are \['z', 'a', 'h2'\]"):
-        mc.NMPC(TANKS_NMPC, model=learned_tanks(), initial_state={**full, "h1": 1.0})  # known at construction
+        mc.NMPC(OWN_STATES, model=learned_tanks(), initial_state={**full, "h1": 1.0})  # known at construction
     with pytest.raises(mc.NMPCError, match=r"missing state\(s\) \['h2'\]"):
-        mc.NMPC(TANKS_NMPC, model=learned_tanks(), initial_state={"z": 1.0, "a": 3.0})
+        mc.NMPC(OWN_STATES, model=learned_tanks(), initial_state={"z": 1.0, "a": 3.0})
     with pytest.raises(mc.NMPCError, match=r"unknown state\(s\) \['a'\]"):  # the nominal model: checked at reset
         mc.simulate(plants.two_tanks(), mc.NMPC(TANKS_NMPC, initial_state={"h1": 3.0, "h2": 3.0, "a": 1.0}), short())
     with pytest.raises(mc.NMPCError, match="model must be a Plant"):
         mc.NMPC(model="two_tanks")
     # a given initial state is the estimator's start
-    nmpc = mc.NMPC(TANKS_NMPC, model=learned_tanks(), initial_state=full)
+    nmpc = mc.NMPC(OWN_STATES, model=learned_tanks(), initial_state=full)
     res = mc.simulate(plants.two_tanks(), nmpc, short())
     assert res.ok and res.signals["a_hat"][0] == pytest.approx(3.0, abs=0.5)
 
@@ -180,7 +184,7 @@ def test_a_model_without_steady_state_or_not_detectable_is_an_error():
 
     drifting = plant(lambda x, u, p: {"w": u.u + 1.0, "h2": x.w - x.h2})  # no steady state at u0 > 0
     with pytest.raises(mc.NMPCError, match="no initial state for the model 'odd'.*initial_state setting"):
-        mc.simulate(plants.two_tanks(), mc.NMPC(TANKS_NMPC, model=drifting), short())
+        mc.simulate(plants.two_tanks(), mc.NMPC(OWN_STATES, model=drifting), short())
     hidden_unstable = plant(lambda x, u, p: {"w": 0.1 * x.w, "h2": u.u - x.h2})  # w never reaches h2
     with pytest.raises(mc.NMPCError, match=r"not detectable .* \(mostly states \['w'\]\)"):
-        mc.simulate(plants.two_tanks(), mc.NMPC(TANKS_NMPC, model=hidden_unstable), short())
+        mc.simulate(plants.two_tanks(), mc.NMPC(OWN_STATES, model=hidden_unstable), short())
