@@ -90,7 +90,11 @@ def _python_control_first_move(des, x0, xs, us, horizon, u_bounds, x_bounds):
     if x_bounds is not None:
         constraints.append(opt.state_range_constraint(sysd, *x_bounds))
     res = opt.solve_ocp(sysd, timepts, x0, cost, constraints, terminal_cost=terminal,
-                        minimize_method="SLSQP", minimize_options={"ftol": 1e-12, "maxiter": 2000},
+                        # ftol 1e-10, not 1e-12: with an objective ~250, 1e-12 asks SLSQP for a relative
+                        # change of ~4e-15, at machine precision, and on some CPUs (BLAS rounding) its
+                        # line search then stops with "Positive directional derivative" (seen with
+                        # scipy 1.13). The comparison below keeps its atol of 1e-4.
+                        minimize_method="SLSQP", minimize_options={"ftol": 1e-10, "maxiter": 2000},
                         print_summary=False)
     assert res.success
     return np.atleast_2d(res.inputs)[:, 0]
