@@ -541,6 +541,11 @@ class _Manifest:
         self.save()
         return entry
 
+    def fail(self, entry: dict, err: BaseException) -> None:
+        """Record that ``entry`` raised ``err``: status, one-line error, the files it did write."""
+        entry.update(status="failed", error=_one_line(err), files=self.existing(entry["files"]))
+        self.save()
+
     def finish(self, complete: bool) -> None:
         for entry in self.data["experiments"] + self.data["studies"] + self.data["identifications"]:
             entry["files"] = self.existing(entry["files"])
@@ -590,8 +595,7 @@ def _run_all(manifest: _Manifest, seed: int) -> tuple[list, list[str]]:
             result = exp.run(seed=seed)
             _save_run(exp, result, manifest.out)
         except Exception as err:  # recorded, reported, and the other experiments still run
-            entry.update(status="failed", error=_one_line(err), files=manifest.existing(entry["files"]))
-            manifest.save()
+            manifest.fail(entry, err)
             failed.append(name)
             print(f"mfpc-casadi: error: experiment {name} failed ({_one_line(err, 300)}); "
                   f"`mfpc-casadi run {name}` shows the traceback", file=sys.stderr)
@@ -656,8 +660,7 @@ def _run_studies(manifest: _Manifest, args: argparse.Namespace) -> list[str]:
                            f"`mfpc-casadi reproduce{' --full' if args.full else ''}`")
                 _save_study(study, cmp, manifest.out, heading)
             except Exception as err:  # recorded, reported, and the other studies still run
-                entry.update(status="failed", error=_one_line(err), files=manifest.existing(entry["files"]))
-                manifest.save()
+                manifest.fail(entry, err)
                 failed.append(name)
                 print(f"mfpc-casadi: error: study {name} failed ({_one_line(err, 300)})", file=sys.stderr)
                 continue
@@ -680,8 +683,7 @@ def _run_identifications(manifest: _Manifest) -> list[str]:
         try:
             _run_identification(name, manifest.out)
         except Exception as err:  # recorded, reported, and the rest still runs
-            entry.update(status="failed", error=_one_line(err), files=manifest.existing(entry["files"]))
-            manifest.save()
+            manifest.fail(entry, err)
             failed.append(name)
             print(f"mfpc-casadi: error: identification {name} failed ({_one_line(err, 300)}); "
                   f"`mfpc-casadi run {name}` shows the traceback", file=sys.stderr)

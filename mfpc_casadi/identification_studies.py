@@ -113,11 +113,11 @@ def _arx(estimation: Dataset, validation: Dataset) -> ModelScore:
                   model.na + model.nb, training_s, y, validation)
 
 
-def _validated(fit_plant, validation: Dataset, measurement) -> np.ndarray:
-    from .identification import estimate_initial_state, simulate_model
+def _validated(plant, validation: Dataset, measurement) -> np.ndarray:
+    """The free run on the validation input, its initial state estimated on the warm-up only."""
+    from .identification import validate_model
 
-    x0 = estimate_initial_state(fit_plant, validation.window(0, WARMUP), measurement=measurement)
-    return simulate_model(fit_plant, validation, x0, measurement=measurement)[:, 0]
+    return validate_model(plant, validation, warmup=WARMUP, measurement=measurement).y[:, 0]
 
 
 def _greybox(estimation: Dataset, validation: Dataset):
