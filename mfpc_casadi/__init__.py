@@ -20,10 +20,17 @@ from .grids import (Axis, disturbance_axis, noise_axis, param_axis, scenario_gri
 
 # Model-free core: estimator, closed-form MFPC, iP/MFPC controllers, stability.
 from .estimation import AlgebraicEstimator, EstimatorError, EstimatorWeights, estimate_F, estimator_weights
-from .optimal import EulerLagrange, OptimalControlError, UltraLocalTrajectory, euler_lagrange, mfpc_closed_form, mfpc_gain
+from .optimal import (EulerLagrange, OptimalControlError, UltraLocalTrajectory, euler_lagrange, mfpc_closed_form,
+                      mfpc_gain, mfpc_pd_gains, pd_decay_shapes)
 from .controllers import MFPC, IntelligentP, IPLoop, MFPCLoop, ModelFreeLoop, ModelFreeLoops
 from .stability import (LoopStability, StabilityError, UnstableLoopWarning, check_loop, closed_loop_matrix,
-                        spectral_radius, stable_gain_range)
+                        settling_time, spectral_radius, stable_gain_range, stable_gain_region)
+
+# Model-free control beyond the paper: constraints inside the optimization, tuning, diagnostics.
+from .constrained import (ConstrainedDesign, ConstrainedPlan, ConstrainedProblemError, ConstrainedUltraLocalQP,
+                          InputConstraints)
+from .tuning import LoopTuning, ModelFreeTuning, TuningError, tune_model_free
+from .oscillation import Oscillation, OscillationError, OscillationSettings, OscillationWarning, detect_oscillation
 
 # Flatness and HEOL.
 from .flatness import FlatnessError, FlatSystem
@@ -66,7 +73,11 @@ __all__ = [
     "mfpc_closed_form", "mfpc_gain", "UltraLocalTrajectory", "OptimalControlError",
     "euler_lagrange", "EulerLagrange", "IntelligentP", "IPLoop", "MFPC", "MFPCLoop", "ModelFreeLoop", "ModelFreeLoops",
     "LoopStability", "StabilityError", "UnstableLoopWarning", "check_loop", "closed_loop_matrix", "spectral_radius",
-    "stable_gain_range",
+    "stable_gain_range", "stable_gain_region", "settling_time", "mfpc_pd_gains", "pd_decay_shapes",
+    # model-free control beyond the paper
+    "InputConstraints", "ConstrainedDesign", "ConstrainedUltraLocalQP", "ConstrainedPlan", "ConstrainedProblemError",
+    "tune_model_free", "ModelFreeTuning", "LoopTuning", "TuningError",
+    "detect_oscillation", "Oscillation", "OscillationSettings", "OscillationError", "OscillationWarning",
     # flatness and HEOL
     "FlatSystem", "FlatnessError", "HEOL", "bezier_transition", "bezier_coefficients", "BezierTransition",
     "Reference", "ConstantReference", "PiecewiseReference", "setpoint_reference", "nominal_trajectory", "nominal_inputs",

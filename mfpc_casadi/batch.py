@@ -39,6 +39,7 @@ import numpy as np
 
 from .controllers.base import BatchError, BatchObservation, Controller, batch_class
 from .interrupts import interrupt_guard, raise_if_interrupted
+from .oscillation import warn_if_oscillating
 from .plant import _JIT_CACHE, _KERNEL_CACHE, KERNEL_WIDTH, Plant
 from .result import Outcome, Result
 from .scenario import Scenario
@@ -77,7 +78,7 @@ def supports_batch(controller) -> bool:
 
 def simulate_batch(plant: Plant, make_controller: Callable[[], Controller], scenarios: Scenario | Sequence[Scenario],
                    seeds: Sequence[int | None] | None = None, on_error: str = "raise",
-                   jit: bool | None = None) -> list[Result]:
+                   jit: bool | None = None, oscillation_warning: bool = True) -> list[Result]:
     """Run one fresh controller per scenario, all runs in one pass; the results in the scenarios' order.
 
     The same runs as :func:`~mfpc_casadi.simulate.simulate_many` (the same inputs and states to
@@ -109,6 +110,9 @@ def simulate_batch(plant: Plant, make_controller: Callable[[], Controller], scen
         :data:`JIT_MIN_WORK`, for a step of at most :data:`JIT_MAX_INSTRUCTIONS`) or the step is
         already compiled. Without a C compiler the step runs uncompiled; the results are the same
         either way.
+    oscillation_warning : bool
+        Warn once for each run that completes with an output in a sustained oscillation (as
+        :func:`~mfpc_casadi.simulate.simulate` does).
 
     Returns
     -------
@@ -155,6 +159,10 @@ def simulate_batch(plant: Plant, make_controller: Callable[[], Controller], scen
         done = _run_group([runs[i] for i in rows], [controllers[i] for i in rows], providers[rows[0]], on_error, jit)
         for i, result in zip(rows, done):
             results[i] = result
+    if oscillation_warning:
+        for result in results:  # once per run, in the scenarios' order, as simulate_many would
+            if result.outcome.completed:
+                warn_if_oscillating(result, stacklevel=3)
     return results
 
 

@@ -15,6 +15,7 @@ Examples
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -38,6 +39,28 @@ def check_alpha(alpha, owner: str = "", error: type[ValueError] = ValueError) ->
     if isinstance(alpha, bool) or not math.isfinite(value) or value == 0.0:
         raise error(f"{prefix}alpha must be finite and non-zero, got {alpha!r}")
     return value
+
+
+#: Orders of the ultra-local model ``y^(order) = F + alpha u`` the toolkit handles.
+ORDERS = (1, 2)
+
+
+def check_order(order, owner: str = "", error: type[ValueError] = ValueError) -> int:
+    """The ultra-local model's order as an int, 1 or 2 (strict: ``True`` or ``2.0`` are not orders).
+
+    Examples
+    --------
+    >>> check_order(2)
+    2
+    >>> check_order(3, "loop y<-u")
+    Traceback (most recent call last):
+    ...
+    ValueError: loop y<-u: order must be 1 or 2, got 3
+    """
+    if isinstance(order, (bool, np.bool_)) or not isinstance(order, numbers.Integral) or int(order) not in ORDERS:
+        prefix = f"{owner}: " if owner else ""
+        raise error(f"{prefix}order must be 1 or 2, got {order!r}")
+    return int(order)
 
 
 def positive(name: str, value, error: type[ValueError] = ValueError, allow_inf: bool = False) -> float:

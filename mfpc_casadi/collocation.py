@@ -18,7 +18,11 @@ Three pieces, as rockit separates an ``Ocp`` from its ``method(DirectCollocation
   :meth:`CollocationOCP.from_problem` takes a problem and a transcription.
 
 :func:`solve_ultra_local_ocp` is the numerical cross-check of
-:func:`mfpc_casadi.optimal.mfpc_closed_form` built on the same class.
+:func:`mfpc_casadi.optimal.mfpc_closed_form` built on the same class, for the order-1
+(``dy/dt = a + alpha u``) and order-2 (``d2y/dt2 = a + alpha u``, state ``(y, dy/dt)``, both
+pinned at ``H``) ultra-local models, optionally with bounds on ``u`` (which the closed form does
+not handle: the reference for a constrained MFPC).
+
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ import numpy as np
 
 from .checks import weight_matrix
 from .interrupts import interrupt_guard
-from .optimal import OptimalControlError, UltraLocalTrajectory, check_ultra_local_problem
+from .optimal import OptimalControlError, UltraLocalTrajectory, check_order, check_ultra_local_problem
 
 SCHEMES = ("radau", "legendre")
 INPUT_MODES = ("piecewise_constant", "collocated")
@@ -934,12 +938,21 @@ class CollocationOCP:
 
 # ---------------------------------------------------------------------------- ultra-local OCP
 @functools.lru_cache(maxsize=32)
-def _ultra_local_ocp(horizon: float, q: float, r: float, n_intervals: int, degree: int, scheme: str) -> CollocationOCP:
-    y, u, p = ca.SX.sym("y"), ca.SX.sym("u"), ca.SX.sym("p", 2)  # p = (a, alpha)
-    f = ca.Function("ultra_local", [y, u, p], [p[0] + p[1] * u])
-    # The cost weights are fixed here (part of the cache key); the set-point enters as x_ref.
+def _ultra_local_ocp(horizon: float, q: float, r: float, n_intervals: int, degree: int, scheme: str,
+                     order: int = 1, input_bounds: tuple[float, float] | None = None) -> CollocationOCP:
+    u, p = ca.SX.sym("u"), ca.SX.sym("p", 2)  # p = (a, alpha)
+    # The cost weights and input bounds are fixed here (part of the cache key); the set-point
+    # enters as x_ref.
+    if order == 1:
+        y = ca.SX.sym("y")
+        f = ca.Function("ultra_local", [y, u, p], [p[0] + p[1] * u])
+        return CollocationOCP(f, horizon, n_intervals, degree, scheme, input_mode="collocated",
+                              input_bounds=input_bounds, Q=q, R=r, terminal_equality=(0,))
+    # order 2: the state (y, dy/dt), both pinned at H (y = y_sp, dy/dt = 0)
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("ultra_local_order2", [x, u, p], [ca.vertcat(x[1], p[0] + p[1] * u)])
     return CollocationOCP(f, horizon, n_intervals, degree, scheme, input_mode="collocated",
-                          Q=q, R=r, terminal_equality=(0,))
+                          input_bounds=input_bounds, Q=np.diag([q, 0.0]), R=r, terminal_equality=(0, 1))
 
 
 def default_intervals(lam: float, horizon: float, lam_h: float = 0.1, minimum: int = 10, maximum: int = 4000) -> int:
@@ -948,7 +961,8 @@ def default_intervals(lam: float, horizon: float, lam_h: float = 0.1, minimum: i
     Parameters
     ----------
     lam : float
-        ``lambda = |alpha| sqrt(q / r)``, the rate of the optimal exponentials.
+        ``lambda = |alpha| sqrt(q / r)``, the rate of the optimal exponentials (for the order-2
+        problem ``mu = sqrt(lambda)``, the rate of its damped oscillations).
     horizon : float
         ``H``.
     lam_h : float
@@ -960,29 +974,51 @@ def default_intervals(lam: float, horizon: float, lam_h: float = 0.1, minimum: i
 
 
 def _ultra_local_mesh(alpha: float, horizon: float, q: float, r: float,
-                      n_intervals: int | None) -> tuple[int, float, float]:
-    """The mesh (``n_intervals``, ``lambda``, ``lambda h``); warns when it does not resolve ``lambda``."""
+                      n_intervals: int | None, order: int = 1) -> tuple[int, float, float]:
+    """The mesh (``n_intervals``, rate, rate ``h``); warns when it does not resolve the rate.
+
+    The rate is ``lambda`` (order 1) or ``mu = sqrt(lambda)`` (order 2).
+    """
     lam = abs(alpha) * math.sqrt(q / r)
+    name, rate, shape = ("lambda", lam, "exp(-lambda t)") if order == 1 else \
+        ("mu", math.sqrt(lam), "exp(-mu t / sqrt(2)) (cos, sin)(mu t / sqrt(2))")
     if n_intervals is None:
-        n_intervals = default_intervals(lam, horizon)
-    lam_h = lam * horizon / n_intervals
-    if lam_h > RESOLVED_LAMBDA_H:
+        n_intervals = default_intervals(rate, horizon)
+    rate_h = rate * horizon / n_intervals
+    if rate_h > RESOLVED_LAMBDA_H:
         warnings.warn(
-            f"coarse collocation mesh: lambda*h = {lam_h:.3g} > {RESOLVED_LAMBDA_H} (lambda = {lam:.4g}, "
-            f"h = H/N = {horizon:g}/{n_intervals}); the solution does not resolve exp(-lambda t). "
-            f"Use at least {math.ceil(lam * horizon / RESOLVED_LAMBDA_H)} intervals.",
+            f"coarse collocation mesh: {name}*h = {rate_h:.3g} > {RESOLVED_LAMBDA_H} ({name} = {rate:.4g}, "
+            f"h = H/N = {horizon:g}/{n_intervals}); the solution does not resolve {shape}. "
+            f"Use at least {math.ceil(rate * horizon / RESOLVED_LAMBDA_H)} intervals.",
             UserWarning, stacklevel=3)
-    return int(n_intervals), lam, lam_h
+    return int(n_intervals), rate, rate_h
+
+
+def _check_input_bounds(input_bounds) -> tuple[float, float] | None:
+    """``(u_min, u_max)`` as floats (a hashable cache key), or None."""
+    if input_bounds is None:
+        return None
+    try:
+        lo, hi = (float(b) for b in input_bounds)
+    except (TypeError, ValueError):
+        raise OptimalControlError(f"input_bounds must be a pair (u_min, u_max), got {input_bounds!r}") from None
+    if math.isnan(lo) or math.isnan(hi) or not lo <= hi:
+        raise OptimalControlError(
+            f"input_bounds must be (u_min, u_max) with u_min <= u_max (inf where unbounded), got {input_bounds!r}")
+    return lo, hi
 
 
 def solve_ultra_local_ocp(y0: float, setpoint: float, a: float, alpha: float, horizon: float,
                           q: float = 1.0, r: float = 1.0, n_intervals: int | None = None, degree: int = 3,
-                          scheme: str = "radau") -> UltraLocalTrajectory:
-    """The ultra-local OCP solved numerically by direct collocation (IPOPT).
+                          scheme: str = "radau", *, order: int = 1, ydot0: float = 0.0,
+                          input_bounds: tuple[float, float] | None = None) -> UltraLocalTrajectory:
+    """The ultra-local OCP solved numerically by direct collocation (IPOPT), order 1 or 2.
 
-    Same problem as :func:`mfpc_casadi.optimal.mfpc_closed_form`: ``dy/dt = a + alpha u``,
-    ``y(0) = y0``, ``y(H) = y_sp``, minimize ``int_0^H q (y - y_sp)^2 + r u^2 dt``. The input
-    is collocated (continuous in time) like ``y``.
+    Same problem as :func:`mfpc_casadi.optimal.mfpc_closed_form`: ``dy/dt = a + alpha u``
+    (order 1) or ``d2y/dt2 = a + alpha u`` (order 2, the state ``(y, dy/dt)`` with
+    ``dy/dt(0) = ydot0`` and ``dy/dt(H) = 0``), ``y(0) = y0``, ``y(H) = y_sp``, minimize
+    ``int_0^H q (y - y_sp)^2 + r u^2 dt``, optionally with ``u_min <= u <= u_max`` (a problem
+    the closed form does not solve). The input is collocated (continuous in time) like ``y``.
 
     Parameters
     ----------
@@ -995,24 +1031,38 @@ def solve_ultra_local_ocp(y0: float, setpoint: float, a: float, alpha: float, ho
     q, r : float
         Weights of ``(y - y_sp)^2`` and ``u^2``. Default: 1.
     n_intervals : int, optional
-        Mesh intervals; default: enough for ``lambda h <= 0.1`` (at least 10, at most 4000),
-        with ``lambda = |alpha| sqrt(q / r)``. A mesh with ``lambda h > 0.2`` does not resolve
-        the optimal exponentials: a ``UserWarning`` says so.
+        Mesh intervals; default: enough for ``lambda h <= 0.1`` (order 2: ``mu h <= 0.1``, with
+        ``mu = sqrt(lambda)``), at least 10, at most 4000, with ``lambda = |alpha| sqrt(q / r)``.
+        A mesh with ``lambda h`` (``mu h``) above 0.2 does not resolve the optimal exponentials:
+        a ``UserWarning`` says so.
     degree : int
         Collocation points per interval. Default: 3.
     scheme : {"radau", "legendre"}
         Collocation points. Default: ``"radau"``.
+    order : {1, 2}
+        The ultra-local model's order. Default: 1.
+    ydot0 : float
+        ``dy/dt(0)`` (order 2; must be 0 for order 1). Default: 0.
+    input_bounds : (float, float), optional
+        ``(u_min, u_max)`` on every input value (``inf`` where unbounded). Default: none.
 
     Returns
     -------
     UltraLocalTrajectory
         ``method = "collocation-<scheme>-<degree>"``; ``u0`` from the costate (constraint
-        multipliers) and the stationarity condition ``2 r u + alpha p = 0``; ``y``/``ydot``
-        interpolate the collocation polynomials (accurate to the scheme's stage order between
-        mesh points, so ``u(t)`` from ``ydot`` is less accurate than ``u0``); ``info`` holds the
-        solver status, iterations, mesh (``n_intervals``, ``lambda_h``), solve time and the mesh
-        values ``t_mesh``, ``y_mesh``, ``u_mesh`` (superconvergent: ~1e-9 at ``lambda h = 0.2``,
-        degree 3).
+        multipliers) and the minimum principle: ``u = -alpha p / (2 r)`` (``p`` the costate of
+        ``y``, order 1, or of ``dy/dt``, order 2) — with ``input_bounds``, its projection
+        ``clip(-alpha p / (2 r), u_min, u_max)``, the pointwise minimizer of the Hamiltonian:
+        where a bound is active the first move is the bound, the input itself, not the
+        stationarity value. ``y``/``ydot`` interpolate the collocation polynomials (accurate to
+        the scheme's stage order between mesh points, so ``u(t)`` is less accurate than ``u0``);
+        order 2 takes ``ydot`` from the state ``dy/dt`` and gives ``yddot``. ``gain`` is the
+        equivalent iP gain (order 1); for order 2 one solve cannot separate ``K_P`` from ``K_D``:
+        ``gain`` and ``derivative_gain`` are NaN (see :func:`mfpc_casadi.optimal.mfpc_pd_gains`).
+        ``info`` holds the solver status, iterations, mesh (``n_intervals``, ``lambda_h`` or
+        ``mu_h``), solve time, cost, the mesh values ``t_mesh``, ``y_mesh``, ``u_mesh``
+        (order 2 also ``ydot_mesh``; superconvergent: ~1e-9 at ``lambda h = 0.2``, degree 3), the
+        ``solution`` and, when given, ``input_bounds``.
 
     Examples
     --------
@@ -1021,40 +1071,95 @@ def solve_ultra_local_ocp(y0: float, setpoint: float, a: float, alpha: float, ho
     >>> ref = mfpc_closed_form(1.0, 0.0, a=0.5, alpha=-2.0, horizon=1.0)
     >>> abs(num.u0 - ref.u0) < 1e-6
     True
+    >>> num = solve_ultra_local_ocp(1.0, 0.0, a=0.5, alpha=-2.0, horizon=1.0, order=2, ydot0=0.3)
+    >>> ref = mfpc_closed_form(1.0, 0.0, a=0.5, alpha=-2.0, horizon=1.0, order=2, ydot0=0.3)
+    >>> abs(num.u0 - ref.u0) < 1e-6
+    True
     """
-    y0, setpoint, a, alpha, horizon, q, r = map(float, (y0, setpoint, a, alpha, horizon, q, r))
+    y0, setpoint, a, alpha, horizon, q, r, ydot0 = map(float, (y0, setpoint, a, alpha, horizon, q, r, ydot0))
+    order = check_order(order)
     if not math.isfinite(horizon):
         raise OptimalControlError("the collocation cross-check needs a finite horizon")
-    for label, v in (("y0", y0), ("setpoint", setpoint), ("a", a)):
+    for label, v in (("y0", y0), ("setpoint", setpoint), ("a", a), ("ydot0", ydot0)):
         if not math.isfinite(v):
             raise OptimalControlError(f"{label} must be finite, got {v}")
+    if order == 1 and ydot0 != 0:
+        raise OptimalControlError(
+            f"ydot0 = {ydot0} is only used by the order-2 problem (order 1 fixes y(0) alone): pass order=2, "
+            f"or leave ydot0 at 0")
+    bounds = _check_input_bounds(input_bounds)
     check_ultra_local_problem(alpha, horizon, q, r)
-    n_intervals, lam, lam_h = _ultra_local_mesh(alpha, horizon, q, r, n_intervals)
-    ocp = _ultra_local_ocp(horizon, q, r, n_intervals, int(degree), scheme)
-    sol = ocp.solve(x0=[y0], p=[a, alpha], x_ref=[setpoint], u_ref=[0.0], x_ref_terminal=[setpoint])
+    n_intervals, _, rate_h = _ultra_local_mesh(alpha, horizon, q, r, n_intervals, order)
+    if order == 1 and bounds is None:
+        ocp = _ultra_local_ocp(horizon, q, r, n_intervals, int(degree), scheme)
+        sol = ocp.solve(x0=[y0], p=[a, alpha], x_ref=[setpoint], u_ref=[0.0], x_ref_terminal=[setpoint])
+    else:
+        ocp = _ultra_local_ocp(horizon, q, r, n_intervals, int(degree), scheme, order, bounds)
+        x0, x_ref = ([y0], [setpoint]) if order == 1 else ([y0, ydot0], [setpoint, 0.0])
+        sol = ocp.solve(x0=x0, p=[a, alpha], x_ref=x_ref, u_ref=[0.0], x_ref_terminal=x_ref)
     if not sol.success:
         raise OptimalControlError(
-            f"IPOPT did not solve the ultra-local OCP: {sol.status} after {sol.iterations} iterations")
-    return _ultra_local_trajectory(sol, y0, setpoint, a, alpha, horizon, q, r, lam_h, int(degree), scheme)
+            f"IPOPT did not solve the ultra-local OCP: {sol.status} after {sol.iterations} iterations"
+            + (f" (input_bounds {bounds}: can u_min <= u <= u_max reach the set-point within the horizon?)"
+               if bounds is not None else ""))
+    problem = (y0, setpoint, a, alpha, horizon, q, r)
+    if order == 1:
+        return _ultra_local_trajectory(sol, *problem, rate_h, int(degree), scheme, bounds)
+    return _ultra_local_trajectory_order2(sol, *problem, ydot0, rate_h, int(degree), scheme, bounds)
 
 
-def _ultra_local_trajectory(sol: OCPSolution, y0, setpoint, a, alpha, horizon, q, r, lam_h, degree, scheme
-                            ) -> UltraLocalTrajectory:
-    # The first move from Pontryagin's stationarity dH/du = 2 r u + alpha p = 0, with the costate
-    # p from the constraint multipliers at the mesh points: there the collocation solution is
-    # superconvergent (Radau/Legendre degree 3 at lambda h = 0.2: ~1e-8), while the input's
-    # stage values and the polynomial slope at t = 0 are only stage-order accurate (~1e-4).
-    u_mesh = -alpha * sol.costate_mesh()[:, 0] / (2.0 * r)
+def _first_moves(sol: OCPSolution, alpha: float, r: float, state: int, bounds) -> np.ndarray:
+    """``u`` at the mesh points from the minimum principle: ``clip(-alpha p / (2 r), u_min, u_max)``.
+
+    The costate ``p`` of ``state`` comes from the constraint multipliers at the mesh points:
+    there the collocation solution is superconvergent (Radau/Legendre degree 3 at
+    ``lambda h = 0.2``: ~1e-8), while the input's stage values and the polynomial slope at
+    ``t = 0`` are only stage-order accurate (~1e-4). ``H(u) = r u^2 + alpha p u + ...`` is convex
+    in ``u``: on the bounds its minimizer is the projection of the stationary point.
+    """
+    u_mesh = -alpha * sol.costate_mesh()[:, state] / (2.0 * r)
+    return u_mesh if bounds is None else np.clip(u_mesh, bounds[0], bounds[1])
+
+
+def _ultra_local_trajectory(sol: OCPSolution, y0, setpoint, a, alpha, horizon, q, r, lam_h, degree, scheme,
+                            bounds=None) -> UltraLocalTrajectory:
+    u_mesh = _first_moves(sol, alpha, r, 0, bounds)
     u0 = float(u_mesh[0])
     e0 = y0 - setpoint
     gain = -(alpha * u0 + a) / e0 if e0 != 0 else math.nan
     info = {"status": sol.status, "iterations": sol.iterations, "n_intervals": sol.ocp.n_intervals, "degree": degree,
             "scheme": scheme, "lambda_h": lam_h, "solve_time": sol.solve_time, "cost": sol.cost,
             "t_mesh": sol.t_mesh, "y_mesh": sol.x_mesh[:, 0], "u_mesh": u_mesh, "solution": sol}
+    if bounds is not None:
+        info["input_bounds"] = bounds
     return UltraLocalTrajectory(
         y0=y0, setpoint=setpoint, a=a, alpha=alpha, horizon=horizon, q=q, r=r, u0=u0, gain=gain,
         method=f"collocation-{scheme}-{degree}",
         y_func=lambda t: sol.x(np.ravel(t))[:, 0].reshape(np.shape(t)),
         ydot_func=lambda t: sol.xdot(np.ravel(t))[:, 0].reshape(np.shape(t)),
         info=info,
+    )
+
+
+def _ultra_local_trajectory_order2(sol: OCPSolution, y0, setpoint, a, alpha, horizon, q, r, ydot0, mu_h, degree,
+                                   scheme, bounds) -> UltraLocalTrajectory:
+    u_mesh = _first_moves(sol, alpha, r, 1, bounds)
+    info = {"status": sol.status, "iterations": sol.iterations, "n_intervals": sol.ocp.n_intervals, "degree": degree,
+            "scheme": scheme, "mu_h": mu_h, "solve_time": sol.solve_time, "cost": sol.cost,
+            "t_mesh": sol.t_mesh, "y_mesh": sol.x_mesh[:, 0], "ydot_mesh": sol.x_mesh[:, 1], "u_mesh": u_mesh,
+            "solution": sol}
+    if bounds is not None:
+        info["input_bounds"] = bounds
+
+
+    def state(k, derivative=False):
+        def evaluate(t):
+            values = sol.xdot(np.ravel(t)) if derivative else sol.x(np.ravel(t))
+            return values[:, k].reshape(np.shape(t))
+        return evaluate
+
+    return UltraLocalTrajectory(
+        y0=y0, setpoint=setpoint, a=a, alpha=alpha, horizon=horizon, q=q, r=r, u0=float(u_mesh[0]), gain=math.nan,
+        method=f"collocation-{scheme}-{degree}", y_func=state(0), ydot_func=state(1), info=info,
+        order=2, ydot0=ydot0, derivative_gain=math.nan, yddot_func=state(1, derivative=True),
     )

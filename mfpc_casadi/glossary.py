@@ -35,8 +35,13 @@ GLOSSARY: dict[str, Term] = {
     "transition": Term("length of a rest-to-rest Bézier transition between two set-points", "time"),
     "window": Term("length of the algebraic estimator's sliding window", "time"),
     "n_intervals": Term("a count of intervals (estimator samples, collocation mesh)", "count"),
-    "alpha": Term("input gain of the ultra-local model dy/dt = F + alpha u", "output / (time input)"),
-    "gain": Term("closed-loop rate K of an iP loop (de/dt = -K e)", "1 / time"),
+    "alpha": Term("input gain of the ultra-local model y^(order) = F + alpha u", "output / (time^order input)"),
+    "order": Term("order of the ultra-local model: 1 (dy/dt = F + alpha u) or 2 (d2y/dt2 = F + alpha u, "
+                  "for a relative degree of 2)", "-"),
+    "gain": Term("closed-loop rate K of an iP loop (de/dt = -K e); K_P of an order-2 loop", "1 / time^order"),
+    "derivative_gain": Term("K_D of an order-2 loop (e'' + K_D e' + K_P e = 0)", "1 / time"),
+    "rate_limit": Term("largest |du/dt| inside a constrained MFPC's optimization", "input / time"),
+    "margin": Term("gain margin of a tuning: stable for a true alpha in [alpha / margin, margin alpha]", "-"),
     "update": Term("how a model-free move is applied between control instants: 'hold' (one input held), "
                    "'play' (the plan played), 'feedback' (recomputed every sample; MFPC only)", "-"),
     "startup": Term("what a model-free loop does before its estimator window is full: 'wait' (hold u0) "

@@ -35,6 +35,14 @@ class OutputMetrics:
         Mean ``|e|`` over the last 5 % of the run.
     segment_final_abs_errors : list of float or None
         The same over the last 5 % of each constant-set-point segment.
+    oscillating : bool or None
+        The error ends in a sustained oscillation, a limit cycle
+        (:meth:`Result.oscillations <mfpc_casadi.result.Result.oscillations>`); None when the run
+        did not complete or its final part is too short to tell.
+    oscillation_amplitude : float or None
+        Its amplitude (half the peak-to-peak), in the output's unit; None unless ``oscillating``.
+    oscillation_period : float or None
+        Its period, in the plant's time unit; None unless ``oscillating``.
     """
 
     iae: float | None
@@ -42,6 +50,9 @@ class OutputMetrics:
     max_abs_error: float | None
     final_abs_error: float | None
     segment_final_abs_errors: list[float | None] | None = None
+    oscillating: bool | None = None
+    oscillation_amplitude: float | None = None
+    oscillation_period: float | None = None
 
 
 @dataclass(frozen=True)
@@ -240,8 +251,10 @@ class Metrics:
 
     def flat(self) -> dict:
         """One flat row: labels, outcome, then ``<signal>.<metric>`` columns (``h2.iae``,
-        ``u.total_variation``, ``solver.failures``, ``step_median_s``, ...). The error figures of
-        a run that did not complete are ``inf`` (ranked last when sorting)."""
+        ``h2.oscillating``, ``h2.oscillation_amplitude``, ``u.total_variation``,
+        ``u.saturation_fraction``, ``solver.failures``, ``step_median_s``, ...). The error figures
+        of a run that did not complete are ``inf`` (ranked last when sorting); its
+        ``<y>.oscillating`` is None (unknown)."""
         worst = None if self.completed else math.inf
         row = {"experiment": self.experiment, "plant": self.plant, "controller": self.controller,
                "scenario": self.scenario, "knowledge": self.knowledge, "seed": self.seed, "status": self.status,
@@ -250,6 +263,8 @@ class Metrics:
             for key in ("iae", "ise", "max_abs_error", "final_abs_error"):
                 value = getattr(m, key)
                 row[f"{y}.{key}"] = value if value is not None else worst
+            row[f"{y}.oscillating"] = m.oscillating
+            row[f"{y}.oscillation_amplitude"] = m.oscillation_amplitude
         for u, m in self.inputs.items():
             row[f"{u}.total_variation"] = m.total_variation
             row[f"{u}.saturation_fraction"] = m.saturation_fraction

@@ -585,6 +585,32 @@ class Plant:
             description=self.description,
         )
 
+    def with_bounds(self, **changes: tuple[float, float]) -> "Plant":
+        """A copy of this plant with some bounds changed (``name=(lower, upper)``).
+
+        Parameters
+        ----------
+        **changes : (float, float)
+            New ``(lower, upper)`` bounds of states or inputs (``-inf``/``inf`` for none).
+
+        Examples
+        --------
+        >>> from mfpc_casadi import plants
+        >>> b = plants.two_tanks().with_bounds(u=(0.0, 1.2)).bounds["u"]
+        >>> b.lower, b.upper
+        (0.0, 1.2)
+        """
+        known = set(self.state_names) | set(self.input_names)
+        unknown = [k for k in changes if k not in known]
+        if unknown:
+            raise PlantError(f"unknown state or input(s) {unknown} for plant {self.name!r}; known: {sorted(known)}")
+        bounds = {k: (b.lower, b.upper) for k, b in self.bounds.items()}
+        return Plant(
+            self.name, self.state_names, self.input_names, self.params, self._ode,
+            outputs=self.output_names, units=self.units, bounds={**bounds, **changes},
+            description=self.description,
+        )
+
     # ------------------------------------------------------------------ conversions
     def _vector(self, kind: str, names: Sequence[str], value, defaults: Mapping[str, float] | None = None) -> np.ndarray:
         if value is None and defaults is not None:

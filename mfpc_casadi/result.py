@@ -14,6 +14,7 @@ from . import signals as sig
 from .files import atomic_path
 from .metrics import (ConstraintMetrics, InputMetrics, Metrics, OutputMetrics, RangeMetrics, SolverHealth,
                       TimingMetrics)
+from .oscillation import Oscillation, detect_oscillation, final_window, oscillation_scale
 
 #: Fraction of the run (at its end) over which ``final_abs_error`` is averaged.
 FINAL_FRACTION = 0.05
@@ -35,6 +36,16 @@ def _num(value) -> float | None:
 def _range(values: np.ndarray) -> dict:
     v = _finite(values)
     return {"min": _num(v.min()) if v.size else None, "max": _num(v.max()) if v.size else None}
+
+
+def _oscillation_metrics(osc: Oscillation | None) -> dict:
+    """The oscillation fields of :class:`~mfpc_casadi.metrics.OutputMetrics` (amplitude and
+    period only for a sustained oscillation)."""
+    if osc is None:
+        return {"oscillating": None, "oscillation_amplitude": None, "oscillation_period": None}
+    if not osc.oscillating:
+        return {"oscillating": False, "oscillation_amplitude": None, "oscillation_period": None}
+    return {"oscillating": True, "oscillation_amplitude": _num(osc.amplitude), "oscillation_period": _num(osc.period)}
 
 
 #: The error figures of one output (all None for a run that did not complete).
@@ -278,18 +289,22 @@ class Result:
         (None: an integral over the part before the trouble would flatter it) and says so in its
         ``outcome``. ``constraints`` covers the true states and the *requested* inputs against
         their bounds; ``inputs[u].saturation_fraction`` is the fraction of the run's intervals in
-        which the request was saturated. ``solver`` counts solves, failures, fallbacks and target
-        failures (all zero for a controller that solves nothing). Timing counts the controller
-        calls that returned a new input.
+        which the request was saturated. ``outputs[y].oscillating`` says whether the output ends in
+        a sustained oscillation (:meth:`oscillations`; None for a run too short to tell or that did
+        not complete), with its amplitude and period when it does. ``solver`` counts solves,
+        failures, fallbacks and target failures (all zero for a controller that solves nothing).
+        Timing counts the controller calls that returned a new input.
         """
         completed = self.outcome.completed
+        oscillations = self.oscillations()
         outputs = {}
         for j, y in enumerate(self.output_names):
             if np.all(np.isnan(self.setpoints[:, j])):
                 continue
             errors = self._error_metrics(j) if completed else dict.fromkeys(_ERROR_KEYS)
             segments = [_num(v) for v in self.segment_final_errors(y)] if completed else None
-            outputs[y] = OutputMetrics(**errors, segment_final_abs_errors=segments)
+            outputs[y] = OutputMetrics(**errors, segment_final_abs_errors=segments,
+                                       **_oscillation_metrics(oscillations.get(y)))
         return Metrics(
             experiment=self.experiment_name, plant=self.plant_name, controller=self.controller_name,
             scenario=self.scenario_name, knowledge=self.knowledge, seed=self.seed, status=self.status,
@@ -306,6 +321,46 @@ class Result:
                 step_max_s=_num(np.max(self.step_times)) if self.step_times.size else None,
                 steps=int(self.step_times.size)),
         )
+
+    def oscillations(self) -> dict[str, Oscillation | None]:
+        """Per controlled output, whether its noise-free error ends in a sustained oscillation.
+
+        :func:`~mfpc_casadi.oscillation.detect_oscillation` on ``y - y_sp`` over the run's final
+        part (:func:`~mfpc_casadi.oscillation.final_window`: the last constant-set-point segment
+        after its last disturbance, without its first third), the amplitude judged against the
+        set-point span (:func:`~mfpc_casadi.oscillation.oscillation_scale`). None for an output
+        whose final part is too short to tell, and for every output of a run that did not
+        complete (its samples stop at the trouble).
+
+        Examples
+        --------
+        >>> import mfpc_casadi as mc
+        >>> from mfpc_casadi import plants
+        >>> res = mc.simulate(plants.two_tanks(), mc.PI([mc.PILoop("h2", "u", kp=0.3, ti=15.0)]),
+        ...                   plants.two_tanks_scenario())
+        >>> res.oscillations()["h2"].oscillating
+        False
+        """
+        out: dict[str, Oscillation | None] = {}
+        bounds = self.state_bounds
+        for j, y in enumerate(self.output_names):
+            sp = self.setpoints[:, j]
+            if np.all(np.isnan(sp)):
+                continue
+            if not self.outcome.completed:
+                out[y] = None
+                continue
+            k = final_window(self.t, sp, [time for time, _ in self.events])
+            i = self.state_names.index(y) if y in self.state_names else None
+            b = None if bounds is None or i is None else (float(bounds[0][i]), float(bounds[1][i]))
+            scale = oscillation_scale(sp, self.y_true[:, j], b)
+            out[y] = detect_oscillation(self.t[k:], self.errors[k:, j], scale=scale)
+        return out
+
+    def saturation_fractions(self) -> dict[str, float | None]:
+        """Per input, the fraction of the run's intervals in which the requested input was cut by
+        its bounds (``metrics().inputs[u].saturation_fraction``)."""
+        return {u: self._input_metrics(j)["saturation_fraction"] for j, u in enumerate(self.input_names)}
 
     def _error_metrics(self, j: int) -> dict:
         n = self.t.size

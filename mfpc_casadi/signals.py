@@ -33,7 +33,7 @@ STATE_SLACK = "state_slack"
 SOLVER_HEALTH = (SOLVER_SUCCESS, FALLBACK, TARGET_SUCCESS)
 
 #: The suffixes of per-variable signals, for code that maps a signal back to its variable.
-SUFFIXES = ("sp", "meas", "requested", "ref", "nominal", "plan", "hat", "target", "F_est", "alpha",
+SUFFIXES = ("sp", "meas", "requested", "ref", "nominal", "plan", "hat", "target", "F_est", "ydot_est", "alpha",
             "missing", "disturbance")
 
 
@@ -60,6 +60,11 @@ def plan(output: str) -> str:
 def estimate_F(output: str) -> str:
     """The algebraic estimate of ``F`` in the ultra-local model of ``output``."""
     return f"{output}_F_est"
+
+
+def estimate_rate(output: str) -> str:
+    """The algebraic estimate of ``dy/dt`` in an order-2 ultra-local model of ``output``."""
+    return f"{output}_ydot_est"
 
 
 def alpha(output: str) -> str:

@@ -31,6 +31,7 @@ from . import signals as sig
 from .controllers.base import ControlSetup, Controller, Observation
 from .interrupts import interrupt_guard, raise_if_interrupted
 from .limits import magnitude_limits, plausible_range
+from .oscillation import warn_if_oscillating
 from .plant import Plant
 from .result import Outcome, Result
 from .scenario import InputBias, ParameterStep, Scenario, ScenarioError
@@ -314,7 +315,7 @@ def _assemble(run: _Run, controller: Controller, log: _Log, outcome: Outcome) ->
 
 
 def simulate(plant: Plant, controller: Controller, scenario: Scenario, seed: int | None = 0,
-             on_error: str = "raise") -> Result:
+             on_error: str = "raise", oscillation_warning: bool = True) -> Result:
     """Run ``controller`` in closed loop on the scenario's true plant.
 
     At each sample ``t_k = k Ts`` the engine measures the true outputs plus noise, calls
@@ -337,6 +338,11 @@ def simulate(plant: Plant, controller: Controller, scenario: Scenario, seed: int
         :class:`SimulationError` for an unusable input) with the partial result attached as
         ``err.result``; ``"record"`` returns the partial result, ``result.outcome.failed_at``
         set (for studies that must go on).
+    oscillation_warning : bool
+        Warn (:class:`~mfpc_casadi.oscillation.OscillationWarning`) when the run completes with
+        a controlled output in a sustained oscillation, a limit cycle that ``status`` (``"ok"``)
+        does not show (:meth:`Result.oscillations <mfpc_casadi.result.Result.oscillations>`;
+        ``metrics().outputs[y].oscillating`` says it either way).
 
     Returns
     -------
@@ -369,12 +375,14 @@ def simulate(plant: Plant, controller: Controller, scenario: Scenario, seed: int
     if error is not None and on_error == "raise":
         error.result = result
         raise error
+    if oscillation_warning and outcome.completed:
+        warn_if_oscillating(result, stacklevel=3)  # points at the caller of simulate
     return result
 
 
 def _run_one(args):
-    plant, make_controller, scenario, seed = args
-    return simulate(plant, make_controller(), scenario, seed=seed)
+    plant, make_controller, scenario, seed, oscillation_warning = args
+    return simulate(plant, make_controller(), scenario, seed=seed, oscillation_warning=oscillation_warning)
 
 
 def simulate_many(
@@ -383,6 +391,7 @@ def simulate_many(
     scenarios: Sequence[Scenario],
     seeds: Sequence[int] | None = None,
     executor: Executor | None = None,
+    oscillation_warning: bool = True,
 ) -> list[Result]:
     """Run one fresh controller per scenario; results come back in the scenarios' order.
 
@@ -400,6 +409,9 @@ def simulate_many(
     executor : concurrent.futures.Executor, optional
         Where to run (default: sequentially here). ``ProcessPoolExecutor()`` spreads runs over
         cores; any executor with ``map`` (e.g. a distributed one) plugs in the same way.
+    oscillation_warning : bool
+        Warn for each run that ends in a sustained oscillation (see :func:`simulate`), here
+        once the runs are back (also for runs made in a process pool).
 
     Examples
     --------
@@ -413,7 +425,10 @@ def simulate_many(
     seeds = list(range(len(scenarios))) if seeds is None else list(seeds)
     if len(seeds) != len(scenarios):
         raise ValueError(f"{len(seeds)} seeds for {len(scenarios)} scenarios")
-    jobs = [(plant, make_controller, sc, sd) for sc, sd in zip(scenarios, seeds)]
-    if executor is None:
-        return [_run_one(job) for job in jobs]
-    return list(executor.map(_run_one, jobs))
+    jobs = [(plant, make_controller, sc, sd, False) for sc, sd in zip(scenarios, seeds)]
+    results = [_run_one(job) for job in jobs] if executor is None else list(executor.map(_run_one, jobs))
+    if oscillation_warning:
+        for result in results:  # here, not in the workers: the warnings point at the caller
+            if result.outcome.completed:
+                warn_if_oscillating(result, stacklevel=3)
+    return results

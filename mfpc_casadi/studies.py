@@ -47,6 +47,7 @@ from .controllers.base import Controller, ControllerError
 from .experiments import heol as _heol
 from .experiments import lmpc as _lmpc
 from .experiments import mfpc as _mfpc
+from .experiments import mfpc2 as _mfpc2
 from .experiments import nmpc as _nmpc
 from .experiments import pi as _pi
 from .grids import Axis, noise_axis, scenario_grid, true_plant_axis
@@ -134,8 +135,10 @@ def _factory(build: Callable) -> Callable[[], Controller]:
 
 
 def tanks_controllers() -> dict[str, Callable[[], Controller]]:
-    """The six two-tank controllers with the tunings of the ``two_tanks-*`` experiments."""
-    return {"MFPC": _factory(_mfpc.build_tanks_mfpc), "iP": _factory(_mfpc.build_tanks_ip),
+    """The two-tank controllers with the tunings of the ``two_tanks-*`` experiments: the paper's
+    six and the order-2 MFPC (``two_tanks-mfpc2``)."""
+    return {"MFPC": _factory(_mfpc.build_tanks_mfpc), "MFPC2": _factory(_mfpc2.build_tanks_mfpc2),
+            "iP": _factory(_mfpc.build_tanks_ip),
             "HEOL": _factory(_heol.build_tanks_heol),
             "NMPC": functools.partial(_with_period, _nmpc.build_tanks_nmpc, _nmpc.TANKS_CONTROL_PERIOD),
             "LinearMPC": _factory(_lmpc.build_tanks_lmpc), "PI": _factory(_pi.build_tanks_pi)}

@@ -25,6 +25,7 @@ import hashlib
 import json
 import os
 import sys
+import warnings
 from concurrent.futures import Executor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +34,7 @@ from typing import Callable, Mapping, Sequence
 from .batch import simulate_batch, supports_batch
 from .controllers.base import Controller
 from .files import atomic_write_text
+from .oscillation import OscillationWarning
 from .plant import Plant
 from .result import Result
 from .scenario import Scenario
@@ -132,7 +134,9 @@ def run_job(plant: Plant, factory: Callable[[], Controller], scenario: Scenario,
     """Run one job; its table row and (with ``keep="results"``) its Result.
 
     A run that fails — the controller raises, at reset or later — is a row with ``failed`` set
-    and the reason in ``status``; it never stops the study.
+    and the reason in ``status``; it never stops the study. A run that ends in a sustained
+    oscillation does not warn (its row's ``<y>.oscillating`` says it; :func:`compare` warns
+    once for the whole study).
 
     Parameters
     ----------
@@ -149,7 +153,7 @@ def run_job(plant: Plant, factory: Callable[[], Controller], scenario: Scenario,
     """
     base = {"controller": job.controller, "scenario": job.scenario, "seed": job.seed}
     try:
-        result = simulate(plant, factory(), scenario, seed=job.seed, on_error="record")
+        result = simulate(plant, factory(), scenario, seed=job.seed, on_error="record", oscillation_warning=False)
     except Exception as err:  # noqa: BLE001 - recorded: a study goes on
         return {**base, "ok": False, "diverged": False, "failed": True,
                 "status": f"failed before the run: {type(err).__name__}: {err}"}, None
@@ -177,7 +181,8 @@ def run_batch(plant: Plant, factory: Callable[[], Controller], scenarios: Sequen
         Whether the Results come back too.
     """
     try:
-        results = simulate_batch(plant, factory, list(scenarios), seeds=[j.seed for j in jobs], on_error="record")
+        results = simulate_batch(plant, factory, list(scenarios), seeds=[j.seed for j in jobs], on_error="record",
+                                 oscillation_warning=False)
     except Exception:  # noqa: BLE001 - each run then gets its own outcome (or failed row) from run_job
         return [run_job(plant, factory, sc, job, keep) for sc, job in zip(scenarios, jobs)]
     out = []
@@ -276,6 +281,14 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
     Returns
     -------
     Comparison
+
+    Warns
+    -----
+    OscillationWarning
+        Once, when some runs end in a sustained oscillation (a limit cycle that a status ``ok``
+        does not show), with their count per controller; the runs themselves do not warn (a
+        study of thousands of runs would print thousands), their ``<y>.oscillating`` columns say
+        which.
     """
     if keep not in KEEP:
         raise StudyError(f"keep must be one of {KEEP}, got {keep!r}")
@@ -308,8 +321,30 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
     finally:
         if bar is not None:
             bar.close()
-    return Comparison.from_rows([rows[j] for j in jobs], results={j: results[j] for j in jobs if j in results},
-                                plant_name=plant.name)
+    cmp = Comparison.from_rows([rows[j] for j in jobs], results={j: results[j] for j in jobs if j in results},
+                               plant_name=plant.name)
+    _warn_oscillating_runs(cmp)
+    return cmp
+
+
+def _warn_oscillating_runs(cmp: "Comparison") -> None:
+    """One :class:`~mfpc_casadi.oscillation.OscillationWarning` for all the runs of a study that
+    end in a sustained oscillation (none when no run does)."""
+    t = cmp.table
+    columns = cmp.oscillation_columns()
+    if not columns or t.empty:
+        return
+    flagged = t[columns].eq(True).any(axis=1)
+    if not flagged.any():
+        return
+    per = t.loc[flagged, "controller"].value_counts(sort=False)
+    outputs = [c[: -len(".oscillating")] for c in columns if t[c].eq(True).any()]
+    warnings.warn(
+        f"compare on {cmp.plant_name}: {int(flagged.sum())} of {len(t)} runs end in a sustained oscillation "
+        f"of {', '.join(outputs)} ({', '.join(f'{c}: {n}' for c, n in per.items())}): limit cycles that a status "
+        f"'ok' does not show; the table's {', '.join(f'{y}.oscillating' for y in outputs)} "
+        f"column{'s say' if len(outputs) > 1 else ' says'} which runs (see Result.oscillations), the summary counts "
+        "them per group", OscillationWarning, stacklevel=3)
 
 
 def _tasks(controllers, jobs) -> list[tuple[str, list[Job]]]:
@@ -394,13 +429,26 @@ class Comparison:
         return [c for c in self.table.columns
                 if c.endswith((".iae", ".ise", ".max_abs_error", ".final_abs_error"))]
 
-    def summary(self, by: Sequence[str] = ("controller", "scenario"), columns: Sequence[str] | None = None):
+    def oscillation_columns(self) -> list[str]:
+        """The ``<output>.oscillating`` columns (True: the run ends in a sustained oscillation)."""
+        return [c for c in self.table.columns if c.endswith(".oscillating")]
+
+    def saturation_columns(self) -> list[str]:
+        """The ``<input>.saturation_fraction`` columns."""
+        return [c for c in self.table.columns if c.endswith(".saturation_fraction")]
+
+    def summary(self, by: Sequence[str] = ("controller", "scenario"), columns: Sequence[str] | None = None,
+                diagnostics: bool = True):
         """Per controller (and scenario): mean, std, median and worst of each error column, the
-        number of runs and of diverged or failed ones.
+        number of runs and of diverged or failed ones, and the diagnostics a good error figure
+        can hide.
 
         A diverged run's errors are ``inf``, so a group with one has an infinite mean and worst
         (and a NaN std): a bad run is never averaged away. The median and the ``diverged``
-        count say how typical it was.
+        count say how typical it was. With ``diagnostics``, ``<y>.oscillating`` counts the runs
+        whose output ``y`` ends in a sustained oscillation (a limit cycle), and
+        ``<u>.saturation_fraction.mean`` / ``.worst`` say how often input ``u`` was cut by its
+        bounds (a bang-bang input is saturated most of the time).
 
         Parameters
         ----------
@@ -408,6 +456,8 @@ class Comparison:
             Grouping columns.
         columns : sequence of str, optional
             Metric columns (default: :meth:`error_columns`).
+        diagnostics : bool
+            Add the oscillation counts and the saturation fractions after the counts of runs.
         """
         import pandas as pd
 
@@ -418,9 +468,24 @@ class Comparison:
         stats.columns = [f"{c}.{s}" for c, s in stats.columns]
         counts = pd.DataFrame({"runs": grouped.size(), "diverged": grouped["diverged"].sum(),
                                "failed": grouped["failed"].sum()})
-        return counts.join(stats).reset_index()
+        if not diagnostics:
+            return counts.join(stats).reset_index()
+        keys = [t[b] for b in by]
+        table = counts
+        oscillation = self.oscillation_columns()
+        if oscillation:  # True/False/None (unknown) in an object column: count the runs known to oscillate
+            table = table.join(t[oscillation].eq(True).groupby(keys, sort=False).sum())
+        table = table.join(stats)
+        saturation = [c for c in self.saturation_columns() if c not in cols]
+        if saturation:
+            fractions = t[saturation].apply(pd.to_numeric, errors="coerce").groupby(keys, sort=False)
+            saturated = fractions.agg(["mean", "max"]).rename(columns={"max": "worst"}, level=1)
+            saturated.columns = [f"{c}.{s}" for c, s in saturated.columns]
+            table = table.join(saturated)
+        return table.reset_index()
 
-    def to_markdown(self, by: Sequence[str] = ("controller", "scenario"), columns: Sequence[str] | None = None) -> str:
+    def to_markdown(self, by: Sequence[str] = ("controller", "scenario"), columns: Sequence[str] | None = None,
+                    diagnostics: bool = True) -> str:
         """The summary as a GitHub Markdown table.
 
         Parameters
@@ -429,10 +494,12 @@ class Comparison:
             Grouping columns.
         columns : sequence of str, optional
             Metric columns (default: :meth:`error_columns`).
+        diagnostics : bool
+            With the oscillation counts and saturation fractions (:meth:`summary`).
         """
         from .summary import markdown_table
 
-        return markdown_table(self.summary(by, columns).to_dict("records"))
+        return markdown_table(self.summary(by, columns, diagnostics).to_dict("records"))
 
     def save(self, directory) -> list[Path]:
         """Write ``runs.csv``, ``runs.parquet`` (where pyarrow is installed), ``summary.md`` and the

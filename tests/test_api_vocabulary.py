@@ -24,6 +24,7 @@ from mfpc_casadi.glossary import GLOSSARY, RETIRED
 #: Parameters allowed to keep a retired name, with the reason.
 ALLOWED = {
     # (callable, parameter): why it keeps a retired name
+    ("Oscillation", "period"): "an oscillation's period, not the control period",
 }
 
 

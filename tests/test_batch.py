@@ -155,6 +155,16 @@ VARIANTS = {
         mc.HEOL, TANKS_FLAT, gain=0.1, window=5.0, alpha="initial", update="hold",
         references={"h2": mc.setpoint_reference([(0.0, 3.0), (5.0, 3.5)], transition=15.0, smoothness=2)}),
     "Constant": functools.partial(mc.ConstantInput, {"u": 0.8}),
+    # order 2 (issue 12): the iPD and the order-2 MFPC, their dy/dt estimates and references
+    "iPD": functools.partial(mc.IntelligentP, [mc.IPLoop("h2", "u", 0.25, 6.0, order=2, gain=0.25,
+                                                         derivative_gain=0.7)]),
+    "iPD-steady-reference": functools.partial(
+        mc.IntelligentP, [mc.IPLoop("h2", "u", 0.25, 6.0, "steady", 2, gain=0.25, derivative_gain=0.7)],
+        references={"h2": mc.setpoint_reference([(0.0, 3.0), (5.0, 3.4)], transition=10.0, smoothness=2)}),
+    "MFPC2-hold": functools.partial(mc.MFPC, [mc.MFPCLoop("h2", "u", 0.25, 6.0, order=2, horizon=5.0)]),
+    "MFPC2-feedback-shrinking": functools.partial(
+        mc.MFPC, [mc.MFPCLoop("h2", "u", 0.25, 6.0, order=2, horizon=5.0)], update="feedback",
+        horizon_mode="shrinking", final_time=[15.0, 30.0]),
 }
 
 

@@ -56,4 +56,4 @@ def test_every_experiment_has_a_plant_key_and_builds():
         exp = experiments.get(name)
         model, controller, scenario = exp.build()
         scenario.validate(model)
-        assert exp.plant_key in ("cstr", "two_tanks") and exp.plant.name == model.name == exp.plant_key
+        assert exp.plant_key in ("cstr", "two_tanks", "van_der_pol") and exp.plant.name == model.name == exp.plant_key

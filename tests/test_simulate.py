@@ -72,7 +72,8 @@ def test_metrics_json_keys_and_final_error_definition():
     res = mc.simulate(plants.cstr(), mc.ConstantInput(), plants.cstr_scenario())
     m = json.loads(json.dumps(res.metrics().to_dict()))
     assert set(m) >= {"experiment", "plant", "controller", "outputs", "inputs", "states", "constraints", "timing"}
-    assert set(m["outputs"]["c"]) == {"iae", "ise", "max_abs_error", "final_abs_error"}
+    assert set(m["outputs"]["c"]) == {"iae", "ise", "max_abs_error", "final_abs_error", "oscillating",
+                                      "oscillation_amplitude", "oscillation_period"}
     assert set(m["inputs"]["Tc"]) == {"min", "max", "total_variation", "saturation_fraction"}
     e = np.abs(res.y_true[:, 2] - res.setpoints[:, 2])
     tail = int(round(0.05 * e.size))

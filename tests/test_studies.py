@@ -38,7 +38,8 @@ def test_control_period_must_be_a_whole_multiple(period):
 
 def test_the_studies_use_the_experiments_controllers_and_pickle():
     tanks, cstr = studies.tanks_controllers(), studies.cstr_controllers()
-    assert list(tanks) == list(cstr) == ["MFPC", "iP", "HEOL", "NMPC", "LinearMPC", "PI"]
+    assert list(cstr) == ["MFPC", "iP", "HEOL", "NMPC", "LinearMPC", "PI"]
+    assert list(tanks) == ["MFPC", "MFPC2", "iP", "HEOL", "NMPC", "LinearMPC", "PI"]
     assert tanks["MFPC"]().loops == mc.MFPC(TANKS_MFPC_LOOPS).loops
     nmpc = tanks["NMPC"]()
     assert isinstance(nmpc, studies.ControlPeriod) and nmpc.control_period == 1.0

@@ -48,7 +48,8 @@ def test_a_run_that_diverges_early_has_no_error_figures_and_ranks_last():
     assert flood.outcome.diverged and flood.outcome.diverged_at < 5.0 and good.ok
     m = flood.metrics().to_dict()
     assert m["diverged"] is True and m["outcome"]["completed"] is False
-    assert m["outputs"]["h2"] == {"iae": None, "ise": None, "max_abs_error": None, "final_abs_error": None}
+    assert m["outputs"]["h2"] == {"iae": None, "ise": None, "max_abs_error": None, "final_abs_error": None,
+                                  "oscillating": None, "oscillation_amplitude": None, "oscillation_period": None}
     assert json.dumps(m)
     rows = summary_rows([flood, good])
     assert rows[0]["h2.iae"] == np.inf and rows[0]["diverged"] is True

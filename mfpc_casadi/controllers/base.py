@@ -156,6 +156,11 @@ class Controller:
         """The input to apply from ``obs.t`` on, or ``None`` to hold the previous one."""
         raise NotImplementedError
 
+    def _unbatchable(self) -> str | None:
+        """Why this instance cannot run in a batch although its class can (None: it can), e.g. an
+        MFPC with constrained loops."""
+        return None
+
     @classmethod
     def batched(cls, controllers: Sequence["Controller"]) -> "BatchController":
         """The runs of ``controllers`` (each reset for its run) as one :class:`BatchController`.
@@ -175,7 +180,7 @@ class Controller:
 
 
 #: Methods a subclass may redefine and keep its parent's batched version (they do not act in a run).
-_BATCH_NEUTRAL = frozenset({"__init__", "__repr__", "__str__", "batched"})
+_BATCH_NEUTRAL = frozenset({"__init__", "__repr__", "__str__", "batched", "_unbatchable"})
 
 
 def _cannot_batch(cls, why: str) -> str:
@@ -205,6 +210,9 @@ def batch_class(controller) -> type:
     if not isinstance(controller, Controller):
         raise BatchError(_cannot_batch(cls, "it is not a mfpc_casadi Controller (only the built-in model-free "
                                             "controllers and PI have batched versions)"))
+    why = controller._unbatchable()
+    if why:
+        raise BatchError(_cannot_batch(cls, why))
     mro = cls.__mro__
     provider = next(k for k in mro if "batched" in vars(k))
     if provider is Controller:

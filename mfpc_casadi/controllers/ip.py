@@ -1,8 +1,12 @@
-"""The intelligent proportional controller (iP) of model-free control.
+"""The intelligent proportional controller (iP) of model-free control, and its order-2 iPD.
 
 Per loop, with the ultra-local model ``dy/dt = F + alpha u`` and ``F_est`` from the algebraic
 estimator: ``u = -(F_est - dy*/dt + K e) / alpha``, ``e = y - y*``. Then ``de/dt = -K e`` on the
-ultra-local model. ``y*`` is the scenario's set-point (``dy*/dt = 0``) or a smooth
+ultra-local model. With the order-2 model ``d2y/dt2 = F + alpha u`` (``IPLoop(order=2)``, for
+an output of relative degree 2) the loop is an intelligent PD:
+``u = -(F_est - d2y*/dt2 + K_P e + K_D de/dt) / alpha`` with ``de/dt = dy_est/dt - dy*/dt`` from
+the same estimator, so that ``e'' + K_D e' + K_P e = 0`` on the ultra-local model (``K_P = mu^2``,
+``K_D = sqrt(2) mu``: both roots at ``mu (-1 +- i) / sqrt(2)``, the infinite-horizon MFPC's). ``y*`` is the scenario's set-point (``dy*/dt = 0``) or a smooth
 :class:`~mfpc_casadi.trajectories.Reference` (``y*`` and ``dy*/dt`` from ``derivatives(t, 1)``).
 The estimator is fed the input *actually applied* (after saturation), so a saturated loop does
 not wind up: ``F_est`` absorbs what the input could not do.
@@ -20,12 +24,13 @@ from .base import BatchObservation, ControlSetup, ControllerError, Observation
 from .model_free import BatchModelFreeController, ModelFreeController, ModelFreeLoop
 
 
-def ip_law(F, gain, error, alpha, slope=None):
-    """The iP move ``u = -(F - dy*/dt + K e) / alpha`` (``slope`` is ``dy*/dt``; None: 0).
+def ip_law(F, gain, error, alpha, slope=None, derivative_gain=None, error_rate=None):
+    """The iP move ``u = -(F - dy*/dt + K e) / alpha`` (``slope`` is ``dy*/dt``; None: 0), and the
+    iPD move ``u = -(F - d2y*/dt2 + K_P e + K_D de/dt) / alpha`` with ``derivative_gain``.
 
-    The one formula of the model-free moves: the iP's, the MFPC's first optimal move (``F``
-    frozen at its estimate) and HEOL's correction (on the homeostat). Scalars, per-loop arrays
-    or arrays with a leading batch axis.
+    The one formula of the model-free moves: the iP's and iPD's, the MFPC's first optimal move
+    (``F`` frozen at its estimate) and HEOL's correction (on the homeostat). Scalars, per-loop
+    arrays or arrays with a leading batch axis.
 
     Parameters
     ----------
@@ -38,15 +43,24 @@ def ip_law(F, gain, error, alpha, slope=None):
     alpha : float or numpy.ndarray
         The ultra-local model's ``alpha``.
     slope : float or numpy.ndarray, optional
-        ``dy*/dt``, fed forward (a reference's slope).
+        The reference's derivative of the model's order, fed forward: ``dy*/dt`` (order 1),
+        ``d2y*/dt2`` (order 2).
+    derivative_gain : float or numpy.ndarray, optional
+        ``K_D`` of an order-2 loop (0 for the order-1 loops of a mixed array); None: an iP.
+    error_rate : float or numpy.ndarray, optional
+        ``de/dt = dy_est/dt - dy*/dt`` (with ``derivative_gain``).
 
     Examples
     --------
     >>> ip_law(0.5, 2.0, 0.25, 5.0)          # -(0.5 + 2 * 0.25) / 5
     -0.2
+    >>> ip_law(0.5, 2.0, 0.25, 5.0, derivative_gain=4.0, error_rate=0.5)   # -(0.5 + 0.5 + 4 * 0.5) / 5
+    -0.6
     """
     a = F if slope is None else F - slope
-    return -(a + gain * error) / alpha
+    if derivative_gain is None:
+        return -(a + gain * error) / alpha
+    return -(a + gain * error + derivative_gain * error_rate) / alpha
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -66,16 +80,32 @@ class IPLoop(ModelFreeLoop):
         Estimator window ``T``, a whole multiple (>= 2) of the sample time.
     startup : {"wait", "steady"}
         Estimator start-up (see :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`).
+    order : {1, 2}
+        Order of the ultra-local model (2: an iPD on ``d2y/dt2 = F + alpha u``). Default: 1.
     gain : float
         ``K > 0``, the closed-loop rate on the ultra-local model (1 / time unit of the plant);
-        keyword-only.
+        for order 2, ``K_P > 0`` (1 / time unit squared). Keyword-only.
+    derivative_gain : float, optional
+        ``K_D > 0`` of an order-2 loop (1 / time unit), required there and refused for order 1;
+        ``K_P = mu^2, K_D = sqrt(2) mu`` puts both closed-loop roots at ``mu (-1 +- i)/sqrt(2)``
+        (:func:`~mfpc_casadi.tuning.tune_model_free` chooses ``mu``).
     """
 
     gain: float
+    derivative_gain: float | None = None
 
     def __post_init__(self):
         super().__post_init__()
-        positive(f"iP loop {self.output}<-{self.input}: gain", self.gain, ControllerError)
+        name = f"iP loop {self.output}<-{self.input}"
+        positive(f"{name}: gain", self.gain, ControllerError)
+        if self.order == 2:
+            if self.derivative_gain is None:
+                raise ControllerError(f"{name}: an order-2 loop (an iPD) needs derivative_gain K_D > 0 "
+                                      f"(e.g. K_P = mu**2, K_D = sqrt(2) * mu)")
+            positive(f"{name}: derivative_gain", self.derivative_gain, ControllerError)
+        elif self.derivative_gain is not None:
+            raise ControllerError(f"{name}: derivative_gain {self.derivative_gain!r} is for order-2 loops; "
+                                  f"set order=2 (d2y/dt2 = F + alpha u) or drop it")
 
 
 class IntelligentP(ModelFreeController):
@@ -136,7 +166,11 @@ class IntelligentP(ModelFreeController):
         if not np.all(np.isfinite(e)):
             return None  # a missing measurement: hold rather than act on NaN
         u = obs.u_applied.copy()
-        u[self._u_idx] = ip_law(np.asarray(F), self._gain, e, self._alpha, dref)
+        if self._second_order:  # order-2 loops: the iPD law (order-1 loops keep the iP's)
+            feedforward, kd, rate_error = self._second_order_terms(obs, ref, dref)
+            u[self._u_idx] = ip_law(np.asarray(F), self._gain, e, self._alpha, feedforward, kd, rate_error)
+        else:
+            u[self._u_idx] = ip_law(np.asarray(F), self._gain, e, self._alpha, dref)
         for name, value in zip(self._ref_names, ref):
             self.signals[name] = value
         return u
@@ -176,6 +210,10 @@ class BatchIntelligentP(BatchModelFreeController):
         e = obs.y[:, self._y_idx] - ref
         moved = moved & np.isfinite(e).all(axis=1)  # a missing measurement: hold rather than act on NaN
         u = obs.u_applied.copy()
-        u[:, self._u_idx] = ip_law(F, self._gain, e, self._alpha, dref)
+        if self._second_order:
+            feedforward, kd, rate_error = self._second_order_terms(obs, ref, dref)
+            u[:, self._u_idx] = ip_law(F, self._gain, e, self._alpha, feedforward, kd, rate_error)
+        else:
+            u[:, self._u_idx] = ip_law(F, self._gain, e, self._alpha, dref)
         self._log_references(ref, moved)
         return u, moved

@@ -30,6 +30,21 @@ feedforward, ``(H - 1/K) dy*/dt`` without it.
 Horizons: ``"receding"`` (a fixed ``H`` per loop) or ``"shrinking"`` (towards fixed final
 times: ``H(t) = t_f - t``, never below the loop's ``horizon``, which becomes a receding horizon
 after the last final time).
+
+Order 2 (``MFPCLoop(order=2)``, for an output of relative degree 2): ``d2y/dt2 = F + alpha u``
+with ``e(0), de/dt(0)`` from the estimator and ``e(H) = de/dt(H) = 0``
+(:func:`~mfpc_casadi.optimal.mfpc_closed_form` with ``order=2``). The first move is an iPD,
+``u*(0) = -(a - d2y*/dt2 + K_P e + K_D de/dt) / alpha`` with ``(K_P, K_D)`` from
+:func:`~mfpc_casadi.optimal.mfpc_pd_gains` (``(mu^2, sqrt(2) mu)`` for ``H = inf``); updates
+``"hold"`` and ``"feedback"``.
+
+Constraints (``MFPCLoop(constrained=True, rate_limit=...)``, update ``"hold"``): the input bounds
+of the run and a rate limit inside the optimization. At each move the closed-form optimum is
+sampled on the horizon's pieces (one control period each); when it respects the bounds and
+the rate limit everywhere it *is* the constrained optimum (the problem is convex) and its first
+move is applied, the same as the unconstrained MFPC's. Otherwise the piecewise-constant
+problem with the bounds is solved as a QP built once per loop
+(:class:`~mfpc_casadi.constrained.ConstrainedUltraLocalQP`) and its first move applied.
 """
 
 from __future__ import annotations
@@ -41,11 +56,12 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .. import signals
+from .. import optimal
 from ..optimal import OptimalControlError, decay_shape, mfpc_closed_form, mfpc_gain
 from ..stability import UPDATE_MODES
 from .base import BatchObservation, ControlSetup, ControllerError, Observation
 from .ip import ip_law
-from .model_free import BatchModelFreeController, ModelFreeController, ModelFreeLoop, same_across_runs
+from .model_free import BatchModelFreeController, ModelFreeController, ModelFreeLoop, order_options, same_across_runs
 
 HORIZON_MODES = ("receding", "shrinking")
 
@@ -93,6 +109,8 @@ class MFPCLoop(ModelFreeLoop):
         Estimator window ``T``, a whole multiple (>= 2) of the sample time.
     startup : {"wait", "steady"}
         Estimator start-up (see :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`).
+    order : {1, 2}
+        Order of the ultra-local model (module docstring). Default: 1.
     horizon : float
         ``H > 0`` (plant time unit), or ``inf``; with a shrinking horizon, the shortest horizon
         used. Keyword-only, like ``q`` and ``r``.
@@ -100,23 +118,147 @@ class MFPCLoop(ModelFreeLoop):
         Weight of ``(y - y_sp)^2`` (>= 0; > 0 for an infinite horizon).
     r : float
         Weight of ``u^2`` (> 0).
+    constrained : bool
+        Whether the run's input bounds and ``rate_limit`` are inside the optimization (module
+        docstring; a finite horizon, a whole multiple of the control period). Default: False
+        (the unconstrained optimum, clipped by the plant's bounds).
+    rate_limit : float
+        With ``constrained``: the largest ``|du/dt|`` (input unit per time unit), ``> 0``;
+        ``|u_k - u_(k-1)| <= rate_limit * H / n_intervals`` between the plan's pieces and from
+        the input applied now to the first; the pieces must then last one control period
+        (``n_intervals = H / control_period``). Default: ``inf``.
+    n_intervals : int
+        With ``constrained``: the pieces of the horizon on which the QP's input is constant
+        (``H / n_intervals`` each), >= 2. Default: 10 (the QP's cost grows with it; see
+        ``benchmarks/bench_mfpc2.py``).
     """
 
     horizon: float
     q: float = 1.0
     r: float = 1.0
+    constrained: bool = False
+    rate_limit: float = math.inf
+    n_intervals: int = 10
 
     def __post_init__(self):
         super().__post_init__()
+        name = f"MFPC loop {self.output}<-{self.input}"
         try:
-            mfpc_gain(self.alpha, self.horizon, self.q, self.r)
+            self.gain  # validates the problem
         except OptimalControlError as err:
-            raise ControllerError(f"MFPC loop {self.output}<-{self.input}: {err}") from err
+            raise ControllerError(f"{name}: {err}") from err
+        if not isinstance(self.constrained, (bool, np.bool_)):
+            raise ControllerError(f"{name}: constrained must be True or False, got {self.constrained!r}")
+        if not (isinstance(self.rate_limit, (int, float)) and self.rate_limit > 0):  # inf: no limit
+            raise ControllerError(f"{name}: rate_limit must be > 0 (inf for none), got {self.rate_limit!r}")
+        if self.constrained and math.isinf(self.horizon):
+            raise ControllerError(f"{name}: a constrained loop needs a finite horizon (the QP's pieces), got inf")
+        if isinstance(self.n_intervals, (bool, np.bool_)) or not isinstance(self.n_intervals, (int, np.integer)) \
+                or self.n_intervals < 2:
+            raise ControllerError(f"{name}: n_intervals must be a whole number >= 2, got {self.n_intervals!r}")
+        if not self.constrained and math.isfinite(self.rate_limit):
+            raise ControllerError(f"{name}: rate_limit {self.rate_limit} acts only inside the optimization; "
+                                  f"set constrained=True")
 
     @property
     def gain(self) -> float:
-        """The equivalent iP gain ``K = lambda coth(lambda H)`` of the first optimal move."""
+        """The equivalent iP gain ``K = lambda coth(lambda H)`` of the first optimal move (order 2:
+        ``K_P`` of the iPD, :func:`~mfpc_casadi.optimal.mfpc_pd_gains`)."""
+        if self.order == 2:
+            return optimal.mfpc_pd_gains(self.alpha, self.horizon, self.q, self.r)[0]
         return mfpc_gain(self.alpha, self.horizon, self.q, self.r)
+
+    @property
+    def derivative_gain(self) -> float | None:
+        """``K_D`` of the order-2 first move (None for order 1)."""
+        if self.order == 1:
+            return None
+        return optimal.mfpc_pd_gains(self.alpha, self.horizon, self.q, self.r)[1]
+
+
+def loop_gains(loop: MFPCLoop, horizon: float) -> tuple[float, float]:
+    """``(K, K_D)`` of a loop's first optimal move for the horizon ``horizon`` (``K_D = 0`` for order 1).
+
+    Parameters
+    ----------
+    loop : MFPCLoop
+        The loop (its order, ``alpha``, ``q``, ``r``).
+    horizon : float
+        The horizon in use (a shrinking horizon's current one).
+    """
+    if loop.order == 2:
+        return optimal.mfpc_pd_gains(loop.alpha, horizon, loop.q, loop.r)
+    return mfpc_gain(loop.alpha, horizon, loop.q, loop.r), 0.0
+
+
+class ConstrainedMove:
+    """The constrained first move of one loop (module docstring): the closed-form optimum where it
+    respects the bounds over the horizon, else the QP's.
+
+    Parameters
+    ----------
+    loop : MFPCLoop
+        A loop with ``constrained=True``.
+    lower, upper : float
+        The run's bounds of the loop's input.
+    """
+
+    def __init__(self, loop: MFPCLoop, lower: float, upper: float):
+        from .. import constrained as cons  # TEMP
+
+        ConstrainedDesign, ConstrainedProblemError = cons.ConstrainedDesign, cons.ConstrainedProblemError
+        ConstrainedUltraLocalQP, InputConstraints = cons.ConstrainedUltraLocalQP, cons.InputConstraints
+        self.loop = loop
+        try:
+            constraints = InputConstraints(lower=float(lower), upper=float(upper), rate_limit=loop.rate_limit)
+            design = ConstrainedDesign(order=loop.order, alpha=loop.alpha, horizon=loop.horizon, q=loop.q, r=loop.r,
+                                       piece_time=loop.horizon / loop.n_intervals, constraints=constraints)
+            self.qp = ConstrainedUltraLocalQP(design)
+        except (ConstrainedProblemError, OptimalControlError) as err:
+            raise ControllerError(f"MFPC loop {loop.output}<-{loop.input}: {err}") from err
+        self.constraints = constraints
+        n = self.qp.n_pieces
+        h = loop.horizon / n
+        self._step = loop.rate_limit * h
+        # the unconstrained plan's input at the pieces' starts is linear in (e0, v0, a):
+        # u_k = (e0 c_k + v0 d_k - a) / alpha (order 1: c_k = s'(t_k), d_k = 0), computed once
+        times = np.arange(n) * h
+        if loop.order == 1:
+            ds = decay_shape(abs(loop.alpha) * math.sqrt(loop.q / loop.r), loop.horizon)[1]
+            self._c, self._d = ds(times), np.zeros(n)
+        else:
+            p, v = optimal.pd_decay_shapes(optimal.pd_decay_rate(loop.alpha, loop.q, loop.r), loop.horizon)
+            self._c, self._d = p(times)[2], v(times)[2]
+        self.active = False
+
+    def __call__(self, e0: float, a: float, u_prev: float, v0: float, u_free: float) -> float:
+        """The move for the error ``e0`` (and ``de/dt = v0``), the frozen ``a`` (minus the
+        reference's derivative) and the input applied now ``u_prev``: ``u_free``, the
+        unconstrained first move, where the unconstrained plan respects the bounds; ``active``
+        says whether a bound shaped it.
+
+        Parameters
+        ----------
+        e0 : float
+            ``y - y*``.
+        a : float
+            The error's ultra-local ``F``.
+        u_prev : float
+            The input applied before this move.
+        v0 : float
+            ``de/dt`` (order 2; ignored for order 1).
+        u_free : float
+            The unconstrained first move (:func:`~mfpc_casadi.controllers.ip.ip_law`).
+        """
+        c = self.constraints
+        u = (e0 * self._c + v0 * self._d - a) / self.loop.alpha
+        inside = c.lower <= u.min() and u.max() <= c.upper
+        if inside and math.isfinite(self._step):
+            inside = abs(u[0] - u_prev) <= self._step and np.abs(np.diff(u)).max(initial=0.0) <= self._step
+        self.active = not inside
+        if inside:  # the unconstrained optimum respects the bounds: it is the constrained one
+            return u_free
+        return float(self.qp.solve(e0, a, u_prev, v0).u0)
 
 
 class MFPC(ModelFreeController):
@@ -181,13 +323,25 @@ class MFPC(ModelFreeController):
         if not all(math.isfinite(t) for t in finals):
             raise ControllerError(f"final_time must be finite, got {final_time}")
         self.update, self.horizon_mode, self.final_times = update, horizon_mode, finals
+        for lp in self.loops:
+            where = f"MFPC loop {lp.output}<-{lp.input}"
+            if lp.order == 2 and update == "play":
+                raise ControllerError(f"{where}: order-2 loops use update 'hold' or 'feedback', not 'play'")
+            if lp.constrained and (update != "hold" or horizon_mode != "receding"):
+                raise ControllerError(f"{where}: a constrained loop uses update 'hold' with a receding horizon "
+                                      f"(got update {update!r}, horizon_mode {horizon_mode!r})")
 
     def __repr__(self) -> str:
         return f"MFPC({list(self.loops)}, update={self.update!r}, horizon_mode={self.horizon_mode!r})"
 
     def _stability_options(self, loop) -> dict:
         # with a shrinking horizon the shortest horizon (the largest gain) is checked
-        return {"update": self.update, "horizon": loop.horizon, "q": loop.q, "r": loop.r}
+        return {"update": self.update, "horizon": loop.horizon, "q": loop.q, "r": loop.r, **order_options(loop)}
+
+    def _unbatchable(self) -> str | None:
+        if any(lp.constrained for lp in self.loops):
+            return "its constrained loops solve a QP per run and move"
+        return None
 
     def _reset(self, setup: ControlSetup) -> None:
         self._reset_loops(setup)  # receding-horizon gains computed once, in self._gain
@@ -198,6 +352,15 @@ class MFPC(ModelFreeController):
         self._no_slope = np.zeros(len(self.loops))
         self._plan_slope = self._no_slope  # "play": dy*/dt at the last control instant
         self._plan_names = [signals.plan(lp.output) for lp in self.loops]
+        for lp in self.loops:
+            piece = lp.horizon / lp.n_intervals
+            if lp.constrained and math.isfinite(lp.rate_limit) and not math.isclose(piece, setup.control_period):
+                raise ControllerError(
+                    f"MFPC loop {lp.output}<-{lp.input}: a rate-limited loop plans on pieces of one control period "
+                    f"(the limit then holds between moves): n_intervals = horizon / control_period = "
+                    f"{lp.horizon / setup.control_period:g}, got {lp.n_intervals} (pieces of {piece:g})")
+        self._constrained = [(n, ConstrainedMove(lp, setup.input_lower[j], setup.input_upper[j]))
+                             for n, (lp, j) in enumerate(zip(self.loops, self._u_idx)) if lp.constrained]
 
     def horizons(self, t: float) -> np.ndarray:
         """The horizon of each loop at time ``t``.
@@ -216,7 +379,12 @@ class MFPC(ModelFreeController):
     def _gains(self, t: float) -> np.ndarray:
         if self.horizon_mode == "receding":
             return self._gain
-        return np.array([mfpc_gain(lp.alpha, h, lp.q, lp.r) for lp, h in zip(self.loops, self.horizons(t))])
+        return np.array([loop_gains(lp, h)[0] for lp, h in zip(self.loops, self.horizons(t))])
+
+    def _derivative_gains(self, t: float) -> np.ndarray:
+        if self.horizon_mode == "receding":
+            return self._derivative_gain
+        return np.array([loop_gains(lp, h)[1] for lp, h in zip(self.loops, self.horizons(t))])
 
     def _setpoints(self, obs: Observation) -> tuple[np.ndarray, np.ndarray | None]:
         """``y*`` of each loop and ``dy*/dt`` (None when no loop tracks a reference: 0)."""
@@ -243,7 +411,19 @@ class MFPC(ModelFreeController):
         if not np.all(np.isfinite(e)):
             return None  # a missing measurement: hold rather than act on NaN
         u = obs.u_applied.copy()  # with a reference, the error's ultra-local F is a - dy*/dt
-        u[self._u_idx] = ip_law(self._a, self._gains(obs.t), e, self._alpha, slope)
+        if self._second_order:  # order-2 loops: the iPD first move (order-1 loops keep the iP's)
+            dref = np.zeros(len(self.loops)) if slope is None else slope
+            slope, _, rate_error = self._second_order_terms(obs, sp, dref)
+            u[self._u_idx] = ip_law(self._a, self._gains(obs.t), e, self._alpha, slope,
+                                    self._derivative_gains(obs.t), rate_error)
+        else:
+            u[self._u_idx] = ip_law(self._a, self._gains(obs.t), e, self._alpha, slope)
+            rate_error = None
+        for n, move in self._constrained:
+            j = self._u_idx[n]
+            a = self._a[n] - (0.0 if slope is None else slope[n])
+            v0 = 0.0 if rate_error is None else rate_error[n]
+            u[j] = move(e[n], a, obs.u_applied[j], v0, u[j])
         self._log_references(sp)
         return u
 
@@ -354,6 +534,14 @@ class BatchMFPC(BatchModelFreeController):
             gains[rows] = rep._gains(t)
         return gains
 
+    def _derivative_gains(self, t: float) -> np.ndarray:
+        if self.horizon_mode == "receding":
+            return self._derivative_gain
+        gains = np.empty_like(self._derivative_gain)
+        for _, rep, rows in self._groups():
+            gains[rows] = rep._derivative_gains(t)
+        return gains
+
     def _setpoints(self, obs: BatchObservation):
         if not self._tracked:
             return obs.setpoint[:, self._y_idx], None
@@ -379,7 +567,13 @@ class BatchMFPC(BatchModelFreeController):
         e = obs.y[:, self._y_idx] - sp
         moved = moved & np.isfinite(e).all(axis=1)  # a missing measurement: hold rather than act on NaN
         u = obs.u_applied.copy()
-        u[:, self._u_idx] = ip_law(self._a, self._gains(obs.t), e, self._alpha, slope)
+        if self._second_order:  # order-2 loops: the iPD first move
+            dref = np.zeros_like(e) if slope is None else slope
+            slope, _, rate_error = self._second_order_terms(obs, sp, dref)
+            u[:, self._u_idx] = ip_law(self._a, self._gains(obs.t), e, self._alpha, slope,
+                                       self._derivative_gains(obs.t), rate_error)
+        else:
+            u[:, self._u_idx] = ip_law(self._a, self._gains(obs.t), e, self._alpha, slope)
         self._log_references(sp, moved)
         return u, moved
 

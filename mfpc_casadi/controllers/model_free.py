@@ -1,7 +1,9 @@
 """Per-loop machinery shared by the model-free controllers (iP, MFPC, HEOL).
 
 A model-free controller closes one or more loops ``output <- input``, each with its own
-ultra-local model ``dy/dt = F + alpha u`` and its own algebraic estimator of ``F``. This module
+ultra-local model ``dy/dt = F + alpha u`` (``order=1``) or ``d2y/dt2 = F + alpha u``
+(``order=2``, for an output of relative degree 2) and its own algebraic estimator of ``F`` (and,
+for order 2, of ``dy/dt``, the derivative term's input). This module
 holds what they all need:
 
 - :class:`ModelFreeLoop` — the settings of one loop (names, ``alpha``, estimator window,
@@ -48,7 +50,7 @@ from typing import Sequence
 import numpy as np
 
 from .. import signals
-from ..checks import check_alpha, positive
+from ..checks import check_alpha, check_order, positive
 from ..estimation import AlgebraicEstimator, BatchAlgebraicEstimator, EstimatorError
 from ..stability import UnstableLoopWarning, check_loop, warn_if_unstable
 from ..trajectories import as_reference
@@ -61,7 +63,8 @@ STARTUP_POLICIES = ("wait", "steady")
 
 @dataclass(frozen=True)
 class ModelFreeLoop:
-    """One model-free loop: ``output`` driven by ``input`` through ``dy/dt = F + alpha u``.
+    """One model-free loop: ``output`` driven by ``input`` through ``dy/dt = F + alpha u``
+    (``order=1``) or ``d2y/dt2 = F + alpha u`` (``order=2``).
 
     Parameters
     ----------
@@ -70,15 +73,20 @@ class ModelFreeLoop:
     input : str
         Input name (one of the model's ``input_names``).
     alpha : float
-        The ultra-local model's ``alpha`` (output units per time unit per input unit), non-zero;
-        its sign is the loop's sign.
+        The ultra-local model's ``alpha`` (output units per time unit**order per input unit),
+        non-zero; its sign is the loop's sign.
     window : float
-        Estimator window ``T`` in the plant's time unit, a whole multiple (>= 2) of the sample time.
+        Estimator window ``T`` in the plant's time unit, a whole multiple (>= 2, >= 3 for order 2)
+        of the sample time.
     startup : {"wait", "steady"}
         ``"wait"``: no estimate until the window is full (the controller holds ``u0``);
         ``"steady"``: the window is pre-filled with the first sample and ``u0``, as if the plant
         had been at rest before the run (an estimate from the first sample on; see
         :class:`~mfpc_casadi.estimation.AlgebraicEstimator`).
+    order : {1, 2}
+        Order of the ultra-local model: 1 (the paper's), or 2 for an output whose relative degree
+        in the input is 2 (:meth:`~mfpc_casadi.plant.Plant.input_gain` tells), with a derivative
+        term fed by the estimator's ``dy/dt``. Default: 1.
     """
 
     output: str
@@ -86,6 +94,7 @@ class ModelFreeLoop:
     alpha: float
     window: float
     startup: str = "wait"
+    order: int = 1
 
     def __post_init__(self):
         check_loop_settings(self)
@@ -106,6 +115,7 @@ def check_loop_settings(loop) -> None:
     positive(f"{name}: window", loop.window, ControllerError)
     if loop.startup not in STARTUP_POLICIES:
         raise ControllerError(f"{name}: unknown startup {loop.startup!r}; use one of {STARTUP_POLICIES}")
+    check_order(getattr(loop, "order", 1), name, ControllerError)
 
 
 @functools.lru_cache(maxsize=1024)
@@ -155,6 +165,8 @@ class ModelFreeLoops:
     ----------
     estimates : tuple of (float or None)
         Latest ``F`` estimate per loop, ``None`` until that loop's window is full.
+    rates : tuple of (float or None)
+        Latest ``dy/dt`` estimate per order-2 loop (``None`` for order 1 and until the window is full).
     output_indices, input_indices : tuple of int
         Each loop's index in ``model.output_names`` and ``model.input_names`` (after ``reset``).
     estimators : tuple of AlgebraicEstimator
@@ -183,11 +195,14 @@ class ModelFreeLoops:
         ests = []
         for loop in self.loops:
             try:  # the window is checked against the sample time now, not at the first sample
-                ests.append(AlgebraicEstimator(loop.alpha, loop.window, self.sample_time, startup=loop.startup))
+                ests.append(AlgebraicEstimator(loop.alpha, loop.window, self.sample_time, startup=loop.startup,
+                                               order=getattr(loop, "order", 1)))
             except EstimatorError as err:
                 raise ControllerError(f"loop {loop.output}<-{loop.input}: {err}") from err
         self.estimators: tuple[AlgebraicEstimator, ...] = tuple(ests)
         self.estimates: tuple[float | None, ...] = (None,) * len(self.loops)
+        self.rates: tuple[float | None, ...] = (None,) * len(self.loops)
+        self._second_order = any(est.order == 2 for est in ests)
         self._k: int | None = None
 
     def update(self, k: int, y_values, u_values) -> tuple[float | None, ...]:
@@ -218,6 +233,8 @@ class ModelFreeLoops:
             raise ControllerError(f"update needs one y and one u per loop ({len(self.loops)}), "
                                   f"got {y_values.size} and {u_values.size}")
         self.estimates = tuple(est.update(y, u) for est, y, u in zip(self.estimators, y_values, u_values))
+        if self._second_order:
+            self.rates = tuple(est.last_ydot for est in self.estimators)
         return self.estimates
 
     def update_from(self, obs: Observation) -> tuple[float | None, ...]:
@@ -242,11 +259,16 @@ class ModelFreeLoops:
 
     def signals(self) -> dict[str, float]:
         """``{"<output>_F_est": estimate or NaN, "<output>_missing": NaN samples so far}``
-        (:func:`~mfpc_casadi.signals.estimate_F`, :func:`~mfpc_casadi.signals.missing`), for a
-        controller's ``signals`` (so a run's result counts the skipped measurements)."""
+        (:func:`~mfpc_casadi.signals.estimate_F`, :func:`~mfpc_casadi.signals.missing`), and
+        ``"<output>_ydot_est"`` for order-2 loops (:func:`~mfpc_casadi.signals.estimate_rate`), for
+        a controller's ``signals`` (so a run's result counts the skipped measurements)."""
         out = {signals.estimate_F(lp.output): (np.nan if e is None else e) for lp, e in zip(self.loops, self.estimates)}
         for lp, est in zip(self.loops, self.estimators):
             out[signals.missing(lp.output)] = float(est.missing_samples)
+        if self._second_order:
+            for lp, est, v in zip(self.loops, self.estimators, self.rates):
+                if est.order == 2:
+                    out[signals.estimate_rate(lp.output)] = np.nan if v is None else v
         return out
 
 
@@ -290,6 +312,8 @@ class ModelFreeController(Controller):
         self._ref_names = [signals.reference(lp.output) for lp in self.loops]
         self.check_stability = check_stability
         self.alpha_true = dict(alpha_true or {})
+        self._second_order = any(lp.order == 2 for lp in self.loops)
+        self._order2 = np.array([lp.order == 2 for lp in self.loops])
 
     def _checked_references(self, references) -> dict:
         references = dict(references or {})
@@ -308,9 +332,24 @@ class ModelFreeController(Controller):
             ref[n], dref[n] = float(y), float(dy)
         return ref, dref
 
+    def _second_order_terms(self, obs: Observation, ref: np.ndarray, dref: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per loop, the law's reference feedforward ``y*^(order)``, derivative gain and rate
+        error: ``(d2y*/dt2, K_D, dy_est/dt - dy*/dt)`` on order-2 loops, ``(dy*/dt, 0, 0)`` on
+        order-1 ones (whose law is then the iP's, :func:`~mfpc_casadi.controllers.ip.ip_law`)."""
+        feedforward = dref.copy()
+        rate_error = np.zeros(len(self.loops))
+        rates = self._mf.rates
+        for n, reference in self._tracked:
+            if self._order2[n]:
+                feedforward[n] = float(reference.derivatives(obs.t, 2)[2])
+        for n in np.flatnonzero(self._order2):  # a set-point's dy*/dt is 0, so is its d2y*/dt2
+            rate_error[n] = rates[n] - dref[n]
+        return feedforward, self._derivative_gain, rate_error
+
     def _stability_options(self, loop) -> dict:
         """Keyword arguments of :func:`~mfpc_casadi.stability.check_loop` for one loop."""
-        return {"update": "hold"}
+        return {"update": "hold", **order_options(loop)}
 
     def stability(self, sample_time: float, control_period: float, alpha_true=None) -> list:
         """Per loop, the :class:`~mfpc_casadi.stability.LoopStability` verdict on the ultra-local model.
@@ -337,6 +376,8 @@ class ModelFreeController(Controller):
         self._y_idx = list(self._mf.output_indices)
         self._alpha = np.array([lp.alpha for lp in self.loops], dtype=float)
         self._gain = np.array([lp.gain for lp in self.loops], dtype=float)
+        self._derivative_gain = np.array([getattr(lp, "derivative_gain", None) or 0.0 for lp in self.loops],
+                                         dtype=float)
         sp0 = np.asarray(setup.setpoint_preview(np.array([0.0])), dtype=float).reshape(-1)
         for lp, i in zip(self.loops, self._y_idx):
             if lp.output not in self.references and math.isnan(sp0[i]):
@@ -364,6 +405,20 @@ class ModelFreeController(Controller):
                     f"model's input gain d{derivative}/d{lp.input} = {gain:.4g} at the initial point: the loop "
                     f"will push {lp.output} the wrong way and diverge; use alpha of sign {'+' if gain > 0 else '-'}",
                     UnstableLoopWarning, stacklevel=6)
+
+
+def order_options(loop) -> dict:
+    """The order-2 keywords of :func:`~mfpc_casadi.stability.check_loop` for a loop (none for
+    order 1, whose check is unchanged).
+
+    Parameters
+    ----------
+    loop : ModelFreeLoop
+        A loop with ``order`` and, for order 2, ``derivative_gain``.
+    """
+    if loop.order == 1:
+        return {}
+    return {"order": 2, "derivative_gain": loop.derivative_gain}
 
 
 # ---------------------------------------------------------------------------------------- batches
@@ -415,7 +470,14 @@ class BatchModelFreeLoops:
         self._missing_names = [signals.missing(lp.output) for lp in self.loops]
         self.ready = np.all([est.has_estimate for est in self.estimators], axis=0)
         self.estimates = np.column_stack([est.last for est in self.estimators])
+        self._second_order = first._second_order
+        self.rates = self._rates()
         self.failures: dict[int, BaseException] = {}
+
+    def _rates(self) -> np.ndarray:
+        """``(B, n_loops)``: the order-2 loops' ``dy/dt`` estimates (NaN where none), 0 elsewhere."""
+        B = self.estimates.shape[0]
+        return np.column_stack([est.last_ydot if est.order == 2 else np.zeros(B) for est in self.estimators])
 
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the rows ``rows`` (boolean mask).
@@ -427,7 +489,7 @@ class BatchModelFreeLoops:
         """
         for est in self.estimators:
             est.keep(rows)
-        self.ready, self.estimates = self.ready[rows], self.estimates[rows]
+        self.ready, self.estimates, self.rates = self.ready[rows], self.estimates[rows], self.rates[rows]
 
     def update(self, y_values: np.ndarray, u_values: np.ndarray) -> np.ndarray:
         """Feed one sample of every loop of every row; the estimates ``(B, n_loops)``, NaN where
@@ -450,6 +512,8 @@ class BatchModelFreeLoops:
             self.ready = self.estimators[0].has_estimate
         else:
             self.ready = np.all([est.has_estimate for est in self.estimators], axis=0)
+        if self._second_order:
+            self.rates = self._rates()
         return self.estimates
 
     def update_from(self, obs: BatchObservation) -> np.ndarray:
@@ -467,6 +531,10 @@ class BatchModelFreeLoops:
         out = {name: self.estimates[:, n] for n, name in enumerate(self._f_names)}
         for name, est in zip(self._missing_names, self.estimators):
             out[name] = est.missing_samples.astype(float)
+        if self._second_order:
+            for n, (lp, est) in enumerate(zip(self.loops, self.estimators)):
+                if est.order == 2:
+                    out[signals.estimate_rate(lp.output)] = self.rates[:, n]
         return out
 
 
@@ -484,9 +552,11 @@ class BatchReferences:
         Per row, the loop's reference.
     sample_time : float
         ``Ts``: the sample ``k`` is at ``t = k Ts``.
+    order : int
+        Highest derivative evaluated (2 for an order-2 loop's ``d2y*/dt2``). Default: 1.
     """
 
-    def __init__(self, references: Sequence, sample_time: float):
+    def __init__(self, references: Sequence, sample_time: float, order: int = 1):
         distinct, ids = [], []
         index: dict = {}
         for ref in references:
@@ -501,6 +571,7 @@ class BatchReferences:
             ids.append(index[key])
         self._distinct, self._row_ref = distinct, np.array(ids)
         self._ts = float(sample_time)
+        self._order = int(order)
         self._k0, self._values = 0, None
 
     def keep(self, rows: np.ndarray) -> None:
@@ -513,8 +584,8 @@ class BatchReferences:
         """
         self._row_ref = self._row_ref[rows]
 
-    def at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(y*, dy*/dt)`` per row at sample ``k``.
+    def at(self, k: int) -> tuple:
+        """``(y*, dy*/dt)`` per row at sample ``k`` (and ``d2y*/dt2`` with ``order=2``).
 
         Parameters
         ----------
@@ -523,15 +594,14 @@ class BatchReferences:
         """
         if self._values is None or not 0 <= k - self._k0 < REFERENCE_CHUNK:
             t = (k + np.arange(REFERENCE_CHUNK)) * self._ts
-            values = np.empty((2, len(self._distinct), REFERENCE_CHUNK))
+            values = np.empty((self._order + 1, len(self._distinct), REFERENCE_CHUNK))
             for r, ref in enumerate(self._distinct):
-                y, dy = ref.derivatives(t, 1)[:2]
-                values[0, r], values[1, r] = y, dy
+                values[:, r] = ref.derivatives(t, self._order)[:self._order + 1]
             self._k0, self._values = k, values
         i = k - self._k0
         if len(self._distinct) == 1:
-            return self._values[0, 0, i], self._values[1, 0, i]
-        return self._values[0, self._row_ref, i], self._values[1, self._row_ref, i]
+            return tuple(self._values[:, 0, i])
+        return tuple(self._values[:, self._row_ref, i])
 
 
 class BatchModelFreeController(BatchController):
@@ -544,7 +614,7 @@ class BatchModelFreeController(BatchController):
         The per-run controllers, reset, with the same loop structure and tracked outputs.
     """
 
-    _rows = ("_alpha", "_gain")
+    _rows = ("_alpha", "_gain", "_derivative_gain")
     _parts = ("_mf",)
 
     def __init__(self, controllers: Sequence[ModelFreeController]):
@@ -557,9 +627,12 @@ class BatchModelFreeController(BatchController):
         self._y_idx, self._u_idx = first._y_idx, first._u_idx
         self._alpha = np.array([c._alpha for c in controllers])
         self._gain = np.array([c._gain for c in controllers])
+        self._derivative_gain = np.array([c._derivative_gain for c in controllers])
+        self._second_order, self._order2 = first._second_order, first._order2
         self._ref_names = first._ref_names
         ts = float(first.setup.sample_time)
-        self._tracked = [(n, BatchReferences([dict(c._tracked)[n] for c in controllers], ts))
+        self._tracked = [(n, BatchReferences([dict(c._tracked)[n] for c in controllers], ts,
+                                             order=2 if first._order2[n] else 1))
                          for n, _ in first._tracked]
         self._parts = self._parts + tuple(f"_ref{n}" for n, _ in self._tracked)
         for n, refs in self._tracked:
@@ -571,8 +644,18 @@ class BatchModelFreeController(BatchController):
         ref = obs.setpoint[:, self._y_idx].astype(float)
         dref = np.zeros((ref.shape[0], self._n_loops))
         for n, refs in self._tracked:
-            ref[:, n], dref[:, n] = refs.at(obs.k)
+            ref[:, n], dref[:, n] = refs.at(obs.k)[:2]
         return ref, dref
+
+    def _second_order_terms(self, obs: BatchObservation, ref: np.ndarray, dref: np.ndarray):
+        """Per row and loop, :meth:`ModelFreeController._second_order_terms`: the feedforward
+        ``y*^(order)``, ``K_D`` and ``dy_est/dt - dy*/dt`` (0 on order-1 loops)."""
+        feedforward = dref.copy()
+        for n, refs in self._tracked:
+            if self._order2[n]:
+                feedforward[:, n] = refs.at(obs.k)[2]
+        rate_error = np.where(self._order2, self._mf.rates - dref, 0.0)
+        return feedforward, self._derivative_gain, rate_error
 
     def _log_references(self, sp: np.ndarray, rows: np.ndarray) -> None:
         """``<y>_ref`` of the rows ``rows`` that moved (the others record none at this step)."""

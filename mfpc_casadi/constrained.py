@@ -1,0 +1,787 @@
+"""The ultra-local optimal control problem with input bounds and rate limits, as a QP built once.
+
+In error coordinates ``e = y - y_sp`` with ``F`` frozen at ``a`` over the horizon, the model is
+
+- order 1: ``de/dt = a + alpha u``,
+- order 2: ``d2e/dt2 = a + alpha u`` (state ``(e, de/dt)``).
+
+The horizon ``H`` is split into ``n`` pieces of length ``h = H / n`` (``piece_time``) and the
+input is held on each: ``u = u_k`` on ``[k h, (k + 1) h)``. On piece ``k`` the error is then a
+polynomial of degree ``order`` in ``tau = t - k h``,
+``e = e_k + w_k tau`` or ``e = e_k + v_k tau + w_k tau^2 / 2`` with ``w_k = a + alpha u_k``, so the
+criterion ``J = int_0^H q e^2 + r u^2 dt`` is, exactly,
+
+``J = sum_k q z_k' M z_k + r h u_k^2``, ``z_k = (e_k, [v_k,] w_k)``,
+
+with the Gram matrix ``M = int_0^h b(tau) b(tau)' dtau`` of the basis
+``b = (1, tau)`` (order 1) or ``b = (1, tau, tau^2 / 2)`` (order 2), e.g.
+``M = [[h, h^2/2], [h^2/2, h^3/3]]`` for order 1. The boundary values ``(e_k, v_k)`` are affine
+in the data ``p = (e0, v0, a)`` and the inputs ``u`` (exact zero-order-hold propagation,
+:func:`piecewise_response`), so ``J = 1/2 u' H u + (G p)' u + p' C p``: the Hessian ``H`` is
+fixed by the design and only the linear term depends on the data (the *condensed* QP).
+
+Constraints: ``lower <= u_k <= upper`` and ``|u_k - u_(k-1)| <= rate_limit h`` with ``u_(-1) =
+u_prev`` (the input applied now; the first move's limit is a bound on ``u_0``, the others are
+rows of the QP), and the terminal ``e(H) = 0`` (order 2 also ``de/dt(H) = 0``). The terminal may
+be out of reach within the bounds, so it is soft, with an exact l1 penalty: slacks
+``s >= |T(u, p)|`` on the terminal rows ``T = (e(H), H de/dt(H))`` (both in the unit of ``e``)
+cost ``rho s + c s^2`` (the small quadratic part keeps the Hessian definite; it only pushes
+``s`` down). Exactness: the soft optimum *is* the hard one whenever the hard problem is
+feasible and ``rho`` exceeds its terminal multipliers ``nu`` (the dual norm of l1 is the max
+norm). Stationarity in an input ``u_k`` that no bound holds gives
+``|nu| <= |dJ/du_k| / |d T/du_k| <= 2 r |u| / (|alpha| H^(order-1)) + 2 q H max|e|``, so
+
+``rho = terminal_penalty * (2 r u_s / (|alpha| H^(order-1)) + 2 q H e_s)``
+
+per solve (``rho`` enters the linear term only), with ``u_s`` the largest of ``|u_prev|``,
+``|a| / |alpha|``, ``(|e0| + H |v0|) / (|alpha| H^order)``, the finite bounds and the ends of
+the rate limit's ramps from ``u_prev``, and ``e_s = |e0| + H |v0| + (|a| + |alpha| u_s) H^order``
+(scales of the optimum's ``|u|`` and ``|e|``); ``terminal_penalty = 1e3`` by default (a larger
+``rho`` buys nothing and costs digits: the linear term grows against the Hessian).
+
+Whether the terminal is within reach of the constraints at all is known in closed form for
+order 1 (``e(H)`` spans the interval between the inputs' extreme envelopes) and for order 2
+without a rate limit (a fractional knapsack, see ``_reach_margins``), before the QP is solved:
+
+- within reach, and the soft plan meets it: one solve, the hard optimum;
+- within reach, and the soft plan misses it (``rho`` was below the hard multipliers): a second
+  solve with the terminal hard (the same QP, slacks capped at 0), whose optimum is the plan. So
+  the plan *is* the hard optimum whenever one exists, whatever ``rho``;
+- out of reach: one solve with ``rho_far``, the same bound at the residual-minimal inputs
+  (order 2: those may end in an impulse on the last pieces, ``u ~ (|v0| + |a| H) / (|alpha| h)``,
+  whose sensitivities are ``~ h``, not ``~ H``; order 1: ``rho``), so that the plan is the
+  smallest residual ``|e(H)| + H |de/dt(H)|`` the constraints allow (e.g. order 1 with the input
+  pinned at a bound: ``|e0 + H (a + alpha u_bound)|``) and, among those, the cheapest;
+- not known (order 2 with a rate limit): the hard re-solve decides, and when it is infeasible a
+  third solve with ``rho_far`` gives the smallest residual.
+
+The large ``rho_far`` costs digits with daqp (a dual active-set solver that recovers ``u`` from
+the multipliers: ~1e-8 relative on such plans); qpOASES and hpipm keep them.
+
+An input ``u_prev`` outside ``[lower, upper]`` is moved back by the rate limit; when it lies
+more than one move ``rate_limit h`` outside, ``u_0`` is set to the nearest bound (the bounds win
+over the rate limit, since nothing else is feasible) and the plan says ``rate_relaxed``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+import casadi as ca
+import numpy as np
+
+from .checks import whole_multiple
+from .controllers.linear_mpc import _QUIET, _silenced_stdout
+from .optimal import OptimalControlError, check_ultra_local_problem
+
+
+class ConstrainedProblemError(OptimalControlError):
+    """A setting of the constrained ultra-local problem is not usable."""
+
+
+#: Most pieces of one horizon (the QP is dense: ``n^2`` Hessian entries, a solve ~ ``n^3``).
+MAX_PIECES = 1000
+
+#: The CasADi ``conic`` plugins this module is tested with, fastest first (benchmarks/bench_constrained.py).
+SOLVERS = ("daqp", "qpoases", "hpipm", "osqp")
+
+#: Factor on the estimated bound of the terminal multipliers (the penalty ``rho``, module docstring).
+DEFAULT_TERMINAL_PENALTY = 1e3
+
+#: Relative tolerances: "at a bound" (``active``), "terminal met" (``terminal_residual = 0``),
+#: and an input put exactly on a bound it is within (the solvers' rounding).
+ACTIVE_RTOL = 1e-7
+TERMINAL_RTOL = 1e-9
+SNAP_RTOL = 1e-9
+
+#: Plugin options: silent, failures reported in the status (not raised), tight tolerances for
+#: the iterative plugins (hpipm, osqp) so that their plans agree with the active-set ones.
+_OPTIONS = {
+    "daqp": {},
+    "qpoases": dict(_QUIET["qpoases"]),
+    # hpipm replaces infinite bounds by ``inf``: its default 1e8 stalls the interior point here,
+    # so values beyond 1e5 (inputs, slacks) are out of its reach
+    # (residuals below 1e-10 are out of its reach too: it stops at its iteration limit)
+    "hpipm": {"inf": 1e5, "hpipm": {"mode": "balance", "res_g_max": 1e-10, "res_b_max": 1e-10,
+                                    "res_d_max": 1e-10, "res_m_max": 1e-10, "iter_max": 200}},
+    "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True,
+                      "max_iter": 100000}},
+}
+
+
+# ---------------------------------------------------------------------------- settings
+@dataclass(frozen=True)
+class InputConstraints:
+    """Input bounds and rate limit of the constrained ultra-local problem.
+
+    Parameters
+    ----------
+    lower : float
+        ``u_k >= lower`` (``-inf``: none).
+    upper : float
+        ``u_k <= upper`` (``inf``: none); ``lower <= upper`` (equal pins the input).
+    rate_limit : float
+        ``|u_k - u_(k-1)| <= rate_limit * piece_time``: the largest slope of the input, in input
+        units per time unit (``inf``: none).
+
+    Examples
+    --------
+    >>> InputConstraints(lower=0.0, upper=2.0).bounded
+    True
+    >>> InputConstraints(lower=1.0, upper=0.0)
+    Traceback (most recent call last):
+    ...
+    mfpc_casadi.constrained.ConstrainedProblemError: infeasible input bounds: lower 1.0 > upper 0.0; swap them or widen the range
+    """
+
+    lower: float = -math.inf
+    upper: float = math.inf
+    rate_limit: float = math.inf
+
+    def __post_init__(self):
+        values = {name: _number(name, getattr(self, name)) for name in ("lower", "upper", "rate_limit")}
+        lo, hi, rate = values["lower"], values["upper"], values["rate_limit"]
+        if lo > hi:
+            raise ConstrainedProblemError(
+                f"infeasible input bounds: lower {lo} > upper {hi}; swap them or widen the range")
+        if lo == math.inf or hi == -math.inf:
+            raise ConstrainedProblemError(
+                f"input bounds [{lo}, {hi}] admit no finite input; use a finite lower or upper bound")
+        if not rate > 0:
+            raise ConstrainedProblemError(
+                f"rate_limit must be positive (inf for none), got {rate}; a zero limit would freeze u at u_prev")
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
+
+    @property
+    def bounded(self) -> bool:
+        """Whether a bound is finite."""
+        return math.isfinite(self.lower) or math.isfinite(self.upper)
+
+    @property
+    def rate_limited(self) -> bool:
+        """Whether the rate limit is finite."""
+        return math.isfinite(self.rate_limit)
+
+
+def _number(name: str, value) -> float:
+    """``value`` as a float (``inf`` allowed, NaN and non-numbers not)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConstrainedProblemError(f"{name} must be a number, got {value!r}") from None
+    if isinstance(value, bool) or math.isnan(v):
+        raise ConstrainedProblemError(f"{name} must be a number (inf for no limit), got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class ConstrainedDesign:
+    """What the constrained QP is built for (everything but the data of one solve).
+
+    Parameters
+    ----------
+    order : int
+        1 (``de/dt = a + alpha u``) or 2 (``d2e/dt2 = a + alpha u``).
+    alpha : float
+        The ultra-local model's input gain (finite, non-zero).
+    horizon : float
+        ``H``, finite, a whole multiple of ``piece_time``.
+    q : float
+        Weight of ``e^2`` (``>= 0``).
+    r : float
+        Weight of ``u^2`` (``> 0``).
+    piece_time : float
+        ``h``, the time each input value is held; ``n = H / h`` pieces, ``order <= n <= MAX_PIECES``.
+    constraints : InputConstraints
+        Bounds and rate limit. Default: none.
+    terminal_penalty : float
+        Factor on the estimated bound of the terminal multipliers that gives the exact penalty
+        ``rho`` (module docstring). Default: ``DEFAULT_TERMINAL_PENALTY`` (1e3).
+
+    Examples
+    --------
+    >>> ConstrainedDesign(order=1, alpha=5.0, horizon=5.0, q=1e-4, r=1.0, piece_time=0.1).n_pieces
+    50
+    """
+
+    order: int
+    alpha: float
+    horizon: float
+    q: float
+    r: float
+    piece_time: float
+    constraints: InputConstraints = InputConstraints()
+    terminal_penalty: float = DEFAULT_TERMINAL_PENALTY
+
+    def __post_init__(self):
+        if self.order not in (1, 2) or isinstance(self.order, bool):
+            raise ConstrainedProblemError(f"order must be 1 or 2, got {self.order!r}")
+        try:
+            check_ultra_local_problem(self.alpha, self.horizon, self.q, self.r)
+        except OptimalControlError as err:
+            raise ConstrainedProblemError(str(err)) from None
+        if not math.isfinite(self.horizon):
+            raise ConstrainedProblemError(
+                f"horizon must be finite here (the QP has one input per piece), got {self.horizon}")
+        if not isinstance(self.constraints, InputConstraints):
+            raise ConstrainedProblemError(
+                f"constraints must be an InputConstraints, got {type(self.constraints).__name__}")
+        n = _piece_count(self.horizon, self.piece_time, self.order)
+        if not (self.terminal_penalty > 0 and math.isfinite(self.terminal_penalty)):
+            raise ConstrainedProblemError(
+                f"terminal_penalty must be positive and finite, got {self.terminal_penalty}")
+        for name in ("alpha", "horizon", "q", "r", "piece_time", "terminal_penalty"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        object.__setattr__(self, "order", int(self.order))
+        object.__setattr__(self, "_n", n)
+
+    @property
+    def n_pieces(self) -> int:
+        """``n = horizon / piece_time``."""
+        return self._n
+
+
+def _piece_count(horizon: float, piece_time: float, order: int) -> int:
+    """``n = H / h``; a :class:`ConstrainedProblemError` unless whole and in ``order..MAX_PIECES``."""
+    if not (piece_time > 0 and math.isfinite(piece_time)):
+        raise ConstrainedProblemError(f"piece_time must be positive and finite, got {piece_time}")
+    if horizon / piece_time > MAX_PIECES + 0.5:
+        raise ConstrainedProblemError(
+            f"horizon {horizon} / piece_time {piece_time} = {horizon / piece_time:.6g} pieces, more than "
+            f"MAX_PIECES = {MAX_PIECES} (the QP is dense); use a longer piece_time or a shorter horizon")
+    # order 2 meets two terminal conditions: it needs at least two free inputs
+    return whole_multiple(horizon, piece_time, "horizon", "piece_time", ConstrainedProblemError, minimum=order)
+
+
+# ---------------------------------------------------------------------------- the exact maths
+def piecewise_response(order: int, alpha: float, a: float, e0: float, v0: float, inputs, piece_time: float
+                       ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Errors (and their rates) at the piece boundaries under held inputs: exact ZOH propagation.
+
+    Order 1: ``e_(k+1) = e_k + h w_k``; order 2: ``e_(k+1) = e_k + h v_k + h^2 w_k / 2``,
+    ``v_(k+1) = v_k + h w_k``; ``w_k = a + alpha u_k``.
+
+    Parameters
+    ----------
+    order : int
+        1 or 2.
+    alpha : float
+        Input gain.
+    a : float
+        ``F``, frozen over the horizon.
+    e0 : float
+        ``e(0) = y(0) - y_sp``.
+    v0 : float
+        ``de/dt(0)`` (order 2; must be 0 for order 1, whose rate is set by the input).
+    inputs : array_like, shape (n,)
+        ``u_k``, held on piece ``k``.
+    piece_time : float
+        ``h``.
+
+    Returns
+    -------
+    errors : numpy.ndarray, shape (n + 1,)
+        ``e(k h)``, ``k = 0..n``.
+    error_rates : numpy.ndarray, shape (n + 1,), or None
+        ``de/dt(k h)`` for order 2; None for order 1 (the rate jumps at each boundary).
+
+    Examples
+    --------
+    >>> e, v = piecewise_response(2, alpha=1.0, a=0.0, e0=0.0, v0=0.0, inputs=[1.0, 1.0], piece_time=1.0)
+    >>> e.tolist(), v.tolist()              # e = t^2 / 2, de/dt = t
+    ([0.0, 0.5, 2.0], [0.0, 1.0, 2.0])
+    """
+    if order not in (1, 2) or isinstance(order, bool):
+        raise ConstrainedProblemError(f"order must be 1 or 2, got {order!r}")
+    if not (piece_time > 0 and math.isfinite(piece_time)):
+        raise ConstrainedProblemError(f"piece_time must be positive and finite, got {piece_time}")
+    if order == 1 and v0 != 0:
+        raise ConstrainedProblemError(
+            f"v0 = {v0}: order 1 has no initial rate (de/dt = a + alpha u_0); leave v0 = 0")
+    return _response(order, float(alpha), float(a), float(e0), float(v0),
+                     np.asarray(inputs, dtype=float).reshape(-1), float(piece_time))
+
+
+def _response(order: int, alpha: float, a: float, e0: float, v0: float, u: np.ndarray, h: float):
+    w = a + alpha * u  # d^order e / dt^order on each piece
+    if order == 1:
+        return e0 + h * np.concatenate([[0.0], np.cumsum(w)]), None
+    rates = v0 + h * np.concatenate([[0.0], np.cumsum(w)])
+    steps = h * rates[:-1] + (0.5 * h * h) * w
+    return e0 + np.concatenate([[0.0], np.cumsum(steps)]), rates
+
+
+def piece_gram(order: int, piece_time: float) -> np.ndarray:
+    """``M = int_0^h b b' dtau`` for the basis ``b = (1, tau)`` or ``(1, tau, tau^2/2)``.
+
+    ``int_0^h e^2 dtau = z' M z`` for ``e = z_0 + z_1 tau`` (order 1) or
+    ``e = z_0 + z_1 tau + z_2 tau^2 / 2`` (order 2).
+
+    Parameters
+    ----------
+    order : int
+        1 or 2.
+    piece_time : float
+        ``h``.
+
+    Examples
+    --------
+    >>> piece_gram(1, 1.0).tolist()
+    [[1.0, 0.5], [0.5, 0.3333333333333333]]
+    """
+    h = float(piece_time)
+    if order == 1:
+        return np.array([[h, h**2 / 2], [h**2 / 2, h**3 / 3]])
+    if order == 2:
+        return np.array([[h, h**2 / 2, h**3 / 6],
+                         [h**2 / 2, h**3 / 3, h**4 / 8],
+                         [h**3 / 6, h**4 / 8, h**5 / 20]])
+    raise ConstrainedProblemError(f"order must be 1 or 2, got {order!r}")
+
+
+def piecewise_cost(order: int, alpha: float, a: float, e0: float, v0: float, inputs, piece_time: float,
+                   q: float, r: float) -> float:
+    """The exact ``J = int_0^H q e^2 + r u^2 dt`` of held inputs (``H = n h``).
+
+    Parameters
+    ----------
+    order : int
+        1 or 2.
+    alpha : float
+        Input gain.
+    a : float
+        ``F``, frozen over the horizon.
+    e0 : float
+        ``e(0)``.
+    v0 : float
+        ``de/dt(0)`` (0 for order 1).
+    inputs : array_like, shape (n,)
+        ``u_k``.
+    piece_time : float
+        ``h``.
+    q : float
+        Weight of ``e^2``.
+    r : float
+        Weight of ``u^2``.
+
+    Examples
+    --------
+    >>> piecewise_cost(1, alpha=1.0, a=0.0, e0=1.0, v0=0.0, inputs=[-1.0], piece_time=1.0, q=3.0, r=0.0)
+    1.0
+    """
+    u = np.asarray(inputs, dtype=float).reshape(-1)
+    errors, rates = piecewise_response(order, alpha, a, e0, v0, u, piece_time)
+    return _cost(order, float(alpha), float(a), errors, rates, u, float(piece_time), float(q), float(r))
+
+
+def _cost(order, alpha, a, errors, rates, u, h, q, r) -> float:
+    cols = [errors[:-1]] + ([rates[:-1]] if order == 2 else []) + [a + alpha * u]
+    Z = np.stack(cols, axis=1)
+    return float(q * np.einsum("ki,ij,kj->", Z, piece_gram(order, h), Z) + r * h * (u @ u))
+
+
+# ---------------------------------------------------------------------------- condensing
+@dataclass(frozen=True, eq=False)
+class _Condensed:
+    """The linear maps of the condensed QP, on the stacked variables ``x = (u, p)``, ``p = (e0, v0, a)``.
+
+    ``errors = E x``, ``error_rates = V x`` (zero rows for order 1), the terminal rows
+    ``(e(H), H de/dt(H)) = T x`` and the cost ``J = q |S x|^2 + r h |u|^2`` (``S`` stacks
+    ``L' z_k`` with ``M = L L'``: a sum of squares, free of cancellation). Every map is linear,
+    so its columns are the responses to unit data, computed by the same :func:`_response` as
+    :func:`piecewise_response` (the QP and the plans cannot disagree).
+    """
+
+    E: np.ndarray
+    V: np.ndarray
+    T: np.ndarray
+    S: np.ndarray
+
+    def hessian_and_linear(self, q: float, r: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """``H`` and ``G`` of ``J = 1/2 u'Hu + (G p)'u + const`` (CasADi's conic convention)."""
+        n = self.E.shape[1] - 3
+        Su, Sp = self.S[:, :n], self.S[:, n:]
+        H = 2.0 * (q * Su.T @ Su + r * h * np.eye(n))
+        return 0.5 * (H + H.T), 2.0 * q * Su.T @ Sp
+
+
+def _condensed(design: ConstrainedDesign) -> _Condensed:
+    d, n, h = design, design.n_pieces, design.piece_time
+    columns = np.eye(n + 3)  # unit inputs u_j, then unit e0, v0, a
+    E = np.zeros((n + 1, n + 3))
+    V = np.zeros((n + 1, n + 3))
+    W = np.zeros((n, n + 3))  # w_k = a + alpha u_k, the highest derivative on piece k
+    for j, col in enumerate(columns):
+        u, (e0, v0, a) = col[:n], col[n:]
+        E[:, j], rates = _response(d.order, d.alpha, a, e0, v0, u, h)  # order 1 ignores v0
+        if rates is not None:
+            V[:, j] = rates
+        W[:, j] = a + d.alpha * u
+    Z = np.stack([E[:-1]] + ([V[:-1]] if d.order == 2 else []) + [W], axis=1)  # (n, order + 1, n + 3)
+    S = np.einsum("ij,kjc->kic", _gram_root(d.order, h).T, Z).reshape(n * (d.order + 1), n + 3)
+    T = np.vstack([E[-1]] + ([d.horizon * V[-1]] if d.order == 2 else []))
+    return _Condensed(E=E, V=V, T=T, S=S)
+
+
+def _gram_root(order: int, h: float) -> np.ndarray:
+    """``L`` with ``L L' = piece_gram(order, h)``, from the unit interval's Gram matrix.
+
+    ``b(tau) = diag(1, h[, h^2]) b(tau / h)``, so ``M = h D M1 D`` and ``L = sqrt(h) D L1``: the
+    Cholesky factor of the well-scaled ``M1``, not of ``M`` (entries from ``h`` to ``h^5``).
+    """
+    D = np.diag(h ** np.arange(order + 1))
+    return math.sqrt(h) * D @ np.linalg.cholesky(piece_gram(order, 1.0))
+
+
+def _slack_weight(design: ConstrainedDesign) -> float:
+    """``c`` of the slacks' ``c s^2``: the cost per ``e^2`` of the problem's natural scales."""
+    d = design
+    return d.q * d.horizon + d.r / (d.alpha**2 * d.horizon ** (2 * d.order - 1))
+
+
+# ---------------------------------------------------------------------------- the plan
+@dataclass(frozen=True)
+class ConstrainedPlan:
+    """One solve of :class:`ConstrainedUltraLocalQP`: the held inputs and the errors they give.
+
+    Parameters
+    ----------
+    inputs : numpy.ndarray, shape (n,)
+        ``u_k``, held on ``[k h, (k + 1) h)``.
+    piece_time : float
+        ``h``.
+    errors : numpy.ndarray, shape (n + 1,)
+        ``e(k h)`` (exact propagation of ``inputs``).
+    error_rates : numpy.ndarray, shape (n + 1,), or None
+        ``de/dt(k h)`` for order 2; None for order 1.
+    cost : float
+        The exact ``int_0^H q e^2 + r u^2 dt`` of the plan (without the terminal penalty).
+    terminal_residual : float
+        ``|e(H)| + H |de/dt(H)|`` (order 1: ``|e(H)|``); exactly 0 when it is below
+        ``TERMINAL_RTOL`` times the problem's error scale (the terminal is met).
+    active : bool
+        Whether a bound or the rate limit holds an input (to ``ACTIVE_RTOL``).
+    status : str
+        The QP solver's return status.
+    success : bool
+        Whether the solver succeeded (otherwise ``inputs`` may be NaN: keep the previous plan).
+    rate_relaxed : bool
+        ``u_prev`` was more than one move ``rate_limit h`` outside the bounds: ``u_0`` jumps to
+        the nearest bound, beyond the rate limit.
+    penalty : float
+        The terminal penalty ``rho`` of the solve that gave the plan.
+    """
+
+    inputs: np.ndarray
+    piece_time: float
+    errors: np.ndarray
+    error_rates: np.ndarray | None
+    cost: float
+    terminal_residual: float
+    active: bool
+    status: str
+    success: bool = True
+    rate_relaxed: bool = False
+    penalty: float = math.nan
+
+    @property
+    def u0(self) -> float:
+        """The first input, what a receding-horizon controller applies."""
+        return float(self.inputs[0])
+
+
+# ---------------------------------------------------------------------------- the solver
+def _reach_margins(design: ConstrainedDesign, Tu: np.ndarray, target, lo0, hi0) -> list:
+    """Margins, all ``>= 0`` iff ``T_u u = target`` has a solution within the constraints (exact).
+
+    In the unit of ``e``; an empty list where no closed form is at hand (order 2 with a rate
+    limit: the hard re-solve decides). Order 1: ``e(H)`` spans the interval between the inputs'
+    extreme envelopes ``min(upper, hi0 + k step)`` and ``max(lower, lo0 - k step)`` (each a
+    feasible sequence, and pointwise extreme). Order 2 without a rate limit: ``H de/dt(H)`` fixes
+    ``sum u = S``, and over ``{sum u = S}`` in the box ``e(H)`` is extreme when the input's mass
+    comes first or last (``T_u``'s ``e(H)`` row is monotone in ``k``: a fractional knapsack).
+    """
+    c, n = design.constraints, Tu.shape[1]
+    if design.order == 1:
+        kstep = _multiples(c.rate_limit * design.piece_time, n)
+        ends = [Tu[0, 0] * ca.sum1(ca.fmin(c.upper, hi0 + kstep)), Tu[0, 0] * ca.sum1(ca.fmax(c.lower, lo0 - kstep))]
+        return [target[0] - ca.fmin(*ends), ca.fmax(*ends) - target[0]]
+    if c.rate_limited:
+        return []
+    if not c.bounded:
+        return [ca.DM(math.inf)]
+    gain = Tu[1, 0]  # H alpha h: every piece adds the same to H de/dt(H)
+    S = target[1] / gain
+    ends = [ca.dot(ca.DM(Tu[0]), _filled(S, c.lower, c.upper, n, early)) for early in (True, False)]
+    return [target[0] - ca.fmin(*ends), ca.fmax(*ends) - target[0],
+            abs(gain) * (S - n * c.lower), abs(gain) * (n * c.upper - S)]
+
+
+def _filled(S, lower: float, upper: float, n: int, early: bool):
+    """The inputs in ``[lower, upper]`` summing to ``S`` with their mass first (``early``) or last."""
+    width = upper - lower
+    kw = _multiples(width, n)  # k * width of piece k: the room the pieces before it hold
+    if math.isfinite(lower):  # excess over the lower bound, first pieces first
+        return lower + ca.fmin(ca.fmax(S - n * lower - (kw if early else kw[::-1]), 0.0), width)
+    # deficit under the upper bound, last pieces first
+    return upper - ca.fmin(ca.fmax(n * upper - S - (kw[::-1] if early else kw), 0.0), width)
+
+
+def _multiples(x: float, n: int) -> np.ndarray:
+    """``(0, x, 2 x, ..., (n - 1) x)``, with ``0`` (not ``0 * inf``) first."""
+    return np.concatenate([[0.0], np.arange(1, n) * x])
+
+
+def _onto_bounds(u: ca.MX, lo: ca.MX, hi: ca.MX) -> ca.MX:
+    """``u`` clipped into ``[lo, hi]`` and put *on* a bound it is within ``SNAP_RTOL`` of.
+
+    Dual active-set solvers (daqp) recover ``u`` from the multipliers, which leaves an active
+    bound off by rounding (~1e-11 here); the true optimum sits on it.
+    """
+    u = ca.fmin(ca.fmax(u, lo), hi)
+    tol = SNAP_RTOL * ca.fmax(1.0, ca.fabs(u))  # of u, finite (an infinite bound is never near)
+    u = ca.if_else(u - lo <= tol, lo, u)
+    return ca.if_else(hi - u <= tol, hi, u)
+
+
+class ConstrainedUltraLocalQP:
+    """The condensed QP of a :class:`ConstrainedDesign`, built once, re-solved per call.
+
+    Decision variables: the ``n`` held inputs and one slack per terminal row (``order``). The
+    Hessian and the constraint matrix (rate rows ``u_k - u_(k-1)``, ``k >= 1``, and the soft
+    terminal rows) are fixed; a solve changes only the linear term, the first input's bounds
+    (its rate limit from ``u_prev``), the slacks' cap and the terminal rows' bounds. One CasADi
+    Function wraps the ``conic`` solver with the data's maps and the plan's errors and cost, so
+    a solve is one call into C++.
+
+    Parameters
+    ----------
+    design : ConstrainedDesign
+        The problem.
+    solver : str
+        CasADi ``conic`` plugin, one of ``SOLVERS``. Default: ``"daqp"`` (the fastest exact one
+        here, benchmarks/bench_constrained.py).
+    solver_options : mapping, optional
+        Plugin options on top of this module's (silent, tight tolerances).
+
+    Examples
+    --------
+    >>> design = ConstrainedDesign(order=1, alpha=5.0, horizon=5.0, q=0.1, r=1.0, piece_time=0.5,
+    ...                            constraints=InputConstraints(lower=0.0, upper=2.0))
+    >>> qp = ConstrainedUltraLocalQP(design)
+    >>> plan = qp.solve(e0=-20.0, a=-1.0, u_prev=0.0)   # 20 below the set-point: u at its bound first
+    >>> round(plan.u0, 12), plan.active, plan.terminal_residual
+    (2.0, True, 0.0)
+    >>> far = qp.solve(e0=-60.0, a=-1.0, u_prev=0.0)    # out of reach: u = 2 throughout
+    >>> float(far.inputs.min()), round(far.terminal_residual, 9)   # |e0 + H (a + alpha u)| = |-60 + 5 (-1 + 10)|
+    (2.0, 15.0)
+    """
+
+    def __init__(self, design: ConstrainedDesign, solver: str = "daqp", solver_options: Mapping | None = None):
+        if not isinstance(design, ConstrainedDesign):
+            raise ConstrainedProblemError(f"design must be a ConstrainedDesign, got {type(design).__name__}")
+        if solver not in SOLVERS:
+            raise ConstrainedProblemError(f"unknown solver {solver!r}; use one of {SOLVERS}")
+        if not ca.has_conic(solver):
+            raise ConstrainedProblemError(f"this CasADi build has no conic plugin {solver!r}; use another of {SOLVERS}")
+        self.design, self.solver_name = design, solver
+        self.n_pieces = design.n_pieces
+        maps = _condensed(design)
+        qp = self._conic(maps, solver, solver_options)
+        self._plan = self._plan_function(qp, maps)
+        with _silenced_stdout(True):  # the first call allocates the solver's memory (and prints)
+            self._plan([0.0, 0.0, 0.0, 0.0, 1.0, 1.0, math.inf])
+
+    def _constraint_matrix(self, maps: _Condensed) -> np.ndarray:
+        """Rate rows ``u_k - u_(k-1)`` (k >= 1), then the soft terminal rows ``T u + s``, ``T u - s``."""
+        d, n, no = self.design, self.n_pieces, self.design.order
+        Tu, eye = maps.T[:, :n], np.eye(no)
+        blocks = [np.hstack([Tu, eye]), np.hstack([Tu, -eye])]
+        if self._rate_rows:
+            D = (np.eye(n) - np.eye(n, k=-1))[1:]
+            blocks.insert(0, np.hstack([D, np.zeros((n - 1, no))]))
+        return np.vstack(blocks)
+
+    @property
+    def _rate_rows(self) -> int:
+        return self.n_pieces - 1 if self.design.constraints.rate_limited else 0
+
+    def _conic(self, maps: _Condensed, solver: str, solver_options) -> ca.Function:
+        d, n, no = self.design, self.n_pieces, self.design.order
+        H, G = maps.hessian_and_linear(d.q, d.r, d.piece_time)
+        Hfull = np.zeros((n + no, n + no))
+        Hfull[:n, :n] = H
+        Hfull[n:, n:] = 2.0 * _slack_weight(d) * np.eye(no)
+        A = self._constraint_matrix(maps)
+        self._H, self._G, self._A = Hfull, G, A
+        opts = {**_OPTIONS[solver], "error_on_fail": False}
+        if solver == "hpipm":  # one dense stage: its structure detection looks for OCP stages
+            opts.update(N=0, nx=[n + no], nu=[0], ng=[A.shape[0]])
+        opts.update(dict(solver_options or {}))
+        structure = {"h": ca.DM(Hfull).sparsity(), "a": ca.sparsify(ca.DM(A)).sparsity()}
+        with _silenced_stdout(True):  # qpOASES prints a banner when built, whatever its printLevel
+            try:
+                return ca.conic("constrained_ultra_local_qp", solver, structure, opts)
+            except RuntimeError as err:
+                raise ConstrainedProblemError(f"cannot build the QP with solver {solver!r}: {err}") from None
+
+    def _plan_function(self, qp: ca.Function, maps: _Condensed) -> ca.Function:
+        """``data = (e0, v0, a, u_prev, rho, rho_far, slack_cap) -> out``, one vector (read by :meth:`_unpack`).
+
+        ``out`` holds a finiteness check, the cost, ``max|e_k|``, ``max|u_k|``, the distances to
+        the bounds and the rate limit, the penalty used (``rho_far`` when the margins prove the
+        terminal out of reach), the smallest margin (NaN: no closed form), then the inputs, the
+        errors (and rates): the QP, the plan's propagation and the checks in one call into C++.
+        """
+        d, n, no = self.design, self.n_pieces, self.design.order
+        cons = d.constraints
+        data = ca.MX.sym("data", 7)
+        p, u_prev, cap = data[:3], data[3], data[6]
+        step = cons.rate_limit * d.piece_time
+        # u_0's rate interval around u_prev, moved onto the nearest bound when it misses [lower, upper]
+        lo0 = ca.fmin(ca.fmax(cons.lower, u_prev - step), cons.upper)
+        hi0 = ca.fmax(ca.fmin(cons.upper, u_prev + step), cons.lower)
+        lbx = ca.vertcat(lo0, ca.DM.ones(n - 1) * cons.lower, ca.DM.zeros(no))
+        ubx = ca.vertcat(hi0, ca.DM.ones(n - 1) * cons.upper, ca.DM.ones(no) * cap)
+        target = -ca.mtimes(ca.DM(maps.T[:, n:]), p)  # the terminal rows' bound: T_u u = -T_p p
+        margins = _reach_margins(d, maps.T[:, :n], target, lo0, hi0)
+        scale = ca.fabs(p[0]) + d.horizon * ca.fabs(p[1]) + ca.fabs(p[2]) * d.horizon**no
+        # proved out of reach: rho_far, so that the plan is the smallest residual
+        rho = ca.if_else(ca.mmin(ca.vertcat(*margins)) < -TERMINAL_RTOL * scale, data[5], data[4]) if margins else data[4]
+        rate = ca.DM.ones(self._rate_rows) * step
+        inf = ca.DM.inf(no)
+        sol = qp(h=ca.DM(self._H), g=ca.vertcat(ca.mtimes(ca.DM(self._G), p), rho * ca.DM.ones(no)),
+                 a=ca.DM(self._A), lbx=lbx, ubx=ubx, lba=ca.vertcat(-rate, target, -inf),
+                 uba=ca.vertcat(rate, inf, target))
+        u = _onto_bounds(sol["x"][:n], lbx[:n], ubx[:n])
+        x = ca.vertcat(u, p)
+        errors = ca.mtimes(ca.DM(maps.E), x)
+        rates = [ca.mtimes(ca.DM(maps.V), x)] if no == 2 else []
+        cost = d.q * ca.sumsqr(ca.mtimes(ca.DM(maps.S), x)) + d.r * d.piece_time * ca.sumsqr(u)
+        moves = ca.fabs(u - ca.vertcat(u_prev, u[:-1]))
+        # the scalars first (read as Python floats: numpy calls cost more than the solver here)
+        scalars = [ca.sum1(u) + ca.sum1(errors) + cost,  # finite iff the plan is
+                   cost, ca.mmax(ca.fabs(errors)), ca.mmax(ca.fabs(u)), ca.mmin(u - cons.lower),
+                   ca.mmin(cons.upper - u), ca.mmax(moves), rho,
+                   ca.mmin(ca.vertcat(*margins)) if margins else ca.DM(math.nan)]
+        return ca.Function("constrained_ultra_local_plan", [data], [ca.vertcat(*scalars, u, errors, *rates)])
+
+    def penalties(self, e0: float, a: float, u_prev: float, v0: float = 0.0) -> tuple[float, float]:
+        """The exact-penalty weights ``(rho, rho_far)`` of a solve with these data (module docstring).
+
+        ``rho`` for a terminal within reach; ``rho_far`` for one out of reach (order 2: its
+        residual-minimal inputs may be an impulse on the last pieces, ``u ~ 1 / h``, whose
+        terminal sensitivities are ``~ h`` instead of ``~ H``; order 1: ``rho``).
+
+        Parameters
+        ----------
+        e0 : float
+            ``e(0) = y(0) - y_sp``.
+        a : float
+            ``F`` frozen over the horizon.
+        u_prev : float
+            The input applied now.
+        v0 : float
+            ``de/dt(0)`` (order 2).
+        """
+        d, c = self.design, self.design.constraints
+        H, h, al, order = d.horizon, d.piece_time, abs(d.alpha), d.order
+        e_ref = abs(e0) + H * abs(v0)
+        ramp = self.n_pieces * c.rate_limit * h  # how far the rate limit lets the inputs go
+        reach = (min(c.upper, u_prev + ramp), max(c.lower, u_prev - ramp), c.lower, c.upper)
+        u_s = max([abs(u_prev), abs(a) / al, e_ref / (al * H**order)] + [abs(b) for b in reach if math.isfinite(b)])
+        e_s = e_ref + (abs(a) + al * u_s) * H**order
+        rho = d.terminal_penalty * (2.0 * d.r * u_s / (al * H ** (order - 1)) + 2.0 * d.q * H * e_s)
+        if order == 1:
+            far = rho
+        else:
+            u_v = max(u_s, (abs(v0) + abs(a) * H) / (al * h))  # one piece's impulse that stops the rate
+            e_v = e_ref + (abs(a) + al * u_v) * H**2
+            far = d.terminal_penalty * (2.0 * d.r * u_v / (al * h) + 2.0 * d.q * H**2 * e_v / h)
+        # all data zero: the plan is u = 0 at any rho > 0; keep it positive and of the problem's scale
+        floor = d.terminal_penalty * _slack_weight(d)
+        return (rho if rho > 0 else floor), (far if far > 0 else floor)
+
+    def solve(self, e0: float, a: float, u_prev: float, v0: float = 0.0) -> ConstrainedPlan:
+        """The constrained optimum for the data of one control instant.
+
+        Parameters
+        ----------
+        e0 : float
+            ``e(0) = y(0) - y_sp``.
+        a : float
+            ``F`` frozen over the horizon (the latest ``F_est``).
+        u_prev : float
+            The input applied now (``u_(-1)`` of the rate limit); may lie outside the bounds.
+        v0 : float
+            ``de/dt(0)`` (order 2: the estimate ``ydot - dy*/dt``); must be 0 for order 1.
+
+        Returns
+        -------
+        ConstrainedPlan
+            One QP solve when the terminal is met or proved out of reach; otherwise re-solved
+            with a hard terminal (module docstring). ``success`` False when the solver fails.
+        """
+        data = [float(e0), float(v0), float(a), float(u_prev)]
+        for name, value in zip(("e0", "v0", "a", "u_prev"), data):
+            if not math.isfinite(value):
+                raise ConstrainedProblemError(f"{name} must be finite, got {value}")
+        if self.design.order == 1 and data[1] != 0:
+            raise ConstrainedProblemError(
+                f"v0 = {v0}: order 1 has no initial rate (de/dt = a + alpha u_0); leave v0 = 0")
+        data += self.penalties(e0, a, u_prev, v0)
+        plan, reachable = self._solve_once(data, math.inf)
+        if plan.success and plan.terminal_residual > 0 and reachable is not False:
+            # rho was below the hard multipliers, or the terminal is out of reach: the hard QP decides
+            hard, _ = self._solve_once(data, 0.0)
+            if hard.success:
+                return hard
+            if reachable is None:  # out of reach after all: the smallest residual needs rho_far
+                plan, _ = self._solve_once(data[:4] + [data[5], data[5]], math.inf)
+        return plan
+
+    def _solve_once(self, data: list, slack_cap: float) -> tuple[ConstrainedPlan, bool | None]:
+        """The plan, and whether the terminal is within reach (None: not known without the hard QP)."""
+        try:
+            out = self._plan(data + [slack_cap]).nonzeros()
+        except RuntimeError as err:  # some plugins flag a failed QP as a failed evaluation
+            return self._failed(f"evaluation failed: {str(err).splitlines()[-1]}", data[4]), None
+        stats = self._plan.stats()  # the wrapper reports its QP call's statistics
+        status = str(stats.get("return_status", ""))
+        if not (stats.get("success", False) and math.isfinite(out[0])):
+            return self._failed(status, data[4]), None
+        return self._unpack(out, data, status)
+
+    def _unpack(self, out: list, data: list, status: str) -> tuple[ConstrainedPlan, bool | None]:
+        d, n = self.design, self.n_pieces
+        e0, v0, a, u_prev = data[:4]
+        _, cost, e_max, u_max, below, above, move, rho, margin = out[:9]
+        u, errors = np.array(out[9:9 + n]), np.array(out[9 + n:10 + 2 * n])
+        rates = np.array(out[10 + 2 * n:]) if d.order == 2 else None
+        residual = abs(errors[-1]) + (d.horizon * abs(rates[-1]) if d.order == 2 else 0.0)
+        # "met", "reachable" and "active" to tolerances of the problem's scales (solvers stop at rounding)
+        e_tol = TERMINAL_RTOL * max(abs(e0) + d.horizon * abs(v0), e_max, abs(a) * d.horizon**d.order)
+        u_tol = ACTIVE_RTOL * max(1.0, abs(u_prev), u_max)
+        c = d.constraints
+        step = c.rate_limit * d.piece_time
+        plan = ConstrainedPlan(
+            inputs=u, piece_time=d.piece_time, errors=errors, error_rates=rates, cost=cost,
+            terminal_residual=0.0 if residual <= e_tol else float(residual),
+            active=below <= u_tol or above <= u_tol or move >= step - u_tol, status=status, success=True,
+            rate_relaxed=u_prev > c.upper + step or u_prev < c.lower - step, penalty=rho)
+        return plan, (None if math.isnan(margin) else margin >= -e_tol)
+
+    def _failed(self, status: str, rho: float) -> ConstrainedPlan:
+        n = self.n_pieces
+        nan = np.full(n + 1, math.nan)
+        return ConstrainedPlan(np.full(n, math.nan), self.design.piece_time, nan,
+                               nan.copy() if self.design.order == 2 else None, math.nan, math.nan, False,
+                               status, success=False, penalty=rho)
+
+    def __repr__(self) -> str:
+        d = self.design
+        return (f"ConstrainedUltraLocalQP(order={d.order}, n_pieces={self.n_pieces}, piece_time={d.piece_time:g}, "
+                f"solver={self.solver_name!r})")

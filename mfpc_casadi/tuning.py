@@ -1,0 +1,760 @@
+"""Automatic tuning of model-free loops with a gain margin, from a plant and an operating point.
+
+Per loop ``output <- input``, :func:`tune_model_free` proposes what a model-free controller
+needs, from nothing but the plant's equations at the operating point:
+
+- the **order** of the ultra-local model: the relative degree ``r`` of ``output`` in ``input``
+  (:meth:`~mfpc_casadi.plant.Plant.input_gain`); 1 or 2 (an output of a higher relative degree,
+  or one the input does not reach, is refused: a clear :class:`TuningError`);
+- **alpha**: the high-frequency gain ``d y^(r) / du`` there, the pair's entry of the decoupling
+  matrix (the other loops' inputs act on ``F``: each loop is tuned on its own);
+- the estimator **window** ``T = N Ts`` and the closed-loop rate ``mu``: the loop's law is the iP
+  ``u = -(F_est + mu e) / alpha`` (order 1) or the iPD with ``K_P = mu^2, K_D = sqrt(2) mu``
+  (order 2, both roots at ``mu (-1 +- i)/sqrt(2)``), held over the control period ``Delta``; it
+  is the first move of the infinite-horizon MFPC with ``r = 1`` and ``q = mu^2 / alpha^2``
+  (order 1) or ``q = mu^4 / alpha^2`` (order 2).
+
+The loop analysed
+-----------------
+As in :mod:`mfpc_casadi.stability` (update ``"hold"``): the plant ``y^(r) = F + alpha_true u``
+sampled every ``Ts`` with a zero-order-hold input, the controller's FIR estimator over the last
+``N`` intervals, ``M = Delta / Ts`` samples per control period. Two exact facts make the search
+cheap:
+
+- *Only* ``c = alpha_true / alpha`` *matters*: with ``w = alpha u`` the law and the estimator are
+  free of ``alpha`` and the plant is ``y^(r) = F + c w``. The verdicts below hold for any
+  ``alpha`` and scale with ``mu Ts`` (all rates are grid values times ``1 / Delta``).
+- *A state of* ``r + P`` *entries*, ``P = ceil(N / M)``: ``s = [y_c, (v_c), u_{c-1} .. u_{c-P}]``
+  (the output, its rate for order 2, and the inputs held over the last ``P`` periods). Every
+  window sample is an exact linear function of ``s`` (the ZOH plant integrated backwards), so
+  one period maps ``s`` linearly (:func:`period_map`). The stability module's map acts on the
+  ``2 N + 1`` (``2 N + 2``) raw window samples; its other eigenvalues are 0 (a window that the
+  dynamics did not generate is flushed after ``P + 1`` periods), so both have the same spectral
+  radius (tests/test_tuning.py checks it to 1e-9), the reduced one 4 to 8 times cheaper (and
+  for ``M > 1`` far more).
+
+Corollaries used: with ``c = 1`` the estimator is exact and the radius is the ideal sampled
+law's whatever the window (order 1: ``|1 - mu Delta|``), so the nominal settling time depends
+on ``mu`` only and falls as ``mu`` grows on the scanned range (``mu Delta <= 1``); and all
+windows inside one held period (``N <= M``) give the same loop (they see one held input, and
+estimate ``F + (c - 1) alpha u`` exactly), of which ``N = M`` has the least noise. That loop
+has the mode ``u_next = -(c - 1) u``: marginal at ``c = 2``, so a margin of 2 needs a window
+spanning more than one control period (the CSTR's concentration: ``M = 10``, ``N >= 12``).
+
+The choice
+----------
+Rates are scanned from the fastest down (:data:`RATE_GRID` over ``Delta``). A rate is skipped
+when its first move on a set-point step, ``K step / |alpha|`` (``K_P`` for order 2), does not fit
+between the operating input and its nearer finite bound (``setpoint_step``). For the rate, the
+windows of :data:`WINDOW_GRID` (at least ``r + 1`` and at least ``M`` intervals) whose input
+noise from white measurement noise of ``noise_std``, ``noise_std ||g|| / |alpha|`` with ``g`` the
+law's FIR weights on the window's outputs (the open loop; the closed loop's measured input noise
+was within 10 % below it on the tanks), is at most ``input_noise``, are tried shortest first
+(:data:`WINDOWS_TRIED` of them: longer windows add lag and lose margin, and the long-window
+loops that are stable at high rates are slow at the margin's ends). A window passes when the
+spectral radius per period is below 1 for ``c`` on a geometric grid of ``[1 / margin, margin]``
+(:data:`MARGIN_POINTS`, ends included, so ``c = 1`` too). The first rate with a passing window
+wins: the fastest predicted (nominal) settling; among its passing windows, the one with the
+smallest worst radius over the grid (the best-damped ends). The proposal reports the nominal
+radius and 2 % settling time (:func:`~mfpc_casadi.stability.settling_time`), the worst over the
+requested interval, and the **margin**: the largest ``m`` (a bisection to 0.1 %, at most
+:data:`MARGIN_CAP`) with the loop stable on ``[1 / m, m]`` (ends bisected, the grid inside
+checked).
+
+The verdicts are the ultra-local model's: what the plant's own dynamics add (lumped into ``F``)
+is for a simulation to show. tests/test_tuning.py simulates the tuned loops on the two tanks,
+the CSTR and the Van der Pol oscillator, with the true input gain scaled by 0.5, 2 and 4.
+
+Defaults, measured (tests/test_tuning.py, the paper's noisy tanks, ``noise_std = 0.1`` m):
+``input_noise`` is 5 % of the input's bound range, or of ``max(|u|, 1)`` at the operating point
+when a bound is infinite (0.05 m^3/s for the tanks). Relaxing it buys speed for jitter: on the
+tanks' run the tuned iPD (``mu = 0.2 /s``, 10-s window, input noise 0.035 m^3/s simulated) has an
+IAE of 154 and a true-level jitter of 0.012 m; ``mu = 0.3``/6 s: IAE 90, jitter 0.019 m, input
+noise 0.11; ``mu = 0.5``/4 s: IAE 60, jitter 0.028 m, input noise 0.33.
+
+Examples
+--------
+>>> import mfpc_casadi as mc
+>>> from mfpc_casadi import plants
+>>> tanks = plants.two_tanks()
+>>> point = tanks.steady_state(fix={"h2": 3.0})
+>>> tuning = mc.tune_model_free(tanks, point, [("h2", "u")], sample_time=0.1, control_period=0.1,
+...                             noise_std=0.1)
+>>> loop = tuning.loops[0]
+>>> loop.order, loop.margin >= 2.0, loop.input_noise <= 0.05
+(2, True, True)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+from scipy.linalg import expm
+
+from .checks import positive, whole_multiple
+from .estimation import estimator_weights
+from .plant import PlantError
+from .stability import settling_time
+
+#: Rates ``mu`` scanned, relative to ``1 / control_period`` (a geometric grid, ratio 1.155).
+RATE_GRID = np.geomspace(1e-3, 1.0, 49)
+
+#: Estimator windows scanned, as counts of sample intervals (plus ``M``, the period's).
+WINDOW_GRID = (3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 60, 80, 100, 120, 150, 200)
+
+#: Points of the ``alpha_true / alpha`` grid on which the margin is checked (odd: 1 is one).
+MARGIN_POINTS = 9
+
+#: Largest ``T mu``: the estimate of a varying ``F`` lags ``T / 2``, at most two closed-loop time
+#: constants ``1 / mu`` here (module docstring).
+MAX_WINDOW_RATE = 2.0
+
+#: Largest gain margin reported.
+MARGIN_CAP = 100.0
+
+
+class TuningError(ValueError):
+    """A loop cannot be tuned (the reason and the fix in the message)."""
+
+
+@dataclass(frozen=True)
+class LoopTuning:
+    """The proposal for one loop.
+
+    Parameters
+    ----------
+    output : str
+        Controlled output.
+    input : str
+        Input closing the loop.
+    order : int
+        Order of the ultra-local model (the relative degree).
+    alpha : float
+        The ultra-local model's ``alpha`` (the high-frequency gain at the operating point).
+    window : float
+        Estimator window (plant time unit).
+    rate : float
+        ``mu``, the closed-loop rate on the ultra-local model (1 / time unit).
+    gain : float
+        ``K = mu`` (order 1) or ``K_P = mu^2`` (order 2).
+    derivative_gain : float or None
+        ``K_D = sqrt(2) mu`` (order 2), None for order 1.
+    q : float
+        The infinite-horizon MFPC weight of ``(y - y_sp)^2`` with the same first move (``r = 1``).
+    radius : float
+        Predicted spectral radius per control period at the nominal ``alpha``.
+    settling_time : float
+        Predicted 2 % settling time at the nominal ``alpha`` (plant time unit).
+    worst_radius : float
+        The largest spectral radius for ``alpha_true / alpha`` on the grid of the requested
+        interval ``[1 / margin, margin]``.
+    worst_settling_time : float
+        The 2 % settling time of that slowest mode.
+    margin : float
+        Predicted gain margin: the loop stays stable for ``alpha_true / alpha`` in
+        ``[1 / margin, margin]`` (at least the requested one).
+    input_noise : float or None
+        Predicted standard deviation of the input from the measurement noise (with ``noise_std``).
+    plant_radius : float or None
+        Spectral radius per control period on the plant's linearization at the operating point
+        (the nominal gain); None without ``check_linearization``.
+    plant_settling_time : float or None
+        Its 2 % settling time.
+    plant_margin : float or None
+        The gain margin on the linearization (the input's column scaled), at least the requested
+        one.
+    """
+
+    output: str
+    input: str
+    order: int
+    alpha: float
+    window: float
+    rate: float
+    gain: float
+    derivative_gain: float | None
+    q: float
+    radius: float
+    settling_time: float
+    worst_radius: float
+    worst_settling_time: float
+    margin: float
+    input_noise: float | None
+    plant_radius: float | None
+    plant_settling_time: float | None
+    plant_margin: float | None
+
+    def ip_loop(self, startup: str = "wait"):
+        """This proposal as an :class:`~mfpc_casadi.controllers.ip.IPLoop` (iP or iPD).
+
+        Parameters
+        ----------
+        startup : {"wait", "steady"}
+            The estimator's start-up.
+        """
+        from .controllers.ip import IPLoop
+
+        return IPLoop(self.output, self.input, self.alpha, self.window, startup, self.order, gain=self.gain,
+                      derivative_gain=self.derivative_gain)
+
+    def mfpc_loop(self, startup: str = "wait"):
+        """This proposal as an infinite-horizon :class:`~mfpc_casadi.controllers.mfpc.MFPCLoop`
+        (its first move is :meth:`ip_loop`'s law).
+
+        Parameters
+        ----------
+        startup : {"wait", "steady"}
+            The estimator's start-up.
+        """
+        from .controllers.mfpc import MFPCLoop
+
+        return MFPCLoop(self.output, self.input, self.alpha, self.window, startup, self.order, horizon=math.inf,
+                        q=self.q, r=1.0)
+
+
+@dataclass(frozen=True)
+class ModelFreeTuning:
+    """What :func:`tune_model_free` proposes: one :class:`LoopTuning` per loop.
+
+    Parameters
+    ----------
+    loops : tuple of LoopTuning
+        In the order asked.
+    sample_time : float
+        The sample time tuned for.
+    control_period : float
+        The control period tuned for.
+    requested_margin : float
+        The gain margin asked for.
+    """
+
+    loops: tuple[LoopTuning, ...]
+    sample_time: float
+    control_period: float
+    requested_margin: float
+
+    def ip_loops(self, startup: str = "wait") -> list:
+        """The loops of an :class:`~mfpc_casadi.controllers.ip.IntelligentP`.
+
+        Parameters
+        ----------
+        startup : {"wait", "steady"}
+            The estimators' start-up.
+        """
+        return [lp.ip_loop(startup) for lp in self.loops]
+
+    def mfpc_loops(self, startup: str = "wait") -> list:
+        """The loops of an :class:`~mfpc_casadi.controllers.mfpc.MFPC` (infinite horizon).
+
+        Parameters
+        ----------
+        startup : {"wait", "steady"}
+            The estimators' start-up.
+        """
+        return [lp.mfpc_loop(startup) for lp in self.loops]
+
+    def table(self) -> str:
+        """One line per loop: order, alpha, window, gains, margin, settling times (nominal, worst)."""
+        lines = []
+        for lp in self.loops:
+            gains = f"K = {lp.gain:.4g}" if lp.order == 1 else f"K_P = {lp.gain:.4g}, K_D = {lp.derivative_gain:.4g}"
+            lines.append(f"{lp.output}<-{lp.input}: order {lp.order}, alpha {lp.alpha:.4g}, window {lp.window:g}, "
+                         f"{gains}; margin {lp.margin:.3g}, settling {lp.settling_time:.4g} "
+                         f"(worst {lp.worst_settling_time:.4g})")
+        return "\n".join(lines)
+
+
+def tune_model_free(plant, operating_point, loops, sample_time: float, control_period: float, *,
+                    margin: float = 2.0, noise_std: float = 0.0, input_noise: float | Mapping | None = None,
+                    setpoint_step: float | Mapping | None = None, check_linearization: bool = True) -> ModelFreeTuning:
+    """Propose the order, ``alpha``, window and gains of model-free loops (module docstring).
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant's equations (only its input gains at the operating point and its bounds are used).
+    operating_point : mapping or tuple
+        The states and inputs at the operating point, as :meth:`Plant.steady_state` returns them,
+        or an ``(x, u)`` pair (dicts or arrays).
+    loops : sequence of (str, str) or mapping
+        The ``(output, input)`` pairs, or ``{output: input}``; each output and each input once.
+    sample_time : float
+        ``Ts`` of the measurements and estimators.
+    control_period : float
+        ``Delta``, a whole multiple of ``sample_time``.
+    margin : float
+        The gain margin: stable for a true ``alpha`` in ``[alpha / margin, margin alpha]``
+        (> 1). Default: 2.
+    noise_std : float
+        Standard deviation of the output's measurement noise (output unit; the same for every
+        loop), >= 0. Default: 0 (no noise requirement).
+    input_noise : float or mapping, optional
+        Largest standard deviation of the input from that noise (input unit; ``{input: value}``
+        per loop). Default with ``noise_std > 0``: 5 % of the input's bound range where both bounds
+        are finite, else 5 % of ``max(|u|, 1)`` at the operating point.
+    setpoint_step : float or mapping, optional
+        A set-point step the loop must take without saturating its input at once (output unit;
+        ``{output: value}`` per loop): the first move ``K step / |alpha|`` (``K_P`` for order 2)
+        must fit between the operating input and its nearer finite bound. Default: 10 % of the
+        output's bound range where both bounds are finite, else ``0.1 max(|y|, 1)``; no
+        requirement for an input without finite bounds.
+    check_linearization : bool
+        Also require the margin on the plant's own linearization at the operating point (the
+        loop's input-to-output channel, its input scaled by ``alpha_true / alpha``): the lag the
+        ultra-local model lumps into ``F`` is then accounted for near the point. Default: True.
+
+    Returns
+    -------
+    ModelFreeTuning
+
+    Raises
+    ------
+    TuningError
+        For an output of relative degree above 2, an input that does not act on the output at
+        the operating point, unknown names, a margin <= 1, or when no scanned setting meets the
+        margin (and the noise and step limits).
+
+    Examples
+    --------
+    >>> import mfpc_casadi as mc
+    >>> from mfpc_casadi import plants
+    >>> reactor = plants.cstr()
+    >>> tuning = mc.tune_model_free(reactor, plants.cstr_operating_point(), {"c": "Tc", "h": "F"},
+    ...                             sample_time=0.1, control_period=1.0)
+    >>> [(lp.order, lp.window > 1.0, lp.margin > 2.0) for lp in tuning.loops]   # windows beyond one period
+    [(2, True, True), (1, True, True)]
+    """
+    pairs = _pairs(plant, loops)
+    ts = positive("sample_time", sample_time, TuningError)
+    m = whole_multiple(control_period, ts, "control_period", "sample_time", TuningError)
+    if isinstance(margin, bool) or not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin > 1.0):
+        raise TuningError(f"margin must be a finite number > 1 (the loop must stand alpha_true / alpha in "
+                          f"[1/margin, margin]), got {margin!r}")
+    if isinstance(noise_std, bool) or not (isinstance(noise_std, (int, float)) and math.isfinite(noise_std)
+                                           and noise_std >= 0):
+        raise TuningError(f"noise_std must be a finite number >= 0, got {noise_std!r}")
+    x, u = _split_point(plant, operating_point)
+    tuned = []
+    for output, input_name in pairs:
+        order, alpha = _order_and_alpha(plant, output, input_name, x, u)
+        limit = _input_noise_limit(plant, input_name, u, noise_std, input_noise, float(margin))
+        headroom = _headroom(plant, output, input_name, x, u, setpoint_step)
+        channel = _linear_channel(plant, output, input_name, x, u, order, alpha, ts) if check_linearization else None
+        loop = _Loop(output, input_name, order, alpha, ts, m, float(margin), channel)
+        tuned.append(_tune_loop(loop, noise_std, limit, headroom))
+    return ModelFreeTuning(tuple(tuned), ts, float(control_period), float(margin))
+
+
+def _split_point(plant, operating_point) -> tuple[np.ndarray, np.ndarray]:
+    """``(x, u)`` from a ``(x, u)`` pair or one mapping of states and inputs (what
+    :meth:`~mfpc_casadi.plant.Plant.steady_state` returns)."""
+    if isinstance(operating_point, Mapping):
+        missing = [n for n in (*plant.state_names, *plant.input_names) if n not in operating_point]
+        if missing:
+            raise TuningError(f"the operating point lacks {missing}: give every state and input of plant "
+                              f"{plant.name!r} (e.g. plant.steady_state(...)) or an (x, u) pair")
+        return (np.array([operating_point[n] for n in plant.state_names], dtype=float),
+                np.array([operating_point[n] for n in plant.input_names], dtype=float))
+    try:
+        x, u = operating_point
+    except (TypeError, ValueError):
+        raise TuningError(f"operating_point must be (x, u) or a mapping of states and inputs, got "
+                          f"{operating_point!r}") from None
+    try:
+        return plant.state_vector(x), plant.input_vector(u)
+    except (PlantError, ValueError) as err:
+        raise TuningError(f"operating point of plant {plant.name!r}: {err}") from None
+
+
+def _pairs(plant, loops) -> list[tuple[str, str]]:
+    """The ``(output, input)`` pairs: names of the plant, each output and each input once."""
+    items = list(loops.items()) if isinstance(loops, Mapping) else list(loops)
+    if not items:
+        raise TuningError("loops is empty: give (output, input) pairs, e.g. [('h2', 'u')]")
+    for item in items:
+        if not (isinstance(item, tuple) and len(item) == 2 and all(isinstance(v, str) for v in item)):
+            raise TuningError(f"each loop must be an (output, input) pair of names, got {item!r}")
+        output, input_name = item
+        if output not in plant.output_names:
+            raise TuningError(f"{output!r} is not a measured output of plant {plant.name!r}; outputs: "
+                              f"{list(plant.output_names)}")
+        if input_name not in plant.input_names:
+            raise TuningError(f"{input_name!r} is not an input of plant {plant.name!r}; inputs: "
+                              f"{list(plant.input_names)}")
+    for k, what in ((0, "output"), (1, "input")):
+        names = [item[k] for item in items]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise TuningError(f"{what}(s) {twice} appear in more than one loop: each loop pairs its own output "
+                              f"with its own input")
+    return items
+
+
+def _order_and_alpha(plant, output: str, input_name: str, x, u) -> tuple[int, float]:
+    """The relative degree and the high-frequency gain of the pair at the operating point."""
+    try:
+        found = plant.input_gain(output, input_name, x, u)
+    except PlantError as err:
+        raise TuningError(f"loop {output}<-{input_name}: {err}") from None
+    if found is None:
+        raise TuningError(f"{input_name!r} has no effect on {output!r} at the operating point (no derivative of "
+                          f"{output} up to the state dimension depends on it): pair {output!r} with another input")
+    degree, alpha = found
+    if degree > 2:
+        raise TuningError(f"{output!r} has relative degree {degree} in {input_name!r}: model-free loops here have "
+                          f"order 1 or 2; control an output of lower degree (a flat output) or use HEOL")
+    return degree, float(alpha)
+
+
+def _bound(plant, name: str) -> tuple[float, float]:
+    bound = plant.bounds.get(name)
+    return (bound.lower, bound.upper) if bound is not None else (-math.inf, math.inf)
+
+
+def _input_noise_limit(plant, input_name: str, u, noise_std: float, input_noise, margin: float) -> float | None:
+    """The largest input noise std allowed (module docstring), None without measurement noise."""
+    if noise_std == 0:
+        return None
+    if isinstance(input_noise, Mapping):
+        input_noise = input_noise.get(input_name)
+    if input_noise is not None:
+        return positive(f"input_noise of {input_name!r}", input_noise, TuningError)
+    lo, hi = _bound(plant, input_name)
+    u_op = float(u[plant.input_names.index(input_name)])
+    sides = [d for d in (u_op - lo, hi - u_op) if math.isfinite(d) and d > 0]
+    if sides:
+        # 3 standard deviations of noise within the headroom left with a gain error of the margin
+        return min(sides) / (3.0 * margin)
+    return 0.05 * max(abs(u_op), 1.0)
+
+
+def _headroom(plant, output: str, input_name: str, x, u, setpoint_step) -> float | None:
+    """The largest ``gain / |alpha|`` a set-point step leaves: input headroom over the step."""
+    lo, hi = _bound(plant, input_name)
+    u_op = float(u[plant.input_names.index(input_name)])
+    sides = [d for d in (u_op - lo, hi - u_op) if math.isfinite(d) and d > 0]
+    if not sides:
+        return None
+    if isinstance(setpoint_step, Mapping):
+        setpoint_step = setpoint_step.get(output)
+    if setpoint_step is None:
+        ylo, yhi = _bound(plant, output)
+        y_op = float(x[plant.state_names.index(output)])
+        setpoint_step = 0.1 * (yhi - ylo) if math.isfinite(yhi - ylo) else 0.1 * max(abs(y_op), 1.0)
+    step = positive(f"setpoint_step of {output!r}", setpoint_step, TuningError)
+    return min(sides) / step
+
+
+@dataclass(frozen=True)
+class _Channel:
+    """The loop's linearization at the operating point, input to output, in a minimal
+    realization (only the modes the input reaches and the output shows)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    ad: np.ndarray  # e^{A Ts}
+    bd: np.ndarray  # the zero-order hold's input column over Ts
+
+
+@dataclass(frozen=True)
+class _Loop:
+    """What one loop's search needs."""
+
+    output: str
+    input: str
+    order: int
+    alpha: float
+    ts: float
+    m: int  # samples per control period
+    margin: float
+    channel: _Channel | None  # None: no check on the plant's linearization
+
+    @property
+    def delta(self) -> float:
+        return self.m * self.ts
+
+
+def _law(order: int, rate: float) -> tuple[float, float | None]:
+    """``(K, None)`` or ``(K_P, K_D)`` of the rate ``mu``."""
+    return (rate, None) if order == 1 else (rate**2, math.sqrt(2.0) * rate)
+
+
+def period_map(order: int, ratio: float, gain: float, derivative_gain: float | None, n_intervals: int,
+               samples_per_period: int, sample_time: float) -> np.ndarray:
+    """One control period of the held iP / iPD loop on the reduced state (module docstring).
+
+    The state is ``s = [y_c, (v_c), w_{c-1} .. w_{c-P}]`` with ``w = alpha u`` the scaled held
+    inputs, ``P = ceil(N / M)``; the plant is ``y^(order) = c w`` (deviations, ``F`` constant).
+    Its spectral radius is that of :func:`~mfpc_casadi.stability.closed_loop_matrix` with
+    ``update="hold"`` and ``alpha_true = ratio * alpha``.
+
+    Parameters
+    ----------
+    order : {1, 2}
+        The ultra-local model's order.
+    ratio : float
+        ``c = alpha_true / alpha``.
+    gain : float
+        ``K`` (order 1) or ``K_P`` (order 2).
+    derivative_gain : float or None
+        ``K_D`` (order 2), None for order 1.
+    n_intervals : int
+        ``N``, the estimator window in sample intervals (>= 2, order 2: >= 3).
+    samples_per_period : int
+        ``M = Delta / Ts``.
+    sample_time : float
+        ``Ts``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (order + P, order + P)
+
+    Examples
+    --------
+    >>> from mfpc_casadi.stability import spectral_radius
+    >>> phi = period_map(2, 1.5, 1.0, 1.4, n_intervals=12, samples_per_period=5, sample_time=0.1)
+    >>> phi.shape          # [y, v] and three held inputs, against 26 x 26 for the raw window
+    (5, 5)
+    >>> rho = max(abs(np.linalg.eigvals(phi)))
+    >>> bool(abs(rho - spectral_radius(2.0, 1.0, 1.2, 0.1, 0.5, alpha_true=3.0, order=2, derivative_gain=1.4)) < 1e-9)
+    True
+    """
+    n, m, ts, c = int(n_intervals), int(samples_per_period), float(sample_time), float(ratio)
+    w = estimator_weights(n, ts, order=order)
+    rows_y, rows_u = _window_rows(order, c, n, m, ts)
+    law = -(w.y_weights @ rows_y + w.u_weights @ rows_u + gain * rows_y[-1])
+    if order == 2:
+        law -= derivative_gain * (w.ydot_y_weights @ rows_y + w.ydot_u_weights @ rows_u)
+    dim = rows_y.shape[1]
+    eye = np.eye(dim)
+    delta = m * ts
+    phi = np.zeros((dim, dim))
+    if order == 1:
+        phi[0] = eye[0] + delta * c * law
+    else:
+        phi[0] = eye[0] + delta * eye[1] + delta**2 / 2 * c * law
+        phi[1] = eye[1] + delta * c * law
+    phi[order] = law
+    phi[order + 1:] = eye[order:dim - 1]  # the older held inputs shift by one period
+    return phi
+
+
+def _window_rows(order: int, c: float, n: int, m: int, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """The window's outputs ``y_{c-N} .. y_c`` and scaled inputs ``w_{c-N} .. w_{c-1}`` (oldest
+    first) as rows of coefficients on the reduced state: the ZOH plant integrated backwards."""
+    p = -(-n // m)
+    dim = order + p
+    back = np.arange(1, n + 1)  # sample c - i, i = 1 .. N, was held from period ceil(i / M)
+    u_rows = np.zeros((n, dim))
+    u_rows[back - 1, order + (back - 1) // m] = 1.0
+    cum = np.vstack([np.zeros(dim), np.cumsum(u_rows, axis=0)])  # S_k = sum_{l <= k} w_{c-l}
+    k = np.arange(n + 1)[:, None]
+    y_rows = np.zeros((n + 1, dim))
+    y_rows[:, 0] = 1.0
+    if order == 1:
+        y_rows -= ts * c * cum
+    else:
+        # v_{c-k} = v_c - Ts c S_k; y_{c-k} = y_c - k Ts v_c + Ts^2 c (sum_{j<k} S_j + S_k / 2)
+        partial = np.vstack([np.zeros(dim), np.cumsum(cum[:-1], axis=0)])
+        y_rows[:, 1] = -ts * k[:, 0]
+        y_rows += ts**2 * c * (partial + cum / 2)
+    return y_rows[::-1], u_rows[::-1]
+
+
+def _linear_channel(plant, output: str, input_name: str, x, u, order: int, alpha: float, ts: float) -> _Channel:
+    """The minimal SISO realization of ``input -> output`` linearized at ``(x, u)`` (Kalman
+    decomposition by orthonormal Krylov bases: the controllable part, then its observable part)."""
+    A, B = plant.jacobians(x, u)
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+        raise TuningError(f"loop {output}<-{input_name}: the plant's Jacobian is not finite at the operating point "
+                          f"(e.g. a square root at 0): move the point or pass check_linearization=False")
+    b = B[:, plant.input_names.index(input_name)]
+    c = np.eye(len(plant.state_names))[plant.state_names.index(output)]
+    q = _krylov_basis(A, b)
+    a1, b1, c1 = q.T @ A @ q, q.T @ b, c @ q
+    r = _krylov_basis(a1.T, c1)
+    a2, b2, c2 = r.T @ a1 @ r, r.T @ b1, c1 @ r
+    markov = c2 @ np.linalg.matrix_power(a2, order - 1) @ b2 if a2.size else 0.0
+    if not math.isclose(float(markov), alpha, rel_tol=1e-6, abs_tol=1e-12 * abs(alpha)):
+        raise TuningError(f"loop {output}<-{input_name}: the linearization's gain d y^({order}) / du = {markov:.6g} "
+                          f"differs from alpha {alpha:.6g} (the input's effect is not linear at the operating point): "
+                          f"pass check_linearization=False")
+    return _Channel(a2, b2, c2, *_zoh(a2, b2, ts))
+
+
+def _krylov_basis(a: np.ndarray, v: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
+    """An orthonormal basis (columns) of ``span{v, a v, a^2 v, ...}``."""
+    scale = max(np.linalg.norm(a), 1.0)
+    basis: list[np.ndarray] = []
+    w = v / max(np.linalg.norm(v), 1e-300)
+    for _ in range(a.shape[0]):
+        for _ in range(2):  # Gram-Schmidt twice: orthogonal to rounding
+            for q in basis:
+                w = w - (q @ w) * q
+        size = np.linalg.norm(w)
+        if size <= rtol * scale:
+            break
+        basis.append(w / size)
+        w = a @ basis[-1]
+    return np.array(basis).T.reshape(a.shape[0], len(basis))
+
+
+def _channel_map(channel: _Channel, order: int, ratio: float, alpha: float, gain: float, kd: float | None, n: int,
+                 m: int, ts: float) -> np.ndarray:
+    """One held period of the loop on the plant's linearization, ``x' = A x + c b u``, on
+    ``s = [x_{c-N}, w_{c-1} .. w_{c-P}]`` (``w = alpha u``): the window's outputs integrated
+    forwards from its first sample (stable for stiff plants), exact under the zero-order hold."""
+    nx, p = channel.a.shape[0], -(-n // m)
+    dim = nx + p
+    ad, bd = channel.ad, channel.bd * (ratio / alpha)
+    w = estimator_weights(n, ts, order=order)
+    columns = nx + (np.arange(n, 0, -1) - 1) // m  # the held input of samples c-N .. c-1
+    held = np.eye(dim)[columns]
+    states = [np.eye(nx, dim)]
+    for k in range(n):
+        states.append(ad @ states[-1] + np.outer(bd, held[k]))
+    rows_y = np.array([channel.c @ xk for xk in states])
+    law = -(w.y_weights @ rows_y + w.u_weights @ held + gain * rows_y[-1])
+    if order == 2:
+        law -= kd * (w.ydot_y_weights @ rows_y + w.ydot_u_weights @ held)
+    start = states[m] if m <= n else states[n]
+    for _ in range(max(m - n, 0)):  # a window shorter than the period: the new input acts too
+        start = ad @ start + np.outer(bd, law)
+    phi = np.zeros((dim, dim))
+    phi[:nx] = start
+    phi[nx] = law
+    phi[nx + 1:] = np.eye(dim)[nx:dim - 1]
+    return phi
+
+
+def _zoh(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(e^{A Ts}, int_0^Ts e^{A s} ds b)``."""
+    nx = a.shape[0]
+    block = np.zeros((nx + 1, nx + 1))
+    block[:nx, :nx], block[:nx, nx] = a * ts, b * ts
+    e = expm(block)
+    return e[:nx, :nx], e[:nx, nx]
+
+
+def _radii(loop: _Loop, rate: float, n: int, ratios, plant: bool = False) -> np.ndarray:
+    """Spectral radii per period for each ``alpha_true / alpha`` in ``ratios``: on the ultra-local
+    model, or (``plant``) on the plant's linearization with its input scaled by the ratio."""
+    gain, kd = _law(loop.order, rate)
+    if plant:
+        maps = [_channel_map(loop.channel, loop.order, c, loop.alpha, gain, kd, n, loop.m, loop.ts) for c in ratios]
+    else:
+        maps = [period_map(loop.order, c, gain, kd, n, loop.m, loop.ts) for c in ratios]
+    return np.max(np.abs(np.linalg.eigvals(np.array(maps))), axis=1)
+
+
+def _worst_radius(loop: _Loop, rate: float, n: int, ratios: np.ndarray, plant: bool = False) -> float:
+    """The largest radius on the margin grid; stops at the first unstable end (the upper end
+    first: a gain above the assumed one is what destabilizes a loop at a high rate)."""
+    worst = 0.0
+    for part in (ratios[-1:], ratios[:1], ratios[1:-1]):
+        worst = max(worst, float(_radii(loop, rate, n, part, plant).max()))
+        if worst >= 1.0:
+            break
+    return worst
+
+
+class _NoiseGains:
+    """``||g|| / |alpha|`` for any rate, from the window's weight products (``O(1)`` per rate)."""
+
+    def __init__(self, order: int, n: int, ts: float):
+        w = estimator_weights(n, ts, order=order)
+        wy = w.y_weights
+        wd = w.ydot_y_weights if order == 2 else np.zeros_like(wy)
+        self.terms = (wy @ wy, wy @ wd, wd @ wd, wy[-1], wd[-1])
+
+    def __call__(self, gain: float, kd: float | None, alpha: float) -> float:
+        yy, yd, dd, y_last, d_last = self.terms
+        kd = 0.0 if kd is None else kd
+        # g = y_weights + K e_N + K_D ydot_y_weights
+        sq = yy + gain**2 + kd**2 * dd + 2 * gain * y_last + 2 * kd * yd + 2 * gain * kd * d_last
+        return math.sqrt(max(sq, 0.0)) / abs(alpha)
+
+
+def _windows(order: int, m: int) -> list[int]:
+    """The scanned windows: ``>= order + 1`` intervals, and ``N = M`` for all windows within one
+    period (the same loop, the least noise)."""
+    return sorted({max(n, m) for n in WINDOW_GRID if n >= order + 1})
+
+
+def _tune_loop(loop: _Loop, noise_std: float, limit: float | None, headroom: float | None) -> LoopTuning:
+    """The fastest rate with a passing window (module docstring), its best-damped window."""
+    ratios = np.geomspace(1.0 / loop.margin, loop.margin, MARGIN_POINTS)
+    windows = _windows(loop.order, loop.m)
+    noise = {n: _NoiseGains(loop.order, n, loop.ts) for n in windows} if limit is not None else {}
+    for rate in RATE_GRID[::-1] / loop.delta:
+        gain, kd = _law(loop.order, float(rate))
+        if headroom is not None and gain / abs(loop.alpha) > headroom:
+            continue  # a set-point step would saturate the input at once
+        tried = [n for n in windows if n * loop.ts * rate <= MAX_WINDOW_RATE
+                 and (limit is None or noise_std * noise[n](gain, kd, loop.alpha) <= limit)]
+        passing = []
+        for n in tried:
+            worst = _worst_radius(loop, float(rate), n, ratios)
+            if worst < 1.0 and loop.channel is not None:
+                worst = max(worst, _worst_radius(loop, float(rate), n, ratios, plant=True))
+            if worst < 1.0:
+                passing.append((worst, n))
+        if passing:
+            n = min(passing)[1]
+            input_noise = noise_std * noise[n](gain, kd, loop.alpha) if limit is not None else None
+            return _proposal(loop, float(rate), n, input_noise)
+    why = f" with an input noise below {limit:.3g}" if limit is not None else ""
+    why += " and set-point steps within the input's headroom" if headroom is not None else ""
+    where = " (on the ultra-local model and the plant's linearization)" if loop.channel is not None else ""
+    raise TuningError(f"loop {loop.output}<-{loop.input}: no scanned window and rate keeps the sampled loop stable "
+                      f"for alpha_true/alpha in [1/{loop.margin:g}, {loop.margin:g}]{where}{why}; shorten the "
+                      f"control period, accept a smaller margin, more input noise or a smaller setpoint_step")
+
+
+def _proposal(loop: _Loop, rate: float, n: int, input_noise: float | None) -> LoopTuning:
+    gain, kd = _law(loop.order, rate)
+    ratios = np.geomspace(1.0 / loop.margin, loop.margin, MARGIN_POINTS)
+    radii = _radii(loop, rate, n, ratios)
+    rho, worst = float(radii[MARGIN_POINTS // 2]), float(radii.max())
+    q = rate**2 / loop.alpha**2 if loop.order == 1 else rate**4 / loop.alpha**2
+    if loop.channel is None:
+        plant_rho = plant_margin = None
+    else:
+        plant_rho, plant_margin = float(_radii(loop, rate, n, [1.0], plant=True)[0]), _margin(loop, rate, n, True)
+    return LoopTuning(loop.output, loop.input, loop.order, loop.alpha, n * loop.ts, rate, float(gain),
+                      None if kd is None else float(kd), float(q), rho, settling_time(rho, loop.delta), worst,
+                      settling_time(worst, loop.delta), _margin(loop, rate, n), input_noise, plant_rho,
+                      None if plant_rho is None else settling_time(plant_rho, loop.delta), plant_margin)
+
+
+def _margin(loop: _Loop, rate: float, n: int, plant: bool = False, rtol: float = 1e-3) -> float:
+    """The largest ``m`` in ``[requested, MARGIN_CAP]`` with the loop stable on ``[1/m, m]``: the
+    upper end bisected on a geometric scale, the lower one only when ``1 / m`` is unstable; the
+    grid of the part of the interval beyond the requested one checked."""
+    def stable(c):
+        return bool(_radii(loop, rate, n, [c], plant)[0] < 1.0)
+
+    def edge(flip, lo: float, cap: float) -> float:
+        """The largest ``m`` in ``[lo, cap]`` with ``flip(m)`` stable (``flip(lo)`` is)."""
+        hi = min(2.0 * lo, cap)
+        while stable(flip(hi)):  # bracket the first unstable ratio
+            if hi >= cap:
+                return cap
+            lo, hi = hi, min(2.0 * hi, cap)
+        while hi / lo > 1.0 + rtol:
+            mid = math.sqrt(lo * hi)
+            lo, hi = (mid, hi) if stable(flip(mid)) else (lo, mid)
+        return lo
+
+    found = edge(lambda m: m, loop.margin, MARGIN_CAP)
+    if not stable(1.0 / found):
+        found = edge(lambda m: 1.0 / m, loop.margin, found)
+    if found > loop.margin:
+        beyond = np.geomspace(loop.margin, found, MARGIN_POINTS // 2 + 1)[1:-1]
+        if beyond.size and _radii(loop, rate, n, np.concatenate([beyond, 1.0 / beyond]), plant).max() >= 1.0:
+            return loop.margin  # not one interval beyond the requested one: claim only what was checked
+    return found
