@@ -17,24 +17,11 @@ Targets (issue 12): an order-2 MFPC update <= 20 us, a constrained update <= 200
 
 from __future__ import annotations
 
-import statistics
-import time
-
 import numpy as np
 
 import mfpc_casadi as mc
+from bench_mfpc import median_us  # the benchmarks' timer (this folder is on the path when run as a script)
 from mfpc_casadi.controllers.base import ControlSetup, Observation
-
-
-def median_us(func, n: int = 5000, repeat: int = 5) -> float:
-    """Median over ``repeat`` batches of the mean time of ``n`` calls, in microseconds."""
-    batches = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        for _ in range(n):
-            func()
-        batches.append((time.perf_counter() - start) / n * 1e6)
-    return statistics.median(batches)
 
 
 def estimator_rows(order: int, alpha: float, window: float, horizon: float, q: float, ts: float) -> list:

@@ -101,13 +101,14 @@ SNAP_RTOL = 1e-9
 _OPTIONS = {
     "daqp": {},
     "qpoases": dict(_QUIET["qpoases"]),
-    # hpipm replaces infinite bounds by ``inf``: its default 1e8 stalls the interior point here,
-    # so values beyond 1e5 (inputs, slacks) are out of its reach
-    # (residuals below 1e-10 are out of its reach too: it stops at its iteration limit)
+    # hpipm replaces infinite bounds by ``inf``: its default 1e8 stalls the interior point here, so
+    # values beyond 1e5 (inputs, slacks) are out of its reach; residuals below 1e-10 too (it stops
+    # at its iteration limit); active bounds come out ~1e-6 off (an interior point)
     "hpipm": {"inf": 1e5, "hpipm": {"mode": "balance", "res_g_max": 1e-10, "res_b_max": 1e-10,
                                     "res_d_max": 1e-10, "res_m_max": 1e-10, "iter_max": 200}},
+    # ADMM: exact only polished, and slow to converge (or to fail) when many bounds are active
     "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True,
-                      "max_iter": 100000}},
+                      "max_iter": 10000}},
 }
 
 
@@ -130,10 +131,10 @@ class InputConstraints:
     --------
     >>> InputConstraints(lower=0.0, upper=2.0).bounded
     True
-    >>> InputConstraints(lower=1.0, upper=0.0)
+    >>> InputConstraints(lower=1.0, upper=0.0)  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    mfpc_casadi.constrained.ConstrainedProblemError: infeasible input bounds: lower 1.0 > upper 0.0; swap them or widen the range
+    mfpc_casadi.constrained.ConstrainedProblemError: infeasible input bounds: lower 1.0 > upper 0.0; ...
     """
 
     lower: float = -math.inf
@@ -229,19 +230,18 @@ class ConstrainedDesign:
         if not isinstance(self.constraints, InputConstraints):
             raise ConstrainedProblemError(
                 f"constraints must be an InputConstraints, got {type(self.constraints).__name__}")
-        n = _piece_count(self.horizon, self.piece_time, self.order)
+        _piece_count(self.horizon, self.piece_time, self.order)
         if not (self.terminal_penalty > 0 and math.isfinite(self.terminal_penalty)):
             raise ConstrainedProblemError(
                 f"terminal_penalty must be positive and finite, got {self.terminal_penalty}")
         for name in ("alpha", "horizon", "q", "r", "piece_time", "terminal_penalty"):
             object.__setattr__(self, name, float(getattr(self, name)))
         object.__setattr__(self, "order", int(self.order))
-        object.__setattr__(self, "_n", n)
 
     @property
     def n_pieces(self) -> int:
-        """``n = horizon / piece_time``."""
-        return self._n
+        """``n = horizon / piece_time`` (a whole number, checked)."""
+        return int(round(self.horizon / self.piece_time))
 
 
 def _piece_count(horizon: float, piece_time: float, order: int) -> int:
@@ -567,6 +567,15 @@ class ConstrainedUltraLocalQP:
     solver_options : mapping, optional
         Plugin options on top of this module's (silent, tight tolerances).
 
+    Attributes
+    ----------
+    design : ConstrainedDesign
+        The problem.
+    solver_name : str
+        The plugin.
+    n_pieces : int
+        ``n``, the inputs of a plan.
+
     Examples
     --------
     >>> design = ConstrainedDesign(order=1, alpha=5.0, horizon=5.0, q=0.1, r=1.0, piece_time=0.5,
@@ -650,7 +659,9 @@ class ConstrainedUltraLocalQP:
         margins = _reach_margins(d, maps.T[:, :n], target, lo0, hi0)
         scale = ca.fabs(p[0]) + d.horizon * ca.fabs(p[1]) + ca.fabs(p[2]) * d.horizon**no
         # proved out of reach: rho_far, so that the plan is the smallest residual
-        rho = ca.if_else(ca.mmin(ca.vertcat(*margins)) < -TERMINAL_RTOL * scale, data[5], data[4]) if margins else data[4]
+        rho = data[4]
+        if margins:
+            rho = ca.if_else(ca.mmin(ca.vertcat(*margins)) < -TERMINAL_RTOL * scale, data[5], rho)
         rate = ca.DM.ones(self._rate_rows) * step
         inf = ca.DM.inf(no)
         sol = qp(h=ca.DM(self._H), g=ca.vertcat(ca.mtimes(ca.DM(self._G), p), rho * ca.DM.ones(no)),
@@ -736,7 +747,9 @@ class ConstrainedUltraLocalQP:
         plan, reachable = self._solve_once(data, math.inf)
         if plan.success and plan.terminal_residual > 0 and reachable is not False:
             # rho was below the hard multipliers, or the terminal is out of reach: the hard QP decides
-            hard, _ = self._solve_once(data, 0.0)
+            # (qpOASES has been seen printing its infeasibility errors on stdout, whatever printLevel)
+            with _silenced_stdout(self.solver_name == "qpoases"):
+                hard, _ = self._solve_once(data, 0.0)
             if hard.success:
                 return hard
             if reachable is None:  # out of reach after all: the smallest residual needs rho_far

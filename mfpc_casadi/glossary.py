@@ -34,7 +34,7 @@ GLOSSARY: dict[str, Term] = {
     "duration": Term("length of a run", "time"),
     "transition": Term("length of a rest-to-rest Bézier transition between two set-points", "time"),
     "window": Term("length of the algebraic estimator's sliding window", "time"),
-    "n_intervals": Term("a count of intervals (estimator samples, collocation mesh)", "count"),
+    "n_intervals": Term("a count of intervals (estimator samples, collocation mesh, a constrained MFPC's pieces)", "count"),
     "alpha": Term("input gain of the ultra-local model y^(order) = F + alpha u", "output / (time^order input)"),
     "order": Term("order of the ultra-local model: 1 (dy/dt = F + alpha u) or 2 (d2y/dt2 = F + alpha u, "
                   "for a relative degree of 2)", "-"),

@@ -145,8 +145,10 @@ def tanks_controllers() -> dict[str, Callable[[], Controller]]:
 
 
 def cstr_controllers() -> dict[str, Callable[[], Controller]]:
-    """The six CSTR controllers with the tunings of the ``cstr-*`` experiments."""
-    return {"MFPC": _factory(_mfpc.build_cstr_mfpc), "iP": _factory(_mfpc.build_cstr_ip),
+    """The CSTR controllers with the tunings of the ``cstr-*`` experiments: the paper's six and the
+    MFPC with an order-2 concentration loop (``cstr-mfpc2``)."""
+    return {"MFPC": _factory(_mfpc.build_cstr_mfpc), "MFPC2": _factory(_mfpc2.build_cstr_mfpc2),
+            "iP": _factory(_mfpc.build_cstr_ip),
             "HEOL": _factory(_heol.build_cstr_heol), "NMPC": functools.partial(_quiet_nmpc, _nmpc.build_cstr_nmpc),
             "LinearMPC": _factory(_lmpc.build_cstr_lmpc), "PI": _factory(_pi.build_cstr_pi)}
 

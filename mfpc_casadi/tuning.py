@@ -10,67 +10,99 @@ needs, from nothing but the plant's equations at the operating point:
   matrix (the other loops' inputs act on ``F``: each loop is tuned on its own);
 - the estimator **window** ``T = N Ts`` and the closed-loop rate ``mu``: the loop's law is the iP
   ``u = -(F_est + mu e) / alpha`` (order 1) or the iPD with ``K_P = mu^2, K_D = sqrt(2) mu``
-  (order 2, both roots at ``mu (-1 +- i)/sqrt(2)``), held over the control period ``Delta``; it
-  is the first move of the infinite-horizon MFPC with ``r = 1`` and ``q = mu^2 / alpha^2``
-  (order 1) or ``q = mu^4 / alpha^2`` (order 2).
+  (order 2, both roots at ``mu (-1 +- i)/sqrt(2)``), computed at each control instant and held
+  over the control period ``Delta``; it is the first move of the infinite-horizon MFPC with
+  ``r = 1`` and ``q = mu^2 / alpha^2`` (order 1) or ``q = mu^4 / alpha^2`` (order 2).
 
-The loop analysed
+The loops checked
 -----------------
-As in :mod:`mfpc_casadi.stability` (update ``"hold"``): the plant ``y^(r) = F + alpha_true u``
-sampled every ``Ts`` with a zero-order-hold input, the controller's FIR estimator over the last
-``N`` intervals, ``M = Delta / Ts`` samples per control period. Two exact facts make the search
-cheap:
+Both are the controller's: its held law and its FIR estimator over the last ``N`` intervals,
+``M = Delta / Ts`` samples per period, facing a true gain ``alpha_true = c alpha``.
 
-- *Only* ``c = alpha_true / alpha`` *matters*: with ``w = alpha u`` the law and the estimator are
-  free of ``alpha`` and the plant is ``y^(r) = F + c w``. The verdicts below hold for any
-  ``alpha`` and scale with ``mu Ts`` (all rates are grid values times ``1 / Delta``).
-- *A state of* ``r + P`` *entries*, ``P = ceil(N / M)``: ``s = [y_c, (v_c), u_{c-1} .. u_{c-P}]``
-  (the output, its rate for order 2, and the inputs held over the last ``P`` periods). Every
-  window sample is an exact linear function of ``s`` (the ZOH plant integrated backwards), so
-  one period maps ``s`` linearly (:func:`period_map`). The stability module's map acts on the
-  ``2 N + 1`` (``2 N + 2``) raw window samples; its other eigenvalues are 0 (a window that the
-  dynamics did not generate is flushed after ``P + 1`` periods), so both have the same spectral
-  radius (tests/test_tuning.py checks it to 1e-9), the reduced one 4 to 8 times cheaper (and
-  for ``M > 1`` far more).
+1. On the **ultra-local model** ``y^(r) = F + alpha_true u`` (``F`` constant), the loop of
+   :mod:`mfpc_casadi.stability` (update ``"hold"``). Only ``c`` matters (with ``w = alpha u`` the
+   law and the estimator are free of ``alpha``; the plant is ``y^(r) = F + c w``), and the state
+   ``s = [y_c, (v_c), w_{c-1} .. w_{c-P}]``, ``P = ceil(N / M)`` (the output, its rate for order 2,
+   the inputs held over the last ``P`` periods) suffices: every window sample is an exact linear
+   function of it (the ZOH plant integrated backwards), so one period maps ``s`` linearly
+   (:func:`period_map`). The stability module's map acts on the ``2 N + 1`` (``2 N + 2``) raw
+   window samples; its other eigenvalues are 0 (a window the dynamics did not generate is
+   flushed after ``P + 1`` periods): the same spectral radius (tests/test_tuning.py: to 1e-9)
+   from a matrix of ``r + P`` rows instead of ``2 N + r``.
+2. On the **plant's linearization** at the operating point (``check_linearization``, default):
+   the ``input -> output`` channel in a minimal realization (only the modes the input reaches and
+   the output shows), sampled exactly under the zero-order hold, its input column scaled by
+   ``c``; the state is the channel's at the window's first sample and the held inputs (the window
+   integrated forwards). There the plant's own dynamics, which the ultra-local model lumps into
+   ``F``, show. Tuned on the ultra-local model alone, the CSTR's concentration loop (``mu`` =
+   0.37 /min, margin 2.07 there) is unstable at ``c = 2`` on the linearization (radius 1.34 per
+   period: the reactor's thermal mode, ``-1.06 +- 0.54 i`` /min, is as fast as the 1-min hold) and
+   diverges in simulation at 2x; with both checks (``mu`` = 0.24 /min, a 2-min window) it holds
+   at 0.5x and 2x. The tanks' own damping works the other way: margin 2.45 on the
+   linearization, 2.02 on the ultra-local model.
 
-Corollaries used: with ``c = 1`` the estimator is exact and the radius is the ideal sampled
-law's whatever the window (order 1: ``|1 - mu Delta|``), so the nominal settling time depends
-on ``mu`` only and falls as ``mu`` grows on the scanned range (``mu Delta <= 1``); and all
-windows inside one held period (``N <= M``) give the same loop (they see one held input, and
-estimate ``F + (c - 1) alpha u`` exactly), of which ``N = M`` has the least noise. That loop
-has the mode ``u_next = -(c - 1) u``: marginal at ``c = 2``, so a margin of 2 needs a window
-spanning more than one control period (the CSTR's concentration: ``M = 10``, ``N >= 12``).
+Exact facts the search uses (ultra-local model): with ``c = 1`` the estimator is exact and the
+radius is the ideal sampled law's whatever the window (order 1: ``|1 - mu Delta|``), so the
+nominal settling time depends on ``mu`` only and falls as ``mu`` grows on the scanned range
+(``mu Delta <= 1``); all windows within one held period (``N <= M``) are the same loop (they see
+one held input and estimate ``F + (c - 1) alpha u`` exactly), of which ``N = M`` has the least
+noise, and that loop has the mode ``w_next ~ -(c - 1) w``: unstable at ``c = 2`` however low the
+rate, so a margin of 2 needs a window spanning more than one control period.
 
 The choice
 ----------
-Rates are scanned from the fastest down (:data:`RATE_GRID` over ``Delta``). A rate is skipped
+Rates are scanned from the fastest down, ``mu Delta`` on :data:`RATE_GRID`. A rate is skipped
 when its first move on a set-point step, ``K step / |alpha|`` (``K_P`` for order 2), does not fit
-between the operating input and its nearer finite bound (``setpoint_step``). For the rate, the
-windows of :data:`WINDOW_GRID` (at least ``r + 1`` and at least ``M`` intervals) whose input
-noise from white measurement noise of ``noise_std``, ``noise_std ||g|| / |alpha|`` with ``g`` the
-law's FIR weights on the window's outputs (the open loop; the closed loop's measured input noise
-was within 10 % below it on the tanks), is at most ``input_noise``, are tried shortest first
-(:data:`WINDOWS_TRIED` of them: longer windows add lag and lose margin, and the long-window
-loops that are stable at high rates are slow at the margin's ends). A window passes when the
-spectral radius per period is below 1 for ``c`` on a geometric grid of ``[1 / margin, margin]``
-(:data:`MARGIN_POINTS`, ends included, so ``c = 1`` too). The first rate with a passing window
-wins: the fastest predicted (nominal) settling; among its passing windows, the one with the
-smallest worst radius over the grid (the best-damped ends). The proposal reports the nominal
-radius and 2 % settling time (:func:`~mfpc_casadi.stability.settling_time`), the worst over the
-requested interval, and the **margin**: the largest ``m`` (a bisection to 0.1 %, at most
-:data:`MARGIN_CAP`) with the loop stable on ``[1 / m, m]`` (ends bisected, the grid inside
-checked).
+between the operating input and its nearer finite bound (``setpoint_step``). For the rate, every
+window of :data:`WINDOW_GRID` and :data:`WINDOW_PERIODS` times ``M`` (at least ``r + 1``
+intervals) is tried whose
 
-The verdicts are the ultra-local model's: what the plant's own dynamics add (lumped into ``F``)
-is for a simulation to show. tests/test_tuning.py simulates the tuned loops on the two tanks,
-the CSTR and the Van der Pol oscillator, with the true input gain scaled by 0.5, 2 and 4.
+- ``T mu <= 2`` (:data:`MAX_WINDOW_RATE`): the estimate of a varying ``F`` lags ``T / 2``, here at
+  most one closed-loop time constant. The ultra-local model cannot see this (its nominal loop
+  does not depend on the window), the plants do: on the tanks, a 20-s window at ``mu`` = 0.27 /s
+  (``T mu`` = 5.5) had an IAE of 174 on the paper's run against 150 for a 10-s one at 0.21 /s,
+  and a final error of 0.16 m with the pump's gain halved against 0.03 m;
+- input noise from white measurement noise of ``noise_std``, ``noise_std ||g|| / |alpha|`` with
+  ``g`` the law's FIR weights on the window's outputs (the open loop; the simulated closed loop's
+  is 0.9 of it on the tanks), is at most ``input_noise``.
 
-Defaults, measured (tests/test_tuning.py, the paper's noisy tanks, ``noise_std = 0.1`` m):
-``input_noise`` is 5 % of the input's bound range, or of ``max(|u|, 1)`` at the operating point
-when a bound is infinite (0.05 m^3/s for the tanks). Relaxing it buys speed for jitter: on the
-tanks' run the tuned iPD (``mu = 0.2 /s``, 10-s window, input noise 0.035 m^3/s simulated) has an
-IAE of 154 and a true-level jitter of 0.012 m; ``mu = 0.3``/6 s: IAE 90, jitter 0.019 m, input
-noise 0.11; ``mu = 0.5``/4 s: IAE 60, jitter 0.028 m, input noise 0.33.
+A window passes when the spectral radius per period is below 1 for ``c`` on a geometric grid of
+``[1 / margin, margin]`` (:data:`MARGIN_POINTS`, ends included, so ``c = 1`` too) on both loops.
+The first rate with a passing window wins: the fastest predicted (nominal) settling; among its
+passing windows, the one with the smallest worst radius on the grid (the best-damped ends). The
+proposal reports, on the ultra-local model, the nominal radius and 2 % settling time
+(:func:`~mfpc_casadi.stability.settling_time`), the worst radius over the requested interval
+and its settling time, and the **margin**: the largest ``m`` (a bisection to 0.1 %, at most
+:data:`MARGIN_CAP`) with the loop stable on ``[1 / m, m]`` (the upper end bisected, the lower one
+when it fails first, the grid of the part beyond the requested interval checked); and the same
+nominal radius, settling time and margin on the linearization.
+
+What is not checked: the loops' coupling (each channel alone, the other inputs held), the
+plant's nonlinearity away from the point, saturation (the set-point-step rule only keeps one
+step linear). At the margin's ends the loop may be lightly damped: the tuned tanks loop at 2x has
+a damping ratio of 0.06 on the linearization (period 5.0 s), which the 0.1-m noise keeps ringing
+(period 5.1 s in simulation).
+
+Defaults, measured
+------------------
+``input_noise``: the input's headroom at the operating point (to its nearer finite bound) over
+``3 margin``: three standard deviations of noise fit in the headroom that is left when the true
+gain is ``margin`` times the tuned one (an input acting as ``b u`` with its bound at 0, like the
+tanks' pump, has its equilibrium at ``u / b``); without a finite bound, 5 % of ``max(|u|, 1)``.
+The tanks: 0.144 m^3/s, a 6-s window at ``mu`` = 0.32 /s, IAE 87 on the paper's run (noise
+0.1 m). The previous default (5 % of ``max(|u|, 1)``, 0.05) gave a 10-s window at 0.21 /s, IAE
+150; a third of the headroom (0.29) IAE 71, but final errors of 0.19 m at 2x, the noise
+clipping the pump at 0 (0.06 m for the default).
+
+``setpoint_step``: 10 % of the output's bound range, else ``0.1 max(|y|, 1)``. On the Van der Pol
+oscillator it caps ``K_P`` at 50 (``|u| <= 5``, step 0.1), which settles the scenario; with a step
+of 0.01 (``K_P`` = 422) the loop passes both checks but saturates into a limit cycle.
+
+Cost: the search stops at the first passing rate, evaluates the cheap ends of the grid first,
+and uses the reduced maps: 0.1 s per plant for the tanks, the CSTR (two loops) and the Van der
+Pol oscillator (a failing search, every rate and window, 0.7 s). Maps of over about 100 rows
+(windows beyond about 100 intervals with ``M = 1``) dominate: 3 ms per eigenvalue problem with
+one BLAS thread, 0.1 to 0.35 s on a loaded 2-core machine with numpy's threaded OpenBLAS.
 
 Examples
 --------
@@ -81,7 +113,7 @@ Examples
 >>> tuning = mc.tune_model_free(tanks, point, [("h2", "u")], sample_time=0.1, control_period=0.1,
 ...                             noise_std=0.1)
 >>> loop = tuning.loops[0]
->>> loop.order, loop.margin >= 2.0, loop.input_noise <= 0.05
+>>> loop.order, loop.margin >= 2.0, loop.input_noise <= point["u"] / 6   # 3 std within half the headroom
 (2, True, True)
 """
 
@@ -103,13 +135,16 @@ from .stability import settling_time
 RATE_GRID = np.geomspace(1e-3, 1.0, 49)
 
 #: Estimator windows scanned, as counts of sample intervals (plus ``M``, the period's).
-WINDOW_GRID = (3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 60, 80, 100, 120, 150, 200)
+WINDOW_GRID = (3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 60, 80, 100, 120)
+
+#: Windows scanned as multiples of the control period (for long periods: ``M`` above the grid).
+WINDOW_PERIODS = (1.5, 2, 3, 4, 6, 8)
 
 #: Points of the ``alpha_true / alpha`` grid on which the margin is checked (odd: 1 is one).
 MARGIN_POINTS = 9
 
-#: Largest ``T mu``: the estimate of a varying ``F`` lags ``T / 2``, at most two closed-loop time
-#: constants ``1 / mu`` here (module docstring).
+#: Largest ``T mu``: the estimate of a varying ``F`` lags ``T / 2``, here at most one closed-loop
+#: time constant ``1 / mu`` (module docstring).
 MAX_WINDOW_RATE = 2.0
 
 #: Largest gain margin reported.
@@ -257,13 +292,16 @@ class ModelFreeTuning:
         return [lp.mfpc_loop(startup) for lp in self.loops]
 
     def table(self) -> str:
-        """One line per loop: order, alpha, window, gains, margin, settling times (nominal, worst)."""
+        """One line per loop: order, alpha, window, gains; margin and settling times on the
+        ultra-local model (nominal, worst over the requested interval), then on the linearization."""
         lines = []
         for lp in self.loops:
             gains = f"K = {lp.gain:.4g}" if lp.order == 1 else f"K_P = {lp.gain:.4g}, K_D = {lp.derivative_gain:.4g}"
+            plant = "" if lp.plant_margin is None else (f"; linearization: margin {lp.plant_margin:.3g}, settling "
+                                                        f"{lp.plant_settling_time:.4g}")
             lines.append(f"{lp.output}<-{lp.input}: order {lp.order}, alpha {lp.alpha:.4g}, window {lp.window:g}, "
                          f"{gains}; margin {lp.margin:.3g}, settling {lp.settling_time:.4g} "
-                         f"(worst {lp.worst_settling_time:.4g})")
+                         f"(worst {lp.worst_settling_time:.4g}){plant}")
         return "\n".join(lines)
 
 
@@ -275,7 +313,8 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
     Parameters
     ----------
     plant : Plant
-        The plant's equations (only its input gains at the operating point and its bounds are used).
+        The plant's equations: its input gains, its bounds and (``check_linearization``) its
+        Jacobians at the operating point are used.
     operating_point : mapping or tuple
         The states and inputs at the operating point, as :meth:`Plant.steady_state` returns them,
         or an ``(x, u)`` pair (dicts or arrays).
@@ -293,8 +332,8 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
         loop), >= 0. Default: 0 (no noise requirement).
     input_noise : float or mapping, optional
         Largest standard deviation of the input from that noise (input unit; ``{input: value}``
-        per loop). Default with ``noise_std > 0``: 5 % of the input's bound range where both bounds
-        are finite, else 5 % of ``max(|u|, 1)`` at the operating point.
+        per loop). Default with ``noise_std > 0``: the distance from the operating input to its
+        nearer finite bound over ``3 margin`` (module docstring), else 5 % of ``max(|u|, 1)``.
     setpoint_step : float or mapping, optional
         A set-point step the loop must take without saturating its input at once (output unit;
         ``{output: value}`` per loop): the first move ``K step / |alpha|`` (``K_P`` for order 2)
@@ -303,8 +342,9 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
         requirement for an input without finite bounds.
     check_linearization : bool
         Also require the margin on the plant's own linearization at the operating point (the
-        loop's input-to-output channel, its input scaled by ``alpha_true / alpha``): the lag the
-        ultra-local model lumps into ``F`` is then accounted for near the point. Default: True.
+        loop's input-to-output channel, its input scaled by ``alpha_true / alpha``): the
+        dynamics the ultra-local model lumps into ``F`` are then accounted for near the point.
+        Default: True (False: the ultra-local model alone, e.g. where the Jacobian is not finite).
 
     Returns
     -------
@@ -314,8 +354,9 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
     ------
     TuningError
         For an output of relative degree above 2, an input that does not act on the output at
-        the operating point, unknown names, a margin <= 1, or when no scanned setting meets the
-        margin (and the noise and step limits).
+        the operating point, unknown or repeated names, a margin <= 1, a Jacobian that is not
+        finite (with ``check_linearization``), or when no scanned setting meets the margin (and
+        the noise and step limits).
 
     Examples
     --------
@@ -414,6 +455,15 @@ def _bound(plant, name: str) -> tuple[float, float]:
     return (bound.lower, bound.upper) if bound is not None else (-math.inf, math.inf)
 
 
+def _input_headroom(plant, input_name: str, u) -> float | None:
+    """The distance from the operating input to its nearer finite bound (None: no finite bound
+    away from it)."""
+    lo, hi = _bound(plant, input_name)
+    u_op = float(u[plant.input_names.index(input_name)])
+    sides = [d for d in (u_op - lo, hi - u_op) if math.isfinite(d) and d > 0]
+    return min(sides) if sides else None
+
+
 def _input_noise_limit(plant, input_name: str, u, noise_std: float, input_noise, margin: float) -> float | None:
     """The largest input noise std allowed (module docstring), None without measurement noise."""
     if noise_std == 0:
@@ -422,21 +472,17 @@ def _input_noise_limit(plant, input_name: str, u, noise_std: float, input_noise,
         input_noise = input_noise.get(input_name)
     if input_noise is not None:
         return positive(f"input_noise of {input_name!r}", input_noise, TuningError)
-    lo, hi = _bound(plant, input_name)
-    u_op = float(u[plant.input_names.index(input_name)])
-    sides = [d for d in (u_op - lo, hi - u_op) if math.isfinite(d) and d > 0]
-    if sides:
+    headroom = _input_headroom(plant, input_name, u)
+    if headroom is not None:
         # 3 standard deviations of noise within the headroom left with a gain error of the margin
-        return min(sides) / (3.0 * margin)
-    return 0.05 * max(abs(u_op), 1.0)
+        return headroom / (3.0 * margin)
+    return 0.05 * max(abs(float(u[plant.input_names.index(input_name)])), 1.0)
 
 
 def _headroom(plant, output: str, input_name: str, x, u, setpoint_step) -> float | None:
     """The largest ``gain / |alpha|`` a set-point step leaves: input headroom over the step."""
-    lo, hi = _bound(plant, input_name)
-    u_op = float(u[plant.input_names.index(input_name)])
-    sides = [d for d in (u_op - lo, hi - u_op) if math.isfinite(d) and d > 0]
-    if not sides:
+    headroom = _input_headroom(plant, input_name, u)
+    if headroom is None:
         return None
     if isinstance(setpoint_step, Mapping):
         setpoint_step = setpoint_step.get(output)
@@ -445,7 +491,7 @@ def _headroom(plant, output: str, input_name: str, x, u, setpoint_step) -> float
         y_op = float(x[plant.state_names.index(output)])
         setpoint_step = 0.1 * (yhi - ylo) if math.isfinite(yhi - ylo) else 0.1 * max(abs(y_op), 1.0)
     step = positive(f"setpoint_step of {output!r}", setpoint_step, TuningError)
-    return min(sides) / step
+    return headroom / step
 
 
 @dataclass(frozen=True)
@@ -605,9 +651,10 @@ def _krylov_basis(a: np.ndarray, v: np.ndarray, rtol: float = 1e-9) -> np.ndarra
 
 def _channel_map(channel: _Channel, order: int, ratio: float, alpha: float, gain: float, kd: float | None, n: int,
                  m: int, ts: float) -> np.ndarray:
-    """One held period of the loop on the plant's linearization, ``x' = A x + c b u``, on
+    """One held period of the loop on the plant's linearization ``x' = A x + ratio b u``, on
     ``s = [x_{c-N}, w_{c-1} .. w_{c-P}]`` (``w = alpha u``): the window's outputs integrated
-    forwards from its first sample (stable for stiff plants), exact under the zero-order hold."""
+    forwards from its first sample (no growing ``e^{-A T}`` for stiff plants), exact under the
+    zero-order hold."""
     nx, p = channel.a.shape[0], -(-n // m)
     dim = nx + p
     ad, bd = channel.ad, channel.bd * (ratio / alpha)
@@ -680,9 +727,11 @@ class _NoiseGains:
 
 
 def _windows(order: int, m: int) -> list[int]:
-    """The scanned windows: ``>= order + 1`` intervals, and ``N = M`` for all windows within one
-    period (the same loop, the least noise)."""
-    return sorted({max(n, m) for n in WINDOW_GRID if n >= order + 1})
+    """The scanned windows (intervals): :data:`WINDOW_GRID` and :data:`WINDOW_PERIODS` times ``M``,
+    at least ``order + 1``; those within one period are all ``N = M`` (the same loop, the least
+    noise)."""
+    found = {max(n, m) for n in WINDOW_GRID} | {round(k * m) for k in WINDOW_PERIODS}
+    return sorted(n for n in found if n >= order + 1)
 
 
 def _tune_loop(loop: _Loop, noise_std: float, limit: float | None, headroom: float | None) -> LoopTuning:

@@ -128,7 +128,8 @@ def test_without_active_bounds_equals_the_kkt_optimum(order, data):
         np.testing.assert_allclose(plan.inputs, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
         assert plan.cost == pytest.approx(ref @ Q @ ref + 2 * b @ ref + c, rel=1e-10)
         assert plan.u0 == plan.inputs[0]
-        e, rate = superposed_error(order, alpha, data["a"], data["e0"], v0, plan.inputs, H / n, np.arange(n + 1) * H / n)
+        t = np.arange(n + 1) * H / n
+        e, rate = superposed_error(order, alpha, data["a"], data["e0"], v0, plan.inputs, H / n, t)
         np.testing.assert_allclose(plan.errors, e, atol=1e-12)
         if order == 2:
             np.testing.assert_allclose(plan.error_rates, rate, atol=1e-12)

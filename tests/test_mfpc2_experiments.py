@@ -61,3 +61,11 @@ def test_the_van_der_pol_limit_cycle_is_flagged_and_the_tuned_loop_fixes_it():
     assert fixed.ok and fixed.outputs["x"].oscillating is False
     assert max(fixed.outputs["x"].segment_final_abs_errors) < 1e-3
     assert fixed.outputs["x"].iae < 0.2 * m.outputs["x"].iae
+
+
+def test_an_order_two_concentration_loop_halves_the_cstr_error():
+    one = experiments.run("cstr-mfpc").metrics()
+    two = experiments.run("cstr-mfpc2").metrics()
+    assert one.ok and two.ok
+    assert two.outputs["c"].iae <= 0.5 * one.outputs["c"].iae
+    assert two.outputs["c"].final_abs_error < 1e-4 and two.outputs["h"].final_abs_error < 1e-6

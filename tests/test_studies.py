@@ -38,8 +38,7 @@ def test_control_period_must_be_a_whole_multiple(period):
 
 def test_the_studies_use_the_experiments_controllers_and_pickle():
     tanks, cstr = studies.tanks_controllers(), studies.cstr_controllers()
-    assert list(cstr) == ["MFPC", "iP", "HEOL", "NMPC", "LinearMPC", "PI"]
-    assert list(tanks) == ["MFPC", "MFPC2", "iP", "HEOL", "NMPC", "LinearMPC", "PI"]
+    assert list(tanks) == list(cstr) == ["MFPC", "MFPC2", "iP", "HEOL", "NMPC", "LinearMPC", "PI"]
     assert tanks["MFPC"]().loops == mc.MFPC(TANKS_MFPC_LOOPS).loops
     nmpc = tanks["NMPC"]()
     assert isinstance(nmpc, studies.ControlPeriod) and nmpc.control_period == 1.0
@@ -62,7 +61,7 @@ def test_the_full_grids_and_their_axes():
     assert true["k0"] == pytest.approx(7.2e10 * 1.2) and true["dH"] == pytest.approx(-5e4 * 0.8)
     assert [d.value for d in grid[name].disturbances] == [pytest.approx(0.07)]
     plant, controllers, scenarios = studies.cstr_robustness()  # the form `mfpc-casadi compare` takes
-    assert plant.name == "cstr" and len(scenarios) == 63 and len(controllers) == 6
+    assert plant.name == "cstr" and len(scenarios) == 63 and len(controllers) == 7
 
 
 def test_a_grid_runs_noise_free_scenarios_once_and_keeps_the_axes(monkeypatch):

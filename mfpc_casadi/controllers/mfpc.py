@@ -57,6 +57,7 @@ import numpy as np
 
 from .. import signals
 from .. import optimal
+from ..constrained import ConstrainedDesign, ConstrainedProblemError, ConstrainedUltraLocalQP, InputConstraints
 from ..optimal import OptimalControlError, decay_shape, mfpc_closed_form, mfpc_gain
 from ..stability import UPDATE_MODES
 from .base import BatchObservation, ControlSetup, ControllerError, Observation
@@ -204,10 +205,6 @@ class ConstrainedMove:
     """
 
     def __init__(self, loop: MFPCLoop, lower: float, upper: float):
-        from .. import constrained as cons  # TEMP
-
-        ConstrainedDesign, ConstrainedProblemError = cons.ConstrainedDesign, cons.ConstrainedProblemError
-        ConstrainedUltraLocalQP, InputConstraints = cons.ConstrainedUltraLocalQP, cons.InputConstraints
         self.loop = loop
         try:
             constraints = InputConstraints(lower=float(lower), upper=float(upper), rate_limit=loop.rate_limit)
@@ -230,6 +227,7 @@ class ConstrainedMove:
             p, v = optimal.pd_decay_shapes(optimal.pd_decay_rate(loop.alpha, loop.q, loop.r), loop.horizon)
             self._c, self._d = p(times)[2], v(times)[2]
         self.active = False
+        self.failed = False  # the last QP solve failed (the clipped unconstrained move was applied)
 
     def __call__(self, e0: float, a: float, u_prev: float, v0: float, u_free: float) -> float:
         """The move for the error ``e0`` (and ``de/dt = v0``), the frozen ``a`` (minus the
@@ -256,9 +254,14 @@ class ConstrainedMove:
         if inside and math.isfinite(self._step):
             inside = abs(u[0] - u_prev) <= self._step and np.abs(np.diff(u)).max(initial=0.0) <= self._step
         self.active = not inside
+        self.failed = False
         if inside:  # the unconstrained optimum respects the bounds: it is the constrained one
             return u_free
-        return float(self.qp.solve(e0, a, u_prev, v0).u0)
+        plan = self.qp.solve(e0, a, u_prev, v0 if self.loop.order == 2 else 0.0)
+        self.failed = not (plan.success and math.isfinite(plan.u0))
+        if self.failed:  # the QP failed: the clipped unconstrained move (logged as a fallback)
+            return float(np.clip(u_free, c.lower, c.upper))
+        return float(plan.u0)
 
 
 class MFPC(ModelFreeController):
@@ -419,13 +422,21 @@ class MFPC(ModelFreeController):
         else:
             u[self._u_idx] = ip_law(self._a, self._gains(obs.t), e, self._alpha, slope)
             rate_error = None
+        if self._constrained:
+            self._constrained_moves(obs, u, e, slope, rate_error)
+        self._log_references(sp)
+        return u
+
+    def _constrained_moves(self, obs: Observation, u: np.ndarray, e: np.ndarray, slope, rate_error) -> None:
+        """Replace the constrained loops' moves in ``u``; log the QPs' health (solver signals)."""
         for n, move in self._constrained:
             j = self._u_idx[n]
             a = self._a[n] - (0.0 if slope is None else slope[n])
             v0 = 0.0 if rate_error is None else rate_error[n]
             u[j] = move(e[n], a, obs.u_applied[j], v0, u[j])
-        self._log_references(sp)
-        return u
+        failed = any(move.failed for _, move in self._constrained)
+        self.signals[signals.SOLVER_SUCCESS] = 0.0 if failed else 1.0
+        self.signals[signals.FALLBACK] = 1.0 if failed else 0.0
 
     def _play(self, obs: Observation) -> np.ndarray | None:
         """``update="play"``: plan at a control instant, then play the plan's sample averages."""

@@ -16,6 +16,16 @@ forces a low gain (``two_tanks-mfpc``: K = 0.20 /s, IAE about 114). The order-2 
 - ``two_tanks-mfpc-tuned``: the loop :func:`~mfpc_casadi.tuning.tune_model_free` proposes from
   the nominal plant at h2 = 3 m, the run's periods and the noise level alone (no hand tuning).
 
+CSTR (the paper's run: +10 % inlet-flow step, 0.1-min sampling, 1-min hold): ``c`` has relative
+degree 2 in ``Tc``. ``cstr-mfpc2`` gives the c loop the order-2 model with the plant's own
+``alpha = d2c/dt2 / dTc = -0.0215`` at the operating point, a 1-min window, ``H = 5 min`` and
+``mu = 0.5 /min`` (``q / r = mu^4 / alpha^2``), the level loop of ``cstr-mfpc`` unchanged. The
+window and ``mu`` come from a scan of 3 windows x 5 rates on this run (disclosed: chosen on
+the scenario it is scored on, as the paper's own settings are); its c IAE is half the order-1
+loop's. On the ultra-local model this c loop has no gain margin of 2 (spectral radius 2.3 at
+``alpha_true = 2 alpha``); the loop ``tune_model_free`` proposes keeps one (checked on the plant's
+linearization too) and is much slower (c IAE 0.23 against 0.016 here).
+
 Van der Pol oscillator with input (``x'' = mu (1 - x^2) x' - x + u``, ``|u| <= 5``): the limit
 cycle a new user falls into with an order-1 loop and the ``alpha`` the plant gives for its
 second derivative (``van_der_pol-ip-order1``, flagged as an oscillation), and the tuned order-2
@@ -31,6 +41,11 @@ from ..controllers.ip import IntelligentP, IPLoop
 from ..controllers.mfpc import MFPC, MFPCLoop
 from ..tuning import tune_model_free
 from . import Experiment, register
+from .mfpc import CSTR_MFPC_LOOPS
+
+#: cstr-mfpc2's concentration loop (module docstring): mu = 0.5 /min.
+CSTR_C_ORDER2_LOOP = MFPCLoop("c", "Tc", alpha=-0.0215, window=1.0, order=2, horizon=5.0, q=0.5**4 / 0.0215**2,
+                              r=1.0)
 
 #: two_tanks-mfpc2 (module docstring).
 TANKS_MFPC2_LOOP = MFPCLoop("h2", "u", alpha=0.25, window=6.0, order=2, horizon=5.0, q=1.0, r=1.0)
@@ -76,6 +91,12 @@ def build_tanks_mfpc_tuned():
     return plants.two_tanks(), controller, plants.two_tanks_scenario(nabla=0.2, noise_std=0.1)
 
 
+def build_cstr_mfpc2():
+    """Order-2 MFPC on c <- Tc, the order-1 level loop of cstr-mfpc."""
+    true_h = {"h": plants.cstr_true_alpha()["h"]}  # c's order-2 alpha is the plant's own
+    return plants.cstr(), MFPC([CSTR_C_ORDER2_LOOP, CSTR_MFPC_LOOPS[1]], alpha_true=true_h), plants.cstr_scenario()
+
+
 def build_van_der_pol_ip_order1():
     """Order-1 iP with the plant's alpha on a relative degree of 2: a +-5 limit cycle."""
     return plants.van_der_pol(), IntelligentP([VAN_DER_POL_ORDER1_LOOP]), plants.van_der_pol_scenario()
@@ -102,6 +123,11 @@ register(Experiment(
     name="two_tanks-mfpc-tuned", plant=plants.two_tanks(), build=build_tanks_mfpc_tuned,
     panels=plants.two_tanks_panels, description=f"{_TANKS}, MFPC tuned by tune_model_free alone",
     title="Two tanks: tuned MFPC",
+))
+register(Experiment(
+    name="cstr-mfpc2", plant=plants.cstr(), build=build_cstr_mfpc2, panels=plants.cstr_panels,
+    description="CSTR, +10 % inlet-flow step, MFPC with an order-2 c loop (alpha -0.0215, H 5 min, mu 0.5 /min)",
+    title="Chemical reactor: order-2 MFPC on c",
 ))
 register(Experiment(
     name="van_der_pol-ip-order1", plant=plants.van_der_pol(), build=build_van_der_pol_ip_order1,

@@ -1,0 +1,430 @@
+"""Automatic tuning of model-free loops (issue 12): ``mc.tune_model_free``.
+
+The tunings are made from nothing but a plant, an operating point, the loop names, the sample
+time and the control period (and the scenario's noise level), then simulated on the plants:
+the paper's perturbed, noisy two tanks, the CSTR under its inlet-flow step, a Van der Pol
+oscillator. The gain margin is tested on true plants whose input gain is scaled by 0.5, 2 and 4.
+
+"Settled" thresholds (mean |error| over the last 5 % of every constant-set-point segment):
+the tanks: the measurement noise's std, 0.1 m (the loop must filter its noise: the largest
+segment's 0.026 to 0.063 m over seeds 0-4 on the paper's run, 1e-4 m without noise at 0.5x and
+2x, 0.74 to 0.82 m at 4x); the Van der Pol oscillator: 1 % of its set-point span of 2, the oscillation
+detector's amplitude tolerance (0 measured to 4 decimals); the CSTR: 1 % of the output's
+operating value (c: 0.0041 measured at the end of the 50-min run, where the level loop alone
+leaves 0.012; h: 0).
+"""
+
+import dataclasses
+import functools
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+import mfpc_casadi as mc
+from mfpc_casadi import plants
+from mfpc_casadi.estimation import estimator_weights
+from mfpc_casadi.tuning import MARGIN_CAP, RATE_GRID, period_map
+
+TANKS_NOISE = 0.1
+#: Set-points near the tuned level (3 m): the tanks' alpha ~ 1/sqrt(h2) stays within 4 % of the tuned one.
+TANKS_LOCAL = ((0.0, 3.0), (100.0, 3.2), (200.0, 2.8), (300.0, 3.0))
+VDP_POINT = {"x": 0.0, "v": 0.0, "u": 0.0}
+
+
+@functools.lru_cache(maxsize=None)
+def tanks_tuning():
+    tanks = plants.two_tanks()
+    point = tanks.steady_state(fix={"h2": 3.0})
+    return tune(tanks, point, [("h2", "u")], 0.1, 0.1, noise_std=TANKS_NOISE)
+
+
+@functools.lru_cache(maxsize=None)
+def cstr_tuning():
+    return tune(plants.cstr(), plants.cstr_operating_point(), [("c", "Tc"), ("h", "F")], 0.1, 1.0)
+
+
+@functools.lru_cache(maxsize=None)
+def vdp_tuning():
+    return tune(plants.van_der_pol(), VDP_POINT, [("x", "u")], 0.01, 0.01)
+
+
+def tune(*args, **kw):
+    return mc.tune_model_free(*args, **kw)
+
+
+def tanks_with_pump_gain(b):
+    """The nominal tanks with the inflow b u: d2h2/dt2 / du scaled by b."""
+    def ode(x, u, p):
+        q1, q2 = p.k1 * ca.sqrt(ca.fmax(x.h1, 0.0)), p.k2 * ca.sqrt(ca.fmax(x.h2, 0.0))
+        return {"h1": (p.b * u.u - q1) / p.s1, "h2": (q1 - q2) / p.s2}
+    base = plants.two_tanks()
+    return mc.Plant("two_tanks_pump_gain", base.state_names, base.input_names, {**base.params, "b": float(b)}, ode,
+                    outputs=["h2"], bounds={k: (v.lower, v.upper) for k, v in base.bounds.items()})
+
+
+def cstr_with_coolant_gain(b):
+    """The CSTR with the coolant acting as Tc0 + b (Tc - Tc0), Tc0 = 300 K: d2c/dt2 / dTc scaled by
+    b, the operating point still a steady state (scaling U instead changes the reactor's own heat
+    balance and drift too)."""
+    def ode(x, u, p):
+        area = ca.pi * p.r**2
+        rate = p.k0 * ca.exp(-p.EoverR / x.T) * x.c
+        coolant = p.Tc0 + p.b * (u.Tc - p.Tc0)
+        return {"c": p.F0 * (p.c0 - x.c) / (area * x.h) - rate,
+                "T": p.F0 * (p.T0 - x.T) / (area * x.h) - p.dH / (p.rho * p.Cp) * rate
+                + 2 * p.U / (p.r * p.rho * p.Cp) * (coolant - x.T),
+                "h": (p.F0 - u.F) / area}
+    base = plants.cstr()
+    return mc.Plant("cstr_coolant_gain", base.state_names, base.input_names,
+                    {**base.params, "b": float(b), "Tc0": 300.0}, ode, outputs=list(base.output_names),
+                    bounds={k: (v.lower, v.upper) for k, v in base.bounds.items()})
+
+
+def settled(res, tol):
+    """Completed, no sustained oscillation, every segment's final error below ``tol[y]``."""
+    if res.status != "ok":
+        return False
+    outputs = res.metrics().outputs
+    return all(outputs[y].oscillating is False and max(outputs[y].segment_final_abs_errors) < t
+               for y, t in tol.items())
+
+
+TOL = {"tanks": {"h2": TANKS_NOISE}, "vdp": {"x": 0.01 * 2.0}, "cstr": {"c": 0.01 * 0.8778, "h": 0.01 * 0.659}}
+
+
+def plant_and_scenario(name, b=None):
+    """The controller's model and a scenario: the plant's own (b None) or one whose true input
+    gain is scaled by b. The tanks' then stay near the tuned level, without the nabla perturbation
+    and without noise: a margin is about stability, and at 2x the tuned loop's slowest mode is
+    lightly damped (damping ratio 0.06 on the linearization, period 5.0 s), which the 0.1-m noise
+    keeps ringing (period 5.1 s, 0.09 m; flagged as sustained in 1 run of 5 seeds)."""
+    if name == "tanks":
+        if b is None:
+            return plants.two_tanks(), plants.two_tanks_scenario(nabla=0.2, noise_std=TANKS_NOISE)
+        sc = plants.two_tanks_scenario(nabla=0.0, noise_std=0.0, schedule=TANKS_LOCAL)
+        return plants.two_tanks(), dataclasses.replace(sc, true_plant=tanks_with_pump_gain(b))
+    if name == "cstr":
+        sc = plants.cstr_scenario()
+        return plants.cstr(), sc if b is None else dataclasses.replace(sc, true_plant=cstr_with_coolant_gain(b))
+    sc = plants.van_der_pol_scenario()
+    return plants.van_der_pol(), sc if b is None else dataclasses.replace(sc, true_plant=plants.van_der_pol(b=b))
+
+
+TUNINGS = {"tanks": tanks_tuning, "cstr": cstr_tuning, "vdp": vdp_tuning}
+
+
+# ---------------------------------------------------------------- the reduced period map
+
+
+def test_period_map_has_the_stability_modules_spectral_radius():
+    rng = np.random.default_rng(12)
+    for _ in range(60):
+        order, n, m = int(rng.integers(1, 3)), int(rng.integers(3, 25)), int(rng.integers(1, 12))
+        alpha, ratio = float(rng.choice([-1.0, 1.0]) * 10 ** rng.uniform(-2, 1)), float(10 ** rng.uniform(-1, 1))
+        mu = 10 ** rng.uniform(-2, 0) / (m * 0.1)
+        gain, kd = (mu, None) if order == 1 else (mu**2, math.sqrt(2) * mu)
+        reduced = max(abs(np.linalg.eigvals(period_map(order, ratio, gain, kd, n, m, 0.1))))
+        extra = {} if order == 1 else {"order": 2, "derivative_gain": kd}
+        full = mc.spectral_radius(alpha, gain, n * 0.1, 0.1, m * 0.1, alpha_true=ratio * alpha, **extra)
+        assert reduced == pytest.approx(full, abs=1e-9)
+
+
+def test_nominal_radius_is_the_ideal_laws_and_falls_with_the_rate():
+    # c = 1: the estimator is exact, the radius is the ideal sampled law's whatever the window
+    # (order 1 stops short of mu Delta = 1, the deadbeat law: its radius 0 is a defective
+    # eigenvalue, which rounding moves to ~1e-4)
+    for order in (1, 2):
+        radii = []
+        for x in RATE_GRID if order == 2 else RATE_GRID[:-1]:
+            mu = x / 0.5
+            gain, kd = (mu, None) if order == 1 else (mu**2, math.sqrt(2) * mu)
+            if order == 1:
+                ideal = abs(1 - mu * 0.5)
+            else:
+                d = 0.5
+                a = np.array([[1 - d**2 * gain / 2, d - d**2 * kd / 2], [-d * gain, 1 - d * kd]])
+                ideal = max(abs(np.linalg.eigvals(a)))
+            for n in (3, 12, 40):
+                assert max(abs(np.linalg.eigvals(period_map(order, 1.0, gain, kd, n, 5, 0.1)))) == \
+                    pytest.approx(ideal, abs=1e-9)
+            radii.append(ideal)
+        assert np.all(np.diff(radii) < 0)
+
+
+def test_windows_within_one_period_are_the_same_loop():
+    # they all see one held input: F + (c - 1) alpha u exactly, the same map's spectrum
+    for order, c in ((1, 1.7), (2, 0.6), (2, 1.9)):
+        gain, kd = (0.3, None) if order == 1 else (0.09, math.sqrt(2) * 0.3)
+        radii = [max(abs(np.linalg.eigvals(period_map(order, c, gain, kd, n, 10, 0.1)))) for n in range(3, 11)]
+        np.testing.assert_allclose(radii, radii[0], rtol=1e-9)
+    # and are unstable at c = 2 however low the rate (the mode u_next ~ -(c - 1) u)
+    for mu in (1e-3, 1e-2, 0.1):
+        assert max(abs(np.linalg.eigvals(period_map(2, 2.0, mu**2, math.sqrt(2) * mu, 10, 10, 0.1)))) > 1.0
+
+
+# ---------------------------------------------------------------- the plant's linearization
+
+
+def raw_linear_loop(a, b, c, order, alpha, alpha_true_ratio, gain, kd, n, m, ts):
+    """Independent: the held iP/iPD on x' = A x + ratio b u, state [x_c, y_{c-N}..y_{c-1},
+    u_{c-N}..u_{c-1}], one period built by propagating the identity (as the stability module)."""
+    nx = a.shape[0]
+    block = np.zeros((nx + 1, nx + 1))
+    block[:nx, :nx], block[:nx, nx] = a * ts, b * alpha_true_ratio * ts
+    e = expm(block)
+    ad, bd = e[:nx, :nx], e[:nx, nx]
+    dim = nx + 2 * n
+    z = np.eye(dim)
+    x, yh, uh = z[:nx], z[nx:nx + n], z[nx + n:]
+    w = estimator_weights(n, ts, order=order)
+    yw = np.vstack([yh, c @ x])
+    u = w.y_weights @ yw + alpha * (w.u_weights @ uh) + gain * yw[-1]
+    if order == 2:
+        u = u + kd * (w.ydot_y_weights @ yw + alpha * (w.ydot_u_weights @ uh))
+    u = -u / alpha
+    for _ in range(m):
+        yh, uh = np.vstack([yh[1:], c @ x]), np.vstack([uh[1:], u])
+        x = ad @ x + np.outer(bd, u)
+    return max(abs(np.linalg.eigvals(np.vstack([x, yh, uh]))))
+
+
+def test_channel_map_has_the_raw_windows_spectral_radius():
+    import mfpc_casadi.tuning as tuning_module
+
+    rng = np.random.default_rng(3)
+    stiff = np.diag([-1000.0, -1.0, -0.2]) + np.triu(rng.normal(size=(3, 3)), 1)
+    for trial in range(24):
+        a = stiff if trial % 6 == 0 else rng.normal(size=(3, 3)) - 1.5 * np.eye(3)
+        b, c = rng.normal(size=3), rng.normal(size=3)
+        order, alpha = 1, float(c @ b)
+        if trial % 2:  # relative degree 2: c b = 0
+            c = c - (c @ b) / (b @ b) * b
+            order, alpha = 2, float(c @ a @ b)
+        n, m, ratio = int(rng.choice([3, 7, 12, 25])), int(rng.choice([1, 3, 10])), float(10 ** rng.uniform(-0.5, 0.5))
+        mu = 10 ** rng.uniform(-1.5, 0) / (m * 0.1)
+        gain, kd = (mu, None) if order == 1 else (mu**2, math.sqrt(2) * mu)
+        channel = tuning_module._Channel(a, b, c, *tuning_module._zoh(a, b, 0.1))
+        reduced = max(abs(np.linalg.eigvals(tuning_module._channel_map(channel, order, ratio, alpha, gain, kd, n,
+                                                                       m, 0.1))))
+        raw = raw_linear_loop(a, b, c, order, alpha, ratio, gain, kd, n, m, 0.1)
+        assert reduced == pytest.approx(raw, rel=1e-8, abs=1e-10)
+
+
+@pytest.mark.parametrize("name", ["tanks", "vdp"])
+def test_plant_margin_is_a_margin_on_the_linearization(name):
+    # both plants' linearizations are minimal (2 states, reached by u, seen in y)
+    lp, tuning = TUNINGS[name]().loops[0], TUNINGS[name]()
+    plant = plants.two_tanks() if name == "tanks" else plants.van_der_pol()
+    point = plant.steady_state(fix={"h2": 3.0}) if name == "tanks" else VDP_POINT
+    A, B = plant.jacobians(point, point)
+    c = np.eye(2)[plant.state_names.index(lp.output)]
+    n, m = round(lp.window / tuning.sample_time), round(tuning.control_period / tuning.sample_time)
+
+    def rho(ratio):
+        return raw_linear_loop(A, B[:, 0], c, lp.order, lp.alpha, ratio, lp.gain, lp.derivative_gain, n, m,
+                               tuning.sample_time)
+
+    assert rho(1.0) == pytest.approx(lp.plant_radius, abs=1e-8)
+    assert rho(lp.plant_margin) < 1.0 and rho(1.0 / lp.plant_margin) < 1.0
+    assert max(rho(lp.plant_margin * 1.01), rho(1.0 / (lp.plant_margin * 1.01))) >= 1.0
+    assert lp.plant_margin >= tuning.requested_margin
+
+
+def test_minimal_channel_of_the_cstr_keeps_the_transfer_function():
+    # c <- Tc: the level does not depend on Tc (uncontrollable from it), so 2 of the 3 states remain
+    import mfpc_casadi.tuning as tuning_module
+
+    reactor, point = plants.cstr(), plants.cstr_operating_point()
+    A, B = reactor.jacobians(point, point)
+    x, u = tuning_module._split_point(reactor, point)
+    _, alpha = reactor.input_gain("c", "Tc", point, point)
+    channel = tuning_module._linear_channel(reactor, "c", "Tc", x, u, 2, alpha, 0.1)
+    assert channel.a.shape == (2, 2)
+    for s in (0.05j, 0.5j, 2.0 + 1.0j, -3.0):
+        full = (np.eye(3)[0] @ np.linalg.solve(s * np.eye(3) - A, B[:, 0]))
+        minimal = channel.c @ np.linalg.solve(s * np.eye(2) - channel.a, channel.b)
+        assert minimal == pytest.approx(full, rel=1e-9)
+
+
+# ---------------------------------------------------------------- the proposals
+
+
+def test_proposals_follow_the_plants():
+    (h2,) = tanks_tuning().loops
+    tanks = plants.two_tanks()
+    point = tanks.steady_state(fix={"h2": 3.0})
+    p = tanks.params
+    assert h2.order == 2 and h2.alpha == pytest.approx(p["k1"] / (2 * p["s1"] * p["s2"] * math.sqrt(point["h1"])))
+    c, h = cstr_tuning().loops
+    assert (c.order, h.order) == (2, 1)
+    assert h.alpha == pytest.approx(-1 / (math.pi * plants.CSTR_PARAMS["r"] ** 2))
+    assert c.window > 1.0 and h.window > 1.0  # a margin of 2 needs windows beyond the 1-min period
+    (x,) = vdp_tuning().loops
+    assert (x.order, x.alpha) == (2, 1.0)
+    for lp in (h2, c, x):  # the iPD of rate mu and the MFPC with the same first move
+        assert (lp.gain, lp.derivative_gain) == pytest.approx((lp.rate**2, math.sqrt(2) * lp.rate))
+        assert mc.mfpc_pd_gains(lp.alpha, math.inf, lp.q, 1.0) == pytest.approx((lp.gain, lp.derivative_gain))
+    assert mc.mfpc_gain(h.alpha, math.inf, h.q, 1.0) == pytest.approx(h.gain)
+
+
+@pytest.mark.parametrize("name", ["tanks", "cstr", "vdp"])
+def test_predicted_margin_is_a_margin(name):
+    tuning = TUNINGS[name]()
+    for lp in tuning.loops:
+        extra = {} if lp.order == 1 else {"order": 2, "derivative_gain": lp.derivative_gain}
+
+        def rho(ratio):
+            return mc.spectral_radius(lp.alpha, lp.gain, lp.window, tuning.sample_time, tuning.control_period,
+                                      alpha_true=ratio * lp.alpha, **extra)
+
+        assert lp.margin >= tuning.requested_margin
+        for ratio in np.geomspace(1.0 / lp.margin, lp.margin, 11):
+            assert rho(ratio) < 1.0
+        assert lp.margin < MARGIN_CAP
+        assert max(rho(lp.margin * 1.01), rho(1.0 / (lp.margin * 1.01))) >= 1.0
+        assert lp.radius == pytest.approx(rho(1.0), abs=1e-9)
+        assert lp.settling_time == pytest.approx(mc.settling_time(lp.radius, tuning.control_period))
+
+
+def test_input_noise_is_the_laws_fir_gain_and_the_simulated_one():
+    tuning = tanks_tuning()
+    (lp,) = tuning.loops
+    n = round(lp.window / 0.1)
+    w = estimator_weights(n, 0.1, order=2)
+    g = w.y_weights + lp.derivative_gain * w.ydot_y_weights
+    g[-1] += lp.gain
+    assert lp.input_noise == pytest.approx(TANKS_NOISE * np.linalg.norm(g) / lp.alpha, rel=1e-12)
+    u_op = plants.two_tanks().steady_state(fix={"h2": 3.0})["u"]
+    assert lp.input_noise <= u_op / (3 * 2.0)  # default: 3 std within the headroom left at a gain error of 2
+    # the open-loop FIR gain against the closed loop's input on the nominal tanks at rest (3 m):
+    # 0.90-0.95 of it measured (the loop feeds part of the noise back through the inputs' weights)
+    sc = dataclasses.replace(plants.two_tanks_scenario(nabla=0.0, noise_std=TANKS_NOISE, schedule=((0.0, 3.0),)),
+                             duration=300.0)
+    res = mc.simulate(plants.two_tanks(), mc.IntelligentP(tuning.ip_loops()), sc)
+    ratio = np.std(res.series("u")[1000:]) / lp.input_noise
+    assert 0.8 < ratio < 1.0
+    strict = tune(plants.two_tanks(), plants.two_tanks().steady_state(fix={"h2": 3.0}), [("h2", "u")], 0.1, 0.1,
+                  noise_std=TANKS_NOISE, input_noise=0.05).loops[0]
+    assert strict.input_noise <= 0.05 and strict.rate < lp.rate
+
+
+def test_setpoint_step_headroom_keeps_the_van_der_pol_out_of_a_limit_cycle():
+    (lp,) = vdp_tuning().loops
+    assert lp.gain * 0.1 / lp.alpha <= plants.VAN_DER_POL_U_MAX  # default step 0.1 max(|x|, 1)
+    loose = tune(plants.van_der_pol(), VDP_POINT, [("x", "u")], 0.01, 0.01, setpoint_step=0.01).loops[0]
+    assert loose.gain > 5 * lp.gain
+    # the linear margin holds, but the ten-fold gain saturates |u| <= 5 into a limit cycle
+    plant, sc = plant_and_scenario("vdp")
+    res = mc.simulate(plant, mc.IntelligentP([loose.ip_loop()]), sc, oscillation_warning=False)
+    assert res.status == "ok" and res.metrics().outputs["x"].oscillating
+
+
+# ---------------------------------------------------------------- simulations
+
+
+@pytest.mark.parametrize("name", ["tanks", "cstr", "vdp"])
+@pytest.mark.parametrize("controller", ["ip", "mfpc"])
+def test_tuned_loops_control_the_plants(name, controller):
+    tuning = TUNINGS[name]()
+    plant, sc = plant_and_scenario(name)
+    ctrl = mc.IntelligentP(tuning.ip_loops()) if controller == "ip" else mc.MFPC(tuning.mfpc_loops())
+    res = mc.simulate(plant, ctrl, sc)
+    assert settled(res, TOL[name]), res.metrics().outputs
+
+
+@pytest.mark.parametrize("name", ["tanks", "cstr", "vdp"])
+def test_gain_margin_holds_in_simulation_and_4x_agrees_with_the_check(name):
+    tuning = TUNINGS[name]()
+    lp = tuning.loops[0]  # the tanks' h2, the CSTR's c (the coolant scaled), the oscillator's x
+    for b in (0.5, 2.0, 4.0):
+        plant, sc = plant_and_scenario(name, b)
+        res = mc.simulate(plant, mc.IntelligentP(tuning.ip_loops(), check_stability=False), sc,
+                          oscillation_warning=False)
+        verdict = mc.check_loop(f"{lp.output}<-{lp.input}", lp.alpha, lp.gain, lp.window, tuning.sample_time,
+                                tuning.control_period, alpha_true=b * lp.alpha, order=lp.order,
+                                derivative_gain=lp.derivative_gain)
+        if b < 4.0:
+            assert verdict.stable
+        assert settled(res, TOL[name]) == verdict.stable, (b, str(verdict), res.status, res.metrics().outputs)
+
+
+def test_without_the_linearization_the_cstr_margin_fails_as_the_linearization_says():
+    # The ultra-local check alone passes a faster concentration loop (margin 2.07 on its model);
+    # the reactor's thermal mode (-1.06 +- 0.54 i /min), as fast as the 1-min hold, is lumped into F
+    # and the linearized loop is unstable at 2x: so is the simulation (it diverges after the step)
+    reactor, point = plants.cstr(), plants.cstr_operating_point()
+    fast = tune(reactor, point, [("c", "Tc"), ("h", "F")], 0.1, 1.0, check_linearization=False)
+    c = fast.loops[0]
+    assert c.margin >= 2.0 and c.plant_margin is None and c.rate > cstr_tuning().loops[0].rate
+    import mfpc_casadi.tuning as tuning_module
+
+    x, u = tuning_module._split_point(reactor, point)
+    channel = tuning_module._linear_channel(reactor, "c", "Tc", x, u, 2, c.alpha, 0.1)
+    loop = tuning_module._Loop("c", "Tc", 2, c.alpha, 0.1, 10, 2.0, channel)
+    assert tuning_module._radii(loop, c.rate, round(c.window / 0.1), [2.0], plant=True)[0] > 1.0
+    plant, sc = plant_and_scenario("cstr", 2.0)
+    res = mc.simulate(plant, mc.IntelligentP(fast.ip_loops(), check_stability=False), sc, oscillation_warning=False)
+    assert res.status.startswith("diverged")
+
+
+# ---------------------------------------------------------------- bad requests
+
+
+def chain_plant():
+    return mc.Plant("chain", ["x1", "x2", "x3"], ["u"], {},
+                    ode=lambda x, u, p: {"x1": x.x2, "x2": x.x3, "x3": -x.x1 + u.u}, outputs=["x1"])
+
+
+def unreached_plant():
+    return mc.Plant("unreached", ["x1", "x2"], ["u"], {},
+                    ode=lambda x, u, p: {"x1": -x.x1 + u.u, "x2": -x.x2}, outputs=["x1", "x2"])
+
+
+@pytest.mark.parametrize("request_, match", [
+    ((chain_plant(), ({"x1": 0.0, "x2": 0.0, "x3": 0.0}, {"u": 0.0}), [("x1", "u")]), "relative degree 3"),
+    ((unreached_plant(), ({"x1": 0.0, "x2": 0.0}, {"u": 0.0}), [("x2", "u")]), "'u' has no effect on 'x2'"),
+    ((plants.two_tanks(), ({"h1": 2.0, "h2": 3.0}, {"u": 0.8}), [("h1", "u")]), "not a measured output"),
+    ((plants.two_tanks(), ({"h1": 2.0, "h2": 3.0}, {"u": 0.8}), [("h2", "pump")]), "not an input"),
+    ((plants.cstr(), plants.cstr_operating_point(), [("c", "Tc"), ("h", "Tc")]), r"\['Tc'\] appear in more than one"),
+    ((plants.two_tanks(), ({"h1": 2.0, "h2": 3.0}, {"u": 0.8}), []), "loops is empty"),
+    ((plants.two_tanks(), ({"h1": 2.0, "h2": 3.0}, {"u": 0.8}), ["h2"]), "an .output, input. pair"),
+    ((plants.two_tanks(), {"h2": 3.0, "u": 0.8}, [("h2", "u")]), r"lacks \['h1'\]"),
+    ((plants.two_tanks(), ({"h1": 0.0, "h2": 0.0}, {"u": 0.0}), [("h2", "u")]), "no effect"),
+])
+def test_bad_requests_are_refused_clearly(request_, match):
+    plant, point, loops = request_
+    with pytest.raises(mc.TuningError, match=match):
+        tune(plant, point, loops, 0.1, 0.1)
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"margin": 1.0}, "margin must be a finite number > 1"),
+    ({"margin": 0.5}, "margin must be"),
+    ({"margin": math.nan}, "margin must be"),
+    ({"margin": math.inf}, "margin must be"),
+    ({"margin": True}, "margin must be"),
+    ({"noise_std": -0.1}, "noise_std must be"),
+    ({"noise_std": math.nan}, "noise_std must be"),
+    ({"noise_std": 0.1, "input_noise": 0.0}, "input_noise of 'u' must be a positive"),
+    ({"setpoint_step": -1.0}, "setpoint_step of 'h2' must be a positive"),
+    ({"control_period": 0.25}, "not a whole multiple of sample_time"),
+])
+def test_bad_settings_are_refused_clearly(kw, match):
+    tanks = plants.two_tanks()
+    args = {"sample_time": 0.1, "control_period": 0.1, **kw}
+    with pytest.raises(mc.TuningError, match=match):
+        tune(tanks, tanks.steady_state(fix={"h2": 3.0}), [("h2", "u")], **args)
+
+
+def test_unreachable_margin_and_singular_point_say_what_to_change():
+    with pytest.raises(mc.TuningError, match=r"no scanned window and rate .* \[1/4, 4\].*accept a smaller margin"):
+        tune(plants.van_der_pol(), VDP_POINT, [("x", "u")], 0.01, 0.01, margin=4.0)
+    tanks = plants.two_tanks()
+    with pytest.raises(mc.TuningError, match="Jacobian is not finite .* check_linearization=False"):
+        tune(tanks, ({"h1": 1.0, "h2": 0.0}, {"u": 0.6}), [("h2", "u")], 0.1, 0.1)
+    # without the linearization the same point tunes (the ultra-local model needs only alpha)
+    assert tune(tanks, ({"h1": 1.0, "h2": 0.0}, {"u": 0.6}), [("h2", "u")], 0.1, 0.1,
+                check_linearization=False).loops[0].plant_margin is None
