@@ -3,7 +3,8 @@
 Run: ``python benchmarks/mfpc2_seeds.py [--seeds 5]``. Prints, per experiment of
 :mod:`mfpc_casadi.experiments.mfpc2` (and the paper's ``two_tanks-mfpc``), the h2 IAE per seed,
 the worst segment-final error, the level range, the smallest applied input, the saturation
-fraction and whether any run oscillates, on the paper's scenario (nabla = 0.2, noise std 0.1).
+fraction, the input's total variation (the price of a faster loop under noise) and whether any
+run oscillates, on the paper's scenario (nabla = 0.2, noise std 0.1).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     seeds = list(range(parser.parse_args().seeds))
     print(f"{'experiment':30s} {'h2 IAE per seed':>40s} {'mean':>7s} {'final':>6s} {'levels':>13s} "
-          f"{'u min':>6s} {'sat.':>5s} {'osc.':>5s} {'s':>5s}")
+          f"{'u min':>6s} {'sat.':>5s} {'u TV':>6s} {'osc.':>5s} {'s':>5s}")
     for name in NAMES:
         start = time.perf_counter()
         metrics = [r.metrics() for r in seed_runs(name, seeds)]
@@ -44,8 +45,9 @@ def main() -> None:
         u_min = min(m.inputs["u"].min for m in metrics)
         sat = np.mean([m.inputs["u"].saturation_fraction for m in metrics])
         osc = any(m.outputs["h2"].oscillating for m in metrics)
+        tv = np.mean([m.inputs["u"].total_variation for m in metrics])
         print(f"{name:30s} {' '.join(f'{v:6.1f}' for v in iae):>40s} {iae.mean():7.1f} {final:6.3f} "
-              f"{f'[{low:.2f}, {high:.2f}]':>13s} {u_min:6.3f} {sat:5.3f} {str(osc):>5s} "
+              f"{f'[{low:.2f}, {high:.2f}]':>13s} {u_min:6.3f} {sat:5.3f} {tv:6.0f} {str(osc):>5s} "
               f"{time.perf_counter() - start:5.1f}")
 
 

@@ -28,7 +28,7 @@ from .stability import (LoopStability, StabilityError, UnstableLoopWarning, chec
 
 # Model-free control beyond the paper: constraints inside the optimization, tuning, diagnostics.
 from .constrained import (ConstrainedDesign, ConstrainedPlan, ConstrainedProblemError, ConstrainedUltraLocalQP,
-                          InputConstraints)
+                          InputConstraints, graded_pieces)
 from .tuning import LoopTuning, ModelFreeTuning, TuningError, tune_model_free
 from .oscillation import Oscillation, OscillationError, OscillationSettings, OscillationWarning, detect_oscillation
 
@@ -76,6 +76,7 @@ __all__ = [
     "stable_gain_range", "stable_gain_region", "settling_time", "mfpc_pd_gains", "pd_decay_shapes",
     # model-free control beyond the paper
     "InputConstraints", "ConstrainedDesign", "ConstrainedUltraLocalQP", "ConstrainedPlan", "ConstrainedProblemError",
+    "graded_pieces",
     "tune_model_free", "ModelFreeTuning", "LoopTuning", "TuningError",
     "detect_oscillation", "Oscillation", "OscillationSettings", "OscillationError", "OscillationWarning",
     # flatness and HEOL

@@ -5,24 +5,36 @@ In error coordinates ``e = y - y_sp`` with ``F`` frozen at ``a`` over the horizo
 - order 1: ``de/dt = a + alpha u``,
 - order 2: ``d2e/dt2 = a + alpha u`` (state ``(e, de/dt)``).
 
-The horizon ``H`` is split into ``n`` pieces of length ``h = H / n`` (``piece_time``) and the
-input is held on each: ``u = u_k`` on ``[k h, (k + 1) h)``. On piece ``k`` the error is then a
-polynomial of degree ``order`` in ``tau = t - k h``,
+The horizon ``H`` is split into ``n`` pieces of lengths ``h_k`` (``piece_time``: one float ``h``
+for ``n = H / h`` uniform pieces, or the sequence ``(h_0, ..., h_(n-1))`` of a graded mesh,
+e.g. :func:`graded_pieces`), starting at ``t_k = h_0 + ... + h_(k-1)``, and the input is held on
+each: ``u = u_k`` on ``[t_k, t_k + h_k)``. On piece ``k`` the error is then a polynomial of
+degree ``order`` in ``tau = t - t_k``,
 ``e = e_k + w_k tau`` or ``e = e_k + v_k tau + w_k tau^2 / 2`` with ``w_k = a + alpha u_k``, so the
 criterion ``J = int_0^H q e^2 + r u^2 dt`` is, exactly,
 
-``J = sum_k q z_k' M z_k + r h u_k^2``, ``z_k = (e_k, [v_k,] w_k)``,
+``J = sum_k q z_k' M(h_k) z_k + r h_k u_k^2``, ``z_k = (e_k, [v_k,] w_k)``,
 
-with the Gram matrix ``M = int_0^h b(tau) b(tau)' dtau`` of the basis
+with the Gram matrix ``M(h) = int_0^h b(tau) b(tau)' dtau`` of the basis
 ``b = (1, tau)`` (order 1) or ``b = (1, tau, tau^2 / 2)`` (order 2), e.g.
 ``M = [[h, h^2/2], [h^2/2, h^3/3]]`` for order 1. The boundary values ``(e_k, v_k)`` are affine
 in the data ``p = (e0, v0, a)`` and the inputs ``u`` (exact zero-order-hold propagation,
 :func:`piecewise_response`), so ``J = 1/2 u' H u + (G p)' u + p' C p``: the Hessian ``H`` is
 fixed by the design and only the linear term depends on the data (the *condensed* QP).
 
-Constraints: ``lower <= u_k <= upper`` and ``|u_k - u_(k-1)| <= rate_limit h`` with ``u_(-1) =
-u_prev`` (the input applied now; the first move's limit is a bound on ``u_0``, the others are
-rows of the QP), and the terminal ``e(H) = 0`` (order 2 also ``de/dt(H) = 0``). The terminal may
+Graded pieces: a receding-horizon loop applies ``u_0`` for one control period ``T_c`` and
+re-plans, so the first piece should be ``T_c`` long (a longer one averages the optimal input
+over more than what is applied); later pieces only shape the rest of the plan and may be
+longer. :func:`graded_pieces` makes ``h_k = T_c g^k`` (``g >= 1``, summing to ``H``). On the
+tanks (order 2, ``H = 5 s``, ``T_c = 0.1 s``, u >= 0) 15 graded pieces give the first move of 50
+uniform 0.1-s pieces to 2e-3 after a small error and 3e-2 (of 4.3) after a 2-m rise (10 uniform
+0.5-s pieces: 4e-2 and 0.4; 25 of 0.2 s: 1e-2 and 0.12) for ~120 us per daqp solve instead of
+~190 to 300 (benchmarks/bench_constrained.py).
+
+Constraints: ``lower <= u_k <= upper`` and ``|u_k - u_(k-1)| <= rate_limit h_k`` with ``u_(-1) =
+u_prev`` (the input applied now; the move into piece ``k`` is limited by that piece's length;
+the first move's limit ``rate_limit h_0`` is a bound on ``u_0``, the others are rows of the
+QP), and the terminal ``e(H) = 0`` (order 2 also ``de/dt(H) = 0``). The terminal may
 be out of reach within the bounds, so it is soft, with an exact l1 penalty: slacks
 ``s >= |T(u, p)|`` on the terminal rows ``T = (e(H), H de/dt(H))`` (both in the unit of ``e``)
 cost ``rho s + c s^2`` (the small quadratic part keeps the Hessian definite; it only pushes
@@ -35,7 +47,8 @@ norm). Stationarity in an input ``u_k`` that no bound holds gives
 
 per solve (``rho`` enters the linear term only), with ``u_s`` the largest of ``|u_prev|``,
 ``|a| / |alpha|``, ``(|e0| + H |v0|) / (|alpha| H^order)``, the finite bounds and the ends of
-the rate limit's ramps from ``u_prev``, and ``e_s = |e0| + H |v0| + (|a| + |alpha| u_s) H^order``
+the rate limit's ramps from ``u_prev`` (``u_prev +- rate_limit H``), and
+``e_s = |e0| + H |v0| + (|a| + |alpha| u_s) H^order``
 (scales of the optimum's ``|u|`` and ``|e|``); ``terminal_penalty = 1e3`` by default (a larger
 ``rho`` buys nothing and costs digits: the linear term grows against the Hessian).
 
@@ -48,32 +61,35 @@ without a rate limit (a fractional knapsack, see ``_reach_margins``), before the
   solve with the terminal hard (the same QP, slacks capped at 0), whose optimum is the plan. So
   the plan *is* the hard optimum whenever one exists, whatever ``rho``;
 - out of reach: one solve with ``rho_far``, the same bound at the residual-minimal inputs
-  (order 2: those may end in an impulse on the last pieces, ``u ~ (|v0| + |a| H) / (|alpha| h)``,
-  whose sensitivities are ``~ h``, not ``~ H``; order 1: ``rho``), so that the plan is the
+  (order 2: those may end in an impulse on one piece, ``u ~ (|v0| + |a| H) / (|alpha| h)``,
+  whose sensitivities are ``~ h``, not ``~ H``; ``h`` the shortest piece, the safe side of the
+  bound; order 1: ``rho``), so that the plan is the
   smallest residual ``|e(H)| + H |de/dt(H)|`` the constraints allow (e.g. order 1 with the input
   pinned at a bound: ``|e0 + H (a + alpha u_bound)|``) and, among those, the cheapest;
 - not known (order 2 with a rate limit): the hard re-solve decides, and when it is infeasible a
   third solve with ``rho_far`` gives the smallest residual.
 
 The large ``rho_far`` costs digits with daqp (a dual active-set solver that recovers ``u`` from
-the multipliers: ~1e-8 relative on such plans); qpOASES and hpipm keep them.
+the multipliers: ~1e-8 relative on such plans at ``H / h_min = 50``, a few 1e-8 at 200, as
+``rho_far ~ (H / h_min)^2``); qpOASES and hpipm keep them.
 
 An input ``u_prev`` outside ``[lower, upper]`` is moved back by the rate limit; when it lies
-more than one move ``rate_limit h`` outside, ``u_0`` is set to the nearest bound (the bounds win
+more than one move ``rate_limit h_0`` outside, ``u_0`` is set to the nearest bound (the bounds win
 over the rate limit, since nothing else is feasible) and the plan says ``rate_relaxed``.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import casadi as ca
 import numpy as np
 
 from .checks import whole_multiple
-from .controllers.linear_mpc import _QUIET, _silenced_stdout
+from .conic import QUIET_OPTIONS, silenced_stdout
 from .optimal import OptimalControlError, check_ultra_local_problem
 
 
@@ -100,7 +116,7 @@ SNAP_RTOL = 1e-9
 #: the iterative plugins (hpipm, osqp) so that their plans agree with the active-set ones.
 _OPTIONS = {
     "daqp": {},
-    "qpoases": dict(_QUIET["qpoases"]),
+    "qpoases": dict(QUIET_OPTIONS["qpoases"]),
     # hpipm replaces infinite bounds by ``inf``: its default 1e8 stalls the interior point here, so
     # values beyond 1e5 (inputs, slacks) are out of its reach; residuals below 1e-10 too (it stops
     # at its iteration limit); active bounds come out ~1e-6 off (an interior point)
@@ -124,8 +140,8 @@ class InputConstraints:
     upper : float
         ``u_k <= upper`` (``inf``: none); ``lower <= upper`` (equal pins the input).
     rate_limit : float
-        ``|u_k - u_(k-1)| <= rate_limit * piece_time``: the largest slope of the input, in input
-        units per time unit (``inf``: none).
+        ``|u_k - u_(k-1)| <= rate_limit * h_k`` (``h_k`` the length of piece ``k``): the largest
+        slope of the input, in input units per time unit (``inf``: none).
 
     Examples
     --------
@@ -189,13 +205,16 @@ class ConstrainedDesign:
     alpha : float
         The ultra-local model's input gain (finite, non-zero).
     horizon : float
-        ``H``, finite, a whole multiple of ``piece_time``.
+        ``H``, finite (a whole multiple of ``piece_time`` when that is a float).
     q : float
         Weight of ``e^2`` (``>= 0``).
     r : float
         Weight of ``u^2`` (``> 0``).
-    piece_time : float
-        ``h``, the time each input value is held; ``n = H / h`` pieces, ``order <= n <= MAX_PIECES``.
+    piece_time : float or sequence of float
+        The time each input value is held. A float ``h``: ``n = H / h`` uniform pieces. A
+        sequence: the lengths ``h_k`` of the ``n`` pieces in order (positive, finite, summing to
+        ``H`` to ``1e-9`` relative), e.g. :func:`graded_pieces`; stored as a tuple and taken as
+        given (per-piece arithmetic even when the lengths are equal). ``order <= n <= MAX_PIECES``.
     constraints : InputConstraints
         Bounds and rate limit. Default: none.
     terminal_penalty : float
@@ -206,6 +225,10 @@ class ConstrainedDesign:
     --------
     >>> ConstrainedDesign(order=1, alpha=5.0, horizon=5.0, q=1e-4, r=1.0, piece_time=0.1).n_pieces
     50
+    >>> graded = ConstrainedDesign(order=2, alpha=0.25, horizon=5.0, q=1.0, r=1.0,
+    ...                            piece_time=graded_pieces(5.0, first=0.1, n=15))
+    >>> graded.n_pieces, graded.uniform, float(graded.piece_times[0])
+    (15, False, 0.1)
     """
 
     order: int
@@ -213,7 +236,7 @@ class ConstrainedDesign:
     horizon: float
     q: float
     r: float
-    piece_time: float
+    piece_time: float | tuple[float, ...]
     constraints: InputConstraints = InputConstraints()
     terminal_penalty: float = DEFAULT_TERMINAL_PENALTY
 
@@ -230,18 +253,43 @@ class ConstrainedDesign:
         if not isinstance(self.constraints, InputConstraints):
             raise ConstrainedProblemError(
                 f"constraints must be an InputConstraints, got {type(self.constraints).__name__}")
-        _piece_count(self.horizon, self.piece_time, self.order)
+        uniform = np.ndim(self.piece_time) == 0
+        if uniform:
+            _piece_count(self.horizon, self.piece_time, self.order)
+        else:
+            object.__setattr__(self, "piece_time", _piece_lengths(float(self.horizon), self.piece_time, self.order))
         if not (self.terminal_penalty > 0 and math.isfinite(self.terminal_penalty)):
             raise ConstrainedProblemError(
                 f"terminal_penalty must be positive and finite, got {self.terminal_penalty}")
-        for name in ("alpha", "horizon", "q", "r", "piece_time", "terminal_penalty"):
+        for name in ("alpha", "horizon", "q", "r", "terminal_penalty") + (("piece_time",) if uniform else ()):
             object.__setattr__(self, name, float(getattr(self, name)))
         object.__setattr__(self, "order", int(self.order))
 
     @property
+    def uniform(self) -> bool:
+        """Whether ``piece_time`` is one float (uniform pieces) rather than a sequence of lengths."""
+        return isinstance(self.piece_time, float)
+
+    @property
     def n_pieces(self) -> int:
-        """``n = horizon / piece_time`` (a whole number, checked)."""
-        return int(round(self.horizon / self.piece_time))
+        """``n``: ``horizon / piece_time`` (a whole number, checked) or the number of lengths."""
+        if self.uniform:
+            return int(round(self.horizon / self.piece_time))
+        return len(self.piece_time)
+
+    @property
+    def piece_times(self) -> np.ndarray:
+        """The lengths ``h_k`` of the ``n`` pieces (a new array each call)."""
+        if self.uniform:
+            return np.full(self.n_pieces, self.piece_time)
+        return np.array(self.piece_time)
+
+    @property
+    def piece_starts(self) -> np.ndarray:
+        """The pieces' start times ``t_k = h_0 + ... + h_(k-1)``, ``k = 0..n-1`` (uniform: ``k h``)."""
+        if self.uniform:
+            return np.arange(self.n_pieces) * self.piece_time
+        return np.concatenate([[0.0], np.cumsum(self.piece_time[:-1])])
 
 
 def _piece_count(horizon: float, piece_time: float, order: int) -> int:
@@ -256,13 +304,126 @@ def _piece_count(horizon: float, piece_time: float, order: int) -> int:
     return whole_multiple(horizon, piece_time, "horizon", "piece_time", ConstrainedProblemError, minimum=order)
 
 
+def _piece_lengths(horizon: float, lengths, order: int) -> tuple[float, ...]:
+    """The pieces' lengths as a tuple of floats; an error unless positive, summing to ``H``, ``order..MAX_PIECES``."""
+    try:
+        h = np.asarray(lengths, dtype=float)
+    except (TypeError, ValueError):
+        raise ConstrainedProblemError(
+            f"piece_time must be a number or a sequence of numbers, got {lengths!r}") from None
+    if h.ndim != 1:
+        raise ConstrainedProblemError(f"piece_time must be a flat sequence of lengths, got shape {h.shape}")
+    bad = ~(np.isfinite(h) & (h > 0))
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise ConstrainedProblemError(
+            f"piece lengths must be positive and finite, got piece_time[{k}] = {h[k]}")
+    if not order <= h.size <= MAX_PIECES:
+        raise ConstrainedProblemError(
+            f"piece_time has {h.size} piece(s); order {order} needs {order} to MAX_PIECES = {MAX_PIECES} "
+            f"(order 2 meets two terminal conditions: at least two free inputs)")
+    total = math.fsum(h)
+    if abs(total - horizon) > 1e-9 * horizon:
+        raise ConstrainedProblemError(
+            f"the piece lengths sum to {total!r}, not the horizon {horizon}; give lengths that add up "
+            f"to it, e.g. graded_pieces(horizon, first, n)")
+    return tuple(float(x) for x in h)
+
+
+def graded_pieces(horizon: float, first: float, n: int) -> tuple[float, ...]:
+    """Piece lengths for a receding-horizon plan: the first exactly ``first``, then growing geometrically.
+
+    ``h_k = first * g^k`` with the growth ``g >= 1`` that makes the ``n`` lengths sum to the
+    horizon (found by bisection; the last piece takes ``horizon`` minus the others, so that the
+    sum is the horizon to rounding). When ``horizon / first <= n`` no growth is needed: the
+    pieces are ``m = horizon / first`` uniform ones of length ``first`` (``m <= n``), which
+    requires ``horizon`` to be a whole multiple of ``first`` (to ``1e-9`` relative). Otherwise
+    ``n`` pieces of at least ``first`` would not fit, and a shorter last piece would leave an
+    input that the cost hardly sees (its Hessian entry scales with its length), so that is an
+    error.
+
+    Parameters
+    ----------
+    horizon : float
+        ``H``, positive and finite.
+    first : float
+        The first piece's length (the control period of the loop that applies ``u_0``), in
+        ``(0, H]``.
+    n : int
+        The most pieces, ``1..MAX_PIECES``; exactly ``n`` when ``horizon / first > n``.
+
+    Returns
+    -------
+    tuple of float
+        The lengths, for ``ConstrainedDesign(piece_time=...)``.
+
+    Examples
+    --------
+    >>> h = graded_pieces(5.0, first=0.1, n=15)
+    >>> len(h), h[0], round(sum(h), 12), round(h[1] / h[0], 4), round(h[-1], 3)
+    (15, 0.1, 5.0, 1.156, 0.761)
+    >>> graded_pieces(1.0, first=0.25, n=10)                 # horizon / first = 4 <= n: uniform
+    (0.25, 0.25, 0.25, 0.25)
+    """
+    H, f = _positive_finite("horizon", horizon), _positive_finite("first", first)
+    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or not 1 <= n <= MAX_PIECES:
+        raise ConstrainedProblemError(f"n must be an integer in 1..MAX_PIECES = {MAX_PIECES}, got {n!r}")
+    ratio, n = H / f, int(n)
+    m = round(ratio)
+    if abs(ratio - m) <= 1e-9 * max(1.0, ratio) and 1 <= m <= n:
+        return (f,) * m
+    if ratio < 1.0:
+        raise ConstrainedProblemError(f"first {f} is longer than the horizon {H}; use first <= horizon")
+    if n == 1:
+        raise ConstrainedProblemError(
+            f"n = 1: the one piece is the whole horizon {H}, not first {f}; use n >= 2 or first = horizon")
+    if ratio < n:
+        raise ConstrainedProblemError(
+            f"horizon {H} / first {f} = {ratio:.6g} is not a whole number and {n} piece(s) of at least "
+            f"first do not sum to it; use fewer pieces (n < {ratio:.6g}, graded) or a first that divides "
+            f"the horizon (uniform)")
+    g = _growth(ratio, n)
+    lengths = [f * g**k for k in range(n - 1)]
+    return tuple(lengths) + (H - math.fsum(lengths),)
+
+
+def _positive_finite(name: str, value) -> float:
+    """``value`` as a float; a :class:`ConstrainedProblemError` unless positive and finite."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConstrainedProblemError(f"{name} must be a number, got {value!r}") from None
+    if isinstance(value, bool) or not (math.isfinite(v) and v > 0):
+        raise ConstrainedProblemError(f"{name} must be positive and finite, got {value!r}")
+    return v
+
+
+def _growth(ratio: float, n: int) -> float:
+    """``g >= 1`` with ``1 + g + ... + g^(n-1) = ratio`` (``ratio > n >= 2``), by bisection.
+
+    The sum grows with ``g``; it is ``n < ratio`` at ``g = 1`` and ``> g^(n-1)`` everywhere, so
+    the root lies in ``[1, ratio^(1/(n-1))]``. Bisected until the bracket stops shrinking.
+    """
+    powers = np.arange(n)
+    lo, hi = 1.0, ratio ** (1.0 / (n - 1))
+    for _ in range(200):  # 2^-200: far past the ~60 halvings of a double's bracket
+        mid = 0.5 * (lo + hi)
+        if not lo < mid < hi:
+            break
+        if float(np.sum(mid**powers)) < ratio:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
 # ---------------------------------------------------------------------------- the exact maths
-def piecewise_response(order: int, alpha: float, a: float, e0: float, v0: float, inputs, piece_time: float
-                       ) -> tuple[np.ndarray, np.ndarray | None]:
+def piecewise_response(order: int, alpha: float, a: float, e0: float, v0: float, inputs,
+                       piece_time: float | Sequence[float]) -> tuple[np.ndarray, np.ndarray | None]:
     """Errors (and their rates) at the piece boundaries under held inputs: exact ZOH propagation.
 
-    Order 1: ``e_(k+1) = e_k + h w_k``; order 2: ``e_(k+1) = e_k + h v_k + h^2 w_k / 2``,
-    ``v_(k+1) = v_k + h w_k``; ``w_k = a + alpha u_k``.
+    Order 1: ``e_(k+1) = e_k + h_k w_k``; order 2: ``e_(k+1) = e_k + h_k v_k + h_k^2 w_k / 2``,
+    ``v_(k+1) = v_k + h_k w_k``; ``w_k = a + alpha u_k``.
 
     Parameters
     ----------
@@ -278,38 +439,57 @@ def piecewise_response(order: int, alpha: float, a: float, e0: float, v0: float,
         ``de/dt(0)`` (order 2; must be 0 for order 1, whose rate is set by the input).
     inputs : array_like, shape (n,)
         ``u_k``, held on piece ``k``.
-    piece_time : float
-        ``h``.
+    piece_time : float or sequence of float
+        ``h`` (uniform pieces) or the ``n`` lengths ``h_k``.
 
     Returns
     -------
     errors : numpy.ndarray, shape (n + 1,)
-        ``e(k h)``, ``k = 0..n``.
+        ``e(t_k)`` at the boundaries ``t_k = h_0 + ... + h_(k-1)``, ``k = 0..n``.
     error_rates : numpy.ndarray, shape (n + 1,), or None
-        ``de/dt(k h)`` for order 2; None for order 1 (the rate jumps at each boundary).
+        ``de/dt(t_k)`` for order 2; None for order 1 (the rate jumps at each boundary).
 
     Examples
     --------
     >>> e, v = piecewise_response(2, alpha=1.0, a=0.0, e0=0.0, v0=0.0, inputs=[1.0, 1.0], piece_time=1.0)
     >>> e.tolist(), v.tolist()              # e = t^2 / 2, de/dt = t
     ([0.0, 0.5, 2.0], [0.0, 1.0, 2.0])
+    >>> e, v = piecewise_response(2, alpha=1.0, a=0.0, e0=0.0, v0=0.0, inputs=[1.0, 1.0], piece_time=[1.0, 2.0])
+    >>> e.tolist(), v.tolist()              # at t = 0, 1, 3
+    ([0.0, 0.5, 4.5], [0.0, 1.0, 3.0])
     """
     if order not in (1, 2) or isinstance(order, bool):
         raise ConstrainedProblemError(f"order must be 1 or 2, got {order!r}")
-    if not (piece_time > 0 and math.isfinite(piece_time)):
-        raise ConstrainedProblemError(f"piece_time must be positive and finite, got {piece_time}")
+    u = np.asarray(inputs, dtype=float).reshape(-1)
+    h = _lengths_of(piece_time, u.size)
     if order == 1 and v0 != 0:
         raise ConstrainedProblemError(
             f"v0 = {v0}: order 1 has no initial rate (de/dt = a + alpha u_0); leave v0 = 0")
-    return _response(order, float(alpha), float(a), float(e0), float(v0),
-                     np.asarray(inputs, dtype=float).reshape(-1), float(piece_time))
+    return _response(order, float(alpha), float(a), float(e0), float(v0), u, h)
 
 
-def _response(order: int, alpha: float, a: float, e0: float, v0: float, u: np.ndarray, h: float):
+def _lengths_of(piece_time, n: int) -> float | np.ndarray:
+    """``piece_time`` checked: a positive finite float, or ``n`` of them (an array)."""
+    if np.ndim(piece_time) == 0:
+        if not (piece_time > 0 and math.isfinite(piece_time)):
+            raise ConstrainedProblemError(f"piece_time must be positive and finite, got {piece_time}")
+        return float(piece_time)
+    h = np.asarray(piece_time, dtype=float).reshape(-1)
+    if h.size != n:
+        raise ConstrainedProblemError(f"piece_time has {h.size} lengths for {n} inputs; give one per input")
+    if not np.all(np.isfinite(h) & (h > 0)):
+        raise ConstrainedProblemError(f"piece lengths must be positive and finite, got {h.tolist()}")
+    return h
+
+
+def _response(order: int, alpha: float, a: float, e0: float, v0: float, u: np.ndarray, h: float | np.ndarray):
+    """The propagation of :func:`piecewise_response`: ``h`` one float (uniform) or ``n`` lengths."""
     w = a + alpha * u  # d^order e / dt^order on each piece
+    # a float h keeps the uniform pieces' arithmetic (h times the sums), so their plans are unchanged
+    gains = h * np.cumsum(w) if np.ndim(h) == 0 else np.cumsum(h * w)
     if order == 1:
-        return e0 + h * np.concatenate([[0.0], np.cumsum(w)]), None
-    rates = v0 + h * np.concatenate([[0.0], np.cumsum(w)])
+        return e0 + np.concatenate([[0.0], gains]), None
+    rates = v0 + np.concatenate([[0.0], gains])
     steps = h * rates[:-1] + (0.5 * h * h) * w
     return e0 + np.concatenate([[0.0], np.cumsum(steps)]), rates
 
@@ -342,9 +522,9 @@ def piece_gram(order: int, piece_time: float) -> np.ndarray:
     raise ConstrainedProblemError(f"order must be 1 or 2, got {order!r}")
 
 
-def piecewise_cost(order: int, alpha: float, a: float, e0: float, v0: float, inputs, piece_time: float,
-                   q: float, r: float) -> float:
-    """The exact ``J = int_0^H q e^2 + r u^2 dt`` of held inputs (``H = n h``).
+def piecewise_cost(order: int, alpha: float, a: float, e0: float, v0: float, inputs,
+                   piece_time: float | Sequence[float], q: float, r: float) -> float:
+    """The exact ``J = int_0^H q e^2 + r u^2 dt`` of held inputs (``H = h_0 + ... + h_(n-1)``).
 
     Parameters
     ----------
@@ -360,8 +540,8 @@ def piecewise_cost(order: int, alpha: float, a: float, e0: float, v0: float, inp
         ``de/dt(0)`` (0 for order 1).
     inputs : array_like, shape (n,)
         ``u_k``.
-    piece_time : float
-        ``h``.
+    piece_time : float or sequence of float
+        ``h`` (uniform pieces) or the ``n`` lengths ``h_k``.
     q : float
         Weight of ``e^2``.
     r : float
@@ -371,16 +551,21 @@ def piecewise_cost(order: int, alpha: float, a: float, e0: float, v0: float, inp
     --------
     >>> piecewise_cost(1, alpha=1.0, a=0.0, e0=1.0, v0=0.0, inputs=[-1.0], piece_time=1.0, q=3.0, r=0.0)
     1.0
+    >>> piecewise_cost(1, alpha=1.0, a=0.0, e0=0.0, v0=0.0, inputs=[1.0, 0.0], piece_time=[1.0, 2.0], q=0.0, r=1.0)
+    1.0
     """
     u = np.asarray(inputs, dtype=float).reshape(-1)
     errors, rates = piecewise_response(order, alpha, a, e0, v0, u, piece_time)
-    return _cost(order, float(alpha), float(a), errors, rates, u, float(piece_time), float(q), float(r))
+    return _cost(order, float(alpha), float(a), errors, rates, u, _lengths_of(piece_time, u.size), float(q), float(r))
 
 
 def _cost(order, alpha, a, errors, rates, u, h, q, r) -> float:
     cols = [errors[:-1]] + ([rates[:-1]] if order == 2 else []) + [a + alpha * u]
     Z = np.stack(cols, axis=1)
-    return float(q * np.einsum("ki,ij,kj->", Z, piece_gram(order, h), Z) + r * h * (u @ u))
+    if np.ndim(h) == 0:  # uniform: one Gram matrix
+        return float(q * np.einsum("ki,ij,kj->", Z, piece_gram(order, h), Z) + r * h * (u @ u))
+    grams = np.stack([piece_gram(order, hk) for hk in h])
+    return float(q * np.einsum("ki,kij,kj->", Z, grams, Z) + r * (h @ (u * u)))
 
 
 # ---------------------------------------------------------------------------- condensing
@@ -389,10 +574,10 @@ class _Condensed:
     """The linear maps of the condensed QP, on the stacked variables ``x = (u, p)``, ``p = (e0, v0, a)``.
 
     ``errors = E x``, ``error_rates = V x`` (zero rows for order 1), the terminal rows
-    ``(e(H), H de/dt(H)) = T x`` and the cost ``J = q |S x|^2 + r h |u|^2`` (``S`` stacks
-    ``L' z_k`` with ``M = L L'``: a sum of squares, free of cancellation). Every map is linear,
-    so its columns are the responses to unit data, computed by the same :func:`_response` as
-    :func:`piecewise_response` (the QP and the plans cannot disagree).
+    ``(e(H), H de/dt(H)) = T x`` and the cost ``J = q |S x|^2 + r sum_k h_k u_k^2`` (``S``
+    stacks ``L_k' z_k`` with ``M(h_k) = L_k L_k'``: a sum of squares, free of cancellation).
+    Every map is linear, so its columns are the responses to unit data, computed by the same
+    :func:`_response` as :func:`piecewise_response` (the QP and the plans cannot disagree).
     """
 
     E: np.ndarray
@@ -400,16 +585,17 @@ class _Condensed:
     T: np.ndarray
     S: np.ndarray
 
-    def hessian_and_linear(self, q: float, r: float, h: float) -> tuple[np.ndarray, np.ndarray]:
-        """``H`` and ``G`` of ``J = 1/2 u'Hu + (G p)'u + const`` (CasADi's conic convention)."""
+    def hessian_and_linear(self, q: float, r: float, h: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``H`` and ``G`` of ``J = 1/2 u'Hu + (G p)'u + const`` (CasADi's conic convention); ``h``: the lengths."""
         n = self.E.shape[1] - 3
         Su, Sp = self.S[:, :n], self.S[:, n:]
-        H = 2.0 * (q * Su.T @ Su + r * h * np.eye(n))
+        H = 2.0 * (q * Su.T @ Su + np.diag(r * np.broadcast_to(h, (n,))))
         return 0.5 * (H + H.T), 2.0 * q * Su.T @ Sp
 
 
 def _condensed(design: ConstrainedDesign) -> _Condensed:
-    d, n, h = design, design.n_pieces, design.piece_time
+    d, n = design, design.n_pieces
+    h = d.piece_time if d.uniform else d.piece_times  # a float keeps the uniform arithmetic
     columns = np.eye(n + 3)  # unit inputs u_j, then unit e0, v0, a
     E = np.zeros((n + 1, n + 3))
     V = np.zeros((n + 1, n + 3))
@@ -421,7 +607,11 @@ def _condensed(design: ConstrainedDesign) -> _Condensed:
             V[:, j] = rates
         W[:, j] = a + d.alpha * u
     Z = np.stack([E[:-1]] + ([V[:-1]] if d.order == 2 else []) + [W], axis=1)  # (n, order + 1, n + 3)
-    S = np.einsum("ij,kjc->kic", _gram_root(d.order, h).T, Z).reshape(n * (d.order + 1), n + 3)
+    if d.uniform:
+        S = np.einsum("ij,kjc->kic", _gram_root(d.order, h).T, Z)
+    else:  # L_k' z_k with each piece's own root
+        S = np.einsum("kji,kjc->kic", np.stack([_gram_root(d.order, hk) for hk in h]), Z)
+    S = S.reshape(n * (d.order + 1), n + 3)
     T = np.vstack([E[-1]] + ([d.horizon * V[-1]] if d.order == 2 else []))
     return _Condensed(E=E, V=V, T=T, S=S)
 
@@ -450,13 +640,13 @@ class ConstrainedPlan:
     Parameters
     ----------
     inputs : numpy.ndarray, shape (n,)
-        ``u_k``, held on ``[k h, (k + 1) h)``.
-    piece_time : float
-        ``h``.
+        ``u_k``, held on ``[t_k, t_(k+1))``, ``t_k = h_0 + ... + h_(k-1)``.
+    piece_time : float or None
+        ``h`` of a uniform design (``piece_time`` given as a float); None for one given by lengths.
     errors : numpy.ndarray, shape (n + 1,)
-        ``e(k h)`` (exact propagation of ``inputs``).
+        ``e(t_k)`` (exact propagation of ``inputs``).
     error_rates : numpy.ndarray, shape (n + 1,), or None
-        ``de/dt(k h)`` for order 2; None for order 1.
+        ``de/dt(t_k)`` for order 2; None for order 1.
     cost : float
         The exact ``int_0^H q e^2 + r u^2 dt`` of the plan (without the terminal penalty).
     terminal_residual : float
@@ -469,14 +659,17 @@ class ConstrainedPlan:
     success : bool
         Whether the solver succeeded (otherwise ``inputs`` may be NaN: keep the previous plan).
     rate_relaxed : bool
-        ``u_prev`` was more than one move ``rate_limit h`` outside the bounds: ``u_0`` jumps to
+        ``u_prev`` was more than one move ``rate_limit h_0`` outside the bounds: ``u_0`` jumps to
         the nearest bound, beyond the rate limit.
     penalty : float
         The terminal penalty ``rho`` of the solve that gave the plan.
+    piece_times : numpy.ndarray, shape (n,), optional
+        The lengths ``h_k`` (a solver's plans share one read-only array); default (None):
+        ``piece_time`` for every piece (which must then be a float).
     """
 
     inputs: np.ndarray
-    piece_time: float
+    piece_time: float | None
     errors: np.ndarray
     error_rates: np.ndarray | None
     cost: float
@@ -486,6 +679,18 @@ class ConstrainedPlan:
     success: bool = True
     rate_relaxed: bool = False
     penalty: float = math.nan
+    piece_times: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.piece_times is None:
+            if self.piece_time is None:
+                raise ConstrainedProblemError("a plan needs piece_time (uniform) or piece_times (the lengths)")
+            object.__setattr__(self, "piece_times", np.full(len(self.inputs), float(self.piece_time)))
+
+    @property
+    def times(self) -> np.ndarray:
+        """The piece boundaries ``t_k``, ``k = 0..n`` (where ``errors`` are given)."""
+        return np.concatenate([[0.0], np.cumsum(self.piece_times)])
 
     @property
     def u0(self) -> float:
@@ -499,40 +704,47 @@ def _reach_margins(design: ConstrainedDesign, Tu: np.ndarray, target, lo0, hi0) 
 
     In the unit of ``e``; an empty list where no closed form is at hand (order 2 with a rate
     limit: the hard re-solve decides). Order 1: ``e(H)`` spans the interval between the inputs'
-    extreme envelopes ``min(upper, hi0 + k step)`` and ``max(lower, lo0 - k step)`` (each a
-    feasible sequence, and pointwise extreme). Order 2 without a rate limit: ``H de/dt(H)`` fixes
-    ``sum u = S``, and over ``{sum u = S}`` in the box ``e(H)`` is extreme when the input's mass
-    comes first or last (``T_u``'s ``e(H)`` row is monotone in ``k``: a fractional knapsack).
+    extreme envelopes ``min(upper, hi0 + R_k)`` and ``max(lower, lo0 - R_k)``,
+    ``R_k = rate_limit (h_1 + ... + h_k)`` (each a feasible sequence, and pointwise extreme).
+    Order 2 without a rate limit: ``H de/dt(H)`` fixes the mass ``sum w_k u_k = S`` (``w_k = h_k
+    / h_0``), and over that plane in the box ``e(H)`` is extreme when the mass comes first or
+    last (``e(H)``'s weight per unit of mass, proportional to ``H - t_k - h_k / 2``, falls with
+    ``k``: a fractional knapsack). Uniform pieces have ``w_k = 1``: the same arithmetic as without weights.
     """
     c, n = design.constraints, Tu.shape[1]
+    h = design.piece_times
     if design.order == 1:
-        kstep = _multiples(c.rate_limit * design.piece_time, n)
-        ends = [Tu[0, 0] * ca.sum1(ca.fmin(c.upper, hi0 + kstep)), Tu[0, 0] * ca.sum1(ca.fmax(c.lower, lo0 - kstep))]
+        # R_k as multiples of the first move's limit (uniform: k rate h, exactly)
+        ramps = np.concatenate([[0.0], np.cumsum(h[1:] / h[0]) * (c.rate_limit * h[0])])
+        envelopes = [ca.fmin(c.upper, hi0 + ramps), ca.fmax(c.lower, lo0 - ramps)]
+        if design.uniform:  # every piece adds alpha h to e(H)
+            ends = [Tu[0, 0] * ca.sum1(env) for env in envelopes]
+        else:
+            ends = [ca.dot(ca.DM(Tu[0]), env) for env in envelopes]
         return [target[0] - ca.fmin(*ends), ca.fmax(*ends) - target[0]]
     if c.rate_limited:
         return []
     if not c.bounded:
         return [ca.DM(math.inf)]
-    gain = Tu[1, 0]  # H alpha h: every piece adds the same to H de/dt(H)
-    S = target[1] / gain
-    ends = [ca.dot(ca.DM(Tu[0]), _filled(S, c.lower, c.upper, n, early)) for early in (True, False)]
+    gain = Tu[1, 0]  # H alpha h_0: what u_0 adds to H de/dt(H); piece k adds w_k times that
+    w = Tu[1] / gain
+    S, mass = target[1] / gain, float(np.sum(w))
+    ends = [ca.dot(ca.DM(Tu[0]), _filled(S, c.lower, c.upper, w, early)) for early in (True, False)]
     return [target[0] - ca.fmin(*ends), ca.fmax(*ends) - target[0],
-            abs(gain) * (S - n * c.lower), abs(gain) * (n * c.upper - S)]
+            abs(gain) * (S - mass * c.lower), abs(gain) * (mass * c.upper - S)]
 
 
-def _filled(S, lower: float, upper: float, n: int, early: bool):
-    """The inputs in ``[lower, upper]`` summing to ``S`` with their mass first (``early``) or last."""
+def _filled(S, lower: float, upper: float, w: np.ndarray, early: bool):
+    """The inputs in ``[lower, upper]`` with ``sum w_k u_k = S``, their mass first (``early``) or last."""
     width = upper - lower
-    kw = _multiples(width, n)  # k * width of piece k: the room the pieces before it hold
+    mass, room = float(np.sum(w)), w * width  # piece k holds w_k width of mass
+    # the room of the pieces before / after piece k (0, not 0 * inf, where there are none)
+    before = np.concatenate([[0.0], np.cumsum(w)[:-1] * width])
+    after = np.concatenate([np.cumsum(w[::-1])[:-1][::-1] * width, [0.0]])
     if math.isfinite(lower):  # excess over the lower bound, first pieces first
-        return lower + ca.fmin(ca.fmax(S - n * lower - (kw if early else kw[::-1]), 0.0), width)
+        return lower + ca.fmin(ca.fmax(S - mass * lower - (before if early else after), 0.0), room) / w
     # deficit under the upper bound, last pieces first
-    return upper - ca.fmin(ca.fmax(n * upper - S - (kw[::-1] if early else kw), 0.0), width)
-
-
-def _multiples(x: float, n: int) -> np.ndarray:
-    """``(0, x, 2 x, ..., (n - 1) x)``, with ``0`` (not ``0 * inf``) first."""
-    return np.concatenate([[0.0], np.arange(1, n) * x])
+    return upper - ca.fmin(ca.fmax(mass * upper - S - (after if early else before), 0.0), room) / w
 
 
 def _onto_bounds(u: ca.MX, lo: ca.MX, hi: ca.MX) -> ca.MX:
@@ -598,10 +810,15 @@ class ConstrainedUltraLocalQP:
             raise ConstrainedProblemError(f"this CasADi build has no conic plugin {solver!r}; use another of {SOLVERS}")
         self.design, self.solver_name = design, solver
         self.n_pieces = design.n_pieces
+        self._h = design.piece_times  # the lengths h_k (uniform: n times the float, exactly)
+        self._h.setflags(write=False)  # shared by every plan's piece_times
+        # as Python floats: numpy scalars in the per-solve arithmetic cost more than the solver
+        self._h0, self._h_min = float(self._h[0]), float(self._h.min())
+        self._piece_time = design.piece_time if design.uniform else None  # the plans' piece_time
         maps = _condensed(design)
         qp = self._conic(maps, solver, solver_options)
         self._plan = self._plan_function(qp, maps)
-        with _silenced_stdout(True):  # the first call allocates the solver's memory (and prints)
+        with silenced_stdout(True):  # the first call allocates the solver's memory (and prints)
             self._plan([0.0, 0.0, 0.0, 0.0, 1.0, 1.0, math.inf])
 
     def _constraint_matrix(self, maps: _Condensed) -> np.ndarray:
@@ -620,7 +837,7 @@ class ConstrainedUltraLocalQP:
 
     def _conic(self, maps: _Condensed, solver: str, solver_options) -> ca.Function:
         d, n, no = self.design, self.n_pieces, self.design.order
-        H, G = maps.hessian_and_linear(d.q, d.r, d.piece_time)
+        H, G = maps.hessian_and_linear(d.q, d.r, self._h)
         Hfull = np.zeros((n + no, n + no))
         Hfull[:n, :n] = H
         Hfull[n:, n:] = 2.0 * _slack_weight(d) * np.eye(no)
@@ -631,7 +848,7 @@ class ConstrainedUltraLocalQP:
             opts.update(N=0, nx=[n + no], nu=[0], ng=[A.shape[0]])
         opts.update(dict(solver_options or {}))
         structure = {"h": ca.DM(Hfull).sparsity(), "a": ca.sparsify(ca.DM(A)).sparsity()}
-        with _silenced_stdout(True):  # qpOASES prints a banner when built, whatever its printLevel
+        with silenced_stdout(True):  # qpOASES prints a banner when built, whatever its printLevel
             try:
                 return ca.conic("constrained_ultra_local_qp", solver, structure, opts)
             except RuntimeError as err:
@@ -641,7 +858,7 @@ class ConstrainedUltraLocalQP:
         """``data = (e0, v0, a, u_prev, rho, rho_far, slack_cap) -> out``, one vector (read by :meth:`_unpack`).
 
         ``out`` holds a finiteness check, the cost, ``max|e_k|``, ``max|u_k|``, the distances to
-        the bounds and the rate limit, the penalty used (``rho_far`` when the margins prove the
+        the bounds, the smallest room to a rate limit (``<= 0``: one is active), the penalty used (``rho_far`` when the margins prove the
         terminal out of reach), the smallest margin (NaN: no closed form), then the inputs, the
         errors (and rates): the QP, the plan's propagation and the checks in one call into C++.
         """
@@ -649,7 +866,8 @@ class ConstrainedUltraLocalQP:
         cons = d.constraints
         data = ca.MX.sym("data", 7)
         p, u_prev, cap = data[:3], data[3], data[6]
-        step = cons.rate_limit * d.piece_time
+        steps = cons.rate_limit * self._h  # the largest move into each piece
+        step = steps[0]
         # u_0's rate interval around u_prev, moved onto the nearest bound when it misses [lower, upper]
         lo0 = ca.fmin(ca.fmax(cons.lower, u_prev - step), cons.upper)
         hi0 = ca.fmax(ca.fmin(cons.upper, u_prev + step), cons.lower)
@@ -662,7 +880,7 @@ class ConstrainedUltraLocalQP:
         rho = data[4]
         if margins:
             rho = ca.if_else(ca.mmin(ca.vertcat(*margins)) < -TERMINAL_RTOL * scale, data[5], rho)
-        rate = ca.DM.ones(self._rate_rows) * step
+        rate = ca.DM(steps[1:1 + self._rate_rows])
         inf = ca.DM.inf(no)
         sol = qp(h=ca.DM(self._H), g=ca.vertcat(ca.mtimes(ca.DM(self._G), p), rho * ca.DM.ones(no)),
                  a=ca.DM(self._A), lbx=lbx, ubx=ubx, lba=ca.vertcat(-rate, target, -inf),
@@ -671,12 +889,19 @@ class ConstrainedUltraLocalQP:
         x = ca.vertcat(u, p)
         errors = ca.mtimes(ca.DM(maps.E), x)
         rates = [ca.mtimes(ca.DM(maps.V), x)] if no == 2 else []
-        cost = d.q * ca.sumsqr(ca.mtimes(ca.DM(maps.S), x)) + d.r * d.piece_time * ca.sumsqr(u)
+        if d.uniform:
+            input_cost = d.r * d.piece_time * ca.sumsqr(u)
+        else:
+            input_cost = d.r * ca.dot(ca.DM(self._h), u * u)
+        cost = d.q * ca.sumsqr(ca.mtimes(ca.DM(maps.S), x)) + input_cost
+        u_max = ca.mmax(ca.fabs(u))
+        # a move at its limit to ACTIVE_RTOL: the room (limit - tolerance) - move is <= 0 (exact in sign)
+        u_tol = ACTIVE_RTOL * ca.fmax(ca.fmax(1.0, ca.fabs(u_prev)), u_max)
         moves = ca.fabs(u - ca.vertcat(u_prev, u[:-1]))
         # the scalars first (read as Python floats: numpy calls cost more than the solver here)
         scalars = [ca.sum1(u) + ca.sum1(errors) + cost,  # finite iff the plan is
-                   cost, ca.mmax(ca.fabs(errors)), ca.mmax(ca.fabs(u)), ca.mmin(u - cons.lower),
-                   ca.mmin(cons.upper - u), ca.mmax(moves), rho,
+                   cost, ca.mmax(ca.fabs(errors)), u_max, ca.mmin(u - cons.lower),
+                   ca.mmin(cons.upper - u), ca.mmin((ca.DM(steps) - u_tol) - moves), rho,
                    ca.mmin(ca.vertcat(*margins)) if margins else ca.DM(math.nan)]
         return ca.Function("constrained_ultra_local_plan", [data], [ca.vertcat(*scalars, u, errors, *rates)])
 
@@ -684,8 +909,9 @@ class ConstrainedUltraLocalQP:
         """The exact-penalty weights ``(rho, rho_far)`` of a solve with these data (module docstring).
 
         ``rho`` for a terminal within reach; ``rho_far`` for one out of reach (order 2: its
-        residual-minimal inputs may be an impulse on the last pieces, ``u ~ 1 / h``, whose
-        terminal sensitivities are ``~ h`` instead of ``~ H``; order 1: ``rho``).
+        residual-minimal inputs may be an impulse on one piece, ``u ~ 1 / h``, whose terminal
+        sensitivities are ``~ h`` instead of ``~ H``, with ``h`` the shortest piece, the safe
+        side; order 1: ``rho``).
 
         Parameters
         ----------
@@ -699,9 +925,10 @@ class ConstrainedUltraLocalQP:
             ``de/dt(0)`` (order 2).
         """
         d, c = self.design, self.design.constraints
-        H, h, al, order = d.horizon, d.piece_time, abs(d.alpha), d.order
+        H, h, al, order = d.horizon, self._h_min, abs(d.alpha), d.order
         e_ref = abs(e0) + H * abs(v0)
-        ramp = self.n_pieces * c.rate_limit * h  # how far the rate limit lets the inputs go
+        # how far the rate limit lets the inputs go (uniform: the n h of the previous arithmetic)
+        ramp = self.n_pieces * c.rate_limit * d.piece_time if d.uniform else c.rate_limit * H
         reach = (min(c.upper, u_prev + ramp), max(c.lower, u_prev - ramp), c.lower, c.upper)
         u_s = max([abs(u_prev), abs(a) / al, e_ref / (al * H**order)] + [abs(b) for b in reach if math.isfinite(b)])
         e_s = e_ref + (abs(a) + al * u_s) * H**order
@@ -748,7 +975,7 @@ class ConstrainedUltraLocalQP:
         if plan.success and plan.terminal_residual > 0 and reachable is not False:
             # rho was below the hard multipliers, or the terminal is out of reach: the hard QP decides
             # (qpOASES has been seen printing its infeasibility errors on stdout, whatever printLevel)
-            with _silenced_stdout(self.solver_name == "qpoases"):
+            with silenced_stdout(self.solver_name == "qpoases"):
                 hard, _ = self._solve_once(data, 0.0)
             if hard.success:
                 return hard
@@ -771,7 +998,7 @@ class ConstrainedUltraLocalQP:
     def _unpack(self, out: list, data: list, status: str) -> tuple[ConstrainedPlan, bool | None]:
         d, n = self.design, self.n_pieces
         e0, v0, a, u_prev = data[:4]
-        _, cost, e_max, u_max, below, above, move, rho, margin = out[:9]
+        _, cost, e_max, u_max, below, above, rate_room, rho, margin = out[:9]
         u, errors = np.array(out[9:9 + n]), np.array(out[9 + n:10 + 2 * n])
         rates = np.array(out[10 + 2 * n:]) if d.order == 2 else None
         residual = abs(errors[-1]) + (d.horizon * abs(rates[-1]) if d.order == 2 else 0.0)
@@ -779,22 +1006,23 @@ class ConstrainedUltraLocalQP:
         e_tol = TERMINAL_RTOL * max(abs(e0) + d.horizon * abs(v0), e_max, abs(a) * d.horizon**d.order)
         u_tol = ACTIVE_RTOL * max(1.0, abs(u_prev), u_max)
         c = d.constraints
-        step = c.rate_limit * d.piece_time
+        step = c.rate_limit * self._h0  # the first move's limit
         plan = ConstrainedPlan(
-            inputs=u, piece_time=d.piece_time, errors=errors, error_rates=rates, cost=cost,
+            inputs=u, piece_time=self._piece_time, errors=errors, error_rates=rates, cost=cost,
             terminal_residual=0.0 if residual <= e_tol else float(residual),
-            active=below <= u_tol or above <= u_tol or move >= step - u_tol, status=status, success=True,
-            rate_relaxed=u_prev > c.upper + step or u_prev < c.lower - step, penalty=rho)
+            active=below <= u_tol or above <= u_tol or rate_room <= 0.0, status=status, success=True,
+            rate_relaxed=u_prev > c.upper + step or u_prev < c.lower - step, penalty=rho,
+            piece_times=self._h)
         return plan, (None if math.isnan(margin) else margin >= -e_tol)
 
     def _failed(self, status: str, rho: float) -> ConstrainedPlan:
         n = self.n_pieces
         nan = np.full(n + 1, math.nan)
-        return ConstrainedPlan(np.full(n, math.nan), self.design.piece_time, nan,
+        return ConstrainedPlan(np.full(n, math.nan), self._piece_time, nan,
                                nan.copy() if self.design.order == 2 else None, math.nan, math.nan, False,
-                               status, success=False, penalty=rho)
+                               status, success=False, penalty=rho, piece_times=self._h)
 
     def __repr__(self) -> str:
         d = self.design
-        return (f"ConstrainedUltraLocalQP(order={d.order}, n_pieces={self.n_pieces}, piece_time={d.piece_time:g}, "
-                f"solver={self.solver_name!r})")
+        pieces = f"piece_time={d.piece_time:g}" if d.uniform else f"piece_times={self._h[0]:g}..{self._h[-1]:g}"
+        return f"ConstrainedUltraLocalQP(order={d.order}, n_pieces={self.n_pieces}, {pieces}, solver={self.solver_name!r})"

@@ -5,7 +5,10 @@ ramps (no stepping), the cost by Gauss–Legendre quadrature of that error (exac
 polynomial pieces), the QP's Hessian and terminal rows recovered from those by polarization,
 the equality-constrained optimum by a numpy KKT solve, collocation with the same bounds
 (:class:`~mfpc_casadi.collocation.CollocationOCP`, IPOPT), SLSQP for rate limits, an LP for the
-smallest reachable terminal residual, and the closed form as the pieces shrink.
+smallest reachable terminal residual, and the closed form as the pieces shrink. Graded
+(non-uniform) pieces: the same references on the same mesh (the superposed ramps and the
+quadrature take any piece lengths); collocation meshes are uniform, so SLSQP on the
+quadrature's cost stands in for it where bounds are active.
 """
 
 import inspect
@@ -14,27 +17,37 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
-from scipy.optimize import linprog, minimize
+from scipy.optimize import brentq, linprog, minimize
 
 from mfpc_casadi.collocation import CollocationOCP
 from mfpc_casadi.constrained import (MAX_PIECES, SOLVERS, ConstrainedDesign, ConstrainedPlan, ConstrainedProblemError,
-                                     ConstrainedUltraLocalQP, InputConstraints, piecewise_cost, piecewise_response)
+                                     ConstrainedUltraLocalQP, InputConstraints, graded_pieces, piecewise_cost,
+                                     piecewise_response)
 from mfpc_casadi.optimal import mfpc_closed_form
 
 
 # ---------------------------------------------------------------------------- independent references
+def piece_starts(h, n):
+    """The pieces' start times and lengths: ``h`` one length (uniform) or ``n`` of them."""
+    if np.ndim(h) == 0:
+        return np.arange(n) * h, np.full(n, float(h))
+    h = np.asarray(h, float)
+    return np.concatenate([[0.0], np.cumsum(h)[:-1]]), h
+
+
 def superposed_error(order, alpha, a, e0, v0, inputs, h, t):
     """``e(t)`` (and ``de/dt``) as ``e0 + v0 t`` plus one ramp per held input: no recursion."""
     u = np.asarray(inputs, float)
     t = np.asarray(t, float)[..., None]
-    starts = np.arange(u.size) * h
+    starts, lengths = piece_starts(h, u.size)
     w = a + alpha * u
 
     def ramp(s, p):  # int of the unit step, p times
         return np.maximum(s, 0.0) ** p / math.factorial(p)
 
-    e = e0 + v0 * t[..., 0] + np.sum(w * (ramp(t - starts, order) - ramp(t - starts - h, order)), axis=-1)
-    rate = v0 + np.sum(w * (ramp(t - starts, 1) - ramp(t - starts - h, 1)), axis=-1) if order == 2 else None
+    ends = starts + lengths
+    e = e0 + v0 * t[..., 0] + np.sum(w * (ramp(t - starts, order) - ramp(t - ends, order)), axis=-1)
+    rate = v0 + np.sum(w * (ramp(t - starts, 1) - ramp(t - ends, 1)), axis=-1) if order == 2 else None
     return e, rate
 
 
@@ -42,9 +55,10 @@ def quadrature_cost(order, alpha, a, e0, v0, inputs, h, q, r):
     """``int q e^2 + r u^2`` by 4-point Gauss–Legendre on every piece (exact up to degree 7)."""
     x, wq = np.polynomial.legendre.leggauss(4)
     u = np.asarray(inputs, float)
-    t = (np.arange(u.size)[:, None] + (x[None, :] + 1) / 2) * h
+    starts, lengths = piece_starts(h, u.size)
+    t = starts[:, None] + (x[None, :] + 1) / 2 * lengths[:, None]
     e, _ = superposed_error(order, alpha, a, e0, v0, u, h, t)
-    return float(np.sum(q * e**2 @ (wq / 2) * h) + r * h * u @ u)
+    return float(q * np.sum(e**2 @ (wq / 2) * lengths) + r * np.sum(lengths * u * u))
 
 
 def quadratic_model(order, alpha, a, e0, v0, n, h, q, r):
@@ -63,9 +77,11 @@ def quadratic_model(order, alpha, a, e0, v0, n, h, q, r):
 
 def terminal_rows(order, alpha, a, e0, v0, n, h):
     """``(e(H), H de/dt(H)) = T u + t0`` from the superposed error (columns: unit inputs)."""
+    H = float(np.sum(piece_starts(h, n)[1]))
+
     def terminal(u):
-        e, rate = superposed_error(order, alpha, a, e0, v0, u, h, n * h)
-        return np.array([e] + ([n * h * rate] if order == 2 else []))
+        e, rate = superposed_error(order, alpha, a, e0, v0, u, h, H)
+        return np.array([e] + ([H * rate] if order == 2 else []))
 
     t0 = terminal(np.zeros(n))
     return np.column_stack([terminal(col) - t0 for col in np.eye(n)]), t0
@@ -91,9 +107,11 @@ def collocation_inputs(order, alpha, a, e0, v0, H, n, q, r, lower, upper):
     return sol.u_values[:, 0]
 
 
-def solve(order=1, alpha=5.0, H=5.0, q=1e-4, r=1.0, n=10, constraints=InputConstraints(), solver="daqp", **data):
-    design = ConstrainedDesign(order=order, alpha=alpha, horizon=H, q=q, r=r, piece_time=H / n,
-                               constraints=constraints)
+def solve(order=1, alpha=5.0, H=5.0, q=1e-4, r=1.0, n=10, constraints=InputConstraints(), solver="daqp",
+          pieces=None, **data):
+    """A plan of ``n`` uniform pieces, or of the lengths ``pieces`` (then ``n`` is ignored)."""
+    design = ConstrainedDesign(order=order, alpha=alpha, horizon=H, q=q, r=r,
+                               piece_time=H / n if pieces is None else pieces, constraints=constraints)
     return ConstrainedUltraLocalQP(design, solver=solver).solve(**data)
 
 
@@ -198,17 +216,41 @@ def test_every_plugin_gives_the_same_plan(solver):
 
 # ---------------------------------------------------------------------------- rate limits
 def slsqp_reference(Q, b, T, t0, lower, upper, step, u_prev, guess):
+    """``min u'Qu + 2 b'u`` with ``T u + t0 = 0``, the box and the moves ``|u_k - u_(k-1)| <= step_k``."""
     n = Q.shape[0]
+    step = np.broadcast_to(step, (n,))  # one limit, or one per move (graded pieces)
     D = np.eye(n) - np.eye(n, k=-1)  # moves u_k - u_(k-1); row 0 is u_0 (u_prev on the right)
     shift = np.zeros(n)
     shift[0] = u_prev
-    cons = [{"type": "eq", "fun": lambda u: T @ u + t0, "jac": lambda u: T},
-            {"type": "ineq", "fun": lambda u: step - (D @ u - shift), "jac": lambda u: -D},
-            {"type": "ineq", "fun": lambda u: step + (D @ u - shift), "jac": lambda u: D}]
+    cons = [{"type": "eq", "fun": lambda u: T @ u + t0, "jac": lambda u: T}]
+    if np.all(np.isfinite(step)):
+        cons += [{"type": "ineq", "fun": lambda u: step - (D @ u - shift), "jac": lambda u: -D},
+                 {"type": "ineq", "fun": lambda u: step + (D @ u - shift), "jac": lambda u: D}]
     res = minimize(lambda u: u @ Q @ u + 2 * b @ u, guess, jac=lambda u: 2 * Q @ u + 2 * b, method="SLSQP",
                    bounds=[(lower, upper)] * n, constraints=cons, options={"ftol": 1e-10, "maxiter": 500})
     assert res.success, res.message
     return res.x
+
+
+def active_set_optimum(Q, b, T, t0, lower, upper, guess, tol=1e-5):
+    """The KKT solve with the bounds ``guess`` is within ``tol`` of held, certified optimal.
+
+    ``min u'Qu + 2 b'u`` subject to ``T u + t0 = 0`` and those inputs on their bounds (numpy);
+    asserted: the free inputs inside the box and every held bound's multiplier of the right
+    sign (then the convex problem's KKT conditions hold: the optimum, to rounding).
+    """
+    n = Q.shape[0]
+    at_lower, at_upper = guess <= lower + tol, guess >= upper - tol
+    held = np.flatnonzero(at_lower | at_upper)
+    C = np.vstack([T, np.eye(n)[held]])
+    d = np.concatenate([-t0, np.where(at_lower[held], lower, upper)])
+    m = C.shape[0]
+    sol = np.linalg.solve(np.block([[2 * Q, C.T], [C, np.zeros((m, m))]]), np.concatenate([-2 * b, d]))
+    u, mult = sol[:n], sol[n + T.shape[0]:]   # 2Qu + 2b + T'nu + sum mult_i e_i = 0
+    free = np.setdiff1d(np.arange(n), held)
+    assert np.all(u[free] > lower) and np.all(u[free] < upper)
+    assert np.all(mult[at_lower[held]] <= 0) and np.all(mult[at_upper[held]] >= 0), mult
+    return u
 
 
 def test_rate_limit_respected_active_and_optimal():
@@ -305,16 +347,20 @@ def test_a_penalty_too_small_falls_back_to_the_hard_terminal():
 
 
 def smallest_residual_with_rates(T, t0, lower, upper, step, u_prev):
-    """The LP above with the rate rows and u_0's interval around u_prev (nearest bound beyond reach)."""
+    """The LP above with the rate rows and u_0's interval around u_prev (nearest bound beyond reach).
+
+    ``step``: the largest move, one for all or one per move ``u_k - u_(k-1)`` (graded pieces).
+    """
     m, n = T.shape
+    step = np.broadcast_to(np.asarray(step, float), (n,))
     D = (np.eye(n) - np.eye(n, k=-1))[1:]
     rows = [np.block([[T, -np.eye(m)], [-T, -np.eye(m)]])]
     rhs = [np.concatenate([-t0, t0])]
-    if math.isfinite(step):
+    if np.all(np.isfinite(step)):
         rows += [np.hstack([D, np.zeros((n - 1, m))]), np.hstack([-D, np.zeros((n - 1, m))])]
-        rhs += [np.full(n - 1, step), np.full(n - 1, step)]
-    lo0 = min(max(lower, u_prev - step), upper)
-    hi0 = max(min(upper, u_prev + step), lower)
+        rhs += [step[1:], step[1:]]
+    lo0 = min(max(lower, u_prev - step[0]), upper)
+    hi0 = max(min(upper, u_prev + step[0]), lower)
     finite = [(None if math.isinf(lo) else lo, None if math.isinf(hi) else hi)
               for lo, hi in [(lo0, hi0)] + [(lower, upper)] * (n - 1)]
     res = linprog(np.concatenate([np.zeros(n), np.ones(m)]), A_ub=np.vstack(rows), b_ub=np.concatenate(rhs),
@@ -430,3 +476,266 @@ def test_bad_solve_data_and_solver():
         qp.solve(1.0, 0.0, 0.0, v0=0.3)
     assert issubclass(ConstrainedProblemError, ValueError) and MAX_PIECES >= 50
     assert isinstance(qp.solve(0.0, 0.0, 0.0), ConstrainedPlan)
+
+
+# ---------------------------------------------------------------------------- graded pieces
+#: Non-uniform meshes: geometric growth from a 0.1-s first piece, and lengths in no order at all.
+GRADED_2S = graded_pieces(2.0, first=0.1, n=10)
+SHUFFLED_2S = (0.3, 0.1, 0.5, 0.2, 0.4, 0.5)
+SHUFFLED_4S = (0.2, 0.3, 0.5, 0.4, 0.6, 0.8, 0.7, 0.5)
+#: The paper's tanks, order 2 (two_tanks-mfpc2-constrained): alpha 0.25, H 5 s, q = r = 1, u >= 0.
+TANKS2 = dict(order=2, alpha=0.25, H=5.0, q=1.0, r=1.0)
+
+
+@pytest.mark.parametrize("H, first, n", [(5.0, 0.1, 10), (5.0, 0.1, 15), (5.0, 0.1, 20), (10.0, 0.01, 200),
+                                         (1.0, 0.3, 2), (3.0, 1e-3, MAX_PIECES)])
+def test_graded_pieces_are_geometric_from_the_first(H, first, n):
+    h = np.array(graded_pieces(H, first, n))
+    ratio = H / first
+    # an independent root: g^(n-1) < 1 + g + ... + g^(n-1) = ratio bounds it
+    g = brentq(lambda x: np.sum(x ** np.arange(n)) - ratio, 1.0, ratio ** (1 / (n - 1)), xtol=1e-15)
+    assert h.size == n and h[0] == first and math.fsum(h) == pytest.approx(H, rel=1e-13)
+    np.testing.assert_allclose(h[1:-1] / h[:-2], g, rtol=1e-10)
+    assert h[-1] == pytest.approx(first * g ** (n - 1), rel=1e-9)     # the last absorbs rounding only
+    assert g > 1.0 and np.all(np.diff(h) > 0)
+
+
+def test_graded_pieces_grow_less_with_more_pieces_and_are_uniform_when_they_fit():
+    growth = [graded_pieces(5.0, 0.1, n)[1] / 0.1 for n in (10, 15, 20, 49)]
+    assert np.all(np.diff(growth) < 0) and growth[-1] > 1.0
+    assert graded_pieces(1.0, 0.25, 10) == (0.25,) * 4                 # H / first = 4 <= n
+    assert graded_pieces(5.0, 0.1, 50) == (0.1,) * 50                 # 5 / 0.1 is 50 to rounding
+    assert graded_pieces(0.3, 0.1, 3) == (0.1,) * 3                   # 0.3 / 0.1 = 2.9999999999999996
+    assert graded_pieces(2.0, 2.0, 3) == (2.0,)
+
+
+@pytest.mark.parametrize("args, match", [
+    ((5.0, 6.0, 3), "first 6.0 is longer than the horizon 5.0"),
+    ((5.0, 0.1, 0), "n must be an integer"),
+    ((5.0, 0.1, 2.5), "n must be an integer"),
+    ((5.0, 0.1, True), "n must be an integer"),
+    ((5.0, 0.1, MAX_PIECES + 1), "n must be an integer in 1..MAX_PIECES"),
+    ((math.inf, 0.1, 5), "horizon must be positive and finite"),
+    ((5.0, math.nan, 5), "first must be positive and finite"),
+    ((5.0, 0.0, 5), "first must be positive and finite"),
+    ((5.0, "x", 5), "first must be a number"),
+    ((1.0, 0.3, 5), r"1.0 / first 0.3 = 3.33333 is not a whole number"),
+    ((5.0, 0.1, 1), "n = 1: the one piece is the whole horizon"),
+])
+def test_graded_pieces_bad_input(args, match):
+    with pytest.raises(ConstrainedProblemError, match=match):
+        graded_pieces(*args)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_graded_response_and_cost_are_exact(order):
+    rng = np.random.default_rng(10 + order)
+    h = rng.uniform(0.05, 0.6, size=7)
+    u = rng.normal(size=7)
+    e0, v0, a, alpha = 0.7, (-0.4 if order == 2 else 0.0), 0.25, -1.7
+    errors, rates = piecewise_response(order, alpha, a, e0, v0, u, h)
+    ref_e, ref_v = superposed_error(order, alpha, a, e0, v0, u, h, piece_starts(h, 7)[0].tolist() + [h.sum()])
+    np.testing.assert_allclose(errors, ref_e, rtol=0, atol=1e-13)
+    if order == 2:
+        np.testing.assert_allclose(rates, ref_v, rtol=0, atol=1e-13)
+    cost = piecewise_cost(order, alpha, a, e0, v0, u, h, q=2.0, r=0.5)
+    assert cost == pytest.approx(quadrature_cost(order, alpha, a, e0, v0, u, h, 2.0, 0.5), rel=1e-13)
+
+
+@pytest.mark.parametrize("pieces", [GRADED_2S, SHUFFLED_2S], ids=["graded", "shuffled"])
+@pytest.mark.parametrize("order, data", [(1, dict(e0=1.3, a=-0.4, u_prev=0.2)),
+                                         (2, dict(e0=-0.8, a=0.3, u_prev=0.0, v0=0.5))])
+def test_graded_without_active_bounds_equals_the_kkt_optimum(order, data, pieces):
+    H, q, r, alpha, n = 2.0, 3.0, 0.5, -1.5, len(pieces)
+    v0 = data.get("v0", 0.0)
+    Q, b, c, T, t0 = quadratic_model(order, alpha, data["a"], data["e0"], v0, n, pieces, q, r)
+    ref = kkt_optimum(Q, b, T, t0)
+    for cons in (InputConstraints(), InputConstraints(-50.0, 50.0, rate_limit=1e3)):
+        plan = solve(order, alpha, H, q, r, constraints=cons, pieces=pieces, **data)
+        assert plan.success and not plan.active and plan.terminal_residual == 0.0
+        np.testing.assert_allclose(plan.inputs, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
+        assert plan.cost == pytest.approx(ref @ Q @ ref + 2 * b @ ref + c, rel=1e-10)
+        assert plan.piece_time is None and np.array_equal(plan.piece_times, pieces)
+        np.testing.assert_allclose(plan.times, piece_starts(pieces, n)[0].tolist() + [H], rtol=0, atol=1e-15)
+        e, rate = superposed_error(order, alpha, data["a"], data["e0"], v0, plan.inputs, pieces, plan.times)
+        np.testing.assert_allclose(plan.errors, e, atol=1e-12)
+        if order == 2:
+            np.testing.assert_allclose(plan.error_rates, rate, atol=1e-12)
+
+
+@pytest.mark.parametrize("order, setting, data, bounds", [
+    (2, TANKS2, dict(e0=2.0, a=-0.22, u_prev=0.87, v0=0.0), (0.0, math.inf)),   # a 2-m drop: u >= 0 holds
+    (1, dict(order=1, alpha=5.0, H=5.0, q=0.1, r=1.0), dict(e0=-20.0, a=-1.0, u_prev=0.0), (0.0, 2.0)),
+])
+def test_graded_active_bounds_match_slsqp(order, setting, data, bounds):
+    pieces = graded_pieces(setting["H"], 0.1, 15)
+    plan = solve(**setting, constraints=InputConstraints(*bounds), pieces=pieces, **data)
+    assert plan.success and plan.active and plan.terminal_residual == 0.0
+    at_bound = np.isclose(plan.inputs, bounds[0], atol=1e-12) | np.isclose(plan.inputs, bounds[1], atol=1e-12)
+    assert at_bound.sum() >= 2 and np.all(plan.inputs >= bounds[0]) and np.all(plan.inputs <= bounds[1])
+    v0 = data.get("v0", 0.0)
+    Q, b, c, T, t0 = quadratic_model(order, setting["alpha"], data["a"], data["e0"], v0, 15, pieces,
+                                     setting["q"], setting["r"])
+    box = (bounds[0], None if math.isinf(bounds[1]) else bounds[1])
+    guess = slsqp_reference(Q, b, T, t0, *box, math.inf, data["u_prev"], np.clip(kkt_optimum(Q, b, T, t0), 0.0, 2.0))
+    ref = active_set_optimum(Q, b, T, t0, *bounds, guess)   # SLSQP's active set, solved exactly and certified
+    np.testing.assert_allclose(plan.inputs, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
+    assert plan.cost <= ref @ Q @ ref + 2 * b @ ref + c + 1e-9
+    assert plan.cost == pytest.approx(quadrature_cost(order, setting["alpha"], data["a"], data["e0"], v0,
+                                                      plan.inputs, pieces, setting["q"], setting["r"]), rel=1e-12)
+    free = solve(**setting, pieces=pieces, **data)        # the bound changes the plan
+    assert free.inputs.min() < bounds[0] - 0.1 or free.inputs.max() > bounds[1] + 0.1
+
+
+def test_graded_rate_limit_is_per_piece_length():
+    H, alpha, q, r, rate = 5.0, 5.0, 0.1, 1.0, 0.6
+    pieces = graded_pieces(H, 0.25, 10)
+    h = np.array(pieces)
+    data = dict(e0=-20.0, a=-1.0, u_prev=0.5)
+    plan = solve(1, alpha, H, q, r, constraints=InputConstraints(0.0, 2.0, rate_limit=rate), pieces=pieces, **data)
+    moves = np.abs(np.diff(np.concatenate([[data["u_prev"]], plan.inputs])))
+    assert plan.success and plan.active and plan.terminal_residual == 0.0
+    assert np.all(moves <= rate * h * (1 + 1e-9))
+    assert np.isclose(moves, rate * h, rtol=1e-9).sum() >= 2          # the limits hold the plan
+    assert moves.max() > rate * h[0] * 1.5                             # a longer piece allows a larger move
+    Q, b, c, T, t0 = quadratic_model(1, alpha, data["a"], data["e0"], 0.0, 10, pieces, q, r)
+    ref = slsqp_reference(Q, b, T, t0, 0.0, 2.0, rate * h, data["u_prev"], np.full(10, 1.0))
+    np.testing.assert_allclose(plan.inputs, ref, rtol=0, atol=1e-6)
+    assert plan.cost <= ref @ Q @ ref + 2 * b @ ref + c + 1e-9
+    # u_prev beyond one first move (rate h_0) outside the bounds: the nearest bound
+    far = solve(1, alpha, H, q, r, constraints=InputConstraints(0.0, 2.0, rate_limit=rate), pieces=pieces,
+                e0=-1.0, a=0.0, u_prev=2.0 + 1.01 * rate * h[0])
+    near = solve(1, alpha, H, q, r, constraints=InputConstraints(0.0, 2.0, rate_limit=rate), pieces=pieces,
+                 e0=-1.0, a=0.0, u_prev=2.0 + 0.99 * rate * h[0])
+    assert far.rate_relaxed and far.u0 == 2.0 and not near.rate_relaxed
+
+
+@pytest.mark.parametrize("order, bounds, rate", [
+    (1, (0.0, 2.0), math.inf), (1, (0.0, 2.0), 0.3), (1, (0.0, math.inf), 0.3), (1, (-math.inf, 1.0), 0.5),
+    (2, (0.0, 2.0), math.inf), (2, (0.0, math.inf), math.inf), (2, (-math.inf, 1.0), math.inf),
+])
+def test_graded_reachability_verdict_matches_an_lp(order, bounds, rate):
+    H, alpha, h = 4.0, (5.0 if order == 1 else -0.7), np.array(SHUFFLED_4S)
+    design = ConstrainedDesign(order=order, alpha=alpha, horizon=H, q=0.1, r=1.0, piece_time=SHUFFLED_4S,
+                               constraints=InputConstraints(*bounds, rate_limit=rate))
+    qp = ConstrainedUltraLocalQP(design)
+    rng = np.random.default_rng(9)
+    verdicts = []
+    for _ in range(60):
+        if order == 1:
+            e0, a, v0 = rng.normal(scale=40.0), rng.normal(), 0.0
+        else:
+            e0, a, v0 = rng.normal(scale=5.0), rng.normal(scale=0.3), rng.uniform(-1.0, 6.0)
+        u_prev = rng.normal(scale=2.0)
+        T, t0 = terminal_rows(order, alpha, a, e0, v0, h.size, SHUFFLED_4S)
+        best = smallest_residual_with_rates(T, t0, *bounds, rate * h, u_prev)
+        if 1e-9 < best < 1e-6:
+            continue  # at the edge: either verdict is right to rounding
+        _, reachable = qp._solve_once([e0, v0, a, u_prev, *qp.penalties(e0, a, u_prev, v0)], math.inf)
+        assert reachable == (best <= 1e-9), (e0, v0, a, u_prev, best)
+        verdicts.append(reachable)
+    assert 5 <= sum(verdicts) <= len(verdicts) - 5  # both verdicts, often
+
+
+# daqp loses digits to rho_far ~ (H / shortest piece)^2: checked at the H / h_0 = 50 of the uniform test's 50 pieces
+@pytest.mark.parametrize("solver, rtol, first, n", [("qpoases", 1e-12, 0.05, 30), ("qpoases", 1e-12, 0.2, 20),
+                                                    ("daqp", 1e-8, 0.2, 20)])
+@pytest.mark.parametrize("rate", [math.inf, 0.5])
+def test_graded_unreachable_order_2_is_the_smallest_residual(solver, rtol, first, n, rate):
+    H, alpha, a, e0, u_prev = 10.0, 0.25, -0.05, 4.0, 0.2
+    pieces = graded_pieces(H, first, n)
+    plan = solve(2, alpha, H, 1e-4, 1.0, constraints=InputConstraints(0.0, math.inf, rate_limit=rate),
+                 solver=solver, pieces=pieces, e0=e0, a=a, u_prev=u_prev, v0=0.0)
+    T, t0 = terminal_rows(2, alpha, a, e0, 0.0, n, pieces)
+    best = smallest_residual_with_rates(T, t0, 0.0, math.inf, rate * np.array(pieces), u_prev)
+    assert best > 0.5 and plan.success
+    assert plan.terminal_residual == pytest.approx(best, rel=rtol)
+
+
+@pytest.mark.parametrize("order, constraints, data", [
+    (1, InputConstraints(0.0, 2.0, rate_limit=0.6), dict(e0=-20.0, a=-1.0, u_prev=0.5)),
+    (2, InputConstraints(-2.0, 1.2), dict(e0=-10.0, a=0.1, u_prev=0.0, v0=0.2)),
+    (2, InputConstraints(0.0, math.inf), dict(e0=2.0, a=-0.22, u_prev=0.87, v0=0.0)),
+])
+@pytest.mark.parametrize("n", [4, 10])
+def test_equal_lengths_give_the_uniform_plan(order, constraints, data, n):
+    # the per-piece arithmetic on equal pieces against the uniform design's (verified above)
+    alpha, H = (5.0, 5.0) if order == 1 else (0.25, 10.0)
+    uniform = solve(order, alpha, H, 0.1, 1.0, n, constraints, **data)
+    equal = solve(order, alpha, H, 0.1, 1.0, constraints=constraints, pieces=(H / n,) * n, **data)
+    assert uniform.piece_time == H / n and equal.piece_time is None
+    np.testing.assert_array_equal(uniform.piece_times, equal.piece_times)
+    np.testing.assert_allclose(equal.inputs, uniform.inputs, rtol=0, atol=1e-12 * max(1.0, np.abs(uniform.inputs).max()))
+    np.testing.assert_allclose(equal.errors, uniform.errors, rtol=0, atol=1e-12 * max(1.0, np.abs(uniform.errors).max()))
+    assert equal.cost == pytest.approx(uniform.cost, rel=1e-12)
+    assert (equal.active, equal.terminal_residual == 0, equal.penalty) == (uniform.active, uniform.terminal_residual == 0,
+                                                                           pytest.approx(uniform.penalty, rel=1e-12))
+
+
+def test_graded_first_move_is_that_of_the_fine_mesh():
+    # the reason for graded pieces: u_0 is held one control period (0.1 s) and re-planned
+    data = dict(e0=0.3, a=-0.22, u_prev=0.87, v0=0.0)
+    cons = InputConstraints(0.0, math.inf)
+    fine = solve(**TANKS2, n=50, constraints=cons, **data).u0
+    coarse = solve(**TANKS2, n=10, constraints=cons, **data).u0
+    graded = solve(**TANKS2, constraints=cons, pieces=graded_pieces(5.0, 0.1, 15), **data).u0
+    assert abs(graded - fine) < 0.1 * abs(coarse - fine)
+
+
+@pytest.mark.parametrize("solver", [s for s in SOLVERS if ca.has_conic(s)])
+def test_every_plugin_gives_the_same_graded_plan(solver):
+    cons = InputConstraints(0.0, 2.0, rate_limit=0.6)
+    data = dict(e0=-20.0, a=-1.0, u_prev=0.5)
+    pieces = graded_pieces(5.0, 0.25, 10)
+    ref = solve(1, 5.0, 5.0, 0.1, 1.0, constraints=cons, solver="qpoases", pieces=pieces, **data)
+    plan = solve(1, 5.0, 5.0, 0.1, 1.0, constraints=cons, solver=solver, pieces=pieces, **data)
+    assert plan.success and plan.active
+    np.testing.assert_allclose(plan.inputs, ref.inputs, rtol=0, atol=1e-7)
+
+
+def test_graded_terminal_met_whatever_the_penalty():
+    cons, data = InputConstraints(-2.0, 1.2), dict(e0=-10.0, a=0.1, u_prev=0.0, v0=0.2)
+    kwargs = dict(order=2, alpha=0.25, horizon=10.0, q=1e-2, r=1.0, piece_time=graded_pieces(10.0, 0.2, 12),
+                  constraints=cons)
+    ref = ConstrainedUltraLocalQP(ConstrainedDesign(**kwargs)).solve(**data)
+    plan = ConstrainedUltraLocalQP(ConstrainedDesign(**kwargs, terminal_penalty=1e-9)).solve(**data)
+    assert ref.terminal_residual == 0.0 and plan.terminal_residual == 0.0 and plan.active
+    np.testing.assert_allclose(plan.inputs, ref.inputs, rtol=0, atol=1e-8)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(piece_time=(1.0, 2.0)), r"the piece lengths sum to 3.0, not the horizon 5.0"),
+    (dict(piece_time=(1.0, -1.0, 5.0)), r"positive and finite, got piece_time\[1\] = -1.0"),
+    (dict(piece_time=(1.0, math.nan, 4.0)), r"positive and finite, got piece_time\[1\] = nan"),
+    (dict(piece_time=[[1.0, 4.0]]), "flat sequence of lengths"),
+    (dict(piece_time=("a", "b")), "a number or a sequence of numbers"),
+    (dict(order=2, piece_time=(5.0,)), "order 2 needs 2 to MAX_PIECES"),
+    (dict(piece_time=(5.0 / (MAX_PIECES + 1),) * (MAX_PIECES + 1)), "piece_time has 1001 piece"),
+    (dict(piece_time=(2.5, 2.5 * (1 + 1e-8))), "not the horizon 5.0"),
+])
+def test_bad_piece_lengths(kwargs, match):
+    settings = dict(order=1, alpha=5.0, horizon=5.0, q=1e-4, r=1.0) | kwargs
+    with pytest.raises(ConstrainedProblemError, match=match):
+        ConstrainedDesign(**settings)
+
+
+def test_graded_design_and_plan_bookkeeping():
+    design = ConstrainedDesign(order=1, alpha=5.0, horizon=2.0, q=1.0, r=1.0, piece_time=[0.5, 1.5])
+    assert design.piece_time == (0.5, 1.5) and not design.uniform and design.n_pieces == 2
+    assert design.piece_starts.tolist() == [0.0, 0.5] and design.piece_times.tolist() == [0.5, 1.5]
+    assert hash(design) == hash(ConstrainedDesign(order=1, alpha=5.0, horizon=2.0, q=1.0, r=1.0, piece_time=(0.5, 1.5)))
+    near = ConstrainedDesign(order=1, alpha=5.0, horizon=2.0, q=1.0, r=1.0, piece_time=(0.5, 1.5 * (1 + 1e-10)))
+    assert near.n_pieces == 2                                                 # the sum to 1e-9 relative
+    qp = ConstrainedUltraLocalQP(design)
+    assert "piece_times=0.5..1.5" in repr(qp)
+    uniform = ConstrainedDesign(order=1, alpha=5.0, horizon=2.0, q=1.0, r=1.0, piece_time=0.5)
+    assert uniform.uniform and uniform.piece_times.tolist() == [0.5] * 4
+    assert uniform.piece_starts.tolist() == [0.0, 0.5, 1.0, 1.5]
+    plan = ConstrainedPlan(np.zeros(3), 0.5, np.zeros(4), None, 0.0, 0.0, False, "ok")
+    assert plan.piece_times.tolist() == [0.5] * 3 and plan.times.tolist() == [0.0, 0.5, 1.0, 1.5]
+    with pytest.raises(ConstrainedProblemError, match="piece_time \\(uniform\\) or piece_times"):
+        ConstrainedPlan(np.zeros(3), None, np.zeros(4), None, 0.0, 0.0, False, "ok")
+    with pytest.raises(ConstrainedProblemError, match="2 lengths for 3 inputs"):
+        piecewise_response(1, 1.0, 0.0, 0.0, 0.0, [1.0, 2.0, 3.0], [0.5, 0.5])
+    with pytest.raises(ConstrainedProblemError, match="piece lengths must be positive"):
+        piecewise_cost(1, 1.0, 0.0, 0.0, 0.0, [1.0, 2.0], [0.5, 0.0], 1.0, 1.0)

@@ -141,10 +141,9 @@ def test_constrained_equals_unconstrained_when_the_bounds_are_inactive():
 def test_constrained_moves_respect_bounds_and_rate_limits():
     plant = double_integrator(u_bounds=(-1.0, 1.0))
     loop = mc.MFPCLoop("y", "u", 0.5, 1.0, order=2, horizon=6.0, q=1.0, r=0.1, constrained=True, rate_limit=1.0,
-                       n_intervals=12)
+                       n_intervals=8)
     res = mc.simulate(plant, mc.MFPC([loop]), scenario(period=0.5))
-    with pytest.raises(mc.ControllerError, match="n_intervals = horizon / control_period = 12"):
-        mc.simulate(plant, mc.MFPC([dataclasses.replace(loop, n_intervals=10)]), scenario(period=0.5))
+    assert res.metrics().solver.solves > 0 and res.metrics().solver.ok
     assert res.outcome.completed
     u = res.series("u_requested")
     finite = np.isfinite(u)

@@ -26,11 +26,7 @@ All quantities inside are deviations from the operating point; inputs returned a
 
 from __future__ import annotations
 
-import contextlib
-import io
 import math
-import os
-import sys
 from dataclasses import dataclass
 from typing import ClassVar, Mapping, Sequence
 
@@ -39,6 +35,7 @@ import numpy as np
 
 from .. import signals
 from ..checks import weight_matrix
+from ..conic import QUIET_OPTIONS, silenced_stdout
 from ..observers import SteadyStateKalmanFilter
 from ..plant import Plant
 from .base import ControlSetup, Controller, Observation
@@ -102,49 +99,6 @@ class LinearMPCSettings(MPCSettings):
             raise LinearMPCError(f"steady_state_tol must be positive, got {self.steady_state_tol}")
         if self.state_constraint_penalty is not None and not self.state_constraint_penalty > 0:
             raise LinearMPCError(f"the state-constraint penalty must be positive, got {self.state_constraint_penalty}")
-
-
-_QUIET = {"qpoases": {"printLevel": "none"}, "osqp": {"osqp": {"verbose": False}}}
-
-
-@contextlib.contextmanager
-def _silenced_stdout(active: bool):
-    """Swallow what is printed on stdout while active, from Python and from C.
-
-    qpOASES prints its copyright banner whenever a solver (or its memory) is created, whatever
-    ``printLevel`` says; CasADi routes it to ``sys.stdout`` (or the C stdout), where it would
-    corrupt ``mfpc-casadi run --json`` and doctest output.
-    """
-    if not active:
-        yield
-        return
-    sys.stdout.flush()
-    try:
-        saved = os.dup(1)
-    except OSError:  # no usable fd 1: silence the Python level only
-        saved = None
-    try:
-        with contextlib.redirect_stdout(io.StringIO()):
-            if saved is None:
-                yield
-                return
-            with open(os.devnull, "w") as null:
-                os.dup2(null.fileno(), 1)
-                yield
-    finally:
-        if saved is not None:
-            _flush_c_stdio()  # text still in C's stdout buffer goes to /dev/null, not to stdout
-            os.dup2(saved, 1)
-            os.close(saved)
-
-
-def _flush_c_stdio() -> None:
-    import ctypes
-
-    try:
-        ctypes.CDLL(None).fflush(None)
-    except (OSError, AttributeError):  # no C library reachable this way (e.g. Windows): skip
-        pass
 
 
 # ---------------------------------------------------------------------------- the design
@@ -450,18 +404,18 @@ class CondensedQP:
         self.H = 0.5 * (H + H.T)
         self.Ac = Ac
         self.n_slack = n_slack
-        opts = {**_QUIET.get(solver, {}), "error_on_fail": False, **dict(solver_options or {})}
+        opts = {**QUIET_OPTIONS.get(solver, {}), "error_on_fail": False, **dict(solver_options or {})}
         nz = N * nu + n_slack
         structure = {"h": ca.DM(self.H).sparsity(), "a": ca.DM(Ac).sparsity() if rows.size else ca.Sparsity(0, nz)}
         try:
-            with _silenced_stdout(solver == "qpoases"):
+            with silenced_stdout(solver == "qpoases"):
                 self.solver = ca.conic("linear_mpc_qp", solver, structure, opts)
         except RuntimeError as err:
             raise LinearMPCError(f"cannot build the QP with solver {solver!r}: {err}") from None
         state_rows = (rows_lo, rows_hi, x_bounds, Phi, Psi)
         self._plan = self._plan_function(g, zlo, zhi, state_rows)
         self._z_warm = np.zeros(nz)
-        with _silenced_stdout(solver == "qpoases"):
+        with silenced_stdout(solver == "qpoases"):
             # The first call allocates the solver's memory (qpOASES prints its banner then) and
             # makes the first control step as fast as the others.
             self._plan(np.zeros(nx), np.zeros(nx), np.zeros(N * nx), np.zeros(N * nu), np.zeros(nu), self._z_warm)

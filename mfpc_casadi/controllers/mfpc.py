@@ -40,11 +40,13 @@ with ``e(0), de/dt(0)`` from the estimator and ``e(H) = de/dt(H) = 0``
 
 Constraints (``MFPCLoop(constrained=True, rate_limit=...)``, update ``"hold"``): the input bounds
 of the run and a rate limit inside the optimization. At each move the closed-form optimum is
-sampled on the horizon's pieces (one control period each); when it respects the bounds and
-the rate limit everywhere it *is* the constrained optimum (the problem is convex) and its first
-move is applied, the same as the unconstrained MFPC's. Otherwise the piecewise-constant
-problem with the bounds is solved as a QP built once per loop
-(:class:`~mfpc_casadi.constrained.ConstrainedUltraLocalQP`) and its first move applied.
+sampled at the starts of the plan's pieces (the first one control period long, the next ones
+growing to fill the horizon); when it respects the bounds and the rate limit there it is taken
+as the constrained optimum (the problem is convex) and its first move is applied, the same as
+the unconstrained MFPC's. Otherwise the piecewise-constant problem with the bounds is solved
+as a QP built once per loop (:class:`~mfpc_casadi.constrained.ConstrainedUltraLocalQP`) and its
+first piece applied. A failed QP solve applies the clipped unconstrained move and is counted
+in the run's solver health (a fallback).
 """
 
 from __future__ import annotations
@@ -57,7 +59,8 @@ import numpy as np
 
 from .. import signals
 from .. import optimal
-from ..constrained import ConstrainedDesign, ConstrainedProblemError, ConstrainedUltraLocalQP, InputConstraints
+from ..constrained import (ConstrainedDesign, ConstrainedProblemError, ConstrainedUltraLocalQP, InputConstraints,
+                           graded_pieces)
 from ..optimal import OptimalControlError, decay_shape, mfpc_closed_form, mfpc_gain
 from ..stability import UPDATE_MODES
 from .base import BatchObservation, ControlSetup, ControllerError, Observation
@@ -125,13 +128,15 @@ class MFPCLoop(ModelFreeLoop):
         (the unconstrained optimum, clipped by the plant's bounds).
     rate_limit : float
         With ``constrained``: the largest ``|du/dt|`` (input unit per time unit), ``> 0``;
-        ``|u_k - u_(k-1)| <= rate_limit * H / n_intervals`` between the plan's pieces and from
-        the input applied now to the first; the pieces must then last one control period
-        (``n_intervals = H / control_period``). Default: ``inf``.
+        ``|u_k - u_(k-1)| <= rate_limit * h_k`` into each piece ``k`` of the plan, from the input
+        applied now to the first (one control period: between two moves). Default: ``inf``.
     n_intervals : int
-        With ``constrained``: the pieces of the horizon on which the QP's input is constant
-        (``H / n_intervals`` each), >= 2. Default: 10 (the QP's cost grows with it; see
-        ``benchmarks/bench_mfpc2.py``).
+        With ``constrained``: the pieces of the horizon on which the QP's input is constant,
+        >= 2: the first lasts one control period (what is applied), the next ones grow
+        geometrically to fill ``H`` (:func:`~mfpc_casadi.constrained.graded_pieces`; ``H``
+        / control period pieces of one period when that is fewer). Default: 20 (on the tanks the
+        first move is within 2e-3 of a 50-piece plan's, a QP solve about 0.13 ms; see
+        ``benchmarks/bench_constrained.py``).
     """
 
     horizon: float
@@ -139,7 +144,7 @@ class MFPCLoop(ModelFreeLoop):
     r: float = 1.0
     constrained: bool = False
     rate_limit: float = math.inf
-    n_intervals: int = 10
+    n_intervals: int = 20
 
     def __post_init__(self):
         super().__post_init__()
@@ -202,24 +207,27 @@ class ConstrainedMove:
         A loop with ``constrained=True``.
     lower, upper : float
         The run's bounds of the loop's input.
+    control_period : float
+        The first piece of the plan (what is applied before the next move); the others grow
+        geometrically to fill the horizon (:func:`~mfpc_casadi.constrained.graded_pieces`).
     """
 
-    def __init__(self, loop: MFPCLoop, lower: float, upper: float):
+    def __init__(self, loop: MFPCLoop, lower: float, upper: float, control_period: float):
         self.loop = loop
         try:
             constraints = InputConstraints(lower=float(lower), upper=float(upper), rate_limit=loop.rate_limit)
+            pieces = graded_pieces(loop.horizon, float(control_period), loop.n_intervals)
             design = ConstrainedDesign(order=loop.order, alpha=loop.alpha, horizon=loop.horizon, q=loop.q, r=loop.r,
-                                       piece_time=loop.horizon / loop.n_intervals, constraints=constraints)
+                                       piece_time=pieces, constraints=constraints)
             self.qp = ConstrainedUltraLocalQP(design)
         except (ConstrainedProblemError, OptimalControlError) as err:
             raise ControllerError(f"MFPC loop {loop.output}<-{loop.input}: {err}") from err
         self.constraints = constraints
         n = self.qp.n_pieces
-        h = loop.horizon / n
-        self._step = loop.rate_limit * h
+        self._steps = loop.rate_limit * np.asarray(design.piece_times)  # the move into each piece
         # the unconstrained plan's input at the pieces' starts is linear in (e0, v0, a):
         # u_k = (e0 c_k + v0 d_k - a) / alpha (order 1: c_k = s'(t_k), d_k = 0), computed once
-        times = np.arange(n) * h
+        times = np.asarray(design.piece_starts)
         if loop.order == 1:
             ds = decay_shape(abs(loop.alpha) * math.sqrt(loop.q / loop.r), loop.horizon)[1]
             self._c, self._d = ds(times), np.zeros(n)
@@ -251,8 +259,8 @@ class ConstrainedMove:
         c = self.constraints
         u = (e0 * self._c + v0 * self._d - a) / self.loop.alpha
         inside = c.lower <= u.min() and u.max() <= c.upper
-        if inside and math.isfinite(self._step):
-            inside = abs(u[0] - u_prev) <= self._step and np.abs(np.diff(u)).max(initial=0.0) <= self._step
+        if inside and math.isfinite(self.loop.rate_limit):
+            inside = bool(np.all(np.abs(np.diff(u, prepend=u_prev)) <= self._steps))
         self.active = not inside
         self.failed = False
         if inside:  # the unconstrained optimum respects the bounds: it is the constrained one
@@ -355,14 +363,7 @@ class MFPC(ModelFreeController):
         self._no_slope = np.zeros(len(self.loops))
         self._plan_slope = self._no_slope  # "play": dy*/dt at the last control instant
         self._plan_names = [signals.plan(lp.output) for lp in self.loops]
-        for lp in self.loops:
-            piece = lp.horizon / lp.n_intervals
-            if lp.constrained and math.isfinite(lp.rate_limit) and not math.isclose(piece, setup.control_period):
-                raise ControllerError(
-                    f"MFPC loop {lp.output}<-{lp.input}: a rate-limited loop plans on pieces of one control period "
-                    f"(the limit then holds between moves): n_intervals = horizon / control_period = "
-                    f"{lp.horizon / setup.control_period:g}, got {lp.n_intervals} (pieces of {piece:g})")
-        self._constrained = [(n, ConstrainedMove(lp, setup.input_lower[j], setup.input_upper[j]))
+        self._constrained = [(n, ConstrainedMove(lp, setup.input_lower[j], setup.input_upper[j], setup.control_period))
                              for n, (lp, j) in enumerate(zip(self.loops, self._u_idx)) if lp.constrained]
 
     def horizons(self, t: float) -> np.ndarray:
