@@ -157,3 +157,15 @@ def test_constrained_loops_run_one_by_one():
     assert not mc.batch.supports_batch(mc.MFPC([loop]))
     with pytest.raises(mc.BatchError, match="constrained loops"):
         mc.simulate_batch(double_integrator(u_bounds=(-1.0, 1.0)), lambda: mc.MFPC([loop]), scenario(duration=2.0))
+
+
+def test_constrained_equals_unconstrained_on_the_tanks_when_the_bound_is_inactive():
+    # the paper's order-1 MFPC never asks for u < 0 on its scenario: with u >= 0 inside the
+    # optimization it must make exactly the same moves
+    from mfpc_casadi.experiments.mfpc import TANKS_MFPC_LOOPS
+
+    sc = plants.two_tanks_scenario(nabla=0.2, noise_std=0.1, duration=150.0)
+    free = mc.simulate(plants.two_tanks(), mc.MFPC(TANKS_MFPC_LOOPS), sc)
+    inside = mc.simulate(plants.two_tanks(), mc.MFPC([dataclasses.replace(TANKS_MFPC_LOOPS[0], constrained=True)]), sc)
+    assert free.metrics().inputs["u"].min > 0.1  # the bound is never approached
+    np.testing.assert_array_equal(free.series("u"), inside.series("u"))
