@@ -61,6 +61,10 @@ from .linear_models import ArxModel, ArxOrderSearch, LinearModelError, arx_order
 # Comparisons at scale: many runs, one table.
 from .study import Comparison, StudyError, compare
 
+# Deployment: generated C for the model-free controllers, run in the loop (issue 13).
+from .codegen import CodegenError, GeneratedC, generate_c, scenario_setup
+from .compiled import CompiledController, CompilerError
+
 __all__ = [
     # foundation
     "Bounds", "Plant", "PlantError", "Symbols", "NotSteadyStateWarning", "NonUniqueSteadyStateWarning",
@@ -98,5 +102,7 @@ __all__ = [
     # comparisons at scale
     "compare", "Comparison", "StudyError", "scenario_grid", "Axis", "true_plant_axis", "param_axis", "noise_axis",
     "disturbance_axis", "setpoint_axis",
+    # deployment
+    "generate_c", "scenario_setup", "GeneratedC", "CodegenError", "CompiledController", "CompilerError",
 ]
 __version__ = "0.2.0"

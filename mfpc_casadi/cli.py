@@ -1,4 +1,4 @@
-"""The ``mfpc-casadi`` command: list, run, reproduce and compare the named experiments.
+"""The ``mfpc-casadi`` command: list, run, reproduce and compare the named experiments; codegen.
 
 Errors are one line on stderr: ``mfpc-casadi: error: ...`` with exit code 2 for bad names or
 options (an unwritable ``--out`` is found before anything is computed), ``mfpc-casadi:
@@ -27,6 +27,14 @@ in ``--out`` (default ``results/<study name>``) and prints its Markdown summary 
 summary as JSON, and no progress bar). A study that cannot be loaded, a function that does not
 return the triple and settings :func:`~mfpc_casadi.compare` refuses are usage errors (exit 2);
 a run that fails inside the study is a row of the table, not an error.
+
+``codegen EXPERIMENT --out DIR`` writes the experiment's controller as dependency-free C
+(:func:`mfpc_casadi.generate_c`: ``NAME.h``, ``NAME.c``, ``NAME.json``; ``--name`` the C prefix,
+default the experiment's name with ``-`` as ``_``; ``--precision double|float``) for the setup the
+experiment runs with, and prints the files and ``sizeof(NAME_state)`` (measured by compiling the
+code with ``cc``; without a compiler the size is reported as not measured and the files are still
+written). A controller that cannot be generated (an MPC, HEOL, constrained loops...) or a
+prefix that is not a C identifier is a usage error (exit 2), found before anything is written.
 """
 
 from __future__ import annotations
@@ -44,7 +52,7 @@ import sys
 import tempfile
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
@@ -123,6 +131,14 @@ def _parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--store", type=Path, metavar="DIR",
                       help="keep every finished run of a study in DIR; the same command again runs only what is missing")
     cmp_.add_argument("--json", action="store_true", help="print the table (a study: its summary) as JSON, no progress bar")
+    gen = sub.add_parser("codegen", help="write an experiment's controller as dependency-free C (NAME.h, NAME.c)")
+    gen.add_argument("experiment", metavar="EXPERIMENT", help="an experiment with an iP or MFPC controller, "
+                                                              "e.g. two_tanks-mfpc (see mfpc-casadi list)")
+    gen.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder of the generated files")
+    gen.add_argument("--name", metavar="NAME",
+                     help="C prefix of the files and functions (default: EXPERIMENT with - as _)")
+    gen.add_argument("--precision", choices=("double", "float"), default="double",
+                     help="arithmetic of the generated code (default double: the Python controller to rounding)")
     for command in (run, rep, cmp_):
         default = None if command is cmp_ else Path("results")
         command.add_argument("--out", type=Path, default=default,
@@ -724,8 +740,61 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 1 if failed or failed_studies else 0
 
 
+# --------------------------------------------------------------------------------- codegen
+
+def _codegen_name(experiment: str) -> str:
+    """The default C prefix of ``experiment``: its name with the characters C refuses as ``_``."""
+    return "".join(c if c.isascii() and (c.isalnum() or c == "_") else "_" for c in experiment)
+
+
+def _state_size(generated) -> str:
+    """``sizeof(NAME_state)`` as printed, measured by compiling the generated code (a phrase
+    saying why not without a compiler: the files are still useful, the size is this machine's)."""
+    import ctypes
+
+    from .compiled import CompilerError, build_library
+
+    try:
+        library = ctypes.CDLL(build_library(generated))
+    except CompilerError as err:
+        return f"not measured ({str(err).splitlines()[0]})"
+    size = getattr(library, f"{generated.name}_state_size")
+    size.restype = ctypes.c_ulong
+    return f"{int(size())} bytes (sizeof on this machine)"
+
+
+def _codegen(args: argparse.Namespace) -> int:
+    from .codegen import CodegenError, describe, generate_c, scenario_setup
+
+    if args.experiment in studies.names() or args.experiment in identification_studies.names():
+        raise UsageError(f"{args.experiment} is a study, not an experiment: codegen takes an experiment with an "
+                         f"iP or MFPC controller, e.g. two_tanks-mfpc (see mfpc-casadi list)")
+    name = args.name if args.name is not None else _codegen_name(args.experiment)
+    exp = experiments.get(args.experiment)
+    model, controller, scenario = exp.build()
+    setup = scenario_setup(model, scenario)
+    try:  # every refusal before anything is written
+        describe(controller, setup, name, args.precision)
+    except CodegenError as err:
+        raise UsageError(f"codegen {exp.name}: {err}") from None
+    out = _writable_out(args.out)
+    # generated aside, then renamed into --out: no half-written file is ever left there
+    with tempfile.TemporaryDirectory(dir=out, prefix=".mfpc-casadi-codegen-") as scratch:
+        scratch_gen = generate_c(controller, setup, scratch, name, args.precision)
+        paths = []
+        for written in (scratch_gen.header, scratch_gen.source, scratch_gen.manifest):
+            paths.append(out / os.path.basename(written))
+            os.replace(written, paths[-1])
+    generated = replace(scratch_gen, directory=str(out))
+    loops = ", ".join(f"{lp.output}<-{lp.input}" for lp in generated.loops)
+    print(f"{exp.name}: wrote {', '.join(str(p) for p in paths)}")
+    print(f"{name}_state: {_state_size(generated)}; {generated.kind} (update {generated.update!r}), "
+          f"loops {loops}, {generated.precision}")
+    return 0
+
+
 _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
-    "list": _list, "run": _run, "compare": _compare, "reproduce": _reproduce}
+    "list": _list, "run": _run, "compare": _compare, "reproduce": _reproduce, "codegen": _codegen}
 
 
 def _silence_stdout() -> None:

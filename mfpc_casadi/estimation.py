@@ -83,7 +83,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .checks import ORDERS, check_alpha, positive, whole_multiple
+from .checks import check_alpha, positive, whole_multiple
 from .checks import check_order as _check_order
 
 

@@ -55,7 +55,7 @@ from typing import Callable
 
 import numpy as np
 
-from .checks import ORDERS, check_alpha
+from .checks import check_alpha
 from .checks import check_order as _check_order
 
 

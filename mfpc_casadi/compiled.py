@@ -1,0 +1,318 @@
+"""Software in the loop: the generated C controller (:mod:`mfpc_casadi.codegen`), compiled and
+run by the simulation engine.
+
+:class:`CompiledController` compiles ``name.c`` with the system C compiler (``cc``, found with
+:func:`shutil.which`) into a shared library, loads it with :mod:`ctypes` and follows the
+:class:`~mfpc_casadi.controllers.base.Controller` protocol, so :func:`~mfpc_casadi.simulate.simulate`
+runs the C code in the closed loop: the check that the firmware computes what Python computes.
+
+Design
+------
+- *From a controller* (``CompiledController(mc.MFPC(...))``): the C code depends on the run's
+  :class:`~mfpc_casadi.controllers.base.ControlSetup` (sample time, bounds, ``u0``), known only at
+  ``reset(setup)``; it is generated and compiled there, once per distinct source (the library is
+  cached under the source's SHA-256, so the runs of a study compile once).
+- *From a directory* (``CompiledController("out/", name="tanks_mfpc")``, the files of
+  :func:`~mfpc_casadi.codegen.generate_c`): the baked-in setup is read back from ``name.json`` and
+  ``reset`` refuses a run whose setup differs (regenerate for it).
+- The controller logs no signals (the C code keeps its estimates in its state struct).
+- The library's state is a ctypes buffer of ``name_state_size()`` bytes; ``step`` hands the loops'
+  outputs and set-points (loop order) and returns the input vector when ``name_step`` says it
+  changed, ``None`` when held. The engine clips it again, which changes nothing: the C code clips.
+- It is compiled with ``-std=c99 -O2 -ffp-contract=off`` (no fused multiply-add: the Python
+  arithmetic, operation for operation) unless ``flags`` says otherwise.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+from typing import Sequence
+
+import numpy as np
+
+from .codegen import CodegenError, GeneratedC, check_generatable, generate_c
+from .controllers.base import ControlSetup, Controller, ControllerError, Observation
+
+#: Flags of the shared library: C99, optimized, no contraction into FMA (bit-faithful arithmetic).
+DEFAULT_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off")
+
+
+class CompilerError(RuntimeError):
+    """No C compiler, or the generated code did not compile."""
+
+
+def find_compiler(compiler: str | None = None) -> str:
+    """The path of the C compiler: ``compiler``, else ``$CC``, else ``cc``; a :class:`CompilerError` if none.
+
+    Parameters
+    ----------
+    compiler : str, optional
+        A compiler name or path (default: the ``CC`` environment variable, else ``cc``).
+    """
+    wanted = compiler or os.environ.get("CC") or "cc"
+    found = shutil.which(wanted)
+    if found is None:
+        raise CompilerError(f"no C compiler {wanted!r} on this machine (shutil.which found none): install one "
+                            f"(e.g. apt-get install gcc) or pass compiler='/path/to/cc'")
+    return found
+
+
+def compile_shared(source: str, output: str, compiler: str | None = None,
+                   flags: Sequence[str] = DEFAULT_FLAGS) -> str:
+    """Compile ``source`` into the shared library ``output``; its path.
+
+    Parameters
+    ----------
+    source : str
+        A generated ``name.c`` (its header beside it).
+    output : str
+        The library to write.
+    compiler : str, optional
+        See :func:`find_compiler`.
+    flags : sequence of str
+        Compiler flags (``-shared -fPIC`` and ``-lm`` are added).
+    """
+    cc = find_compiler(compiler)
+    cmd = [cc, *flags, "-shared", "-fPIC", "-o", output, source, "-lm"]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise CompilerError(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr.strip()}")
+    return output
+
+
+def _cache_dir() -> str:
+    return os.path.join(tempfile.gettempdir(), f"mfpc_casadi_codegen_{os.getuid() if hasattr(os, 'getuid') else 0}")
+
+
+def build_library(generated: GeneratedC, compiler: str | None = None, flags: Sequence[str] = DEFAULT_FLAGS) -> str:
+    """The shared library of ``generated``, compiled once per source and flags (cached).
+
+    Parameters
+    ----------
+    generated : GeneratedC
+        What :func:`~mfpc_casadi.codegen.generate_c` wrote.
+    compiler : str, optional
+        See :func:`find_compiler`.
+    flags : sequence of str
+        Compiler flags.
+    """
+    cc = find_compiler(compiler)
+    digest = hashlib.sha256()
+    for path in (generated.header, generated.source):
+        with open(path, "rb") as f:
+            digest.update(f.read())
+    digest.update(repr((cc, tuple(flags))).encode())
+    key = digest.hexdigest()[:20]
+    where = os.path.join(_cache_dir(), key)
+    library = os.path.join(where, f"lib{generated.name}.so")
+    if not os.path.exists(library):
+        os.makedirs(where, exist_ok=True)
+        for path in (generated.header, generated.source):
+            shutil.copy(path, where)
+        # compile to a private name, then rename: a concurrent run never loads a half-written file
+        partial = os.path.join(where, f".lib{generated.name}.{os.getpid()}.so")
+        compile_shared(os.path.join(where, os.path.basename(generated.source)), partial, cc, flags)
+        os.replace(partial, library)
+    return library
+
+
+def read_manifest(directory: str, name: str) -> dict:
+    """The settings :func:`~mfpc_casadi.codegen.generate_c` recorded in ``directory/name.json``.
+
+    Parameters
+    ----------
+    directory : str
+        The generated files' directory.
+    name : str
+        Their prefix.
+    """
+    path = os.path.join(directory, f"{name}.json")
+    if not os.path.exists(path):
+        raise CodegenError(f"{path} not found: CompiledController(directory) needs the files of "
+                           f"mc.generate_c(controller, setup, directory, name) (pass name= if it is not the "
+                           f"only .json there)")
+    with open(path) as f:
+        return json.load(f)
+
+
+class CompiledController(Controller):
+    """The generated C code of an iP or an MFPC, compiled and run in the loop (module docstring).
+
+    Parameters
+    ----------
+    controller : IntelligentP, MFPC or str
+        The Python controller (generated at each ``reset`` for the run's setup), or the directory
+        of files written by :func:`~mfpc_casadi.codegen.generate_c`.
+    setup : ControlSetup, optional
+        With a controller: generate and compile now, for this setup (``reset`` then checks the
+        run's setup is the same).
+    name : str, optional
+        The C prefix (default ``"mfpc_ctrl"``; from a directory, the one ``.json`` there).
+    precision : {"double", "float"}
+        With a controller: the generated arithmetic.
+    compiler : str, optional
+        The C compiler (default ``$CC`` or ``cc``).
+    flags : sequence of str
+        Compiler flags of the library (default :data:`DEFAULT_FLAGS`).
+
+    Attributes
+    ----------
+    generated : GeneratedC or None
+        What was generated (from a controller, after ``reset`` or with ``setup``; its files are kept
+        beside the cached library). From a directory: None, the settings are in ``manifest``.
+    manifest : dict
+        The baked-in settings (:meth:`~mfpc_casadi.codegen.GeneratedC.to_json`).
+    state_size : int
+        ``sizeof(name_state)`` in bytes (after loading).
+
+    Examples
+    --------
+    The two-tank iP's C code in the loop, against the Python controller (needs ``cc``):
+
+    >>> import dataclasses
+    >>> import numpy as np
+    >>> import mfpc_casadi as mc
+    >>> from mfpc_casadi import experiments
+    >>> model, ctrl, sc = experiments.get("two_tanks-ip").build()
+    >>> short = dataclasses.replace(sc, duration=20.0)
+    >>> in_c = mc.simulate(model, CompiledController(ctrl, name="tanks_ip"), short)
+    >>> in_python = mc.simulate(model, ctrl, short)
+    >>> bool(np.allclose(in_c.u, in_python.u, rtol=1e-12, atol=0.0))
+    True
+    """
+
+    knowledge = "as the generated controller"
+
+    def __init__(self, controller, setup: ControlSetup | None = None, name: str | None = None,
+                 precision: str = "double", compiler: str | None = None, flags: Sequence[str] = DEFAULT_FLAGS):
+        super().__init__()
+        self._compiler = find_compiler(compiler)  # no compiler: fail now, with the reason
+        self._flags = tuple(flags)
+        self._precision = precision
+        self.generated: GeneratedC | None = None
+        self.manifest: dict | None = None
+        self._lib = None
+        self._built_for = None
+        if isinstance(controller, (str, os.PathLike)):
+            directory = os.fspath(controller)
+            if name is None:
+                found = sorted(f[:-5] for f in os.listdir(directory) if f.endswith(".json"))
+                if len(found) != 1:
+                    raise CodegenError(f"{directory} holds {len(found)} generated manifests ({found}); pass name=")
+                name = found[0]
+            self._source_controller = None
+            self._directory, self._name = directory, name
+            self.manifest = read_manifest(directory, name)
+            self._precision = self.manifest["precision"]
+            self.name = f"{self.manifest['kind']} (C)"
+            self._load_directory()
+        else:
+            check_generatable(controller)  # refuse an NMPC or a user's controller now, not at the run
+            self._source_controller = controller
+            self._name = name or "mfpc_ctrl"
+            self.name = f"{getattr(controller, 'name', type(controller).__name__)} (C)"
+            if setup is not None:
+                self._generate(setup)
+
+    # ------------------------------------------------------------------ building
+    def _generate(self, setup: ControlSetup) -> None:
+        # generated in a scratch directory, kept (with the library) in the cache: one copy per source
+        with tempfile.TemporaryDirectory(prefix="mfpc_codegen_") as scratch:
+            generated = generate_c(self._source_controller, setup, scratch, self._name, self._precision)
+            library = build_library(generated, self._compiler, self._flags)
+            shutil.copy(generated.manifest, os.path.dirname(library))
+        self.generated = dataclasses.replace(generated, directory=os.path.dirname(library))
+        self.manifest = self.generated.to_json()
+        self._load(library)
+        self._built_for = setup
+
+    def _load_directory(self) -> None:
+        m = self.manifest
+        spec = GeneratedC(name=m["name"], directory=self._directory, precision=m["precision"], kind=m["kind"],
+                          update=m["update"], loops=(), input_names=tuple(m["input_names"]), u0=(), input_lower=(),
+                          input_upper=(), sample_time=float(m["sample_time"]),
+                          samples_per_period=int(m["samples_per_period"]))
+        self._load(build_library(spec, self._compiler, self._flags))
+
+    def _load(self, library: str) -> None:
+        lib = ctypes.CDLL(library)
+        n, real = self.manifest["name"], self._ctype()
+        ptr = ctypes.POINTER(real)
+        self._init, self._step = getattr(lib, f"{n}_init"), getattr(lib, f"{n}_step")
+        self._init.restype, self._init.argtypes = None, [ctypes.c_void_p]
+        self._step.restype = ctypes.c_int
+        self._step.argtypes = [ctypes.c_void_p, ptr, ptr, ptr]
+        size = getattr(lib, f"{n}_state_size")
+        size.restype = ctypes.c_ulong
+        self.state_size = int(size())
+        self._state = ctypes.create_string_buffer(self.state_size)
+        m = self.manifest
+        self._y_take = [lp["output_index"] for lp in m["loops"]]
+        n_loops, n_inputs = len(m["loops"]), len(m["input_names"])
+        self._y = (real * n_loops)()
+        self._sp = (real * n_loops)()
+        self._u = (real * n_inputs)()
+        self._lib = lib
+
+    def _ctype(self):
+        return ctypes.c_float if self._precision == "float" else ctypes.c_double
+
+    # ------------------------------------------------------------------ protocol
+    def _check_setup(self, setup: ControlSetup) -> None:
+        """The run's setup must be the one baked into the code."""
+        m = self.manifest
+        found = {
+            "sample_time": repr(float(setup.sample_time)), "samples_per_period": int(setup.samples_per_period),
+            "u0": [repr(float(v)) for v in np.asarray(setup.u0, dtype=float).reshape(-1)],
+            "input_lower": [repr(float(v)) for v in np.asarray(setup.input_lower, dtype=float).reshape(-1)],
+            "input_upper": [repr(float(v)) for v in np.asarray(setup.input_upper, dtype=float).reshape(-1)],
+            "input_names": list(setup.model.input_names),
+        }
+        for key, value in found.items():
+            if m[key] != value:
+                raise ControllerError(f"{self.name}: the generated code was made for {key} = {m[key]}, this run has "
+                                      f"{value}; regenerate it with mc.generate_c(controller, setup, ...)")
+        outputs = list(setup.model.output_names)
+        for lp in m["loops"]:
+            if lp["output_index"] >= len(outputs) or outputs[lp["output_index"]] != lp["output"]:
+                raise ControllerError(f"{self.name}: the generated loop {lp['output']}<-{lp['input']} does not match "
+                                      f"the model's outputs {outputs}; regenerate it for this model")
+
+    def _reset(self, setup: ControlSetup) -> None:
+        if self._source_controller is not None and self._built_for is not setup:
+            self._generate(setup)
+        self._check_setup(setup)
+        self._init(self._state)
+        self._applied = None
+        self._k = 0
+
+    def step(self, obs: Observation) -> np.ndarray | None:
+        if obs.k != self._k:
+            raise ControllerError(f"{self.name}: step at every sample from k = 0; got k = {obs.k} after "
+                                  f"{self._k - 1}")
+        self._k += 1
+        # in float the C code holds float(u): compare in its precision
+        as_real = np.float32 if self._precision == "float" else np.float64
+        if self._applied is not None and not np.array_equal(obs.u_applied.astype(as_real),
+                                                            self._applied.astype(as_real)):
+            # the C code feeds its estimators the input it wrote; a different applied input breaks that
+            raise ControllerError(f"{self.name}: the applied input {obs.u_applied.tolist()} is not the one the C "
+                                  f"code wrote ({self._applied.tolist()}): apply name_step's u unchanged")
+        y = obs.y[self._y_take]
+        sp = obs.setpoint[self._y_take]
+        for n in range(len(self._y_take)):
+            self._y[n], self._sp[n] = y[n], sp[n]
+        rc = self._step(self._state, self._y, self._sp, self._u)
+        u = np.array(self._u[:], dtype=float)
+        if rc < 0:
+            raise ControllerError(f"{self.name}: the generated code reported a fault at t = {obs.t:g} (a non-finite "
+                                  f"estimate, or a plan on a NaN set-point), where the Python controller raises")
+        self._applied = u
+        return u if rc else None
