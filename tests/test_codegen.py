@@ -7,6 +7,7 @@ import math
 import os
 import shutil
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -80,13 +81,25 @@ def test_float_variant_error_is_reported_and_small(experiment, update):
 
 @needs_cc
 @pytest.mark.parametrize("experiment,update", [("two_tanks-ip", None), ("cstr-mfpc", "play")])
-def test_fast_math_still_matches_on_runs_without_missing_samples(experiment, update):
+def test_fast_math_still_matches_on_runs_without_missing_samples(experiment, update, tmp_path):
     """-O2 -ffast-math re-associates the window's sums: a clean run still matches (it breaks the
     NaN test of a missing sample, hence the default flags and the header's warning)."""
+    # In a child process: a library built with -ffast-math sets the CPU's flush-to-zero mode when it
+    # is loaded, for the whole process (subnormals become 0), which would break later tests here.
+    script = (
+        "import sys, numpy as np, mfpc_casadi as mc\n"
+        "from mfpc_casadi import experiments\n"
+        "model, ctrl, sc = experiments.get(sys.argv[1]).build()\n"
+        "if sys.argv[2] != 'None':\n"
+        "    ctrl = mc.MFPC(ctrl.loops, update=sys.argv[2])\n"
+        "fast = mc.CompiledController(ctrl, name='fast', flags=('-std=c99', '-O2', '-ffast-math'))\n"
+        "np.save(sys.argv[3], mc.simulate(model, fast, sc).u)\n"
+    )
+    saved = tmp_path / "u_fast.npy"
+    subprocess.run([sys.executable, "-c", script, experiment, str(update), str(saved)], check=True,
+                   capture_output=True)
     model, ctrl, sc = build(experiment, update)
-    ref = mc.simulate(model, ctrl, sc)
-    fast = CompiledController(ctrl, name="fast", flags=("-std=c99", "-O2", "-ffast-math"))
-    err = max_relative(ref.u, mc.simulate(model, fast, sc).u)
+    err = max_relative(mc.simulate(model, ctrl, sc).u, np.load(saved))
     print(f"{experiment} {update} -ffast-math: max relative input error {err:.3g}")
     assert err <= RTOL
 
