@@ -380,15 +380,12 @@ class MFPC(ModelFreeController):
         later = [tf for tf in self.final_times if tf > t + 1e-9 * self._ts]
         return base if not later else np.maximum(later[0] - t, base)
 
-    def _gains(self, t: float) -> np.ndarray:
+    def _gains(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per loop, ``K`` and ``K_D`` (0 for order 1) at ``t``: computed once for a receding horizon."""
         if self.horizon_mode == "receding":
-            return self._gain
-        return np.array([loop_gains(lp, h)[0] for lp, h in zip(self.loops, self.horizons(t))])
-
-    def _derivative_gains(self, t: float) -> np.ndarray:
-        if self.horizon_mode == "receding":
-            return self._derivative_gain
-        return np.array([loop_gains(lp, h)[1] for lp, h in zip(self.loops, self.horizons(t))])
+            return self._gain, self._derivative_gain
+        gains = np.array([loop_gains(lp, h) for lp, h in zip(self.loops, self.horizons(t))], dtype=float)
+        return gains[:, 0], gains[:, 1]
 
     def _setpoints(self, obs: Observation) -> tuple[np.ndarray, np.ndarray | None]:
         """``y*`` of each loop and ``dy*/dt`` (None when no loop tracks a reference: 0)."""
@@ -418,10 +415,10 @@ class MFPC(ModelFreeController):
         if self._second_order:  # order-2 loops: the iPD first move (order-1 loops keep the iP's)
             dref = np.zeros(len(self.loops)) if slope is None else slope
             slope, _, rate_error = self._second_order_terms(obs, sp, dref)
-            u[self._u_idx] = ip_law(self._a, self._gains(obs.t), e, self._alpha, slope,
-                                    self._derivative_gains(obs.t), rate_error)
+            gain, derivative_gain = self._gains(obs.t)
+            u[self._u_idx] = ip_law(self._a, gain, e, self._alpha, slope, derivative_gain, rate_error)
         else:
-            u[self._u_idx] = ip_law(self._a, self._gains(obs.t), e, self._alpha, slope)
+            u[self._u_idx] = ip_law(self._a, self._gains(obs.t)[0], e, self._alpha, slope)
             rate_error = None
         if self._constrained:
             self._constrained_moves(obs, u, e, slope, rate_error)
@@ -538,21 +535,14 @@ class BatchMFPC(BatchModelFreeController):
                 out.append((g, rep, rows))
         return out
 
-    def _gains(self, t: float) -> np.ndarray:
+    def _gains(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per row and loop, ``K`` and ``K_D`` (:meth:`MFPC._gains`, once per group of rows)."""
         if self.horizon_mode == "receding":
-            return self._gain
-        gains = np.empty_like(self._gain)
+            return self._gain, self._derivative_gain
+        gains, derivative_gains = np.empty_like(self._gain), np.empty_like(self._derivative_gain)
         for _, rep, rows in self._groups():
-            gains[rows] = rep._gains(t)
-        return gains
-
-    def _derivative_gains(self, t: float) -> np.ndarray:
-        if self.horizon_mode == "receding":
-            return self._derivative_gain
-        gains = np.empty_like(self._derivative_gain)
-        for _, rep, rows in self._groups():
-            gains[rows] = rep._derivative_gains(t)
-        return gains
+            gains[rows], derivative_gains[rows] = rep._gains(t)
+        return gains, derivative_gains
 
     def _setpoints(self, obs: BatchObservation):
         if not self._tracked:
@@ -582,10 +572,10 @@ class BatchMFPC(BatchModelFreeController):
         if self._second_order:  # order-2 loops: the iPD first move
             dref = np.zeros_like(e) if slope is None else slope
             slope, _, rate_error = self._second_order_terms(obs, sp, dref)
-            u[:, self._u_idx] = ip_law(self._a, self._gains(obs.t), e, self._alpha, slope,
-                                       self._derivative_gains(obs.t), rate_error)
+            gain, derivative_gain = self._gains(obs.t)
+            u[:, self._u_idx] = ip_law(self._a, gain, e, self._alpha, slope, derivative_gain, rate_error)
         else:
-            u[:, self._u_idx] = ip_law(self._a, self._gains(obs.t), e, self._alpha, slope)
+            u[:, self._u_idx] = ip_law(self._a, self._gains(obs.t)[0], e, self._alpha, slope)
         self._log_references(sp, moved)
         return u, moved
 
