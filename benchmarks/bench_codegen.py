@@ -2,7 +2,8 @@
 ``-ffast-math`` changes its results.
 
 Run: ``python benchmarks/bench_codegen.py [--calls 1000000] [--repeats 5]``. For each experiment
-(``two_tanks-mfpc``, ``two_tanks-ip``, ``cstr-mfpc``, ``two_tanks-mfpc2``), in this one run:
+(``two_tanks-mfpc``, ``two_tanks-ip``, ``cstr-mfpc``, ``two_tanks-mfpc2``, ``cstr-heol``,
+``two_tanks-heol``; HEOL's nominal trajectory tabulated for the run), in this one run:
 
 1. the Python controller is simulated (seed 0): the recorded run;
 2. its controller is generated (:func:`mfpc_casadi.generate_c`, double and float) and built with
@@ -37,7 +38,7 @@ from mfpc_casadi import experiments
 from mfpc_casadi.codegen import scenario_setup
 from mfpc_casadi.compiled import CompilerError, find_compiler
 
-EXPERIMENTS = ("two_tanks-mfpc", "two_tanks-ip", "cstr-mfpc", "two_tanks-mfpc2")
+EXPERIMENTS = ("two_tanks-mfpc", "two_tanks-ip", "cstr-mfpc", "two_tanks-mfpc2", "cstr-heol", "two_tanks-heol")
 HARNESS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "codegen_harness.c")
 STRICT = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2")
 #: The builds compared: (label, precision, extra flags).
@@ -114,11 +115,13 @@ def bench(name: str, cc: str, calls: int, repeats: int, scratch: str) -> dict:
     dropped = ys.copy()
     dropped[DROPOUT_EVERY::DROPOUT_EVERY] = np.nan
     u_py_dropped, _ = python_replay(ctrl, setup, times, dropped, sps)
-    row = {"experiment": name, "loops": len(ctrl.loops), "python_us": float(np.mean(seconds)) * 1e6,
+    row = {"experiment": name, "python_us": float(np.mean(seconds)) * 1e6,
            "python_us_median": float(np.median(seconds)) * 1e6}
+    duration = sc.duration if isinstance(ctrl, mc.HEOL) else None
     for label, precision, flags in VARIANTS:
         where = os.path.join(scratch, f"{name}-{precision}")
-        gen = mc.generate_c(ctrl, setup, where, name.replace("-", "_"), precision)
+        gen = mc.generate_c(ctrl, setup, where, name.replace("-", "_"), precision, duration=duration)
+        row["loops"] = len(gen.loops)
         program = build_harness(cc, gen, flags, n, where)
         text = stdin_of(gen, ys, sps)
         size, ns_min, ns_median, _ = run(program, ["time", str(calls), str(repeats)], text).split()

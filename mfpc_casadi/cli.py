@@ -33,7 +33,7 @@ a run that fails inside the study is a row of the table, not an error.
 default the experiment's name with ``-`` as ``_``; ``--precision double|float``) for the setup the
 experiment runs with, and prints the files and ``sizeof(NAME_state)`` (measured by compiling the
 code with ``cc``; without a compiler the size is reported as not measured and the files are still
-written). A controller that cannot be generated (an MPC, HEOL, constrained loops...) or a
+written). A controller that cannot be generated (an MPC, constrained loops...) or a
 prefix that is not a C identifier is a usage error (exit 2), found before anything is written.
 """
 
@@ -132,7 +132,7 @@ def _parser() -> argparse.ArgumentParser:
                       help="keep every finished run of a study in DIR; the same command again runs only what is missing")
     cmp_.add_argument("--json", action="store_true", help="print the table (a study: its summary) as JSON, no progress bar")
     gen = sub.add_parser("codegen", help="write an experiment's controller as dependency-free C (NAME.h, NAME.c)")
-    gen.add_argument("experiment", metavar="EXPERIMENT", help="an experiment with an iP or MFPC controller, "
+    gen.add_argument("experiment", metavar="EXPERIMENT", help="an experiment with an iP, MFPC or HEOL controller, "
                                                               "e.g. two_tanks-mfpc (see mfpc-casadi list)")
     gen.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder of the generated files")
     gen.add_argument("--name", metavar="NAME",
@@ -765,22 +765,25 @@ def _state_size(generated) -> str:
 
 def _codegen(args: argparse.Namespace) -> int:
     from .codegen import CodegenError, describe, generate_c, scenario_setup
+    from .controllers.heol import HEOL
 
     if args.experiment in studies.names() or args.experiment in identification_studies.names():
         raise UsageError(f"{args.experiment} is a study, not an experiment: codegen takes an experiment with an "
-                         f"iP or MFPC controller, e.g. two_tanks-mfpc (see mfpc-casadi list)")
+                         f"iP, MFPC or HEOL controller, e.g. two_tanks-mfpc (see mfpc-casadi list)")
     name = args.name if args.name is not None else _codegen_name(args.experiment)
     exp = experiments.get(args.experiment)
     model, controller, scenario = exp.build()
     setup = scenario_setup(model, scenario)
+    # HEOL's nominal trajectory is tabulated along the experiment's schedule, for its whole run
+    duration = scenario.duration if isinstance(controller, HEOL) else None
     try:  # every refusal before anything is written
-        describe(controller, setup, name, args.precision)
+        describe(controller, setup, name, args.precision, duration=duration)
     except CodegenError as err:
         raise UsageError(f"codegen {exp.name}: {err}") from None
     out = _writable_out(args.out)
     # generated aside, then renamed into --out: no half-written file is ever left there
     with tempfile.TemporaryDirectory(dir=out, prefix=".mfpc-casadi-codegen-") as scratch:
-        scratch_gen = generate_c(controller, setup, scratch, name, args.precision)
+        scratch_gen = generate_c(controller, setup, scratch, name, args.precision, duration=duration)
         paths = []
         for written in (scratch_gen.header, scratch_gen.source, scratch_gen.manifest):
             paths.append(out / os.path.basename(written))

@@ -52,8 +52,10 @@ on the scenario's set-points (no ``references``), start-ups ``"wait"`` and ``"st
 order 1 and 2 (the iPD move ``-(F + K_P e + K_D dy_est/dt) / alpha``, its ``dy/dt`` estimated
 over the window, a missing sample predicted on the model's parabola); the MFPC with a receding
 horizon, unconstrained, every update mode (``"hold"``, ``"feedback"``, and ``"play"`` for order 1).
-Anything else (a shrinking horizon, constrained loops, references, HEOL, the MPCs, a user's
-controller or a subclass) is refused with a :class:`CodegenError` naming it.
+:class:`~mfpc_casadi.controllers.heol.HEOL` (both updates, set-points or ``references``) with its
+nominal trajectory tabulated for a run of a given ``duration`` (:mod:`mfpc_casadi.codegen_heol`).
+Anything else (a shrinking horizon, constrained loops, references of an iP/MFPC, the MPCs, a
+user's controller or a subclass) is refused with a :class:`CodegenError` naming it.
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ from typing import Sequence
 import numpy as np
 
 from .controllers.base import ControlSetup, ControllerError
+from .controllers.heol import HEOL
 from .controllers.ip import IntelligentP
 from .controllers.mfpc import MFPC
 from .controllers.model_free import ModelFreeLoops
@@ -176,6 +179,8 @@ class GeneratedC:
         ``Ts``.
     samples_per_period : int
         Samples per control period.
+    nominal : NominalTable or None
+        HEOL: its tabulated nominal trajectory (:mod:`mfpc_casadi.codegen_heol`); None otherwise.
     """
 
     name: str
@@ -190,6 +195,7 @@ class GeneratedC:
     input_upper: tuple
     sample_time: float
     samples_per_period: int
+    nominal: object = None
 
     @property
     def header(self) -> str:
@@ -216,6 +222,9 @@ class GeneratedC:
             out[k] = [repr(v) for v in getattr(self, k)]
         out["loops"] = [{"output": lp.output, "input": lp.input, "output_index": lp.output_index,
                          "input_index": lp.input_index} for lp in self.loops]
+        if self.nominal is not None:  # HEOL: the schedule the table was made for
+            out["nominal_samples"] = self.nominal.n_samples
+            out["setpoint_digest"] = self.nominal.setpoint_digest
         return out
 
 
@@ -262,10 +271,12 @@ def check_generatable(controller) -> tuple[str, str]:
     """
     cls = type(controller)
     # exact classes: a subclass may override step, and the C code would not run the override
+    if cls is HEOL:
+        return "HEOL", controller.update
     if cls not in (IntelligentP, MFPC):
         raise CodegenError(f"cannot generate C for {getattr(controller, 'name', cls.__name__)!r} "
-                           f"({cls.__module__}.{cls.__qualname__}): only mc.IntelligentP and mc.MFPC (not "
-                           f"subclasses) can be generated; run other controllers in Python")
+                           f"({cls.__module__}.{cls.__qualname__}): only mc.IntelligentP, mc.MFPC and mc.HEOL "
+                           f"(not subclasses) can be generated; run other controllers in Python")
     if controller.references:
         raise CodegenError(f"{controller.name}: loops tracking references {sorted(controller.references)} cannot "
                            f"be generated yet; track the scenario's set-points (no references=)")
@@ -296,12 +307,12 @@ def _play_shape(alpha: float, horizon: float, q: float, r: float) -> tuple:
 
 
 def describe(controller, setup: ControlSetup, name: str = "controller", precision: str = "double",
-             directory: str = ".") -> GeneratedC:
+             directory: str = ".", duration: float | None = None) -> GeneratedC:
     """The constants :func:`generate_c` bakes in, without writing anything.
 
     Parameters
     ----------
-    controller : IntelligentP or MFPC
+    controller : IntelligentP, MFPC or HEOL
         The controller (module docstring: what can be generated).
     setup : ControlSetup
         The setup it is run with (sample time, control period, bounds, ``u0``).
@@ -311,6 +322,8 @@ def describe(controller, setup: ControlSetup, name: str = "controller", precisio
         The C arithmetic.
     directory : str
         Where the files would go.
+    duration : float, optional
+        HEOL only (required there): the length of the run its nominal trajectory is tabulated over.
 
     Returns
     -------
@@ -323,18 +336,16 @@ def describe(controller, setup: ControlSetup, name: str = "controller", precisio
     if not isinstance(setup, ControlSetup):
         raise CodegenError(f"setup must be the ControlSetup the controller is run with, got {type(setup).__name__}")
     kind, update = check_generatable(controller)
+    if kind == "HEOL":
+        return _heol().describe_heol(controller, setup, name, precision, directory, duration)
+    if duration is not None:
+        raise CodegenError(f"duration is HEOL's (its tabulated nominal trajectory); {kind} needs none")
     mf = ModelFreeLoops(controller.loops)
     try:
         mf.reset(setup)  # resolves the names and checks the windows against the sample time
     except ControllerError as err:
         raise CodegenError(f"{controller.name}: {err}") from err
-    per = setup.samples_per_period
-    if per < 1 or not math.isclose(per * setup.sample_time, setup.control_period, rel_tol=1e-9):
-        raise CodegenError(f"control_period {setup.control_period} is not a whole multiple of sample_time "
-                           f"{setup.sample_time}")
-    lo, hi = setup.model.bounds_array("state")
-    out_idx = list(setup.model.output_indices)
-    plo, phi = plausible_range(lo[out_idx], hi[out_idx])
+    plo, phi = plausible_outputs(setup)
     loops = []
     for lp, est, i, j in zip(controller.loops, mf.estimators, mf.output_indices, mf.input_indices):
         w = est.weights()
@@ -347,13 +358,29 @@ def describe(controller, setup: ControlSetup, name: str = "controller", precisio
             derivative_gain=float(lp.derivative_gain or 0.0) if lp.order == 2 else 0.0,
             ydot_y_weights=() if lp.order == 1 else tuple(float(v) for v in w.ydot_y_weights),
             ydot_u_weights=() if lp.order == 1 else tuple(float(v) for v in w.ydot_u_weights)))
-    u0 = np.asarray(setup.u0, dtype=float).reshape(-1)
+    return generated_spec(setup, name, directory, precision, kind, update, loops)
+
+
+def plausible_outputs(setup: ControlSetup) -> tuple[np.ndarray, np.ndarray]:
+    """Per model output, the range outside which a measurement is a dropout (``Controller.screen``)."""
+    lo, hi = setup.model.bounds_array("state")
+    out_idx = list(setup.model.output_indices)
+    return plausible_range(lo[out_idx], hi[out_idx])
+
+
+def generated_spec(setup: ControlSetup, name: str, directory, precision: str, kind: str, update: str, loops,
+                   nominal=None) -> GeneratedC:
+    """The :class:`GeneratedC` of ``loops`` for ``setup`` (its period checked, its input settings copied)."""
+    per = setup.samples_per_period
+    if per < 1 or not math.isclose(per * setup.sample_time, setup.control_period, rel_tol=1e-9):
+        raise CodegenError(f"control_period {setup.control_period} is not a whole multiple of sample_time "
+                           f"{setup.sample_time}")
+    as_tuple = lambda v: tuple(float(x) for x in np.asarray(v, dtype=float).reshape(-1))  # noqa: E731
     return GeneratedC(
         name=name, directory=str(directory), precision=precision, kind=kind, update=update, loops=tuple(loops),
-        input_names=tuple(setup.model.input_names), u0=tuple(float(v) for v in u0),
-        input_lower=tuple(float(v) for v in np.asarray(setup.input_lower, dtype=float).reshape(-1)),
-        input_upper=tuple(float(v) for v in np.asarray(setup.input_upper, dtype=float).reshape(-1)),
-        sample_time=float(setup.sample_time), samples_per_period=int(per))
+        input_names=tuple(setup.model.input_names), u0=as_tuple(setup.u0), input_lower=as_tuple(setup.input_lower),
+        input_upper=as_tuple(setup.input_upper), sample_time=float(setup.sample_time), samples_per_period=int(per),
+        nominal=nominal)
 
 
 def scenario_setup(model, scenario) -> ControlSetup:
@@ -380,13 +407,14 @@ def scenario_setup(model, scenario) -> ControlSetup:
     return _control_setup(_set_up(model, scenario, 0, build_step=False))
 
 
-def generate_c(controller, setup: ControlSetup, directory: str, name: str, precision: str = "double") -> GeneratedC:
+def generate_c(controller, setup: ControlSetup, directory: str, name: str, precision: str = "double",
+               duration: float | None = None) -> GeneratedC:
     """Write ``controller`` for ``setup`` as dependency-free C99: ``name.h``, ``name.c`` (and ``name.json``).
 
     Parameters
     ----------
-    controller : IntelligentP or MFPC
-        A model-free controller on set-points, loops of order 1 or 2 (module docstring).
+    controller : IntelligentP, MFPC or HEOL
+        A model-free controller on set-points, loops of order 1 or 2, or HEOL (module docstring).
     setup : ControlSetup
         The setup the controller is run with: its sample time, control period, input bounds, held
         input ``u0`` and the model's names and state bounds are baked into the code.
@@ -397,6 +425,10 @@ def generate_c(controller, setup: ControlSetup, directory: str, name: str, preci
     precision : {"double", "float"}
         ``"double"`` reproduces the Python controller to rounding; ``"float"`` for single-precision
         hardware (its error is measured by the tests).
+    duration : float, optional
+        HEOL only, and required there: its nominal trajectory (``y*``, ``u*``, ``alpha``, from the
+        flat maps along the setup's set-point schedule) is tabulated for the samples of a run of
+        this length (:mod:`mfpc_casadi.codegen_heol`).
 
     Returns
     -------
@@ -420,7 +452,7 @@ def generate_c(controller, setup: ControlSetup, directory: str, name: str, preci
     >>> "int tanks_mfpc_step(tanks_mfpc_state *s" in open(gen.header).read()
     True
     """
-    spec = describe(controller, setup, name, precision, directory)
+    spec = describe(controller, setup, name, precision, directory, duration)
     os.makedirs(directory, exist_ok=True)
     with open(spec.header, "w") as f:
         f.write(_header(spec))
@@ -453,18 +485,14 @@ def _header(g: GeneratedC) -> str:
     buffers = "\n".join(f"    {n}_real ybuf{k}[{lp.n_intervals + 1}];  /* loop {k}: outputs of the window (ring) */\n"
                         f"    {n}_real ubuf{k}[{lp.n_intervals}];  /* loop {k}: inputs held between them (ring) */"
                         for k, lp in enumerate(g.loops))
-    play = (f"    long k;                     /* samples since reset (play: time since the plan) */\n"
-            f"    long k_plan;                /* sample of the last plan */\n"
-            f"    int has_plan;\n"
-            f"    {n}_real plan_sp[{N}_N_LOOPS];   /* the plans' set-points */\n"
-            f"    {n}_real plan_e0[{N}_N_LOOPS];   /* the plans' initial errors */\n") if g.update == "play" else ""
+    fields, note = (_heol().state_fields(g), _heol().header_note(g)) if g.kind == "HEOL" else (_state_fields(g), "")
     return f"""/* {n}.h: generated by mfpc_casadi.codegen.generate_c -- do not edit.
  *
  * {g.kind} (update "{g.update}"), sample time {g.sample_time!r}, {g.samples_per_period} sample(s) per control period.
  * Loops, in the order of y[] and setpoint[]:
 {loops}
  * Inputs, in the order of u[]: {", ".join(g.input_names)}.
- *
+ *{note}
  * Call {n}_init once, then {n}_step once per measurement sample (the first call at t = 0).
  * {n}_step writes the input to apply (clipped to the bounds) to u[] and returns 1 when it
  * changed, 0 when held, -1 on a fault the Python controller would raise on (input held).
@@ -493,9 +521,7 @@ typedef struct {{
 {buffers}
     {n}_estimator est[{N}_N_LOOPS];
     int phase;                  /* sample within the control period (0: a control instant) */
-    int has_a;                  /* F frozen at a control instant (MFPC) */
-    {n}_real a[{N}_N_LOOPS];        /* F frozen at the last control instant (MFPC) */
-{play}    {n}_real u[{N}_N_INPUTS];       /* the input applied since the last sample */
+{fields}    {n}_real u[{N}_N_INPUTS];       /* the input applied since the last sample */
 }} {n}_state;
 
 void {n}_init({n}_state *s);
@@ -505,6 +531,45 @@ unsigned long {n}_state_size(void);
 
 #endif
 """
+
+
+def _state_fields(g: GeneratedC) -> str:
+    """The iP's / MFPC's own fields of ``name_state`` (after the estimators and ``phase``)."""
+    n, N = g.name, g.name.upper()
+    play = (f"    long k;                     /* samples since reset (play: time since the plan) */\n"
+            f"    long k_plan;                /* sample of the last plan */\n"
+            f"    int has_plan;\n"
+            f"    {n}_real plan_sp[{N}_N_LOOPS];   /* the plans' set-points */\n"
+            f"    {n}_real plan_e0[{N}_N_LOOPS];   /* the plans' initial errors */\n") if g.update == "play" else ""
+    return (f"    int has_a;                  /* F frozen at a control instant (MFPC) */\n"
+            f"    {n}_real a[{N}_N_LOOPS];        /* F frozen at the last control instant (MFPC) */\n{play}")
+
+
+def _estimator_calls(g: GeneratedC) -> str:
+    """Each loop's estimator fed its measured output and the input applied before it (iP, MFPC)."""
+    p = g.precision
+    return "\n".join(
+        f"    if (update_estimator(&s->est[{k}], s->ybuf{k}, s->ubuf{k}, {lp.n_intervals}, WY{k}, WU{k}, "
+        + (f"WDY{k}, WDU{k}, " if lp.order == 2 else "0, 0, ")
+        + f"{_lit(lp.alpha, p)}, {int(lp.steady)}, ym[{k}], s->u[{lp.input_index}]) != 0) fault = 1;"
+        for k, lp in enumerate(g.loops))
+
+
+def _reset_fields(g: GeneratedC) -> str:
+    """Reset of the iP's / MFPC's own fields."""
+    N = g.name.upper()
+    out = [f"    for (j = 0; j < {N}_N_LOOPS; ++j) s->a[j] = 0;", "    s->has_a = 0;"]
+    if g.update == "play":
+        out += ["    s->k = 0;", "    s->k_plan = 0;", "    s->has_plan = 0;",
+                f"    for (j = 0; j < {N}_N_LOOPS; ++j) s->plan_sp[j] = s->plan_e0[j] = 0;"]
+    return "\n".join(out)
+
+
+def _heol():
+    """:mod:`mfpc_casadi.codegen_heol` (imported here: it builds on this module)."""
+    from . import codegen_heol
+
+    return codegen_heol
 
 
 def _source(g: GeneratedC) -> str:
@@ -523,17 +588,19 @@ def _source(g: GeneratedC) -> str:
     reset_loops = "\n".join(f"    for (j = 0; j < {lp.n_intervals + 1}; ++j) s->ybuf{k}[j] = 0;\n"
                             f"    for (j = 0; j < {lp.n_intervals}; ++j) s->ubuf{k}[j] = 0;"
                             for k, lp in enumerate(g.loops))
-    estimates, screens = [], []
+    screens = []
     for k, lp in enumerate(g.loops):
         lo, hi = lp.plausible
         if math.isfinite(lo) and math.isfinite(hi):  # Controller.screen: outside the range is a dropout
             screens.append(f"    ym[{k}] = (y[{k}] >= {_lit(lo, p)} && y[{k}] <= {_lit(hi, p)}) ? y[{k}] : ({R})NAN;")
         else:
             screens.append(f"    ym[{k}] = y[{k}];")
-        estimates.append(
-            f"    if (update_estimator(&s->est[{k}], s->ybuf{k}, s->ubuf{k}, {lp.n_intervals}, WY{k}, WU{k}, "
-            + (f"WDY{k}, WDU{k}, " if lp.order == 2 else "0, 0, ")
-            + f"{_lit(lp.alpha, p)}, {int(lp.steady)}, ym[{k}], s->u[{lp.input_index}]) != 0) fault = 1;")
+    heol = _heol() if g.kind == "HEOL" else None
+    if heol is not None:
+        consts += "\n" + heol.tables(g)
+        estimates, body, reset_fields, locals_ = heol.estimator_calls(g), heol.step_body(g), heol.reset_fields(g), heol.step_locals(g)
+    else:
+        estimates, body, reset_fields, locals_ = _estimator_calls(g), _step_body(g), _reset_fields(g), ""
     clip = []
     for j, (lo, hi) in enumerate(zip(g.input_lower, g.input_upper)):
         # np.clip(command, lower, upper); only the finite bounds act
@@ -542,7 +609,6 @@ def _source(g: GeneratedC) -> str:
         if math.isfinite(hi):
             clip.append(f"        if (s->u[{j}] > {_lit(hi, p)}) s->u[{j}] = {_lit(hi, p)};")
     clip = "\n".join(clip) or "        /* no finite input bounds */"
-    body = _step_body(g)
     return f"""/* {n}.c: generated by mfpc_casadi.codegen.generate_c -- do not edit. See {n}.h. */
 #include <math.h>
 #include "{n}.h"
@@ -553,7 +619,67 @@ def _source(g: GeneratedC) -> str:
 
 {consts}
 
-/* a . b over n terms, in four partial sums: one chain of n dependent additions is what limits a
+{_estimator_functions(g)}
+{_shape_functions(g)}
+void {n}_reset({n}_state *s)
+{{
+    int j;
+{reset_loops}
+    for (j = 0; j < {N}_N_LOOPS; ++j) {{
+        s->est[j].py = -1;
+        s->est[j].pu = -1;
+        s->est[j].ny = 0;
+        s->est[j].first = 1;
+        s->est[j].has_last = 0;
+        s->est[j].y_last = 0;
+        s->est[j].last = 0;
+        s->est[j].last_ydot = 0;
+        s->est[j].missing = 0;
+    }}
+    s->phase = 0;
+{reset_fields}
+    for (j = 0; j < {N}_N_INPUTS; ++j) s->u[j] = U0[j];
+}}
+
+void {n}_init({n}_state *s)
+{{
+    {n}_reset(s);
+}}
+
+unsigned long {n}_state_size(void)
+{{
+    return (unsigned long)sizeof({n}_state);
+}}
+
+int {n}_step({n}_state *s, const {R} *y, const {R} *setpoint, {R} *u)
+{{
+    {R} ym[{N}_N_LOOPS], F[{N}_N_LOOPS];
+    int j, fault = 0, moved = 0, ready = 1;
+{locals_}    const int control_instant = (s->phase == 0);
+    s->phase = (s->phase + 1 == PER) ? 0 : s->phase + 1;
+{chr(10).join(screens)}
+{estimates}
+    for (j = 0; j < {N}_N_LOOPS; ++j) {{
+        ready = ready && s->est[j].has_last;
+        F[j] = s->est[j].last;
+    }}
+{body}
+    if (moved) {{
+{clip}
+    }}
+    for (j = 0; j < {N}_N_INPUTS; ++j) u[j] = s->u[j];
+    return fault ? -1 : moved;
+}}
+"""
+
+
+
+def _estimator_functions(g: GeneratedC) -> str:
+    """The C of the algebraic estimator (:class:`~mfpc_casadi.estimation.AlgebraicEstimator`):
+    dot products, the FIR over the ring buffers, the start-ups and the missing-sample prediction;
+    the same for every generated controller (``TS`` and ``TS2_HALF`` defined before it)."""
+    n, R = g.name, f"{g.name}_real"
+    return f"""/* a . b over n terms, in four partial sums: one chain of n dependent additions is what limits a
  * long window (the order-2 tanks': 60 samples); four independent ones overlap (52 -> 33 ns per
  * tanks update). numpy sums in its own order too, so agreement changes by rounding only. */
 static {R} dot(const {R} *a, const {R} *b, int n)
@@ -675,66 +801,11 @@ static int update_estimator({n}_estimator *e, {R} *yb, {R} *ub, int n, const {R}
     if (e->ny < n + 1) e->ny += 1;
     if (e->ny <= n) return 0;
     return refresh(e, yb, ub, n, wy, wu, wdy, wdu, alpha);
-}}
-{_shape_functions(g)}
-void {n}_reset({n}_state *s)
-{{
-    int j;
-{reset_loops}
-    for (j = 0; j < {N}_N_LOOPS; ++j) {{
-        s->est[j].py = -1;
-        s->est[j].pu = -1;
-        s->est[j].ny = 0;
-        s->est[j].first = 1;
-        s->est[j].has_last = 0;
-        s->est[j].y_last = 0;
-        s->est[j].last = 0;
-        s->est[j].last_ydot = 0;
-        s->est[j].missing = 0;
-        s->a[j] = 0;
-    }}
-    s->phase = 0;
-    s->has_a = 0;
-{"    s->k = 0;" + chr(10) + "    s->k_plan = 0;" + chr(10) + "    s->has_plan = 0;" + chr(10)
- + f"    for (j = 0; j < {N}_N_LOOPS; ++j) s->plan_sp[j] = s->plan_e0[j] = 0;" if g.update == "play" else ""}
-    for (j = 0; j < {N}_N_INPUTS; ++j) s->u[j] = U0[j];
-}}
-
-void {n}_init({n}_state *s)
-{{
-    {n}_reset(s);
-}}
-
-unsigned long {n}_state_size(void)
-{{
-    return (unsigned long)sizeof({n}_state);
-}}
-
-int {n}_step({n}_state *s, const {R} *y, const {R} *setpoint, {R} *u)
-{{
-    {R} ym[{N}_N_LOOPS], F[{N}_N_LOOPS];
-    int j, fault = 0, moved = 0, ready = 1;
-    const int control_instant = (s->phase == 0);
-    s->phase = (s->phase + 1 == PER) ? 0 : s->phase + 1;
-{chr(10).join(screens)}
-{chr(10).join(estimates)}
-    for (j = 0; j < {N}_N_LOOPS; ++j) {{
-        ready = ready && s->est[j].has_last;
-        F[j] = s->est[j].last;
-    }}
-{body}
-    if (moved) {{
-{clip}
-    }}
-    for (j = 0; j < {N}_N_INPUTS; ++j) u[j] = s->u[j];
-    return fault ? -1 : moved;
-}}
-"""
-
+}}"""
 
 def _shape_functions(g: GeneratedC) -> str:
     """``update="play"``: the plans' error shape ``s(t)`` per loop (:func:`~mfpc_casadi.optimal.decay_shape`)."""
-    if g.update != "play":
+    if g.update != "play" or g.kind != "MFPC":  # HEOL's "play" plays u*(t), tabulated
         return ""
     p, R = g.precision, f"{g.name}_real"
     fn = {"double": ("exp", "sinh"), "float": ("expf", "sinhf")}[p]

@@ -48,6 +48,35 @@ class CompilerError(RuntimeError):
     """No C compiler, or the generated code did not compile."""
 
 
+#: Flags that let the compiler assume no NaN or flush subnormals (``-ffast-math`` and its parts).
+UNSAFE_FLAGS = ("-ffast-math", "-Ofast", "-ffinite-math-only", "-funsafe-math-optimizations")
+
+
+def check_flags(flags: Sequence[str]) -> tuple[str, ...]:
+    """``flags`` as a tuple; a :class:`CompilerError` for the ones that break the generated code.
+
+    Parameters
+    ----------
+    flags : sequence of str
+        Compiler flags of a :class:`CompiledController`'s library.
+
+    Examples
+    --------
+    >>> check_flags(["-std=c99", "-O3"])
+    ('-std=c99', '-O3')
+    """
+    if isinstance(flags, str):
+        raise CompilerError(f"flags must be a sequence of flags, e.g. ('-std=c99', '-O2'), got the string {flags!r}")
+    flags = tuple(str(f) for f in flags)
+    bad = [f for f in flags if f in UNSAFE_FLAGS]
+    if bad:
+        raise CompilerError(f"flags {bad} are refused: a shared library built with them sets flush-to-zero for the "
+                            f"whole Python process when loaded, and the generated code's missing-sample test "
+                            f"(isfinite) is optimized away; compile firmware with them yourself if you must "
+                            f"(examples/embedded/README.md)")
+    return flags
+
+
 def find_compiler(compiler: str | None = None) -> str:
     """The path of the C compiler: ``compiler``, else ``$CC``, else ``cc``; a :class:`CompilerError` if none.
 
@@ -143,11 +172,11 @@ def read_manifest(directory: str, name: str) -> dict:
 
 
 class CompiledController(Controller):
-    """The generated C code of an iP or an MFPC, compiled and run in the loop (module docstring).
+    """The generated C code of an iP, an MFPC or HEOL, compiled and run in the loop (module docstring).
 
     Parameters
     ----------
-    controller : IntelligentP, MFPC or str
+    controller : IntelligentP, MFPC, HEOL or str
         The Python controller (generated at each ``reset`` for the run's setup), or the directory
         of files written by :func:`~mfpc_casadi.codegen.generate_c`.
     setup : ControlSetup, optional
@@ -160,7 +189,12 @@ class CompiledController(Controller):
     compiler : str, optional
         The C compiler (default ``$CC`` or ``cc``).
     flags : sequence of str
-        Compiler flags of the library (default :data:`DEFAULT_FLAGS`).
+        Compiler flags of the library (default :data:`DEFAULT_FLAGS`). ``-ffast-math`` (and the
+        flags it implies) is refused: the library would switch the whole Python process to
+        flush-to-zero arithmetic when loaded, and missing samples would become NaN inputs.
+    duration : float, optional
+        HEOL (required there): the length of the runs its nominal trajectory is tabulated for
+        (:mod:`mfpc_casadi.codegen_heol`); a run longer than that holds the table's last row.
 
     Attributes
     ----------
@@ -191,10 +225,12 @@ class CompiledController(Controller):
     knowledge = "as the generated controller"
 
     def __init__(self, controller, setup: ControlSetup | None = None, name: str | None = None,
-                 precision: str = "double", compiler: str | None = None, flags: Sequence[str] = DEFAULT_FLAGS):
+                 precision: str = "double", compiler: str | None = None, flags: Sequence[str] = DEFAULT_FLAGS,
+                 duration: float | None = None):
         super().__init__()
+        self._flags = check_flags(flags)
         self._compiler = find_compiler(compiler)  # no compiler: fail now, with the reason
-        self._flags = tuple(flags)
+        self._duration = duration
         self._precision = precision
         self.generated: GeneratedC | None = None
         self.manifest: dict | None = None
@@ -225,7 +261,8 @@ class CompiledController(Controller):
     def _generate(self, setup: ControlSetup) -> None:
         # generated in a scratch directory, kept (with the library) in the cache: one copy per source
         with tempfile.TemporaryDirectory(prefix="mfpc_codegen_") as scratch:
-            generated = generate_c(self._source_controller, setup, scratch, self._name, self._precision)
+            generated = generate_c(self._source_controller, setup, scratch, self._name, self._precision,
+                                   self._duration)
             library = build_library(generated, self._compiler, self._flags)
             shutil.copy(generated.manifest, os.path.dirname(library))
         self.generated = dataclasses.replace(generated, directory=os.path.dirname(library))
@@ -279,6 +316,13 @@ class CompiledController(Controller):
             if m[key] != value:
                 raise ControllerError(f"{self.name}: the generated code was made for {key} = {m[key]}, this run has "
                                       f"{value}; regenerate it with mc.generate_c(controller, setup, ...)")
+        if m.get("setpoint_digest") is not None:  # HEOL: the table holds one set-point schedule
+            from .codegen_heol import setpoint_digest
+
+            taken = [lp["output_index"] for lp in m["loops"]]
+            if setpoint_digest(setup, taken, int(m["nominal_samples"])) != m["setpoint_digest"]:
+                raise ControllerError(f"{self.name}: the generated HEOL tabulates its nominal trajectory for another "
+                                      f"set-point schedule than this run's; regenerate it for this scenario")
         outputs = list(setup.model.output_names)
         for lp in m["loops"]:
             if lp["output_index"] >= len(outputs) or outputs[lp["output_index"]] != lp["output"]:

@@ -7,7 +7,6 @@ import math
 import os
 import shutil
 import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -79,36 +78,23 @@ def test_float_variant_error_is_reported_and_small(experiment, update):
     assert abs_err <= 1e-4 * scale  # single precision, a stable loop: the error stays near float rounding
 
 
-@needs_cc
-@pytest.mark.parametrize("experiment,update", [("two_tanks-ip", None), ("cstr-mfpc", "play")])
-def test_fast_math_still_matches_on_runs_without_missing_samples(experiment, update, tmp_path):
-    """-O2 -ffast-math re-associates the window's sums: a clean run still matches (it breaks the
-    NaN test of a missing sample, hence the default flags and the header's warning)."""
-    # In a child process: a library built with -ffast-math sets the CPU's flush-to-zero mode when it
-    # is loaded, for the whole process (subnormals become 0), which would break later tests here.
-    script = (
-        "import sys, numpy as np, mfpc_casadi as mc\n"
-        "from mfpc_casadi import experiments\n"
-        "model, ctrl, sc = experiments.get(sys.argv[1]).build()\n"
-        "if sys.argv[2] != 'None':\n"
-        "    ctrl = mc.MFPC(ctrl.loops, update=sys.argv[2])\n"
-        "fast = mc.CompiledController(ctrl, name='fast', flags=('-std=c99', '-O2', '-ffast-math'))\n"
-        "np.save(sys.argv[3], mc.simulate(model, fast, sc).u)\n"
-    )
-    saved = tmp_path / "u_fast.npy"
-    subprocess.run([sys.executable, "-c", script, experiment, str(update), str(saved)], check=True,
-                   capture_output=True)
-    model, ctrl, sc = build(experiment, update)
-    err = max_relative(mc.simulate(model, ctrl, sc).u, np.load(saved))
-    print(f"{experiment} {update} -ffast-math: max relative input error {err:.3g}")
-    assert err <= RTOL
+@pytest.mark.parametrize("flag", ["-ffast-math", "-Ofast", "-ffinite-math-only"])
+def test_compiled_controller_refuses_fast_math_flags(flag):
+    """A library built with -ffast-math switches the whole process to flush-to-zero when loaded (and
+    drops the NaN test of a missing sample): refused before anything is compiled. Fast-math builds
+    are measured on the stand-alone example instead (tests/test_embedded_example.py)."""
+    _, ctrl, _ = build("two_tanks-ip", None)
+    with pytest.raises(CompilerError, match=r"refused.*flush-to-zero"):
+        CompiledController(ctrl, flags=("-std=c99", "-O2", flag))
+    with pytest.raises(CompilerError, match="sequence of flags"):
+        CompiledController(ctrl, flags="-O2")
 
 
 # ------------------------------------------------------------------- edge cases, in lockstep
-def lockstep(ctrl, setup, ys, setpoints, precision="double"):
+def lockstep(ctrl, setup, ys, setpoints, precision="double", duration=None):
     """Step the Python controller and its C code on the same observations (the applied input
-    the engine's: the command clipped to the bounds); both input sequences."""
-    compiled = CompiledController(ctrl, setup=setup, name="edge", precision=precision)
+    the engine's: the command clipped to the bounds); both input sequences (``duration``: HEOL's)."""
+    compiled = CompiledController(ctrl, setup=setup, name="edge", precision=precision, duration=duration)
     out = []
     for c in (ctrl, compiled):
         c.reset(setup)
@@ -234,10 +220,10 @@ def test_controllers_that_cannot_be_generated_are_refused(tmp_path):
     model, _, sc = build("two_tanks-mfpc", "hold")
     setup = setup_of(model, sc)
     nmpc = experiments.get("two_tanks-nmpc").build()[1]
-    with pytest.raises(CodegenError, match="only mc.IntelligentP and mc.MFPC"):
+    with pytest.raises(CodegenError, match="only mc.IntelligentP, mc.MFPC and mc.HEOL"):
         generate_c(nmpc, setup, str(tmp_path), "x")
     if CC is not None:
-        with pytest.raises(CodegenError, match="only mc.IntelligentP and mc.MFPC"):
+        with pytest.raises(CodegenError, match="only mc.IntelligentP, mc.MFPC and mc.HEOL"):
             CompiledController(nmpc)
 
     class MyIP(mc.IntelligentP):  # a user's controller: its own step would not be in the C code

@@ -45,6 +45,18 @@ def test_codegen_output_runs_in_the_loop_like_the_python_controller(tmp_path, ca
     assert np.allclose(res.u, ref.u, rtol=1e-12, atol=0.0)
 
 
+@needs_cc
+def test_codegen_heol_tabulates_the_experiments_schedule_and_runs_like_python(tmp_path, capsys):
+    assert run_cli(["codegen", "two_tanks-heol", "--out", str(tmp_path), "--name", "tanks_heol"]) == 0
+    assert "HEOL (update 'play')" in capsys.readouterr().out
+    assert "tabulated for samples 0..4000" in (tmp_path / "tanks_heol.h").read_text()
+    model, ctrl, sc = experiments.get("two_tanks-heol").build()
+    short = dataclasses.replace(sc, duration=120.0)  # a shorter run of the same schedule: accepted
+    ref = mc.simulate(model, ctrl, short)
+    res = mc.simulate(model, CompiledController(str(tmp_path)), short)
+    assert np.allclose(res.u, ref.u, rtol=1e-12, atol=0.0)
+
+
 def test_codegen_float_precision_is_recorded(tmp_path, capsys):
     assert run_cli(["codegen", "two_tanks-ip", "--out", str(tmp_path), "--precision", "float"]) == 0
     assert "typedef float two_tanks_ip_real;" in (tmp_path / "two_tanks_ip.h").read_text()

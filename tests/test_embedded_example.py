@@ -22,13 +22,15 @@ needs_tools = pytest.mark.skipif(bool(_missing), reason=f"the embedded example n
                                                         f"on PATH (not found); install gcc and make")
 
 
-def build_example(tmp_path, experiment="two_tanks-mfpc", name="tanks_mfpc", precision="double"):
-    """Generate ``experiment``'s controller into ``tmp_path`` and build the example there; the
-    program's path, the generated settings and the experiment's (model, controller, scenario)."""
+def build_example(tmp_path, experiment="two_tanks-mfpc", name="tanks_mfpc", precision="double", cflags=None):
+    """Generate ``experiment``'s controller into ``tmp_path`` and build the example there (with the
+    Makefile's flags, or ``cflags``); the program's path, the generated settings and the
+    experiment's (model, controller, scenario)."""
     model, ctrl, sc = experiments.get(experiment).build()
-    gen = mc.generate_c(ctrl, mc.scenario_setup(model, sc), str(tmp_path), name, precision)
-    done = subprocess.run(["make", "-C", EXAMPLE, f"CONTROLLER_DIR={tmp_path}", f"NAME={name}"],
-                          capture_output=True, text=True)
+    duration = sc.duration if isinstance(ctrl, mc.HEOL) else None
+    gen = mc.generate_c(ctrl, mc.scenario_setup(model, sc), str(tmp_path), name, precision, duration=duration)
+    make = ["make", "-C", EXAMPLE, f"CONTROLLER_DIR={tmp_path}", f"NAME={name}"]
+    done = subprocess.run(make + ([f"CFLAGS={cflags}"] if cflags else []), capture_output=True, text=True)
     assert done.returncode == 0, done.stdout + done.stderr
     program = tmp_path / f"{name}_main"
     assert program.exists() and not os.path.exists(os.path.join(EXAMPLE, f"{name}_main"))  # built outside the tree
@@ -95,3 +97,37 @@ def test_makefile_names_what_is_missing(tmp_path):
     assert done.returncode != 0 and "nothing_here.h not found" in done.stderr
     done = subprocess.run(["make", "-C", EXAMPLE, "NAME=x"], capture_output=True, text=True)
     assert done.returncode != 0 and "CONTROLLER_DIR is not set" in done.stderr
+
+
+@needs_tools
+@pytest.mark.parametrize("experiment,name", [("two_tanks-ip", "tanks_ip"), ("cstr-mfpc", "cstr_mfpc"),
+                                             ("cstr-heol", "cstr_heol")])
+def test_fast_math_build_matches_on_clean_runs_and_loses_missing_samples(tmp_path, experiment, name):
+    """-O2 -ffast-math (a stand-alone program: it cannot switch this process to flush-to-zero):
+    a run without missing samples still gives the Python inputs to 1e-12 (the window's sums are
+    re-associated: rounding only); a missing sample, which the default build replaces by the
+    model's prediction, becomes a non-finite input (isfinite is optimized away): hence the
+    header's warning and CompiledController's refusal."""
+    program, gen, (model, ctrl, sc) = build_example(tmp_path, experiment, name, cflags="-std=c99 -O2 -ffast-math")
+    recorded = mc.simulate(model, ctrl, sc, seed=0)
+    text = stdin_of(recorded, gen)
+    done = run_program(program, text)
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    u_c = np.array([[float(v) for v in line.split()] for line in done.stdout.splitlines()])
+    u_py = recorded.u[:len(recorded.t) - 1]
+    scale = np.maximum(np.abs(u_py), np.finfo(float).tiny)
+    err = float(np.max(np.abs(u_c - u_py) / scale))
+    print(f"{experiment} -O2 -ffast-math: max relative input error {err:.3g} (clean run)")
+    assert err <= RTOL
+    lines = text.splitlines()
+    k = len(lines) // 2 - len(lines) // 2 % gen.samples_per_period  # a control instant, estimates ready
+    n_loops = len(gen.loops)
+    lines[k] = " ".join(["nan"] * n_loops + lines[k].split()[n_loops:])
+    fast = run_program(program, "\n".join(lines) + "\n")
+    strict, _, _ = build_example(tmp_path / "strict", experiment, name)
+    safe = run_program(strict, "\n".join(lines) + "\n")
+    u_safe = np.array([[float(v) for v in line.split()] for line in safe.stdout.splitlines()])
+    u_fast = np.array([[float(v) for v in line.split()] for line in fast.stdout.splitlines()])
+    assert np.all(np.isfinite(u_safe))  # the default build predicts the missing sample
+    print(f"{experiment} -ffast-math with one missing sample: {int(np.sum(~np.isfinite(u_fast)))} non-finite inputs")
+    assert not np.all(np.isfinite(u_fast))
