@@ -165,3 +165,19 @@ def test_flat_system_of_another_plant():
     flat = mc.FlatSystem(plants.two_tanks(), ["h2"])
     with pytest.raises(ControllerError, match="flat system is of plant 'two_tanks'"):
         mc.simulate(plants.cstr(), mc.HEOL(flat, gain=1.0, window=1.0), plants.cstr_scenario(duration=1.0))
+
+
+def test_initial_alpha_is_each_runs_own():
+    """alpha="initial" holds the value at the start of *this* run: a controller reused for a run
+    with other set-points takes that run's alpha (it kept the first run's, and its input was
+    2.9 K off a fresh controller's)."""
+    flat = plants.cstr_flat_system()
+    sc = dataclasses.replace(plants.cstr_scenario(), duration=5.0)
+    reused = mc.HEOL(flat, gain=1.0, window=1.0, alpha="initial")
+    mc.simulate(plants.cstr(), reused, sc)
+    other = dataclasses.replace(sc, setpoints={"c": 0.8, "h": 0.7})
+    again = mc.simulate(plants.cstr(), reused, other)
+    fresh = mc.simulate(plants.cstr(), mc.HEOL(flat, gain=1.0, window=1.0, alpha="initial"), other)
+    first_alpha = reused.flat.homeostat_alpha(sc.x0, sc.u0)["c"]
+    assert again.signals[signals.alpha("c")][0] == fresh.signals[signals.alpha("c")][0] != pytest.approx(first_alpha)
+    assert np.array_equal(again.u, fresh.u)

@@ -172,6 +172,8 @@ class HEOL(Controller):
         self._cache_k0, self._cache_len = 0, 0
         self._du = np.zeros(len(flat.outputs))
         self._ustar_prev = self._alpha_prev = None
+        if self.alpha_mode == "initial":  # the value at *this* run's start (not a previous run's)
+            self._alpha_const = None
         self._signal_names = [(signals.reference(o), signals.alpha(o), signals.estimate_F(o), signals.missing(o))
                               for o in flat.outputs]
         self._missing_names = [names[3] for names in self._signal_names]
