@@ -33,7 +33,7 @@ a run that fails inside the study is a row of the table, not an error.
 default the experiment's name with ``-`` as ``_``; ``--precision double|float``) for the setup the
 experiment runs with, and prints the files and ``sizeof(NAME_state)`` (measured by compiling the
 code with ``cc``; without a compiler the size is reported as not measured and the files are still
-written). A controller that cannot be generated (an MPC, constrained loops...) or a
+written). A controller that cannot be generated (an MPC, constrained loops in float...) or a
 prefix that is not a C identifier is a usage error (exit 2), found before anything is written.
 """
 

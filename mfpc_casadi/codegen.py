@@ -43,7 +43,9 @@ for speed), and, for ``update="play"``,
 ``exp``/``sinh`` of the C library instead of numpy's: both differ by rounding only, and the
 closed loop is stable, so a whole run agrees to about 1e-14 relative (the tests ask 1e-12).
 Compile without ``-ffast-math`` to keep that: it lets the compiler re-associate the sums and
-assume no NaN, which breaks the missing-sample test ``isfinite(y)``.
+assume no NaN, which breaks the missing-sample test ``isfinite(y)``. Constrained loops solve their
+QP with another algorithm than the Python controller's daqp, so they agree to the solvers'
+tolerances instead (:mod:`mfpc_casadi.codegen_constrained`).
 
 Scope
 -----
@@ -51,15 +53,18 @@ Scope
 on the scenario's set-points (no ``references``), start-ups ``"wait"`` and ``"steady"``, loops of
 order 1 and 2 (the iPD move ``-(F + K_P e + K_D dy_est/dt) / alpha``, its ``dy/dt`` estimated
 over the window, a missing sample predicted on the model's parabola); the MFPC with a receding
-horizon, unconstrained, every update mode (``"hold"``, ``"feedback"``, and ``"play"`` for order 1).
+horizon, unconstrained, every update mode (``"hold"``, ``"feedback"``, and ``"play"`` for order 1), and
+constrained loops (``MFPCLoop(constrained=True)``, ``"hold"``; double precision: a QP per move,
+:mod:`mfpc_casadi.codegen_constrained`).
 :class:`~mfpc_casadi.controllers.heol.HEOL` (both updates, set-points or ``references``) with its
 nominal trajectory tabulated for a run of a given ``duration`` (:mod:`mfpc_casadi.codegen_heol`).
-Anything else (a shrinking horizon, constrained loops, references of an iP/MFPC, the MPCs, a
-user's controller or a subclass) is refused with a :class:`CodegenError` naming it.
+Anything else (a shrinking horizon, constrained loops in float, references of an iP/MFPC, the MPCs,
+a user's controller or a subclass) is refused with a :class:`CodegenError` naming it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import keyword
 import math
@@ -181,6 +186,9 @@ class GeneratedC:
         Samples per control period.
     nominal : NominalTable or None
         HEOL: its tabulated nominal trajectory (:mod:`mfpc_casadi.codegen_heol`); None otherwise.
+    constrained : tuple of ConstrainedTables
+        MFPC: the constants of its constrained loops' QPs (:mod:`mfpc_casadi.codegen_constrained`);
+        ``()`` when none.
     """
 
     name: str
@@ -196,6 +204,7 @@ class GeneratedC:
     sample_time: float
     samples_per_period: int
     nominal: object = None
+    constrained: tuple = ()
 
     @property
     def header(self) -> str:
@@ -280,12 +289,14 @@ def check_generatable(controller) -> tuple[str, str]:
     if controller.references:
         raise CodegenError(f"{controller.name}: loops tracking references {sorted(controller.references)} cannot "
                            f"be generated yet; track the scenario's set-points (no references=)")
-    for lp in controller.loops:
-        if getattr(lp, "constrained", False):
-            raise CodegenError(f"{controller.name} loop {lp.output}<-{lp.input}: constrained loops (a QP per "
-                               f"move) cannot be generated; use constrained=False")
+    constrained = [lp for lp in controller.loops if getattr(lp, "constrained", False)]
     if cls is IntelligentP:
+        if constrained:
+            raise CodegenError(f"{controller.name}: constrained iP loops cannot be generated; use an MFPC")
         return "iP", "hold"
+    if constrained and controller.update != "hold":  # MFPC refuses them too; a mutated controller
+        raise CodegenError(f"{controller.name}: constrained loops are generated with update 'hold', not "
+                           f"{controller.update!r}")
     if controller.horizon_mode != "receding":
         raise CodegenError(f"MFPC: horizon_mode {controller.horizon_mode!r} cannot be generated (its gains "
                            f"change with time); use horizon_mode='receding'")
@@ -358,7 +369,10 @@ def describe(controller, setup: ControlSetup, name: str = "controller", precisio
             derivative_gain=float(lp.derivative_gain or 0.0) if lp.order == 2 else 0.0,
             ydot_y_weights=() if lp.order == 1 else tuple(float(v) for v in w.ydot_y_weights),
             ydot_u_weights=() if lp.order == 1 else tuple(float(v) for v in w.ydot_u_weights)))
-    return generated_spec(setup, name, directory, precision, kind, update, loops)
+    spec = generated_spec(setup, name, directory, precision, kind, update, loops)
+    if kind == "MFPC" and any(getattr(lp, "constrained", False) for lp in controller.loops):
+        spec = dataclasses.replace(spec, constrained=_constrained().constrained_tables(controller, setup, precision))
+    return spec
 
 
 def plausible_outputs(setup: ControlSetup) -> tuple[np.ndarray, np.ndarray]:
@@ -486,6 +500,10 @@ def _header(g: GeneratedC) -> str:
                         f"    {n}_real ubuf{k}[{lp.n_intervals}];  /* loop {k}: inputs held between them (ring) */"
                         for k, lp in enumerate(g.loops))
     fields, note = (_heol().state_fields(g), _heol().header_note(g)) if g.kind == "HEOL" else (_state_fields(g), "")
+    declarations = ""
+    if g.constrained:
+        cons = _constrained()
+        fields, note, declarations = fields + cons.state_fields(g), note + cons.header_note(g), cons.declarations(g)
     return f"""/* {n}.h: generated by mfpc_casadi.codegen.generate_c -- do not edit.
  *
  * {g.kind} (update "{g.update}"), sample time {g.sample_time!r}, {g.samples_per_period} sample(s) per control period.
@@ -528,7 +546,7 @@ void {n}_init({n}_state *s);
 void {n}_reset({n}_state *s);
 int {n}_step({n}_state *s, const {n}_real *y, const {n}_real *setpoint, {n}_real *u);
 unsigned long {n}_state_size(void);
-
+{declarations}
 #endif
 """
 
@@ -572,6 +590,13 @@ def _heol():
     return codegen_heol
 
 
+def _constrained():
+    """:mod:`mfpc_casadi.codegen_constrained` (imported here: it builds on this module)."""
+    from . import codegen_constrained
+
+    return codegen_constrained
+
+
 def _source(g: GeneratedC) -> str:
     n, N, p = g.name, g.name.upper(), g.precision
     R = f"{n}_real"
@@ -601,6 +626,10 @@ def _source(g: GeneratedC) -> str:
         estimates, body, reset_fields, locals_ = heol.estimator_calls(g), heol.step_body(g), heol.reset_fields(g), heol.step_locals(g)
     else:
         estimates, body, reset_fields, locals_ = _estimator_calls(g), _step_body(g), _reset_fields(g), ""
+    functions = ""
+    if g.constrained:
+        functions = _constrained().functions(g)
+        reset_fields += _constrained().reset_fields(g)
     clip = []
     for j, (lo, hi) in enumerate(zip(g.input_lower, g.input_upper)):
         # np.clip(command, lower, upper); only the finite bounds act
@@ -620,7 +649,7 @@ def _source(g: GeneratedC) -> str:
 {consts}
 
 {_estimator_functions(g)}
-{_shape_functions(g)}
+{_shape_functions(g)}{functions}
 void {n}_reset({n}_state *s)
 {{
     int j;
@@ -860,6 +889,8 @@ def _step_body(g: GeneratedC) -> str:
             f"        s->has_a = 1;\n    }}\n")
     if g.update in ("hold", "feedback"):
         when = "ready && s->has_a" + (" && control_instant" if g.update == "hold" else "")
+        if g.constrained:  # the constrained loops' moves replace their unconstrained ones
+            return head + f"    if ({when}) {{\n{error_check}" + _constrained().wrap_moves(g, moves)
         return (head + f"    if ({when}) {{\n{error_check}"
                 f"        if (finite) {{\n    {moves.replace(chr(10), chr(10) + '    ')}\n"
                 f"            moved = 1;\n        }}\n    }}")

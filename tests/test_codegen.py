@@ -237,8 +237,8 @@ def test_controllers_that_cannot_be_generated_are_refused(tmp_path):
     with pytest.raises(CodegenError, match="references"):
         generate_c(tracking, setup, str(tmp_path), "x")
     constrained = mc.MFPC([mc.MFPCLoop("h2", "u", alpha=5.0, horizon=5.0, window=3.0, constrained=True)])
-    with pytest.raises(CodegenError, match="constrained"):
-        generate_c(constrained, setup, str(tmp_path), "x")
+    with pytest.raises(CodegenError, match="constrained loops .* double precision only"):  # generated in double
+        generate_c(constrained, setup, str(tmp_path), "x", precision="float")
     shrinking = mc.MFPC([mc.MFPCLoop("h2", "u", alpha=5.0, horizon=5.0, window=3.0)], horizon_mode="shrinking",
                         final_time=50.0)
     with pytest.raises(CodegenError, match="receding"):

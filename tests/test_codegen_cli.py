@@ -74,7 +74,7 @@ def test_codegen_without_a_compiler_still_writes_and_says_the_size_is_not_measur
     (["codegen", "two_tanks-nmpc"], "cannot generate C for 'NMPC'"),
     (["codegen", "cstr-lmpc"], "cannot generate C for 'LinearMPC'"),
     (["codegen", "two_tanks-pi"], "cannot generate C for 'PI'"),
-    (["codegen", "two_tanks-mfpc2-constrained"], "constrained loops"),
+    (["codegen", "two_tanks-mfpc2-constrained", "--precision", "float"], "double precision only"),
     (["codegen", "two_tanks-mfpc", "--name", "2tanks"], "is not a C identifier"),
     (["codegen", "two_tanks-mfpc", "--name", "int"], "is a C keyword"),
     (["codegen", "two_tanks-mfpc", "--precision", "half"], "invalid choice: 'half'"),
