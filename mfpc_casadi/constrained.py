@@ -897,7 +897,10 @@ class ConstrainedUltraLocalQP:
         u_max = ca.mmax(ca.fabs(u))
         # a move at its limit to ACTIVE_RTOL: the room (limit - tolerance) - move is <= 0 (exact in sign)
         u_tol = ACTIVE_RTOL * ca.fmax(ca.fmax(1.0, ca.fabs(u_prev)), u_max)
-        moves = ca.fabs(u - ca.vertcat(u_prev, u[:-1]))
+        # the input before each piece (u[:-1] of one piece is 1x0 in CasADi, not 0x1: a single
+        # piece, a horizon of one control period, failed to build)
+        before = ca.vertcat(u_prev, u[:-1]) if n > 1 else u_prev
+        moves = ca.fabs(u - before)
         # the scalars first (read as Python floats: numpy calls cost more than the solver here)
         scalars = [ca.sum1(u) + ca.sum1(errors) + cost,  # finite iff the plan is
                    cost, ca.mmax(ca.fabs(errors)), u_max, ca.mmin(u - cons.lower),

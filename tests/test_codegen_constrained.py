@@ -61,11 +61,20 @@ def two_constrained_loops():
     return model, mc.MFPC(loops), sc
 
 
+def single_piece_loops():
+    """``cstr-mfpc`` with both loops constrained and rate limited: the c loop's horizon is one
+    control period, a plan of one piece (measured: 1.6e-12 of |Tc| ~ 300)."""
+    model, ctrl, sc = experiments.get("cstr-mfpc").build()
+    loops = [dataclasses.replace(lp, constrained=True, rate_limit=rate) for lp, rate in zip(ctrl.loops, (2.0, 0.002))]
+    return model, mc.MFPC(loops), sc
+
+
 #: (case, max |du| absolute, IAE relative, least QP moves in the run, least extra solves). The
 #: two-loop CSTR: measured 2e-12 of |Tc| ~ 300 and 3e-12 on the IAE; held to daqp's 1e-10 relative
 #: on met plans (times 300, with margin).
 CASES = [(order2_constrained, 1e-3, 1e-6, 50, 0), (order2_rate_limited, 1e-3, 2e-5, 100, 50),
-         (order1_rate_limited, 1e-8, 1e-9, 1000, 0), (two_constrained_loops, 1e-6, 1e-9, 5, 0)]
+         (order1_rate_limited, 1e-8, 1e-9, 1000, 0), (two_constrained_loops, 1e-6, 1e-9, 5, 0),
+         (single_piece_loops, 1e-6, 1e-9, 5, 0)]
 
 
 def qp_counts(compiled: CompiledController, name: str) -> list[int]:
@@ -77,7 +86,7 @@ def qp_counts(compiled: CompiledController, name: str) -> list[int]:
 
 @needs_cc
 @pytest.mark.parametrize("case,atol,iae_rtol,least_moves,least_resolves", CASES,
-                         ids=["order2", "order2_rate", "order1_rate", "two_loops"])
+                         ids=["order2", "order2_rate", "order1_rate", "two_loops", "one_piece"])
 def test_compiled_constrained_loop_follows_the_python_run(case, atol, iae_rtol, least_moves, least_resolves):
     model, ctrl, sc = case()
     ref = mc.simulate(model, ctrl, sc)

@@ -11,6 +11,7 @@ quadrature take any piece lengths); collocation meshes are uniform, so SLSQP on 
 quadrature's cost stands in for it where bounds are active.
 """
 
+import dataclasses
 import inspect
 import math
 
@@ -19,6 +20,8 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq, linprog, minimize
 
+import mfpc_casadi as mc
+from mfpc_casadi import experiments
 from mfpc_casadi.collocation import CollocationOCP
 from mfpc_casadi.constrained import (MAX_PIECES, SOLVERS, ConstrainedDesign, ConstrainedPlan, ConstrainedProblemError,
                                      ConstrainedUltraLocalQP, InputConstraints, graded_pieces, piecewise_cost,
@@ -739,3 +742,22 @@ def test_graded_design_and_plan_bookkeeping():
         piecewise_response(1, 1.0, 0.0, 0.0, 0.0, [1.0, 2.0, 3.0], [0.5, 0.5])
     with pytest.raises(ConstrainedProblemError, match="piece lengths must be positive"):
         piecewise_cost(1, 1.0, 0.0, 0.0, 0.0, [1.0, 2.0], [0.5, 0.0], 1.0, 1.0)
+
+
+def test_a_single_piece_plan():
+    """A horizon of one control period (one piece: the constrained cstr-mfpc loops) used to fail
+    to build (CasADi's u[:-1] of one element is 1x0). One held input: the rate limit's bound
+    u = u_prev + rate h = 0.5, the terminal residual |e0 + h (a + alpha u)| = |-20 + (-1 + 2.5)|."""
+    design = ConstrainedDesign(order=1, alpha=5.0, horizon=1.0, q=0.1, r=1.0, piece_time=1.0,
+                               constraints=InputConstraints(lower=0.0, upper=2.0, rate_limit=0.5))
+    plan = ConstrainedUltraLocalQP(design).solve(e0=-20.0, a=-1.0, u_prev=0.0)
+    assert plan.success and plan.active
+    assert plan.inputs.tolist() == [0.5]
+    assert plan.terminal_residual == pytest.approx(18.5, rel=1e-12)
+    model, ctrl, sc = experiments.get("cstr-mfpc").build()
+    loops = [dataclasses.replace(lp, constrained=True) for lp in ctrl.loops]
+    assert loops[0].horizon == sc.control_period  # the c loop: a 1-min horizon, the period: one piece
+    short = dataclasses.replace(sc, duration=20.0)
+    res = mc.simulate(model, mc.MFPC(loops), short)
+    assert res.status == "ok"
+    np.testing.assert_array_equal(res.u, mc.simulate(model, ctrl, short).u)  # the bounds stay inactive
