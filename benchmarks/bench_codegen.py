@@ -3,7 +3,8 @@
 
 Run: ``python benchmarks/bench_codegen.py [--calls 1000000] [--repeats 5]``. For each experiment
 (``two_tanks-mfpc``, ``two_tanks-ip``, ``cstr-mfpc``, ``two_tanks-mfpc2``, ``cstr-heol``,
-``two_tanks-heol``; HEOL's nominal trajectory tabulated for the run), in this one run:
+``two_tanks-heol``; HEOL's nominal trajectory tabulated for the run; ``two_tanks-mfpc2-constrained``,
+whose QP moves are rare: its per-call figure is the mean over the run, double only), in this one run:
 
 1. the Python controller is simulated (seed 0): the recorded run;
 2. its controller is generated (:func:`mfpc_casadi.generate_c`, double and float) and built with
@@ -16,7 +17,8 @@ Run: ``python benchmarks/bench_codegen.py [--calls 1000000] [--repeats 5]``. For
 4. the Python controller's ``step`` is timed on the same observations (each call, the
    observation built beforehand): mean per call in microseconds;
 5. match: the harness's inputs over one replay of the recorded run against the Python
-   controller's, max relative error (1e-12 is the tests' bar), and the same over the run with a
+   controller's, max error relative to each input's range (the tests ask 1e-12 pointwise of
+   the unconstrained loops; the constrained loop's QP agrees with daqp's to its tolerance), and the same over the run with a
    dropout (NaN) every 37th sample, where ``-ffast-math``'s "no NaN" assumption bites.
 
 Also printed: ``sizeof(name_state)`` in bytes per experiment.
@@ -35,10 +37,11 @@ import numpy as np
 
 import mfpc_casadi as mc
 from mfpc_casadi import experiments
-from mfpc_casadi.codegen import scenario_setup
+from mfpc_casadi.codegen import CodegenError, scenario_setup
 from mfpc_casadi.compiled import CompilerError, find_compiler
 
-EXPERIMENTS = ("two_tanks-mfpc", "two_tanks-ip", "cstr-mfpc", "two_tanks-mfpc2", "cstr-heol", "two_tanks-heol")
+EXPERIMENTS = ("two_tanks-mfpc", "two_tanks-ip", "cstr-mfpc", "two_tanks-mfpc2", "cstr-heol", "two_tanks-heol",
+               "two_tanks-mfpc2-constrained")
 HARNESS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "codegen_harness.c")
 STRICT = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2")
 #: The builds compared: (label, precision, extra flags).
@@ -93,8 +96,10 @@ def run(program: str, args, text: str) -> str:
 
 
 def max_relative(u_ref: np.ndarray, u: np.ndarray) -> float:
-    """Max of |u - u_ref| / |u_ref| (NaN in u, where the reference is finite, counts as infinite)."""
-    scale = np.maximum(np.abs(u_ref), np.finfo(float).tiny)
+    """Max over the run of |u - u_ref|, per input relative to that input's max |u_ref| (a NaN in
+    u counts as infinite). Normwise: a plan at a bound (u_ref 6e-9 from daqp, exactly 0 in C)
+    would make a pointwise ratio 1 (the tests' pointwise 1e-12 implies this one)."""
+    scale = np.maximum(np.max(np.abs(u_ref), axis=0), np.finfo(float).tiny)
     err = np.abs(u - u_ref) / scale
     return float(np.max(np.where(np.isnan(err), np.inf, err)))
 
@@ -120,7 +125,11 @@ def bench(name: str, cc: str, calls: int, repeats: int, scratch: str) -> dict:
     duration = sc.duration if isinstance(ctrl, mc.HEOL) else None
     for label, precision, flags in VARIANTS:
         where = os.path.join(scratch, f"{name}-{precision}")
-        gen = mc.generate_c(ctrl, setup, where, name.replace("-", "_"), precision, duration=duration)
+        try:
+            gen = mc.generate_c(ctrl, setup, where, name.replace("-", "_"), precision, duration=duration)
+        except CodegenError as err:  # constrained loops: double only
+            row[label] = {"refused": str(err)}
+            continue
         row["loops"] = len(gen.loops)
         program = build_harness(cc, gen, flags, n, where)
         text = stdin_of(gen, ys, sps)
@@ -140,18 +149,24 @@ def report(rows: list[dict], calls: int, repeats: int) -> None:
     for r in rows:
         c = r["-O2"]
         per_loop = c["ns"] / r["loops"]
-        print(f"| {r['experiment']} | {r['loops']} | {c['state_bytes']} (float {r['float -O2']['state_bytes']}) "
+        f = r["float -O2"]
+        float_size, float_ns = ("refused", "refused") if "refused" in f else (f["state_bytes"], f"{f['ns']:.1f}")
+        print(f"| {r['experiment']} | {r['loops']} | {c['state_bytes']} (float {float_size}) "
               f"| {c['ns']:.1f} | {per_loop:.1f} {'ok' if per_loop <= TARGET_NS_PER_LOOP else 'OVER'} "
-              f"| {r['-O2 -ffast-math']['ns']:.1f} | {r['float -O2']['ns']:.1f} | {r['python_us']:.1f} "
+              f"| {r['-O2 -ffast-math']['ns']:.1f} | {float_ns} | {r['python_us']:.1f} "
               f"| {r['python_us'] * 1e3 / c['ns']:.0f}x |")
-    print("\nMatch with the Python controller: max relative input error over one replay of the recorded run, "
+    print("\nMatch with the Python controller: max input error (relative to the input's range) over one replay of "
+          "the recorded run, "
           f"and with a dropout (NaN) every {DROPOUT_EVERY}th sample\n")
     print("| experiment | -O2 | -O2 dropouts | -O2 -ffast-math | -ffast-math dropouts | float -O2 | float dropouts |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         cells = []
         for label in ("-O2", "-O2 -ffast-math", "float -O2"):
-            cells += [f"{r[label]['match']:.2g}", f"{r[label]['match_dropouts']:.2g}"]
+            if "refused" in r[label]:
+                cells += ["refused", "refused"]
+            else:
+                cells += [f"{r[label]['match']:.2g}", f"{r[label]['match_dropouts']:.2g}"]
         print(f"| {r['experiment']} | " + " | ".join(cells) + " |")
     fast = [r for r in rows if r["-O2 -ffast-math"]["match"] <= 1e-12]
     fast_drop = [r for r in rows if r["-O2 -ffast-math"]["match_dropouts"] <= 1e-12]

@@ -25,6 +25,7 @@ The interface, one call per measurement sample::
     void name_reset(name_state *s);         /* restart a run: empty windows, u = u0 */
     int  name_step(name_state *s, const name_real *y, const name_real *setpoint, name_real *u);
     unsigned long name_state_size(void);    /* sizeof(name_state), for a caller without the header */
+    void name_estimates(const name_state *s, name_real *F);  /* telemetry: each loop's latest F */
 
 ``y`` and ``setpoint`` hold the measured output and the set-point of each *loop*, in the
 controller's loop order (``NAME_N_LOOPS`` values; a NaN is a missing sample, a NaN set-point
@@ -546,6 +547,7 @@ void {n}_init({n}_state *s);
 void {n}_reset({n}_state *s);
 int {n}_step({n}_state *s, const {n}_real *y, const {n}_real *setpoint, {n}_real *u);
 unsigned long {n}_state_size(void);
+void {n}_estimates(const {n}_state *s, {n}_real *F);  /* telemetry: each loop's latest F (NaN: none yet) */
 {declarations}
 #endif
 """
@@ -554,8 +556,8 @@ unsigned long {n}_state_size(void);
 def _state_fields(g: GeneratedC) -> str:
     """The iP's / MFPC's own fields of ``name_state`` (after the estimators and ``phase``)."""
     n, N = g.name, g.name.upper()
-    play = (f"    long k;                     /* samples since reset (play: time since the plan) */\n"
-            f"    long k_plan;                /* sample of the last plan */\n"
+    play = (f"    unsigned long k;            /* samples since reset (play: time since the plan; wraps) */\n"
+            f"    unsigned long k_plan;       /* sample of the last plan */\n"
             f"    int has_plan;\n"
             f"    {n}_real plan_sp[{N}_N_LOOPS];   /* the plans' set-points */\n"
             f"    {n}_real plan_e0[{N}_N_LOOPS];   /* the plans' initial errors */\n") if g.update == "play" else ""
@@ -678,6 +680,12 @@ void {n}_init({n}_state *s)
 unsigned long {n}_state_size(void)
 {{
     return (unsigned long)sizeof({n}_state);
+}}
+
+void {n}_estimates(const {n}_state *s, {R} *F)
+{{
+    int j;
+    for (j = 0; j < {N}_N_LOOPS; ++j) F[j] = s->est[j].has_last ? s->est[j].last : ({R})NAN;
 }}
 
 int {n}_step({n}_state *s, const {R} *y, const {R} *setpoint, {R} *u)
@@ -901,7 +909,9 @@ def _step_body(g: GeneratedC) -> str:
         f"            s->u[{j}] = ((yp1 - yp0) / TS - s->a[{k}]) / {_lit(lp.alpha, g.precision)};"
         for k, (lp, j) in enumerate(zip(g.loops, idx)))
     if g.precision == "double":  # obs.t - t_plan with t = k Ts, as the Python engine's times
-        tau = f"(({R})s->k * TS) - (({R})s->k_plan * TS)"
+        # (a 32-bit counter wraps after 2^32 samples: then the difference, which unsigned
+        # arithmetic keeps right; a signed counter would overflow, undefined behaviour in C)
+        tau = f"(s->k >= s->k_plan ? (({R})s->k * TS) - (({R})s->k_plan * TS) : ({R})(s->k - s->k_plan) * TS)"
     else:  # in float k Ts loses the sample's digits after a few thousand samples: count samples instead
         tau = f"({R})(s->k - s->k_plan) * TS"
     return head + f"""    if (ready && s->has_a) {{

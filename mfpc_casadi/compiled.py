@@ -15,7 +15,8 @@ Design
 - *From a directory* (``CompiledController("out/", name="tanks_mfpc")``, the files of
   :func:`~mfpc_casadi.codegen.generate_c`): the baked-in setup is read back from ``name.json`` and
   ``reset`` refuses a run whose setup differs (regenerate for it).
-- The controller logs no signals (the C code keeps its estimates in its state struct).
+- It logs each loop's estimate of ``F`` (``<y>_F_est``, read by ``name_estimates`` after each
+  step; NaN before the first), as the Python controllers do; not their other signals.
 - The library's state is a ctypes buffer of ``name_state_size()`` bytes; ``step`` hands the loops'
   outputs and set-points (loop order) and returns the input vector when ``name_step`` says it
   changed, ``None`` when held. The engine clips it again, which changes nothing: the C code clips.
@@ -37,6 +38,7 @@ from typing import Sequence
 
 import numpy as np
 
+from . import signals
 from .codegen import CodegenError, GeneratedC, check_generatable, generate_c
 from .controllers.base import ControlSetup, Controller, ControllerError, Observation
 
@@ -286,6 +288,8 @@ class CompiledController(Controller):
         self._init.restype, self._init.argtypes = None, [ctypes.c_void_p]
         self._step.restype = ctypes.c_int
         self._step.argtypes = [ctypes.c_void_p, ptr, ptr, ptr]
+        self._estimates = getattr(lib, f"{n}_estimates")
+        self._estimates.restype, self._estimates.argtypes = None, [ctypes.c_void_p, ptr]
         size = getattr(lib, f"{n}_state_size")
         size.restype = ctypes.c_ulong
         self.state_size = int(size())
@@ -296,6 +300,8 @@ class CompiledController(Controller):
         self._y = (real * n_loops)()
         self._sp = (real * n_loops)()
         self._u = (real * n_inputs)()
+        self._F = (real * n_loops)()
+        self._F_names = [signals.estimate_F(lp["output"]) for lp in m["loops"]]
         self._lib = lib
 
     def _ctype(self):
@@ -355,6 +361,9 @@ class CompiledController(Controller):
             self._y[n], self._sp[n] = y[n], sp[n]
         rc = self._step(self._state, self._y, self._sp, self._u)
         u = np.array(self._u[:], dtype=float)
+        self._estimates(self._state, self._F)
+        for name, value in zip(self._F_names, self._F):
+            self.signals[name] = float(value)
         if rc < 0:
             raise ControllerError(f"{self.name}: the generated code reported a fault at t = {obs.t:g} (a non-finite "
                                   f"estimate, or a plan on a NaN set-point), where the Python controller raises")

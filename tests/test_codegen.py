@@ -259,3 +259,20 @@ def test_no_compiler_is_a_clear_error(monkeypatch):
     monkeypatch.setattr(shutil, "which", lambda name: None)
     with pytest.raises(CompilerError, match="no C compiler"):
         CompiledController(mc.IntelligentP([mc.IPLoop("h2", "u", alpha=5.0, gain=0.2, window=3.0)]))
+
+
+@needs_cc
+@pytest.mark.parametrize("experiment", ["two_tanks-ip", "cstr-mfpc", "two_tanks-mfpc2", "cstr-heol"])
+def test_compiled_controller_logs_the_estimates_of_F(experiment):
+    """``name_estimates`` after each step: the run's ``<y>_F_est`` signals are the Python
+    controller's (NaN before the first estimate, then equal to rounding)."""
+    model, ctrl, sc = experiments.get(experiment).build()
+    duration = sc.duration if isinstance(ctrl, mc.HEOL) else None
+    ref = mc.simulate(model, ctrl, sc)
+    res = mc.simulate(model, CompiledController(ctrl, name="sig", duration=duration), sc)
+    outputs = ctrl.flat.outputs if isinstance(ctrl, mc.HEOL) else [lp.output for lp in ctrl.loops]
+    for o in outputs:
+        F_py, F_c = ref.signals[mc.signals.estimate_F(o)], res.signals[mc.signals.estimate_F(o)]
+        assert np.array_equal(np.isnan(F_py), np.isnan(F_c)) and np.isfinite(F_py).sum() > len(F_py) // 2
+        finite = np.isfinite(F_py)
+        assert np.max(np.abs(F_c[finite] - F_py[finite])) <= RTOL * np.max(np.abs(F_py[finite]))
