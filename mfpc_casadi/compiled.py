@@ -16,7 +16,8 @@ Design
   :func:`~mfpc_casadi.codegen.generate_c`): the baked-in setup is read back from ``name.json`` and
   ``reset`` refuses a run whose setup differs (regenerate for it).
 - It logs each loop's estimate of ``F`` (``<y>_F_est``, read by ``name_estimates`` after each
-  step; NaN before the first), as the Python controllers do; not their other signals.
+  step; NaN before the first), as the Python controllers do, and a constrained MFPC's solver
+  health (a failed QP counted as a fallback); not their other signals.
 - The library's state is a ctypes buffer of ``name_state_size()`` bytes; ``step`` hands the loops'
   outputs and set-points (loop order) and returns the input vector when ``name_step`` says it
   changed, ``None`` when held. The engine clips it again, which changes nothing: the C code clips.
@@ -302,6 +303,10 @@ class CompiledController(Controller):
         self._u = (real * n_inputs)()
         self._F = (real * n_loops)()
         self._F_names = [signals.estimate_F(lp["output"]) for lp in m["loops"]]
+        # constrained loops: their QP failures, logged as the Python MFPC logs its solver health
+        self._qp_count = getattr(lib, f"{n}_qp_count", None)
+        if self._qp_count is not None:
+            self._qp_count.restype, self._qp_count.argtypes = ctypes.c_ulong, [ctypes.c_void_p, ctypes.c_int]
         self._lib = lib
 
     def _ctype(self):
@@ -340,6 +345,7 @@ class CompiledController(Controller):
             self._generate(setup)
         self._check_setup(setup)
         self._init(self._state)
+        self._qp_failures = 0
         self._applied = None
         self._k = 0
 
@@ -364,6 +370,11 @@ class CompiledController(Controller):
         self._estimates(self._state, self._F)
         for name, value in zip(self._F_names, self._F):
             self.signals[name] = float(value)
+        if self._qp_count is not None and rc == 1:  # a constrained MFPC moved (a control instant)
+            failures = int(self._qp_count(self._state, 2))
+            failed, self._qp_failures = failures > self._qp_failures, failures
+            self.signals[signals.SOLVER_SUCCESS] = 0.0 if failed else 1.0
+            self.signals[signals.FALLBACK] = 1.0 if failed else 0.0
         if rc < 0:
             raise ControllerError(f"{self.name}: the generated code reported a fault at t = {obs.t:g} (a non-finite "
                                   f"estimate, or a plan on a NaN set-point), where the Python controller raises")

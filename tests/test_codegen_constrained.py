@@ -127,6 +127,7 @@ def test_a_failed_qp_applies_the_clipped_unconstrained_move_as_python_does(monke
           f"max |du| {err:.3g}")
     assert moves > 100 and failures == moves == solves
     assert ref.metrics().solver.fallbacks == failures
+    assert res.metrics().solver == ref.metrics().solver  # CompiledController logs the same solver health
     assert err <= 1e-12
 
 
