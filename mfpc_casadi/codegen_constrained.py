@@ -43,7 +43,8 @@ when the soft plan misses a terminal not proved out of reach, and the ``rho_far`
 the hard one is infeasible and reach was not known. :class:`~mfpc_casadi.controllers.mfpc.ConstrainedMove`
 around it: the unconstrained plan ``u_k = (e0 c_k + v0 d_k - a) / alpha`` at the pieces' starts
 tested against the bounds and rate limit; inside, the unconstrained move; a failed plan applies
-the clipped unconstrained move and counts in ``name_state.qp_failures``.
+the unconstrained move clipped to the bounds and the rate limit (as Python) and counts in
+``name_state.qp_failures``.
 
 Exactness: daqp (the Python default) and this solver agree to the solvers' tolerances, not bit
 for bit (measured by tests/test_codegen_constrained.py: ~1e-10 on plans that meet the terminal;
@@ -736,9 +737,11 @@ static REAL constrained_move(const cdesign *D, unsigned long *moves, unsigned lo
         *fault = 1;
         return u_free;
     }
-    if (ok == 0 || !isfinite(D->inputs[0])) {  /* the QP failed: the clipped unconstrained move */
+    if (ok == 0 || !isfinite(D->inputs[0])) {  /* the QP failed: the unconstrained move clipped into */
+        const REAL lo = fmin(fmax(D->lower, u_prev - D->steps[0]), D->upper);  /* u_0's bounds */
+        const REAL hi = fmax(fmin(D->upper, u_prev + D->steps[0]), D->lower);  /* (rate limit too) */
         *failures += 1;
-        return fmin(fmax(u_free, D->lower), D->upper);
+        return fmin(fmax(u_free, lo), hi);
     }
     return D->inputs[0];
 }

@@ -129,6 +129,9 @@ def test_a_failed_qp_applies_the_clipped_unconstrained_move_as_python_does(monke
     assert ref.metrics().solver.fallbacks == failures
     assert res.metrics().solver == ref.metrics().solver  # CompiledController logs the same solver health
     assert err <= 1e-12
+    step = ctrl.loops[0].rate_limit * sc.control_period  # the fallback keeps the rate limit (and the bounds)
+    for run in (ref, res):
+        assert np.max(np.abs(np.diff(run.u[:, 0]))) <= step * (1 + 1e-9) and np.min(run.u) >= 0.0
 
 
 def plan_check(design, inputs, e0, a, u_prev, v0):

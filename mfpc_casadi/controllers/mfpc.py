@@ -45,8 +45,8 @@ growing to fill the horizon); when it respects the bounds and the rate limit the
 as the constrained optimum (the problem is convex) and its first move is applied, the same as
 the unconstrained MFPC's. Otherwise the piecewise-constant problem with the bounds is solved
 as a QP built once per loop (:class:`~mfpc_casadi.constrained.ConstrainedUltraLocalQP`) and its
-first piece applied. A failed QP solve applies the clipped unconstrained move and is counted
-in the run's solver health (a fallback).
+first piece applied. A failed QP solve applies the unconstrained move clipped to the bounds and
+to the rate limit's step from the input applied, counted in the run's solver health (a fallback).
 """
 
 from __future__ import annotations
@@ -267,8 +267,12 @@ class ConstrainedMove:
             return u_free
         plan = self.qp.solve(e0, a, u_prev, v0 if self.loop.order == 2 else 0.0)
         self.failed = not (plan.success and math.isfinite(plan.u0))
-        if self.failed:  # the QP failed: the clipped unconstrained move (logged as a fallback)
-            return float(np.clip(u_free, c.lower, c.upper))
+        if self.failed:  # the QP failed (logged as a fallback): the unconstrained move clipped into
+            # u_0's feasible interval, the bounds and the rate limit's step from u_prev (as in the QP)
+            step = self._steps[0]
+            lo = min(max(c.lower, u_prev - step), c.upper)
+            hi = max(min(c.upper, u_prev + step), c.lower)
+            return float(min(max(u_free, lo), hi))
         return float(plan.u0)
 
 
