@@ -691,8 +691,10 @@ void {n}_estimates(const {n}_state *s, {R} *F)
 int {n}_step({n}_state *s, const {R} *y, const {R} *setpoint, {R} *u)
 {{
     {R} ym[{N}_N_LOOPS], F[{N}_N_LOOPS];
+    {R} held[{N}_N_INPUTS];  /* the input applied now: kept on a fault */
     int j, fault = 0, moved = 0, ready = 1;
 {locals_}    const int control_instant = (s->phase == 0);
+    for (j = 0; j < {N}_N_INPUTS; ++j) held[j] = s->u[j];
     s->phase = (s->phase + 1 == PER) ? 0 : s->phase + 1;
 {chr(10).join(screens)}
 {estimates}
@@ -701,6 +703,10 @@ int {n}_step({n}_state *s, const {R} *y, const {R} *setpoint, {R} *u)
         F[j] = s->est[j].last;
     }}
 {body}
+    if (fault) {{  /* where the Python controller raises: the input is held, never a NaN */
+        for (j = 0; j < {N}_N_INPUTS; ++j) s->u[j] = held[j];
+        moved = 0;
+    }}
     if (moved) {{
 {clip}
     }}

@@ -131,3 +131,24 @@ def test_fast_math_build_matches_on_clean_runs_and_loses_missing_samples(tmp_pat
     assert np.all(np.isfinite(u_safe))  # the default build predicts the missing sample
     print(f"{experiment} -ffast-math with one missing sample: {int(np.sum(~np.isfinite(u_fast)))} non-finite inputs")
     assert not np.all(np.isfinite(u_fast))
+
+
+@needs_tools
+def test_a_fault_holds_the_input_heol_off_its_schedule(tmp_path):
+    """HEOL's C follows the set-point schedule it was generated for: a set-point off it is a fault
+    (-1), reported on stderr, and the input written is the one held (never a NaN), as for the
+    other faults."""
+    program, gen, (model, ctrl, sc) = build_example(tmp_path, "cstr-heol", "cstr_heol")
+    recorded = mc.simulate(model, ctrl, sc, seed=0)
+    lines = stdin_of(recorded, gen).splitlines()[:150]
+    k = 120  # a control instant after the inlet-flow step (t = 10 min), where the inputs move
+    assert not np.array_equal(recorded.u[k], recorded.u[k - 1])
+    values = lines[k].split()
+    values[2] = repr(float(values[2]) + 0.01)  # c's set-point (loop 0), off the table
+    lines[k] = " ".join(values)
+    done = run_program(program, "\n".join(lines) + "\n")
+    assert done.returncode == 0 and f"line {k + 1}: controller fault" in done.stderr, done.stderr
+    u_c = np.array([[float(v) for v in line.split()] for line in done.stdout.splitlines()])
+    u_py = recorded.u[:150]
+    assert np.array_equal(u_c[k], u_c[k - 1]) and np.all(np.isfinite(u_c))  # held
+    assert np.max(np.abs(u_c[:k] - u_py[:k]) / np.abs(u_py[:k])) <= RTOL

@@ -96,7 +96,7 @@ int main(void)
         }
         /* the sampling interrupt: measurements and set-points in, the input to apply out */
         rc = CTRL(_step)(&state, values, values + N_LOOPS, u);
-        if (rc < 0) fprintf(stderr, "line %lu: controller fault (non-finite estimate or plan); input held\n", line_no);
+        if (rc < 0) fprintf(stderr, "line %lu: controller fault (name_step returned -1: a non-finite estimate or plan, or for HEOL a set-point off its table; see the header); input held\n", line_no);
         for (j = 0; j < N_INPUTS; ++j) printf(j ? " %.17g" : "%.17g", (double)u[j]);
         putchar('\n');
     }
