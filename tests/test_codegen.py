@@ -276,3 +276,26 @@ def test_compiled_controller_logs_the_estimates_of_F(experiment):
         assert np.array_equal(np.isnan(F_py), np.isnan(F_c)) and np.isfinite(F_py).sum() > len(F_py) // 2
         finite = np.isfinite(F_py)
         assert np.max(np.abs(F_c[finite] - F_py[finite])) <= RTOL * np.max(np.abs(F_py[finite]))
+
+
+@needs_cc
+def test_several_generated_controllers_link_into_one_program(tmp_path):
+    """Firmware may run several loops' controllers: every exported name carries its prefix and
+    the rest is static, so an iP, a constrained MFPC and HEOL link together without a clash."""
+    names = {"two_tanks-ip": "a_ip", "two_tanks-mfpc2-constrained": "b_cons", "cstr-heol": "c_heol"}
+    sources, calls = [], []
+    for experiment, name in names.items():
+        model, ctrl, sc = experiments.get(experiment).build()
+        duration = sc.duration if isinstance(ctrl, mc.HEOL) else None
+        gen = generate_c(ctrl, setup_of(model, sc), str(tmp_path), name, duration=duration)
+        sources.append(gen.source)
+        calls.append(f"    {{ static {name}_state s; {name}_real y[{len(gen.loops)}] = {{0}}, "
+                     f"sp[{len(gen.loops)}] = {{0}}, u[{len(gen.input_names)}]; {name}_init(&s); "
+                     f"(void){name}_step(&s, y, sp, u); }}")
+    main = tmp_path / "main.c"
+    main.write_text("".join(f'#include "{n}.h"\n' for n in names.values()) + "int main(void)\n{\n"
+                    + "\n".join(calls) + "\n    return 0;\n}\n")
+    done = subprocess.run([CC, *STRICT, "-O2", f"-I{tmp_path}", "-o", str(tmp_path / "all"), str(main), *sources,
+                           "-lm"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert subprocess.run([str(tmp_path / "all")]).returncode == 0
