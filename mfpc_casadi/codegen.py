@@ -479,12 +479,21 @@ def generate_c(controller, setup: ControlSetup, directory: str, name: str, preci
 
 
 # ------------------------------------------------------------------------------------ C text
-def _lit(value: float, precision: str) -> str:
-    """A C literal of ``value``: ``repr`` has 17 significant digits where needed and round-trips."""
-    text = repr(float(value))
+def _lit(value: float, precision: str, nan: bool = False, infinite: bool = False) -> str:
+    """A C literal of ``value``: ``repr`` has 17 significant digits where needed and round-trips.
+
+    ``nan`` / ``infinite``: where the code expects them (HEOL's "no set-point", a constrained
+    loop's missing bound), NaN is written ``NAN`` and +-inf ``(-)INFINITY`` (``<math.h>``);
+    anywhere else a non-finite constant is an error.
+    """
+    value = float(value)
+    if nan and math.isnan(value):
+        return "NAN"
+    if infinite and math.isinf(value):
+        return "INFINITY" if value > 0 else "-INFINITY"
     if not math.isfinite(value):
         raise CodegenError(f"cannot write the non-finite constant {value} as a C literal")
-    return text + ("f" if precision == "float" else "")
+    return repr(value) + ("f" if precision == "float" else "")
 
 
 def _array(values: Sequence[float], precision: str, per_line: int = 4) -> str:

@@ -169,11 +169,8 @@ def constrained_tables(controller, setup: ControlSetup, precision: str) -> tuple
 
 # ------------------------------------------------------------------------------------ C text
 def _num(v: float) -> str:
-    """A double literal, ``INFINITY`` / ``-INFINITY`` for the infinite ones."""
-    v = float(v)
-    if math.isinf(v):
-        return "INFINITY" if v > 0 else "-INFINITY"
-    return _lit(v, "double")
+    """A double literal, ``INFINITY`` / ``-INFINITY`` for the infinite ones (a bound that is none)."""
+    return _lit(v, "double", infinite=True)
 
 
 def _carray(name: str, values, R: str) -> str:

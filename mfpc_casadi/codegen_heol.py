@@ -206,9 +206,8 @@ def state_fields(g: GeneratedC) -> str:
 
 def _rows(values, precision: str) -> str:
     """A 2-D C initializer (NaN written as ``NAN``)."""
-    def lit(v):
-        return "NAN" if math.isnan(v) else _lit(v, precision)
-    return "{\n    " + ",\n    ".join("{" + ", ".join(lit(v) for v in row) + "}" for row in values) + "\n}"
+    return ("{\n    " + ",\n    ".join("{" + ", ".join(_lit(v, precision, nan=True) for v in row) + "}" for row in values)
+            + "\n}")
 
 
 def tables(g: GeneratedC) -> str:

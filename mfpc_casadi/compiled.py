@@ -341,9 +341,10 @@ class CompiledController(Controller):
                                       f"the model's outputs {outputs}; regenerate it for this model")
 
     def _reset(self, setup: ControlSetup) -> None:
-        if self._source_controller is not None and self._built_for is not setup:
-            self._generate(setup)
-        self._check_setup(setup)
+        if self._source_controller is None:
+            self._check_setup(setup)  # the files' baked-in setup must be this run's
+        elif self._built_for is not setup:
+            self._generate(setup)  # generated for this very setup: nothing to check against
         self._init(self._state)
         self._qp_failures = 0
         self._applied = None
