@@ -15,7 +15,7 @@ from .result import Outcome, Result, SolverHealth
 from .scenario import InputBias, ParameterStep, Scenario, ScenarioError, Schedule, piecewise_constant
 from .simulate import IntegrationWarning, SimulationError, simulate, simulate_many
 from .batch import BatchError, simulate_batch
-from .grids import (Axis, disturbance_axis, noise_axis, param_axis, scenario_grid, setpoint_axis,
+from .grids import (Axis, disturbance_axis, nominal_scenario, noise_axis, param_axis, scenario_grid, setpoint_axis,
                     true_plant_axis)
 
 # Model-free core: estimator, closed-form MFPC, iP/MFPC controllers, stability.
@@ -101,7 +101,7 @@ __all__ = [
     "NeuralError",
     # comparisons at scale
     "compare", "Comparison", "StudyError", "scenario_grid", "Axis", "true_plant_axis", "param_axis", "noise_axis",
-    "disturbance_axis", "setpoint_axis",
+    "disturbance_axis", "setpoint_axis", "nominal_scenario",
     # deployment
     "generate_c", "scenario_setup", "GeneratedC", "CodegenError", "CompiledController", "CompilerError",
 ]

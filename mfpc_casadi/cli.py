@@ -61,6 +61,7 @@ import numpy as np
 
 from . import experiments, identification_studies, studies
 from .files import atomic_path, atomic_write_text
+from .grids import nominal_scenario
 from .summary import markdown_table, write_summary
 
 MANIFEST = "manifest.json"
@@ -485,8 +486,8 @@ def _compare_study(args: argparse.Namespace, target: _StudyTarget) -> int:
             err.hint = f"finished runs are kept in {args.store}; the same command resumes"
         raise
     seconds = time.perf_counter() - started
-    # The overlay figure needs time series: the first scenario's first seed again, kept whole.
-    first_name = cmp.table["scenario"].iloc[0]
+    # The overlay figure needs time series: the nominal scenario's first seed again, kept whole.
+    first_name = nominal_scenario(list(dict.fromkeys(cmp.table["scenario"])))
     first = dict(_scenario_items(scenarios))[first_name]
     cmp.results = compare(plant, controllers, {first_name: first}, seeds=seeds[:1], keep="results",
                           progress=False).results

@@ -198,3 +198,46 @@ def scenario_grid(base: Scenario, *axes: Axis) -> dict[str, Scenario]:
         key = ",".join(f"{axis.name}={label}" for axis, (label, _) in zip(axes, combo))
         grid[key] = dataclasses.replace(sc, name=key)
     return grid
+
+
+def _is_zero(label: str) -> bool:
+    try:
+        return float(label.strip().rstrip("%")) == 0.0
+    except ValueError:
+        return False
+
+
+def nominal_scenario(names: Sequence[str]) -> str:
+    """The grid's nominal scenario: the name with the most axis values at zero.
+
+    In :func:`scenario_grid`'s names (``"nabla=+0.00,noise=0.00"``, ``"F0_step=+0%,k0=+0%"``) a
+    zero is the unperturbed case: the exact model, no noise, no extra step. Ties (and names that
+    are not ``axis=value`` pairs) go to the first in order, so a single scenario is its own
+    nominal one.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Scenario names, e.g. the keys of a grid.
+
+    Returns
+    -------
+    str
+        One of ``names``.
+
+    Examples
+    --------
+    >>> nominal_scenario(["nabla=-0.40,noise=0.00", "nabla=+0.00,noise=0.10", "nabla=+0.00,noise=0.00"])
+    'nabla=+0.00,noise=0.00'
+    >>> nominal_scenario(["step", "ramp"])
+    'step'
+    """
+    names = list(names)
+    if not names:
+        raise ScenarioError("nominal_scenario needs at least one scenario name, got none")
+
+    def zeros(name: str) -> int:
+        return sum(_is_zero(part.split("=", 1)[1]) for part in str(name).split(",") if "=" in part)
+
+    best = max(zeros(n) for n in names)
+    return next(n for n in names if zeros(n) == best)

@@ -50,6 +50,7 @@ from .experiments import mfpc as _mfpc
 from .experiments import mfpc2 as _mfpc2
 from .experiments import nmpc as _nmpc
 from .experiments import pi as _pi
+from .comparison_plots import comparison_units, controller_styles, metric_label
 from .grids import Axis, noise_axis, scenario_grid, true_plant_axis
 from .scenario import ParameterStep
 from .study import Comparison, compare
@@ -274,108 +275,165 @@ def run_cstr(size: Size = REDUCED, seeds: Sequence[int] | None = None, **compare
 
 # ---------------------------------------------------------------------------------- figures
 
-_COLORS = {"MFPC": "tab:blue", "iP": "tab:cyan", "HEOL": "tab:green", "NMPC": "tab:red",
-           "LinearMPC": "tab:orange", "PI": "tab:gray"}
-
-
 #: Errors below this are drawn at it on the log scales (an exact-model run without disturbance
 #: has zero error).
 FLOOR = 1e-6
 
 
-def _band(ax, table, x: str, column: str, line=None, log: bool = True, legend_counts: bool = True) -> None:
-    """Per controller: min-max band of ``column`` over the other axes and seeds, against ``x``;
-    the median (or, with ``line``, the rows ``line`` selects) as a line. Runs that did not
-    complete (diverged, failed: their errors are ``inf``) are left out of the band and counted,
-    per controller in the legend and per ``x`` value above the axes. On a log scale, values
-    below :data:`FLOOR` are drawn at it."""
-    missing = {}
+def _spread(rows, x: str, column: str, xs) -> tuple[list, list, list]:
+    """Per value of ``x``: min, max and median of ``column`` over the completed runs (finite
+    errors)."""
+    lo, hi, mid = [], [], []
+    for v in xs:
+        vals = rows.loc[rows[x] == v, column].to_numpy(dtype=float)
+        finite = vals[np.isfinite(vals)]
+        lo.append(finite.min() if finite.size else np.nan)
+        hi.append(finite.max() if finite.size else np.nan)
+        mid.append(np.median(finite) if finite.size else np.nan)
+    return lo, hi, mid
+
+
+def _same_as(drawn: dict, curve: tuple) -> str | None:
+    """The first controller already drawn with the same points (iP and MFPC often run the same
+    loop): the legend says so, since the second curve hides the first."""
+    for name, other in drawn.items():
+        if other[0] == curve[0] and all(np.allclose(a, b, rtol=1e-9, atol=0.0, equal_nan=True)
+                                        for a, b in zip(other[1:], curve[1:])):
+            return name
+    return None
+
+
+def _band(ax, table, x: str, column: str, categorical: bool = False, log: bool = True) -> None:
+    """Per controller (:func:`~mfpc_casadi.comparison_plots.controller_styles`): the median of
+    ``column`` over the completed runs at each value of ``x`` and its min-max range. A numeric
+    ``x`` gets a line and a band; a ``categorical`` one (the values are category numbers) gets
+    markers with range bars, side by side per controller and never joined by a line. Runs that
+    did not complete (diverged, failed: their errors are ``inf``) are counted per ``x`` value
+    above the axes (per controller: :func:`_figure_legend`). A controller whose points equal an
+    earlier one's is labelled ``"iP (= MFPC)"``. On a log scale, values below :data:`FLOOR`
+    are drawn at it."""
     if log:
         table = table.assign(**{column: np.maximum(table[column].to_numpy(dtype=float), FLOOR)})
-    for controller, rows in table.groupby("controller", sort=False):
-        color = _COLORS.get(controller)
-        xs = sorted(rows[x].unique())
-        lo, hi, mid, bad = [], [], [], 0
-        for v in xs:
-            vals = rows.loc[rows[x] == v, column].to_numpy(dtype=float)
-            finite = vals[np.isfinite(vals)]
-            bad += int(vals.size - finite.size)
-            missing[v] = missing.get(v, 0) + int(vals.size - finite.size)
-            lo.append(finite.min() if finite.size else np.nan)
-            hi.append(finite.max() if finite.size else np.nan)
-            if line is None:
-                mid.append(np.median(finite) if finite.size else np.nan)
-            else:
-                chosen = rows.loc[(rows[x] == v) & line(rows), column].to_numpy(dtype=float)
-                mid.append(np.median(chosen) if chosen.size and np.all(np.isfinite(chosen)) else np.nan)
-        label = controller + (f" ({bad} not completed)" if bad and legend_counts else "")
-        ax.fill_between(xs, lo, hi, color=color, alpha=0.15, lw=0)
-        ax.plot(xs, mid, "o-", color=color, lw=1.3, ms=3, label=label)
+    controllers = list(dict.fromkeys(table["controller"]))
+    styles = controller_styles(controllers)
     every = sorted(table[x].unique())
-    pad = 0.05 * (every[-1] - every[0] or 1.0)
+    drawn: dict[str, tuple] = {}
+    for i, controller in enumerate(controllers):
+        rows, style = table[table["controller"] == controller], styles[controller]
+        xs = sorted(rows[x].unique())
+        lo, hi, mid = _spread(rows, x, column, xs)
+        same = _same_as(drawn, (xs, lo, hi, mid))
+        drawn[controller] = (xs, lo, hi, mid)
+        label = controller + (f" (= {same})" if same else "")
+        if categorical:
+            shift = 0.7 * ((i + 0.5) / len(controllers) - 0.5)  # side by side within each category
+            err = [np.subtract(mid, lo), np.subtract(hi, mid)]
+            ax.errorbar(np.add(xs, shift), mid, yerr=err, fmt=style["marker"], linestyle="none", color=style["color"],
+                        ms=4, capsize=2, elinewidth=1.0, label=label)
+        else:
+            ax.fill_between(xs, lo, hi, color=style["color"], alpha=0.12, lw=0)
+            # hollow markers, smaller for each later controller: coinciding points stay visible, nested
+            ax.plot(xs, mid, color=style["color"], linestyle=style["linestyle"], marker=style["marker"], lw=1.4,
+                    ms=max(3.0, 8.0 - 0.7 * i), mfc="none", label=label)
+    pad = 0.5 if categorical else 0.05 * (every[-1] - every[0] or 1.0)
     ax.set_xlim(every[0] - pad, every[-1] + pad)  # also where no run completed
+    missing = table.assign(_bad=~np.isfinite(table[column].to_numpy(dtype=float))).groupby(x)["_bad"].sum()
     for v, n in missing.items():
         if n:
-            ax.annotate(f"{n} not\ncompleted", (v, 1.0), xycoords=("data", "axes fraction"), ha="center",
+            ax.annotate(f"{int(n)} not\ncompleted", (v, 1.0), xycoords=("data", "axes fraction"), ha="center",
                         va="bottom", fontsize=7, color="red")
     if log:
         ax.set_yscale("log")
     ax.grid(alpha=0.3, which="both")
 
 
+def _figure_legend(fig, ax, table, column: str) -> None:
+    """One legend for the figure, right of the panels, from ``ax``'s curves: each controller with
+    the number of its runs in the whole figure that did not complete."""
+    handles, labels = ax.get_legend_handles_labels()
+    values = table[column].to_numpy(dtype=float)
+    out = []
+    for label in labels:
+        rows = (table["controller"] == label.split(" (")[0]).to_numpy()
+        bad = int(np.sum(~np.isfinite(values[rows])))
+        out.append(label + (f"\n{bad} of {int(rows.sum())} runs not completed" if bad else ""))
+    fig.legend(handles, out, loc="center right", fontsize=8, frameon=False)
+
+
+def _runs_per_point(part, x: str) -> int:
+    """The number of runs behind each drawn point (the most, if they differ)."""
+    return int(part.groupby(["controller", x]).size().max()) if len(part) else 0
+
+
+def _over(n: int, what: str) -> str:
+    return "one run per point" if n == 1 else f"median and min-max over {n} {what}"
+
+
 def tanks_figure(cmp: Comparison):
-    """h2's IAE (top) and final error (bottom) against nabla, one band per controller: first
-    column over seeds and noise levels (line: median), then one column per noise level (band
-    over its seeds)."""
+    """h2's IAE (top) and final error (bottom) against nabla, one column per noise level, one
+    style per controller: the median over that level's seeds and its min-max band (noise-free:
+    one run). Titles give the metric, its unit and the number of seeds."""
     import matplotlib.pyplot as plt
 
     t = cmp.table
+    units = comparison_units(cmp) or plants.two_tanks().units
     noises = sorted(t["noise"].unique())
-    cols = [("all noise levels", t)] + [(f"noise std {v:g}", t[t["noise"] == v]) for v in noises]
-    fig, axes = plt.subplots(2, len(cols), figsize=(3.9 * len(cols), 7.0), sharex=True, sharey="row", squeeze=False)
-    for j, (title, part) in enumerate(cols):
+    fig, axes = plt.subplots(2, len(noises), figsize=(4.6 * len(noises) + 1.9, 7.4), sharex=True, sharey="row",
+                             squeeze=False)
+    for j, noise in enumerate(noises):
+        part = t[t["noise"] == noise]
+        n = _runs_per_point(part, "nabla")
         for i, metric in enumerate(("h2.iae", "h2.final_abs_error")):
             ax = axes[i, j]
-            _band(ax, part, "nabla", metric, legend_counts=j == 0)
+            _band(ax, part, "nabla", metric)
+            ax.set_title(f"{metric_label(metric, units)}, noise std {noise:g} {units.get('h2', '')}\n"
+                         f"{_over(n, 'seeds')}", fontsize=9, pad=18)
             if j == 0:
-                ax.set_ylabel(metric)
-            if i == 0:
-                ax.set_title(title, fontsize=10, pad=18)
-        axes[1, j].set_xlabel("nabla")
-    axes[0, 0].legend(fontsize=7, loc="lower left")
-    seeds = t.loc[t["noise"] > 0, "seed"].nunique()
-    fig.suptitle(f"Two tanks: true plant k1 (1 + nabla), k2 (1 - nabla); controllers on the nominal model. "
-                 f"Line = median, band = min-max over {seeds} seed(s) (noise-free: one run)", fontsize=10)
-    fig.tight_layout()
+                ax.set_ylabel(metric_label(metric, units))
+        axes[1, j].set_xlabel("nabla (true k1 = k1 (1 + nabla), k2 = k2 (1 - nabla))")
+    _figure_legend(fig, axes[0, 0], t, "h2.iae")
+    fig.suptitle("Two tanks: true plant off the model by nabla; every controller on the nominal model", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1 - 1.9 / fig.get_figwidth(), 1))
     return fig
 
 
+def _mismatch_cases(t) -> tuple[list, list[str]]:
+    cases = sorted(set(zip(t["k0_error"], t["dH_error"])))
+    return cases, [f"k0 {100 * k:+.0f}%\ndH {100 * d:+.0f}%" for k, d in cases]
+
+
 def cstr_figure(cmp: Comparison):
-    """c's and h's IAE: against the F0 step with the exact model (top), and against the model
-    mismatch (bottom; line = median, band = min-max over the F0 steps), per controller. The
-    runs without a step (F0 step 0) are in the tables, not drawn."""
+    """c's and h's IAE: against the F0 step with the exact model (top), and per model mismatch
+    (bottom; a categorical axis: markers with the median and min-max over the F0 steps, side by
+    side per controller), one style per controller. The runs without a step (F0 step 0) are in
+    the tables, not drawn."""
     import matplotlib.pyplot as plt
 
+    units = comparison_units(cmp) or plants.cstr().units
     t = cmp.table.assign(F0_step_percent=lambda d: 100 * d["F0_step"])
     t = t[t["F0_step"] != 0] if (t["F0_step"] != 0).any() else t  # no step: zero error, in the tables
-    cases = sorted(set(zip(t["k0_error"], t["dH_error"])))
+    cases, labels = _mismatch_cases(t)
     t["mismatch"] = [cases.index(c) for c in zip(t["k0_error"], t["dH_error"])]
     exact = t[(t["k0_error"] == 0) & (t["dH_error"] == 0)]
-    fig, axes = plt.subplots(2, 2, figsize=(12, 8))
+    steps = ", ".join(f"{100 * v:+.0f}%" for v in sorted(t["F0_step"].unique()))
+    fig, axes = plt.subplots(2, 2, figsize=(13.9, 8.6))
     for j, col in enumerate(("c.iae", "h.iae")):
         top, bottom = axes[0, j], axes[1, j]
         if len(exact):
             _band(top, exact, "F0_step_percent", col)
         top.set_xlabel("F0 step (%), exact model")
-        top.set_title(f"{col}, exact model", fontsize=10, pad=18)
-        _band(bottom, t, "mismatch", col, legend_counts=j == 0)
-        bottom.set_xticks(range(len(cases)), [f"k0 {100 * k:+.0f}%\ndH {100 * d:+.0f}%" for k, d in cases], fontsize=8)
+        top.set_ylabel(metric_label(col, units))
+        top.set_title(f"{metric_label(col, units)}, exact model\n{_over(_runs_per_point(exact, 'F0_step'), 'seeds')}",
+                      fontsize=9, pad=18)
+        _band(bottom, t, "mismatch", col, categorical=True)
+        bottom.set_xticks(range(len(cases)), labels, fontsize=8)
         bottom.set_xlabel("true plant vs model")
-        bottom.set_title(f"{col} against the mismatch (band: the F0 steps)", fontsize=10, pad=18)
-    axes[1, 0].legend(fontsize=8)
-    fig.suptitle(f"CSTR: unmeasured F0 steps {', '.join(f'{100 * v:+.0f}%' for v in sorted(t['F0_step'].unique()))} "
-                 "at 10 min; every controller on the nominal model", fontsize=10)
-    fig.tight_layout()
+        bottom.set_ylabel(metric_label(col, units))
+        bottom.set_title(f"{metric_label(col, units)} per mismatch\n"
+                         f"{_over(_runs_per_point(t, 'mismatch'), f'runs (F0 steps {steps})')}", fontsize=9, pad=24)
+    _figure_legend(fig, axes[1, 0], t, "c.iae")
+    fig.suptitle(f"CSTR: unmeasured F0 steps {steps} at 10 min; every controller on the nominal model", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1 - 1.9 / fig.get_figwidth(), 1))
     return fig
 
 

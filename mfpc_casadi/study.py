@@ -541,9 +541,11 @@ class Comparison:
         return paths
 
     def plot(self) -> dict:
-        """Figures by name: ``"overlay"`` (outputs and inputs of each controller, first seed and
-        scenario; needs ``keep="results"``) and, with several seeds or scenarios,
-        ``"distributions"`` (box plots of each error column per controller)."""
+        """Figures by name: ``"overlay"`` (outputs and inputs of each controller on the nominal
+        scenario, :func:`~mfpc_casadi.grids.nominal_scenario`, its first seed; needs
+        ``keep="results"``) and, with several seeds or scenarios, ``"distributions"`` (box plots
+        of each IAE and final error per controller). A controller has the same colour in both
+        (:func:`~mfpc_casadi.comparison_plots.controller_styles`)."""
         from .comparison_plots import distribution_figure, overlay_figure
 
         figs = {}
