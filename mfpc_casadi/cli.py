@@ -23,8 +23,13 @@ one run each, and writes ``compare-PLANT.csv/.md``. ``compare path/to/study.py[:
 ``(plant, controllers, scenarios)``, runs :func:`mfpc_casadi.compare` on it (``--seeds N``,
 ``--workers N`` for a process pool, ``--scheduler ADDRESS`` for a running dask scheduler,
 ``--store DIR`` to keep every finished run and resume), saves the :class:`~mfpc_casadi.Comparison`
-in ``--out`` (default ``results/<study name>``) and prints its Markdown summary (``--json``: the
-summary as JSON, and no progress bar). A study that cannot be loaded, a function that does not
+in ``--out`` (default ``results/<study name>``) and prints a compact Markdown summary per
+controller and scenario: runs, diverged, failed, each output's median IAE, each input's
+chattering count (where the metrics flag it) and median total variation, the median controller
+step (:func:`~mfpc_casadi.summary.compact_summary`; ``compare PLANT`` prints the same columns
+per experiment). ``--columns h2.final_abs_error,...`` adds columns, ``--columns all`` prints
+every one (the saved tables always have them all); ``--json`` prints the whole summary as JSON,
+with no progress bar. A study that cannot be loaded, a function that does not
 return the triple and settings :func:`~mfpc_casadi.compare` refuses are usage errors (exit 2);
 a run that fails inside the study is a row of the table, not an error.
 
@@ -62,7 +67,7 @@ import numpy as np
 from . import experiments, identification_studies, studies
 from .files import atomic_path, atomic_write_text
 from .grids import nominal_scenario
-from .summary import markdown_table, write_summary
+from .summary import compact_rows, compact_summary, markdown_table, write_summary
 
 MANIFEST = "manifest.json"
 
@@ -100,6 +105,29 @@ def _count(option: str) -> Callable[[str], int]:
     return parse
 
 
+def _column_list(text: str) -> tuple[str, ...]:
+    """``--columns``: ``all`` or comma-separated column names."""
+    names = tuple(c.strip() for c in text.split(","))
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"{text!r} has an empty name: give comma-separated column names "
+                                         "(e.g. h2.final_abs_error,u.saturation_fraction) or 'all'")
+    return names
+
+
+def _printed_table(args: argparse.Namespace, out: Path, compact: Callable[[tuple], str],
+                   full: Callable[[], str]) -> str:
+    """The table ``compare`` prints: compact by default, with ``--columns`` added, or ``full()``
+    for ``--columns all``; an unknown column is a usage error naming the ones there are (the
+    files in ``out`` are written by then: a long study is not lost to a typo)."""
+    extra = args.columns or ()
+    if extra == ("all",):
+        return full()
+    try:
+        return compact(extra)
+    except KeyError as err:
+        raise UsageError(f"--columns: {err.args[0]} (the tables are written in {out})") from None
+
+
 def _executor_options(command: argparse.ArgumentParser) -> None:
     where = command.add_mutually_exclusive_group()
     where.add_argument("--workers", type=_count("--workers"), metavar="N",
@@ -132,6 +160,9 @@ def _parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--store", type=Path, metavar="DIR",
                       help="keep every finished run of a study in DIR; the same command again runs only what is missing")
     cmp_.add_argument("--json", action="store_true", help="print the table (a study: its summary) as JSON, no progress bar")
+    cmp_.add_argument("--columns", type=_column_list, metavar="COLS",
+                      help="more columns in the printed table, comma-separated (e.g. h2.final_abs_error,"
+                           "u.saturation_fraction), or 'all' for every column (the saved tables have them all)")
     gen = sub.add_parser("codegen", help="write an experiment's controller as dependency-free C (NAME.h, NAME.c)")
     gen.add_argument("experiment", metavar="EXPERIMENT", help="an experiment with an iP, MFPC or HEOL controller, "
                                                               "e.g. two_tanks-mfpc (see mfpc-casadi list)")
@@ -267,7 +298,9 @@ def _compare_plant(args: argparse.Namespace) -> int:
     out = _writable_out(args.out or Path("results"))
     rows = experiments.comparison_rows([e.run(seed=args.seed) for e in exps])
     write_summary(rows, out, stem=f"compare-{args.target}")
-    print(json.dumps(_jsonable(rows), indent=2) if args.json else markdown_table(rows))
+    print(json.dumps(_jsonable(rows), indent=2) if args.json else
+          _printed_table(args, out, lambda extra: markdown_table(compact_rows(rows, extra=extra)),
+                         lambda: markdown_table(rows)))
     return 0
 
 
@@ -499,7 +532,8 @@ def _compare_study(args: argparse.Namespace, target: _StudyTarget) -> int:
                                     "seconds": round(seconds, 3), "out": str(out), "files": [p.name for p in files],
                                     "summary": cmp.summary().to_dict("records")}), indent=2))
     else:
-        print(cmp.to_markdown())
+        compact = lambda extra: markdown_table(compact_summary(t, extra=extra).to_dict("records"))  # noqa: E731
+        print(_printed_table(args, out, compact, cmp.to_markdown))
         print(f"{target.name}: {counts['runs']} runs ({counts['diverged']} diverged, {counts['failed']} failed) "
               f"in {seconds:.1f} s; wrote {', '.join(p.name for p in files)} in {out}")
     return 0

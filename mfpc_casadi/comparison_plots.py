@@ -168,6 +168,7 @@ def overlay_figure(cmp):
             ax.plot(first.t, first.series(f"{name}_sp"), color="black", lw=0.8, alpha=0.6, label="set-point")
         unit = first.units.get(name, "")
         ax.set_ylabel(f"{name} ({unit})" if unit else name)
+        ax.ticklabel_format(axis="y", useOffset=False)  # values in the labelled unit, not as offsets
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8, ncol=min(4, len(runs) + 1))
     time_unit = first.units.get("time", "")

@@ -211,9 +211,9 @@ def nominal_scenario(names: Sequence[str]) -> str:
     """The grid's nominal scenario: the name with the most axis values at zero.
 
     In :func:`scenario_grid`'s names (``"nabla=+0.00,noise=0.00"``, ``"F0_step=+0%,k0=+0%"``) a
-    zero is the unperturbed case: the exact model, no noise, no extra step. Ties (and names that
-    are not ``axis=value`` pairs) go to the first in order, so a single scenario is its own
-    nominal one.
+    zero is the unperturbed case: the exact model, no noise, no extra step. Between names with as
+    many zeros, the one with zeros on the earlier axes (the grid's first axis is its main one);
+    then the first in order, so names that are not ``axis=value`` pairs give the first one.
 
     Parameters
     ----------
@@ -236,8 +236,9 @@ def nominal_scenario(names: Sequence[str]) -> str:
     if not names:
         raise ScenarioError("nominal_scenario needs at least one scenario name, got none")
 
-    def zeros(name: str) -> int:
-        return sum(_is_zero(part.split("=", 1)[1]) for part in str(name).split(",") if "=" in part)
+    def zeros(name: str) -> tuple[int, tuple[bool, ...]]:
+        flags = tuple(_is_zero(part.split("=", 1)[1]) for part in str(name).split(",") if "=" in part)
+        return sum(flags), flags
 
     best = max(zeros(n) for n in names)
     return next(n for n in names if zeros(n) == best)
