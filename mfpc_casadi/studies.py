@@ -437,6 +437,71 @@ def cstr_figure(cmp: Comparison):
     return fig
 
 
+# ----------------------------------------------------------------------------- median tables
+
+def _median_cell(values) -> str:
+    """A cell of a median table: the median over the runs (a diverged run's ``inf`` counts in it,
+    as in :meth:`Comparison.summary`), ``div`` when every run diverged or failed, and how many
+    did when some did."""
+    values = np.asarray(values, dtype=float)
+    bad = int(np.sum(~np.isfinite(values)))
+    if values.size == 0:
+        return "-"
+    if bad == values.size:
+        return "div"
+    median = float(np.median(values))
+    if not math.isfinite(median):
+        return f"{bad} of {values.size} div"
+    return f"{median:.3g}" + (f" ({bad} of {values.size} div)" if bad else "")
+
+
+def _grid_description(t, axes: Sequence[tuple[str, str]]) -> str:
+    """What a table's runs cover: each axis's values, the seeds, the number of runs."""
+    parts = [f"{label} {', '.join(f'{v:g}' for v in sorted(t[name].unique()))}" for name, label in axes]
+    seeds = sorted(t["seed"].unique())
+    which = f"seed {seeds[0]}" if len(seeds) == 1 else f"{len(seeds)} seeds ({seeds[0]}..{seeds[-1]})"
+    return f"{' × '.join(parts)}; noise {which}; {len(t)} runs"
+
+
+def tanks_medians(cmp: Comparison) -> str:
+    """The README's two-tank table as Markdown: the median h2 IAE per controller (rows) and nabla
+    (columns) over every noise level and seed, and the grid it comes from."""
+    t = cmp.table
+    units = comparison_units(cmp) or plants.two_tanks().units
+    nablas = sorted(t["nabla"].unique())
+    grid = _grid_description(t, [("nabla", "nabla"), ("noise", "noise std")])
+    header = " | ".join(f"nabla {v:+g}" if v else "nabla 0" for v in nablas)
+    lines = [f'Median over the runs at each nabla: {grid}; "div": every run diverged.', "",
+             f"| {metric_label('h2.iae', units)} | {header} |", "|---" * (len(nablas) + 1) + "|"]
+    for controller, rows in t.groupby("controller", sort=False):
+        cells = [_median_cell(rows.loc[rows["nabla"] == v, "h2.iae"]) for v in nablas]
+        lines.append(f"| {controller} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _case_label(k0: float, dh: float) -> str:
+    changed = [f"{name} {100 * v:+.0f}%" for name, v in (("k0", k0), ("dH", dh)) if v != 0]
+    return ", ".join(changed) or "exact model"
+
+
+def cstr_medians(cmp: Comparison) -> str:
+    """The README's CSTR table as Markdown: the median c IAE per model mismatch (rows) and
+    controller (columns) over the F0 steps, and the grid it comes from."""
+    t = cmp.table
+    units = comparison_units(cmp) or plants.cstr().units
+    controllers = list(dict.fromkeys(t["controller"]))
+    cases = sorted(set(zip(t["k0_error"], t["dH_error"])), key=lambda c: (abs(c[0]) + abs(c[1]), c))
+    axes = [("F0_step", "F0 step (relative)"), ("k0_error", "k0 error"), ("dH_error", "dH error")]
+    lines = [f"Median over the F0 steps of each case: {_grid_description(t, axes)}; \"div\": every run diverged.", "",
+             f"| {metric_label('c.iae', units)} | " + " | ".join(controllers) + " |",
+             "|---" * (len(controllers) + 1) + "|"]
+    for k0, dh in cases:
+        case = t[(t["k0_error"] == k0) & (t["dH_error"] == dh)]
+        cells = [_median_cell(case.loc[case["controller"] == c, "c.iae"]) for c in controllers]
+        lines.append(f"| {_case_label(k0, dh)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 # ---------------------------------------------------------------------------------- registry
 
 @dataclass(frozen=True)
@@ -459,6 +524,9 @@ class Study:
         The groupings of its summary (one table each), e.g. ``(("controller", "nabla"),)``.
     columns : tuple of str
         The metric columns of its summary.
+    medians : callable, optional
+        ``medians(comparison) -> str``: the Markdown table the README quotes (written first in
+        ``NAME.md``, with the grid it comes from).
     """
 
     name: str
@@ -468,6 +536,7 @@ class Study:
     figure: Callable[[Comparison], object]
     by: tuple[tuple[str, ...], ...]
     columns: tuple[str, ...]
+    medians: Callable[[Comparison], str] | None = None
 
     @property
     def files(self) -> list[str]:
@@ -475,19 +544,23 @@ class Study:
         return [f"{self.name}.csv", f"{self.name}.md", f"{self.name}.png"]
 
     def summary_markdown(self, cmp: Comparison) -> str:
-        """One table per grouping: runs, diverged, failed; mean, std, median, worst of each column."""
-        return "\n".join(f"## by {', '.join(by)}\n\n{cmp.to_markdown(by=by, columns=self.columns)}" for by in self.by)
+        """The medians table (:attr:`medians`, as in the README), then one table per grouping: runs,
+        diverged, failed; mean, std, median, worst of each column."""
+        head = f"## medians (the README's table)\n\n{self.medians(cmp)}\n" if self.medians is not None else ""
+        return head + "\n".join(f"## by {', '.join(by)}\n\n{cmp.to_markdown(by=by, columns=self.columns)}"
+                                 for by in self.by)
 
 
 _STUDIES = {s.name: s for s in (
     Study("two_tanks-robustness", "two_tanks",
           "two tanks, nabla -0.4..+0.4 x noise std 0..0.2 x seeds; MFPC, iP, HEOL, NMPC, LinearMPC, PI",
           run_two_tanks, tanks_figure, by=(("controller", "nabla"), ("controller", "noise")),
-          columns=("h2.iae", "h2.final_abs_error")),
+          columns=("h2.iae", "h2.final_abs_error"), medians=tanks_medians),
     Study("cstr-robustness", "cstr",
           "CSTR, F0 step -30..+30 % x true k0 and dH off by -20/0/+20 %; MFPC, iP, HEOL, NMPC, LinearMPC, PI",
           run_cstr, cstr_figure, by=(("controller", "F0_step"), ("controller", "k0_error", "dH_error")),
-          columns=("c.iae", "h.iae", "c.max_abs_error", "h.max_abs_error", "c.final_abs_error", "h.final_abs_error")),
+          columns=("c.iae", "h.iae", "c.max_abs_error", "h.max_abs_error", "c.final_abs_error", "h.final_abs_error"),
+          medians=cstr_medians),
 )}
 
 

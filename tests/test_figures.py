@@ -227,3 +227,40 @@ def test_compare_prints_a_compact_table_and_columns_adds_to_it(tmp_path, capsys)
     assert len(err.splitlines()) == 1 and "no column 'h2.nope'" in err and "h2.final_abs_error" in err
     assert run_cli(["compare", str(path), "--out", out, "--columns", "h2.iae,,"]) == 2
     assert "'h2.iae,,' has an empty name: give comma-separated column names" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------- the README's tables, from reproduce
+
+def test_the_median_tables_of_the_readme_come_from_the_runs_and_say_their_grid():
+    cmp = _tanks(seeds=(0, 1, 2))
+    md = studies.get("two_tanks-robustness").summary_markdown(cmp)
+    assert md.startswith("## medians (the README's table)\n\nMedian over the runs at each nabla: nabla -0.4, 0, 0.4 "
+                         "× noise std 0, 0.2; noise 3 seeds (0..2); 84 runs;")
+    lines = md.splitlines()
+    assert "| h2 IAE (m·s) | nabla -0.4 | nabla 0 | nabla +0.4 |" in lines
+    t = cmp.table
+    pi = t[(t["controller"] == "PI") & (t["nabla"] == 0.4)]["h2.iae"]
+    assert f"| PI | {np.median(t[(t['controller'] == 'PI') & (t['nabla'] == -0.4)]['h2.iae']):.3g} | " \
+           f"{np.median(t[(t['controller'] == 'PI') & (t['nabla'] == 0.0)]['h2.iae']):.3g} | {np.median(pi):.3g} |" in lines
+    assert any(line.startswith("| NMPC | div | ") for line in lines)  # every run at -0.4 diverged
+    assert md.count("| controller |") == 2  # then the summaries by nabla and by noise, as before
+    partly = cmp.table.copy()
+    rows = (partly["controller"] == "PI") & (partly["nabla"] == 0.0)
+    partly.loc[rows & (partly["seed"] == 0), "h2.iae"] = math.inf  # 2 of 4 runs (1 noise-free, 1 noisy)
+    cell = studies.tanks_medians(Comparison(table=partly)).splitlines()[-1].split(" | ")[2]
+    assert cell == "2 of 4 div"  # the median of 2 finite and 2 infinite errors is not a number
+    partly.loc[rows, "h2.iae"] = [1.0, math.inf, 2.0, 4.0]  # noise-free, then noisy seeds 0, 1, 2: 1 of 4
+    cell = studies.tanks_medians(Comparison(table=partly)).splitlines()[-1].split(" | ")[2]
+    assert cell == "3 (1 of 4 div)"  # the median of 1, 2, 4, inf
+
+
+def test_the_cstr_median_table_has_one_row_per_mismatch_and_one_column_per_controller():
+    md = studies.cstr_medians(_cstr())
+    lines = md.splitlines()
+    assert lines[2] == "| c IAE ((kmol/m^3)·min) | " + " | ".join(CONTROLLERS) + " |"
+    assert [line.split(" | ")[0] for line in lines[4:]] == ["| exact model", "| k0 -20%", "| dH +20%",
+                                                              "| k0 -20%, dH +20%"]
+    t = _cstr().table
+    exact = t[(t["controller"] == "HEOL") & (t["k0_error"] == 0) & (t["dH_error"] == 0)]["c.iae"]
+    assert lines[4].split(" | ")[4] == f"{np.median(exact):.3g}" and len(exact) == 3  # over the 3 F0 steps
+    assert "F0 step (relative) -0.3, 0, 0.3 × k0 error -0.2, 0 × dH error 0, 0.2; noise seed 0; 84 runs" in md
