@@ -19,9 +19,10 @@ re-tuned):
 
 ``mfpc-casadi reproduce`` runs both at a reduced size (:data:`REDUCED`) and, with ``--full``,
 at full size (:data:`FULL`; ``--seeds N`` sets the number of noise seeds of either). Each
-writes ``NAME.csv`` (one row per run, with the grid's axes as columns), ``NAME.md`` (summary
-per controller and axis value) and ``NAME.png`` (error against the axis, one band per
-controller). Noise-free scenarios are run for one seed only (every seed gives the same run).
+writes ``NAME.csv`` (one row per run, with the grid's axes as columns), ``NAME.md`` (the
+README's median table with the grid it comes from, then the summary per controller and axis
+value) and ``NAME.png`` (error against the axis, one panel per noise level, one colour, marker
+and line style per controller; the titles name the metric, its unit and the number of seeds). Noise-free scenarios are run for one seed only (every seed gives the same run).
 The NMPCs are the experiments' with CasADi's evaluation warnings off (``show_eval_warnings``): a
 diverging run would print them by the dozen, and its outcome records it anyway.
 
