@@ -162,7 +162,7 @@ def _parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--json", action="store_true", help="print the table (a study: its summary) as JSON, no progress bar")
     cmp_.add_argument("--columns", type=_column_list, metavar="COLS",
                       help="more columns in the printed table, comma-separated (e.g. h2.final_abs_error,"
-                           "u.saturation_fraction), or 'all' for every column (the saved tables have them all)")
+                           "u.saturation_fraction), or 'all' for every column (the saved tables and --json have them all)")
     gen = sub.add_parser("codegen", help="write an experiment's controller as dependency-free C (NAME.h, NAME.c)")
     gen.add_argument("experiment", metavar="EXPERIMENT", help="an experiment with an iP, MFPC or HEOL controller, "
                                                               "e.g. two_tanks-mfpc (see mfpc-casadi list)")

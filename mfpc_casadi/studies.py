@@ -314,7 +314,12 @@ def _band(ax, table, x: str, column: str, categorical: bool = False, log: bool =
     earlier one's is labelled ``"iP (= MFPC)"``. On a log scale, values below :data:`FLOOR`
     are drawn at it."""
     if log:
-        table = table.assign(**{column: np.maximum(table[column].to_numpy(dtype=float), FLOOR)})
+        values = table[column].to_numpy(dtype=float)
+        if np.any(values < FLOOR):  # say where the floor is, so a run at it is not read as 1e-6
+            ax.axhline(FLOOR, color="0.5", lw=0.8, ls=":")
+            ax.annotate(f"below {FLOOR:g}: drawn at {FLOOR:g}", (0.01, FLOOR), xycoords=("axes fraction", "data"),
+                        va="bottom", fontsize=7, color="0.35")
+        table = table.assign(**{column: np.maximum(values, FLOOR)})
     controllers = list(dict.fromkeys(table["controller"]))
     styles = controller_styles(controllers)
     every = sorted(table[x].unique())
