@@ -29,7 +29,7 @@ from .stability import (LoopStability, StabilityError, UnstableLoopWarning, chec
 # Model-free control beyond the paper: constraints inside the optimization, tuning, diagnostics.
 from .constrained import (ConstrainedDesign, ConstrainedPlan, ConstrainedProblemError, ConstrainedUltraLocalQP,
                           InputConstraints, graded_pieces)
-from .tuning import LoopTuning, ModelFreeTuning, TuningError, tune_model_free
+from .tuning import LoopTuning, ModelFreeTuning, NoiseAssumptionWarning, TuningError, tune_model_free
 from .oscillation import Oscillation, OscillationError, OscillationSettings, OscillationWarning, detect_oscillation
 
 # Flatness and HEOL.
@@ -81,7 +81,7 @@ __all__ = [
     # model-free control beyond the paper
     "InputConstraints", "ConstrainedDesign", "ConstrainedUltraLocalQP", "ConstrainedPlan", "ConstrainedProblemError",
     "graded_pieces",
-    "tune_model_free", "ModelFreeTuning", "LoopTuning", "TuningError",
+    "tune_model_free", "ModelFreeTuning", "LoopTuning", "TuningError", "NoiseAssumptionWarning",
     "detect_oscillation", "Oscillation", "OscillationSettings", "OscillationError", "OscillationWarning",
     # flatness and HEOL
     "FlatSystem", "FlatnessError", "HEOL", "bezier_transition", "bezier_coefficients", "BezierTransition",

@@ -62,9 +62,23 @@ intervals) is tried whose
   does not depend on the window), the plants do: on the tanks, a 20-s window at ``mu`` = 0.27 /s
   (``T mu`` = 5.5) had an IAE of 174 on the paper's run against 150 for a 10-s one at 0.21 /s,
   and a final error of 0.16 m with the pump's gain halved against 0.03 m;
-- input noise from white measurement noise of ``noise_std``, ``noise_std ||g|| / |alpha|`` with
-  ``g`` the law's FIR weights on the window's outputs (the open loop; the simulated closed loop's
-  is 0.9 of it on the tanks), is at most ``input_noise``.
+- the input's noise from white measurement noise of ``noise_std`` on every sample is at most
+  ``input_noise`` (below).
+
+The input's noise is predicted in the **closed loop** on the plant's linearization at the
+nominal gain: with ``V = (v_{c-N} .. v_c)`` the noise on the window's outputs and ``g`` the law's
+weights on them, the input is ``w_c = law s_c + g V_c`` and one period maps ``[s, V]`` linearly
+(the channel map's ``s`` fed by ``g V`` through the held input, ``V`` shifted by ``M`` samples,
+``M`` new white ones); the stationary covariance of that system, from a discrete Lyapunov
+equation, gives the held input's standard deviation exactly for the linear loop (a Monte Carlo
+of the raw sampled loop, 4000 runs, agrees to 2 %, tests/test_tuning.py). The plants: the tanks (noise
+0.1 m) 0.119 predicted, 0.97 to 1.04 of it simulated at rest over 3 seeds; the Van der Pol
+oscillator (noise 0.002) 0.121 predicted, 0.115 simulated. Without ``check_linearization`` it is
+the open-loop figure ``noise_std ||g|| / |alpha|`` (the feedback through the inputs' weights
+ignored: 0.128 on the tanks, 7 % above the closed loop's; 0.42 to 0.97 of it on the test's
+loops). Only windows whose open-loop figure is within :data:`OPEN_LOOP_SCREEN` times the limit
+are solved for (for speed: the screen loses a window only where the closed loop's figure is
+below 0.8 of the open loop's; the least measured, 0.93, is the tanks').
 
 A window passes when the spectral radius per period is below 1 for ``c`` on a geometric grid of
 ``[1 / margin, margin]`` (:data:`MARGIN_POINTS`, ends included, so ``c = 1`` too) on both loops.
@@ -85,14 +99,29 @@ a damping ratio of 0.06 on the linearization (period 5.0 s), which the 0.1-m noi
 
 Defaults, measured
 ------------------
-``input_noise``: the input's headroom at the operating point (to its nearer finite bound) over
-``3 margin``: three standard deviations of noise fit in the headroom that is left when the true
-gain is ``margin`` times the tuned one (an input acting as ``b u`` with its bound at 0, like the
-tanks' pump, has its equilibrium at ``u / b``); without a finite bound, 5 % of ``max(|u|, 1)``.
-The tanks: 0.144 m^3/s, a 6-s window at ``mu`` = 0.32 /s, IAE 87 on the paper's run (noise
-0.1 m). The previous default (5 % of ``max(|u|, 1)``, 0.05) gave a 10-s window at 0.21 /s, IAE
-150; a third of the headroom (0.29) IAE 71, but final errors of 0.19 m at 2x, the noise
-clipping the pump at 0 (0.06 m for the default).
+``input_noise``: the smaller of :data:`INPUT_NOISE_FRACTION` (2 %) of the input's bound span
+(both bounds finite) and the input's headroom at the operating point (to its nearer finite
+bound) over ``3 margin``: three standard deviations of noise fit in the headroom that is left
+when the true gain is ``margin`` times the tuned one (an input acting as ``b u`` with its bound
+at 0, like the tanks' pump, has its equilibrium at ``u / b``); without a finite bound, 5 % of
+``max(|u|, 1)``. The tanks (``u >= 0``, the headroom rule): 0.144 m^3/s, a 6-s window at ``mu`` =
+0.32 /s, IAE 87 on the paper's run (noise 0.1 m). The previous default (5 % of ``max(|u|, 1)``,
+0.05) gave a 10-s window at 0.21 /s, IAE 150; a third of the headroom (0.29) IAE 71, but final
+errors of 0.19 m at 2x, the noise clipping the pump at 0 (0.06 m for the default). The Van der
+Pol oscillator (``|u| <= 5``, span 10, its scenario with noise 0.002, MFPC, IAE over 80 time
+units): the headroom rule alone (0.83) gave a 20-sample window at ``mu`` = 6.5, input std 0.59
+(0.61 simulated), IAE 3.32, the input saturated 5.6 % of the run; limits of 1, 2, 3 % of the span (0.1, 0.2, 0.3)
+IAE 2.82, 2.66, 2.90, saturated 1.1, 2.5, 3.6 % (at the set-point steps); 0.5 % (0.05) IAE
+3.20. With noise 0.01, 2 % gives IAE 4.3 (1 %: 8.7, 5 %: 3.0): the limit buys a calm input, not
+the least IAE, where the noise is large.
+
+``noise_std``: without it the loops are tuned for an assumed noise,
+:data:`ASSUMED_NOISE_FRACTION` (0.1 %) of the output's bound range (both bounds finite), else of
+``max(|y|, 1)`` at the operating point, and a :class:`NoiseAssumptionWarning` says so: tuned for a
+noise-free sensor (the former default), the Van der Pol loop took a 3-sample window whose input
+sat at +-5 for 85 % of a run with noise 0.002 (IAE 10.8, final errors 0.07 to 0.22); tuned for
+the assumed 0.001, a 25-sample window at ``mu`` = 5.6, saturated 4.3 %, IAE 3.06, final errors
+below 0.001. ``noise_std=0`` is the noise-free sensor (no noise requirement).
 
 ``setpoint_step``: 10 % of the output's bound range, else ``0.1 max(|y|, 1)``. On the Van der Pol
 oscillator it caps ``K_P`` at 50 (``|u| <= 5``, step 0.1), which settles the scenario; with a step
@@ -120,11 +149,12 @@ Examples
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
-from scipy.linalg import expm
+from scipy.linalg import expm, solve_discrete_lyapunov
 
 from .checks import positive, whole_multiple
 from .estimation import estimator_weights
@@ -147,12 +177,30 @@ MARGIN_POINTS = 9
 #: time constant ``1 / mu`` (module docstring).
 MAX_WINDOW_RATE = 2.0
 
+#: Windows whose open-loop input noise exceeds this multiple of the limit are not solved for their
+#: closed-loop figure (a screen for speed: the closed loop's was 0.93 to 2.4 times the open loop's
+#: on the tanks, the Van der Pol oscillator and the test's loops, module docstring).
+OPEN_LOOP_SCREEN = 1.25
+
 #: Largest gain margin reported.
 MARGIN_CAP = 100.0
 
 
+#: Default largest input noise std, as a fraction of the input's bound span (both bounds finite).
+INPUT_NOISE_FRACTION = 0.02
+
+#: Measurement noise std assumed without ``noise_std``: this fraction of the output's bound range
+#: (both bounds finite), else of ``max(|y|, 1)`` at the operating point (a sensor's 0.1 % class).
+ASSUMED_NOISE_FRACTION = 1e-3
+
+
 class TuningError(ValueError):
     """A loop cannot be tuned (the reason and the fix in the message)."""
+
+
+class NoiseAssumptionWarning(UserWarning):
+    """:func:`tune_model_free` was not given ``noise_std``: it tuned for an assumed measurement
+    noise (the value and the rule in the message) rather than for a noise-free sensor."""
 
 
 @dataclass(frozen=True)
@@ -192,7 +240,9 @@ class LoopTuning:
         Predicted gain margin: the loop stays stable for ``alpha_true / alpha`` in
         ``[1 / margin, margin]`` (at least the requested one).
     input_noise : float or None
-        Predicted standard deviation of the input from the measurement noise (with ``noise_std``).
+        Predicted standard deviation of the input from the measurement noise (None without
+        noise): the stationary one of the closed loop on the plant's linearization at the nominal
+        gain (``check_linearization``), else the open-loop figure ``noise_std ||g|| / |alpha|``.
     plant_radius : float or None
         Spectral radius per control period on the plant's linearization at the operating point
         (the nominal gain); None without ``check_linearization``.
@@ -293,20 +343,22 @@ class ModelFreeTuning:
 
     def table(self) -> str:
         """One line per loop: order, alpha, window, gains; margin and settling times on the
-        ultra-local model (nominal, worst over the requested interval), then on the linearization."""
+        ultra-local model (nominal, worst over the requested interval), then on the linearization;
+        the predicted input noise std (with measurement noise)."""
         lines = []
         for lp in self.loops:
             gains = f"K = {lp.gain:.4g}" if lp.order == 1 else f"K_P = {lp.gain:.4g}, K_D = {lp.derivative_gain:.4g}"
             plant = "" if lp.plant_margin is None else (f"; linearization: margin {lp.plant_margin:.3g}, settling "
                                                         f"{lp.plant_settling_time:.4g}")
+            noise = "" if lp.input_noise is None else f"; input std {lp.input_noise:.3g}"
             lines.append(f"{lp.output}<-{lp.input}: order {lp.order}, alpha {lp.alpha:.4g}, window {lp.window:g}, "
                          f"{gains}; margin {lp.margin:.3g}, settling {lp.settling_time:.4g} "
-                         f"(worst {lp.worst_settling_time:.4g}){plant}")
+                         f"(worst {lp.worst_settling_time:.4g}){plant}{noise}")
         return "\n".join(lines)
 
 
 def tune_model_free(plant, operating_point, loops, sample_time: float, control_period: float, *,
-                    margin: float = 2.0, noise_std: float = 0.0, input_noise: float | Mapping | None = None,
+                    margin: float = 2.0, noise_std: float | None = None, input_noise: float | Mapping | None = None,
                     setpoint_step: float | Mapping | None = None, check_linearization: bool = True) -> ModelFreeTuning:
     """Propose the order, ``alpha``, window and gains of model-free loops (module docstring).
 
@@ -327,13 +379,18 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
     margin : float
         The gain margin: stable for a true ``alpha`` in ``[alpha / margin, margin alpha]``
         (> 1). Default: 2.
-    noise_std : float
+    noise_std : float, optional
         Standard deviation of the output's measurement noise (output unit; the same for every
-        loop), >= 0. Default: 0 (no noise requirement).
+        loop), >= 0; 0 for a noise-free sensor (no noise requirement). Default: assumed per loop,
+        :data:`ASSUMED_NOISE_FRACTION` (0.1 %) of the output's bound range where both bounds are
+        finite, else of ``max(|y|, 1)`` at the operating point, with a
+        :class:`NoiseAssumptionWarning` saying so.
     input_noise : float or mapping, optional
         Largest standard deviation of the input from that noise (input unit; ``{input: value}``
-        per loop). Default with ``noise_std > 0``: the distance from the operating input to its
-        nearer finite bound over ``3 margin`` (module docstring), else 5 % of ``max(|u|, 1)``.
+        per loop), predicted in the closed loop on the plant's linearization (module docstring).
+        Default with noise: the smaller of :data:`INPUT_NOISE_FRACTION` (2 %) of the input's
+        bound span (both bounds finite) and the distance from the operating input to its nearer
+        finite bound over ``3 margin``; without a finite bound, 5 % of ``max(|u|, 1)``.
     setpoint_step : float or mapping, optional
         A set-point step the loop must take without saturating its input at once (output unit;
         ``{output: value}`` per loop): the first move ``K step / |alpha|`` (``K_P`` for order 2)
@@ -364,7 +421,7 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
     >>> from mfpc_casadi import plants
     >>> reactor = plants.cstr()
     >>> tuning = mc.tune_model_free(reactor, plants.cstr_operating_point(), {"c": "Tc", "h": "F"},
-    ...                             sample_time=0.1, control_period=1.0)
+    ...                             sample_time=0.1, control_period=1.0, noise_std=0.0)
     >>> [(lp.order, lp.window > 1.0, lp.margin > 2.0) for lp in tuning.loops]   # windows beyond one period
     [(2, True, True), (1, True, True)]
     """
@@ -374,18 +431,19 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
     if isinstance(margin, bool) or not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin > 1.0):
         raise TuningError(f"margin must be a finite number > 1 (the loop must stand alpha_true / alpha in "
                           f"[1/margin, margin]), got {margin!r}")
-    if isinstance(noise_std, bool) or not (isinstance(noise_std, (int, float)) and math.isfinite(noise_std)
-                                           and noise_std >= 0):
-        raise TuningError(f"noise_std must be a finite number >= 0, got {noise_std!r}")
+    if noise_std is not None and (isinstance(noise_std, bool) or not (
+            isinstance(noise_std, (int, float)) and math.isfinite(noise_std) and noise_std >= 0)):
+        raise TuningError(f"noise_std must be a finite number >= 0 (0 for a noise-free sensor), got {noise_std!r}")
     x, u = _split_point(plant, operating_point)
+    noises = _noise_stds(plant, [y for y, _ in pairs], x, noise_std)
     tuned = []
-    for output, input_name in pairs:
+    for (output, input_name), noise in zip(pairs, noises):
         order, alpha = _order_and_alpha(plant, output, input_name, x, u)
-        limit = _input_noise_limit(plant, input_name, u, noise_std, input_noise, float(margin))
+        limit = _input_noise_limit(plant, input_name, u, noise, input_noise, float(margin))
         headroom = _headroom(plant, output, input_name, x, u, setpoint_step)
         channel = _linear_channel(plant, output, input_name, x, u, order, alpha, ts) if check_linearization else None
         loop = _Loop(output, input_name, order, alpha, ts, m, float(margin), channel)
-        tuned.append(_tune_loop(loop, noise_std, limit, headroom))
+        tuned.append(_tune_loop(loop, noise, limit, headroom))
     return ModelFreeTuning(tuple(tuned), ts, float(control_period), float(margin))
 
 
@@ -464,6 +522,26 @@ def _input_headroom(plant, input_name: str, u) -> float | None:
     return min(sides) if sides else None
 
 
+def _noise_stds(plant, outputs: list[str], x, noise_std: float | None) -> list[float]:
+    """Each loop's measurement noise std: ``noise_std``, or (None) the assumed one, warned."""
+    if noise_std is not None:
+        return [float(noise_std)] * len(outputs)
+    found, said = [], []
+    for output in outputs:
+        lo, hi = _bound(plant, output)
+        if math.isfinite(hi - lo):
+            value, rule = ASSUMED_NOISE_FRACTION * (hi - lo), f"of its bound range [{lo:g}, {hi:g}]"
+        else:
+            y_op = float(x[plant.state_names.index(output)])
+            value, rule = ASSUMED_NOISE_FRACTION * max(abs(y_op), 1.0), f"of max(|{output}|, 1) = {max(abs(y_op), 1.0):g}"
+        found.append(value)
+        said.append(f"{value:.3g} on {output!r} ({ASSUMED_NOISE_FRACTION:.1%} {rule})")
+    warnings.warn(f"tune_model_free: no noise_std given, so the loops are tuned for an assumed measurement noise "
+                  f"std of {'; '.join(said)}; pass noise_std=... (the sensor's noise std, 0 for a noise-free "
+                  f"sensor) to tune for the real one", NoiseAssumptionWarning, stacklevel=3)
+    return found
+
+
 def _input_noise_limit(plant, input_name: str, u, noise_std: float, input_noise, margin: float) -> float | None:
     """The largest input noise std allowed (module docstring), None without measurement noise."""
     if noise_std == 0:
@@ -472,11 +550,13 @@ def _input_noise_limit(plant, input_name: str, u, noise_std: float, input_noise,
         input_noise = input_noise.get(input_name)
     if input_noise is not None:
         return positive(f"input_noise of {input_name!r}", input_noise, TuningError)
+    lo, hi = _bound(plant, input_name)
     headroom = _input_headroom(plant, input_name, u)
-    if headroom is not None:
-        # 3 standard deviations of noise within the headroom left with a gain error of the margin
-        return headroom / (3.0 * margin)
-    return 0.05 * max(abs(float(u[plant.input_names.index(input_name)])), 1.0)
+    # 3 standard deviations of noise within the headroom left with a gain error of the margin,
+    # and at most a fraction of the input's range (module docstring: the measurements)
+    limits = [INPUT_NOISE_FRACTION * (hi - lo)] if math.isfinite(hi - lo) else []
+    limits += [headroom / (3.0 * margin)] if headroom is not None else []
+    return min(limits) if limits else 0.05 * max(abs(float(u[plant.input_names.index(input_name)])), 1.0)
 
 
 def _headroom(plant, output: str, input_name: str, x, u, setpoint_step) -> float | None:
@@ -655,6 +735,13 @@ def _channel_map(channel: _Channel, order: int, ratio: float, alpha: float, gain
     ``s = [x_{c-N}, w_{c-1} .. w_{c-P}]`` (``w = alpha u``): the window's outputs integrated
     forwards from its first sample (no growing ``e^{-A T}`` for stiff plants), exact under the
     zero-order hold."""
+    return _channel_parts(channel, order, ratio, alpha, gain, kd, n, m, ts)[0]
+
+
+def _channel_parts(channel: _Channel, order: int, ratio: float, alpha: float, gain: float, kd: float | None, n: int,
+                   m: int, ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_channel_map`'s ``(phi, law, lift)``: the law's row ``w_c = law s_c`` and the
+    column ``lift = d s_{c+1} / d w_c`` through which a change of the new input (noise) acts."""
     nx, p = channel.a.shape[0], -(-n // m)
     dim = nx + p
     ad, bd = channel.ad, channel.bd * (ratio / alpha)
@@ -669,13 +756,16 @@ def _channel_map(channel: _Channel, order: int, ratio: float, alpha: float, gain
     if order == 2:
         law -= kd * (w.ydot_y_weights @ rows_y + w.ydot_u_weights @ held)
     start = states[m] if m <= n else states[n]
+    lift = np.zeros(dim)
     for _ in range(max(m - n, 0)):  # a window shorter than the period: the new input acts too
         start = ad @ start + np.outer(bd, law)
+        lift[:nx] = ad @ lift[:nx] + bd
     phi = np.zeros((dim, dim))
     phi[:nx] = start
     phi[nx] = law
     phi[nx + 1:] = np.eye(dim)[nx:dim - 1]
-    return phi
+    lift[nx] = 1.0
+    return phi, law, lift
 
 
 def _zoh(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
@@ -726,6 +816,36 @@ class _NoiseGains:
         return math.sqrt(max(sq, 0.0)) / abs(alpha)
 
 
+def _closed_loop_input_std(loop: _Loop, rate: float, n: int, noise_std: float) -> float:
+    """The stationary standard deviation of the held input of the loop on the plant's
+    linearization (the nominal gain) under white measurement noise of ``noise_std`` on every
+    sample (module docstring); inf for a loop unstable there.
+
+    The state is ``[s, V]``: the channel map's ``s`` and ``V = (v_{c-N} .. v_c)``, the noise on
+    the window's outputs. The input is ``w_c = law s_c + g V_c`` (``g`` the law's weights on the
+    window's outputs); one period maps ``s`` by ``phi s + lift (g V)`` and shifts ``V`` by ``M``
+    samples, ``M`` new white ones entering: a linear system whose stationary covariance solves a
+    discrete Lyapunov equation.
+    """
+    gain, kd = _law(loop.order, rate)
+    phi, law, lift = _channel_parts(loop.channel, loop.order, 1.0, loop.alpha, gain, kd, n, loop.m, loop.ts)
+    if max(abs(np.linalg.eigvals(phi))) >= 1.0:
+        return math.inf
+    w = estimator_weights(n, loop.ts, order=loop.order)
+    g = -(w.y_weights + (kd * w.ydot_y_weights if loop.order == 2 else 0.0))
+    g[-1] -= gain
+    dim, nv, m = phi.shape[0], n + 1, loop.m
+    a = np.zeros((dim + nv, dim + nv))
+    a[:dim, :dim], a[:dim, dim:] = phi, np.outer(lift, g)
+    kept = np.arange(max(nv - m, 0))  # V_{c+1}[i] = V_c[i + M]; the last min(M, N + 1) are new
+    a[dim + kept, dim + kept + m] = 1.0
+    fresh = np.zeros(dim + nv)
+    fresh[dim + kept.size:] = 1.0
+    cov = solve_discrete_lyapunov(a, np.diag(fresh), method="bilinear")  # "direct" (kron) is ill-conditioned here
+    row = np.concatenate([law, g])
+    return noise_std * math.sqrt(max(float(row @ cov @ row), 0.0)) / abs(loop.alpha)
+
+
 def _windows(order: int, m: int) -> list[int]:
     """The scanned windows (intervals): :data:`WINDOW_GRID` and :data:`WINDOW_PERIODS` times ``M``,
     at least ``order + 1``; those within one period are all ``N = M`` (the same loop, the least
@@ -738,13 +858,15 @@ def _tune_loop(loop: _Loop, noise_std: float, limit: float | None, headroom: flo
     """The fastest rate with a passing window (module docstring), its best-damped window."""
     ratios = np.geomspace(1.0 / loop.margin, loop.margin, MARGIN_POINTS)
     windows = _windows(loop.order, loop.m)
-    noise = {n: _NoiseGains(loop.order, n, loop.ts) for n in windows} if limit is not None else {}
+    noise = {n: _NoiseGains(loop.order, n, loop.ts) for n in windows} if noise_std > 0 else {}
+    # the open-loop figure screens windows (OPEN_LOOP_SCREEN); the closed loop's is the one kept
+    screen = 1.0 if loop.channel is None else OPEN_LOOP_SCREEN
     for rate in RATE_GRID[::-1] / loop.delta:
         gain, kd = _law(loop.order, float(rate))
         if headroom is not None and gain / abs(loop.alpha) > headroom:
             continue  # a set-point step would saturate the input at once
         tried = [n for n in windows if n * loop.ts * rate <= MAX_WINDOW_RATE
-                 and (limit is None or noise_std * noise[n](gain, kd, loop.alpha) <= limit)]
+                 and (limit is None or noise_std * noise[n](gain, kd, loop.alpha) <= screen * limit)]
         passing = []
         for n in tried:
             worst = _worst_radius(loop, float(rate), n, ratios)
@@ -752,16 +874,27 @@ def _tune_loop(loop: _Loop, noise_std: float, limit: float | None, headroom: flo
                 worst = max(worst, _worst_radius(loop, float(rate), n, ratios, plant=True))
             if worst < 1.0:
                 passing.append((worst, n))
-        if passing:
-            n = min(passing)[1]
-            input_noise = noise_std * noise[n](gain, kd, loop.alpha) if limit is not None else None
-            return _proposal(loop, float(rate), n, input_noise)
+        for _, n in sorted(passing):  # the best-damped window whose input noise is within the limit
+            input_noise = _input_std(loop, float(rate), n, noise_std, noise.get(n))
+            if limit is None or input_noise <= limit:
+                return _proposal(loop, float(rate), n, input_noise)
     why = f" with an input noise below {limit:.3g}" if limit is not None else ""
     why += " and set-point steps within the input's headroom" if headroom is not None else ""
     where = " (on the ultra-local model and the plant's linearization)" if loop.channel is not None else ""
     raise TuningError(f"loop {loop.output}<-{loop.input}: no scanned window and rate keeps the sampled loop stable "
                       f"for alpha_true/alpha in [1/{loop.margin:g}, {loop.margin:g}]{where}{why}; shorten the "
                       f"control period, accept a smaller margin, more input noise or a smaller setpoint_step")
+
+
+def _input_std(loop: _Loop, rate: float, n: int, noise_std: float, gains: _NoiseGains | None) -> float | None:
+    """The predicted input noise std: the closed loop's on the linearization, else the open-loop
+    FIR figure ``noise_std ||g|| / |alpha|``; None without measurement noise."""
+    if noise_std == 0:
+        return None
+    if loop.channel is not None:
+        return _closed_loop_input_std(loop, rate, n, noise_std)
+    gain, kd = _law(loop.order, rate)
+    return noise_std * gains(gain, kd, loop.alpha)
 
 
 def _proposal(loop: _Loop, rate: float, n: int, input_noise: float | None) -> LoopTuning:

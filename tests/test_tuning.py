@@ -52,7 +52,8 @@ def vdp_tuning():
 
 
 def tune(*args, **kw):
-    return mc.tune_model_free(*args, **kw)
+    """tune_model_free for a noise-free sensor unless told (the scenarios here without noise are)."""
+    return mc.tune_model_free(*args, **{"noise_std": 0.0, **kw})
 
 
 def tanks_with_pump_gain(b):
@@ -289,26 +290,129 @@ def test_predicted_margin_is_a_margin(name):
         assert lp.settling_time == pytest.approx(mc.settling_time(lp.radius, tuning.control_period))
 
 
-def test_input_noise_is_the_laws_fir_gain_and_the_simulated_one():
+def raw_noisy_loop_input_std(a, b, c, order, alpha, gain, kd, n, m, ts, sigma, rng, chains=4000, periods=None):
+    """Independent: the held iP/iPD on x' = A x + b u, white measurement noise of ``sigma`` on every
+    sample, ``chains`` runs side by side from rest, sample by sample; the input's std across the
+    runs at the last period (independent draws of the stationary input once the start is forgotten)."""
+    nx = a.shape[0]
+    block = np.zeros((nx + 1, nx + 1))
+    block[:nx, :nx], block[:nx, nx] = a * ts, b * ts
+    e = expm(block)
+    ad, bd = e[:nx, :nx], e[:nx, nx]
+    w = estimator_weights(n, ts, order=order)
+    x = np.zeros((chains, nx))
+    ys, us = np.zeros((chains, n + 1)), np.zeros((chains, n))  # the window, oldest first
+    u = np.zeros(chains)
+    for k in range(periods * m):
+        if k % m == 0:
+            val = ys @ w.y_weights + alpha * (us @ w.u_weights) + gain * ys[:, -1]
+            if order == 2:
+                val += kd * (ys @ w.ydot_y_weights + alpha * (us @ w.ydot_u_weights))
+            u = -val / alpha
+        us = np.column_stack([us[:, 1:], u])
+        x = x @ ad.T + np.outer(u, bd)
+        ys = np.column_stack([ys[:, 1:], x @ c + sigma * rng.normal(size=chains)])
+    return float(np.std(u))
+
+
+def test_closed_loop_input_noise_is_the_raw_loops_monte_carlo():
+    # the Lyapunov figure against 4000 independent runs of the raw sampled loop: the std of a std
+    # from 4000 draws is 1.1 %, so 5 % is 4.4 of them; the open-loop FIR figure is not the
+    # closed loop's (it misses the feedback through the inputs' weights)
+    import mfpc_casadi.tuning as tuning_module
+
+    rng = np.random.default_rng(19)
+    misses = []
+    for order, n, m, x in ((1, 6, 1, 0.3), (1, 12, 5, 0.5), (1, 3, 7, 0.5), (2, 6, 1, 0.2), (2, 8, 3, 0.3), (2, 3, 7, 0.5)):
+        a = np.array([[-0.5, 1.0], [-1.0, -0.8]]) if order == 1 else np.array([[0.0, 1.0], [-1.0, 1.0]])
+        b, c = (np.array([1.0, 0.5]), np.array([1.0, 0.0])) if order == 1 else (np.array([0.0, 1.0]), np.eye(2)[0])
+        alpha = float(c @ b) if order == 1 else float(c @ a @ b)
+        mu = x / (m * 0.1)
+        gain, kd = (mu, None) if order == 1 else (mu**2, math.sqrt(2) * mu)
+        channel = tuning_module._Channel(a, b, c, *tuning_module._zoh(a, b, 0.1))
+        loop = tuning_module._Loop("y", "u", order, alpha, 0.1, m, 2.0, channel)
+        rho = max(abs(np.linalg.eigvals(tuning_module._channel_map(channel, order, 1.0, alpha, gain, kd, n, m, 0.1))))
+        assert rho < 0.91  # forgets its start within 100 periods
+        predicted = tuning_module._closed_loop_input_std(loop, mu, n, 0.01)
+        periods = int(math.log(1e-4) / math.log(rho)) + 2  # the start's weight below 1e-4 of the variance
+        simulated = raw_noisy_loop_input_std(a, b, c, order, alpha, gain, kd, n, m, 0.1, 0.01, rng, periods=periods)
+        assert simulated == pytest.approx(predicted, rel=0.05)
+        misses.append(abs(0.01 * tuning_module._NoiseGains(order, n, 0.1)(gain, kd, alpha) / predicted - 1))
+    assert max(misses) > 0.1
+
+
+def test_input_noise_is_the_closed_loops_and_the_simulated_one():
     tuning = tanks_tuning()
     (lp,) = tuning.loops
     n = round(lp.window / 0.1)
     w = estimator_weights(n, 0.1, order=2)
     g = w.y_weights + lp.derivative_gain * w.ydot_y_weights
     g[-1] += lp.gain
-    assert lp.input_noise == pytest.approx(TANKS_NOISE * np.linalg.norm(g) / lp.alpha, rel=1e-12)
+    open_loop = TANKS_NOISE * np.linalg.norm(g) / lp.alpha
+    assert lp.input_noise == pytest.approx(0.93 * open_loop, rel=0.01)  # the loop feeds part of it back
     u_op = plants.two_tanks().steady_state(fix={"h2": 3.0})["u"]
     assert lp.input_noise <= u_op / (3 * 2.0)  # default: 3 std within the headroom left at a gain error of 2
-    # the open-loop FIR gain against the closed loop's input on the nominal tanks at rest (3 m):
-    # 0.90-0.95 of it measured (the loop feeds part of the noise back through the inputs' weights)
+    # the prediction against the nonlinear tanks at rest (3 m): 0.97 to 1.04 of it over seeds 0-2
     sc = dataclasses.replace(plants.two_tanks_scenario(nabla=0.0, noise_std=TANKS_NOISE, schedule=((0.0, 3.0),)),
                              duration=300.0)
     res = mc.simulate(plants.two_tanks(), mc.IntelligentP(tuning.ip_loops()), sc)
-    ratio = np.std(res.series("u")[1000:]) / lp.input_noise
-    assert 0.8 < ratio < 1.0
+    assert np.std(res.series("u")[1000:]) == pytest.approx(lp.input_noise, rel=0.1)
     strict = tune(plants.two_tanks(), plants.two_tanks().steady_state(fix={"h2": 3.0}), [("h2", "u")], 0.1, 0.1,
                   noise_std=TANKS_NOISE, input_noise=0.05).loops[0]
     assert strict.input_noise <= 0.05 and strict.rate < lp.rate
+    # without the linearization the prediction is the open-loop FIR figure
+    point = plants.two_tanks().steady_state(fix={"h2": 3.0})
+    (ultra,) = tune(plants.two_tanks(), point, [("h2", "u")], 0.1, 0.1, noise_std=TANKS_NOISE,
+                    check_linearization=False).loops
+    w = estimator_weights(round(ultra.window / 0.1), 0.1, order=2)
+    g = w.y_weights + ultra.derivative_gain * w.ydot_y_weights
+    g[-1] += ultra.gain
+    assert ultra.input_noise == pytest.approx(TANKS_NOISE * np.linalg.norm(g) / ultra.alpha, rel=1e-12)
+    assert "input std 0.119" in tuning.table()
+
+
+VDP_NOISE = 0.002  # the noisy Van der Pol: |u| <= 5, 0.01-s sampling
+
+
+def vdp_noisy_run(tuning, seed=0):
+    plant = plants.van_der_pol()
+    res = mc.simulate(plant, mc.MFPC(tuning.mfpc_loops()), plants.van_der_pol_scenario(noise_std=VDP_NOISE),
+                      seed=seed, oscillation_warning=False)
+    m = res.metrics()
+    return res, m.outputs["x"], m.inputs["u"]
+
+
+def test_noise_aware_tuning_of_a_noisy_van_der_pol():
+    # Tuned for a noise-free sensor, a 3-sample window whose input sat at +-5 for 85 % of this run
+    # (IAE 10.8, final errors 0.07-0.22). Told the noise: a 40-sample window, the input's std
+    # predicted 0.121 (the default limit 0.2) and 0.115 simulated before the first step;
+    # saturated 2.5 % of the run (at the set-point steps), IAE 2.66 against 2.82 and 2.90 for
+    # hand-chosen input noises of 0.1 and 0.3
+    (lp,) = (tuning := tune(plants.van_der_pol(), VDP_POINT, [("x", "u")], 0.01, 0.01, noise_std=VDP_NOISE)).loops
+    assert lp.input_noise <= 0.02 * 2 * plants.VAN_DER_POL_U_MAX  # the default: 2 % of the input's span
+    res, x, u = vdp_noisy_run(tuning)
+    at_rest = res.series("u")[500:2000]  # t in [5, 20): the zero set-point, the start forgotten
+    assert np.std(at_rest) == pytest.approx(lp.input_noise, rel=0.3)
+    assert res.status == "ok" and u.saturation_fraction < 0.05 and not x.oscillating
+    assert max(x.segment_final_abs_errors) < 0.01
+    for hand in (0.1, 0.3):
+        by_hand = tune(plants.van_der_pol(), VDP_POINT, [("x", "u")], 0.01, 0.01, noise_std=VDP_NOISE,
+                       input_noise=hand)
+        assert x.iae <= vdp_noisy_run(by_hand)[1].iae
+
+
+def test_without_noise_std_the_tuner_says_what_it_assumed():
+    with pytest.warns(mc.NoiseAssumptionWarning, match=r"0\.001 on 'x' \(0\.1% of max\(\|x\|, 1\) = 1\).*noise_std="):
+        assumed = mc.tune_model_free(plants.van_der_pol(), VDP_POINT, [("x", "u")], 0.01, 0.01)
+    assert assumed == tune(plants.van_der_pol(), VDP_POINT, [("x", "u")], 0.01, 0.01, noise_std=0.001)
+    tanks = plants.two_tanks()
+    with pytest.warns(mc.NoiseAssumptionWarning, match=r"0\.01 on 'h2' \(0\.1% of its bound range \[0, 10\]\)"):
+        mc.tune_model_free(tanks, tanks.steady_state(fix={"h2": 3.0}), [("h2", "u")], 0.1, 0.1)
+    # the assumption keeps the issue's run out of saturation (a noise-free sensor's tuning: 85 %)
+    res, x, u = vdp_noisy_run(assumed)
+    assert u.saturation_fraction < 0.1 and max(x.segment_final_abs_errors) < 0.01
+    naive = tune(plants.van_der_pol(), VDP_POINT, [("x", "u")], 0.01, 0.01, noise_std=0.0)
+    assert vdp_noisy_run(naive)[2].saturation_fraction > 0.5
 
 
 def test_setpoint_step_headroom_keeps_the_van_der_pol_out_of_a_limit_cycle():

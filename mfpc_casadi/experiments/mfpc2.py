@@ -68,10 +68,10 @@ def tanks_tuning():
 
 @functools.lru_cache(maxsize=None)
 def van_der_pol_tuning():
-    """The tuning of x <- u from the Van der Pol plant at rest at x = 0."""
+    """The tuning of x <- u from the Van der Pol plant at rest at x = 0 (its scenario is noise-free)."""
     vdp = plants.van_der_pol()
     return tune_model_free(vdp, {"x": 0.0, "v": 0.0, "u": 0.0}, [("x", "u")], sample_time=0.01,
-                           control_period=0.01)
+                           control_period=0.01, noise_std=0.0)
 
 
 def build_tanks_mfpc2():
