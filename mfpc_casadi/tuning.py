@@ -131,7 +131,12 @@ Cost: the search stops at the first passing rate, evaluates the cheap ends of th
 and uses the reduced maps: 0.1 s per plant for the tanks, the CSTR (two loops) and the Van der
 Pol oscillator (a failing search, every rate and window, 0.7 s). Maps of over about 100 rows
 (windows beyond about 100 intervals with ``M = 1``) dominate: 3 ms per eigenvalue problem with
-one BLAS thread, 0.1 to 0.35 s on a loaded 2-core machine with numpy's threaded OpenBLAS.
+one BLAS thread, 0.1 to 0.35 s on a loaded 2-core machine with numpy's threaded OpenBLAS. With
+measurement noise, each window that passes the stability checks at a rate costs one Lyapunov
+solve (``N + P + 1`` more states; 1 ms at 7 states, tens of ms at 240) until one is within the
+limit: 0.1 s for the tanks and the Van der Pol oscillator (noise 0.002) at the default limits,
+up to 5 s where a strict limit fails rate after rate (the Van der Pol oscillator, noise 0.01,
+``input_noise=0.05``).
 
 Examples
 --------

@@ -401,6 +401,38 @@ def test_noise_aware_tuning_of_a_noisy_van_der_pol():
         assert x.iae <= vdp_noisy_run(by_hand)[1].iae
 
 
+def valve_tank():
+    """A plant of the tests' own: a tank filled through a valve (opening u in [0, 1]) and drained
+    through an orifice, h' = (q u - k sqrt(h)) / S, the level measured (relative degree 1)."""
+    return mc.Plant("valve_tank", ["h"], ["u"], {"q": 2.0, "k": 0.8, "S": 1.5},
+                    ode=lambda x, u, p: {"h": (p.q * u.u - p.k * ca.sqrt(ca.fmax(x.h, 0.0))) / p.S},
+                    outputs=["h"], bounds={"u": (0.0, 1.0), "h": (0.0, 4.0)})
+
+
+def test_noise_aware_tuning_of_a_valve_tank():
+    # noise 0.02 m: the default limit is 2 % of the valve's span, 0.02 (the headroom rule allows
+    # 0.082); a 15-interval window, input std 0.0184 predicted, 0.0189 simulated; IAE 2.24
+    # against 2.97, 2.45, 2.96 for hand-chosen input noises of 0.01, 0.05, 0.1, and 3.30 (input
+    # std 0.136) for the noise-free sensor's 2-interval window
+    plant = valve_tank()
+    point = plant.steady_state(fix={"h": 1.5})
+    sc = mc.Scenario(duration=200.0, sample_time=0.1, x0={"h": 1.5}, u0={"u": point["u"]},
+                     setpoints={"h": [(0.0, 1.5), (50.0, 1.8), (100.0, 1.3), (150.0, 1.5)]}, noise_std=0.02)
+
+    def run(**kw):
+        tuning = tune(plant, point, [("h", "u")], 0.1, 0.1, **kw)
+        res = mc.simulate(plant, mc.IntelligentP(tuning.ip_loops()), sc, oscillation_warning=False)
+        return tuning.loops[0], res, res.metrics()
+
+    lp, res, m = run(noise_std=0.02)
+    assert lp.order == 1 and lp.input_noise <= 0.02
+    assert np.std(res.series("u")[100:500]) == pytest.approx(lp.input_noise, rel=0.3)  # t in [10, 50)
+    assert res.status == "ok" and m.inputs["u"].saturation_fraction < 0.01 and not m.outputs["h"].oscillating
+    for hand in (0.01, 0.05, 0.1):
+        assert m.outputs["h"].iae <= run(noise_std=0.02, input_noise=hand)[2].outputs["h"].iae
+    assert m.outputs["h"].iae < run(noise_std=0.0)[2].outputs["h"].iae
+
+
 def test_without_noise_std_the_tuner_says_what_it_assumed():
     with pytest.warns(mc.NoiseAssumptionWarning, match=r"0\.001 on 'x' \(0\.1% of max\(\|x\|, 1\) = 1\).*noise_std="):
         assumed = mc.tune_model_free(plants.van_der_pol(), VDP_POINT, [("x", "u")], 0.01, 0.01)
