@@ -537,8 +537,8 @@ def _noise_stds(plant, outputs: list[str], x, noise_std: float | None) -> list[f
         if math.isfinite(hi - lo):
             value, rule = ASSUMED_NOISE_FRACTION * (hi - lo), f"of its bound range [{lo:g}, {hi:g}]"
         else:
-            y_op = float(x[plant.state_names.index(output)])
-            value, rule = ASSUMED_NOISE_FRACTION * max(abs(y_op), 1.0), f"of max(|{output}|, 1) = {max(abs(y_op), 1.0):g}"
+            scale = max(abs(float(x[plant.state_names.index(output)])), 1.0)
+            value, rule = ASSUMED_NOISE_FRACTION * scale, f"of max(|{output}|, 1) = {scale:g}"
         found.append(value)
         said.append(f"{value:.3g} on {output!r} ({ASSUMED_NOISE_FRACTION:.1%} {rule})")
     warnings.warn(f"tune_model_free: no noise_std given, so the loops are tuned for an assumed measurement noise "

@@ -317,13 +317,14 @@ def raw_noisy_loop_input_std(a, b, c, order, alpha, gain, kd, n, m, ts, sigma, r
 
 def test_closed_loop_input_noise_is_the_raw_loops_monte_carlo():
     # the Lyapunov figure against 4000 independent runs of the raw sampled loop: the std of a std
-    # from 4000 draws is 1.1 %, so 5 % is 4.4 of them; the open-loop FIR figure is not the
-    # closed loop's (it misses the feedback through the inputs' weights)
+    # from 4000 draws is 1.1 %, so 5 % is 4.4 of them (measured: within 2 %); the open-loop FIR
+    # figure is not the closed loop's (it misses the feedback through the inputs' weights)
     import mfpc_casadi.tuning as tuning_module
 
     rng = np.random.default_rng(19)
     misses = []
-    for order, n, m, x in ((1, 6, 1, 0.3), (1, 12, 5, 0.5), (1, 3, 7, 0.5), (2, 6, 1, 0.2), (2, 8, 3, 0.3), (2, 3, 7, 0.5)):
+    cases = ((1, 6, 1, 0.3), (1, 12, 5, 0.5), (1, 3, 7, 0.5), (2, 6, 1, 0.2), (2, 8, 3, 0.3), (2, 3, 7, 0.5))
+    for order, n, m, x in cases:  # windows longer and shorter than the period
         a = np.array([[-0.5, 1.0], [-1.0, -0.8]]) if order == 1 else np.array([[0.0, 1.0], [-1.0, 1.0]])
         b, c = (np.array([1.0, 0.5]), np.array([1.0, 0.0])) if order == 1 else (np.array([0.0, 1.0]), np.eye(2)[0])
         alpha = float(c @ b) if order == 1 else float(c @ a @ b)
@@ -334,11 +335,11 @@ def test_closed_loop_input_noise_is_the_raw_loops_monte_carlo():
         rho = max(abs(np.linalg.eigvals(tuning_module._channel_map(channel, order, 1.0, alpha, gain, kd, n, m, 0.1))))
         assert rho < 0.91  # forgets its start within 100 periods
         predicted = tuning_module._closed_loop_input_std(loop, mu, n, 0.01)
-        periods = int(math.log(1e-4) / math.log(rho)) + 2  # the start's weight below 1e-4 of the variance
+        periods = int(math.log(1e-4) / math.log(rho)) + 2  # the start forgotten: rho^periods < 1e-4
         simulated = raw_noisy_loop_input_std(a, b, c, order, alpha, gain, kd, n, m, 0.1, 0.01, rng, periods=periods)
         assert simulated == pytest.approx(predicted, rel=0.05)
         misses.append(abs(0.01 * tuning_module._NoiseGains(order, n, 0.1)(gain, kd, alpha) / predicted - 1))
-    assert max(misses) > 0.1
+    assert max(misses) > 0.5  # measured: 3 % to 58 % below the closed loop's
 
 
 def test_input_noise_is_the_closed_loops_and_the_simulated_one():
