@@ -30,6 +30,7 @@ from .stability import (LoopStability, StabilityError, UnstableLoopWarning, chec
 from .constrained import (ConstrainedDesign, ConstrainedPlan, ConstrainedProblemError, ConstrainedUltraLocalQP,
                           InputConstraints, graded_pieces)
 from .tuning import LoopTuning, ModelFreeTuning, TuningError, tune_model_free
+from .interaction import CouplingWarning, Interaction, InteractionError, interaction
 from .oscillation import Oscillation, OscillationError, OscillationSettings, OscillationWarning, detect_oscillation
 
 # Flatness and HEOL.
@@ -82,6 +83,7 @@ __all__ = [
     "InputConstraints", "ConstrainedDesign", "ConstrainedUltraLocalQP", "ConstrainedPlan", "ConstrainedProblemError",
     "graded_pieces",
     "tune_model_free", "ModelFreeTuning", "LoopTuning", "TuningError",
+    "interaction", "Interaction", "InteractionError", "CouplingWarning",
     "detect_oscillation", "Oscillation", "OscillationSettings", "OscillationError", "OscillationWarning",
     # flatness and HEOL
     "FlatSystem", "FlatnessError", "HEOL", "bezier_transition", "bezier_coefficients", "BezierTransition",
