@@ -77,8 +77,11 @@ and its settling time, and the **margin**: the largest ``m`` (a bisection to 0.1
 when it fails first, the grid of the part beyond the requested interval checked); and the same
 nominal radius, settling time and margin on the linearization.
 
-What is not checked: the loops' coupling (each channel alone, the other inputs held), the
-plant's nonlinearity away from the point, saturation (the set-point-step rule only keeps one
+The loops' coupling: each loop is tuned on its channel alone (the other inputs held); with
+several loops, all of them are then checked together on the linearization (the coupled radius and
+margin, and the pairing's relative gains: :mod:`mfpc_casadi.coupling`), a
+:class:`~mfpc_casadi.interaction.CouplingWarning` when they fail together. What is not checked:
+the plant's nonlinearity away from the point, saturation (the set-point-step rule only keeps one
 step linear). At the margin's ends the loop may be lightly damped: the tuned tanks loop at 2x has
 a damping ratio of 0.06 on the linearization (period 5.0 s), which the 0.1-m noise keeps ringing
 (period 5.1 s in simulation).
@@ -264,12 +267,29 @@ class ModelFreeTuning:
         The control period tuned for.
     requested_margin : float
         The gain margin asked for.
+    coupled_radius : float or None
+        Spectral radius per control period of all the loops together on the plant's
+        linearization at the nominal gains (:mod:`mfpc_casadi.coupling`); None for one loop or
+        without ``check_linearization``.
+    coupled_worst_radius : float or None
+        The largest radius there at the nominal gains and at the corners ``{1/margin, margin}^L``
+        of the requested margin (>= 1: the loops are unstable together).
+    coupled_margin : float or None
+        The largest ``m`` with the loops together stable at every corner of ``[1/m, m]^L``; 0
+        when unstable at the nominal gains.
+    interaction : Interaction or None
+        The pairing's relative gains, Niederlinski index and zeros (several loops; None for one
+        loop or when the steady-state gain matrix is singular).
     """
 
     loops: tuple[LoopTuning, ...]
     sample_time: float
     control_period: float
     requested_margin: float
+    coupled_radius: float | None = None
+    coupled_worst_radius: float | None = None
+    coupled_margin: float | None = None
+    interaction: object = None
 
     def ip_loops(self, startup: str = "wait") -> list:
         """The loops of an :class:`~mfpc_casadi.controllers.ip.IntelligentP`.
@@ -302,12 +322,22 @@ class ModelFreeTuning:
             lines.append(f"{lp.output}<-{lp.input}: order {lp.order}, alpha {lp.alpha:.4g}, window {lp.window:g}, "
                          f"{gains}; margin {lp.margin:.3g}, settling {lp.settling_time:.4g} "
                          f"(worst {lp.worst_settling_time:.4g}){plant}")
+        if self.coupled_radius is not None:
+            together = (f"margin {self.coupled_margin:.3g}" if self.coupled_margin > 0 else "unstable at the nominal gains")
+            lines.append(f"all loops together on the linearization: {together}, radius {self.coupled_radius:.4g} "
+                         f"per period (worst {self.coupled_worst_radius:.4g} at the corners of margin "
+                         f"{self.requested_margin:g})")
+        if self.interaction is not None:
+            lams = ", ".join(f"{o}<-{u} {v:.3g}" for (o, u), v in zip(self.interaction.loops,
+                                                                     self.interaction.relative_gains))
+            lines.append(f"relative gains {lams}; Niederlinski index {self.interaction.niederlinski:.3g}")
         return "\n".join(lines)
 
 
 def tune_model_free(plant, operating_point, loops, sample_time: float, control_period: float, *,
                     margin: float = 2.0, noise_std: float = 0.0, input_noise: float | Mapping | None = None,
-                    setpoint_step: float | Mapping | None = None, check_linearization: bool = True) -> ModelFreeTuning:
+                    setpoint_step: float | Mapping | None = None, check_linearization: bool = True,
+                    strict: bool = False) -> ModelFreeTuning:
     """Propose the order, ``alpha``, window and gains of model-free loops (module docstring).
 
     Parameters
@@ -345,6 +375,11 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
         loop's input-to-output channel, its input scaled by ``alpha_true / alpha``): the
         dynamics the ultra-local model lumps into ``F`` are then accounted for near the point.
         Default: True (False: the ultra-local model alone, e.g. where the Jacobian is not finite).
+        With several loops it also checks all of them together on the linearization
+        (:mod:`mfpc_casadi.coupling`: the coupled radius and margin).
+    strict : bool
+        Raise a :class:`TuningError` instead of the :class:`~mfpc_casadi.interaction.CouplingWarning`.
+        Default: False.
 
     Returns
     -------
@@ -356,7 +391,14 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
         For an output of relative degree above 2, an input that does not act on the output at
         the operating point, unknown or repeated names, a margin <= 1, a Jacobian that is not
         finite (with ``check_linearization``), or when no scanned setting meets the margin (and
-        the noise and step limits).
+        the noise and step limits); with ``strict``, for coupled loops (below).
+
+    Warns
+    -----
+    CouplingWarning
+        Several loops that are stable one by one but not together on the linearization, or a
+        pairing with a relative gain ``lambda <= 0`` or a negative Niederlinski index
+        (:func:`~mfpc_casadi.interaction.interaction`): the pairs, the figures and the remedies.
 
     Examples
     --------
@@ -386,7 +428,12 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
         channel = _linear_channel(plant, output, input_name, x, u, order, alpha, ts) if check_linearization else None
         loop = _Loop(output, input_name, order, alpha, ts, m, float(margin), channel)
         tuned.append(_tune_loop(loop, noise_std, limit, headroom))
-    return ModelFreeTuning(tuple(tuned), ts, float(control_period), float(margin))
+    tuning = ModelFreeTuning(tuple(tuned), ts, float(control_period), float(margin))
+    if len(tuned) < 2:
+        return tuning
+    from .coupling import analyse_coupling
+
+    return analyse_coupling(tuning, plant, x, u, strict, TuningError)
 
 
 def _split_point(plant, operating_point) -> tuple[np.ndarray, np.ndarray]:
