@@ -52,6 +52,7 @@ import sys
 import tempfile
 import time
 import traceback
+import warnings
 from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
@@ -466,6 +467,7 @@ def _upload_study_file(client, target: _StudyTarget) -> None:
 
 def _compare_study(args: argparse.Namespace, target: _StudyTarget) -> int:
     """``compare path/to/study.py[:function]`` / ``package.module[:function]``: mc.compare and save."""
+    from .interaction import CouplingWarning
     from .study import StudyError, compare
 
     _need_distributed(args)
@@ -488,17 +490,22 @@ def _compare_study(args: argparse.Namespace, target: _StudyTarget) -> int:
     # The overlay figure needs time series: the first scenario's first seed again, kept whole.
     first_name = cmp.table["scenario"].iloc[0]
     first = dict(_scenario_items(scenarios))[first_name]
-    cmp.results = compare(plant, controllers, {first_name: first}, seeds=seeds[:1], keep="results",
-                          progress=False).results
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CouplingWarning)  # said once, by the study's compare
+        cmp.results = compare(plant, controllers, {first_name: first}, seeds=seeds[:1], keep="results",
+                              progress=False).results
     files = cmp.save(out)
     t = cmp.table
     counts = dict(runs=len(t), diverged=int(t["diverged"].sum()), failed=int(t["failed"].sum()))
     if args.json:
         print(json.dumps(_jsonable({"study": target.name, "plant": plant.name, **counts, "seeds": seeds,
                                     "seconds": round(seconds, 3), "out": str(out), "files": [p.name for p in files],
+                                    "interaction": cmp.interaction,
                                     "summary": cmp.summary().to_dict("records")}), indent=2))
     else:
         print(cmp.to_markdown())
+        if cmp.interaction:
+            print(cmp.interaction, file=sys.stderr)
         print(f"{target.name}: {counts['runs']} runs ({counts['diverged']} diverged, {counts['failed']} failed) "
               f"in {seconds:.1f} s; wrote {', '.join(p.name for p in files)} in {out}")
     return 0

@@ -323,3 +323,76 @@ def _suggest_pairing(pairs, gain: np.ndarray, rga: np.ndarray):
 def _complex(z) -> str:
     z = complex(z)
     return f"{z.real:.4g}" if z.imag == 0 else f"{z.real:.4g}{z.imag:+.4g}j"
+
+
+def study_interaction(plant, controllers, scenarios) -> tuple[str, str | None]:
+    """The interaction summary of a study's model-free controllers of several loops, and the
+    :class:`CouplingWarning` text when a pairing has ``lambda <= 0`` or ``NI < 0`` (else None).
+
+    The point is the first scenario's initial state and input that is a steady state of
+    ``plant`` (the relative gains are steady-state figures); the summary says when there is
+    none. A factory that raises is left to the runs, which report it.
+
+    Parameters
+    ----------
+    plant : Plant
+        The controllers' model.
+    controllers : mapping of str to callable
+        Name -> factory, as :func:`~mfpc_casadi.study.compare` takes them.
+    scenarios : mapping of str to Scenario
+        The study's scenarios.
+
+    Returns
+    -------
+    (str, str or None)
+        The summary (empty when no controller is model-free with several loops), the warning.
+
+    Examples
+    --------
+    >>> import mfpc_casadi as mc
+    >>> from mfpc_casadi import plants
+    >>> text, warning = study_interaction(plants.two_tanks(), {"PI": lambda: mc.PI([mc.PILoop("h2", "u", 0.5, 20.0)])},
+    ...                                   {"run": plants.two_tanks_scenario(duration=10.0)})
+    >>> text, warning          # no model-free controller of several loops: nothing to say
+    ('', None)
+    """
+    from .controllers.model_free import ModelFreeController
+    from .plant import DRIFT_TOL
+
+    groups: dict[tuple, list[str]] = {}
+    for name, factory in controllers.items():
+        try:
+            built = factory()
+        except Exception:  # noqa: BLE001 - the study's runs name a failing factory
+            continue
+        if isinstance(built, ModelFreeController) and len(built.loops) > 1:
+            groups.setdefault(tuple((lp.output, lp.input) for lp in built.loops), []).append(name)
+    if not groups:
+        return "", None
+    point = None
+    for label, sc in scenarios.items():
+        x, u = plant.state_vector(sc.x0), plant.input_vector(sc.u0)
+        if np.all(np.abs(plant.rhs(x, u)) <= DRIFT_TOL * np.maximum(1.0, np.abs(x))):
+            point = label, (x, u)
+            break
+    lines, warned = [], []
+    for pairs, names in groups.items():
+        head = f"interaction of the loops {', '.join(f'{o}<-{i}' for o, i in pairs)} ({', '.join(names)})"
+        if point is None:
+            lines.append(f"{head}: not computed, no scenario starts at a steady state of plant {plant.name!r}")
+            continue
+        try:
+            found = interaction(plant, point[1], pairs)
+        except InteractionError as err:
+            lines.append(f"{head}: not computed, {err}")
+            continue
+        lines += [f"{head} at the initial point of scenario {point[0]!r}:", found.table()]
+        if found.problems:
+            better = ("" if found.pairing_suggestion is None else
+                      "; pair " + ", ".join(f"{o}<-{i}" for o, i in found.pairing_suggestion) + " instead")
+            warned.append(f"{', '.join(names)} pair{'s' if len(names) == 1 else ''} "
+                          f"{', '.join(f'{o}<-{i}' for o, i in pairs)} with {'; '.join(found.problems)}: with the "
+                          f"integral action of F's estimate in every loop this pairing fails whatever the gains"
+                          f"{better}, or use a model-based multivariable controller (NMPC, LinearMPC)")
+    message = f"compare on {plant.name}: " + " | ".join(warned) if warned else None
+    return "\n".join(lines), message

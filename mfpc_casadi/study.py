@@ -34,6 +34,7 @@ from typing import Callable, Mapping, Sequence
 from .batch import simulate_batch, supports_batch
 from .controllers.base import Controller
 from .files import atomic_write_text
+from .interaction import CouplingWarning, study_interaction
 from .oscillation import OscillationWarning
 from .plant import Plant
 from .result import Result
@@ -289,6 +290,11 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
         does not show), with their count per controller; the runs themselves do not warn (a
         study of thousands of runs would print thousands), their ``<y>.oscillating`` columns say
         which.
+    CouplingWarning
+        Once, before any run, when a model-free controller of several loops pairs outputs and
+        inputs with a relative gain ``lambda <= 0`` or a negative Niederlinski index at the
+        first scenario that starts at a steady state (:func:`~mfpc_casadi.interaction.interaction`);
+        ``Comparison.interaction`` has the summary either way.
     """
     if keep not in KEEP:
         raise StudyError(f"keep must be one of {KEEP}, got {keep!r}")
@@ -297,6 +303,9 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
     controllers = _check_controllers(controllers)
     scenarios = _check_scenarios(plant, scenarios)
     seeds = _check_seeds(seeds)
+    interaction, coupling = study_interaction(plant, controllers, scenarios)
+    if coupling is not None:
+        warnings.warn(coupling, CouplingWarning, stacklevel=2)
     jobs = [Job(c, s, seed) for c in controllers for s in scenarios for seed in seeds]
     stored = _Store(store, _fingerprint(plant, controllers, scenarios)) if store is not None else None
     rows: dict[Job, dict] = {}
@@ -323,6 +332,7 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
             bar.close()
     cmp = Comparison.from_rows([rows[j] for j in jobs], results={j: results[j] for j in jobs if j in results},
                                plant_name=plant.name)
+    cmp.interaction = interaction
     _warn_oscillating_runs(cmp)
     return cmp
 
@@ -408,11 +418,15 @@ class Comparison:
         ``Job -> Result`` when ``compare(..., keep="results")``.
     plant_name : str
         The plant's name.
+    interaction : str
+        The relative gains, Niederlinski index and zeros of the model-free controllers of several
+        loops (:func:`~mfpc_casadi.interaction.study_interaction`); empty when there are none.
     """
 
     table: object
     results: dict = field(default_factory=dict)
     plant_name: str = ""
+    interaction: str = ""
 
     @classmethod
     def from_rows(cls, rows: list[dict], results: dict | None = None, plant_name: str = "") -> "Comparison":

@@ -164,3 +164,54 @@ def test_stable_alone_unstable_together_with_positive_relative_gains():
                                setpoints={lp.output: [(0.0, point[lp.output]), (20.0, point[lp.output] + 0.5)]})
         alone = mc.simulate(plant, mc.IntelligentP([lp.ip_loop("steady")]), scenario, oscillation_warning=False)
         assert alone.metrics().outputs[lp.output].final_abs_error < 0.01
+
+
+class NoRuns:
+    """An executor that refuses every run: what is said before any run is all there is."""
+
+    def submit(self, *args, **kwargs):
+        raise RuntimeError("no run may start")
+
+
+def study(setting, duration=1500.0):
+    plant, point = quadruple_tank(setting), operating_point(setting)
+    tuning = tune(setting, DIAGONAL)
+    scenario = mc.Scenario(duration=duration, sample_time=1.0, x0={s: point[s] for s in plant.state_names},
+                           u0={u: point[u] for u in plant.input_names}, name="step",
+                           setpoints={"h1": [(0.0, point["h1"]), (20.0, point["h1"] + 0.5)], "h2": point["h2"]})
+    controllers = {"iP": lambda: mc.IntelligentP(tuning.ip_loops("steady")),
+                   "PI-h1": lambda: mc.PI([mc.PILoop("h1", "v1", kp=1.0, ti=60.0)])}
+    return plant, controllers, {"step": scenario}
+
+
+def test_compare_warns_before_any_run_and_the_runs_fail_as_predicted():
+    plant, controllers, scenarios = study("non_minimum_phase")
+    with pytest.warns(mc.CouplingWarning, match=r"iP pairs h1<-v1, h2<-v2 with lambda\(h1<-v1\) = -0.636") as caught:
+        with pytest.raises(RuntimeError, match="no run may start"):
+            mc.compare(plant, controllers, scenarios, executor=NoRuns())
+    assert len([w for w in caught if w.category is mc.CouplingWarning]) == 1
+    with pytest.warns(mc.CouplingWarning):
+        cmp = mc.compare(plant, controllers, scenarios)
+    assert "interaction of the loops h1<-v1, h2<-v2 (iP) at the initial point of scenario 'step'" in cmp.interaction
+    assert "Niederlinski index: -1.573" in cmp.interaction
+    ip = cmp.table[cmp.table["controller"] == "iP"].iloc[0]
+    assert ip["h2.final_abs_error"] > 10.0  # as predicted: the decentralized loops do not hold h2
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", mc.CouplingWarning)
+        plant, controllers, scenarios = study("minimum_phase")
+        sound = mc.compare(plant, controllers, scenarios)
+    assert "lambda = 1.4" in sound.interaction
+    ip = sound.table[sound.table["controller"] == "iP"].iloc[0]
+    assert max(ip["h1.final_abs_error"], ip["h2.final_abs_error"]) < 0.01
+
+
+def test_the_cli_prints_the_interaction_once(tmp_path, capsys):
+    from mfpc_casadi.cli import main
+
+    path = tmp_path / "quad_study.py"  # a user's study file (pytest has tests/ on the path)
+    path.write_text("from test_coupling import study as _study\n\n\ndef study():\n"
+                    "    return _study('non_minimum_phase', duration=100.0)\n")
+    with pytest.warns(mc.CouplingWarning):
+        assert main(["compare", str(path), "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err
+    assert err.count("interaction of the loops h1<-v1, h2<-v2 (iP)") == 1 and "suggested pairing: h1<-v2" in err
