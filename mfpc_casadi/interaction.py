@@ -168,7 +168,8 @@ class Interaction:
 
     def table(self) -> str:
         """The loops' relative gains, the index, the zeros and the suggested pairing, one per line."""
-        where = "steady state" if self.gain is not None else f"integrating plant: limits at omega = {self.frequency:.3g}"
+        where = ("steady state" if self.gain is not None
+                 else f"integrating plant: limits at omega = {self.frequency:.3g}")
         lines = [f"{o}<-{u}: lambda = {lam:.4g}" + (f", steady-state gain {self.gain[i, i]:.4g}"
                                                     if self.gain is not None else "")
                  for i, ((o, u), lam) in enumerate(zip(self.loops, self.relative_gains))]

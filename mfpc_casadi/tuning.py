@@ -124,7 +124,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Mapping
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 from scipy.linalg import expm
@@ -133,6 +133,9 @@ from .checks import positive, whole_multiple
 from .estimation import estimator_weights
 from .plant import PlantError
 from .stability import settling_time
+
+if TYPE_CHECKING:
+    from .interaction import Interaction
 
 #: Rates ``mu`` scanned, relative to ``1 / control_period`` (a geometric grid, ratio 1.155).
 RATE_GRID = np.geomspace(1e-3, 1.0, 49)
@@ -289,7 +292,7 @@ class ModelFreeTuning:
     coupled_radius: float | None = None
     coupled_worst_radius: float | None = None
     coupled_margin: float | None = None
-    interaction: object = None
+    interaction: Interaction | None = None
 
     def ip_loops(self, startup: str = "wait") -> list:
         """The loops of an :class:`~mfpc_casadi.controllers.ip.IntelligentP`.
@@ -323,7 +326,8 @@ class ModelFreeTuning:
                          f"{gains}; margin {lp.margin:.3g}, settling {lp.settling_time:.4g} "
                          f"(worst {lp.worst_settling_time:.4g}){plant}")
         if self.coupled_radius is not None:
-            together = (f"margin {self.coupled_margin:.3g}" if self.coupled_margin > 0 else "unstable at the nominal gains")
+            together = (f"margin {self.coupled_margin:.3g}" if self.coupled_margin > 0
+                        else "unstable at the nominal gains")
             lines.append(f"all loops together on the linearization: {together}, radius {self.coupled_radius:.4g} "
                          f"per period (worst {self.coupled_worst_radius:.4g} at the corners of margin "
                          f"{self.requested_margin:g})")
