@@ -327,8 +327,9 @@ def _complex(z) -> str:
 
 
 def study_interaction(plant, controllers, scenarios) -> tuple[str, str | None]:
-    """The interaction summary of a study's model-free controllers of several loops, and the
-    :class:`CouplingWarning` text when a pairing has ``lambda <= 0`` or ``NI < 0`` (else None).
+    """The interaction summary of a study's decentralized controllers of several loops with
+    integral action (model-free: iP, MFPC; PI), and the :class:`CouplingWarning` text when a
+    pairing has ``lambda <= 0`` or ``NI < 0`` (else None).
 
     The point is the first scenario's initial state and input that is a steady state of
     ``plant`` (the relative gains are steady-state figures); the summary says when there is
@@ -346,7 +347,7 @@ def study_interaction(plant, controllers, scenarios) -> tuple[str, str | None]:
     Returns
     -------
     (str, str or None)
-        The summary (empty when no controller is model-free with several loops), the warning.
+        The summary (empty when no such controller has several loops), the warning.
 
     Examples
     --------
@@ -354,10 +355,11 @@ def study_interaction(plant, controllers, scenarios) -> tuple[str, str | None]:
     >>> from mfpc_casadi import plants
     >>> text, warning = study_interaction(plants.two_tanks(), {"PI": lambda: mc.PI([mc.PILoop("h2", "u", 0.5, 20.0)])},
     ...                                   {"run": plants.two_tanks_scenario(duration=10.0)})
-    >>> text, warning          # no model-free controller of several loops: nothing to say
+    >>> text, warning          # one loop: nothing to say
     ('', None)
     """
     from .controllers.model_free import ModelFreeController
+    from .controllers.pi import PI
     from .plant import DRIFT_TOL
 
     groups: dict[tuple, list[str]] = {}
@@ -366,7 +368,7 @@ def study_interaction(plant, controllers, scenarios) -> tuple[str, str | None]:
             built = factory()
         except Exception:  # noqa: BLE001 - the study's runs name a failing factory
             continue
-        if isinstance(built, ModelFreeController) and len(built.loops) > 1:
+        if isinstance(built, (ModelFreeController, PI)) and len(built.loops) > 1:
             groups.setdefault(tuple((lp.output, lp.input) for lp in built.loops), []).append(name)
     if not groups:
         return "", None
@@ -392,8 +394,9 @@ def study_interaction(plant, controllers, scenarios) -> tuple[str, str | None]:
             better = ("" if found.pairing_suggestion is None else
                       "; pair " + ", ".join(f"{o}<-{i}" for o, i in found.pairing_suggestion) + " instead")
             warned.append(f"{', '.join(names)} pair{'s' if len(names) == 1 else ''} "
-                          f"{', '.join(f'{o}<-{i}' for o, i in pairs)} with {'; '.join(found.problems)}: with the "
-                          f"integral action of F's estimate in every loop this pairing fails whatever the gains"
+                          f"{', '.join(f'{o}<-{i}' for o, i in pairs)} with {'; '.join(found.problems)}: with integral "
+                          f"action in every loop (a PI's integral, a model-free loop's estimate of F) this "
+                          f"pairing fails whatever the gains"
                           f"{better}, or use a model-based multivariable controller (NMPC, LinearMPC)")
     message = f"compare on {plant.name}: " + " | ".join(warned) if warned else None
     return "\n".join(lines), message

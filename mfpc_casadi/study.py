@@ -291,7 +291,7 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
         study of thousands of runs would print thousands), their ``<y>.oscillating`` columns say
         which.
     CouplingWarning
-        Once, before any run, when a model-free controller of several loops pairs outputs and
+        Once, before any run, when a model-free or PI controller of several loops pairs outputs and
         inputs with a relative gain ``lambda <= 0`` or a negative Niederlinski index at the
         first scenario that starts at a steady state (:func:`~mfpc_casadi.interaction.interaction`);
         ``Comparison.interaction`` has the summary either way.
@@ -419,8 +419,8 @@ class Comparison:
     plant_name : str
         The plant's name.
     interaction : str
-        The relative gains, Niederlinski index and zeros of the model-free controllers of several
-        loops (:func:`~mfpc_casadi.interaction.study_interaction`); empty when there are none.
+        The relative gains, Niederlinski index and zeros of the model-free and PI controllers of
+        several loops (:func:`~mfpc_casadi.interaction.study_interaction`); empty when there are none.
     """
 
     table: object

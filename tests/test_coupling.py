@@ -80,14 +80,15 @@ def brute_force_periods(a, b, c, loops, ratios, m, ts, history, x_first, periods
     return states
 
 
-def test_the_coupled_map_follows_a_brute_force_simulation():
+@pytest.mark.parametrize("m", [3, 8])  # windows longer than the period, and shorter (the new input acts)
+def test_the_coupled_map_follows_a_brute_force_simulation(m):
     plant, point = quadruple_tank(), operating_point()
     a, b = plant.jacobians(point, point)
     c = np.eye(4)[:2]
     loops = [CoupledLoop(1, 0.048, 5, 0.05, None), CoupledLoop(2, 0.035, 7, 0.002, 0.06)]
-    ratios, m, ts = [1.6, 0.7], 3, 1.0
+    ratios, ts = [1.6, 0.7], 1.0
     rng = np.random.default_rng(1)
-    history = [rng.normal(size=3) for _ in loops]  # P = ceil(7 / 3) = 3 held periods each
+    history = [rng.normal(size=-(-7 // m)) for _ in loops]  # P = ceil(N / M) held periods each
     states = brute_force_periods(a, b, c, loops, ratios, m, ts, history, rng.normal(size=4), periods=30)
     sysd = control.c2d(control.ss(a, b, c, 0), ts, "zoh")
     full = CoupledPlant(a, b, c, np.asarray(sysd.A), np.asarray(sysd.B))
@@ -180,22 +181,24 @@ def study(setting, duration=1500.0):
                            u0={u: point[u] for u in plant.input_names}, name="step",
                            setpoints={"h1": [(0.0, point["h1"]), (20.0, point["h1"] + 0.5)], "h2": point["h2"]})
     controllers = {"iP": lambda: mc.IntelligentP(tuning.ip_loops("steady")),
-                   "PI-h1": lambda: mc.PI([mc.PILoop("h1", "v1", kp=1.0, ti=60.0)])}
+                   "PI-h1": lambda: mc.PI([mc.PILoop("h1", "v1", kp=1.0, ti=60.0)]),  # one loop: not analysed
+                   "PI": lambda: mc.PI([mc.PILoop("h1", "v1", kp=1.0, ti=60.0),
+                                        mc.PILoop("h2", "v2", kp=1.0, ti=90.0)])}
     return plant, controllers, {"step": scenario}
 
 
 def test_compare_warns_before_any_run_and_the_runs_fail_as_predicted():
     plant, controllers, scenarios = study("non_minimum_phase")
-    with pytest.warns(mc.CouplingWarning, match=r"iP pairs h1<-v1, h2<-v2 with lambda\(h1<-v1\) = -0.636") as caught:
+    with pytest.warns(mc.CouplingWarning, match=r"iP, PI pair h1<-v1, h2<-v2 with lambda\(h1<-v1\) = -0.636") as caught:
         with pytest.raises(RuntimeError, match="no run may start"):
             mc.compare(plant, controllers, scenarios, executor=NoRuns())
     assert len([w for w in caught if w.category is mc.CouplingWarning]) == 1
     with pytest.warns(mc.CouplingWarning):
         cmp = mc.compare(plant, controllers, scenarios)
-    assert "interaction of the loops h1<-v1, h2<-v2 (iP) at the initial point of scenario 'step'" in cmp.interaction
+    assert "interaction of the loops h1<-v1, h2<-v2 (iP, PI) at the initial point of scenario 'step'" in cmp.interaction
     assert "Niederlinski index: -1.573" in cmp.interaction
-    ip = cmp.table[cmp.table["controller"] == "iP"].iloc[0]
-    assert ip["h2.final_abs_error"] > 10.0  # as predicted: the decentralized loops do not hold h2
+    for name in ("iP", "PI"):  # as predicted: the decentralized loops do not hold h2
+        assert cmp.table[cmp.table["controller"] == name].iloc[0]["h2.final_abs_error"] > 10.0
     with warnings.catch_warnings():
         warnings.simplefilter("error", mc.CouplingWarning)
         plant, controllers, scenarios = study("minimum_phase")
@@ -214,4 +217,4 @@ def test_the_cli_prints_the_interaction_once(tmp_path, capsys):
     with pytest.warns(mc.CouplingWarning):
         assert main(["compare", str(path), "--out", str(tmp_path / "out")]) == 0
     err = capsys.readouterr().err
-    assert err.count("interaction of the loops h1<-v1, h2<-v2 (iP)") == 1 and "suggested pairing: h1<-v2" in err
+    assert err.count("interaction of the loops h1<-v1, h2<-v2 (iP, PI)") == 1 and "suggested pairing: h1<-v2" in err
