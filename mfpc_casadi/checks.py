@@ -30,8 +30,16 @@ def check_alpha(alpha, owner: str = "", error: type[ValueError] = ValueError) ->
     Traceback (most recent call last):
     ...
     ValueError: loop y<-u: alpha must be finite and non-zero, got 0.0
+    >>> check_alpha("1")
+    Traceback (most recent call last):
+    ...
+    ValueError: alpha must be a number, got the string '1'; write 1 without quotes
     """
     prefix = f"{owner}: " if owner else ""
+    if isinstance(alpha, (str, bytes)):
+        # float("1") would quietly turn a mistyped setting into a gain
+        raise error(f"{prefix}alpha must be a number, got the string {alpha!r}; write {alpha.strip()} without quotes"
+                    if isinstance(alpha, str) and _is_number_text(alpha) else f"{prefix}alpha must be a number, got {alpha!r}")
     try:
         value = float(alpha)
     except (TypeError, ValueError):
@@ -39,6 +47,14 @@ def check_alpha(alpha, owner: str = "", error: type[ValueError] = ValueError) ->
     if isinstance(alpha, bool) or not math.isfinite(value) or value == 0.0:
         raise error(f"{prefix}alpha must be finite and non-zero, got {alpha!r}")
     return value
+
+
+def _is_number_text(text) -> bool:
+    try:
+        float(text)
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 #: Orders of the ultra-local model ``y^(order) = F + alpha u`` the toolkit handles.

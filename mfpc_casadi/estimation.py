@@ -474,6 +474,12 @@ def estimate_F(y, u, alpha: float, sample_time: float, window: float | None = No
     window : float, optional
         Estimator window ``T``. Default: the whole record, one estimate (a float). Otherwise
         an array of ``M + 1`` estimates at each ``t_k``, NaN while the window is not yet full.
+
+    Raises
+    ------
+    EstimatorError
+        For a NaN or infinite sample of ``y`` or ``u`` (named; :class:`AlgebraicEstimator` handles
+        missing measurements), or an estimate that overflows for finite data.
     rule : {"exact", "trapezoid"}
         See :func:`estimator_weights`.
     order : {1, 2}
@@ -496,11 +502,12 @@ def estimate_F(y, u, alpha: float, sample_time: float, window: float | None = No
     u = np.asarray(u, dtype=float).reshape(-1)
     if y.size != u.size + 1:
         raise EstimatorError(f"y needs one sample more than u (got {y.size} and {u.size})")
+    _check_finite_data(y, u)
     if window is None:
         w = estimator_weights(u.size, sample_time, rule, order)
         with np.errstate(all="ignore"):
             F = fir_estimate(w.y_weights, w.u_weights, alpha, y, u)
-        if not math.isfinite(F) and np.all(np.isfinite(y)) and np.all(np.isfinite(u)):
+        if not math.isfinite(F):
             raise _overflow_error(alpha, sample_time, y, u)
         return F
     n = window_intervals(window, sample_time)
@@ -512,11 +519,20 @@ def estimate_F(y, u, alpha: float, sample_time: float, window: float | None = No
         with np.errstate(all="ignore"):
             out[n:] = fir_estimate(w.y_weights, w.u_weights, alpha, yw, uw)
         if not np.all(np.isfinite(out[n:])):
-            # NaN data give NaN estimates (as documented); finite data must give finite ones
-            finite_data = np.all(np.isfinite(yw), axis=1) & np.all(np.isfinite(uw), axis=1)
-            if np.any(finite_data & ~np.isfinite(out[n:])):
-                raise _overflow_error(alpha, sample_time, y, u)
+            raise _overflow_error(alpha, sample_time, y, u)
     return out
+
+
+def _check_finite_data(y: np.ndarray, u: np.ndarray) -> None:
+    """An error naming the non-finite samples: one NaN would silently turn the estimate into NaN."""
+    for name, data in (("y", y), ("u", u)):
+        bad = np.flatnonzero(~np.isfinite(data))
+        if bad.size:
+            shown = ", ".join(f"{name}[{i}] = {data[i]}" for i in bad[:3]) + (", ..." if bad.size > 3 else "")
+            raise EstimatorError(
+                f"estimate_F needs finite data; {bad.size} sample(s) of {name} are not: {shown}. Drop or "
+                f"fill them, or feed the samples to AlgebraicEstimator, which replaces a missing measurement "
+                f"by the ultra-local model's prediction")
 
 
 def _prediction_error(alpha, u_prev, last, y_last) -> EstimatorError:

@@ -125,6 +125,8 @@ def test_wait_startup_is_the_default_and_ignores_the_first_input():
 
 @pytest.mark.parametrize("kwargs,match", [
     (dict(alpha=0.0, window=1.0, sample_time=0.1), "alpha"),
+    (dict(alpha="1", window=1.0, sample_time=0.1), "alpha must be a number, got the string '1'"),
+    (dict(alpha=None, window=1.0, sample_time=0.1), "alpha must be a number, got None"),
     (dict(alpha=1.0, window=0.1, sample_time=0.1), "at least 2"),
     (dict(alpha=1.0, window=0.25, sample_time=0.1), "whole multiple"),
     (dict(alpha=1.0, window=1.0, sample_time=-0.1), "sample_time"),

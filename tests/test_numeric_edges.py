@@ -130,16 +130,20 @@ def test_estimate_F_with_an_extreme_sample_time_is_an_error():
         mc.estimate_F(y, u, alpha=1.0, sample_time=1e-200, window=1e-199)
 
 
-def test_estimate_F_overflow_is_an_error_but_nan_data_still_give_nan():
+def test_estimate_F_overflow_and_nan_data_are_errors():
     y, u = np.arange(11.0), np.full(10, 1e300)
     with pytest.raises(mc.EstimatorError, match="alpha 1e\\+300"):
         mc.estimate_F(y, u, alpha=1e300, sample_time=0.1)
     with pytest.raises(mc.EstimatorError, match="alpha 1e\\+300"):
         mc.estimate_F(y, u, alpha=1e300, sample_time=0.1, window=0.5)
-    y_nan = np.r_[np.nan, np.arange(10.0)]
-    assert math.isnan(mc.estimate_F(y_nan, np.ones(10), alpha=1.0, sample_time=0.1))
-    est = mc.estimate_F(y_nan, np.ones(10), alpha=1.0, sample_time=0.1, window=0.5)
-    assert np.all(np.isnan(est[:6])) and np.all(np.isfinite(est[6:]))
+    # one NaN used to turn the whole-record estimate into NaN, silently
+    y_nan = np.r_[np.arange(4.0), np.nan, np.arange(6.0)]
+    with pytest.raises(mc.EstimatorError, match=r"1 sample\(s\) of y are not: y\[4\] = nan.*AlgebraicEstimator"):
+        mc.estimate_F(y_nan, np.ones(10), alpha=1.0, sample_time=0.1)
+    with pytest.raises(mc.EstimatorError, match=r"y\[4\] = nan"):
+        mc.estimate_F(y_nan, np.ones(10), alpha=1.0, sample_time=0.1, window=0.5)
+    with pytest.raises(mc.EstimatorError, match=r"of u are not: u\[2\] = inf"):
+        mc.estimate_F(np.arange(11.0), np.r_[1.0, 1.0, np.inf, np.ones(7)], alpha=1.0, sample_time=0.1)
 
 
 # ---------------------------------------------------------------------- closed form
