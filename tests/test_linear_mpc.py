@@ -257,3 +257,15 @@ def test_preview_acts_before_a_scheduled_setpoint_change():
     assert runs[True].series("u")[before].max() > op["u"] + 1e-2
     # and the preview tracks better (smaller IAE)
     assert runs[True].metrics().to_dict()["outputs"]["h2"]["iae"] < runs[False].metrics().to_dict()["outputs"]["h2"]["iae"]
+
+
+def test_a_qp_solver_option_of_the_wrong_type_is_named_at_construction():
+    op, Q, R = cstr_weights()
+    with pytest.raises(mc.LinearMPCError, match=r"solver_options\['printLevel'\] must be a string for qpoases "
+                                                r"\(OT_STRING\), got int 0"):
+        mc.LinearMPC(op, n_horizon=5, Q=Q, R=R, solver_options={"printLevel": 0})
+    with pytest.raises(mc.LinearMPCError, match=r"solver_options\['warm_start_primal'\] must be True or False for osqp"):
+        mc.LinearMPC(op, n_horizon=5, Q=Q, R=R, solver="osqp", solver_options={"warm_start_primal": "yes"})
+    with pytest.raises(mc.LinearMPCError, match=r"solver_options\['warmstart'\] is not an option of conic plugin 'osqp'"):
+        mc.LinearMPC(op, n_horizon=5, Q=Q, R=R, solver="osqp", solver_options={"warmstart": True})
+    mc.LinearMPC(op, n_horizon=5, Q=Q, R=R, solver="osqp", solver_options={"osqp": {"verbose": False}})

@@ -189,3 +189,25 @@ def test_bad_settings_give_clear_errors():
         NMPC(disturbance_model="automatic")
     with pytest.raises(NMPCError, match="unknown collocation scheme"):
         NMPCSettings(scheme="trapezoid")
+
+
+@pytest.mark.parametrize("options,match", [
+    ({"print_time": "no"}, r"solver_options\['print_time'\] must be True or False for ipopt \(OT_BOOL\), got str 'no'"),
+    ({"ipopt.max_iter": "50"}, r"solver_options\['ipopt.max_iter'\] must be an integer for IPOPT, got str '50'"),
+    ({"ipopt": {"tol": "tight"}}, r"solver_options\['ipopt.tol'\] must be a number for IPOPT, got str 'tight'"),
+    ({"ipopt.mu_strategy": 3}, r"solver_options\['ipopt.mu_strategy'\] must be a string for IPOPT, got int 3"),
+    ({"ipopt.max_itr": 5}, r"IPOPT has no option 'max_itr'"),
+    ({"max_iter": 5}, r"'max_iter'\] is not an option of nlpsol plugin 'ipopt' \(IPOPT's own options take the "
+                      r"prefix 'ipopt.', e.g. 'ipopt.max_iter'\)"),
+    ("ipopt.max_iter=5", r"solver_options must be a mapping"),
+])
+def test_a_solver_option_of_the_wrong_type_is_named_at_construction(options, match):
+    # CasADi's own message ('Assertion "is_int()" failed: type mismatch') names no option
+    with pytest.raises(NMPCError, match=match):
+        NMPCSettings(solver_options=options)
+
+
+def test_right_solver_options_pass_the_check():
+    s = NMPCSettings(solver_options={"ipopt.max_iter": 50, "ipopt": {"tol": 1e-8}, "print_time": False,
+                                     "show_eval_warnings": False})
+    assert s.solver_options["ipopt.max_iter"] == 50

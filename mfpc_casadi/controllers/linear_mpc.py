@@ -38,6 +38,7 @@ from ..checks import weight_matrix
 from ..conic import QUIET_OPTIONS, silenced_stdout
 from ..observers import SteadyStateKalmanFilter
 from ..plant import Plant
+from ..plugin_options import check_plugin_options
 from .base import ControlSetup, Controller, Observation
 from .mpc_common import (DisturbanceModel, Fallback, ModelView, MPCError, TargetMonitor, check_detectable,
                          check_model_detectable, clear_solve, controlled_indices, model_view, noise_std,
@@ -99,6 +100,8 @@ class LinearMPCSettings(MPCSettings):
             raise LinearMPCError(f"steady_state_tol must be positive, got {self.steady_state_tol}")
         if self.state_constraint_penalty is not None and not self.state_constraint_penalty > 0:
             raise LinearMPCError(f"the state-constraint penalty must be positive, got {self.state_constraint_penalty}")
+        if isinstance(self.solver, str) and ca.has_conic(self.solver):  # an unknown plugin is named at reset
+            check_plugin_options("conic", self.solver, self.solver_options, LinearMPCError)
 
 
 # ---------------------------------------------------------------------------- the design

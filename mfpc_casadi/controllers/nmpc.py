@@ -44,6 +44,7 @@ from ..collocation import IPOPT_STATUS_CODES, CollocationOCP, OCPSolution
 from ..observers import ExtendedKalmanFilter
 from ..optimal import OptimalControlError
 from ..plant import Plant
+from ..plugin_options import check_plugin_options
 from .base import ControlSetup, Controller, Observation
 from .mpc_common import (DisturbanceModel, Fallback, ModelView, MPCError, TargetMonitor, check_detectable,
                          check_model_detectable, clear_solve, controlled_indices, model_view, noise_std, output_matrix,
@@ -101,6 +102,7 @@ class NMPCSettings(MPCSettings):
             raise NMPCError(f"warm_start must be True, False or 'primal', got {self.warm_start!r}")
         if not self.initial_std > 0:
             raise NMPCError(f"initial_std must be positive, got {self.initial_std}")
+        check_plugin_options("nlpsol", "ipopt", self.solver_options, NMPCError)
 
 
 # ---------------------------------------------------------------------------- the steady-state target
