@@ -78,6 +78,16 @@ CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 #: which ``J^T J`` counts as singular (standard errors are then NaN).
 SINGULAR_RTOL = 1e-8
 
+#: Singular value of the column-normalized Jacobian (the ridge rows of ``regularization``
+#: included), relative to the largest, under which a direction of the unknowns counts as not
+#: identified: the Fisher information ``J^T J`` is then conditioned worse than ``1e12``, and the
+#: fitted values along that direction are the starting point's or the round-off's, not the data's.
+IDENTIFIABILITY_RTOL = 1e-6
+
+#: Relative distance to a bound (of the bounds' span, or of the bound's size for a one-sided
+#: bound) within which a fitted parameter counts as stopped at it.
+AT_BOUND_RTOL = 1e-6
+
 # nlpsol options that are not IPOPT's (the others given without the "ipopt." prefix go to IPOPT).
 _NLPSOL_OPTIONS = frozenset({
     "expand", "print_time", "record_time", "error_on_fail", "iteration_callback", "iteration_callback_step",
@@ -104,7 +114,8 @@ class FitError(ValueError):
 
 
 class FitWarning(UserWarning):
-    """A fit did not converge, or its standard errors could not be computed: the result says how."""
+    """A fit did not converge, left unknowns the data do not identify, stopped at a parameter's bound,
+    or its standard errors could not be computed: the result says how."""
 
 
 # ---------------------------------------------------------------------------------------------- results
@@ -150,9 +161,11 @@ class FitResult:
     rmse : dict
         Output -> RMSE of the free run over the fitting data (all datasets pooled).
     status : str
-        IPOPT's return status.
+        IPOPT's return status, followed by what limits the estimate, if anything:
+        ``"Solve_Succeeded; not identifiable: c, x0[z]; at a bound: k (lower 1.1)"``.
     converged : bool
-        IPOPT converged (``status`` in :data:`CONVERGED_STATUSES`).
+        IPOPT converged (its status in :data:`CONVERGED_STATUSES`; it says nothing of
+        ``unidentified`` or ``at_bounds``).
     iterations : int
         IPOPT iterations (of both solves when the fit was solved again with the state bounds).
     time_s : float
@@ -171,6 +184,12 @@ class FitResult:
         The measurement map of the fit (None: the measured states).
     substeps : int
         RK4 steps per sample of the fit's discretization.
+    unidentified : tuple of str
+        The unknowns (parameters, ``x0[state]``) that dominate a direction the data do not
+        identify (:data:`IDENTIFIABILITY_RTOL`); with a :class:`FitWarning`.
+    at_bounds : tuple of str
+        The fitted parameters that stopped at one of their ``bounds`` (their standard errors
+        ignore the bound); with a :class:`FitWarning`.
     """
 
     plant: Plant
@@ -189,6 +208,8 @@ class FitResult:
     objective: float = math.nan
     measurement: Callable | None = field(default=None, repr=False)
     substeps: int = 1
+    unidentified: tuple = ()
+    at_bounds: tuple = ()
 
     def simulate(self, data: Dataset, x0: Mapping[str, float] | None = None) -> np.ndarray:
         """The fitted model's free run with the inputs of ``data`` (:func:`simulate_model`).
@@ -775,11 +796,23 @@ def _weighted_residuals(problem: _Problem, theta: np.ndarray, x0s) -> tuple[np.n
     return np.asarray(r_val, dtype=float).ravel(), np.asarray(J, dtype=float)
 
 
-def _std_errors(problem: _Problem, theta: np.ndarray, x0s) -> dict[str, float]:
-    """Gauss–Newton standard errors of the fitted parameters (NaN, with a FitWarning, when singular)."""
+def _unknown_names(problem: _Problem, n_datasets: int) -> list[str]:
+    """Names of the Jacobian's columns: the parameters, then each dataset's fitted initial states."""
+    states = list(np.array(problem.plant.state_names)[problem.free_x0])
+    per = [[f"x0[{s}]" for s in states]] if n_datasets == 1 else \
+        [[f"x0[{s}] of dataset {k}" for s in states] for k in range(n_datasets)]
+    return list(problem.params) + [name for names in per for name in names]
+
+
+def _fisher_columns(problem: _Problem, theta: np.ndarray, x0s) -> tuple[np.ndarray, np.ndarray]:
+    """The residuals and the Jacobian of the fitted unknowns (held initial states dropped)."""
     r, J = _weighted_residuals(problem, theta, x0s)
     keep = np.concatenate([np.ones(len(theta), bool), np.tile(problem.free_x0, len(x0s))])
-    J = J[:, keep]
+    return r, J[:, keep]
+
+
+def _std_errors(problem: _Problem, r: np.ndarray, J: np.ndarray, unidentified: list[str]) -> dict[str, float]:
+    """Gauss–Newton standard errors of the fitted parameters (NaN, with a FitWarning, when singular)."""
     n_res, n = J.shape
     nan = {name: math.nan for name in problem.params}
     if n_res <= n or not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
@@ -789,16 +822,79 @@ def _std_errors(problem: _Problem, theta: np.ndarray, x0s) -> dict[str, float]:
     norms = np.linalg.norm(J, axis=0)
     sv = np.linalg.svd(J / np.where(norms > 0, norms, 1.0), compute_uv=False) if np.all(norms > 0) else [1.0, 0.0]
     if sv[-1] < SINGULAR_RTOL * sv[0]:
-        names = list(problem.params) + [f"x0[{s}]" for s in np.array(problem.plant.state_names)[problem.free_x0]]
-        dead = [names[j % len(names)] for j in np.flatnonzero(norms == 0)] if np.any(norms == 0) else names
-        warnings.warn(
-            f"standard errors of {list(problem.params)} are NaN: J^T J is singular (the data do not determine "
-            f"the unknowns {dead[:6]} independently); fit fewer parameters, fix the initial state "
-            "(fit_x0=False) or use more exciting data", FitWarning, stacklevel=4)
+        if not unidentified:  # else the identifiability warning has said it
+            warnings.warn(
+                f"standard errors of {list(problem.params)} are NaN: J^T J is singular; fit fewer parameters, "
+                "fix the initial state (fit_x0=False) or use more exciting data", FitWarning, stacklevel=4)
         return nan
     Jn = J / norms
     cov = np.linalg.inv(Jn.T @ Jn) / np.outer(norms, norms) * float(r @ r) / (n_res - n)
     return {name: float(np.sqrt(max(cov[i, i], 0.0))) for i, name in enumerate(problem.params)}
+
+
+def _unidentified(problem: _Problem, J: np.ndarray, n_datasets: int) -> tuple[list[str], float, str]:
+    """The unknowns dominating the directions the data (and the ridge) leave undetermined.
+
+    The Fisher information of the regularized fit is ``J^T J + diag(lambda)`` (the objective is
+    ``|r|^2 + sum lambda (theta - prior)^2``): its square root is ``J`` with a row
+    ``sqrt(lambda_i)`` per parameter. Columns are normalized (units drop out); each right singular
+    vector of a singular value under :data:`IDENTIFIABILITY_RTOL` times the largest is a direction
+    along which the fit is not determined, and its entries of at least a third of its largest
+    name the unknowns involved. Returns the names, the reciprocal condition and the directions
+    in words.
+    """
+    if not np.all(np.isfinite(J)) or J.shape[1] == 0:
+        return [], math.nan, ""
+    ridge = np.zeros((len(problem.params), J.shape[1]))
+    ridge[:, : len(problem.params)] = np.diag(np.sqrt(problem.lam))
+    A = np.vstack([J, ridge])
+    norms = np.linalg.norm(A, axis=0)
+    wide = A.shape[0] < A.shape[1]  # fewer rows than unknowns: the missing singular values are 0
+    _, sv, Vt = np.linalg.svd(A / np.where(norms > 0, norms, 1.0), full_matrices=wide)
+    sv = np.r_[sv, np.zeros(A.shape[1] - sv.size)]
+    rcond = float(sv[-1] / sv[0]) if sv[0] > 0 else 0.0
+    names, found, directions = _unknown_names(problem, n_datasets), [], []
+    for k in np.flatnonzero(sv < IDENTIFIABILITY_RTOL * sv[0]):
+        v = np.abs(Vt[k])  # normalized columns: the entries compare unknowns of any units
+        big = [j for j in np.argsort(-v) if v[j] >= v.max() / 3]
+        found += [names[j] for j in big if names[j] not in found]
+        directions.append(" and ".join(names[j] for j in big) if len(big) > 1 else f"{names[big[0]]} alone")
+    return found, rcond, "; ".join(directions)
+
+
+def _at_bounds(problem: _Problem, theta: np.ndarray) -> list[str]:
+    """``name (lower 1.1)`` for each fitted parameter stopped at a finite bound."""
+    out = []
+    span = problem.upper - problem.lower
+    for i, name in enumerate(problem.params):
+        for side, bound in (("lower", problem.lower[i]), ("upper", problem.upper[i])):
+            if not math.isfinite(bound):
+                continue
+            scale = span[i] if math.isfinite(span[i]) and span[i] > 0 else max(1.0, abs(bound))
+            if abs(theta[i] - bound) <= AT_BOUND_RTOL * scale:
+                out.append(f"{name} ({side} {bound:g})")
+                break
+    return out
+
+
+def _limits_warning(problem: _Problem, unidentified: list[str], rcond: float, directions: str,
+                    at_bounds: list[str]) -> None:
+    """One FitWarning saying which unknowns the data leave open and which parameters a bound holds."""
+    parts = []
+    if unidentified:
+        parts.append(
+            f"the data do not identify {', '.join(unidentified)}: the Fisher information J^T J is "
+            f"{'singular' if rcond < SINGULAR_RTOL else 'nearly singular'} (reciprocal condition of the "
+            f"normalized Jacobian {rcond:.2g} < {IDENTIFIABILITY_RTOL:g}) along a direction of {directions}, "
+            "so the values along it are not estimates (they come from the start or from round-off). Fix or drop those unknowns (fit_x0=False "
+            "holds the initial state), regularize them (regularization=, prior=) or use data that excite them")
+    if at_bounds:
+        parts.append(
+            f"{', '.join(at_bounds)} stopped at its bound: the data pull it further, so the bound, not the "
+            "data, sets the value and its standard error ignores the bound; widen the bound if it is not "
+            "physical, or check the model")
+    if parts:
+        warnings.warn(f"fit of {list(problem.params)}: " + "; ".join(parts), FitWarning, stacklevel=4)
 
 
 def _rmse(problem: _Problem, plant: Plant, x0s) -> dict[str, float]:
@@ -851,13 +947,20 @@ def _result(problem: _Problem, sol: _Solution, measurement, started: float, with
             f"the fit of {list(problem.params)} did not converge: IPOPT status {sol.status} after "
             f"{sol.iterations} iterations; the result holds the last iterate (converged=False). "
             + _FAILURE_HINTS.get(sol.status, _FAILURE_HINTS[""]), FitWarning, stacklevel=3)
+    r, J = _fisher_columns(problem, theta, x0s)
+    unidentified, rcond, directions = _unidentified(problem, J, len(x0s))
+    at_bounds = _at_bounds(problem, theta)
+    _limits_warning(problem, unidentified, rcond, directions, at_bounds)
+    status = sol.status + (f"; not identifiable: {', '.join(unidentified)}" if unidentified else "") \
+        + (f"; at a bound: {', '.join(at_bounds)}" if at_bounds else "")
     states = tuple(problem.plant.as_dict("state", x) for x in x0s)
     return FitResult(
-        plant=fitted, values=values, std_errors=_std_errors(problem, theta, x0s), x0=states[0],
-        rmse=_rmse(problem, fitted, x0s), status=sol.status, converged=converged, iterations=sol.iterations,
+        plant=fitted, values=values, std_errors=_std_errors(problem, r, J, unidentified), x0=states[0],
+        rmse=_rmse(problem, fitted, x0s), status=status, converged=converged, iterations=sol.iterations,
         time_s=time.perf_counter() - started, n_samples=sum(len(d) for d in problem.datasets),
         stopped_early=sol.stopped_early, best_iteration=sol.best_iteration if with_validation else None,
-        initial_states=states, objective=sol.objective, measurement=measurement, substeps=problem.substeps)
+        initial_states=states, objective=sol.objective, measurement=measurement, substeps=problem.substeps,
+        unidentified=tuple(unidentified), at_bounds=tuple(name.split(" (")[0] for name in at_bounds))
 
 
 def fit_parameters(plant: Plant, data: Dataset | Sequence[Dataset], params: Sequence[str], *,

@@ -643,7 +643,8 @@ class NeuralStateSpace:
         ------
         NeuralError
             A ``validation_fraction`` outside ``[0, 1)`` or leaving fewer than 2 samples in a
-            part, a negative ``regularization``, ``warm_start`` or ``x0`` values of unknown names,
+            part, fewer fitted measurements (samples times outputs) than weights and fitted
+            physics parameters, a negative ``regularization``, ``warm_start`` or ``x0`` values of unknown names,
             ``fit_physics`` naming parameters the physics plant does not have.
         DataError
             Data whose inputs and outputs do not match the model's names.
@@ -681,6 +682,7 @@ class NeuralStateSpace:
         est, held = self._split(data, validation_fraction, measurement)
         start = self._start_values(warm_start)
         physics_params = self._physics_params(fit_physics, warm_start)
+        self._check_enough_data(est, len(physics_params))
         guess = self._x0_guess(est, warm_start, x0)
         if self.normalization is None:
             self.normalization = self._data_normalization(est, start, guess, substeps)
@@ -699,6 +701,17 @@ class NeuralStateSpace:
                                   held_out=held, time_s=time.perf_counter() - started, substeps=int(substeps),
                                   weight_names=self.weight_names)
         return self.last_fit
+
+    def _check_enough_data(self, est: Dataset, n_physics: int) -> None:
+        """Refuse fewer fitted measurements than unknowns: the ridge would then pick the weights,
+        not the data (3 samples for 26 weights fitted silently, with a 'converged' status)."""
+        n_meas, n_unknowns = len(est) * len(est.output_names), self.n_weights + n_physics
+        if n_meas < n_unknowns:
+            raise NeuralError(
+                f"{len(est)} samples of {len(est.output_names)} output(s) to fit ({n_meas} measurements) for "
+                f"{self.n_weights} weights{f' and {n_physics} physics parameters' if n_physics else ''}: a fit "
+                f"needs at least as many measurements as unknowns ({n_unknowns}); give more data (the "
+                f"held-out tail is not fitted: validation_fraction=) or a smaller network (fewer hidden units)")
 
     def _split(self, data: Dataset, validation_fraction: float, measurement) -> tuple[Dataset, Dataset | None]:
         if not isinstance(data, Dataset):

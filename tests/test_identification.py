@@ -131,10 +131,61 @@ def test_a_singular_jacobian_gives_nan_standard_errors_with_a_warning():
     blank = Dataset(u=u, y=np.zeros((100, 1)), sample_time=0.5, input_names=["u"], output_names=["x"])
     data = Dataset(u=u, y=simulate_model(plant, blank, {"x": 0.0}), sample_time=0.5, input_names=["u"],
                    output_names=["x"])
-    with pytest.warns(FitWarning, match="singular"):
+    with pytest.warns(FitWarning, match=r"do not identify a, b: the Fisher information J\^T J is singular.*"
+                                        r"along a direction of a and b"):
         fit = fit_parameters(plant.with_params(a=1.2), data, ["a", "b"])
     assert np.isnan(fit.std_errors["a"]) and np.isnan(fit.std_errors["b"])
     assert fit.values["a"] * fit.values["b"] == pytest.approx(0.5, rel=1e-6)
+    assert fit.converged and fit.status == "Solve_Succeeded; not identifiable: a, b"
+    assert fit.unidentified == ("a", "b") and fit.at_bounds == ()
+
+
+def dead_parameter_data():
+    """x' = -k x + u + c z with z' = -z and z(0) = 0: z stays 0, so c has no effect on the data."""
+    plant = mc.Plant("dead", ["x", "z"], ["u"], {"k": 1.0, "c": 0.5},
+                     lambda x, u, p: {"x": -p.k * x.x + u.u + p.c * x.z, "z": -x.z}, outputs=["x"])
+    u = random_steps(np.random.default_rng(0), 100, 0.0, 1.0, 10)[:, None]
+    blank = Dataset(u=u, y=np.zeros((100, 1)), sample_time=0.5, input_names=["u"], output_names=["x"])
+    y = simulate_model(plant, blank, {"x": 0.0, "z": 0.0})
+    noisy = y + 0.01 * np.random.default_rng(1).standard_normal(y.shape)
+    return plant, Dataset(u=u, y=noisy, sample_time=0.5, input_names=["u"], output_names=["x"])
+
+
+def test_a_parameter_without_effect_is_named_unidentifiable():
+    plant, data = dead_parameter_data()
+    start = plant.with_params(k=1.2, c=0.7)
+    # z held at 0: the column of c in the Jacobian is exactly zero
+    with pytest.warns(FitWarning, match=r"do not identify c:.*along a direction of c alone"):
+        fit = fit_parameters(start, data, ["k", "c"], fit_x0=["x"], x0={"x": 0.0, "z": 0.0})
+    assert fit.converged and fit.unidentified == ("c",) and fit.status == "Solve_Succeeded; not identifiable: c"
+    assert fit.values["k"] == pytest.approx(1.0, abs=0.02)   # k itself is determined by the data
+    # z(0) fitted too: only the product c z(0) reaches the output, the direction mixes both
+    with pytest.warns(FitWarning, match=r"do not identify c, x0\[z\]:.*along a direction of c and x0\[z\]"):
+        both = fit_parameters(start, data, ["k", "c"], x0={"x": 0.0, "z": 0.0})
+    assert set(both.unidentified) == {"c", "x0[z]"}
+    # the same fit with a ridge on c is determined (by the prior): a plain status; only the data's
+    # standard errors (which leave the ridge out) are still undefined
+    with pytest.warns(FitWarning, match="standard errors of") as caught:
+        ridge = fit_parameters(start, data, ["k", "c"], fit_x0=["x"], x0={"x": 0.0, "z": 0.0},
+                               regularization={"c": 1e-3})
+    assert not any("identify" in str(w.message) for w in caught)
+    assert ridge.status == "Solve_Succeeded" and ridge.unidentified == ()
+    assert ridge.values["c"] == pytest.approx(0.7, rel=1e-6)   # the prior, where the data are silent
+
+
+def test_a_parameter_stopped_at_its_bound_is_said():
+    plant, data = dead_parameter_data()
+    # the data want k = 1.0; a lower bound of 1.1 holds it there
+    with pytest.warns(FitWarning, match=r"k \(lower 1.1\) stopped at its bound: the data pull it further"):
+        fit = fit_parameters(plant.with_params(k=1.2), data, ["k"], bounds={"k": (1.1, 2.0)}, fit_x0=["x"],
+                             x0={"x": 0.0, "z": 0.0})
+    assert fit.values["k"] == pytest.approx(1.1, abs=1e-9) and fit.at_bounds == ("k",)
+    assert fit.status == "Solve_Succeeded; at a bound: k (lower 1.1)"
+    with warnings.catch_warnings():   # a bound the estimate stays clear of says nothing
+        warnings.simplefilter("error", FitWarning)
+        free = fit_parameters(plant.with_params(k=1.2), data, ["k"], bounds={"k": (0.5, 2.0)}, fit_x0=["x"],
+                              x0={"x": 0.0, "z": 0.0})
+    assert free.at_bounds == () and free.status == "Solve_Succeeded"
 
 
 # ---------------------------------------------------------------------------------------------- free run

@@ -237,3 +237,23 @@ def test_bad_fit_settings_name_the_value():
     tanks_data = mc.Dataset(u=data.u, y=data.y, sample_time=1.0, input_names=["u"], output_names=["h2"])
     with pytest.raises(NeuralError, match=re.escape("fit_physics names ['k3']")):
         grey.fit(tanks_data, fit_physics=["k3"])
+
+
+def test_fewer_measurements_than_weights_is_refused():
+    # the two-tank model of the experiments: 26 weights; 3 samples used to be fitted silently
+    model = NeuralStateSpace(2, 4, input_names=["u"], output_names=["h2"], seed=0)
+    assert model.n_weights == 26
+    data = mc.Dataset(u=np.ones((3, 1)), y=np.ones((3, 1)), sample_time=1.0, input_names=["u"], output_names=["h2"])
+    with pytest.raises(NeuralError, match=re.escape("3 samples of 1 output(s) to fit (3 measurements) for 26 "
+                                                    "weights: a fit needs at least as many measurements as "
+                                                    "unknowns (26)")):
+        model.fit(data, validation_fraction=0.0)
+    # the held-out tail does not count: 30 samples, 20 % held out, leave 24 < 26
+    longer = mc.Dataset(u=np.ones((30, 1)), y=np.ones((30, 1)), sample_time=1.0, input_names=["u"],
+                        output_names=["h2"])
+    with pytest.raises(NeuralError, match=re.escape("24 samples of 1 output(s) to fit (24 measurements)")):
+        model.fit(longer)
+    grey = NeuralStateSpace(None, 2, input_names=["u"], output_names=["h2"], physics=plants.two_tanks())
+    few = mc.Dataset(u=np.ones((14, 1)), y=np.ones((14, 1)), sample_time=1.0, input_names=["u"], output_names=["h2"])
+    with pytest.raises(NeuralError, match=re.escape(f"for {grey.n_weights} weights and 4 physics parameters")):
+        grey.fit(few, validation_fraction=0.0, fit_physics=True)
