@@ -864,7 +864,10 @@ class Plant:
                 "(e.g. a square root at 0); linearize at another point"
             )
 
-    def _warn_if_drifting(self, x, u, p, drift_tol: float) -> None:
+    def _warn_if_drifting(self, x, u, p, drift_tol: float, doing: str = "linearizing",
+                          remedy: str = "pass allow_drift=True to linearize here on purpose") -> None:
+        """A NotSteadyStateWarning when ``dx/dt`` at ``(x, u)`` exceeds ``drift_tol * max(1, |x|)``
+        (``doing``/``remedy`` word it for the caller: linearize, tune_model_free)."""
         xv = self.state_vector(x)
         xdot = self.rhs(xv, u, p)
         if not np.all(np.isfinite(xdot)):
@@ -874,10 +877,9 @@ class Plant:
         if abs(xdot[worst]) > drift_tol * scale[worst]:
             s = self.state_names[worst]
             warnings.warn(
-                f"linearizing plant {self.name!r} at a point that is not a steady state: "
+                f"{doing} plant {self.name!r} at a point that is not a steady state: "
                 f"d{s}/dt = {xdot[worst]:.3g} there (> {drift_tol:g} * max(1, |{s}|)); the linear model "
-                "leaves this drift out: find the point with plant.steady_state(...), or pass "
-                "allow_drift=True to linearize here on purpose",
+                f"leaves this drift out: find the point with plant.steady_state(...), or {remedy}",
                 NotSteadyStateWarning, stacklevel=3,
             )
 

@@ -128,7 +128,7 @@ from scipy.linalg import expm
 
 from .checks import positive, whole_multiple
 from .estimation import estimator_weights
-from .plant import PlantError
+from .plant import DRIFT_TOL, PlantError
 from .stability import settling_time
 
 #: Rates ``mu`` scanned, relative to ``1 / control_period`` (a geometric grid, ratio 1.155).
@@ -358,6 +358,11 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
         finite (with ``check_linearization``), or when no scanned setting meets the margin (and
         the noise and step limits).
 
+    Warns
+    -----
+    NotSteadyStateWarning
+        At an operating point that is not a steady state (as :meth:`Plant.linearize`).
+
     Examples
     --------
     >>> import mfpc_casadi as mc
@@ -378,6 +383,10 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
                                            and noise_std >= 0):
         raise TuningError(f"noise_std must be a finite number >= 0, got {noise_std!r}")
     x, u = _split_point(plant, operating_point)
+    # the margins below come from the plant's slopes at this point: at a drifting one they describe
+    # a moment of a transient, not the loop around an equilibrium (Plant.linearize's check)
+    plant._warn_if_drifting(x, u, None, DRIFT_TOL, doing="tuning model-free loops of",
+                            remedy="accept that the margins hold only near this moment of a transient")
     tuned = []
     for output, input_name in pairs:
         order, alpha = _order_and_alpha(plant, output, input_name, x, u)

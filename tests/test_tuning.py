@@ -17,6 +17,7 @@ leaves 0.012; h: 0).
 import dataclasses
 import functools
 import math
+import warnings
 
 import casadi as ca
 import numpy as np
@@ -419,12 +420,29 @@ def test_bad_settings_are_refused_clearly(kw, match):
         tune(tanks, tanks.steady_state(fix={"h2": 3.0}), [("h2", "u")], **args)
 
 
+def test_a_point_that_is_not_steady_is_warned_as_linearize_warns():
+    cstr = plants.cstr()
+    op = dict(plants.cstr_operating_point())
+    with warnings.catch_warnings():  # the steady point: silent
+        warnings.simplefilter("error", mc.NotSteadyStateWarning)
+        mc.tune_model_free(cstr, op, {"h": "F"}, sample_time=0.1, control_period=1.0)
+    op["T"] += 5.0  # the same inputs with a hotter reactor: it drifts
+    # the faster reaction eats c: the largest drift relative to max(1, |x|) is dc/dt (dT/dt / T is smaller)
+    drift = cstr.rhs(cstr.state_vector(op), cstr.input_vector(op))[cstr.state_names.index("c")]
+    assert drift < -0.01
+    with pytest.warns(mc.NotSteadyStateWarning, match=rf"tuning model-free loops of plant 'cstr' at a point that "
+                                                      rf"is not a steady state: dc/dt = {drift:.3g}"):
+        mc.tune_model_free(cstr, op, {"h": "F"}, sample_time=0.1, control_period=1.0)
+
+
 def test_unreachable_margin_and_singular_point_say_what_to_change():
     with pytest.raises(mc.TuningError, match=r"no scanned window and rate .* \[1/4, 4\].*accept a smaller margin"):
         tune(plants.van_der_pol(), VDP_POINT, [("x", "u")], 0.01, 0.01, margin=4.0)
     tanks = plants.two_tanks()
-    with pytest.raises(mc.TuningError, match="Jacobian is not finite .* check_linearization=False"):
-        tune(tanks, ({"h1": 1.0, "h2": 0.0}, {"u": 0.6}), [("h2", "u")], 0.1, 0.1)
+    empty = ({"h1": 1.0, "h2": 0.0}, {"u": 0.6})   # tank 2 empty, filling: not a steady state either
+    with pytest.raises(mc.TuningError, match="Jacobian is not finite .* check_linearization=False"), \
+            pytest.warns(mc.NotSteadyStateWarning, match="dh2/dt = 0.6"):
+        tune(tanks, empty, [("h2", "u")], 0.1, 0.1)
     # without the linearization the same point tunes (the ultra-local model needs only alpha)
-    assert tune(tanks, ({"h1": 1.0, "h2": 0.0}, {"u": 0.6}), [("h2", "u")], 0.1, 0.1,
-                check_linearization=False).loops[0].plant_margin is None
+    with pytest.warns(mc.NotSteadyStateWarning, match="dh2/dt = 0.6"):
+        assert tune(tanks, empty, [("h2", "u")], 0.1, 0.1, check_linearization=False).loops[0].plant_margin is None
