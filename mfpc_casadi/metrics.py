@@ -66,7 +66,8 @@ class InputMetrics:
     total_variation : float or None
         ``sum |u_{k+1} - u_k|``.
     saturation_fraction : float or None
-        Fraction of the intervals in which the requested input was cut by its bounds.
+        Fraction of the intervals in which the requested input was cut by its bounds, or sat at
+        one (a constrained plan asks for the bound itself; :data:`~mfpc_casadi.result.AT_BOUND_TOL`).
     """
 
     min: float | None

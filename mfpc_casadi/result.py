@@ -22,6 +22,12 @@ FINAL_FRACTION = 0.05
 #: Relative tolerance under which a requested input counts as applied unchanged (not saturated).
 SATURATION_TOL = 1e-12
 
+#: Relative distance (of ``max(1, |bound|)``) within which a requested input counts as *at* its
+#: bound: saturated although nothing was cut. A controller with the bounds inside its optimization
+#: (a constrained MFPC, LinearMPC) asks for the bound itself; a QP's active bound comes out exact
+#: or within ~1e-12 of it.
+AT_BOUND_TOL = 1e-9
+
 
 def _finite(values: np.ndarray) -> np.ndarray:
     return values[np.isfinite(values)]
@@ -289,9 +295,10 @@ class Result:
         (None: an integral over the part before the trouble would flatter it) and says so in its
         ``outcome``. ``constraints`` covers the true states and the *requested* inputs against
         their bounds; ``inputs[u].saturation_fraction`` is the fraction of the run's intervals in
-        which the request was saturated. ``outputs[y].oscillating`` says whether the output ends in
-        a sustained oscillation (:meth:`oscillations`; None for a run too short to tell or that did
-        not complete), with its amplitude and period when it does. ``solver`` counts solves,
+        which the request was saturated (cut by a bound, or at one: :data:`AT_BOUND_TOL`).
+        ``outputs[y].oscillating`` says whether the output ends in a sustained oscillation
+        (:meth:`oscillations`; None for a run too short to tell or that did not complete), with
+        its amplitude and period when it does. ``solver`` counts solves,
         failures, fallbacks and target failures (all zero for a controller that solves nothing).
         Timing counts the controller calls that returned a new input.
         """
@@ -359,7 +366,7 @@ class Result:
 
     def saturation_fractions(self) -> dict[str, float | None]:
         """Per input, the fraction of the run's intervals in which the requested input was cut by
-        its bounds (``metrics().inputs[u].saturation_fraction``)."""
+        its bounds or asked for a bound itself (``metrics().inputs[u].saturation_fraction``)."""
         return {u: self._input_metrics(j)["saturation_fraction"] for j, u in enumerate(self.input_names)}
 
     def _error_metrics(self, j: int) -> dict:
@@ -383,6 +390,10 @@ class Result:
         ran = np.isfinite(applied)
         with np.errstate(invalid="ignore"):
             saturated = np.abs(requested - applied) > SATURATION_TOL * np.maximum(1.0, np.abs(applied))
+            # a plan that sits at a bound is saturated too, though the engine had nothing to cut
+            for bound in (() if self.input_bounds is None else (self.input_bounds[0][j], self.input_bounds[1][j])):
+                if math.isfinite(bound):
+                    saturated |= np.abs(requested - bound) <= AT_BOUND_TOL * max(1.0, abs(bound))
         out["saturation_fraction"] = _num(np.sum(saturated & ran) / ran.sum()) if ran.any() else None
         return out
 

@@ -761,3 +761,29 @@ def test_a_single_piece_plan():
     res = mc.simulate(model, mc.MFPC(loops), short)
     assert res.status == "ok"
     np.testing.assert_array_equal(res.u, mc.simulate(model, ctrl, short).u)  # the bounds stay inactive
+
+
+def test_a_plan_at_its_bound_counts_as_saturated():
+    """x' = -x + u, u in [0, 1], set-point 2 (it needs u = 2): the constrained MFPC asks for the
+    bound itself, so the engine cuts nothing; saturation_fraction used to say 0."""
+    lag = mc.Plant("lag", ["x"], ["u"], {}, lambda x, u, p: {"x": -x.x + u.u}, bounds={"u": (0.0, 1.0)})
+    sc = mc.Scenario(duration=20.0, sample_time=0.1, x0={"x": 0.0}, u0={"u": 0.0}, setpoints={"x": 2.0})
+    loop = mc.MFPCLoop("x", "u", alpha=1.0, horizon=1.0, window=0.5, q=1.0, r=1.0)
+
+    def by_hand(res):  # intervals whose request was cut or asked for a bound (u0 = 0 while the window fills)
+        applied, requested = res.u[:-1, 0], res.u_requested[:-1, 0]
+        return np.mean((requested != applied) | (requested == 0.0) | (requested == 1.0))
+
+    inside = mc.simulate(lag, mc.MFPC([dataclasses.replace(loop, constrained=True)]), sc)
+    assert np.array_equal(inside.u, inside.u_requested)            # nothing to cut
+    assert np.mean(inside.u[:-1, 0] == 1.0) > 0.9                  # the plan sits at u = 1
+    assert inside.metrics().inputs["u"].saturation_fraction == pytest.approx(by_hand(inside), abs=1e-12)
+    # the unconstrained loop asks for more than 1 and is cut: counted the same way
+    clipped = mc.simulate(lag, mc.MFPC([loop]), sc)
+    assert np.max(clipped.u_requested) > 1.0
+    assert clipped.metrics().inputs["u"].saturation_fraction == pytest.approx(by_hand(clipped), abs=1e-12)
+    # a set-point within reach: the plan leaves the bound once the window is full
+    low = mc.simulate(lag, mc.MFPC([dataclasses.replace(loop, constrained=True)]),
+                      dataclasses.replace(sc, setpoints={"x": 0.5}))
+    fraction = low.metrics().inputs["u"].saturation_fraction
+    assert fraction == pytest.approx(by_hand(low), abs=1e-12) and 0.0 < fraction < 0.2
