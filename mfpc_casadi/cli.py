@@ -2,15 +2,18 @@
 
 Errors are one line on stderr: ``mfpc-casadi: error: ...`` with exit code 2 for bad names or
 options (an unwritable ``--out`` is found before anything is computed), ``mfpc-casadi:
-interrupted`` with exit code 130 on Ctrl-C. Output closed early (``... --json | head -n 1``) ends
+interrupted`` with exit code 130 on Ctrl-C (while parsing the arguments too; during the imports
+the launcher :mod:`mfpc_casadi_cli` says it), ``mfpc-casadi: cannot write PATH: No space left on
+device`` with exit code 2 on a full disk. Output closed early (``... --json | head -n 1``) ends
 the command quietly with exit code 1. Every file is written atomically (:mod:`mfpc_casadi.files`).
 
 ``reproduce`` keeps ``manifest.json`` in its output folder: what ran, the status and the files of
 each experiment, start and end times (UTC), seed and versions, and ``"complete"``. It is rewritten
 after every experiment, and ``complete`` becomes true only when every experiment succeeded and all
 tables were written. A new ``reproduce`` first deletes the files the previous manifest lists (and
-no others), so old results never stay next to a new summary. An experiment that raises is recorded
-as ``"failed"`` with its error, reported in one line, and the others still run (exit code 1).
+no others), and the hidden temporary files a killed run left there, so old results never stay
+next to a new summary. An experiment that raises is recorded as ``"failed"`` with its error,
+reported in one line, and the others still run (exit code 1); a full disk stops the run.
 After the experiments it runs the robustness studies (:mod:`mfpc_casadi.studies`; listed under
 ``"studies"`` in the manifest) at a reduced size, or at full size with ``--full``; ``--seeds N``
 sets their number of noise seeds and ``--workers N`` / ``--scheduler ADDRESS`` where their runs go.
@@ -41,6 +44,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import importlib
 import importlib.util
 import json
@@ -60,7 +64,7 @@ from typing import Callable
 import numpy as np
 
 from . import experiments, identification_studies, studies
-from .files import atomic_path, atomic_write_text
+from .files import atomic_path, atomic_write_text, remove_stale_temporaries
 from .summary import markdown_table, write_summary
 
 MANIFEST = "manifest.json"
@@ -600,6 +604,17 @@ def _remove_written(out: Path, name: str) -> None:
         pass
 
 
+def _no_room(err: BaseException) -> bool:
+    """Whether ``err`` says the storage is full (every later write would fail the same way)."""
+    return isinstance(err, OSError) and err.errno in _NO_ROOM
+
+
+def _stop_if_no_room(err: BaseException) -> None:
+    """Re-raise a full disk: it is not one experiment's failure, the run cannot go on."""
+    if _no_room(err):
+        raise err
+
+
 def _run_all(manifest: _Manifest, seed: int) -> tuple[list, list[str]]:
     """Run every experiment of the manifest; returns the results and the names that failed."""
     results, failed = [], []
@@ -611,6 +626,7 @@ def _run_all(manifest: _Manifest, seed: int) -> tuple[list, list[str]]:
             result = exp.run(seed=seed)
             _save_run(exp, result, manifest.out)
         except Exception as err:  # recorded, reported, and the other experiments still run
+            _stop_if_no_room(err)
             manifest.fail(entry, err)
             failed.append(name)
             print(f"mfpc-casadi: error: experiment {name} failed ({_one_line(err, 300)}); "
@@ -676,6 +692,7 @@ def _run_studies(manifest: _Manifest, args: argparse.Namespace) -> list[str]:
                            f"`mfpc-casadi reproduce{' --full' if args.full else ''}`")
                 _save_study(study, cmp, manifest.out, heading)
             except Exception as err:  # recorded, reported, and the other studies still run
+                _stop_if_no_room(err)
                 manifest.fail(entry, err)
                 failed.append(name)
                 print(f"mfpc-casadi: error: study {name} failed ({_one_line(err, 300)})", file=sys.stderr)
@@ -699,6 +716,7 @@ def _run_identifications(manifest: _Manifest) -> list[str]:
         try:
             _run_identification(name, manifest.out)
         except Exception as err:  # recorded, reported, and the rest still runs
+            _stop_if_no_room(err)
             manifest.fail(entry, err)
             failed.append(name)
             print(f"mfpc-casadi: error: identification {name} failed ({_one_line(err, 300)}); "
@@ -716,6 +734,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     _need_distributed(args)
     for name in _previous_files(out):
         _remove_written(out, name)
+    remove_stale_temporaries(out)  # a killed run (SIGKILL) could not remove its hidden temporary files
     size = "full" if args.full else "reduced"
     n_seeds = args.seeds or (studies.FULL if args.full else studies.REDUCED).seeds
     manifest = _Manifest(out, names, args.seed, study_names, size, list(range(args.seed, args.seed + n_seeds)),
@@ -725,8 +744,12 @@ def _reproduce(args: argparse.Namespace) -> int:
         _write_tables(manifest, results)
         failed_studies = _run_studies(manifest, args) if study_names else []
         failed_studies += _run_identifications(manifest)
-    except BaseException:
-        manifest.finish(complete=False)
+    except BaseException as err:
+        try:
+            manifest.finish(complete=False)
+        except OSError:
+            if not _no_room(err):  # a full disk: report the file that did not fit, not the manifest after it
+                raise
         raise
     manifest.finish(complete=not failed and not failed_studies)
     print(f"wrote {out / 'summary.csv'}, {out / 'summary.md'} and {out / MANIFEST}")
@@ -810,23 +833,38 @@ def _silence_stdout() -> None:
         pass
 
 
+#: Write errors that say the storage is full: one line naming the file, no traceback.
+_NO_ROOM = frozenset(getattr(errno, name) for name in ("ENOSPC", "EDQUOT", "EFBIG") if hasattr(errno, name))
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit code (2 bad names or options, 130 Ctrl-C, 1 other failures)."""
-    args = _parser().parse_args(argv)
+    """Entry point; returns the exit code (2 bad names or options or a full disk, 130 Ctrl-C,
+    1 other failures)."""
     try:
+        args = _parser().parse_args(argv)  # inside the try: Ctrl-C while parsing is an interruption too
         code = _COMMANDS[args.command](args)
         sys.stdout.flush()  # inside the try: a closed pipe must fail here, not at exit
         return code
     except KeyboardInterrupt as err:
-        hint = getattr(err, "hint", None)
-        print("mfpc-casadi: interrupted" + (f" ({hint})" if hint else ""), file=sys.stderr)
-        return 130
+        return interrupted(getattr(err, "hint", None))
     except BrokenPipeError:  # the reader went away (`| head`): stop quietly, see "Note on SIGPIPE"
         _silence_stdout()
         return 1
     except (experiments.UnknownExperimentError, UsageError) as err:
         print(f"mfpc-casadi: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:
+        if not _no_room(err):
+            raise
+        where = f" {err.filename}" if err.filename else ""
+        print(f"mfpc-casadi: cannot write{where}: {err.strerror or os.strerror(err.errno)}", file=sys.stderr)
+        return 2
+
+
+def interrupted(hint: str | None = None) -> int:
+    """Print the one line of a Ctrl-C and return its exit code, 130."""
+    print("mfpc-casadi: interrupted" + (f" ({hint})" if hint else ""), file=sys.stderr)
+    return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -8,18 +8,25 @@ rename on one file system; it is hidden (leading dot), ends in ``.tmp`` plus the
 matplotlib's ``savefig``, still work, and it is removed when the write fails.
 
 Files are not fsync'ed: the writes are atomic with respect to other processes and to
-interruptions, not durable across a power cut. The parent directory must exist.
+interruptions, not durable across a power cut. The parent directory must exist. A write that
+fails for want of room (a full disk) raises an ``OSError`` that names the target, not the hidden
+temporary file. A process killed outright (``SIGKILL``, a power cut) cannot remove its temporary
+file: :func:`remove_stale_temporaries` deletes such leftovers from a folder.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import secrets
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "remove_stale_temporaries"]
+
+#: The name :func:`_reserve_temp` gives a temporary file: ``.STEM.XXXXXXXX.tmpSUFFIX`` (8 hex digits).
+_TEMPORARY_NAME = re.compile(r"^\..+\.[0-9a-f]{8}\.tmp(\.[^.]*)?$")
 
 
 def _reserve_temp(path: Path) -> Path:
@@ -85,9 +92,55 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp
         os.replace(tmp, path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        if err.filename is None or Path(err.filename) == tmp:  # name the file the caller asked for
+            raise OSError(err.errno, err.strerror or str(err), str(path)) from err
+        raise
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files of :func:`atomic_path` left in ``folder`` by a killed writer.
+
+    Only regular files directly in ``folder`` whose names have the temporary pattern
+    (``.STEM.XXXXXXXX.tmpSUFFIX``) are removed; subfolders are not searched. Call it before a
+    writer starts in a folder no other writer is using at the same time (a running writer's
+    temporary file would be removed under it).
+
+    Parameters
+    ----------
+    folder : str or path-like
+        The folder; a missing one holds nothing to remove.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The removed files, sorted.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> scratch = tempfile.TemporaryDirectory()
+    >>> folder = Path(scratch.name)
+    >>> _ = (folder / ".summary.0a1b2c3d.tmp.md").write_text("half a ta")   # left by a killed run
+    >>> _ = (folder / "summary.md").write_text("# kept")
+    >>> [p.name for p in remove_stale_temporaries(folder)], sorted(p.name for p in folder.iterdir())
+    (['.summary.0a1b2c3d.tmp.md'], ['summary.md'])
+    >>> scratch.cleanup()
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    removed = []
+    for entry in sorted(folder.iterdir()):
+        if _TEMPORARY_NAME.match(entry.name) and entry.is_file() and not entry.is_symlink():
+            entry.unlink(missing_ok=True)
+            removed.append(entry)
+    return removed
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:

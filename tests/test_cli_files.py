@@ -2,8 +2,10 @@
 closed pipes and bad seeds (issue 8, items 11, 18, 19)."""
 
 import copy
+import errno
 import json
 import os
+import pathlib
 import stat
 import subprocess
 import sys
@@ -207,6 +209,106 @@ def test_ctrl_c_while_saving_keeps_the_previous_figure(tmp_path, registry, monke
     assert main(["run", "a", "--out", str(tmp_path)]) == 130
     assert (tmp_path / "a.png").read_bytes() == b"previous"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png"]
+
+
+def test_ctrl_c_while_parsing_the_arguments_is_one_line(monkeypatch, capsys):
+    import mfpc_casadi.cli as cli
+
+    class SlowParser:
+        def parse_args(self, argv):
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_parser", SlowParser)
+    assert main(["list"]) == 130
+    assert _one_error_line(capsys) == "mfpc-casadi: interrupted"
+
+
+def test_ctrl_c_while_the_command_imports_the_toolkit_is_one_line(monkeypatch, capsys):
+    """The console script's launcher imports mfpc_casadi.cli inside its guard."""
+    import importlib.abc
+
+    import mfpc_casadi_cli
+
+    class InterruptedImport(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name == "mfpc_casadi.cli":
+                raise KeyboardInterrupt
+            return None
+
+    monkeypatch.delitem(sys.modules, "mfpc_casadi.cli")
+    monkeypatch.setattr(sys, "meta_path", [InterruptedImport(), *sys.meta_path])
+    assert mfpc_casadi_cli.main(["list"]) == 130
+    assert _one_error_line(capsys) == "mfpc-casadi: interrupted"
+
+
+# ------------------------------------------------------------------------------- full disk
+
+def _no_space(*args, **kwargs):
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_a_full_disk_is_one_line_naming_the_file(tmp_path, registry, monkeypatch, capsys):
+    registry(("a", "cstr"))
+    monkeypatch.setattr(pathlib.Path, "write_text", _no_space)  # the metrics file, after the figure
+    assert main(["run", "a", "--out", str(tmp_path)]) == 2
+    assert _one_error_line(capsys) == f"mfpc-casadi: cannot write {tmp_path / 'a.json'}: No space left on device"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png"]   # no temporary file left
+
+
+def test_a_full_disk_while_saving_a_figure_names_the_figure(tmp_path, registry, monkeypatch, capsys):
+    registry(("a", "cstr"))
+
+    def full_savefig(self, fname, **kwargs):  # matplotlib names the file it was writing: the temporary
+        raise OSError(errno.ENOSPC, "No space left on device", str(fname))
+
+    monkeypatch.setattr(Figure, "savefig", full_savefig)
+    assert main(["reproduce", "--out", str(tmp_path)]) == 2
+    # not "experiment a failed" (every later write would fail too), and not the hidden temporary file
+    assert _one_error_line(capsys) == f"mfpc-casadi: cannot write {tmp_path / 'a.png'}: No space left on device"
+
+
+def test_other_write_errors_still_show_their_traceback(tmp_path, registry, monkeypatch):
+    registry(("a", "cstr"))
+
+    def broken(*args, **kwargs):
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(pathlib.Path, "write_text", broken)
+    with pytest.raises(OSError, match="Input/output error"):
+        main(["run", "a", "--out", str(tmp_path)])
+
+
+# ------------------------------------------------------------------------- killed runs' leftovers
+
+def test_reproduce_removes_the_temporary_files_a_killed_run_left(tmp_path, registry, capsys):
+    registry(("cstr-a", "cstr"))
+    left = [".summary.0a1b2c3d.tmp.md", ".cstr-a.deadbeef.tmp.png", ".manifest.12345678.tmp.json"]
+    for name in left:  # what a SIGKILL in the middle of atomic writes leaves
+        (tmp_path / name).write_text("half a fi")
+    mine = [".notes.tmp", "draft.tmp", ".x.0a1b2c3d.tmp.md.bak"]   # not the writer's pattern: kept
+    for name in mine:
+        (tmp_path / name).write_text("mine")
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / left[0]).write_text("not searched")
+    assert main(["reproduce", "--out", str(tmp_path)]) == 0
+    names = {p.name for p in tmp_path.iterdir()}
+    assert not names & set(left) and set(mine) <= names and (tmp_path / "sub" / left[0]).exists()
+
+
+def test_remove_stale_temporaries_matches_the_names_atomic_path_gives(tmp_path, monkeypatch):
+    from mfpc_casadi.files import remove_stale_temporaries
+
+    kept = []
+    for target in ("fig.png", "manifest.json", "Makefile", "archive.tar.gz"):
+        with pytest.raises(KeyboardInterrupt):
+            with atomic_path(tmp_path / target) as tmp:
+                kept.append(tmp.name)
+                monkeypatch.setattr(pathlib.Path, "unlink", lambda self, missing_ok=False: None)  # a killed writer
+                raise KeyboardInterrupt
+        monkeypatch.undo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(kept)
+    assert sorted(p.name for p in remove_stale_temporaries(tmp_path)) == sorted(kept)
+    assert list(tmp_path.iterdir()) == []
 
 
 # ------------------------------------------------------------------------------ closed pipes
