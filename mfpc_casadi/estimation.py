@@ -474,16 +474,16 @@ def estimate_F(y, u, alpha: float, sample_time: float, window: float | None = No
     window : float, optional
         Estimator window ``T``. Default: the whole record, one estimate (a float). Otherwise
         an array of ``M + 1`` estimates at each ``t_k``, NaN while the window is not yet full.
+    rule : {"exact", "trapezoid"}
+        See :func:`estimator_weights`.
+    order : {1, 2}
+        The ultra-local model's order (2: ``d2y/dt2 = F + alpha u``; the window needs ``N >= 3``).
 
     Raises
     ------
     EstimatorError
         For a NaN or infinite sample of ``y`` or ``u`` (named; :class:`AlgebraicEstimator` handles
         missing measurements), or an estimate that overflows for finite data.
-    rule : {"exact", "trapezoid"}
-        See :func:`estimator_weights`.
-    order : {1, 2}
-        The ultra-local model's order (2: ``d2y/dt2 = F + alpha u``; the window needs ``N >= 3``).
 
     Examples
     --------
