@@ -894,7 +894,8 @@ def _limits_warning(problem: _Problem, unidentified: list[str], rcond: float, di
             "data, sets the value and its standard error ignores the bound; widen the bound if it is not "
             "physical, or check the model")
     if parts:
-        warnings.warn(f"fit of {list(problem.params)}: " + "; ".join(parts), FitWarning, stacklevel=4)
+        fitted = list(problem.params) if len(problem.params) <= 6 else f"{len(problem.params)} parameters"
+        warnings.warn(f"fit of {fitted}: " + "; ".join(parts), FitWarning, stacklevel=4)
 
 
 def _rmse(problem: _Problem, plant: Plant, x0s) -> dict[str, float]:
