@@ -846,7 +846,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()  # inside the try: a closed pipe must fail here, not at exit
         return code
     except KeyboardInterrupt as err:
-        return interrupted(getattr(err, "hint", None))
+        return _interrupted(getattr(err, "hint", None))
     except BrokenPipeError:  # the reader went away (`| head`): stop quietly, see "Note on SIGPIPE"
         _silence_stdout()
         return 1
@@ -861,7 +861,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-def interrupted(hint: str | None = None) -> int:
+def _interrupted(hint: str | None = None) -> int:
     """Print the one line of a Ctrl-C and return its exit code, 130."""
     print("mfpc-casadi: interrupted" + (f" ({hint})" if hint else ""), file=sys.stderr)
     return 130
