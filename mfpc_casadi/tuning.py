@@ -166,7 +166,7 @@ from scipy.linalg import expm, solve_discrete_lyapunov
 
 from .checks import positive, whole_multiple
 from .estimation import estimator_weights
-from .plant import PlantError
+from .plant import DRIFT_TOL, PlantError
 from .stability import settling_time
 
 if TYPE_CHECKING:
@@ -465,6 +465,8 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
         Several loops that are stable one by one but not together on the linearization, or a
         pairing with a relative gain ``lambda <= 0`` or a negative Niederlinski index
         (:func:`~mfpc_casadi.interaction.interaction`): the pairs, the figures and the remedies.
+    NotSteadyStateWarning
+        At an operating point that is not a steady state (as :meth:`Plant.linearize`).
 
     Examples
     --------
@@ -486,6 +488,10 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
             isinstance(noise_std, (int, float)) and math.isfinite(noise_std) and noise_std >= 0)):
         raise TuningError(f"noise_std must be a finite number >= 0 (0 for a noise-free sensor), got {noise_std!r}")
     x, u = _split_point(plant, operating_point)
+    # the margins below come from the plant's slopes at this point: at a drifting one they describe
+    # a moment of a transient, not the loop around an equilibrium (Plant.linearize's check)
+    plant._warn_if_drifting(x, u, None, DRIFT_TOL, doing="tuning model-free loops of",
+                            remedy="accept that the margins hold only near this moment of a transient")
     noises = _noise_stds(plant, [y for y, _ in pairs], x, noise_std)
     tuned = []
     for (output, input_name), noise in zip(pairs, noises):
