@@ -60,6 +60,7 @@ from .linear_models import ArxModel, ArxOrderSearch, LinearModelError, arx_order
 
 # Comparisons at scale: many runs, one table.
 from .study import Comparison, StudyError, compare
+from .fingerprints import StoreWarning
 
 # Deployment: generated C for the model-free controllers, run in the loop (issue 13).
 from .codegen import CodegenError, GeneratedC, generate_c, scenario_setup
@@ -100,7 +101,7 @@ __all__ = [
     "estimate_initial_state", "simulate_model", "validate_model", "NeuralStateSpace", "NeuralFit", "Normalization",
     "NeuralError",
     # comparisons at scale
-    "compare", "Comparison", "StudyError", "scenario_grid", "Axis", "true_plant_axis", "param_axis", "noise_axis",
+    "compare", "Comparison", "StudyError", "StoreWarning", "scenario_grid", "Axis", "true_plant_axis", "param_axis", "noise_axis",
     "disturbance_axis", "setpoint_axis",
     # deployment
     "generate_c", "scenario_setup", "GeneratedC", "CodegenError", "CompiledController", "CompilerError",

@@ -5,7 +5,11 @@
 ``concurrent.futures.Executor``), and returns a :class:`Comparison`: a pandas table with one row
 per run (the outcome and the flat metrics, :meth:`~mfpc_casadi.metrics.Metrics.flat`), summaries,
 figures and files. With ``store=DIR`` every finished run is written at once (atomically), and
-a second call with the same store runs only what is missing: an interrupted study resumes.
+a second call with the same store runs only what is missing: an interrupted study resumes. Each
+stored run carries a hash of its controller's full settings
+(:func:`~mfpc_casadi.fingerprints.controller_hash`: class, frozen settings, loops, gains), so a
+controller changed under the same name is run again (its runs only; the others are reused), and
+:attr:`Comparison.reused_runs` says how many runs came from the store.
 
 Examples
 --------
@@ -34,6 +38,7 @@ from typing import Callable, Mapping, Sequence
 from .batch import simulate_batch, supports_batch
 from .controllers.base import Controller
 from .files import atomic_write_text
+from .fingerprints import StoreWarning, controller_hash, why_undescribable
 from .oscillation import OscillationWarning
 from .plant import Plant
 from .result import Result
@@ -74,6 +79,8 @@ def _named_items(value, what: str, hint: str) -> list[tuple[str, object]]:
         items = list(value)
     else:
         raise StudyError(f"{what}s must {hint}")
+    if not items:
+        raise StudyError(f"no {what}s given (an empty {type(value).__name__}): {what}s must {hint}")
     names = [n for n, _ in items]
     if len(set(names)) != len(names):
         raise StudyError(f"{what} names must be unique, got {names}")
@@ -83,17 +90,23 @@ def _named_items(value, what: str, hint: str) -> list[tuple[str, object]]:
     return items
 
 
-def _check_controllers(controllers) -> dict[str, Callable[[], Controller]]:
+def _check_controllers(controllers) -> tuple[dict[str, Callable[[], Controller]], dict[str, Controller]]:
+    """The factories by name, and one controller built by each (checked; not reset)."""
     items = _named_items(controllers, "controller",
                          "map a name to a factory, e.g. {'MFPC': lambda: mc.MFPC([...])}")
+    built = {}
     for name, factory in items:
         if not callable(factory) or isinstance(factory, Controller):
             raise StudyError(f"controller {name!r}: give a factory (a callable returning a fresh controller), "
                              f"not {type(factory).__name__}; e.g. functools.partial(mc.MFPC, loops)")
-        made = factory()
+        try:
+            made = factory()
+        except Exception as err:  # noqa: BLE001 - named: which of many factories failed is the point
+            raise StudyError(f"controller {name!r}: its factory raised {type(err).__name__}: {err}") from err
         if not isinstance(made, Controller):
             raise StudyError(f"controller {name!r}: the factory returned {type(made).__name__}, not a Controller")
-    return dict(items)
+        built[name] = made
+    return dict(items), built
 
 
 def _check_scenarios(plant: Plant, scenarios) -> dict[str, Scenario]:
@@ -153,12 +166,19 @@ def run_job(plant: Plant, factory: Callable[[], Controller], scenario: Scenario,
     """
     base = {"controller": job.controller, "scenario": job.scenario, "seed": job.seed}
     try:
-        result = simulate(plant, factory(), scenario, seed=job.seed, on_error="record", oscillation_warning=False)
+        controller = factory()
     except Exception as err:  # noqa: BLE001 - recorded: a study goes on
-        return {**base, "ok": False, "diverged": False, "failed": True,
-                "status": f"failed before the run: {type(err).__name__}: {err}"}, None
+        return _failed_row(base, f"its factory raised {type(err).__name__}: {err}"), None
+    try:
+        result = simulate(plant, controller, scenario, seed=job.seed, on_error="record", oscillation_warning=False)
+    except Exception as err:  # noqa: BLE001 - recorded: a study goes on
+        return _failed_row(base, f"{type(err).__name__}: {err}"), None
     row = {**result.metrics().flat(), **base}
     return row, (result if keep == "results" else None)
+
+
+def _failed_row(base: dict, why: str) -> dict:
+    return {**base, "ok": False, "diverged": False, "failed": True, "status": f"failed before the run: {why}"}
 
 
 def run_batch(plant: Plant, factory: Callable[[], Controller], scenarios: Sequence[Scenario], jobs: Sequence[Job],
@@ -192,8 +212,9 @@ def run_batch(plant: Plant, factory: Callable[[], Controller], scenarios: Sequen
     return out
 
 
-def _fingerprint(plant: Plant, controllers: Mapping, scenarios: Mapping) -> dict:
-    """What identifies a study in its store: the plant, the scenarios, the controllers' names."""
+def _fingerprint(plant: Plant, controllers: Mapping[str, Controller], scenarios: Mapping) -> dict:
+    """What identifies a study in its store: the plant, the scenarios, each controller's settings hash
+    (None for a controller that cannot be described, whose runs are then never reused)."""
     def plant_id(p: Plant) -> dict:
         return {"name": p.name, "states": list(p.state_names), "inputs": list(p.input_names),
                 "outputs": list(p.output_names), "params": p.params,
@@ -203,36 +224,74 @@ def _fingerprint(plant: Plant, controllers: Mapping, scenarios: Mapping) -> dict
         text = repr(sc) + json.dumps(plant_id(sc.true_plant) if sc.true_plant else None, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 
-    return {"plant": plant_id(plant), "controllers": sorted(controllers),
+    return {"plant": plant_id(plant), "controllers": {name: controller_hash(c) for name, c in controllers.items()},
             "scenarios": {name: scenario_id(sc) for name, sc in scenarios.items()}}
 
 
 class _Store:
-    """A folder of finished runs: ``study.json`` (the fingerprint) and ``runs/<job>.json``."""
+    """A folder of finished runs: ``study.json`` (the fingerprint) and ``runs/<job>.json``, each
+    ``{"controller": <settings hash>, "row": {...}}``.
+
+    A run is reused only when its file's hash is its controller's current one: a controller changed
+    under the same name (or one without a hash: undescribable, or a run file of an older version
+    of this package) is run again and its file rewritten.
+    """
 
     def __init__(self, directory, fingerprint: dict):
         self.dir = Path(directory)
         self.runs = self.dir / "runs"
         self.runs.mkdir(parents=True, exist_ok=True)
+        self.hashes: dict[str, str | None] = dict(fingerprint["controllers"])
         meta = self.dir / "study.json"
+        merged = fingerprint
         if meta.exists():
-            known = json.loads(meta.read_text())
+            known = self._read(meta)
             if known.get("plant") != fingerprint["plant"] or any(
                     known.get("scenarios", {}).get(k, v) != v for k, v in fingerprint["scenarios"].items()):
                 raise StudyError(f"store {self.dir} holds a different study (another plant or other scenarios "
                                  "under the same names); use a new store folder")
-            merged = {**fingerprint, "controllers": sorted(set(known.get("controllers", [])) | set(fingerprint["controllers"])),
+            before = known.get("controllers")
+            before = before if isinstance(before, dict) else {}  # a list of names: an older store's
+            merged = {**fingerprint, "controllers": {**before, **fingerprint["controllers"]},
                       "scenarios": {**known.get("scenarios", {}), **fingerprint["scenarios"]}}
-        else:
-            merged = fingerprint
         atomic_write_text(meta, json.dumps(merged, indent=1, default=str))
 
+    def _read(self, path: Path) -> dict:
+        try:
+            data = json.loads(path.read_text())
+        except (ValueError, UnicodeDecodeError) as err:  # JSONDecodeError is a ValueError
+            raise StudyError(f"store {self.dir}: {path} is corrupted ({type(err).__name__}: {err}); delete that "
+                             "file (a run file's run is then computed again) or use a new store folder") from None
+        if not isinstance(data, dict):
+            raise StudyError(f"store {self.dir}: {path} holds a {type(data).__name__}, not a stored run or study; "
+                             "delete that file or use a new store folder")
+        return data
+
     def load(self, job: Job) -> dict | None:
+        """The stored row of ``job`` if it was made by the controller as it is now, else None."""
         path = self.runs / f"{job.key}.json"
-        return json.loads(path.read_text()) if path.exists() else None
+        if not path.exists():
+            return None
+        data = self._read(path)
+        wanted = self.hashes.get(job.controller)
+        if wanted is None or data.get("controller") != wanted or not isinstance(data.get("row"), dict):
+            return None
+        return data["row"]
 
     def save(self, job: Job, row: dict) -> None:
-        atomic_write_text(self.runs / f"{job.key}.json", json.dumps(row, default=_json_default))
+        record = {"controller": self.hashes.get(job.controller), "row": row}
+        atomic_write_text(self.runs / f"{job.key}.json", json.dumps(record, default=_json_default))
+
+
+def _warn_undescribable(built: Mapping[str, Controller], hashes: Mapping[str, str | None], store) -> None:
+    """One :class:`StoreWarning` for the controllers whose stored runs cannot be reused."""
+    blind = [name for name, h in hashes.items() if h is None]
+    if blind:
+        why = "; ".join(f"{name!r}: {why_undescribable(built[name])}" for name in blind)
+        warnings.warn(f"store {store}: the settings of controller(s) {', '.join(map(repr, blind))} cannot be "
+                      f"described ({why}), so their stored runs cannot be told from a changed controller's and "
+                      "are run again every time; give them dataclass settings or plain attributes to have them "
+                      "reused", StoreWarning, stacklevel=3)
 
 
 def _json_default(value):
@@ -271,7 +330,9 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
         ``Client.get_executor(pure=False)`` (``pure=True`` would merge runs with equal
         arguments).
     store : path, optional
-        A folder where every finished run is written at once; runs found there are not run again.
+        A folder where every finished run is written at once; runs found there are not run again
+        when their controller's settings are unchanged (a controller changed under the same name
+        is run again; see :attr:`Comparison.reused_runs`).
     progress : bool, optional
         A progress bar (default: on in a terminal, off under CI).
     keep : {"metrics", "results"}
@@ -282,6 +343,13 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
     -------
     Comparison
 
+    Raises
+    ------
+    StudyError
+        For bad settings, before any run: no controllers or scenarios, a factory that raises
+        (named) or returns no Controller, a store of another study or with a corrupted file. A
+        factory that raises only at a later call (in a run) gives that run a failed row.
+
     Warns
     -----
     OscillationWarning
@@ -289,16 +357,22 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
         does not show), with their count per controller; the runs themselves do not warn (a
         study of thousands of runs would print thousands), their ``<y>.oscillating`` columns say
         which.
+    StoreWarning
+        With ``store``, when a controller's settings cannot be described (its runs are then run
+        again every time).
     """
     if keep not in KEEP:
         raise StudyError(f"keep must be one of {KEEP}, got {keep!r}")
     if not isinstance(plant, Plant):
         raise StudyError(f"compare needs a Plant, got {type(plant).__name__}")
-    controllers = _check_controllers(controllers)
+    controllers, built = _check_controllers(controllers)
     scenarios = _check_scenarios(plant, scenarios)
     seeds = _check_seeds(seeds)
     jobs = [Job(c, s, seed) for c in controllers for s in scenarios for seed in seeds]
-    stored = _Store(store, _fingerprint(plant, controllers, scenarios)) if store is not None else None
+    stored = None
+    if store is not None:
+        stored = _Store(store, _fingerprint(plant, built, scenarios))
+        _warn_undescribable(built, stored.hashes, store)
     rows: dict[Job, dict] = {}
     results: dict[Job, Result] = {}
     todo = []
@@ -310,7 +384,7 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
             todo.append(job)
     bar = _progress_bar(len(todo), progress)
     try:
-        for job, (row, result) in _execute(plant, controllers, scenarios, todo, executor, keep):
+        for job, (row, result) in _execute(plant, controllers, built, scenarios, todo, executor, keep):
             rows[job] = row
             if result is not None:
                 results[job] = result
@@ -322,7 +396,7 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
         if bar is not None:
             bar.close()
     cmp = Comparison.from_rows([rows[j] for j in jobs], results={j: results[j] for j in jobs if j in results},
-                               plant_name=plant.name)
+                               plant_name=plant.name, reused_runs=len(jobs) - len(todo))
     _warn_oscillating_runs(cmp)
     return cmp
 
@@ -347,13 +421,14 @@ def _warn_oscillating_runs(cmp: "Comparison") -> None:
         "them per group", OscillationWarning, stacklevel=3)
 
 
-def _tasks(controllers, jobs) -> list[tuple[str, list[Job]]]:
+def _tasks(built: Mapping[str, Controller], jobs) -> list[tuple[str, list[Job]]]:
     """``("batch", jobs)`` for up to :data:`BATCH_SIZE` runs of a batchable controller (one pass of
-    the batched engine), ``("run", [job])`` for the others."""
+    the batched engine), ``("run", [job])`` for the others; ``built``: one controller per name (a
+    factory is not called again here: one that fails at a later call fails its runs only)."""
     tasks = []
-    for name, factory in controllers.items():
+    for name, sample in built.items():
         mine = [j for j in jobs if j.controller == name]
-        if mine and supports_batch(factory()):
+        if mine and supports_batch(sample):
             tasks += [("batch", mine[i:i + BATCH_SIZE]) for i in range(0, len(mine), BATCH_SIZE)]
         else:
             tasks += [("run", [j]) for j in mine]
@@ -367,9 +442,9 @@ def _task_args(plant, controllers, scenarios, kind, jobs, keep):
     return run_job, (plant, factory, scenarios[jobs[0].scenario], jobs[0], keep)
 
 
-def _execute(plant, controllers, scenarios, jobs, executor, keep):
+def _execute(plant, controllers, built, scenarios, jobs, executor, keep):
     """``(job, (row, result))`` as runs finish; model-free runs go in batches (one task each)."""
-    tasks = _tasks(controllers, jobs)
+    tasks = _tasks(built, jobs)
     if executor is None:
         for kind, group in tasks:
             fn, args = _task_args(plant, controllers, scenarios, kind, group, keep)
@@ -408,21 +483,37 @@ class Comparison:
         ``Job -> Result`` when ``compare(..., keep="results")``.
     plant_name : str
         The plant's name.
+    reused_runs : int
+        How many of the table's runs came from the ``store`` instead of being run (0 without one).
     """
 
     table: object
     results: dict = field(default_factory=dict)
     plant_name: str = ""
+    reused_runs: int = 0
 
     @classmethod
-    def from_rows(cls, rows: list[dict], results: dict | None = None, plant_name: str = "") -> "Comparison":
-        """Build from table rows (what :func:`run_job` returns)."""
+    def from_rows(cls, rows: list[dict], results: dict | None = None, plant_name: str = "",
+                  reused_runs: int = 0) -> "Comparison":
+        """Build from table rows (what :func:`run_job` returns).
+
+        Parameters
+        ----------
+        rows : list of dict
+            One per run.
+        results : dict, optional
+            ``Job -> Result``.
+        plant_name : str
+            The plant's name.
+        reused_runs : int
+            How many rows came from a store.
+        """
         import pandas as pd
 
         front = ["controller", "scenario", "seed", "ok", "diverged", "failed", "status", "knowledge"]
         table = pd.DataFrame(rows)
         table = table[[c for c in front if c in table] + [c for c in table if c not in front]]
-        return cls(table=table, results=dict(results or {}), plant_name=plant_name)
+        return cls(table=table, results=dict(results or {}), plant_name=plant_name, reused_runs=int(reused_runs))
 
     def error_columns(self) -> list[str]:
         """The ``<output>.<error>`` columns (IAE, ISE, max and final error)."""

@@ -1,5 +1,6 @@
 """mc.compare: one table per study, the same with any executor, resumable from its store."""
 
+import dataclasses
 import functools
 import json
 from concurrent.futures import ProcessPoolExecutor
@@ -161,6 +162,10 @@ def test_a_failing_run_is_recorded_and_the_study_goes_on():
     (dict(seeds=[0, -1]), "non-negative"),
     (dict(seeds=True), "seeds"),
     (dict(keep="everything"), "keep"),
+    (dict(controllers={}), "no controllers given"),
+    (dict(controllers=[]), "no controllers given"),
+    (dict(scenarios={}), "no scenarios given"),
+    (dict(scenarios=[]), "no scenarios given"),
 ])
 def test_bad_input_is_a_clear_error(kwargs, match):
     args = dict(plant=plants.two_tanks(), controllers={"PI": pi_factory},
@@ -181,3 +186,141 @@ def test_keep_results_and_save(tmp_path):
 
     back = pd.read_csv(tmp_path / "runs.csv")
     assert len(back) == 16 and json.dumps(cmp.summary().to_dict("records"), default=str)
+
+
+# ------------------------------------------------------------------------ the store keys runs by the controller's settings
+
+def pi_with(kp):
+    return functools.partial(mc.PI, [mc.PILoop("h2", "u", kp=kp, ti=20.0)])
+
+
+def small_parts():
+    grid = mc.scenario_grid(plants.two_tanks_scenario(duration=20.0), mc.noise_axis([0.0, 0.1]))
+    return plants.two_tanks(), grid
+
+
+def runs_of(monkeypatch):
+    """Record which controllers' runs are computed (both engines)."""
+    import mfpc_casadi.study as study
+
+    computed = []
+    real_job, real_batch = study.run_job, study.run_batch
+
+    def job(plant, factory, scenario, j, keep="metrics"):
+        computed.append(j.controller)
+        return real_job(plant, factory, scenario, j, keep)
+
+    def batch(plant, factory, scenarios, jobs, keep="metrics"):
+        computed.extend(j.controller for j in jobs)
+        return real_batch(plant, factory, scenarios, jobs, keep)
+
+    monkeypatch.setattr(study, "run_job", job)
+    monkeypatch.setattr(study, "run_batch", batch)
+    return computed
+
+
+def test_a_controller_changed_under_the_same_name_is_run_again_and_only_it(tmp_path, monkeypatch):
+    plant, grid = small_parts()
+    mfpc = functools.partial(mc.MFPC, TANKS_MFPC_LOOPS)
+    first = mc.compare(plant, {"MFPC": mfpc, "PI": pi_with(0.5)}, grid, seeds=2, store=tmp_path, progress=False)
+    assert first.reused_runs == 0
+    computed = runs_of(monkeypatch)
+    retuned = mc.compare(plant, {"MFPC": mfpc, "PI": pi_with(2.0)}, grid, seeds=2, store=tmp_path, progress=False)
+    # PI's 4 runs are computed again with the new gain, MFPC's 4 come from the store
+    assert sorted(computed) == ["PI"] * 4 and retuned.reused_runs == 4
+    fresh = mc.compare(plant, {"PI": pi_with(2.0)}, grid, seeds=2, progress=False)
+    pi_rows = retuned.table[retuned.table.controller == "PI"].reset_index(drop=True)
+    np.testing.assert_allclose(pi_rows["h2.iae"], fresh.table["h2.iae"], rtol=1e-12)
+    old = first.table[first.table.controller == "PI"]["h2.iae"].to_numpy()
+    assert np.all(np.abs(pi_rows["h2.iae"].to_numpy() - old) > 1e-3 * old)  # the stale figures are gone
+    same_table(type(first)(table=first.table[first.table.controller == "MFPC"]),
+               type(first)(table=retuned.table[retuned.table.controller == "MFPC"]))
+    # the store now holds the new PI: a third call reuses all 8, and the old gain is run again
+    computed.clear()
+    assert mc.compare(plant, {"MFPC": mfpc, "PI": pi_with(2.0)}, grid, seeds=2, store=tmp_path,
+                      progress=False).reused_runs == 8 and computed == []
+    assert mc.compare(plant, {"PI": pi_with(0.5)}, grid, seeds=2, store=tmp_path, progress=False).reused_runs == 0
+    meta = json.loads((tmp_path / "study.json").read_text())
+    assert set(meta["controllers"]) == {"MFPC", "PI"} and all(len(h) == 64 for h in meta["controllers"].values())
+
+
+def test_a_changed_setting_deep_in_a_controller_changes_its_hash():
+    from mfpc_casadi.experiments.nmpc import TANKS_NMPC
+    from mfpc_casadi.fingerprints import controller_hash
+
+    base = controller_hash(mc.NMPC(TANKS_NMPC))
+    assert base == controller_hash(mc.NMPC(TANKS_NMPC))
+    for change in (dict(R=1.0 + 1e-12), dict(preview=True), dict(input_bounds={"u": (0.03, float("inf"))}),
+                   dict(model=plants.two_tanks(nabla=0.1))):
+        assert controller_hash(mc.NMPC(dataclasses.replace(TANKS_NMPC, **change))) != base, change
+    loops = list(TANKS_MFPC_LOOPS)
+    other = [dataclasses.replace(loops[0], alpha=loops[0].alpha * 1.01)] + loops[1:]
+    assert controller_hash(mc.MFPC(loops)) != controller_hash(mc.MFPC(other))
+
+
+def test_a_corrupted_run_file_is_named_with_the_fix(tmp_path):
+    plant, grid = small_parts()
+    mc.compare(plant, {"PI": pi_with(0.5)}, grid, store=tmp_path, progress=False)
+    victim = sorted((tmp_path / "runs").glob("*.json"))[0]
+    victim.write_text(victim.read_text()[:20])  # a half-written file, as a full disk leaves
+    with pytest.raises(mc.StudyError, match="corrupted") as err:
+        mc.compare(plant, {"PI": pi_with(0.5)}, grid, store=tmp_path, progress=False)
+    assert str(victim) in str(err.value) and "delete that file" in str(err.value)
+    victim.unlink()  # the fix the message gives: that run alone is computed again
+    assert mc.compare(plant, {"PI": pi_with(0.5)}, grid, store=tmp_path, progress=False).reused_runs == 1
+
+
+def test_a_run_file_without_a_controller_hash_is_run_again(tmp_path):
+    plant, grid = small_parts()
+    first = mc.compare(plant, {"PI": pi_with(0.5)}, grid, store=tmp_path, progress=False)
+    for path in (tmp_path / "runs").glob("*.json"):  # the format of older stores: the bare row
+        path.write_text(json.dumps(json.loads(path.read_text())["row"]))
+    again = mc.compare(plant, {"PI": pi_with(0.5)}, grid, store=tmp_path, progress=False)
+    assert again.reused_runs == 0
+    same_table(first, again)
+
+
+class Opaque:
+    __slots__ = ("value",)
+
+    def __init__(self, value):
+        self.value = value
+
+
+class HoldsOpaque(mc.PI):
+    def __init__(self):
+        super().__init__([mc.PILoop("h2", "u", kp=0.5, ti=20.0)])
+        self.handle = Opaque(1)
+
+
+def test_an_undescribable_controller_is_never_reused_and_says_so(tmp_path):
+    plant, grid = small_parts()
+    with pytest.warns(mc.StoreWarning, match=r"'odd'.*controller\.handle is a .*Opaque.*run again every time"):
+        mc.compare(plant, {"odd": HoldsOpaque}, grid, store=tmp_path, progress=False)
+    with pytest.warns(mc.StoreWarning):
+        assert mc.compare(plant, {"odd": HoldsOpaque}, grid, store=tmp_path, progress=False).reused_runs == 0
+
+
+class Flaky:
+    """A factory that works at its first ``ok`` calls, then raises."""
+
+    def __init__(self, ok):
+        self.calls, self.ok = 0, ok
+
+    def __call__(self):
+        self.calls += 1
+        if self.calls > self.ok:
+            raise ValueError(f"call {self.calls}: out of licences")
+        return mc.PI([mc.PILoop("h2", "u", kp=0.5, ti=20.0)])
+
+
+def test_a_factory_that_raises_is_named():
+    plant, grid = small_parts()
+    with pytest.raises(mc.StudyError, match=r"controller 'PI-fast': its factory raised ValueError: call 1: out of"):
+        mc.compare(plant, {"PI-fast": Flaky(0), "PI": pi_factory}, grid, progress=False)
+    # raising from its second call on (in the runs): those runs fail, named; the others go on
+    cmp = mc.compare(plant, {"PI-fast": Flaky(1), "PI": pi_factory}, grid, seeds=2, progress=False)
+    bad = cmp.table[cmp.table.controller == "PI-fast"]
+    assert len(bad) == 4 and bad["failed"].all()
+    assert bad["status"].str.contains("failed before the run: its factory raised ValueError").all()
+    assert cmp.table[cmp.table.controller == "PI"]["ok"].all()
