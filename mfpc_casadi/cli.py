@@ -492,7 +492,9 @@ def _compare_study(args: argparse.Namespace, target: _StudyTarget) -> int:
                           progress=False).results
     files = cmp.save(out)
     t = cmp.table
-    counts = dict(runs=len(t), diverged=int(t["diverged"].sum()), failed=int(t["failed"].sum()))
+    counts = dict(runs=len(t), diverged=int(t["diverged"].sum()), failed=int(t["failed"].sum()),
+                  reused_runs=cmp.reused_runs)
+    reused = "" if args.store is None else f"; {cmp.reused_runs} of {len(t)} runs reused from store {args.store}"
     if args.json:
         print(json.dumps(_jsonable({"study": target.name, "plant": plant.name, **counts, "seeds": seeds,
                                     "seconds": round(seconds, 3), "out": str(out), "files": [p.name for p in files],
@@ -500,7 +502,7 @@ def _compare_study(args: argparse.Namespace, target: _StudyTarget) -> int:
     else:
         print(cmp.to_markdown())
         print(f"{target.name}: {counts['runs']} runs ({counts['diverged']} diverged, {counts['failed']} failed) "
-              f"in {seconds:.1f} s; wrote {', '.join(p.name for p in files)} in {out}")
+              f"in {seconds:.1f} s{reused}; wrote {', '.join(p.name for p in files)} in {out}")
     return 0
 
 

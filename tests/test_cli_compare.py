@@ -95,6 +95,7 @@ def test_a_store_resumes_and_runs_nothing_again(tiny, tmp_path, monkeypatch, cap
     store = tmp_path / "store"
     assert main(["compare", str(tiny), "--store", str(store), "--out", str(tmp_path / "a")]) == 0
     assert len(list((store / "runs").glob("*.json"))) == 4
+    assert f"; 0 of 4 runs reused from store {store};" in capsys.readouterr().out
     real_job, real_batch, kept = study.run_job, study.run_batch, []
 
     def counted_job(plant, factory, scenario, job, keep="metrics"):
@@ -109,6 +110,9 @@ def test_a_store_resumes_and_runs_nothing_again(tiny, tmp_path, monkeypatch, cap
     monkeypatch.setattr(study, "run_batch", counted_batch)
     assert main(["compare", str(tiny), "--store", str(store), "--out", str(tmp_path / "b")]) == 0
     assert kept == ["results", "results"]  # only the overlay figure's runs, one per controller
+    assert f"; 4 of 4 runs reused from store {store};" in capsys.readouterr().out
+    assert main(["compare", str(tiny), "--store", str(store), "--json", "--out", str(tmp_path / "c")]) == 0
+    assert json.loads(capsys.readouterr().out)["reused_runs"] == 4
     pd.testing.assert_frame_equal(_table(tmp_path / "a"), _table(tmp_path / "b"))
 
 
