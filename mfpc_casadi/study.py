@@ -530,9 +530,14 @@ class Comparison:
 
     def summary(self, by: Sequence[str] = ("controller", "scenario"), columns: Sequence[str] | None = None,
                 diagnostics: bool = True):
-        """Per controller (and scenario): mean, std, median and worst of each error column, the
-        number of runs and of diverged or failed ones, and the diagnostics a good error figure
-        can hide.
+        """Per controller (and scenario): what the controller knows, mean, std, median and worst of
+        each error column, the number of runs and of diverged or failed ones, and the diagnostics
+        a good error figure can hide.
+
+        Grouped by controller, the ``knowledge`` column says what each must know and see: an MPC
+        with set-point preview says ``previews set-points`` (it sees the scenario's future
+        set-points, which the model-free controllers and PI do not: its inputs can move before a
+        step, and its errors are not comparable on equal information).
 
         A diverged run's errors are ``inf``, so a group with one has an infinite mean and worst
         (and a NaN std): a bad run is never averaged away. The median and the ``diverged``
@@ -559,6 +564,10 @@ class Comparison:
         stats.columns = [f"{c}.{s}" for c, s in stats.columns]
         counts = pd.DataFrame({"runs": grouped.size(), "diverged": grouped["diverged"].sum(),
                                "failed": grouped["failed"].sum()})
+        if "controller" in by and "knowledge" in t and "knowledge" not in by:
+            # a run that failed before it started has no knowledge (NaN): the group's others say it
+            counts.insert(0, "knowledge", grouped["knowledge"].agg(
+                lambda k: " / ".join(dict.fromkeys(k.dropna().astype(str)))))
         if not diagnostics:
             return counts.join(stats).reset_index()
         keys = [t[b] for b in by]

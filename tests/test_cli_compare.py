@@ -59,7 +59,7 @@ def test_a_study_file_runs_saves_the_comparison_and_prints_its_summary(tiny, tmp
     out = tmp_path / "out"
     assert main(["compare", str(tiny), "--seeds", "2", "--out", str(out)]) == 0
     stdout = capsys.readouterr().out
-    assert stdout.startswith("| controller | scenario | runs |") and "| PI | nabla=+0.20 |" in stdout
+    assert stdout.startswith("| controller | scenario | knowledge | runs |") and "| PI | nabla=+0.20 |" in stdout
     assert "tiny_study: 8 runs (0 diverged, 0 failed)" in stdout
     assert {"runs.csv", "summary.md", "overlay.png", "distributions.png"} <= {p.name for p in out.iterdir()}
     t = pd.read_csv(out / "runs.csv")

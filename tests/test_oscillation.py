@@ -262,13 +262,15 @@ def test_compare_warns_once_and_its_tables_show_oscillation_and_saturation():
     assert flagged.loc[("iP", "rest")].tolist() == [False] * 3
     assert flagged.loc[("u = 0", "step")].tolist() == [False] * 3
     s = cmp.summary()
-    assert list(s.columns[:6]) == ["controller", "scenario", "runs", "diverged", "failed", "x.oscillating"]
+    assert list(s.columns[:7]) == ["controller", "scenario", "knowledge", "runs", "diverged", "failed",
+                                   "x.oscillating"]
     assert s["x.oscillating"].tolist() == [3, 0, 0, 0]
     sat = t.groupby(["controller", "scenario"], sort=False)["u.saturation_fraction"]
     assert s["u.saturation_fraction.mean"].tolist() == pytest.approx(sat.mean().tolist())
     assert s["u.saturation_fraction.worst"].tolist() == pytest.approx(sat.max().tolist())
     md = cmp.to_markdown(by=("controller",), columns=["x.iae"])
-    assert md.splitlines()[0].startswith("| controller | runs | diverged | failed | x.oscillating | x.iae.mean |")
+    assert md.splitlines()[0].startswith("| controller | knowledge | runs | diverged | failed | x.oscillating "
+                                         "| x.iae.mean |")
     assert "u.saturation_fraction.worst" in md.splitlines()[0]
     assert "x.oscillating" not in cmp.summary(diagnostics=False)
 

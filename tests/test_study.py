@@ -324,3 +324,34 @@ def test_a_factory_that_raises_is_named():
     assert len(bad) == 4 and bad["failed"].all()
     assert bad["status"].str.contains("failed before the run: its factory raised ValueError").all()
     assert cmp.table[cmp.table.controller == "PI"]["ok"].all()
+
+
+# ------------------------------------------------------------------------ equal information
+
+def test_an_mpc_with_set_point_preview_says_so_in_the_table_and_the_summary():
+    plant = plants.two_tanks()
+    op = plant.steady_state(fix={"h2": 4.0}, guess={"h1": 4.0, "u": 1.0})
+    lmpc = functools.partial(mc.LinearMPC, op, n_horizon=10, Q=1.0, R=1.0)
+    controllers = {"LinearMPC+preview": lmpc, "LinearMPC": functools.partial(lmpc, preview=False), "PI": pi_factory}
+    cmp = mc.compare(plant, controllers, plants.two_tanks_scenario(duration=10.0), progress=False)
+    knows = dict(zip(cmp.table.controller, cmp.table.knowledge))
+    assert knows == {"LinearMPC+preview": "linear model (at an operating point); previews set-points",
+                     "LinearMPC": "linear model (at an operating point)", "PI": "nothing (tuned gains)"}
+    s = cmp.summary()
+    assert list(s.columns[:3]) == ["controller", "scenario", "knowledge"]
+    assert dict(zip(s.controller, s.knowledge)) == knows
+    assert "previews set-points" in cmp.to_markdown(by=("controller",))
+    assert "knowledge" not in cmp.summary(by=("scenario",))  # a group of several controllers has none
+
+
+def test_the_shipped_studies_and_experiments_give_every_controller_the_same_information():
+    from mfpc_casadi import experiments, studies
+    from mfpc_casadi.controllers.mpc_common import PREVIEW_KNOWLEDGE
+    from mfpc_casadi.experiments.nmpc import CSTR_NMPC, TANKS_NMPC
+
+    assert not CSTR_NMPC.preview and not TANKS_NMPC.preview  # the learned-model NMPCs are TANKS_NMPC's
+    built = [f() for study in (studies.two_tanks_robustness, studies.cstr_robustness) for f in study()[1].values()]
+    # every experiment but the learned-model ones (which train a model first; see above)
+    built += [experiments.get(name).build()[1] for name in experiments.names()
+              if name not in ("two_tanks-nn-nmpc", "two_tanks-greybox-nmpc")]
+    assert len(built) > 20 and not [c.knowledge for c in built if PREVIEW_KNOWLEDGE in c.knowledge]

@@ -40,7 +40,7 @@ from ..observers import SteadyStateKalmanFilter
 from ..plant import Plant
 from .base import ControlSetup, Controller, Observation
 from .mpc_common import (DisturbanceModel, Fallback, ModelView, MPCError, TargetMonitor, check_detectable,
-                         check_model_detectable, clear_solve, controlled_indices, model_view, noise_std,
+                         check_model_detectable, clear_solve, controlled_indices, knowledge_of, model_view, noise_std,
                          record_estimates, record_solve, resolve_disturbance_model, target_violation,
                          tightened_bounds)
 from .mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
@@ -586,8 +586,9 @@ class LinearMPC(Controller):
         if not isinstance(operating_point, Mapping):
             raise LinearMPCError("operating_point must map every state and input name to its value")
         self.operating_point = dict(operating_point)
-        if self.settings.model is not None:
-            self.knowledge = f"linear model of its own model {self.settings.model.name!r} (at an operating point)"
+        own = ("linear model (at an operating point)" if self.settings.model is None
+               else f"linear model of its own model {self.settings.model.name!r} (at an operating point)")
+        self.knowledge = knowledge_of(own, self.settings.preview)
         self.view_: ModelView | None = None
         self.design_: LinearMPCDesign | None = None
         self.qp: CondensedQP | None = None

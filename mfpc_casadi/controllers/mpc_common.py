@@ -353,6 +353,29 @@ class _OutputColumns:
         return np.atleast_2d(self.preview(times))[:, self.idx]
 
 
+#: What the ``knowledge`` column adds for an MPC with set-point preview (it sees future set-points).
+PREVIEW_KNOWLEDGE = "previews set-points"
+
+
+def knowledge_of(model_knowledge: str, preview: bool) -> str:
+    """An MPC's ``knowledge`` label: what it knows of the plant and, with ``preview``, that it sees the
+    scenario's future set-points (the model-free controllers see only the present one).
+
+    Parameters
+    ----------
+    model_knowledge : str
+        What it knows of the plant, e.g. ``"full model"``.
+    preview : bool
+        Its ``preview`` setting.
+
+    Examples
+    --------
+    >>> knowledge_of("full model", True), knowledge_of("full model", False)
+    ('full model; previews set-points', 'full model')
+    """
+    return f"{model_knowledge}; {PREVIEW_KNOWLEDGE}" if preview else model_knowledge
+
+
 def check_initial_state(initial_state, model: Plant | None, error: type[ValueError] = MPCError) -> None:
     """Raise ``error`` unless ``initial_state`` maps names to finite numbers (every state of ``model``).
 

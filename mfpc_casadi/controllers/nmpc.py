@@ -46,8 +46,9 @@ from ..optimal import OptimalControlError
 from ..plant import Plant
 from .base import ControlSetup, Controller, Observation
 from .mpc_common import (DisturbanceModel, Fallback, ModelView, MPCError, TargetMonitor, check_detectable,
-                         check_model_detectable, clear_solve, controlled_indices, model_view, noise_std, output_matrix,
-                         record_estimates, record_solve, resolve_disturbance_model, target_violation, tightened_bounds)
+                         check_model_detectable, clear_solve, controlled_indices, knowledge_of, model_view, noise_std,
+                         output_matrix, record_estimates, record_solve, resolve_disturbance_model, target_violation,
+                         tightened_bounds)
 from .mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
 
 
@@ -369,8 +370,8 @@ class NMPC(Controller):
     def __init__(self, settings: NMPCSettings | None = None, **fields):
         super().__init__()
         self.settings: NMPCSettings = settings_from(NMPCSettings, settings, fields, "NMPC")
-        if self.settings.model is not None:
-            self.knowledge = f"its own model {self.settings.model.name!r}"
+        own = "full model" if self.settings.model is None else f"its own model {self.settings.model.name!r}"
+        self.knowledge = knowledge_of(own, self.settings.preview)
         self.view_: ModelView | None = None
         self.design_: NMPCDesign | None = None
         self.observer: ExtendedKalmanFilter | None = None

@@ -19,11 +19,13 @@ from . import Experiment, register
 #: CSTR tuning. Weights scaled by the size of a tolerable deviation (c, h: 0.01; Tc: 10 K;
 #: F: 0.1 m^3/min). The EKF trusts the noise-free measurements (std 1e-3 on c and h, 1e-2 K)
 #: and lets the disturbances walk by 1e-3 (1e-2 for the one on T) per 0.1-min sample.
+#: No set-point preview, as for every shipped MPC: the model-free controllers it is compared with
+#: see only the present set-point (the CSTR's set-points are constant, so the run is the same).
 CSTR_NMPC = NMPCSettings(
     n_horizon=20, Q=[1e4, 0.0, 1e4], R=[1e-2, 1e2], scheme="radau", degree=3,
     disturbance_model=DisturbanceModel(inputs=("F",), outputs=("c", "T")),
     process_noise_std=[1e-4, 1e-2, 1e-4], disturbance_noise_std=[1e-3, 1e-3, 1e-2],
-    measurement_noise_std=[1e-3, 1e-2, 1e-3],
+    measurement_noise_std=[1e-3, 1e-2, 1e-3], preview=False,
 )
 
 #: Two-tank tuning (time in s). Control period 1 s (not the 0.1-s sampling): the tanks' time
