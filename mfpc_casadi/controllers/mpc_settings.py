@@ -77,7 +77,10 @@ SHARED_FIELDS_DOC = """
         Measurement-noise standard deviation per measured output (> 0). Default: 1e-2.
     preview : bool
         Use the scenario's future set-points over the horizon (False: the current one
-        throughout, as the model-free controllers see it). Default: True.
+        throughout, as the model-free controllers see it). With True the controller's
+        ``knowledge`` (a comparison's column) says ``previews set-points``: it has information
+        the model-free controllers lack; the shipped experiments and studies use False.
+        Default: True.
     input_bounds : mapping
         Tighter input bounds than the plant's, ``{name: (lower, upper)}``. Default: none.
     state_bounds : mapping
