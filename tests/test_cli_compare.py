@@ -159,6 +159,13 @@ BAD_STUDIES = {
     "other_plant": ("import functools\nimport mfpc_casadi as mc\nfrom mfpc_casadi import plants\n"
                     "def study():\n    return plants.two_tanks(), {'C': mc.ConstantInput}, plants.cstr_scenario()\n",
                     "does not fit plant"),
+    "factory": ("import mfpc_casadi as mc\nfrom mfpc_casadi import plants\n"
+                "def pi_fast():\n    raise ValueError('kp must be positive, got -1')\n"
+                "def study():\n    return plants.two_tanks(), {'PI-fast': pi_fast}, plants.two_tanks_scenario(duration=5.0)\n",
+                "controller 'PI-fast': its factory raised ValueError: kp must be positive, got -1"),
+    "empty": ("import mfpc_casadi as mc\nfrom mfpc_casadi import plants\n"
+              "def study():\n    return plants.two_tanks(), {'C': mc.ConstantInput}, {}\n",
+              "no scenarios given"),
 }
 
 
