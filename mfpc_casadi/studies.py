@@ -17,6 +17,9 @@ re-tuned):
     -20 %, 0, +20 % (``plants.cstr().with_params(k0=..., dH=...)``). MFPC and iP know only
     their alphas, HEOL the nominal flat model, NMPC and LinearMPC the nominal model.
 
+In both, every controller sees only the present set-point (the MPCs run without set-point
+preview, as their ``knowledge`` column shows): the same information for all.
+
 ``mfpc-casadi reproduce`` runs both at a reduced size (:data:`REDUCED`) and, with ``--full``,
 at full size (:data:`FULL`; ``--seeds N`` sets the number of noise seeds of either). Each
 writes ``NAME.csv`` (one row per run, with the grid's axes as columns), ``NAME.md`` (summary
