@@ -3,8 +3,8 @@
 A stored run may be reused only for the very controller that made it. :func:`controller_hash`
 builds a description of a freshly built (not yet reset) controller — its class and everything it
 holds: frozen settings and loops (dataclasses, field by field), gains, arrays (values by
-``repr``, so ``0.1`` and ``0.1 + 1e-17`` differ), mappings (sorted), a model plant (its names,
-parameters, bounds and the CasADi expression of its ODE), CasADi expressions and functions, and
+``repr``: exact), mappings (sorted), a model plant (its names, parameters, bounds and its ODE's
+CasADi function, serialized: exact constants), CasADi expressions and functions, and
 Python functions (their code, constants, defaults and closure) — and hashes it. The same settings
 give the same hash in any process; any changed setting gives another.
 
@@ -142,14 +142,12 @@ def _describe_container(value, path: str, seen: tuple):
     if isinstance(value, Mapping):
         pairs = [[sub(k, f"{path} key"), sub(v, f"{path}[{k!r}]")] for k, v in value.items()]
         return {"dict": sorted(pairs, key=lambda kv: _sort_key(kv[0]))}
-    if isinstance(value, (ca.SX, ca.MX, ca.DM)):
-        return [type(value).__name__, str(value)]
+    if isinstance(value, ca.DM):
+        return ["DM", sub(np.array(value), path)]
+    if isinstance(value, (ca.SX, ca.MX)):  # printing rounds constants to 6 digits: serialize instead
+        return [type(value).__name__, _serialized(ca.Function("e", ca.symvar(value), [value]), path)]
     if isinstance(value, ca.Function):
-        try:
-            text = value.serialize()
-        except RuntimeError as err:  # e.g. a function of a plugin that cannot be serialized
-            raise Undescribable(f"{path} is a CasADi function that cannot be serialized ({err})") from None
-        return ["casadi.Function", hashlib.sha256(text.encode()).hexdigest()]
+        return ["casadi.Function", _serialized(value, path)]
     if isinstance(value, functools.partial):
         return ["partial", sub(value.func, f"{path}.func"), sub(value.args, f"{path}.args"),
                 sub(value.keywords, f"{path}.keywords")]
@@ -181,7 +179,8 @@ def _describe_object(value, path: str, sub):
     name = _qualified(type(value))
     if isinstance(value, Plant):
         return ["Plant", value.name, list(value.state_names), list(value.input_names), list(value.output_names),
-                sub(value.params, f"{path}.params"), sub(value.bounds, f"{path}.bounds"), str(value.xdot_sym)]
+                sub(value.params, f"{path}.params"), sub(value.bounds, f"{path}.bounds"),
+                _serialized(value.ode_function, f"{path}.ode_function")]
     if isinstance(value, types.ModuleType):
         return ["module", value.__name__]
     if dataclasses.is_dataclass(value):
@@ -191,6 +190,15 @@ def _describe_object(value, path: str, sub):
     if state is None:
         raise Undescribable(f"{path} is a {name}, which has neither dataclass fields nor attributes to describe")
     return ["object", name, {k: sub(v, f"{path}.{k}") for k, v in sorted(state.items())}]
+
+
+def _serialized(fn: ca.Function, path: str) -> str:
+    """SHA-256 of a CasADi function's serialization (exact constants, unlike its printout)."""
+    try:
+        text = fn.serialize()
+    except RuntimeError as err:  # e.g. a function of a plugin that cannot be serialized
+        raise Undescribable(f"{path} is a CasADi function that cannot be serialized ({err})") from None
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _filled(cell) -> bool:

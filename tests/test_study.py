@@ -355,3 +355,30 @@ def test_the_shipped_studies_and_experiments_give_every_controller_the_same_info
     built += [experiments.get(name).build()[1] for name in experiments.names()
               if name not in ("two_tanks-nn-nmpc", "two_tanks-greybox-nmpc")]
     assert len(built) > 20 and not [c.knowledge for c in built if PREVIEW_KNOWLEDGE in c.knowledge]
+
+
+def test_a_model_plant_differing_in_a_constant_of_its_ode_changes_the_hash():
+    from mfpc_casadi.fingerprints import controller_hash
+
+    def tank(leak):  # the constant is in the ODE, not a parameter; CasADi prints it rounded to 1
+        return mc.Plant("tank", ["h"], ["u"], {}, lambda x, u, p: {"h": u.u - leak * x.h}, bounds={"u": (0, 5)})
+
+    hashes = {controller_hash(mc.NMPC(model=tank(leak))) for leak in (1.0, 1.0 + 2**-52, 1.0)}
+    assert len(hashes) == 2
+
+
+def test_the_hash_is_the_same_in_another_process():
+    import os
+    import subprocess
+    import sys
+
+    from mfpc_casadi import experiments
+    from mfpc_casadi.fingerprints import controller_hash
+
+    names = ("two_tanks-mfpc", "two_tanks-heol", "two_tanks-nmpc", "cstr-lmpc", "cstr-pi")
+    code = ("import sys\nfrom mfpc_casadi import experiments\nfrom mfpc_casadi.fingerprints import controller_hash\n"
+            "for name in sys.argv[1:]:\n    print(controller_hash(experiments.get(name).build()[1]))\n")
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}  # another order of sets and dicts of strings
+    there = subprocess.run([sys.executable, "-c", code, *names], env=env, capture_output=True, text=True, check=True)
+    here = [controller_hash(experiments.get(name).build()[1]) for name in names]
+    assert there.stdout.split() == here and len(set(here)) == len(names)
