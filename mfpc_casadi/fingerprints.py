@@ -2,8 +2,8 @@
 
 A stored run may be reused only for the very controller that made it. :func:`controller_hash`
 builds a description of a freshly built (not yet reset) controller — its class and everything it
-holds: frozen settings and loops (dataclasses, field by field), gains, arrays (values by
-``repr``: exact), mappings (sorted), a model plant (its names, parameters, bounds and its ODE's
+holds: frozen settings and loops (dataclasses, field by field), gains (floats by ``repr``: exact),
+arrays (their bytes), mappings (sorted), a model plant (its names, parameters, bounds and its ODE's
 CasADi function, serialized: exact constants), CasADi expressions and functions, and
 Python functions (their code, constants, defaults and closure) — and hashes it. The same settings
 give the same hash in any process; any changed setting gives another.
@@ -133,7 +133,10 @@ def _describe_container(value, path: str, seen: tuple):
     """The description of a value that holds others (arrays, collections, objects)."""
     sub = functools.partial(describe, _seen=seen)
     if isinstance(value, np.ndarray):
-        return ["array", str(value.dtype), list(value.shape), sub(value.tolist(), path)]
+        if value.dtype.kind in "biufc":  # numbers: their bytes (exact, and fast for a long table)
+            digest = hashlib.sha256(np.ascontiguousarray(value).tobytes()).hexdigest()
+            return ["array", value.dtype.str, list(value.shape), digest]
+        return ["array", value.dtype.str, list(value.shape), sub(value.tolist(), path)]
     if isinstance(value, (list, tuple)):
         return [type(value).__name__, *(sub(v, f"{path}[{i}]") for i, v in enumerate(value))]
     if isinstance(value, Set):

@@ -256,6 +256,12 @@ def test_a_changed_setting_deep_in_a_controller_changes_its_hash():
     loops = list(TANKS_MFPC_LOOPS)
     other = [dataclasses.replace(loops[0], alpha=loops[0].alpha * 1.01)] + loops[1:]
     assert controller_hash(mc.MFPC(loops)) != controller_hash(mc.MFPC(other))
+    from mfpc_casadi.fingerprints import describe
+
+    a = np.array([1.0, 2.0])
+    assert describe(a) == describe(a.copy()) != describe(np.array([1.0, 2.0 + 2**-51]))
+    assert describe(a) != describe(a.astype(np.float32)) and describe(a) != describe(a.reshape(2, 1))
+    assert describe({"x", "y"}) == describe({"y", "x"}) and describe(0.1) != describe(0.1 + 2**-56)
 
 
 def test_a_corrupted_run_file_is_named_with_the_fix(tmp_path):
@@ -275,6 +281,8 @@ def test_a_run_file_without_a_controller_hash_is_run_again(tmp_path):
     first = mc.compare(plant, {"PI": pi_with(0.5)}, grid, store=tmp_path, progress=False)
     for path in (tmp_path / "runs").glob("*.json"):  # the format of older stores: the bare row
         path.write_text(json.dumps(json.loads(path.read_text())["row"]))
+    meta = json.loads((tmp_path / "study.json").read_text())
+    (tmp_path / "study.json").write_text(json.dumps({**meta, "controllers": ["PI"]}))  # and a list of names
     again = mc.compare(plant, {"PI": pi_with(0.5)}, grid, store=tmp_path, progress=False)
     assert again.reused_runs == 0
     same_table(first, again)
