@@ -117,7 +117,8 @@ def compact_summary(table, by: Sequence[str] = ("controller", "scenario"), extra
     Returns
     -------
     pandas.DataFrame
-        ``by``, ``runs``, ``diverged``, ``failed``, ``<y>.iae.median``, ``<u>.chattering``,
+        ``by``, ``knowledge`` (grouped by controller, where the table has it), ``runs``,
+        ``diverged``, ``failed``, ``<y>.iae.median``, ``<u>.chattering``,
         ``<u>.total_variation.median``, ``step_median_s.median``, then ``extra``.
 
     Examples
@@ -136,6 +137,9 @@ def compact_summary(table, by: Sequence[str] = ("controller", "scenario"), extra
     grouped = table.groupby(list(by), sort=False)
     out = pd.DataFrame({"runs": grouped.size(), "diverged": grouped["diverged"].sum().astype(int),
                         "failed": grouped["failed"].sum().astype(int)})
+    if "controller" in by and "knowledge" in table.columns:
+        # what each controller knows (a model, set-point preview) belongs beside its figures
+        out.insert(0, "knowledge", grouped["knowledge"].first())
     for col in compact_columns(table.columns, extra):
         if _is_flag(table[col]):
             out[col] = table[col].eq(True).groupby([table[b] for b in by], sort=False).sum().astype(int)

@@ -59,7 +59,7 @@ def test_a_study_file_runs_saves_the_comparison_and_prints_its_summary(tiny, tmp
     out = tmp_path / "out"
     assert main(["compare", str(tiny), "--seeds", "2", "--out", str(out)]) == 0
     stdout = capsys.readouterr().out
-    assert stdout.startswith("| controller | scenario | runs |") and "| PI | nabla=+0.20 |" in stdout
+    assert stdout.startswith("| controller | scenario | knowledge | runs |") and "| PI | nabla=+0.20 |" in stdout
     assert "tiny_study: 8 runs (0 diverged, 0 failed)" in stdout
     assert {"runs.csv", "summary.md", "overlay.png", "distributions.png"} <= {p.name for p in out.iterdir()}
     t = pd.read_csv(out / "runs.csv")
@@ -95,6 +95,7 @@ def test_a_store_resumes_and_runs_nothing_again(tiny, tmp_path, monkeypatch, cap
     store = tmp_path / "store"
     assert main(["compare", str(tiny), "--store", str(store), "--out", str(tmp_path / "a")]) == 0
     assert len(list((store / "runs").glob("*.json"))) == 4
+    assert f"; 0 of 4 runs reused from store {store};" in capsys.readouterr().out
     real_job, real_batch, kept = study.run_job, study.run_batch, []
 
     def counted_job(plant, factory, scenario, job, keep="metrics"):
@@ -109,6 +110,9 @@ def test_a_store_resumes_and_runs_nothing_again(tiny, tmp_path, monkeypatch, cap
     monkeypatch.setattr(study, "run_batch", counted_batch)
     assert main(["compare", str(tiny), "--store", str(store), "--out", str(tmp_path / "b")]) == 0
     assert kept == ["results", "results"]  # only the overlay figure's runs, one per controller
+    assert f"; 4 of 4 runs reused from store {store};" in capsys.readouterr().out
+    assert main(["compare", str(tiny), "--store", str(store), "--json", "--out", str(tmp_path / "c")]) == 0
+    assert json.loads(capsys.readouterr().out)["reused_runs"] == 4
     pd.testing.assert_frame_equal(_table(tmp_path / "a"), _table(tmp_path / "b"))
 
 
@@ -155,6 +159,13 @@ BAD_STUDIES = {
     "other_plant": ("import functools\nimport mfpc_casadi as mc\nfrom mfpc_casadi import plants\n"
                     "def study():\n    return plants.two_tanks(), {'C': mc.ConstantInput}, plants.cstr_scenario()\n",
                     "does not fit plant"),
+    "factory": ("import mfpc_casadi as mc\nfrom mfpc_casadi import plants\n"
+                "def pi_fast():\n    raise ValueError('kp must be positive, got -1')\n"
+                "def study():\n    return plants.two_tanks(), {'PI-fast': pi_fast}, plants.two_tanks_scenario(duration=5.0)\n",
+                "controller 'PI-fast': its factory raised ValueError: kp must be positive, got -1"),
+    "empty": ("import mfpc_casadi as mc\nfrom mfpc_casadi import plants\n"
+              "def study():\n    return plants.two_tanks(), {'C': mc.ConstantInput}, {}\n",
+              "no scenarios given"),
 }
 
 

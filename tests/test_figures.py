@@ -215,7 +215,8 @@ def test_compare_prints_a_compact_table_and_columns_adds_to_it(tmp_path, capsys)
     out = str(tmp_path / "out")
     assert main(["compare", str(path), "--out", out]) == 0
     header = capsys.readouterr().out.splitlines()[0]
-    assert header == ("| controller | scenario | runs | diverged | failed | h2.iae.median | u.total_variation.median "
+    assert header == ("| controller | scenario | knowledge | runs | diverged | failed | h2.iae.median "
+                      "| u.total_variation.median "
                       "| step_median_s.median |")
     assert main(["compare", str(path), "--out", out, "--columns", "h2.final_abs_error,u.saturation_fraction"]) == 0
     header = capsys.readouterr().out.splitlines()[0]
