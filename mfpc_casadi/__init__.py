@@ -31,6 +31,7 @@ from .constrained import (ConstrainedDesign, ConstrainedPlan, ConstrainedProblem
                           InputConstraints, graded_pieces)
 from .tuning import LoopTuning, ModelFreeTuning, TuningError, tune_model_free
 from .oscillation import Oscillation, OscillationError, OscillationSettings, OscillationWarning, detect_oscillation
+from .chattering import Chattering, ChatteringError, ChatteringSettings, ChatteringWarning, detect_chattering
 
 # Flatness and HEOL.
 from .flatness import FlatnessError, FlatSystem
@@ -83,6 +84,7 @@ __all__ = [
     "graded_pieces",
     "tune_model_free", "ModelFreeTuning", "LoopTuning", "TuningError",
     "detect_oscillation", "Oscillation", "OscillationSettings", "OscillationError", "OscillationWarning",
+    "detect_chattering", "Chattering", "ChatteringSettings", "ChatteringError", "ChatteringWarning",
     # flatness and HEOL
     "FlatSystem", "FlatnessError", "HEOL", "bezier_transition", "bezier_coefficients", "BezierTransition",
     "Reference", "ConstantReference", "PiecewiseReference", "setpoint_reference", "nominal_trajectory", "nominal_inputs",

@@ -39,6 +39,7 @@ import numpy as np
 
 from .controllers.base import BatchError, BatchObservation, Controller, batch_class
 from .interrupts import interrupt_guard, raise_if_interrupted
+from .chattering import warn_if_chattering
 from .oscillation import warn_if_oscillating
 from .plant import _JIT_CACHE, _KERNEL_CACHE, KERNEL_WIDTH, Plant
 from .result import Outcome, Result
@@ -78,7 +79,8 @@ def supports_batch(controller) -> bool:
 
 def simulate_batch(plant: Plant, make_controller: Callable[[], Controller], scenarios: Scenario | Sequence[Scenario],
                    seeds: Sequence[int | None] | None = None, on_error: str = "raise",
-                   jit: bool | None = None, oscillation_warning: bool = True) -> list[Result]:
+                   jit: bool | None = None, oscillation_warning: bool = True,
+                   chattering_warning: bool = True) -> list[Result]:
     """Run one fresh controller per scenario, all runs in one pass; the results in the scenarios' order.
 
     The same runs as :func:`~mfpc_casadi.simulate.simulate_many` (the same inputs and states to
@@ -112,6 +114,9 @@ def simulate_batch(plant: Plant, make_controller: Callable[[], Controller], scen
         either way.
     oscillation_warning : bool
         Warn once for each run that completes with an output in a sustained oscillation (as
+        :func:`~mfpc_casadi.simulate.simulate` does).
+    chattering_warning : bool
+        Warn once for each run that completes with a chattering input (as
         :func:`~mfpc_casadi.simulate.simulate` does).
 
     Returns
@@ -159,10 +164,11 @@ def simulate_batch(plant: Plant, make_controller: Callable[[], Controller], scen
         done = _run_group([runs[i] for i in rows], [controllers[i] for i in rows], providers[rows[0]], on_error, jit)
         for i, result in zip(rows, done):
             results[i] = result
-    if oscillation_warning:
-        for result in results:  # once per run, in the scenarios' order, as simulate_many would
-            if result.outcome.completed:
-                warn_if_oscillating(result, stacklevel=3)
+    for result in results:  # once per run, in the scenarios' order, as simulate_many would
+        if oscillation_warning and result.outcome.completed:
+            warn_if_oscillating(result, stacklevel=3)
+        if chattering_warning and result.outcome.completed:
+            warn_if_chattering(result, stacklevel=3)
     return results
 
 

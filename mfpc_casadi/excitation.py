@@ -582,7 +582,8 @@ def collect(plant: Plant, excitation: Excitation, scenario: Scenario, *, control
     _same_sample_time(excitation, scenario.sample_time)
     run = dataclasses.replace(scenario, duration=excitation.duration)
     played = PlayedInput(excitation) if controller is None else Dithered(controller, excitation)
-    result = simulate(plant, played, run, seed=seed)
+    # an excitation switches across its range on purpose (a PRBS is bang-bang): no chattering verdict
+    result = simulate(plant, played, run, seed=seed, chattering_warning=False)
     if not result.outcome.completed:
         raise ExcitationError(f"the data-collection run of {plant.name!r} did not complete: {result.status}; "
                               "narrow the excitation's range or shorten it")

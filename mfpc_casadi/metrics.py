@@ -67,12 +67,21 @@ class InputMetrics:
         ``sum |u_{k+1} - u_k|``.
     saturation_fraction : float or None
         Fraction of the intervals in which the requested input was cut by its bounds.
+    chattering : bool or None
+        The applied input chattered: large moves turning it back at more than a quarter of its
+        control instants (:meth:`Result.chattering <mfpc_casadi.result.Result.chattering>`);
+        None when the run did not complete.
+    chattering_fraction : float or None
+        Share of the control instants at which a move of at least a quarter of the input's span
+        turned it back (:mod:`mfpc_casadi.chattering`); None when the run did not complete.
     """
 
     min: float | None
     max: float | None
     total_variation: float | None
     saturation_fraction: float | None
+    chattering: bool | None = None
+    chattering_fraction: float | None = None
 
 
 @dataclass(frozen=True)
@@ -252,9 +261,9 @@ class Metrics:
     def flat(self) -> dict:
         """One flat row: labels, outcome, then ``<signal>.<metric>`` columns (``h2.iae``,
         ``h2.oscillating``, ``h2.oscillation_amplitude``, ``u.total_variation``,
-        ``u.saturation_fraction``, ``solver.failures``, ``step_median_s``, ...). The error figures
-        of a run that did not complete are ``inf`` (ranked last when sorting); its
-        ``<y>.oscillating`` is None (unknown)."""
+        ``u.saturation_fraction``, ``u.chattering``, ``u.chattering_fraction``, ``solver.failures``,
+        ``step_median_s``, ...). The error figures of a run that did not complete are ``inf``
+        (ranked last when sorting); its ``<y>.oscillating`` and ``<u>.chattering`` are None (unknown)."""
         worst = None if self.completed else math.inf
         row = {"experiment": self.experiment, "plant": self.plant, "controller": self.controller,
                "scenario": self.scenario, "knowledge": self.knowledge, "seed": self.seed, "status": self.status,
@@ -268,6 +277,8 @@ class Metrics:
         for u, m in self.inputs.items():
             row[f"{u}.total_variation"] = m.total_variation
             row[f"{u}.saturation_fraction"] = m.saturation_fraction
+            row[f"{u}.chattering"] = m.chattering
+            row[f"{u}.chattering_fraction"] = m.chattering_fraction
         violation = self.constraints.max_violation
         row["max_violation"] = violation if violation is not None else math.inf
         row.update({f"solver.{k}": v for k, v in self.solver.to_dict().items()})

@@ -14,6 +14,7 @@ from . import signals as sig
 from .files import atomic_path
 from .metrics import (ConstraintMetrics, InputMetrics, Metrics, OutputMetrics, RangeMetrics, SolverHealth,
                       TimingMetrics)
+from .chattering import Chattering, detect_chattering
 from .oscillation import Oscillation, detect_oscillation, final_window, oscillation_scale
 
 #: Fraction of the run (at its end) over which ``final_abs_error`` is averaged.
@@ -179,11 +180,17 @@ class Result:
     @property
     def status(self) -> str:
         """One line: ``"ok"``, ``"diverged at t = ...: why"``, ``"failed at t = ...: why"``, or
-        ``"ok with solver trouble: 3 of 400 solves failed, ..."``."""
+        ``"ok with solver trouble: 3 of 400 solves failed, ..."``; a completed run whose inputs
+        chatter (:meth:`chattering`) adds ``"input chattering: u"``: ``"ok, input chattering: u"``
+        or ``"ok with solver trouble: ...; input chattering: u"``."""
         if not self.outcome.completed:
             return self.outcome.describe()
         trouble = self.solver_health().describe()
-        return f"ok with solver trouble: {trouble}" if trouble else "ok"
+        status = f"ok with solver trouble: {trouble}" if trouble else "ok"
+        chattering = [u for u, c in self.chattering().items() if c is not None and c.chattering]
+        if chattering:
+            status += f"{'; ' if trouble else ', '}input chattering: {', '.join(chattering)}"
+        return status
 
     @property
     def ok(self) -> bool:
@@ -289,7 +296,9 @@ class Result:
         (None: an integral over the part before the trouble would flatter it) and says so in its
         ``outcome``. ``constraints`` covers the true states and the *requested* inputs against
         their bounds; ``inputs[u].saturation_fraction`` is the fraction of the run's intervals in
-        which the request was saturated. ``outputs[y].oscillating`` says whether the output ends in
+        which the request was saturated, ``inputs[u].chattering`` whether it chattered
+        (:meth:`chattering`; None for a run that did not complete) and ``chattering_fraction``
+        its share of control instants with a large reversal. ``outputs[y].oscillating`` says whether the output ends in
         a sustained oscillation (:meth:`oscillations`; None for a run too short to tell or that did
         not complete), with its amplitude and period when it does. ``solver`` counts solves,
         failures, fallbacks and target failures (all zero for a controller that solves nothing).
@@ -357,6 +366,32 @@ class Result:
             out[y] = detect_oscillation(self.t[k:], self.errors[k:, j], scale=scale)
         return out
 
+    def chattering(self) -> dict[str, Chattering | None]:
+        """Per input, whether the applied input chatters: large moves that turn it back at more
+        than a quarter of its control instants.
+
+        :func:`~mfpc_casadi.chattering.detect_chattering` on the applied input over the run's
+        intervals (the ones ``saturation_fraction`` counts), judged against its bound span (or its
+        range over the run where a bound is infinite). None for every input of a run that did
+        not complete (its samples stop at the trouble).
+
+        Examples
+        --------
+        >>> import mfpc_casadi as mc
+        >>> from mfpc_casadi import plants
+        >>> res = mc.simulate(plants.two_tanks(), mc.PI([mc.PILoop("h2", "u", kp=0.3, ti=15.0)]),
+        ...                   plants.two_tanks_scenario())
+        >>> res.chattering()["u"].chattering
+        False
+        """
+        return {u: self._input_chattering(j) for j, u in enumerate(self.input_names)}
+
+    def _input_chattering(self, j: int) -> Chattering | None:
+        if not self.outcome.completed:
+            return None
+        b = None if self.input_bounds is None else (float(self.input_bounds[0][j]), float(self.input_bounds[1][j]))
+        return detect_chattering(self.u[:-1, j], b)
+
     def saturation_fractions(self) -> dict[str, float | None]:
         """Per input, the fraction of the run's intervals in which the requested input was cut by
         its bounds (``metrics().inputs[u].saturation_fraction``)."""
@@ -384,6 +419,9 @@ class Result:
         with np.errstate(invalid="ignore"):
             saturated = np.abs(requested - applied) > SATURATION_TOL * np.maximum(1.0, np.abs(applied))
         out["saturation_fraction"] = _num(np.sum(saturated & ran) / ran.sum()) if ran.any() else None
+        chattering = self._input_chattering(j)
+        out["chattering"] = None if chattering is None else chattering.chattering
+        out["chattering_fraction"] = None if chattering is None else _num(chattering.fraction)
         return out
 
     def dropouts(self) -> dict[str, int]:

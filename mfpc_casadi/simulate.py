@@ -31,6 +31,7 @@ from . import signals as sig
 from .controllers.base import ControlSetup, Controller, Observation
 from .interrupts import interrupt_guard, raise_if_interrupted
 from .limits import magnitude_limits, plausible_range
+from .chattering import warn_if_chattering
 from .oscillation import warn_if_oscillating
 from .plant import Plant
 from .result import Outcome, Result
@@ -315,7 +316,7 @@ def _assemble(run: _Run, controller: Controller, log: _Log, outcome: Outcome) ->
 
 
 def simulate(plant: Plant, controller: Controller, scenario: Scenario, seed: int | None = 0,
-             on_error: str = "raise", oscillation_warning: bool = True) -> Result:
+             on_error: str = "raise", oscillation_warning: bool = True, chattering_warning: bool = True) -> Result:
     """Run ``controller`` in closed loop on the scenario's true plant.
 
     At each sample ``t_k = k Ts`` the engine measures the true outputs plus noise, calls
@@ -343,6 +344,10 @@ def simulate(plant: Plant, controller: Controller, scenario: Scenario, seed: int
         a controlled output in a sustained oscillation, a limit cycle that ``status`` (``"ok"``)
         does not show (:meth:`Result.oscillations <mfpc_casadi.result.Result.oscillations>`;
         ``metrics().outputs[y].oscillating`` says it either way).
+    chattering_warning : bool
+        Warn (:class:`~mfpc_casadi.chattering.ChatteringWarning`) when the run completes with an
+        input that chatters (:meth:`Result.chattering <mfpc_casadi.result.Result.chattering>`;
+        ``status`` and ``metrics().inputs[u].chattering`` say it either way).
 
     Returns
     -------
@@ -377,12 +382,14 @@ def simulate(plant: Plant, controller: Controller, scenario: Scenario, seed: int
         raise error
     if oscillation_warning and outcome.completed:
         warn_if_oscillating(result, stacklevel=3)  # points at the caller of simulate
+    if chattering_warning and outcome.completed:
+        warn_if_chattering(result, stacklevel=3)
     return result
 
 
 def _run_one(args):
-    plant, make_controller, scenario, seed, oscillation_warning = args
-    return simulate(plant, make_controller(), scenario, seed=seed, oscillation_warning=oscillation_warning)
+    plant, make_controller, scenario, seed, warn = args
+    return simulate(plant, make_controller(), scenario, seed=seed, oscillation_warning=warn, chattering_warning=warn)
 
 
 def simulate_many(
@@ -392,6 +399,7 @@ def simulate_many(
     seeds: Sequence[int] | None = None,
     executor: Executor | None = None,
     oscillation_warning: bool = True,
+    chattering_warning: bool = True,
 ) -> list[Result]:
     """Run one fresh controller per scenario; results come back in the scenarios' order.
 
@@ -412,6 +420,8 @@ def simulate_many(
     oscillation_warning : bool
         Warn for each run that ends in a sustained oscillation (see :func:`simulate`), here
         once the runs are back (also for runs made in a process pool).
+    chattering_warning : bool
+        Warn for each run with a chattering input (see :func:`simulate`), also once the runs are back.
 
     Examples
     --------
@@ -427,8 +437,9 @@ def simulate_many(
         raise ValueError(f"{len(seeds)} seeds for {len(scenarios)} scenarios")
     jobs = [(plant, make_controller, sc, sd, False) for sc, sd in zip(scenarios, seeds)]
     results = [_run_one(job) for job in jobs] if executor is None else list(executor.map(_run_one, jobs))
-    if oscillation_warning:
-        for result in results:  # here, not in the workers: the warnings point at the caller
-            if result.outcome.completed:
-                warn_if_oscillating(result, stacklevel=3)
+    for result in results:  # here, not in the workers: the warnings point at the caller
+        if oscillation_warning and result.outcome.completed:
+            warn_if_oscillating(result, stacklevel=3)
+        if chattering_warning and result.outcome.completed:
+            warn_if_chattering(result, stacklevel=3)
     return results

@@ -34,6 +34,7 @@ from typing import Callable, Mapping, Sequence
 from .batch import simulate_batch, supports_batch
 from .controllers.base import Controller
 from .files import atomic_write_text
+from .chattering import ChatteringWarning
 from .oscillation import OscillationWarning
 from .plant import Plant
 from .result import Result
@@ -135,8 +136,8 @@ def run_job(plant: Plant, factory: Callable[[], Controller], scenario: Scenario,
 
     A run that fails — the controller raises, at reset or later — is a row with ``failed`` set
     and the reason in ``status``; it never stops the study. A run that ends in a sustained
-    oscillation does not warn (its row's ``<y>.oscillating`` says it; :func:`compare` warns
-    once for the whole study).
+    oscillation or with a chattering input does not warn (its row's ``<y>.oscillating`` and
+    ``<u>.chattering`` say it; :func:`compare` warns once for the whole study).
 
     Parameters
     ----------
@@ -153,7 +154,8 @@ def run_job(plant: Plant, factory: Callable[[], Controller], scenario: Scenario,
     """
     base = {"controller": job.controller, "scenario": job.scenario, "seed": job.seed}
     try:
-        result = simulate(plant, factory(), scenario, seed=job.seed, on_error="record", oscillation_warning=False)
+        result = simulate(plant, factory(), scenario, seed=job.seed, on_error="record", oscillation_warning=False,
+                          chattering_warning=False)
     except Exception as err:  # noqa: BLE001 - recorded: a study goes on
         return {**base, "ok": False, "diverged": False, "failed": True,
                 "status": f"failed before the run: {type(err).__name__}: {err}"}, None
@@ -182,7 +184,7 @@ def run_batch(plant: Plant, factory: Callable[[], Controller], scenarios: Sequen
     """
     try:
         results = simulate_batch(plant, factory, list(scenarios), seeds=[j.seed for j in jobs], on_error="record",
-                                 oscillation_warning=False)
+                                 oscillation_warning=False, chattering_warning=False)
     except Exception:  # noqa: BLE001 - each run then gets its own outcome (or failed row) from run_job
         return [run_job(plant, factory, sc, job, keep) for sc, job in zip(scenarios, jobs)]
     out = []
@@ -289,6 +291,9 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
         does not show), with their count per controller; the runs themselves do not warn (a
         study of thousands of runs would print thousands), their ``<y>.oscillating`` columns say
         which.
+    ChatteringWarning
+        Once, when some runs complete with a chattering input (status ``ok, input chattering``),
+        with their count per controller; their ``<u>.chattering`` columns say which.
     """
     if keep not in KEEP:
         raise StudyError(f"keep must be one of {KEEP}, got {keep!r}")
@@ -324,6 +329,7 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
     cmp = Comparison.from_rows([rows[j] for j in jobs], results={j: results[j] for j in jobs if j in results},
                                plant_name=plant.name)
     _warn_oscillating_runs(cmp)
+    _warn_chattering_runs(cmp)
     return cmp
 
 
@@ -345,6 +351,26 @@ def _warn_oscillating_runs(cmp: "Comparison") -> None:
         f"'ok' does not show; the table's {', '.join(f'{y}.oscillating' for y in outputs)} "
         f"column{'s say' if len(outputs) > 1 else ' says'} which runs (see Result.oscillations), the summary counts "
         "them per group", OscillationWarning, stacklevel=3)
+
+
+def _warn_chattering_runs(cmp: "Comparison") -> None:
+    """One :class:`~mfpc_casadi.chattering.ChatteringWarning` for all the runs of a study with a
+    chattering input (none when no run has one)."""
+    t = cmp.table
+    columns = cmp.chattering_columns()
+    if not columns or t.empty:
+        return
+    flagged = t[columns].eq(True).any(axis=1)
+    if not flagged.any():
+        return
+    per = t.loc[flagged, "controller"].value_counts(sort=False)
+    inputs = [c[: -len(".chattering")] for c in columns if t[c].eq(True).any()]
+    warnings.warn(
+        f"compare on {cmp.plant_name}: {int(flagged.sum())} of {len(t)} runs complete with input "
+        f"{', '.join(inputs)} chattering ({', '.join(f'{c}: {n}' for c, n in per.items())}): large moves that turn "
+        f"the input back at more than a quarter of its control instants; the table's "
+        f"{', '.join(f'{u}.chattering' for u in inputs)} column{'s say' if len(inputs) > 1 else ' says'} which runs "
+        "(see Result.chattering), the summary counts them per group", ChatteringWarning, stacklevel=3)
 
 
 def _tasks(controllers, jobs) -> list[tuple[str, list[Job]]]:
@@ -433,6 +459,10 @@ class Comparison:
         """The ``<output>.oscillating`` columns (True: the run ends in a sustained oscillation)."""
         return [c for c in self.table.columns if c.endswith(".oscillating")]
 
+    def chattering_columns(self) -> list[str]:
+        """The ``<input>.chattering`` columns (True: the run's input chattered)."""
+        return [c for c in self.table.columns if c.endswith(".chattering")]
+
     def saturation_columns(self) -> list[str]:
         """The ``<input>.saturation_fraction`` columns."""
         return [c for c in self.table.columns if c.endswith(".saturation_fraction")]
@@ -446,7 +476,9 @@ class Comparison:
         A diverged run's errors are ``inf``, so a group with one has an infinite mean and worst
         (and a NaN std): a bad run is never averaged away. The median and the ``diverged``
         count say how typical it was. With ``diagnostics``, ``<y>.oscillating`` counts the runs
-        whose output ``y`` ends in a sustained oscillation (a limit cycle), and
+        whose output ``y`` ends in a sustained oscillation (a limit cycle), ``<u>.chattering``
+        those whose input ``u`` chattered (:meth:`Result.chattering
+        <mfpc_casadi.result.Result.chattering>`), and
         ``<u>.saturation_fraction.mean`` / ``.worst`` say how often input ``u`` was cut by its
         bounds (a bang-bang input is saturated most of the time).
 
@@ -457,7 +489,7 @@ class Comparison:
         columns : sequence of str, optional
             Metric columns (default: :meth:`error_columns`).
         diagnostics : bool
-            Add the oscillation counts and the saturation fractions after the counts of runs.
+            Add the oscillation and chattering counts and the saturation fractions after the counts of runs.
         """
         import pandas as pd
 
@@ -475,6 +507,9 @@ class Comparison:
         oscillation = self.oscillation_columns()
         if oscillation:  # True/False/None (unknown) in an object column: count the runs known to oscillate
             table = table.join(t[oscillation].eq(True).groupby(keys, sort=False).sum())
+        chattering = self.chattering_columns()
+        if chattering:  # the same for the runs known to chatter
+            table = table.join(t[chattering].eq(True).groupby(keys, sort=False).sum())
         table = table.join(stats)
         saturation = [c for c in self.saturation_columns() if c not in cols]
         if saturation:
@@ -495,7 +530,7 @@ class Comparison:
         columns : sequence of str, optional
             Metric columns (default: :meth:`error_columns`).
         diagnostics : bool
-            With the oscillation counts and saturation fractions (:meth:`summary`).
+            With the oscillation and chattering counts and saturation fractions (:meth:`summary`).
         """
         from .summary import markdown_table
 
