@@ -20,18 +20,24 @@ count the same intervals):
    like a held input flipping at each control instant, and is judged so.)
 3. **large reversals**: a move that goes against the move before it (the input turns back) and
    is at least ``move_size`` (a quarter) of the input's ``span``: the bound span where both
-   bounds are finite, else the input's own range over the run (``max - min``; a spike widens it,
-   which can only hide chattering, never invent it).
+   bounds are finite; with one finite bound, the farthest the input went from it; else the
+   input's own range over the run (:func:`input_span`; a spike widens the last two, which can
+   only hide chattering, never invent it). Without any bound, an input that only holds a level
+   has a range made of its noise: give it bounds for a verdict against them.
 4. **chattering** when the large reversals are more than ``max_fraction`` (a quarter) of the
    control instants and at least ``min_reversals``: ``chattering_fraction`` is that share.
 
 Why there: the line sits between what the shipped experiments do and what the over-tuned loops
 do, with a factor of 2 on either side. Measured (seed 0, ``mfpc-casadi list``): no shipped run
 exceeds 0.12 (``cstr-mfpc2``'s ``Tc``, which rings for six control periods after the inlet-flow
-step, 6 of 50 instants, then settles: a transient, not chattering); every other run is at 0.04
+step, 6 of 49 instants, then settles: a transient, not chattering); every other run is at 0.02
 or less, including the busy pump of ``two_tanks-mfpc2`` (0.0005: input total variation 719 over
 400 s, but its moves are noise of a few % of its range, which ``total_variation`` reports, not
-bang-bang); the Van der Pol loop above is at 0.54 (0.48 with noise 0.0005). For white noise on
+bang-bang); the Van der Pol loop above is at 0.54 (0.48 with noise 0.0005). What the flag does
+not call chattering: an input that rests on one bound and leaves it in spikes (an order-2 MFPC
+of 1-s window on the noisy tanks: at 0 for 63 % of the run, spikes up to 12, fraction 0.09), which
+``saturation_fraction`` and ``total_variation`` report; and a slow limit cycle between the bounds
+(``van_der_pol-ip-order1``: 0.0001), which the oscillation flag reports. For white noise on
 an input (no loop), the fraction passes 0.25 when its standard deviation reaches 0.17 of the
 span (0.07 at 0.1, 0 at 0.05): an input that is mostly noise at the scale of its range.
 
@@ -137,8 +143,14 @@ class Chattering:
 
 
 def input_span(u, bounds: tuple[float, float] | None = None) -> float:
-    """The size an input's moves are judged against: its bound span where both bounds are finite,
-    else its range over the run (0 for a constant input).
+    """The size an input's moves are judged against.
+
+    Its bound span where both bounds are finite; with one finite bound (a pump's ``u >= 0``) the
+    farthest the input went from it over the run; without bounds its range over the run (0 for a
+    constant input). (The range alone would make a noisy input that only holds a level look all
+    noise: in a 10-s PI run of the tanks at their set-point the pump's range, 0.22, is its noise,
+    and a quarter of its instants would count as chattering; it delivers up to 0.99 above its
+    bound, and none do.)
 
     Parameters
     ----------
@@ -153,14 +165,22 @@ def input_span(u, bounds: tuple[float, float] | None = None) -> float:
 
     Examples
     --------
-    >>> input_span([0.0, 3.0, 1.0], (-5.0, 5.0)), input_span([0.0, 3.0, 1.0], (0.0, float("inf")))
-    (10.0, 3.0)
+    >>> u = [1.0, 3.0, 2.0]
+    >>> input_span(u, (-5.0, 5.0)), input_span(u, (0.0, float("inf"))), input_span(u), input_span(u, (-math.inf, 4.0))
+    (10.0, 3.0, 2.0, 3.0)
     """
-    if bounds is not None and all(math.isfinite(b) for b in bounds) and bounds[1] > bounds[0]:
-        return float(bounds[1] - bounds[0])
     v = np.asarray(u, dtype=float)
     v = v[np.isfinite(v)]
-    return float(np.ptp(v)) if v.size else 0.0
+    lo, hi = (-math.inf, math.inf) if bounds is None else (float(bounds[0]), float(bounds[1]))
+    if math.isfinite(lo) and math.isfinite(hi) and hi > lo:
+        return hi - lo
+    if not v.size:
+        return 0.0
+    if math.isfinite(lo):
+        return float(np.max(v) - lo)
+    if math.isfinite(hi):
+        return float(hi - np.min(v))
+    return float(np.ptp(v))
 
 
 def detect_chattering(u, bounds: tuple[float, float] | None = None,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import mfpc_casadi as mc
-from mfpc_casadi import plants
+from mfpc_casadi import experiments, plants
 
 BOUNDS = (-5.0, 5.0)
 
@@ -53,10 +53,10 @@ def test_steps_and_small_noise_are_not_chattering():
     steps = np.repeat([0.0, 2.0, 1.0, 3.0, -1.0], 200)  # one large reversal (3 -> -1): not a pattern
     ch = mc.detect_chattering(steps, BOUNDS)
     assert not ch.chattering and ch.reversals == 1 and ch.samples_per_period == 200, ch
-    # against its own range (4: no upper bound) 2 -> 1 and 1 -> 3 turn back by a quarter too: 3 of
+    # against its reach above its one bound (3) 2 -> 1 and 1 -> 3 turn back by a quarter too: 3 of
     # the 4 instants (a held schedule moves every 200 samples), and 3 reversals are not a pattern
     ch = mc.detect_chattering(steps, (0.0, math.inf))
-    assert ch.span == 4.0 and ch.reversals == 3 and ch.control_instants == 4 and not ch.chattering
+    assert ch.span == 3.0 and ch.reversals == 3 and ch.control_instants == 4 and not ch.chattering
     for u, bounds in ((steps + 0.01 * rng.standard_normal(steps.size), None),  # judged against its own range
                       (1.0 + 0.5 * rng.standard_normal(4000), BOUNDS)):       # noise std 5 % of the span
         ch = mc.detect_chattering(u, bounds)
@@ -72,6 +72,18 @@ def test_white_noise_crosses_the_line_near_a_sixth_of_the_span():
     high = mc.detect_chattering(2.5 * rng.standard_normal(4000), BOUNDS)  # a quarter
     assert not low.chattering and 0.03 < low.fraction < 0.12
     assert high.chattering and high.fraction > 0.3
+
+
+def test_a_noisy_input_holding_a_level_above_its_one_bound_is_not_chattering():
+    # the pump of a PI at the tanks' set-point: its 10-s range (0.22) is its noise; judged against
+    # its range alone a quarter of its instants would count, against its reach above u >= 0 none
+    res = mc.simulate(plants.two_tanks(), mc.PI([mc.PILoop("h2", "u", kp=0.5, ti=20.0)]),
+                      plants.two_tanks_scenario(duration=10.0, nabla=0.0))
+    u = res.u[:-1, 0]
+    assert np.ptp(u) < 0.3 < 0.9 < u.max()
+    assert mc.detect_chattering(u).fraction > 0.25                     # no bounds: the range is noise
+    ch = res.chattering()["u"]
+    assert ch.span == u.max() and ch.reversals == 0 and res.status == "ok"
 
 
 def test_a_slow_limit_cycle_switching_at_irregular_samples_is_not_chattering():
@@ -168,3 +180,32 @@ def test_compare_warns_once_and_counts_the_chattering_runs():
     summary = cmp.summary().set_index("controller")
     assert summary.loc["over-tuned", "u.chattering"] == 2 and summary.loc["order 1", "u.chattering"] == 0
     assert "u.chattering" in cmp.to_markdown()
+
+
+# ------------------------------------------------------------------------- shipped experiments
+
+#: Shipped experiments whose own tests assert a status of "ok" (which a chattering input would
+#: change) or ``inputs[u].chattering is False``: tests/test_mfpc_experiments.py,
+#: test_mfpc2_experiments.py, test_heol.py, test_nmpc.py, test_linear_mpc.py,
+#: test_learned_experiments.py. The paper-literal CSTR diverges (no verdict). Every other
+#: experiment, including any added later, is run here.
+COVERED_ELSEWHERE = {
+    "cstr-mfpc", "two_tanks-mfpc", "two_tanks-ip", "cstr-mfpc2", "two_tanks-mfpc2", "two_tanks-mfpc2-constrained",
+    "van_der_pol-ip-order1", "van_der_pol-mfpc-tuned", "cstr-heol", "two_tanks-heol", "cstr-nmpc",
+    "cstr-nmpc-no-disturbance-model", "two_tanks-nmpc", "cstr-lmpc", "cstr-lmpc-no-disturbance-model",
+    "two_tanks-lmpc", "two_tanks-nn-nmpc", "cstr-mfpc-paper-literal",
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(set(experiments.names()) - COVERED_ELSEWHERE))
+def test_no_shipped_experiment_chatters(name):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", mc.ChatteringWarning)
+        res = experiments.run(name)
+    assert res.status == "ok"
+    assert all(m.chattering is False and m.chattering_fraction < 0.05 for m in res.metrics().inputs.values())
+
+
+def test_the_covered_list_names_real_experiments():
+    assert COVERED_ELSEWHERE <= set(experiments.names())

@@ -39,7 +39,7 @@ def test_the_neural_model_knows_nothing_of_the_tanks_and_predicts_them():
 
 
 def test_nn_nmpc_tracks_every_setpoint_step_offset_free_within_the_levels(nn_run):
-    assert nn_run.outcome.completed
+    assert nn_run.outcome.completed and nn_run.status == "ok"  # no solver trouble, no chattering
     finals = nn_run.metrics().outputs["h2"].segment_final_abs_errors
     assert len(finals) == 4 and max(finals) <= 0.05, finals
     assert nn_run.x.min() >= 0.0 and nn_run.x.max() <= 10.0 and nn_run.u.min() >= 0.0

@@ -139,7 +139,7 @@ def test_constrained_first_move_matches_python_control_on_the_tanks():
 def test_cstr_lmpc_is_offset_free_after_the_inlet_flow_step():
     res = experiments.run("cstr-lmpc")
     m = res.metrics().to_dict()
-    assert res.ok and res.metrics().to_dict()["solver"] == {"solves": 50, "failures": 0, "fallbacks": 0, "target_failures": 0}
+    assert res.status == "ok" and res.metrics().to_dict()["solver"] == {"solves": 50, "failures": 0, "fallbacks": 0, "target_failures": 0}
     assert m["outputs"]["c"]["final_abs_error"] < 1e-3
     assert m["outputs"]["h"]["final_abs_error"] < 1e-3
     # the disturbance was felt (the loop did work), and the F disturbance estimate moved

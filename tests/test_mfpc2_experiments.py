@@ -40,6 +40,8 @@ def test_order_two_mfpc_beats_order_one_by_30_percent_on_the_paper_tanks(order1,
             assert 0.0 <= m2.states[level].min and m2.states[level].max <= 10.0
         assert m2.inputs["u"].min >= 0.0
         assert m2.outputs["h2"].oscillating is False
+        # a busy pump (the derivative term passes the noise on), not a chattering one
+        assert m2.inputs["u"].chattering is False and m2.inputs["u"].chattering_fraction < 0.01
 
 
 def test_constrained_order_two_mfpc_is_not_worse_than_clipping(order2):
@@ -49,6 +51,7 @@ def test_constrained_order_two_mfpc_is_not_worse_than_clipping(order2):
         # the order-2 plan asks for u < 0 after each set-point drop: the bound is active
         assert clipped.metrics().inputs["u"].saturation_fraction > 0.0
         assert inside.metrics().outputs["h2"].iae <= clipped.metrics().outputs["h2"].iae
+        assert inside.status == "ok" and inside.metrics().inputs["u"].chattering is False
 
 
 def test_the_van_der_pol_limit_cycle_is_flagged_and_the_tuned_loop_fixes_it():
@@ -57,8 +60,11 @@ def test_the_van_der_pol_limit_cycle_is_flagged_and_the_tuned_loop_fixes_it():
     m = cycle.metrics()
     assert cycle.status == "ok" and m.outputs["x"].oscillating is True
     assert m.inputs["u"].saturation_fraction > 0.3  # bang-bang between -5 and 5
+    # a limit cycle of period 3 (300 samples), not chattering: a few reversals per cycle
+    assert m.inputs["u"].chattering is False and m.inputs["u"].chattering_fraction < 0.01
     fixed = experiments.run("van_der_pol-mfpc-tuned").metrics()
-    assert fixed.ok and fixed.outputs["x"].oscillating is False
+    assert fixed.ok and fixed.outputs["x"].oscillating is False and fixed.status == "ok"
+    assert fixed.inputs["u"].chattering is False
     assert max(fixed.outputs["x"].segment_final_abs_errors) < 1e-3
     assert fixed.outputs["x"].iae < 0.2 * m.outputs["x"].iae
 
@@ -69,3 +75,6 @@ def test_an_order_two_concentration_loop_halves_the_cstr_error():
     assert one.ok and two.ok
     assert two.outputs["c"].iae <= 0.5 * one.outputs["c"].iae
     assert two.outputs["c"].final_abs_error < 1e-4 and two.outputs["h"].final_abs_error < 1e-6
+    # Tc rings for six control periods after the step (6 of 49 instants), then settles: not chattering
+    assert two.status == "ok" and two.inputs["Tc"].chattering is False
+    assert 0.1 < two.inputs["Tc"].chattering_fraction < 0.15

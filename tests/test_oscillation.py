@@ -268,7 +268,9 @@ def test_compare_warns_once_and_its_tables_show_oscillation_and_saturation():
     assert s["u.saturation_fraction.mean"].tolist() == pytest.approx(sat.mean().tolist())
     assert s["u.saturation_fraction.worst"].tolist() == pytest.approx(sat.max().tolist())
     md = cmp.to_markdown(by=("controller",), columns=["x.iae"])
-    assert md.splitlines()[0].startswith("| controller | runs | diverged | failed | x.oscillating | x.iae.mean |")
+    assert s["u.chattering"].tolist() == [0, 0, 0, 0]  # a limit cycle switches every 1.5 time units: no chattering
+    assert md.splitlines()[0].startswith("| controller | runs | diverged | failed | x.oscillating | u.chattering | "
+                                         "x.iae.mean |")
     assert "u.saturation_fraction.worst" in md.splitlines()[0]
     assert "x.oscillating" not in cmp.summary(diagnostics=False)
 

@@ -74,7 +74,9 @@ def test_metrics_json_keys_and_final_error_definition():
     assert set(m) >= {"experiment", "plant", "controller", "outputs", "inputs", "states", "constraints", "timing"}
     assert set(m["outputs"]["c"]) == {"iae", "ise", "max_abs_error", "final_abs_error", "oscillating",
                                       "oscillation_amplitude", "oscillation_period"}
-    assert set(m["inputs"]["Tc"]) == {"min", "max", "total_variation", "saturation_fraction"}
+    assert set(m["inputs"]["Tc"]) == {"min", "max", "total_variation", "saturation_fraction", "chattering",
+                                      "chattering_fraction"}
+    assert m["inputs"]["Tc"]["chattering"] is False and m["inputs"]["Tc"]["chattering_fraction"] == 0.0  # held
     e = np.abs(res.y_true[:, 2] - res.setpoints[:, 2])
     tail = int(round(0.05 * e.size))
     assert m["outputs"]["h"]["final_abs_error"] == pytest.approx(np.mean(e[-tail:]))
