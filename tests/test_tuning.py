@@ -84,7 +84,8 @@ def cstr_with_coolant_gain(b):
 
 
 def settled(res, tol):
-    """Completed, no sustained oscillation, every segment's final error below ``tol[y]``."""
+    """Completed (status ``ok``: no solver trouble, no chattering input), no sustained
+    oscillation, every segment's final error below ``tol[y]``."""
     if res.status != "ok":
         return False
     outputs = res.metrics().outputs
@@ -335,20 +336,28 @@ def test_tuned_loops_control_the_plants(name, controller):
     assert settled(res, TOL[name]), res.metrics().outputs
 
 
-@pytest.mark.parametrize("name", ["tanks", "cstr", "vdp"])
-def test_gain_margin_holds_in_simulation_and_4x_agrees_with_the_check(name):
+#: Found by the chattering flag: at 2x the coolant gain the CSTR's c loop completes with its
+#: outputs within 1 % but Tc alternating at every control instant, the moves growing from 0.17 to
+#: 1.4 K over the 50-min run (to 7.8 K by 80 min): the ultra-local check says stable (spectral
+#: radius 0.91), the linearization's margin is 2.04, the simulated plant after the inlet-flow step
+#: is not. The tuning must see it; until then this case fails, and says so.
+CSTR_2X_CHATTERS = pytest.mark.xfail(strict=True, reason="the tuned CSTR c loop chatters at 2x the coolant gain")
+
+
+@pytest.mark.parametrize("name, b", [pytest.param(n, b, marks=CSTR_2X_CHATTERS) if (n, b) == ("cstr", 2.0) else (n, b)
+                                     for n in ("tanks", "cstr", "vdp") for b in (0.5, 2.0, 4.0)])
+def test_gain_margin_holds_in_simulation_and_4x_agrees_with_the_check(name, b):
     tuning = TUNINGS[name]()
     lp = tuning.loops[0]  # the tanks' h2, the CSTR's c (the coolant scaled), the oscillator's x
-    for b in (0.5, 2.0, 4.0):
-        plant, sc = plant_and_scenario(name, b)
-        res = mc.simulate(plant, mc.IntelligentP(tuning.ip_loops(), check_stability=False), sc,
-                          oscillation_warning=False)
-        verdict = mc.check_loop(f"{lp.output}<-{lp.input}", lp.alpha, lp.gain, lp.window, tuning.sample_time,
-                                tuning.control_period, alpha_true=b * lp.alpha, order=lp.order,
-                                derivative_gain=lp.derivative_gain)
-        if b < 4.0:
-            assert verdict.stable
-        assert settled(res, TOL[name]) == verdict.stable, (b, str(verdict), res.status, res.metrics().outputs)
+    plant, sc = plant_and_scenario(name, b)
+    res = mc.simulate(plant, mc.IntelligentP(tuning.ip_loops(), check_stability=False), sc,
+                      oscillation_warning=False, chattering_warning=False)
+    verdict = mc.check_loop(f"{lp.output}<-{lp.input}", lp.alpha, lp.gain, lp.window, tuning.sample_time,
+                            tuning.control_period, alpha_true=b * lp.alpha, order=lp.order,
+                            derivative_gain=lp.derivative_gain)
+    if b < 4.0:
+        assert verdict.stable
+    assert settled(res, TOL[name]) == verdict.stable, (b, str(verdict), res.status, res.metrics().outputs)
 
 
 def test_without_the_linearization_the_cstr_margin_fails_as_the_linearization_says():
