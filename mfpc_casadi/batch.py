@@ -37,9 +37,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from .chattering import warn_if_chattering
 from .controllers.base import BatchError, BatchObservation, Controller, batch_class
 from .interrupts import interrupt_guard, raise_if_interrupted
-from .chattering import warn_if_chattering
 from .oscillation import warn_if_oscillating
 from .plant import _JIT_CACHE, _KERNEL_CACHE, KERNEL_WIDTH, Plant
 from .result import Outcome, Result

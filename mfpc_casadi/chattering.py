@@ -139,7 +139,7 @@ class Chattering:
     control_instants: int
     samples_per_period: int
     span: float
-    min_move: float = math.nan
+    min_move: float
 
 
 def input_span(u, bounds: tuple[float, float] | None = None) -> float:

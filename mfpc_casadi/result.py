@@ -11,10 +11,10 @@ from typing import Sequence
 import numpy as np
 
 from . import signals as sig
+from .chattering import Chattering, detect_chattering
 from .files import atomic_path
 from .metrics import (ConstraintMetrics, InputMetrics, Metrics, OutputMetrics, RangeMetrics, SolverHealth,
                       TimingMetrics)
-from .chattering import Chattering, detect_chattering
 from .oscillation import Oscillation, detect_oscillation, final_window, oscillation_scale
 
 #: Fraction of the run (at its end) over which ``final_abs_error`` is averaged.
@@ -298,10 +298,11 @@ class Result:
         their bounds; ``inputs[u].saturation_fraction`` is the fraction of the run's intervals in
         which the request was saturated, ``inputs[u].chattering`` whether it chattered
         (:meth:`chattering`; None for a run that did not complete) and ``chattering_fraction``
-        its share of control instants with a large reversal. ``outputs[y].oscillating`` says whether the output ends in
-        a sustained oscillation (:meth:`oscillations`; None for a run too short to tell or that did
-        not complete), with its amplitude and period when it does. ``solver`` counts solves,
-        failures, fallbacks and target failures (all zero for a controller that solves nothing).
+        its share of control instants with a large reversal. ``outputs[y].oscillating`` says
+        whether the output ends in a sustained oscillation (:meth:`oscillations`; None for a run
+        too short to tell or that did not complete), with its amplitude and period when it does.
+        ``solver`` counts solves, failures, fallbacks and target failures (all zero for a
+        controller that solves nothing).
         Timing counts the controller calls that returned a new input.
         """
         completed = self.outcome.completed
@@ -371,9 +372,10 @@ class Result:
         than a quarter of its control instants.
 
         :func:`~mfpc_casadi.chattering.detect_chattering` on the applied input over the run's
-        intervals (the ones ``saturation_fraction`` counts), judged against its bound span (or its
-        range over the run where a bound is infinite). None for every input of a run that did
-        not complete (its samples stop at the trouble).
+        intervals (the ones ``saturation_fraction`` counts), judged against its bound span (with
+        one finite bound, its reach from it; without bounds, its range over the run:
+        :func:`~mfpc_casadi.chattering.input_span`). None for every input of a run that did not
+        complete (its samples stop at the trouble).
 
         Examples
         --------

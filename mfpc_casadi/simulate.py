@@ -28,10 +28,10 @@ from typing import Callable, Sequence
 import numpy as np
 
 from . import signals as sig
+from .chattering import warn_if_chattering
 from .controllers.base import ControlSetup, Controller, Observation
 from .interrupts import interrupt_guard, raise_if_interrupted
 from .limits import magnitude_limits, plausible_range
-from .chattering import warn_if_chattering
 from .oscillation import warn_if_oscillating
 from .plant import Plant
 from .result import Outcome, Result

@@ -32,9 +32,9 @@ from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 from .batch import simulate_batch, supports_batch
+from .chattering import ChatteringWarning
 from .controllers.base import Controller
 from .files import atomic_write_text
-from .chattering import ChatteringWarning
 from .oscillation import OscillationWarning
 from .plant import Plant
 from .result import Result
