@@ -32,6 +32,7 @@ from .constrained import (ConstrainedDesign, ConstrainedPlan, ConstrainedProblem
 from .tuning import LoopTuning, ModelFreeTuning, NoiseAssumptionWarning, TuningError, tune_model_free
 from .interaction import CouplingWarning, Interaction, InteractionError, interaction
 from .oscillation import Oscillation, OscillationError, OscillationSettings, OscillationWarning, detect_oscillation
+from .chattering import Chattering, ChatteringError, ChatteringSettings, ChatteringWarning, detect_chattering
 
 # Flatness and HEOL.
 from .flatness import FlatnessError, FlatSystem
@@ -86,6 +87,7 @@ __all__ = [
     "tune_model_free", "ModelFreeTuning", "LoopTuning", "TuningError", "NoiseAssumptionWarning",
     "interaction", "Interaction", "InteractionError", "CouplingWarning",
     "detect_oscillation", "Oscillation", "OscillationSettings", "OscillationError", "OscillationWarning",
+    "detect_chattering", "Chattering", "ChatteringSettings", "ChatteringError", "ChatteringWarning",
     # flatness and HEOL
     "FlatSystem", "FlatnessError", "HEOL", "bezier_transition", "bezier_coefficients", "BezierTransition",
     "Reference", "ConstantReference", "PiecewiseReference", "setpoint_reference", "nominal_trajectory", "nominal_inputs",
