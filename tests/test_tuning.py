@@ -396,7 +396,7 @@ def test_noise_aware_tuning_of_a_noisy_van_der_pol():
     res, x, u = vdp_noisy_run(tuning)
     at_rest = res.series("u")[500:2000]  # t in [5, 20): the zero set-point, the start forgotten
     assert np.std(at_rest) == pytest.approx(lp.input_noise, rel=0.3)
-    assert res.status == "ok" and u.saturation_fraction < 0.05 and not x.oscillating
+    assert res.status == "ok" and u.saturation_fraction < 0.05 and not x.oscillating and not u.chattering
     assert max(x.segment_final_abs_errors) < 0.01
     for hand in (0.1, 0.3):
         by_hand = tune(plants.van_der_pol(), VDP_POINT, [("x", "u")], 0.01, 0.01, noise_std=VDP_NOISE,
@@ -431,6 +431,7 @@ def test_noise_aware_tuning_of_a_valve_tank():
     assert lp.order == 1 and lp.input_noise <= 0.02
     assert np.std(res.series("u")[100:500]) == pytest.approx(lp.input_noise, rel=0.3)  # t in [10, 50)
     assert res.status == "ok" and m.inputs["u"].saturation_fraction < 0.01 and not m.outputs["h"].oscillating
+    assert not m.inputs["u"].chattering
     for hand in (0.01, 0.05, 0.1):
         assert m.outputs["h"].iae <= run(noise_std=0.02, input_noise=hand)[2].outputs["h"].iae
     assert m.outputs["h"].iae < run(noise_std=0.0)[2].outputs["h"].iae
