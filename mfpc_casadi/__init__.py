@@ -13,7 +13,7 @@ from .controllers import PI, ConstantInput, ControlSetup, Controller, Controller
 from .plant import Bounds, NonUniqueSteadyStateWarning, NotSteadyStateWarning, Plant, PlantError, Symbols
 from .result import Outcome, Result, SolverHealth
 from .scenario import InputBias, ParameterStep, Scenario, ScenarioError, Schedule, piecewise_constant
-from .simulate import IntegrationWarning, SimulationError, simulate, simulate_many
+from .simulate import BoundExit, IntegrationWarning, SimulationError, simulate, simulate_many
 from .batch import BatchError, simulate_batch
 from .grids import (Axis, disturbance_axis, noise_axis, param_axis, scenario_grid, setpoint_axis,
                     true_plant_axis)
@@ -69,7 +69,7 @@ __all__ = [
     # foundation
     "Bounds", "Plant", "PlantError", "Symbols", "NotSteadyStateWarning", "NonUniqueSteadyStateWarning",
     "Scenario", "ScenarioError", "Schedule", "piecewise_constant", "ParameterStep", "InputBias",
-    "simulate", "simulate_many", "SimulationError", "IntegrationWarning", "Result", "Outcome", "SolverHealth",
+    "simulate", "simulate_many", "SimulationError", "IntegrationWarning", "BoundExit", "Result", "Outcome", "SolverHealth",
     "simulate_batch", "BatchError",
     "Controller", "ControlSetup", "Observation", "ControllerError", "PI", "PILoop", "ConstantInput",
     # model-free core

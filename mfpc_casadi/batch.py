@@ -44,7 +44,7 @@ from .plant import _JIT_CACHE, _KERNEL_CACHE, KERNEL_WIDTH, Plant
 from .result import Outcome, Result
 from .scenario import Scenario
 from .simulate import (ON_ERROR, SimulationError, _assemble, _check_seed, _command, _control_setup,
-                       _controller_failure, _implausible, _integration_failure, _Log, _noise, _Run, _set_up)
+                       _check_state, _controller_failure, _integration_failure, _Log, _noise, _Run, _set_up)
 
 __all__ = ["BatchError", "simulate_batch", "supports_batch"]
 
@@ -378,8 +378,9 @@ def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog
     changes = _event_changes(runs)
     params = np.array([r.params[0] for r in runs])
     bias = np.array([r.bias[0] for r in runs])
-    lo = np.array([r.plausible[0] for r in runs])
-    hi = np.array([r.plausible[1] for r in runs])
+    lo = np.array([r.watch[0] for r in runs])  # inside: no bound left, no divergence (simulate._check_state)
+    hi = np.array([r.watch[1] for r in runs])
+    first_exits: dict = {}  # per run, its first bound exit (simulate.BoundExit)
     x = np.array([r.x0 for r in runs])
     u_applied = np.array([r.u0 for r in runs])
     u_requested = u_applied.copy()
@@ -472,18 +473,22 @@ def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog
                 ends.end(b, k, u_applied[pos], u_requested[pos],
                          _integration_failure(runs[b], t, float(times[k + 1]), err), steps=k + 1)
                 ended[pos] = True
-        bad = ~(np.isfinite(x_next) & (x_next >= lo) & (x_next <= hi))
+        outside = ~((x_next >= lo) & (x_next <= hi)).all(axis=1)  # NaN is outside
         if ended is not None:
-            bad[ended] = False
-        if bad.any():
-            for pos in np.flatnonzero(bad.any(axis=1)):
+            outside[ended] = False
+        if outside.any():  # rare: a bound left (recorded) or a divergence (the run ends)
+            t_next = float(times[k + 1])
+            diverged = np.zeros(active.size, dtype=bool)
+            for pos in np.flatnonzero(outside):
                 b = int(active[pos])
-                log.x[k + 1, b] = x_next[pos]
-                why = _implausible(runs[b], x_next[pos])
-                t_next = float(times[k + 1])
-                ends.end(b, k + 1, u_applied[pos], u_requested[pos],
-                         Outcome(diverged_at=t_next, reason=why, end_time=t_next))
-            ended = bad.any(axis=1) if ended is None else ended | bad.any(axis=1)
+                first_exits[b], why = _check_state(runs[b], x_next[pos], t_next, first_exits.get(b))
+                if why is not None:
+                    log.x[k + 1, b] = x_next[pos]
+                    ends.end(b, k + 1, u_applied[pos], u_requested[pos],
+                             Outcome(diverged_at=t_next, reason=why, end_time=t_next))
+                    diverged[pos] = True
+            if diverged.any():
+                ended = diverged if ended is None else ended | diverged
         x = x_next
         if ended is not None:
             stop(~ended)

@@ -60,7 +60,8 @@ class Outcome:
     ----------
     diverged_at : float or None
         Time at which a true state left its plausible range (:mod:`mfpc_casadi.limits`) or
-        became non-finite; the run stops there.
+        became non-finite; the run stops there. (The first state to leave its *bounds*, often
+        earlier, is named at the start of ``reason``: :class:`~mfpc_casadi.simulate.BoundExit`.)
     failed_at : float or None
         Time at which the run could not go on: the controller raised or returned an unusable
         input, or the integrator failed.

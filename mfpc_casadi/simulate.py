@@ -7,7 +7,11 @@ ends in one of three ways, recorded in ``result.outcome``:
 - it completes;
 - it **diverges**: a true state becomes non-finite or leaves its plausible range (its bounds
   widened by their span, or a magnitude limit; :mod:`mfpc_casadi.limits`), or the integrator
-  fails; the run stops there and the result holds everything up to that instant;
+  fails; the run stops there and the result holds everything up to that instant. A state
+  that leaves its *bounds* (a level below 0) does not end the run, but the first to do so is
+  recorded, and the reason of a later divergence starts with it (the culprit is often not
+  the state that went NaN: ``state h3 = -1.2e-05 fell below its lower bound 0 at t = 205.3,
+  then state h1 = nan``); ``diverged_at`` stays the instant the run ended;
 - it **fails**: the controller raises or returns an unusable input. With ``on_error="raise"``
   (default) the exception propagates with the partial result attached as ``err.result``;
   with ``on_error="record"`` the partial result is returned with ``outcome.failed_at`` set.
@@ -131,6 +135,7 @@ class _Run:
     plausible: tuple[np.ndarray, np.ndarray]
     x0: np.ndarray
     u0: np.ndarray
+    watch: tuple[np.ndarray, np.ndarray]  # where no bound has been left (:func:`_watch_range`)
     method: str = "rk4"
     substeps: int = 1
 
@@ -162,11 +167,13 @@ def _set_up(plant: Plant, scenario: Scenario, seed, build_step: bool = True) -> 
         limit = np.where(np.isnan(given), limit, given)
     # A run may start outside the bounds on purpose (a recovery test): the range then covers x0.
     plausible = plausible_range(np.fmin(x_lo, x0), np.fmax(x_hi, x0), limit)
+    watch = _watch_range(x_lo, x_hi, x0, plausible)
     return _Run(
         plant=plant, scenario=scenario, seed=seed, step=step,
         integration=f"rk4, {substeps} substeps" if method == "rk4" else method,
         params=params, bias=bias, noise=noise, setpoints=scenario.setpoint_vector(plant, times),
         u_bounds=(u_lo, u_hi), plausible=plausible, x0=x0, u0=u0, method=method, substeps=max(substeps, 1),
+        watch=watch,
     )
 
 
@@ -216,17 +223,110 @@ class _Log:
                 values[k] = values[k - 1]
 
 
-def _implausible(run: _Run, x: np.ndarray) -> str | None:
-    """Why ``x`` ends the run (non-finite or outside its plausible range), or None."""
+#: Roundoff a bound allows, relative to ``max(1, |bound|)``: a level at -1e-15 has not left 0.
+BOUND_TOL = 1e-9
+
+
+def _watch_range(x_lo: np.ndarray, x_hi: np.ndarray, x0: np.ndarray, plausible) -> tuple[np.ndarray, np.ndarray]:
+    """Per state, the range inside which no bound has been left (within :data:`BOUND_TOL`).
+
+    A side that ``x0`` already violates (a recovery test) is not watched: there the plausible
+    range applies. The range never exceeds the plausible range, so a state inside it is
+    neither a bound exit nor a divergence (the loop's fast path checks only this range).
+    """
+    lo = np.where(x0 >= x_lo, x_lo - BOUND_TOL * np.maximum(1.0, np.abs(x_lo)), -np.inf)
+    hi = np.where(x0 <= x_hi, x_hi + BOUND_TOL * np.maximum(1.0, np.abs(x_hi)), np.inf)
+    return np.maximum(lo, plausible[0]), np.minimum(hi, plausible[1])
+
+
+@dataclass(frozen=True)
+class BoundExit:
+    """The first true state of a run to leave its bounds (recorded; it does not end the run).
+
+    Attributes
+    ----------
+    t : float
+        The first sample instant at which the state was outside its bounds.
+    state : str
+        Which state.
+    value : float
+        Its value then.
+    bound : float
+        The bound it left.
+    side : {"lower", "upper"}
+        Which bound.
+
+    Examples
+    --------
+    >>> BoundExit(t=205.3, state="h3", value=-1.2e-05, bound=0.0, side="lower").describe()
+    'state h3 = -1.2e-05 fell below its lower bound 0 at t = 205.3'
+    """
+
+    t: float
+    state: str
+    value: float
+    bound: float
+    side: str
+
+    def describe(self, same_instant: bool = False) -> str:
+        """``state h3 = -1.2e-05 fell below its lower bound 0 at t = 205.3`` (no time if ``same_instant``)."""
+        verb = "fell below its lower" if self.side == "lower" else "rose above its upper"
+        when = "" if same_instant else f" at t = {self.t:g}"
+        return f"state {self.state} = {self.value:.3g} {verb} bound {self.bound:g}{when}"
+
+
+def _bound_exit(run: _Run, x: np.ndarray, t: float) -> BoundExit | None:
+    """The first state of ``x`` that has left its bounds at ``t`` (a finite value), or None."""
+    lo, hi = run.watch
+    with np.errstate(invalid="ignore"):
+        below, above = x < lo, x > hi
+    out = np.flatnonzero(below | above)
+    if not out.size:
+        return None
+    i = int(out[0])
+    x_lo, x_hi = (run.scenario.true_plant or run.plant).bounds_array("state")
+    side, bound = ("lower", x_lo[i]) if below[i] else ("upper", x_hi[i])
+    return BoundExit(t=t, state=run.plant.state_names[i], value=float(x[i]), bound=float(bound), side=side)
+
+
+def _check_state(run: _Run, x: np.ndarray, t: float, first: BoundExit | None) -> tuple[BoundExit | None, str | None]:
+    """The run's first bound exit (``first``, or one found in ``x`` at ``t``) and why ``x`` ends
+    the run (None if it does not); shared by both engines so their status texts agree."""
+    lo, hi = run.watch
+    if ((x >= lo) & (x <= hi)).all():  # the usual case, fast (NaN fails it)
+        return first, None
+    if first is None:
+        first = _bound_exit(run, x, t)
+    return first, _implausible(run, x, t, first)
+
+
+def _implausible(run: _Run, x: np.ndarray, t: float, first: BoundExit | None = None) -> str | None:
+    """Why ``x`` ends the run at ``t`` (non-finite or outside its plausible range), or None.
+
+    The reason starts with the run's first bound exit ``first`` when there was one. Among the
+    states that end the run, it names the one that left its bounds first, else a finite value
+    out of range before a non-finite one (NaN spreads from the state that went wrong).
+    """
     lo, hi = run.plausible
     names = run.plant.state_names
-    if ((x >= lo) & (x <= hi)).all() and np.isfinite(x).all():  # the usual case, fast (NaN fails it)
+    bad = ~((x >= lo) & (x <= hi))  # NaN is bad too
+    if not bad.any():
         return None
-    bad = ~np.isfinite(x) | ~((x >= lo) & (x <= hi))
-    i = int(np.flatnonzero(bad)[0])
+    culprit = names.index(first.state) if first is not None else -1
+    finite = np.flatnonzero(bad & np.isfinite(x))
+    i = culprit if culprit >= 0 and bad[culprit] else int(finite[0] if finite.size else np.flatnonzero(bad)[0])
     if not math.isfinite(x[i]):
-        return f"state {names[i]} = {x[i]}"
-    return f"state {names[i]} = {x[i]:.6g} left its plausible range [{lo[i]:.6g}, {hi[i]:.6g}]"
+        end = f"state {names[i]} = {x[i]}"
+    else:
+        end = f"state {names[i]} = {x[i]:.6g} left its plausible range [{lo[i]:.6g}, {hi[i]:.6g}]"
+    others = [names[j] for j in np.flatnonzero(bad) if j != i]
+    if others:
+        end += f" (also {', '.join(others)})"
+    if first is None or (first.state == names[i] and first.t == t):
+        return end
+    if first.t == t:
+        return f"{first.describe(same_instant=True)}, and {end}"
+    return f"{first.describe()}, then {end}"
 
 
 def _controller_failure(controller, err: BaseException, t: float) -> Outcome:
@@ -257,6 +357,7 @@ def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseEx
     out_idx = np.array(plant.output_indices)
     per_period = sc.samples_per_period
     x, u_applied, u_requested = run.x0.copy(), run.u0.copy(), run.u0.copy()
+    first_exit = None
     for k in range(n + 1):
         t = float(times[k])
         log.x[k] = x
@@ -289,7 +390,7 @@ def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseEx
             log.close(k, u_applied, u_requested)
             return _integration_failure(run, t, float(times[k + 1]), err), None
         raise_if_interrupted()
-        why = _implausible(run, x)
+        first_exit, why = _check_state(run, x, float(times[k + 1]), first_exit)
         if why is not None:
             log.x[k + 1] = x
             log.close(k + 1, u_applied, u_requested)
