@@ -12,7 +12,8 @@ Examples
 from .controllers import PI, ConstantInput, ControlSetup, Controller, ControllerError, Observation, PILoop
 from .plant import Bounds, NonUniqueSteadyStateWarning, NotSteadyStateWarning, Plant, PlantError, Symbols
 from .result import Outcome, Result, SolverHealth
-from .scenario import InputBias, ParameterStep, Scenario, ScenarioError, Schedule, piecewise_constant
+from .scenario import (InputBias, ParameterStep, Scenario, ScenarioError, Schedule, UnusedDisturbanceWarning,
+                       piecewise_constant)
 from .simulate import BoundExit, IntegrationWarning, SimulationError, simulate, simulate_many
 from .batch import BatchError, simulate_batch
 from .grids import (Axis, disturbance_axis, noise_axis, param_axis, scenario_grid, setpoint_axis,
@@ -68,7 +69,7 @@ from .compiled import CompiledController, CompilerError
 __all__ = [
     # foundation
     "Bounds", "Plant", "PlantError", "Symbols", "NotSteadyStateWarning", "NonUniqueSteadyStateWarning",
-    "Scenario", "ScenarioError", "Schedule", "piecewise_constant", "ParameterStep", "InputBias",
+    "Scenario", "ScenarioError", "Schedule", "piecewise_constant", "ParameterStep", "InputBias", "UnusedDisturbanceWarning",
     "simulate", "simulate_many", "SimulationError", "IntegrationWarning", "BoundExit", "Result", "Outcome", "SolverHealth",
     "simulate_batch", "BatchError",
     "Controller", "ControlSetup", "Observation", "ControllerError", "PI", "PILoop", "ConstantInput",

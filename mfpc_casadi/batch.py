@@ -366,7 +366,7 @@ def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog
     """The samples of a pass (``simulate._loop`` on every run): measure, control, integrate, check."""
     run0 = runs[0]
     sc, plant = run0.scenario, run0.plant
-    times, n, nu = sc.times, sc.n_samples, len(plant.input_names)
+    times, n = sc.times, sc.n_samples
     out_idx = np.array(plant.output_indices)
     per_period = sc.samples_per_period
     u_lo, u_hi = run0.u_bounds
@@ -435,7 +435,7 @@ def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog
                 if not usable.all():
                     unusable = moved & ~usable
                     for pos in np.flatnonzero(unusable):
-                        _, why = _command(batch, command[pos], nu, t)
+                        _, why = _command(batch, command[pos], plant.input_names, t)
                         failures[int(pos)] = (Outcome(failed_at=t, reason=why, end_time=t), SimulationError(why))
                     if unusable.any():
                         failed = unusable if failed is None else failed | unusable

@@ -64,7 +64,22 @@ def check_order(order, owner: str = "", error: type[ValueError] = ValueError) ->
 
 
 def positive(name: str, value, error: type[ValueError] = ValueError, allow_inf: bool = False) -> float:
-    """A positive number (finite unless ``allow_inf``), as a float."""
+    """A positive number (finite unless ``allow_inf``), as a float.
+
+    Any real number type counts (``np.float32(10)`` is 10.0); a string does not, even a
+    numeric one (``"10"`` is a mistake to name, not to convert).
+
+    Examples
+    --------
+    >>> positive("duration", np.float32(10))
+    10.0
+    >>> positive("duration", "10")
+    Traceback (most recent call last):
+    ...
+    ValueError: duration must be a positive number, got '10'
+    """
+    if isinstance(value, (str, bytes)):
+        raise error(f"{name} must be a positive number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):

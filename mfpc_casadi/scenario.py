@@ -3,16 +3,27 @@
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence, Union
 
 import numpy as np
 
+from .checks import positive
 from .plant import Plant
 
 
 class ScenarioError(ValueError):
     """A scenario setting is not usable (with the reason in the message)."""
+
+
+class UnusedDisturbanceWarning(UserWarning):
+    """A scenario's disturbance is at or after the run's end: it never acts.
+
+    A warning, not an error, because a shorter run of a disturbed scenario (a quick check,
+    ``dataclasses.replace(scenario, duration=10.0)``) is legitimate; in a comparison, though,
+    such a run looks undisturbed and ranks best.
+    """
 
 
 class Schedule:
@@ -44,6 +55,8 @@ class Schedule:
         """A schedule from a constant, a list of ``(time, value)`` changes, or a callable."""
         if isinstance(value, Schedule):
             return value
+        if isinstance(value, (str, bytes)):
+            raise ScenarioError(f"set-point {value!r} is a string; give a number, [(time, value), ...] or a callable of time")
         if callable(value):
             vec = np.vectorize(lambda s: float(value(float(s))), otypes=[float])
             return cls(vec)
@@ -51,7 +64,13 @@ class Schedule:
             if not math.isfinite(float(value)):
                 raise ScenarioError(f"set-point {value} is not finite")
             return piecewise_constant([(0.0, float(value))])
-        return piecewise_constant(value)
+        try:
+            return piecewise_constant(value)
+        except (TypeError, ValueError) as err:
+            if isinstance(err, ScenarioError):
+                raise
+            raise ScenarioError(f"set-point {value!r} is not a number, [(time, value), ...] or a callable of time "
+                                f"({err})") from None
 
 
 SetpointLike = Union[float, Sequence[tuple], Callable[[float], float], Schedule]
@@ -162,7 +181,7 @@ def _finite_time(label: str, value) -> float:
     return t
 
 
-def _check_disturbances(disturbances) -> tuple:
+def _check_disturbances(disturbances, duration: float) -> tuple:
     disturbances = tuple(disturbances)
     previous = -math.inf
     for d in disturbances:
@@ -172,6 +191,9 @@ def _check_disturbances(disturbances) -> tuple:
         _finite_time(f"value of {d}", d.value)
         if t < previous:
             raise ScenarioError(f"disturbances must be listed in time order: {d} comes after one at t = {previous:g}")
+        if t >= duration:  # it never acts: the run looks undisturbed (and would rank best)
+            warnings.warn(f"{d} is at t = {t:g}, not before the run's end (duration {duration:g}): it never acts; "
+                          "move it earlier, lengthen the run or drop it", UnusedDisturbanceWarning, stacklevel=4)
         previous = t
     return disturbances
 
@@ -234,15 +256,13 @@ class Scenario:
     name: str = ""
 
     def __post_init__(self):
-        for label, value in (("duration", self.duration), ("sample_time", self.sample_time)):
-            if not (isinstance(value, (int, float)) and not isinstance(value, bool)
-                    and math.isfinite(value) and value > 0):
-                raise ScenarioError(f"{label} must be a positive finite number, got {value!r}")
         if self.control_period is None:
             object.__setattr__(self, "control_period", self.sample_time)
-        if not (isinstance(self.control_period, (int, float)) and math.isfinite(self.control_period)
-                and self.control_period > 0):
-            raise ScenarioError(f"control_period must be positive, got {self.control_period!r}")
+        for label in ("duration", "sample_time", "control_period"):
+            value = getattr(self, label)
+            v = positive(label, value, ScenarioError)
+            if not isinstance(value, (int, float)):  # e.g. np.float32: a plain float from here on
+                object.__setattr__(self, label, v)
         ratio = self.control_period / self.sample_time
         if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
             raise ScenarioError(
@@ -261,7 +281,7 @@ class Scenario:
             object.__setattr__(self, label, FrozenMapping(getattr(self, label)))
         if isinstance(self.noise_std, Mapping):
             object.__setattr__(self, "noise_std", FrozenMapping(self.noise_std))
-        object.__setattr__(self, "disturbances", _check_disturbances(self.disturbances))
+        object.__setattr__(self, "disturbances", _check_disturbances(self.disturbances, float(self.duration)))
         object.__setattr__(self, "schedules", FrozenMapping({y: Schedule.from_any(v) for y, v in self.setpoints.items()}))
 
     def _check_divergence_limit(self) -> None:

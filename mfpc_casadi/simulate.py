@@ -27,7 +27,7 @@ import time
 import warnings
 from concurrent.futures import Executor
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -340,20 +340,50 @@ def _integration_failure(run: _Run, t: float, t_next: float, err: BaseException)
     return Outcome(diverged_at=t, reason=why, end_time=t)
 
 
-def _command(controller: Controller, command, nu: int, t: float) -> tuple[np.ndarray | None, str]:
+def _short(value) -> str:
+    """``repr(value)``, cut to 60 characters (a controller may return anything)."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _command(controller: Controller, command, inputs: Sequence[str], t: float) -> tuple[np.ndarray | None, str]:
     """The controller's command as a vector, or None and the reason it is unusable."""
-    command = np.asarray(command, dtype=float).reshape(-1)
+    nu = len(inputs)
+    expected = f"step() must return an array of the {nu} inputs {list(inputs)} (in that order), or None to hold"
+    if isinstance(command, Mapping):
+        return None, f"{controller.name} returned a dict {_short(command)}; {expected}"
+    if isinstance(command, (str, bytes)):  # numpy would read "0.5" as 0.5
+        return None, f"{controller.name} returned {_short(command)} ({type(command).__name__}); {expected}"
+    try:
+        command = np.asarray(command, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return None, f"{controller.name} returned {_short(command)}, not numbers; {expected}"
     if command.size != nu:
-        return None, f"{controller.name} returned {command.size} inputs, the plant has {nu}"
+        return None, f"{controller.name} returned {command.size} inputs, the plant has {nu} {list(inputs)}"
     if not np.all(np.isfinite(command)):
         return None, f"{controller.name} returned a non-finite input {command.tolist()} at t = {t:g}"
     return command, ""
 
 
+def _signal_problem(controller: Controller, values) -> str:
+    """Why the controller's ``signals`` cannot be logged (each must be one number), or ""."""
+    if not isinstance(values, Mapping):
+        return f"{controller.name}.signals is {_short(values)}; it must be a dict of signal name -> number"
+    for name, value in values.items():
+        if isinstance(value, (str, bytes)) or np.ndim(value) != 0:
+            return (f"{controller.name} logged signal {name!r} = {_short(value)}; a signal is one number per "
+                    "sample (log the components of a vector as separate signals, e.g. 'name[0]')")
+        try:
+            float(value)
+        except (TypeError, ValueError):
+            return f"{controller.name} logged signal {name!r} = {_short(value)}, not a number"
+    return ""
+
+
 def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseException | None]:
     """Run the samples; the outcome and the controller's exception (if it raised)."""
     sc, plant = run.scenario, run.plant
-    times, n, nu = sc.times, sc.n_samples, len(plant.input_names)
+    times, n = sc.times, sc.n_samples
     out_idx = np.array(plant.output_indices)
     per_period = sc.samples_per_period
     x, u_applied, u_requested = run.x0.copy(), run.u0.copy(), run.u0.copy()
@@ -376,14 +406,19 @@ def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseEx
         raise_if_interrupted()
         if command is not None:
             log.step_times.append(elapsed)
-            command, why = _command(controller, command, nu, t)
+            command, why = _command(controller, command, plant.input_names, t)
             if command is None:
                 log.close(k, u_applied, u_requested)
                 return Outcome(failed_at=t, reason=why, end_time=t), SimulationError(why)
             u_requested = command
             u_applied = np.clip(command, *run.u_bounds)
         log.u[k], log.u_requested[k] = u_applied, u_requested
-        log.record_signals(k, controller.signals)
+        try:
+            log.record_signals(k, controller.signals)
+        except (TypeError, ValueError):  # named here, off the fast path
+            why = _signal_problem(controller, controller.signals) or "its signals could not be logged"
+            log.close(k, u_applied, u_requested)
+            return Outcome(failed_at=t, reason=why, end_time=t), SimulationError(why)
         try:
             x = np.asarray(run.step(x, u_applied + run.bias[k], run.params[k]), dtype=float).reshape(-1)
         except RuntimeError as err:  # CVODES/IDAS gave up: the plant could not be integrated further
