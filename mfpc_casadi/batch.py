@@ -471,7 +471,8 @@ def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog
             for pos, err in gave_up.items():
                 b = int(active[pos])
                 ends.end(b, k, u_applied[pos], u_requested[pos],
-                         _integration_failure(runs[b], t, float(times[k + 1]), err), steps=k + 1)
+                         _integration_failure(runs[b], t, float(times[k + 1]), err, x[pos],
+                                              u_applied[pos] + bias[pos], params[pos]), steps=k + 1)
                 ended[pos] = True
         outside = ~((x_next >= lo) & (x_next <= hi)).all(axis=1)  # NaN is outside
         if ended is not None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import re
 import warnings
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
@@ -29,6 +30,34 @@ class NonUniqueSteadyStateWarning(UserWarning):
 
 class NotSteadyStateWarning(UserWarning):
     """:meth:`Plant.linearize` was called at a point where ``dx/dt`` is not zero."""
+
+
+class IntegrationWarning(UserWarning):
+    """The integration step is too coarse for the plant's fastest mode."""
+
+
+#: RK4 steps are chosen so that ``rho * h <= RK4_STEP_RATIO`` (``rho``: the Jacobian's spectral radius).
+RK4_STEP_RATIO = 0.2
+#: RK4 substeps used when the choice is left to the toolkit, unless more are needed.
+DEFAULT_RK4_SUBSTEPS = 10
+#: Beyond this many substeps per step RK4 is the wrong tool (the engine switches to CVODES).
+MAX_RK4_SUBSTEPS = 200
+#: Steps of the RK4 march that locates where a state stopped being finite (:meth:`Plant.integrate`).
+LOCATE_STEPS = 1000
+
+#: What the SUNDIALS return codes in a CasADi integrator error mean, for the error messages.
+_SUNDIALS_CODES = {
+    "TOO_MUCH_WORK": "too many internal steps (a finite escape, or a very stiff stretch)",
+    "RHSFUNC_FAIL": "the ODE returned NaN or inf (e.g. the square root or log of a negative value)",
+    "REPTD_RHSFUNC_ERR": "the ODE returned NaN or inf (e.g. the square root or log of a negative value)",
+    "FIRST_RHSFUNC_ERR": "the ODE returned NaN or inf at the start",
+    "UNREC_RHSFUNC_ERR": "the ODE returned NaN or inf",
+    "RES_FAIL": "the ODE returned NaN or inf",
+    "REP_RES_ERR": "the ODE returned NaN or inf (e.g. the square root or log of a negative value)",
+    "ERR_FAILURE": "the error test failed repeatedly (a singularity, or a step in the ODE)",
+    "CONV_FAILURE": "the corrector did not converge (a singularity, or a step in the ODE)",
+    "TOO_CLOSE": "the step is too short to integrate",
+}
 
 
 #: Default of ``Plant.linearize(drift_tol=...)``: a point drifts when some
@@ -72,6 +101,11 @@ def _bounds(var: str, pair) -> "Bounds":
     if lower > upper:
         raise PlantError(f"bounds of {var!r}: lower bound {lower} exceeds upper bound {upper}")
     return Bounds(float(lower), float(upper))
+
+
+def _check_step_length(dt) -> None:
+    if not (_is_real(dt) and dt > 0 and math.isfinite(dt)):
+        raise PlantError(f"step length must be positive and finite, got {_short(dt)}")
 
 
 def _check_substeps(substeps) -> int:
@@ -697,8 +731,7 @@ class Plant:
             (:func:`batch_kernel`), else the JIT-compiled step mapped (:func:`jit_compiled`).
             Where no compiler works, or for CVODES/IDAS, the uncompiled step is used.
         """
-        if not (dt > 0 and math.isfinite(dt)):
-            raise PlantError(f"step length must be positive and finite, got {dt}")
+        _check_step_length(dt)
         substeps = _check_substeps(substeps)
         if batch is not None or jit:
             if batch is not None and (isinstance(batch, (bool, np.bool_)) or not isinstance(batch, numbers.Integral)
@@ -742,18 +775,86 @@ class Plant:
         self._steppers[key] = step
         return step
 
-    def integrate(self, x0, u, dt: float, p=None, method: str = "cvodes", substeps: int = 10) -> np.ndarray:
+    def integrate(self, x0, u, dt: float, p=None, method: str = "cvodes", substeps: int | None = None) -> np.ndarray:
         """The state after ``dt`` with the input held constant (zero-order hold).
+
+        Parameters
+        ----------
+        x0, u : mapping or sequence
+            Initial state and the input held over the step.
+        dt : float
+            Step length.
+        p : mapping or sequence, optional
+            Parameters (default: nominal).
+        method : {"cvodes", "idas", "rk4"}
+            SUNDIALS's adaptive integrators, or fixed-step RK4 (:meth:`stepper`).
+        substeps : int or None
+            RK4 substeps. None (default): chosen as the closed-loop engine does, from the
+            spectral radius ``rho`` of the Jacobian at ``(x0, u)`` so that ``rho * dt / substeps
+            <= 0.2``, at least 10. A given number too coarse by that rule is used, with an
+            :class:`IntegrationWarning`.
+
+        Raises
+        ------
+        PlantError
+            When the state does not stay finite over the step (a finite escape, or a singularity
+            such as the square root of a level that went negative) or CVODES/IDAS fails: the
+            message says which state stopped being finite and when, found by a fine RK4 march.
 
         Examples
         --------
         >>> from mfpc_casadi import plants
         >>> tanks = plants.two_tanks()
         >>> x1 = tanks.integrate({"h1": 1.0, "h2": 1.0}, {"u": 0.6}, dt=0.1)
+        >>> stiff = Plant("stiff", ["x"], ["u"], {}, ode=lambda x, u, p: {"x": -25.0 * x.x + u.u})
+        >>> float(stiff.integrate([1.0], [0.0], dt=1.0, method="rk4")[0]) / math.exp(-25.0)  # 125 substeps
+        1.0003...
         """
-        step = self.stepper(dt, method, substeps)
-        out = step(self.state_vector(x0), self.input_vector(u), self.param_vector(p))
-        return np.asarray(out, dtype=float).reshape(-1)
+        _check_step_length(dt)
+        x, uu, pp = self.state_vector(x0), self.input_vector(u), self.param_vector(p)
+        if method == "rk4":
+            substeps = rk4_substeps(self, dt, x, uu, pp, substeps, "substeps=None (automatic) or method='cvodes'")
+            if substeps > MAX_RK4_SUBSTEPS:
+                warnings.warn(f"{self.name!r} is stiff over dt = {dt:g}: RK4 needs {substeps} substeps; "
+                              "method='cvodes' is faster and as accurate", IntegrationWarning, stacklevel=2)
+        step = self.stepper(dt, method, 1 if substeps is None else substeps)
+        try:
+            out = np.asarray(step(x, uu, pp), dtype=float).reshape(-1)
+        except RuntimeError as err:  # CVODES/IDAS gave up
+            raise PlantError(f"{self.name!r}: {method.upper()} failed over dt = {dt:g}: {describe_integrator_error(err)}; "
+                             f"{self.locate_blow_up(x, uu, pp, dt)}") from None
+        if not np.all(np.isfinite(out)):
+            raise PlantError(f"{self.name!r}: the state is not finite after dt = {dt:g} (RK4, {substeps} substeps): "
+                             f"{self.locate_blow_up(x, uu, pp, dt)}")
+        return out
+
+    def locate_blow_up(self, x0, u, p, dt: float, t0: float = 0.0, steps: int = LOCATE_STEPS) -> str:
+        """Where a state stops being finite over ``[t0, t0 + dt]`` from ``x0`` (input held), in words.
+
+        A march of ``steps`` RK4 steps; for error messages (a run that went wrong, once).
+
+        Examples
+        --------
+        >>> escape = Plant("escape", ["x"], ["u"], {}, ode=lambda x, u, p: {"x": x.x ** 2 + u.u})
+        >>> escape.locate_blow_up([1.0], [0.0], None, dt=2.0)[:51]  # x = 1 / (1 - t): RK4 overshoots a little
+        'x became inf between t = 1.004 and 1.006, from x = '
+        """
+        one = self.stepper(dt / steps, "rk4", 1)
+        x0, u, p = self.state_vector(x0), self.input_vector(u), self.param_vector(p)
+        x = x0
+        with np.errstate(all="ignore"):
+            for i in range(steps):
+                nxt = np.asarray(one(x, u, p), dtype=float).reshape(-1)
+                if not np.all(np.isfinite(nxt)):
+                    bad = np.flatnonzero(~np.isfinite(nxt))
+                    went = ", ".join(f"{self.state_names[j]} became {nxt[j]}" for j in bad)
+                    was = ", ".join(f"{n} = {v:.3g}" for n, v in zip(self.state_names, x))
+                    return (f"{went} between t = {t0 + i * dt / steps:g} and {t0 + (i + 1) * dt / steps:g}, "
+                            f"from {was}: a finite escape or a singularity (the square root or log of a value "
+                            "that went negative? write ca.sqrt(ca.fmax(h, 0)))")
+                x = nxt
+        start, end = (", ".join(f"{n} = {v:.3g}" for n, v in zip(self.state_names, z)) for z in (x0, x))
+        return f"a {steps}-step RK4 march stays finite, from {start} to {end}"
 
     def jacobians(self, x, u, p=None) -> tuple[np.ndarray, np.ndarray]:
         """``(df/dx, df/du)`` at ``(x, u)``, from CasADi's symbolic derivatives."""
@@ -1048,3 +1149,60 @@ class Plant:
             f"Plant({self.name!r}, states={list(self.state_names)}, inputs={list(self.input_names)}, "
             f"outputs={list(self.output_names)})"
         )
+
+
+def spectral_radius_at(plant: Plant, x, u, p=None) -> float:
+    """The largest ``|eigenvalue|`` of ``df/dx`` at ``(x, u)`` (NaN where the Jacobian is not finite)."""
+    A, _ = plant.jacobians(x, u, p)
+    if not np.all(np.isfinite(A)):
+        return math.nan
+    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+
+
+def rk4_needed(plant: Plant, dt: float, x, u, p=None) -> tuple[int, float]:
+    """``(needed, rho)``: the fewest RK4 substeps over ``dt`` with ``rho * h <= RK4_STEP_RATIO``
+    at ``(x, u)`` (1 where ``rho`` is not finite), and the spectral radius ``rho``."""
+    rho = spectral_radius_at(plant, x, u, p)
+    return (1 if not math.isfinite(rho) else max(1, math.ceil(rho * dt / RK4_STEP_RATIO - 1e-9))), rho
+
+
+def rk4_substeps(plant: Plant, dt: float, x, u, p, substeps: int | None, remedy: str, stacklevel: int = 4) -> int:
+    """RK4 substeps over ``dt``: ``max(DEFAULT_RK4_SUBSTEPS, needed)`` for ``substeps=None``, else
+    ``substeps``, warned (:class:`IntegrationWarning`, with ``remedy``) when too coarse by the rule.
+
+    The one rule of the engine (:func:`~mfpc_casadi.simulate.choose_integration`) and of
+    :meth:`Plant.integrate`.
+
+    Examples
+    --------
+    >>> stiff = Plant("stiff", ["x"], ["u"], {}, ode=lambda x, u, p: {"x": -25.0 * x.x + u.u})
+    >>> rk4_substeps(stiff, 1.0, [1.0], [0.0], None, None, "")
+    125
+    """
+    needed, rho = rk4_needed(plant, dt, x, u, p)
+    if substeps is None:
+        return max(DEFAULT_RK4_SUBSTEPS, needed)
+    substeps = _check_substeps(substeps)
+    if needed > substeps:
+        warnings.warn(
+            f"RK4 with {substeps} substeps of {dt / substeps:g} is too coarse for {plant.name!r} (fastest mode "
+            f"{rho:.3g} /time unit at the initial point): use substeps >= {needed}, {remedy}",
+            IntegrationWarning, stacklevel=stacklevel)
+    return substeps
+
+
+def describe_integrator_error(err: BaseException) -> str:
+    """A CasADi integrator's error in words: its SUNDIALS return code and what it means.
+
+    Examples
+    --------
+    >>> describe_integrator_error(RuntimeError('... CVode returned "CV_TOO_MUCH_WORK". Consult CVODES documentation.'))
+    'CV_TOO_MUCH_WORK: too many internal steps (a finite escape, or a very stiff stretch)'
+    """
+    text = str(err)
+    match = re.search(r'returned "((?:CV|IDA)_([A-Z_]+))"', text)
+    if match is None:
+        lines = [line for line in text.splitlines() if line.strip() and not line.startswith("Error in Function")]
+        return (lines[-1] if lines else text).strip()
+    return f"{match.group(1)}: {_SUNDIALS_CODES.get(match.group(2), 'see the SUNDIALS documentation')}"
+

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
@@ -36,16 +35,11 @@ from .controllers.base import ControlSetup, Controller, Observation
 from .interrupts import interrupt_guard, raise_if_interrupted
 from .limits import magnitude_limits, plausible_range
 from .oscillation import warn_if_oscillating
-from .plant import Plant
+from .plant import (DEFAULT_RK4_SUBSTEPS, MAX_RK4_SUBSTEPS, RK4_STEP_RATIO, IntegrationWarning, Plant,  # noqa: F401
+                    _short, describe_integrator_error, rk4_needed, rk4_substeps, spectral_radius_at)
 from .result import Outcome, Result
 from .scenario import InputBias, ParameterStep, Scenario, ScenarioError
 
-#: RK4 steps are chosen so that ``rho * h <= RK4_STEP_RATIO`` (``rho``: the Jacobian's spectral radius).
-RK4_STEP_RATIO = 0.2
-#: Substeps used when the scenario leaves the choice to the engine, unless more are needed.
-DEFAULT_RK4_SUBSTEPS = 10
-#: Beyond this many substeps per sample, an automatic choice switches to CVODES.
-MAX_RK4_SUBSTEPS = 200
 #: What ``simulate`` does when the controller raises or returns an unusable input.
 ON_ERROR = ("raise", "record")
 
@@ -55,10 +49,6 @@ class SimulationError(RuntimeError):
 
     ``err.result`` holds the run up to the failure.
     """
-
-
-class IntegrationWarning(UserWarning):
-    """The integration step is too coarse for the plant's fastest mode."""
 
 
 def _event_tables(true: Plant, scenario: Scenario, times: np.ndarray):
@@ -75,14 +65,6 @@ def _event_tables(true: Plant, scenario: Scenario, times: np.ndarray):
     return p, bias
 
 
-def spectral_radius_at(plant: Plant, x, u, p=None) -> float:
-    """The largest ``|eigenvalue|`` of ``df/dx`` at ``(x, u)`` (NaN where the Jacobian is not finite)."""
-    A, _ = plant.jacobians(x, u, p)
-    if not np.all(np.isfinite(A)):
-        return math.nan
-    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
-
-
 def choose_integration(true: Plant, scenario: Scenario, x0, u0, p0) -> tuple[str, int]:
     """``(method, substeps)`` for the run: RK4 fine enough for the fastest mode at the start.
 
@@ -96,18 +78,10 @@ def choose_integration(true: Plant, scenario: Scenario, x0, u0, p0) -> tuple[str
     """
     if scenario.integrator != "rk4":
         return scenario.integrator, 0
-    rho = spectral_radius_at(true, x0, u0, p0)
-    needed = 1 if not math.isfinite(rho) else max(1, math.ceil(rho * scenario.sample_time / RK4_STEP_RATIO - 1e-9))
-    if scenario.substeps is None:
-        if needed > MAX_RK4_SUBSTEPS:
-            return "cvodes", 0
-        return "rk4", max(DEFAULT_RK4_SUBSTEPS, needed)
-    if needed > scenario.substeps:
-        warnings.warn(
-            f"RK4 with {scenario.substeps} substeps of {scenario.sample_time / scenario.substeps:g} is too coarse for "
-            f"{true.name!r} (fastest mode {rho:.3g} /time unit at the initial point): use substeps >= {needed}, "
-            "substeps=None (automatic) or integrator='cvodes'", IntegrationWarning, stacklevel=4)
-    return "rk4", int(scenario.substeps)
+    if scenario.substeps is None and rk4_needed(true, scenario.sample_time, x0, u0, p0)[0] > MAX_RK4_SUBSTEPS:
+        return "cvodes", 0
+    return "rk4", rk4_substeps(true, scenario.sample_time, x0, u0, p0, scenario.substeps,
+                               "substeps=None (automatic) or integrator='cvodes'", stacklevel=5)
 
 
 def _check_seed(seed) -> int:
@@ -334,16 +308,13 @@ def _controller_failure(controller, err: BaseException, t: float) -> Outcome:
     return Outcome(failed_at=t, reason=f"{type(err).__name__} in {controller.name}: {err}", end_time=t)
 
 
-def _integration_failure(run: _Run, t: float, t_next: float, err: BaseException) -> Outcome:
-    """The outcome of a run whose integrator gave up on ``[t, t_next]``."""
-    why = f"the integrator ({run.integration}) failed on [{t:g}, {t_next:g}]: {str(err).splitlines()[0]}"
+def _integration_failure(run: _Run, t: float, t_next: float, err: BaseException, x, u, p) -> Outcome:
+    """The outcome of a run whose integrator gave up on ``[t, t_next]`` from ``x`` (input ``u``,
+    parameters ``p``): the integrator's reason and where a state stopped being finite."""
+    true = run.scenario.true_plant or run.plant
+    why = (f"the integrator ({run.integration}) failed on [{t:g}, {t_next:g}]: {describe_integrator_error(err)}; "
+           f"{true.locate_blow_up(x, u, p, t_next - t, t0=t)}")
     return Outcome(diverged_at=t, reason=why, end_time=t)
-
-
-def _short(value) -> str:
-    """``repr(value)``, cut to 60 characters (a controller may return anything)."""
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _command(controller: Controller, command, inputs: Sequence[str], t: float) -> tuple[np.ndarray | None, str]:
@@ -423,7 +394,8 @@ def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseEx
             x = np.asarray(run.step(x, u_applied + run.bias[k], run.params[k]), dtype=float).reshape(-1)
         except RuntimeError as err:  # CVODES/IDAS gave up: the plant could not be integrated further
             log.close(k, u_applied, u_requested)
-            return _integration_failure(run, t, float(times[k + 1]), err), None
+            return _integration_failure(run, t, float(times[k + 1]), err, x, u_applied + run.bias[k],
+                                        run.params[k]), None
         raise_if_interrupted()
         first_exit, why = _check_state(run, x, float(times[k + 1]), first_exit)
         if why is not None:

@@ -1,5 +1,7 @@
 """Plant: symbolic definition, steady states, linearization, integration, input checks."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -170,3 +172,65 @@ def test_output_must_be_a_state_and_names_must_be_unique():
 def test_bad_step_length():
     with pytest.raises(mc.PlantError, match="positive"):
         plants.two_tanks().integrate([1, 1], [0.5], dt=0.0)
+
+
+# ---------------------------------------------------------------- integration through trouble
+def decay(rate: float) -> mc.Plant:
+    return mc.Plant("decay", ["x"], ["u"], {}, ode=lambda x, u, p: {"x": -rate * x.x + u.u})
+
+
+def test_rk4_integrate_chooses_its_substeps_as_the_engine_does():
+    # |lambda| h = 2.5 with the old fixed 10 substeps: the RK4 amplification polynomial, by hand
+    z = -2.5
+    fixed10 = (1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24) ** 10
+    exact = np.exp(-25.0)
+    with pytest.warns(mc.IntegrationWarning, match="use substeps >= 125"):
+        coarse = decay(25.0).integrate([1.0], [0.0], 1.0, method="rk4", substeps=10)[0]
+    assert coarse == pytest.approx(fixed10, rel=1e-12) and abs(coarse - exact) > 1e-2
+    chosen = decay(25.0).integrate([1.0], [0.0], 1.0, method="rk4")[0]  # 125 substeps: rho h = 0.2
+    assert chosen == pytest.approx(exact, rel=1e-3)
+    from mfpc_casadi.plant import rk4_substeps
+    from mfpc_casadi.simulate import choose_integration
+
+    sc = mc.Scenario(duration=2.0, sample_time=1.0, x0={"x": 1.0}, u0={"u": 0.0})
+    assert choose_integration(decay(25.0), sc, [1.0], [0.0], None) == ("rk4", 125)
+    assert rk4_substeps(decay(0.1), 1.0, [1.0], [0.0], None, None, "") == 10  # at least 10
+
+
+def escape() -> mc.Plant:
+    return mc.Plant("escape", ["x"], ["u"], {}, ode=lambda x, u, p: {"x": x.x ** 2 + u.u})  # x = 1 / (1 - t)
+
+
+def emptying() -> mc.Plant:
+    import casadi as ca  # y's outflow through sqrt(x), unsafe once x (= 1 - t / 2) is negative, at t = 2
+
+    return mc.Plant("emptying", ["x", "y"], ["u"], {}, ode=lambda x, u, p: {"x": -0.5 + 0.0 * x.x, "y": -ca.sqrt(x.x)})
+
+
+@pytest.mark.parametrize("method", ["rk4", "cvodes"])
+def test_integrating_through_a_finite_escape_is_an_error_naming_the_time(method):
+    with pytest.raises(mc.PlantError, match=r"'escape': .*x became inf between t = 1\.00\d+ and 1\.00\d+, from x = "):
+        escape().integrate([1.0], [0.0], 2.0, method=method)
+    if method == "cvodes":
+        with pytest.raises(mc.PlantError, match="CVODES failed over dt = 2: CV_TOO_MUCH_WORK: too many internal steps"):
+            escape().integrate([1.0], [0.0], 2.0, method=method)
+
+
+@pytest.mark.parametrize("method,reason", [("rk4", "the state is not finite after dt = 4"),
+                                           ("cvodes", "CVODES failed over dt = 4: CV_REPTD_RHSFUNC_ERR: the ODE returned NaN")])
+def test_integrating_into_a_singularity_is_an_error_naming_the_state_and_time(method, reason):
+    with pytest.raises(mc.PlantError) as err:
+        emptying().integrate([1.0, 1.0], [0.0], 4.0, method=method)
+    assert reason in str(err.value)
+    assert "y became nan between t = 1.996 and 2, from x = 0.002" in str(err.value)
+    assert "ca.sqrt(ca.fmax(h, 0))" in str(err.value)
+
+
+def test_a_run_whose_cvodes_gives_up_names_the_code_and_where():
+    sc = mc.Scenario(duration=2.0, sample_time=0.1, x0={"x": 1.0}, u0={"u": 0.0}, integrator="cvodes")
+    res = mc.simulate(escape(), mc.ConstantInput(), sc)
+    assert res.status.startswith("diverged at t = 0.9: the integrator (cvodes) failed on [0.9, 1]: "
+                                 "CV_TOO_MUCH_WORK: too many internal steps (a finite escape")
+    assert "stays finite, from x = 10 to x = " in res.status  # x(0.9) = 1 / 0.1, by hand
+    rk4 = mc.simulate(escape(), mc.ConstantInput(), dataclasses.replace(sc, integrator="rk4"))
+    assert rk4.outcome.diverged and rk4.status.endswith("state x = inf")  # never a silent inf
