@@ -15,15 +15,21 @@ def _first_runs(cmp) -> dict:
     return chosen
 
 
-def overlay_figure(cmp):
+def overlay_figure(cmp, states=()):
     """Outputs (with their set-points) and inputs of every controller on one scenario, one colour
-    per controller, over the same axes."""
+    per controller, over the same axes; then the true ``states`` asked for (unmeasured ones too:
+    the tank that emptied first)."""
     import matplotlib.pyplot as plt
 
     runs = _first_runs(cmp)
     first = next(iter(runs.values()))
+    states = [states] if isinstance(states, str) else list(states)
+    unknown = [s for s in states if s not in first.state_names]
+    if unknown:
+        raise ValueError(f"states {unknown} are not states of {cmp.plant_name!r} {list(first.state_names)}")
     names = [*[y for j, y in enumerate(first.output_names) if not np.all(np.isnan(first.setpoints[:, j]))],
              *first.input_names]
+    names += [s for s in dict.fromkeys(states) if s not in names]  # each once
     fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.4 * len(names)), sharex=True, squeeze=False)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, name in zip(axes[:, 0], names):

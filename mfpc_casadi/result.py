@@ -64,7 +64,7 @@ class Outcome:
         earlier, is named at the start of ``reason``: :class:`~mfpc_casadi.simulate.BoundExit`.)
     failed_at : float or None
         Time at which the run could not go on: the controller raised or returned an unusable
-        input, or the integrator failed.
+        input (an integrator that gives up ends the run as diverged, with its reason).
     reason : str
         What happened, in one line (empty for a run that completed).
     end_time : float or None

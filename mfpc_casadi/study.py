@@ -540,15 +540,31 @@ class Comparison:
             paths.append(out / f"{name}.png")
         return paths
 
-    def plot(self) -> dict:
+    def plot(self, states: Sequence[str] = ()) -> dict:
         """Figures by name: ``"overlay"`` (outputs and inputs of each controller, first seed and
         scenario; needs ``keep="results"``) and, with several seeds or scenarios,
-        ``"distributions"`` (box plots of each error column per controller)."""
+        ``"distributions"`` (box plots of each error column per controller).
+
+        Parameters
+        ----------
+        states : sequence of str
+            True states to add to the overlay, one panel each (unmeasured ones too: which
+            tank emptied first in the diverged runs).
+
+        Examples
+        --------
+        >>> import mfpc_casadi as mc
+        >>> from mfpc_casadi import plants
+        >>> cmp = mc.compare(plants.two_tanks(), {"PI": lambda: mc.PI([mc.PILoop("h2", "u", kp=0.5, ti=20.0)])},
+        ...                  {"short": plants.two_tanks_scenario(duration=5.0)}, keep="results")
+        >>> len(cmp.plot(states=["h1"])["overlay"].axes)  # h2, u and the unmeasured h1
+        3
+        """
         from .comparison_plots import distribution_figure, overlay_figure
 
         figs = {}
         if self.results:
-            figs["overlay"] = overlay_figure(self)
+            figs["overlay"] = overlay_figure(self, states)
         if len(self.table) > self.table["controller"].nunique():
             figs["distributions"] = distribution_figure(self)
         return figs

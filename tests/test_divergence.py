@@ -86,3 +86,17 @@ def test_a_finite_value_out_of_range_is_named_before_a_nan_of_the_same_step():
     sc = mc.Scenario(duration=1.0, sample_time=0.1, x0={"a": 0.5, "b": 0.5}, u0={"u": 0.0}, substeps=10)
     res = mc.simulate(plant, mc.ConstantInput(), sc)
     assert res.status.startswith("diverged at t = 0.1: state b = -99.5 left its plausible range [-1, 2] (also a)")
+
+
+def test_the_comparison_overlay_can_show_the_unmeasured_culprit():
+    plant = drained_tanks(head_offset=0.5)
+    cmp = mc.compare(plant, {"hold": mc.ConstantInput}, {"drain": scenario()}, keep="results")
+    assert cmp.table["status"].iloc[0].startswith("diverged at t = 11.6: state h3 = ")
+    fig = cmp.plot(states=["h3", "h1"])["overlay"]  # h1 (measured, no set-point) and the unmeasured h3
+    labels = [ax.get_ylabel() for ax in fig.axes]
+    assert labels == ["u", "h3", "h1"]
+    run = next(iter(cmp.results.values()))
+    np.testing.assert_array_equal(fig.axes[1].lines[0].get_ydata(), run.series("h3"))
+    assert len(cmp.plot()["overlay"].axes) == 1  # by default: outputs with set-points and inputs
+    with pytest.raises(ValueError, match=r"states \['h9'\] are not states of 'drained' \['h1', 'h3'\]"):
+        cmp.plot(states=["h9"])
