@@ -320,20 +320,27 @@ def _integration_failure(run: _Run, t: float, t_next: float, err: BaseException,
 def _command(controller: Controller, command, inputs: Sequence[str], t: float) -> tuple[np.ndarray | None, str]:
     """The controller's command as a vector, or None and the reason it is unusable."""
     nu = len(inputs)
-    expected = f"step() must return an array of the {nu} inputs {list(inputs)} (in that order), or None to hold"
-    if isinstance(command, Mapping):
-        return None, f"{controller.name} returned a dict {_short(command)}; {expected}"
-    if isinstance(command, (str, bytes)):  # numpy would read "0.5" as 0.5
-        return None, f"{controller.name} returned {_short(command)} ({type(command).__name__}); {expected}"
+    if isinstance(command, (Mapping, str, bytes)):  # numpy would read "0.5" as 0.5, a dict as an object
+        return None, _unusable(controller, command, inputs)
     try:
         command = np.asarray(command, dtype=float).reshape(-1)
     except (TypeError, ValueError):
-        return None, f"{controller.name} returned {_short(command)}, not numbers; {expected}"
+        return None, _unusable(controller, command, inputs)
     if command.size != nu:
         return None, f"{controller.name} returned {command.size} inputs, the plant has {nu} {list(inputs)}"
     if not np.all(np.isfinite(command)):
         return None, f"{controller.name} returned a non-finite input {command.tolist()} at t = {t:g}"
     return command, ""
+
+
+def _unusable(controller: Controller, command, inputs: Sequence[str]) -> str:
+    """Why a command that is not an array of numbers cannot be applied (off the fast path)."""
+    expected = f"step() must return an array of the {len(inputs)} inputs {list(inputs)} (in that order), or None to hold"
+    if isinstance(command, Mapping):
+        return f"{controller.name} returned a dict {_short(command)}; {expected}"
+    if isinstance(command, (str, bytes)):
+        return f"{controller.name} returned {_short(command)} ({type(command).__name__}); {expected}"
+    return f"{controller.name} returned {_short(command)}, not numbers; {expected}"
 
 
 def _signal_problem(controller: Controller, values) -> str:
