@@ -234,6 +234,8 @@ class BoundExit:
     --------
     >>> BoundExit(t=205.3, state="h3", value=-1.2e-05, bound=0.0, side="lower").describe()
     'state h3 = -1.2e-05 fell below its lower bound 0 at t = 205.3'
+    >>> BoundExit(t=11.1, state="h1", value=10.0000213, bound=10.0, side="upper").describe()
+    'state h1 = 10.0000213 rose above its upper bound 10 at t = 11.1'
     """
 
     t: float
@@ -246,7 +248,9 @@ class BoundExit:
         """``state h3 = -1.2e-05 fell below its lower bound 0 at t = 205.3`` (no time if ``same_instant``)."""
         verb = "fell below its lower" if self.side == "lower" else "rose above its upper"
         when = "" if same_instant else f" at t = {self.t:g}"
-        return f"state {self.state} = {self.value:.3g} {verb} bound {self.bound:g}{when}"
+        # as few digits as show the value beyond its bound (10.0000213, not 10, for a bound of 10)
+        value = next(text for text in (f"{self.value:.{d}g}" for d in (3, 6, 10, 17)) if float(text) != self.bound)
+        return f"state {self.state} = {value} {verb} bound {self.bound:g}{when}"
 
 
 def _bound_exit(run: _Run, x: np.ndarray, t: float) -> BoundExit | None:
