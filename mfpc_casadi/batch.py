@@ -474,15 +474,17 @@ def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog
                          _integration_failure(runs[b], t, float(times[k + 1]), err, x[pos],
                                               u_applied[pos] + bias[pos], params[pos]), steps=k + 1)
                 ended[pos] = True
-        outside = ~((x_next >= lo) & (x_next <= hi)).all(axis=1)  # NaN is outside
-        if ended is not None:
-            outside[ended] = False
-        if outside.any():  # rare: a bound left (recorded) or a divergence (the run ends)
+        inside = (x_next >= lo) & (x_next <= hi)  # NaN is outside
+        if not inside.all():  # rare: a bound left (recorded) or a divergence (the run ends)
+            outside = ~inside.all(axis=1)
+            if ended is not None:
+                outside[ended] = False
             t_next = float(times[k + 1])
             diverged = np.zeros(active.size, dtype=bool)
             for pos in np.flatnonzero(outside):
                 b = int(active[pos])
-                first_exits[b], why = _check_state(runs[b], x_next[pos], t_next, first_exits.get(b))
+                start = (x[pos], u_applied[pos] + bias[pos], params[pos], t)
+                first_exits[b], why = _check_state(runs[b], x_next[pos], t_next, first_exits.get(b), start)
                 if why is not None:
                     log.x[k + 1, b] = x_next[pos]
                     ends.end(b, k + 1, u_applied[pos], u_requested[pos],

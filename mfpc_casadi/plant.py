@@ -839,22 +839,36 @@ class Plant:
         >>> escape.locate_blow_up([1.0], [0.0], None, dt=2.0)[:51]  # x = 1 / (1 - t): RK4 overshoots a little
         'x became inf between t = 1.004 and 1.006, from x = '
         """
+        x0 = self.state_vector(x0)
+        t_last, x_last, x_bad = self.march_to_nonfinite(x0, u, p, dt, steps)
+        if x_bad is None:
+            return f"a {steps}-step RK4 march stays finite, from {_state_text(self, x0)} to {_state_text(self, x_last)}"
+        went = ", ".join(f"{self.state_names[j]} became {x_bad[j]}" for j in np.flatnonzero(~np.isfinite(x_bad)))
+        return (f"{went} between t = {t0 + t_last:g} and {t0 + t_last + dt / steps:g}, from {_state_text(self, x_last)}: "
+                "a finite escape or a singularity (the square root or log of a value that went negative? "
+                "write ca.sqrt(ca.fmax(h, 0)))")
+
+    def march_to_nonfinite(self, x0, u, p, dt: float, steps: int = LOCATE_STEPS):
+        """March ``steps`` RK4 steps over ``dt`` from ``x0`` (input held) to where a state stops
+        being finite: ``(t_last, x_last, x_bad)``, the time and state of the last finite step and
+        the state after it (``(dt, final state, None)`` if the march stays finite).
+
+        Examples
+        --------
+        >>> escape = Plant("escape", ["x"], ["u"], {}, ode=lambda x, u, p: {"x": x.x ** 2 + u.u})
+        >>> t_last, x_last, x_bad = escape.march_to_nonfinite([1.0], [0.0], None, dt=2.0)
+        >>> round(t_last, 3), bool(x_last[0] > 1e100), x_bad.tolist()
+        (1.004, True, [inf])
+        """
         one = self.stepper(dt / steps, "rk4", 1)
-        x0, u, p = self.state_vector(x0), self.input_vector(u), self.param_vector(p)
-        x = x0
+        x, u, p = self.state_vector(x0), self.input_vector(u), self.param_vector(p)
         with np.errstate(all="ignore"):
             for i in range(steps):
                 nxt = np.asarray(one(x, u, p), dtype=float).reshape(-1)
                 if not np.all(np.isfinite(nxt)):
-                    bad = np.flatnonzero(~np.isfinite(nxt))
-                    went = ", ".join(f"{self.state_names[j]} became {nxt[j]}" for j in bad)
-                    was = ", ".join(f"{n} = {v:.3g}" for n, v in zip(self.state_names, x))
-                    return (f"{went} between t = {t0 + i * dt / steps:g} and {t0 + (i + 1) * dt / steps:g}, "
-                            f"from {was}: a finite escape or a singularity (the square root or log of a value "
-                            "that went negative? write ca.sqrt(ca.fmax(h, 0)))")
+                    return i * dt / steps, x, nxt
                 x = nxt
-        start, end = (", ".join(f"{n} = {v:.3g}" for n, v in zip(self.state_names, z)) for z in (x0, x))
-        return f"a {steps}-step RK4 march stays finite, from {start} to {end}"
+        return dt, x, None
 
     def jacobians(self, x, u, p=None) -> tuple[np.ndarray, np.ndarray]:
         """``(df/dx, df/du)`` at ``(x, u)``, from CasADi's symbolic derivatives."""
@@ -1149,6 +1163,11 @@ class Plant:
             f"Plant({self.name!r}, states={list(self.state_names)}, inputs={list(self.input_names)}, "
             f"outputs={list(self.output_names)})"
         )
+
+
+def _state_text(plant: Plant, x) -> str:
+    """``h1 = 1.2, h3 = 1e-07``: a state in a message."""
+    return ", ".join(f"{n} = {v:.3g}" for n, v in zip(plant.state_names, x))
 
 
 def spectral_radius_at(plant: Plant, x, u, p=None) -> float:

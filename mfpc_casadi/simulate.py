@@ -36,7 +36,8 @@ from .interrupts import interrupt_guard, raise_if_interrupted
 from .limits import magnitude_limits, plausible_range
 from .oscillation import warn_if_oscillating
 from .plant import (DEFAULT_RK4_SUBSTEPS, MAX_RK4_SUBSTEPS, RK4_STEP_RATIO, IntegrationWarning, Plant,  # noqa: F401
-                    _short, describe_integrator_error, rk4_needed, rk4_substeps, spectral_radius_at)
+                    _short, describe_integrator_error, rk4_needed, rk4_substeps,
+                    spectral_radius_at)
 from .result import Outcome, Result
 from .scenario import InputBias, ParameterStep, Scenario, ScenarioError
 
@@ -109,7 +110,8 @@ class _Run:
     plausible: tuple[np.ndarray, np.ndarray]
     x0: np.ndarray
     u0: np.ndarray
-    watch: tuple[np.ndarray, np.ndarray]  # where no bound has been left (:func:`_watch_range`)
+    watch: tuple[np.ndarray, np.ndarray]  # no bound left, no divergence (:func:`_watch_range`)
+    bound_range: tuple[np.ndarray, np.ndarray]  # no bound left (:func:`_bound_range`)
     method: str = "rk4"
     substeps: int = 1
 
@@ -141,13 +143,13 @@ def _set_up(plant: Plant, scenario: Scenario, seed, build_step: bool = True) -> 
         limit = np.where(np.isnan(given), limit, given)
     # A run may start outside the bounds on purpose (a recovery test): the range then covers x0.
     plausible = plausible_range(np.fmin(x_lo, x0), np.fmax(x_hi, x0), limit)
-    watch = _watch_range(x_lo, x_hi, x0, plausible)
+    bound_range = _bound_range(x_lo, x_hi, x0)
     return _Run(
         plant=plant, scenario=scenario, seed=seed, step=step,
         integration=f"rk4, {substeps} substeps" if method == "rk4" else method,
         params=params, bias=bias, noise=noise, setpoints=scenario.setpoint_vector(plant, times),
         u_bounds=(u_lo, u_hi), plausible=plausible, x0=x0, u0=u0, method=method, substeps=max(substeps, 1),
-        watch=watch,
+        watch=_watch_range(bound_range, plausible), bound_range=bound_range,
     )
 
 
@@ -201,16 +203,19 @@ class _Log:
 BOUND_TOL = 1e-9
 
 
-def _watch_range(x_lo: np.ndarray, x_hi: np.ndarray, x0: np.ndarray, plausible) -> tuple[np.ndarray, np.ndarray]:
-    """Per state, the range inside which no bound has been left (within :data:`BOUND_TOL`).
+def _bound_range(x_lo: np.ndarray, x_hi: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per state, the range outside which it has left a bound (beyond :data:`BOUND_TOL`).
 
-    A side that ``x0`` already violates (a recovery test) is not watched: there the plausible
-    range applies. The range never exceeds the plausible range, so a state inside it is
-    neither a bound exit nor a divergence (the loop's fast path checks only this range).
-    """
+    A side that ``x0`` already violates (a recovery test) is not watched (infinite)."""
     lo = np.where(x0 >= x_lo, x_lo - BOUND_TOL * np.maximum(1.0, np.abs(x_lo)), -np.inf)
     hi = np.where(x0 <= x_hi, x_hi + BOUND_TOL * np.maximum(1.0, np.abs(x_hi)), np.inf)
-    return np.maximum(lo, plausible[0]), np.minimum(hi, plausible[1])
+    return lo, hi
+
+
+def _watch_range(bound_range, plausible) -> tuple[np.ndarray, np.ndarray]:
+    """The range inside which a state has neither left a bound nor diverged: the bound range
+    clipped to the plausible range (the loop's fast path checks only this range)."""
+    return np.maximum(bound_range[0], plausible[0]), np.minimum(bound_range[1], plausible[1])
 
 
 @dataclass(frozen=True)
@@ -255,7 +260,7 @@ class BoundExit:
 
 def _bound_exit(run: _Run, x: np.ndarray, t: float) -> BoundExit | None:
     """The first state of ``x`` that has left its bounds at ``t`` (a finite value), or None."""
-    lo, hi = run.watch
+    lo, hi = run.bound_range
     with np.errstate(invalid="ignore"):
         below, above = x < lo, x > hi
     out = np.flatnonzero(below | above)
@@ -267,30 +272,65 @@ def _bound_exit(run: _Run, x: np.ndarray, t: float) -> BoundExit | None:
     return BoundExit(t=t, state=run.plant.state_names[i], value=float(x[i]), bound=float(bound), side=side)
 
 
-def _check_state(run: _Run, x: np.ndarray, t: float, first: BoundExit | None) -> tuple[BoundExit | None, str | None]:
+def _check_state(run: _Run, x: np.ndarray, t: float, first: BoundExit | None,
+                 start: tuple | None = None) -> tuple[BoundExit | None, str | None]:
     """The run's first bound exit (``first``, or one found in ``x`` at ``t``) and why ``x`` ends
-    the run (None if it does not); shared by both engines so their status texts agree."""
+    the run (None if it does not); shared by both engines so their status texts agree.
+
+    ``start``, ``(x, u, p, t)`` where the step began, lets a state that went non-finite within
+    one step be traced inside it (:func:`_inside_the_step`)."""
     lo, hi = run.watch
     if ((x >= lo) & (x <= hi)).all():  # the usual case, fast (NaN fails it)
         return first, None
     if first is None:
         first = _bound_exit(run, x, t)
-    return first, _implausible(run, x, t, first)
+    why = _implausible(run, x, t, first)
+    if why is not None and start is not None and not np.isfinite(x).all():
+        return _inside_the_step(run, x, t, first, start)
+    return first, why
 
 
-def _implausible(run: _Run, x: np.ndarray, t: float, first: BoundExit | None = None) -> str | None:
+#: How near a bound (relative to ``max(1, span)``) a state "sits at" it, just before a NaN.
+AT_BOUND_TOL = 1e-6
+
+
+def _inside_the_step(run: _Run, x: np.ndarray, t: float, first: BoundExit | None, start: tuple):
+    """A step that ended non-finite, marched finely (once per run, :meth:`Plant.march_to_nonfinite`):
+    a bound left inside it becomes the culprit (unless one was left before the step); else a
+    state sitting at a bound just before (a tank at 1e-11 above its floor, the argument of an
+    unsafe square root) is named first. The reason ends with the last finite state."""
+    x_prev, u, p, t_prev = start
+    true = run.scenario.true_plant or run.plant
+    t_last, x_last, x_bad = true.march_to_nonfinite(x_prev, u, p, t - t_prev)
+    if x_bad is None:  # the fine march stays finite: nothing more to say
+        return first, _implausible(run, x, t, first)
+    if first is None or first.t == t:
+        first = _bound_exit(run, x_last, t_prev + t_last) or first
+    x_lo, x_hi = true.bounds_array("state")
+    span = np.where(np.isfinite(x_hi - x_lo), x_hi - x_lo, 0.0)
+    with np.errstate(invalid="ignore"):
+        near = np.fmin(np.abs(x_last - x_lo), np.abs(x_hi - x_last)) <= AT_BOUND_TOL * np.maximum(1.0, span)
+    at = np.flatnonzero(near & ~np.isfinite(x_bad))
+    why = _implausible(run, x, t, first, prefer=int(at[0]) if at.size else -1)
+    last = ", ".join(f"{n} = {v:.3g}" + (" (at its bound)" if near[j] else "")
+                     for j, (n, v) in enumerate(zip(true.state_names, x_last)))
+    return first, f"{why}; last finite at t = {t_prev + t_last:g}: {last}"
+
+
+def _implausible(run: _Run, x: np.ndarray, t: float, first: BoundExit | None = None, prefer: int = -1) -> str | None:
     """Why ``x`` ends the run at ``t`` (non-finite or outside its plausible range), or None.
 
     The reason starts with the run's first bound exit ``first`` when there was one. Among the
-    states that end the run, it names the one that left its bounds first, else a finite value
-    out of range before a non-finite one (NaN spreads from the state that went wrong).
+    states that end the run, it names the one that left its bounds first, else the state
+    ``prefer`` (one at its bound before a NaN), else a finite value out of range before a
+    non-finite one (NaN spreads from the state that went wrong).
     """
     lo, hi = run.plausible
     names = run.plant.state_names
     bad = ~((x >= lo) & (x <= hi))  # NaN is bad too
     if not bad.any():
         return None
-    culprit = names.index(first.state) if first is not None else -1
+    culprit = names.index(first.state) if first is not None else prefer
     finite = np.flatnonzero(bad & np.isfinite(x))
     i = culprit if culprit >= 0 and bad[culprit] else int(finite[0] if finite.size else np.flatnonzero(bad)[0])
     if not math.isfinite(x[i]):
@@ -324,7 +364,8 @@ def _integration_failure(run: _Run, t: float, t_next: float, err: BaseException,
 def _command(controller: Controller, command, inputs: Sequence[str], t: float) -> tuple[np.ndarray | None, str]:
     """The controller's command as a vector, or None and the reason it is unusable."""
     nu = len(inputs)
-    if isinstance(command, (Mapping, str, bytes)):  # numpy would read "0.5" as 0.5, a dict as an object
+    if not isinstance(command, np.ndarray) and isinstance(command, (Mapping, str, bytes)):  # numpy would read
+        # "0.5" as 0.5, a dict as an object (the array test first: the ABC test costs a microsecond)
         return None, _unusable(controller, command, inputs)
     try:
         command = np.asarray(command, dtype=float).reshape(-1)
@@ -369,7 +410,7 @@ def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseEx
     out_idx = np.array(plant.output_indices)
     per_period = sc.samples_per_period
     x, u_applied, u_requested = run.x0.copy(), run.u0.copy(), run.u0.copy()
-    first_exit = None
+    first_exit, (watch_lo, watch_hi) = None, run.watch
     for k in range(n + 1):
         t = float(times[k])
         log.x[k] = x
@@ -401,14 +442,17 @@ def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseEx
             why = _signal_problem(controller, controller.signals) or "its signals could not be logged"
             log.close(k, u_applied, u_requested)
             return Outcome(failed_at=t, reason=why, end_time=t), SimulationError(why)
+        u_plant = u_applied + run.bias[k]
         try:
-            x = np.asarray(run.step(x, u_applied + run.bias[k], run.params[k]), dtype=float).reshape(-1)
+            x_next = np.asarray(run.step(x, u_plant, run.params[k]), dtype=float).reshape(-1)
         except RuntimeError as err:  # CVODES/IDAS gave up: the plant could not be integrated further
             log.close(k, u_applied, u_requested)
-            return _integration_failure(run, t, float(times[k + 1]), err, x, u_applied + run.bias[k],
-                                        run.params[k]), None
+            return _integration_failure(run, t, float(times[k + 1]), err, x, u_plant, run.params[k]), None
         raise_if_interrupted()
-        first_exit, why = _check_state(run, x, float(times[k + 1]), first_exit)
+        why = None
+        if not ((x_next >= watch_lo) & (x_next <= watch_hi)).all():  # rare (NaN too): a bound left, or divergence
+            first_exit, why = _check_state(run, x_next, float(times[k + 1]), first_exit, (x, u_plant, run.params[k], t))
+        x = x_next
         if why is not None:
             log.x[k + 1] = x
             log.close(k + 1, u_applied, u_requested)

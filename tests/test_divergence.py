@@ -1,6 +1,7 @@
 """A divergence names its culprit: the first state to leave its bounds, not the last to go NaN."""
 
 import math
+import re
 
 import casadi as ca
 import numpy as np
@@ -38,8 +39,9 @@ def test_the_first_state_to_leave_its_bounds_is_named_before_the_state_that_went
     t_nan = first_sample_after(1.5 / DRAIN)  # h3 + 0.5 < 0 inside the last step: sqrt -> NaN in h1
     h3_exit = 1.0 - DRAIN * t_exit
     assert res.outcome.diverged_at == pytest.approx(t_nan)  # the run still ends when it went NaN
-    assert res.status == (f"diverged at t = {t_nan:g}: state h3 = {h3_exit:.3g} fell below its lower bound 0 "
-                          f"at t = {t_exit:g}, then state h1 = nan")
+    assert res.status.startswith(f"diverged at t = {t_nan:g}: state h3 = {h3_exit:.3g} fell below its lower bound 0 "
+                                 f"at t = {t_exit:g}, then state h1 = nan; last finite at t = ")
+    assert re.search(r"; last finite at t = 11\.538\d*: h1 = [\d.]+, h3 = -0\.5$", res.status)  # h3 = -0.5 at 1.5 / DRAIN
     # the series agree: h3 left [0, 10] at t_exit, h1 was finite until t_nan
     k_exit = int(np.flatnonzero(res.x[:, 1] < 0)[0])
     assert res.t[k_exit] == pytest.approx(t_exit)
@@ -52,8 +54,23 @@ def test_a_state_out_of_bounds_in_the_step_another_goes_nan_is_named_first():
     t_exit = first_sample_after(1.0 / DRAIN)  # the step where h3 crosses 0 also makes h1 NaN
     h3_exit = 1.0 - DRAIN * t_exit
     assert res.outcome.diverged_at == pytest.approx(t_exit)
-    assert res.status == (f"diverged at t = {t_exit:g}: state h3 = {h3_exit:.3g} fell below its lower bound 0, "
-                          "and state h1 = nan")
+    assert res.status.startswith(f"diverged at t = {t_exit:g}: state h3 = {h3_exit:.3g} fell below its lower bound 0, "
+                                 "and state h1 = nan; last finite at t = 7.692")  # 1 / DRAIN = 7.6923
+    assert res.status.endswith("(at its bound)")
+
+
+def test_a_tank_that_empties_into_nan_within_one_step_is_named_before_the_state_it_feeds():
+    def ode(x, u, p):  # Torricelli through an unsafe sqrt: tank 3 empties at t = 2 sqrt(h3(0)) / 0.1 = 20
+        return {"h1": u.u + 0.1 * ca.sqrt(x.h3) - 0.05 * x.h1, "h3": -0.1 * ca.sqrt(x.h3)}
+
+    plant = mc.Plant("torricelli", states=["h1", "h3"], inputs=["u"], params={}, outputs=["h1"], ode=ode,
+                     bounds={"h1": (0.0, 10.0), "h3": (0.0, 10.0)})
+    res = mc.simulate(plant, mc.ConstantInput(), scenario(duration=40.0))
+    # both states are NaN at t = 20, h3 never negative at a sample: the one at its bound just before is named
+    assert np.isnan(res.x[-1]).all() and np.all(res.x[res.t < 20.0 - 1e-9, 1] > 0)
+    assert re.fullmatch(r"diverged at t = 20: state h3 = nan \(also h1\); last finite at t = 19\.99\d*: "
+                        r"h1 = [\d.]+, h3 = [\d.e-]+ \(at its bound\)", res.status), res.status
+    assert mc.simulate_batch(plant, mc.ConstantInput, [scenario(duration=40.0)])[0].status == res.status
 
 
 def test_the_batch_engine_names_the_same_culprit():

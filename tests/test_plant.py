@@ -233,4 +233,4 @@ def test_a_run_whose_cvodes_gives_up_names_the_code_and_where():
                                  "CV_TOO_MUCH_WORK: too many internal steps (a finite escape")
     assert "stays finite, from x = 10 to x = " in res.status  # x(0.9) = 1 / 0.1, by hand
     rk4 = mc.simulate(escape(), mc.ConstantInput(), dataclasses.replace(sc, integrator="rk4"))
-    assert rk4.outcome.diverged and rk4.status.endswith("state x = inf")  # never a silent inf
+    assert rk4.outcome.diverged and "state x = inf; last finite at t = 1.00" in rk4.status  # never a silent inf
