@@ -45,9 +45,9 @@ def test_a_disturbance_after_the_end_of_the_run_warns_and_one_before_does_not():
     with warnings.catch_warnings():
         warnings.simplefilter("error", mc.UnusedDisturbanceWarning)
         base(disturbances=[mc.InputBias("u", 9.9, 0.1)])
-        plants.cstr_scenario(duration=5.0)  # the paper's F0 step at t = 10 is left out of a 5-min run
-    assert plants.cstr_scenario(duration=5.0).disturbances == ()
-    assert len(plants.cstr_scenario().disturbances) == 1
+        plants.cstr_scenario()  # the paper's F0 step at t = 10 of 50 min
+    with pytest.warns(mc.UnusedDisturbanceWarning, match="ParameterStep"):  # a shorter run of it: said, not refused
+        plants.cstr_scenario(duration=5.0)
 
 
 class Returns(mc.ConstantInput):

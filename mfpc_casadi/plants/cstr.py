@@ -89,8 +89,7 @@ def cstr_scenario(duration: float = 50.0, disturbance_time: float = 10.0, inlet_
     """The paper's CSTR run: hold c and h at the operating point under an unmeasured F0 step.
 
     50 min, measurements every 0.1 min, control updates every 1 min, the inlet flow ``F0``
-    steps by ``inlet_flow_step`` (relative, +10 %) at ``disturbance_time`` (no step in a run
-    that ends before it: a shorter run of the same scenario, e.g. ``duration=5``).
+    steps by ``inlet_flow_step`` (relative, +10 %) at ``disturbance_time``.
     """
     op = cstr_operating_point()
     x0 = {k: op[k] for k in ("c", "T", "h")}
@@ -98,8 +97,7 @@ def cstr_scenario(duration: float = 50.0, disturbance_time: float = 10.0, inlet_
         duration=duration, sample_time=0.1, control_period=1.0,
         x0=x0, u0=dict(CSTR_INPUTS),
         setpoints={"c": x0["c"], "h": x0["h"]},
-        disturbances=[ParameterStep("F0", disturbance_time, CSTR_PARAMS["F0"] * (1 + inlet_flow_step))]
-        if disturbance_time < duration else [],
+        disturbances=[ParameterStep("F0", disturbance_time, CSTR_PARAMS["F0"] * (1 + inlet_flow_step))],
         name="cstr-inlet-flow-step",
     )
 
