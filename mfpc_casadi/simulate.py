@@ -225,7 +225,8 @@ class BoundExit:
     Attributes
     ----------
     t : float
-        The first sample instant at which the state was outside its bounds.
+        The first sample instant at which the state was outside its bounds (in a step that
+        ended non-finite, the instant inside it where a fine march found it outside).
     state : str
         Which state.
     value : float
