@@ -12,8 +12,9 @@ Examples
 from .controllers import PI, ConstantInput, ControlSetup, Controller, ControllerError, Observation, PILoop
 from .plant import Bounds, NonUniqueSteadyStateWarning, NotSteadyStateWarning, Plant, PlantError, Symbols
 from .result import Outcome, Result, SolverHealth
-from .scenario import InputBias, ParameterStep, Scenario, ScenarioError, Schedule, piecewise_constant
-from .simulate import IntegrationWarning, SimulationError, simulate, simulate_many
+from .scenario import (InputBias, ParameterStep, Scenario, ScenarioError, Schedule, UnusedDisturbanceWarning,
+                       piecewise_constant)
+from .simulate import BoundExit, IntegrationWarning, SimulationError, simulate, simulate_many
 from .batch import BatchError, simulate_batch
 from .grids import (Axis, disturbance_axis, nominal_scenario, noise_axis, param_axis, scenario_grid, setpoint_axis,
                     true_plant_axis)
@@ -71,8 +72,8 @@ from .compiled import CompiledController, CompilerError
 __all__ = [
     # foundation
     "Bounds", "Plant", "PlantError", "Symbols", "NotSteadyStateWarning", "NonUniqueSteadyStateWarning",
-    "Scenario", "ScenarioError", "Schedule", "piecewise_constant", "ParameterStep", "InputBias",
-    "simulate", "simulate_many", "SimulationError", "IntegrationWarning", "Result", "Outcome", "SolverHealth",
+    "Scenario", "ScenarioError", "Schedule", "piecewise_constant", "ParameterStep", "InputBias", "UnusedDisturbanceWarning",
+    "simulate", "simulate_many", "SimulationError", "IntegrationWarning", "BoundExit", "Result", "Outcome", "SolverHealth",
     "simulate_batch", "BatchError",
     "Controller", "ControlSetup", "Observation", "ControllerError", "PI", "PILoop", "ConstantInput",
     # model-free core

@@ -7,7 +7,11 @@ ends in one of three ways, recorded in ``result.outcome``:
 - it completes;
 - it **diverges**: a true state becomes non-finite or leaves its plausible range (its bounds
   widened by their span, or a magnitude limit; :mod:`mfpc_casadi.limits`), or the integrator
-  fails; the run stops there and the result holds everything up to that instant;
+  fails; the run stops there and the result holds everything up to that instant. A state
+  that leaves its *bounds* (a level below 0) does not end the run, but the first to do so is
+  recorded, and the reason of a later divergence starts with it (the culprit is often not
+  the state that went NaN: ``state h3 = -1.2e-05 fell below its lower bound 0 at t = 205.3,
+  then state h1 = nan``); ``diverged_at`` stays the instant the run ended;
 - it **fails**: the controller raises or returns an unusable input. With ``on_error="raise"``
   (default) the exception propagates with the partial result attached as ``err.result``;
   with ``on_error="record"`` the partial result is returned with ``outcome.failed_at`` set.
@@ -20,10 +24,9 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from concurrent.futures import Executor
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -33,16 +36,12 @@ from .controllers.base import ControlSetup, Controller, Observation
 from .interrupts import interrupt_guard, raise_if_interrupted
 from .limits import magnitude_limits, plausible_range
 from .oscillation import warn_if_oscillating
-from .plant import Plant
+from .plant import (DEFAULT_RK4_SUBSTEPS, MAX_RK4_SUBSTEPS, RK4_STEP_RATIO, IntegrationWarning, Plant,  # noqa: F401
+                    _short, describe_integrator_error, rk4_needed, rk4_substeps,
+                    spectral_radius_at)
 from .result import Outcome, Result
 from .scenario import InputBias, ParameterStep, Scenario, ScenarioError
 
-#: RK4 steps are chosen so that ``rho * h <= RK4_STEP_RATIO`` (``rho``: the Jacobian's spectral radius).
-RK4_STEP_RATIO = 0.2
-#: Substeps used when the scenario leaves the choice to the engine, unless more are needed.
-DEFAULT_RK4_SUBSTEPS = 10
-#: Beyond this many substeps per sample, an automatic choice switches to CVODES.
-MAX_RK4_SUBSTEPS = 200
 #: What ``simulate`` does when the controller raises or returns an unusable input.
 ON_ERROR = ("raise", "record")
 
@@ -52,10 +51,6 @@ class SimulationError(RuntimeError):
 
     ``err.result`` holds the run up to the failure.
     """
-
-
-class IntegrationWarning(UserWarning):
-    """The integration step is too coarse for the plant's fastest mode."""
 
 
 def _event_tables(true: Plant, scenario: Scenario, times: np.ndarray):
@@ -72,14 +67,6 @@ def _event_tables(true: Plant, scenario: Scenario, times: np.ndarray):
     return p, bias
 
 
-def spectral_radius_at(plant: Plant, x, u, p=None) -> float:
-    """The largest ``|eigenvalue|`` of ``df/dx`` at ``(x, u)`` (NaN where the Jacobian is not finite)."""
-    A, _ = plant.jacobians(x, u, p)
-    if not np.all(np.isfinite(A)):
-        return math.nan
-    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
-
-
 def choose_integration(true: Plant, scenario: Scenario, x0, u0, p0) -> tuple[str, int]:
     """``(method, substeps)`` for the run: RK4 fine enough for the fastest mode at the start.
 
@@ -93,18 +80,10 @@ def choose_integration(true: Plant, scenario: Scenario, x0, u0, p0) -> tuple[str
     """
     if scenario.integrator != "rk4":
         return scenario.integrator, 0
-    rho = spectral_radius_at(true, x0, u0, p0)
-    needed = 1 if not math.isfinite(rho) else max(1, math.ceil(rho * scenario.sample_time / RK4_STEP_RATIO - 1e-9))
-    if scenario.substeps is None:
-        if needed > MAX_RK4_SUBSTEPS:
-            return "cvodes", 0
-        return "rk4", max(DEFAULT_RK4_SUBSTEPS, needed)
-    if needed > scenario.substeps:
-        warnings.warn(
-            f"RK4 with {scenario.substeps} substeps of {scenario.sample_time / scenario.substeps:g} is too coarse for "
-            f"{true.name!r} (fastest mode {rho:.3g} /time unit at the initial point): use substeps >= {needed}, "
-            "substeps=None (automatic) or integrator='cvodes'", IntegrationWarning, stacklevel=4)
-    return "rk4", int(scenario.substeps)
+    if scenario.substeps is None and rk4_needed(true, scenario.sample_time, x0, u0, p0)[0] > MAX_RK4_SUBSTEPS:
+        return "cvodes", 0
+    return "rk4", rk4_substeps(true, scenario.sample_time, x0, u0, p0, scenario.substeps,
+                               "substeps=None (automatic) or integrator='cvodes'", stacklevel=5)
 
 
 def _check_seed(seed) -> int:
@@ -132,6 +111,8 @@ class _Run:
     plausible: tuple[np.ndarray, np.ndarray]
     x0: np.ndarray
     u0: np.ndarray
+    watch: tuple[np.ndarray, np.ndarray]  # no bound left, no divergence (:func:`_watch_range`)
+    bound_range: tuple[np.ndarray, np.ndarray]  # no bound left (:func:`_bound_range`)
     method: str = "rk4"
     substeps: int = 1
 
@@ -163,11 +144,13 @@ def _set_up(plant: Plant, scenario: Scenario, seed, build_step: bool = True) -> 
         limit = np.where(np.isnan(given), limit, given)
     # A run may start outside the bounds on purpose (a recovery test): the range then covers x0.
     plausible = plausible_range(np.fmin(x_lo, x0), np.fmax(x_hi, x0), limit)
+    bound_range = _bound_range(x_lo, x_hi, x0)
     return _Run(
         plant=plant, scenario=scenario, seed=seed, step=step,
         integration=f"rk4, {substeps} substeps" if method == "rk4" else method,
         params=params, bias=bias, noise=noise, setpoints=scenario.setpoint_vector(plant, times),
         u_bounds=(u_lo, u_hi), plausible=plausible, x0=x0, u0=u0, method=method, substeps=max(substeps, 1),
+        watch=_watch_range(bound_range, plausible), bound_range=bound_range,
     )
 
 
@@ -217,17 +200,153 @@ class _Log:
                 values[k] = values[k - 1]
 
 
-def _implausible(run: _Run, x: np.ndarray) -> str | None:
-    """Why ``x`` ends the run (non-finite or outside its plausible range), or None."""
+#: Roundoff a bound allows, relative to ``max(1, |bound|)``: a level at -1e-15 has not left 0.
+BOUND_TOL = 1e-9
+
+
+def _bound_range(x_lo: np.ndarray, x_hi: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per state, the range outside which it has left a bound (beyond :data:`BOUND_TOL`).
+
+    A side that ``x0`` already violates (a recovery test) is not watched (infinite)."""
+    lo = np.where(x0 >= x_lo, x_lo - BOUND_TOL * np.maximum(1.0, np.abs(x_lo)), -np.inf)
+    hi = np.where(x0 <= x_hi, x_hi + BOUND_TOL * np.maximum(1.0, np.abs(x_hi)), np.inf)
+    return lo, hi
+
+
+def _watch_range(bound_range, plausible) -> tuple[np.ndarray, np.ndarray]:
+    """The range inside which a state has neither left a bound nor diverged: the bound range
+    clipped to the plausible range (the loop's fast path checks only this range)."""
+    return np.maximum(bound_range[0], plausible[0]), np.minimum(bound_range[1], plausible[1])
+
+
+@dataclass(frozen=True)
+class BoundExit:
+    """The first true state of a run to leave its bounds (recorded; it does not end the run).
+
+    Attributes
+    ----------
+    t : float
+        The first sample instant at which the state was outside its bounds (in a step that
+        ended non-finite, the instant inside it where a fine march found it outside).
+    state : str
+        Which state.
+    value : float
+        Its value then.
+    bound : float
+        The bound it left.
+    side : {"lower", "upper"}
+        Which bound.
+
+    Examples
+    --------
+    >>> BoundExit(t=205.3, state="h3", value=-1.2e-05, bound=0.0, side="lower").describe()
+    'state h3 = -1.2e-05 fell below its lower bound 0 at t = 205.3'
+    >>> BoundExit(t=11.1, state="h1", value=10.0000213, bound=10.0, side="upper").describe()
+    'state h1 = 10.0000213 rose above its upper bound 10 at t = 11.1'
+    """
+
+    t: float
+    state: str
+    value: float
+    bound: float
+    side: str
+
+    def describe(self, same_instant: bool = False) -> str:
+        """``state h3 = -1.2e-05 fell below its lower bound 0 at t = 205.3`` (no time if ``same_instant``)."""
+        verb = "fell below its lower" if self.side == "lower" else "rose above its upper"
+        when = "" if same_instant else f" at t = {self.t:g}"
+        # as few digits as show the value beyond its bound (10.0000213, not 10, for a bound of 10)
+        value = next(text for text in (f"{self.value:.{d}g}" for d in (3, 6, 10, 17)) if float(text) != self.bound)
+        return f"state {self.state} = {value} {verb} bound {self.bound:g}{when}"
+
+
+def _bound_exit(run: _Run, x: np.ndarray, t: float) -> BoundExit | None:
+    """The first state of ``x`` that has left its bounds at ``t`` (a finite value), or None."""
+    lo, hi = run.bound_range
+    with np.errstate(invalid="ignore"):
+        below, above = x < lo, x > hi
+    out = np.flatnonzero(below | above)
+    if not out.size:
+        return None
+    i = int(out[0])
+    x_lo, x_hi = (run.scenario.true_plant or run.plant).bounds_array("state")
+    side, bound = ("lower", x_lo[i]) if below[i] else ("upper", x_hi[i])
+    return BoundExit(t=t, state=run.plant.state_names[i], value=float(x[i]), bound=float(bound), side=side)
+
+
+def _check_state(run: _Run, x: np.ndarray, t: float, first: BoundExit | None,
+                 start: tuple | None = None) -> tuple[BoundExit | None, str | None]:
+    """The run's first bound exit (``first``, or one found in ``x`` at ``t``) and why ``x`` ends
+    the run (None if it does not); shared by both engines so their status texts agree.
+
+    ``start``, ``(x, u, p, t)`` where the step began, lets a state that went non-finite within
+    one step be traced inside it (:func:`_inside_the_step`)."""
+    lo, hi = run.watch
+    if ((x >= lo) & (x <= hi)).all():  # the usual case, fast (NaN fails it)
+        return first, None
+    if first is None:
+        first = _bound_exit(run, x, t)
+    why = _implausible(run, x, t, first)
+    if why is not None and start is not None and not np.isfinite(x).all():
+        return _inside_the_step(run, x, t, first, start)
+    return first, why
+
+
+#: How near a bound (relative to ``max(1, span)``) a state "sits at" it, just before a NaN.
+AT_BOUND_TOL = 1e-6
+
+
+def _inside_the_step(run: _Run, x: np.ndarray, t: float, first: BoundExit | None, start: tuple):
+    """A step that ended non-finite, marched finely (once per run, :meth:`Plant.march_to_nonfinite`):
+    a bound left inside it becomes the culprit (unless one was left before the step); else a
+    state sitting at a bound just before (a tank at 1e-11 above its floor, the argument of an
+    unsafe square root) is named first. The reason ends with the last finite state."""
+    x_prev, u, p, t_prev = start
+    true = run.scenario.true_plant or run.plant
+    t_last, x_last, x_bad = true.march_to_nonfinite(x_prev, u, p, t - t_prev)
+    if x_bad is None:  # the fine march stays finite: nothing more to say
+        return first, _implausible(run, x, t, first)
+    if first is None or first.t == t:
+        first = _bound_exit(run, x_last, t_prev + t_last) or first
+    x_lo, x_hi = true.bounds_array("state")
+    span = np.where(np.isfinite(x_hi - x_lo), x_hi - x_lo, 0.0)
+    with np.errstate(invalid="ignore"):
+        near = np.fmin(np.abs(x_last - x_lo), np.abs(x_hi - x_last)) <= AT_BOUND_TOL * np.maximum(1.0, span)
+    at = np.flatnonzero(near & ~np.isfinite(x_bad))
+    why = _implausible(run, x, t, first, prefer=int(at[0]) if at.size else -1)
+    last = ", ".join(f"{n} = {v:.3g}" + (" (at its bound)" if near[j] else "")
+                     for j, (n, v) in enumerate(zip(true.state_names, x_last)))
+    return first, f"{why}; last finite at t = {t_prev + t_last:g}: {last}"
+
+
+def _implausible(run: _Run, x: np.ndarray, t: float, first: BoundExit | None = None, prefer: int = -1) -> str | None:
+    """Why ``x`` ends the run at ``t`` (non-finite or outside its plausible range), or None.
+
+    The reason starts with the run's first bound exit ``first`` when there was one. Among the
+    states that end the run, it names the one that left its bounds first, else the state
+    ``prefer`` (one at its bound before a NaN), else a finite value out of range before a
+    non-finite one (NaN spreads from the state that went wrong).
+    """
     lo, hi = run.plausible
     names = run.plant.state_names
-    if ((x >= lo) & (x <= hi)).all() and np.isfinite(x).all():  # the usual case, fast (NaN fails it)
+    bad = ~((x >= lo) & (x <= hi))  # NaN is bad too
+    if not bad.any():
         return None
-    bad = ~np.isfinite(x) | ~((x >= lo) & (x <= hi))
-    i = int(np.flatnonzero(bad)[0])
+    culprit = names.index(first.state) if first is not None else prefer
+    finite = np.flatnonzero(bad & np.isfinite(x))
+    i = culprit if culprit >= 0 and bad[culprit] else int(finite[0] if finite.size else np.flatnonzero(bad)[0])
     if not math.isfinite(x[i]):
-        return f"state {names[i]} = {x[i]}"
-    return f"state {names[i]} = {x[i]:.6g} left its plausible range [{lo[i]:.6g}, {hi[i]:.6g}]"
+        end = f"state {names[i]} = {x[i]}"
+    else:
+        end = f"state {names[i]} = {x[i]:.6g} left its plausible range [{lo[i]:.6g}, {hi[i]:.6g}]"
+    others = [names[j] for j in np.flatnonzero(bad) if j != i]
+    if others:
+        end += f" (also {', '.join(others)})"
+    if first is None or (first.state == names[i] and first.t == t):
+        return end
+    if first.t == t:
+        return f"{first.describe(same_instant=True)}, and {end}"
+    return f"{first.describe()}, then {end}"
 
 
 def _controller_failure(controller, err: BaseException, t: float) -> Outcome:
@@ -235,29 +354,65 @@ def _controller_failure(controller, err: BaseException, t: float) -> Outcome:
     return Outcome(failed_at=t, reason=f"{type(err).__name__} in {controller.name}: {err}", end_time=t)
 
 
-def _integration_failure(run: _Run, t: float, t_next: float, err: BaseException) -> Outcome:
-    """The outcome of a run whose integrator gave up on ``[t, t_next]``."""
-    why = f"the integrator ({run.integration}) failed on [{t:g}, {t_next:g}]: {str(err).splitlines()[0]}"
+def _integration_failure(run: _Run, t: float, t_next: float, err: BaseException, x, u, p) -> Outcome:
+    """The outcome of a run whose integrator gave up on ``[t, t_next]`` from ``x`` (input ``u``,
+    parameters ``p``): the integrator's reason and where a state stopped being finite."""
+    true = run.scenario.true_plant or run.plant
+    why = (f"the integrator ({run.integration}) failed on [{t:g}, {t_next:g}]: {describe_integrator_error(err)}; "
+           f"{true.locate_blow_up(x, u, p, t_next - t, t0=t)}")
     return Outcome(diverged_at=t, reason=why, end_time=t)
 
 
-def _command(controller: Controller, command, nu: int, t: float) -> tuple[np.ndarray | None, str]:
+def _command(controller: Controller, command, inputs: Sequence[str], t: float) -> tuple[np.ndarray | None, str]:
     """The controller's command as a vector, or None and the reason it is unusable."""
-    command = np.asarray(command, dtype=float).reshape(-1)
+    nu = len(inputs)
+    if not isinstance(command, np.ndarray) and isinstance(command, (Mapping, str, bytes)):  # numpy would read
+        # "0.5" as 0.5, a dict as an object (the array test first: the ABC test costs a microsecond)
+        return None, _unusable(controller, command, inputs)
+    try:
+        command = np.asarray(command, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return None, _unusable(controller, command, inputs)
     if command.size != nu:
-        return None, f"{controller.name} returned {command.size} inputs, the plant has {nu}"
+        return None, f"{controller.name} returned {command.size} inputs, the plant has {nu} {list(inputs)}"
     if not np.all(np.isfinite(command)):
         return None, f"{controller.name} returned a non-finite input {command.tolist()} at t = {t:g}"
     return command, ""
 
 
+def _unusable(controller: Controller, command, inputs: Sequence[str]) -> str:
+    """Why a command that is not an array of numbers cannot be applied (off the fast path)."""
+    expected = f"step() must return an array of the {len(inputs)} inputs {list(inputs)} (in that order), or None to hold"
+    if isinstance(command, Mapping):
+        return f"{controller.name} returned a dict {_short(command)}; {expected}"
+    if isinstance(command, (str, bytes)):
+        return f"{controller.name} returned {_short(command)} ({type(command).__name__}); {expected}"
+    return f"{controller.name} returned {_short(command)}, not numbers; {expected}"
+
+
+def _signal_problem(controller: Controller, values) -> str:
+    """Why the controller's ``signals`` cannot be logged (each must be one number), or ""."""
+    if not isinstance(values, Mapping):
+        return f"{controller.name}.signals is {_short(values)}; it must be a dict of signal name -> number"
+    for name, value in values.items():
+        if isinstance(value, (str, bytes)) or np.ndim(value) != 0:
+            return (f"{controller.name} logged signal {name!r} = {_short(value)}; a signal is one number per "
+                    "sample (log the components of a vector as separate signals, e.g. 'name[0]')")
+        try:
+            float(value)
+        except (TypeError, ValueError):
+            return f"{controller.name} logged signal {name!r} = {_short(value)}, not a number"
+    return ""
+
+
 def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseException | None]:
     """Run the samples; the outcome and the controller's exception (if it raised)."""
     sc, plant = run.scenario, run.plant
-    times, n, nu = sc.times, sc.n_samples, len(plant.input_names)
+    times, n = sc.times, sc.n_samples
     out_idx = np.array(plant.output_indices)
     per_period = sc.samples_per_period
     x, u_applied, u_requested = run.x0.copy(), run.u0.copy(), run.u0.copy()
+    first_exit, (watch_lo, watch_hi) = None, run.watch
     for k in range(n + 1):
         t = float(times[k])
         log.x[k] = x
@@ -276,21 +431,30 @@ def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseEx
         raise_if_interrupted()
         if command is not None:
             log.step_times.append(elapsed)
-            command, why = _command(controller, command, nu, t)
+            command, why = _command(controller, command, plant.input_names, t)
             if command is None:
                 log.close(k, u_applied, u_requested)
                 return Outcome(failed_at=t, reason=why, end_time=t), SimulationError(why)
             u_requested = command
             u_applied = np.clip(command, *run.u_bounds)
         log.u[k], log.u_requested[k] = u_applied, u_requested
-        log.record_signals(k, controller.signals)
         try:
-            x = np.asarray(run.step(x, u_applied + run.bias[k], run.params[k]), dtype=float).reshape(-1)
+            log.record_signals(k, controller.signals)
+        except (TypeError, ValueError):  # named here, off the fast path
+            why = _signal_problem(controller, controller.signals) or "its signals could not be logged"
+            log.close(k, u_applied, u_requested)
+            return Outcome(failed_at=t, reason=why, end_time=t), SimulationError(why)
+        u_plant = u_applied + run.bias[k]
+        try:
+            x_next = np.asarray(run.step(x, u_plant, run.params[k]), dtype=float).reshape(-1)
         except RuntimeError as err:  # CVODES/IDAS gave up: the plant could not be integrated further
             log.close(k, u_applied, u_requested)
-            return _integration_failure(run, t, float(times[k + 1]), err), None
+            return _integration_failure(run, t, float(times[k + 1]), err, x, u_plant, run.params[k]), None
         raise_if_interrupted()
-        why = _implausible(run, x)
+        why = None
+        if not ((x_next >= watch_lo) & (x_next <= watch_hi)).all():  # rare (NaN too): a bound left, or divergence
+            first_exit, why = _check_state(run, x_next, float(times[k + 1]), first_exit, (x, u_plant, run.params[k], t))
+        x = x_next
         if why is not None:
             log.x[k + 1] = x
             log.close(k + 1, u_applied, u_requested)
