@@ -89,11 +89,24 @@ def coupled_plant(a: np.ndarray, b: np.ndarray, c: np.ndarray, ts: float) -> Cou
     a1, b1, c1 = q.T @ a @ q, q.T @ b, c @ q
     r = _block_krylov(a1.T, c1.T)
     a2, b2, c2 = r.T @ a1 @ r, r.T @ b1, c1 @ r
-    nx, nu = a2.shape[0], b2.shape[1]
+    return CoupledPlant(a2, b2, c2, *zero_order_hold(a2, b2, ts))
+
+
+def zero_order_hold(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(e^{A Ts}, int_0^Ts e^{A s} ds B)``: ``x' = A x + B u`` sampled exactly under the
+    zero-order hold (one matrix exponential of the augmented matrix).
+
+    Examples
+    --------
+    >>> ad, bd = zero_order_hold(np.array([[-2.0]]), np.array([[4.0]]), 0.5)
+    >>> bool(np.isclose(ad[0, 0], np.exp(-1.0))), bool(np.isclose(bd[0, 0], 2.0 * (1 - np.exp(-1.0))))
+    (True, True)
+    """
+    nx, nu = a.shape[0], b.shape[1]
     block = np.zeros((nx + nu, nx + nu))
-    block[:nx, :nx], block[:nx, nx:] = a2 * ts, b2 * ts
+    block[:nx, :nx], block[:nx, nx:] = a * ts, b * ts
     e = expm(block)
-    return CoupledPlant(a2, b2, c2, e[:nx, :nx], e[:nx, nx:])
+    return e[:nx, :nx], e[:nx, nx:]
 
 
 def _block_krylov(a: np.ndarray, vectors: np.ndarray, rtol: float = 1e-9) -> np.ndarray:

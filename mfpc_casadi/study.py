@@ -420,41 +420,38 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
 def _warn_oscillating_runs(cmp: "Comparison") -> None:
     """One :class:`~mfpc_casadi.oscillation.OscillationWarning` for all the runs of a study that
     end in a sustained oscillation (none when no run does)."""
-    t = cmp.table
-    columns = cmp.oscillation_columns()
-    if not columns or t.empty:
-        return
-    flagged = t[columns].eq(True).any(axis=1)
-    if not flagged.any():
-        return
-    per = t.loc[flagged, "controller"].value_counts(sort=False)
-    outputs = [c[: -len(".oscillating")] for c in columns if t[c].eq(True).any()]
-    warnings.warn(
-        f"compare on {cmp.plant_name}: {int(flagged.sum())} of {len(t)} runs end in a sustained oscillation "
-        f"of {', '.join(outputs)} ({', '.join(f'{c}: {n}' for c, n in per.items())}): limit cycles that a status "
-        f"'ok' does not show; the table's {', '.join(f'{y}.oscillating' for y in outputs)} "
-        f"column{'s say' if len(outputs) > 1 else ' says'} which runs (see Result.oscillations), the summary counts "
-        "them per group", OscillationWarning, stacklevel=3)
+    _warn_flagged_runs(cmp, cmp.oscillation_columns(), ".oscillating", OscillationWarning,
+                       "end in a sustained oscillation of {names}",
+                       "limit cycles that a status 'ok' does not show", "Result.oscillations")
 
 
 def _warn_chattering_runs(cmp: "Comparison") -> None:
     """One :class:`~mfpc_casadi.chattering.ChatteringWarning` for all the runs of a study with a
     chattering input (none when no run has one)."""
+    _warn_flagged_runs(cmp, cmp.chattering_columns(), ".chattering", ChatteringWarning,
+                       "complete with input {names} chattering",
+                       "large moves that turn the input back at more than a quarter of its control instants",
+                       "Result.chattering")
+
+
+def _warn_flagged_runs(cmp: "Comparison", columns: list[str], suffix: str, category: type, what: str, meaning: str,
+                       see: str) -> None:
+    """One warning for all the runs whose ``<name><suffix>`` flag columns hold True: how many of
+    them, per controller, which variables, and which columns say which runs (a study of thousands
+    of runs must not print thousands of warnings)."""
     t = cmp.table
-    columns = cmp.chattering_columns()
     if not columns or t.empty:
         return
     flagged = t[columns].eq(True).any(axis=1)
     if not flagged.any():
         return
     per = t.loc[flagged, "controller"].value_counts(sort=False)
-    inputs = [c[: -len(".chattering")] for c in columns if t[c].eq(True).any()]
+    names = [c[: -len(suffix)] for c in columns if t[c].eq(True).any()]
     warnings.warn(
-        f"compare on {cmp.plant_name}: {int(flagged.sum())} of {len(t)} runs complete with input "
-        f"{', '.join(inputs)} chattering ({', '.join(f'{c}: {n}' for c, n in per.items())}): large moves that turn "
-        f"the input back at more than a quarter of its control instants; the table's "
-        f"{', '.join(f'{u}.chattering' for u in inputs)} column{'s say' if len(inputs) > 1 else ' says'} which runs "
-        "(see Result.chattering), the summary counts them per group", ChatteringWarning, stacklevel=3)
+        f"compare on {cmp.plant_name}: {int(flagged.sum())} of {len(t)} runs {what.format(names=', '.join(names))} "
+        f"({', '.join(f'{c}: {n}' for c, n in per.items())}): {meaning}; the table's "
+        f"{', '.join(f'{n}{suffix}' for n in names)} column{'s say' if len(names) > 1 else ' says'} which runs "
+        f"(see {see}), the summary counts them per group", category, stacklevel=4)
 
 
 def _tasks(built: Mapping[str, Controller], jobs) -> list[tuple[str, list[Job]]]:

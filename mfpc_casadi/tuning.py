@@ -162,9 +162,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
-from scipy.linalg import expm, solve_discrete_lyapunov
+from scipy.linalg import solve_discrete_lyapunov
 
 from .checks import positive, whole_multiple
+from .coupling import analyse_coupling, coupled_plant
 from .estimation import estimator_weights
 from .plant import DRIFT_TOL, PlantError
 from .stability import settling_time
@@ -504,8 +505,6 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
     tuning = ModelFreeTuning(tuple(tuned), ts, float(control_period), float(margin))
     if len(tuned) < 2:
         return tuning
-    from .coupling import analyse_coupling
-
     return analyse_coupling(tuning, plant, x, u, strict, TuningError)
 
 
@@ -762,33 +761,14 @@ def _linear_channel(plant, output: str, input_name: str, x, u, order: int, alpha
                           f"(e.g. a square root at 0): move the point or pass check_linearization=False")
     b = B[:, plant.input_names.index(input_name)]
     c = np.eye(len(plant.state_names))[plant.state_names.index(output)]
-    q = _krylov_basis(A, b)
-    a1, b1, c1 = q.T @ A @ q, q.T @ b, c @ q
-    r = _krylov_basis(a1.T, c1)
-    a2, b2, c2 = r.T @ a1 @ r, r.T @ b1, c1 @ r
+    channel = coupled_plant(A, b[:, None], c[None, :], ts)  # the one minimal realization, one column
+    a2, b2, c2 = channel.a, channel.b[:, 0], channel.c[0]
     markov = c2 @ np.linalg.matrix_power(a2, order - 1) @ b2 if a2.size else 0.0
     if not math.isclose(float(markov), alpha, rel_tol=1e-6, abs_tol=1e-12 * abs(alpha)):
         raise TuningError(f"loop {output}<-{input_name}: the linearization's gain d y^({order}) / du = {markov:.6g} "
                           f"differs from alpha {alpha:.6g} (the input's effect is not linear at the operating point): "
                           f"pass check_linearization=False")
-    return _Channel(a2, b2, c2, *_zoh(a2, b2, ts))
-
-
-def _krylov_basis(a: np.ndarray, v: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
-    """An orthonormal basis (columns) of ``span{v, a v, a^2 v, ...}``."""
-    scale = max(np.linalg.norm(a), 1.0)
-    basis: list[np.ndarray] = []
-    w = v / max(np.linalg.norm(v), 1e-300)
-    for _ in range(a.shape[0]):
-        for _ in range(2):  # Gram-Schmidt twice: orthogonal to rounding
-            for q in basis:
-                w = w - (q @ w) * q
-        size = np.linalg.norm(w)
-        if size <= rtol * scale:
-            break
-        basis.append(w / size)
-        w = a @ basis[-1]
-    return np.array(basis).T.reshape(a.shape[0], len(basis))
+    return _Channel(a2, b2, c2, channel.ad, channel.bd[:, 0])
 
 
 def _channel_map(channel: _Channel, order: int, ratio: float, alpha: float, gain: float, kd: float | None, n: int,
@@ -828,15 +808,6 @@ def _channel_parts(channel: _Channel, order: int, ratio: float, alpha: float, ga
     phi[nx + 1:] = np.eye(dim)[nx:dim - 1]
     lift[nx] = 1.0
     return phi, law, lift
-
-
-def _zoh(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(e^{A Ts}, int_0^Ts e^{A s} ds b)``."""
-    nx = a.shape[0]
-    block = np.zeros((nx + 1, nx + 1))
-    block[:nx, :nx], block[:nx, nx] = a * ts, b * ts
-    e = expm(block)
-    return e[:nx, :nx], e[:nx, nx]
 
 
 def _radii(loop: _Loop, rate: float, n: int, ratios, plant: bool = False) -> np.ndarray:

@@ -26,6 +26,7 @@ from scipy.linalg import expm
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants
+from mfpc_casadi.coupling import zero_order_hold
 from mfpc_casadi.estimation import estimator_weights
 from mfpc_casadi.tuning import MARGIN_CAP, RATE_GRID, period_map
 
@@ -33,6 +34,12 @@ TANKS_NOISE = 0.1
 #: Set-points near the tuned level (3 m): the tanks' alpha ~ 1/sqrt(h2) stays within 4 % of the tuned one.
 TANKS_LOCAL = ((0.0, 3.0), (100.0, 3.2), (200.0, 2.8), (300.0, 3.0))
 VDP_POINT = {"x": 0.0, "v": 0.0, "u": 0.0}
+
+
+def zoh_column(a, b, ts):
+    """One input column sampled under the zero-order hold (the tuner's ``_Channel`` fields)."""
+    ad, bd = zero_order_hold(a, b[:, None], ts)
+    return ad, bd[:, 0]
 
 
 @functools.lru_cache(maxsize=None)
@@ -209,7 +216,7 @@ def test_channel_map_has_the_raw_windows_spectral_radius():
         n, m, ratio = int(rng.choice([3, 7, 12, 25])), int(rng.choice([1, 3, 10])), float(10 ** rng.uniform(-0.5, 0.5))
         mu = 10 ** rng.uniform(-1.5, 0) / (m * 0.1)
         gain, kd = (mu, None) if order == 1 else (mu**2, math.sqrt(2) * mu)
-        channel = tuning_module._Channel(a, b, c, *tuning_module._zoh(a, b, 0.1))
+        channel = tuning_module._Channel(a, b, c, *zoh_column(a, b, 0.1))
         reduced = max(abs(np.linalg.eigvals(tuning_module._channel_map(channel, order, ratio, alpha, gain, kd, n,
                                                                        m, 0.1))))
         raw = raw_linear_loop(a, b, c, order, alpha, ratio, gain, kd, n, m, 0.1)
@@ -332,7 +339,7 @@ def test_closed_loop_input_noise_is_the_raw_loops_monte_carlo():
         alpha = float(c @ b) if order == 1 else float(c @ a @ b)
         mu = x / (m * 0.1)
         gain, kd = (mu, None) if order == 1 else (mu**2, math.sqrt(2) * mu)
-        channel = tuning_module._Channel(a, b, c, *tuning_module._zoh(a, b, 0.1))
+        channel = tuning_module._Channel(a, b, c, *zoh_column(a, b, 0.1))
         loop = tuning_module._Loop("y", "u", order, alpha, 0.1, m, 2.0, channel)
         rho = max(abs(np.linalg.eigvals(tuning_module._channel_map(channel, order, 1.0, alpha, gain, kd, n, m, 0.1))))
         assert rho < 0.91  # forgets its start within 100 periods
