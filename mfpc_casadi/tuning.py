@@ -96,7 +96,12 @@ several loops, all of them are then checked together on the linearization (the c
 margin, and the pairing's relative gains: :mod:`mfpc_casadi.coupling`), a
 :class:`~mfpc_casadi.interaction.CouplingWarning` when they fail together. What is not checked:
 the plant's nonlinearity away from the point, saturation (the set-point-step rule only keeps one
-step linear). At the margin's ends the loop may be lightly damped: the tuned tanks loop at 2x has
+step linear). A disturbance that moves the plant moves ``alpha`` with it: the CSTR's +10 %
+inlet-flow step raises the concentration loop's by 9 % at the new steady state (24 % in the
+transient, the reactor hotter), so 2x the coolant gain is 2.18x to 2.5x there, beyond the margin
+of 2.04, and the loop's period-2 mode grows by 1.066 per period in simulation (1.057 on the
+linearization at the new steady state); with a step too small to move the point it decays by
+0.987, as the check says (tests/test_tuning.py). At the margin's ends the loop may be lightly damped: the tuned tanks loop at 2x has
 a damping ratio of 0.06 on the linearization (period 5.0 s), which the 0.1-m noise keeps ringing
 (period 5.1 s in simulation).
 

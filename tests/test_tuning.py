@@ -477,10 +477,19 @@ def test_tuned_loops_control_the_plants(name, controller):
 
 #: Found by the chattering flag: at 2x the coolant gain the CSTR's c loop completes with its
 #: outputs within 1 % but Tc alternating at every control instant, the moves growing from 0.17 to
-#: 1.4 K over the 50-min run (to 7.8 K by 80 min): the ultra-local check says stable (spectral
-#: radius 0.91), the linearization's margin is 2.04, the simulated plant after the inlet-flow step
-#: is not. The tuning must see it; until then this case fails, and says so.
-CSTR_2X_CHATTERS = pytest.mark.xfail(strict=True, reason="the tuned CSTR c loop chatters at 2x the coolant gain")
+#: 1.4 K over the 50-min run (to 7.8 K by 80 min). Not a gap in the linear check at the tuned point
+#: (there, at 2x, the period-2 eigenvalue is -0.987 on the linearization, margin 2.04, and a step
+#: too small to move the point decays by 0.9875 per period in simulation): the +10 % inlet-flow
+#: step itself moves the reactor (T 324.5 -> 325.6 K at the new steady state, 326-327 K in the
+#: transient) and the Arrhenius slope raises alpha by 9 % (up to 24 % in the transient), so the
+#: true ratio is 2.18 to 2.5, beyond the margin: radius 1.057 on the linearization at the new
+#: steady state, 1.05 to 1.07 per period simulated (the test below). The tuning checks the margin
+#: at its operating point only; until it accounts for the points a disturbance moves the plant to,
+#: this case fails, and says so. (Even at the tuned point the 2x loop would not count as settled
+#: here: its alternation decays by 0.987 per period, 2 % in 294 min, and the chattering flag counts
+#: it.)
+CSTR_2X_CHATTERS = pytest.mark.xfail(strict=True, reason="the inlet-flow step raises the CSTR's alpha by 9-24 %: "
+                                     "2x the coolant gain is 2.18-2.5x there, beyond the margin")
 
 
 @pytest.mark.parametrize("name, b", [pytest.param(n, b, marks=CSTR_2X_CHATTERS) if (n, b) == ("cstr", 2.0) else (n, b)
@@ -497,6 +506,57 @@ def test_gain_margin_holds_in_simulation_and_4x_agrees_with_the_check(name, b):
     if b < 4.0:
         assert verdict.stable
     assert settled(res, TOL[name]) == verdict.stable, (b, str(verdict), res.status, res.metrics().outputs)
+
+
+def cstr_2x_run(b, inlet_flow_step, duration=50.0):
+    plant, sc = plant_and_scenario("cstr", b)
+    sc = dataclasses.replace(sc, duration=duration, disturbances=plants.cstr_scenario(
+        inlet_flow_step=inlet_flow_step).disturbances)
+    return mc.simulate(plant, mc.IntelligentP(cstr_tuning().ip_loops(), check_stability=False), sc,
+                       oscillation_warning=False, chattering_warning=False)
+
+
+def alternation_factor(res, first: int, last: int) -> float:
+    """Tc's period-2 part (its second difference over the control instants, 1 min = 10 samples
+    apart) fitted as geometric from minute ``first`` to ``last``: its factor per period."""
+    tc = res.series("Tc")[::10]
+    part = np.abs(tc[2:] - 2 * tc[1:-1] + tc[:-2])
+    k = np.arange(first, last)
+    return float(np.exp(np.polyfit(k, np.log(part[k]), 1)[0]))
+
+
+def cstr_c_map_radius(b, inlet_flow):
+    """The tuned c loop's radius on the linearization of the CSTR with coolant gain ``b`` at its
+    steady state under ``inlet_flow`` (c and h at the set-points), and that plant's
+    ``alpha_true / alpha`` there."""
+    import mfpc_casadi.tuning as tuning_module
+
+    c, op = cstr_tuning().loops[0], plants.cstr_operating_point()
+    reactor = cstr_with_coolant_gain(b).with_params(F0=inlet_flow)
+    ss = reactor.steady_state(u={"F": inlet_flow}, fix={"c": op["c"], "h": op["h"]},
+                              guess={"T": op["T"], "Tc": op["Tc"]})
+    x, u = tuning_module._split_point(reactor, ss)
+    alpha = reactor.input_gain("c", "Tc", x, u)[1]
+    channel = tuning_module._linear_channel(reactor, "c", "Tc", x, u, 2, alpha, 0.1)
+    phi = tuning_module._channel_map(channel, 2, 1.0, c.alpha, c.gain, c.derivative_gain, round(c.window / 0.1), 10,
+                                     0.1)
+    top = max(np.linalg.eigvals(phi), key=abs)
+    return abs(top), top, alpha / c.alpha
+
+
+def test_the_cstrs_2x_failure_is_the_inlet_flow_step_moving_alpha():
+    nominal_flow, c = plants.CSTR_PARAMS["F0"], cstr_tuning().loops[0]
+    # a step too small to move the point: the simulated alternation is the mode of the map there
+    for b in (2.0, 2.2):
+        rho, top, ratio = cstr_c_map_radius(b, nominal_flow * 1.001)
+        assert ratio == pytest.approx(b, rel=2e-3) and top.real < 0
+        assert alternation_factor(cstr_2x_run(b, 0.001, 120.0), 30, 110) == pytest.approx(rho, abs=2e-4)
+    assert cstr_c_map_radius(2.0, nominal_flow)[0] < 1.0  # stable where tuned, as the margin 2.04 says
+    # the paper's +10 % step: the new steady state's alpha puts 2x beyond the margin; the run grows so
+    # (1.066 against 1.057: it sits hotter than that steady state, alpha higher still)
+    rho, top, ratio = cstr_c_map_radius(2.0, nominal_flow * 1.1)
+    assert ratio > 2.0 * 1.05 and ratio > c.plant_margin and top.real < -1.0
+    assert alternation_factor(cstr_2x_run(2.0, 0.10), 20, 48) == pytest.approx(rho, abs=0.015)
 
 
 def test_without_the_linearization_the_cstr_margin_fails_as_the_linearization_says():
