@@ -208,3 +208,71 @@ def weight_matrix(name: str, value, n: int, definite: bool = False, allow_none: 
     if low < -1e-12 * scale:
         raise error(f"{name} must be positive semidefinite; smallest eigenvalue {low:.3g}")
     return M
+
+
+def point_vectors(plant, operating_point, error: type[ValueError] = ValueError) -> tuple[np.ndarray, np.ndarray]:
+    """``(x, u)`` of ``plant`` from an ``(x, u)`` pair or one mapping of states and inputs (what
+    :meth:`~mfpc_casadi.plant.Plant.steady_state` returns).
+
+    Examples
+    --------
+    >>> from mfpc_casadi import plants
+    >>> x, u = point_vectors(plants.two_tanks(), {"h1": 1.0, "h2": 2.0, "u": 0.5})
+    >>> x.tolist(), u.tolist()
+    ([1.0, 2.0], [0.5])
+    >>> point_vectors(plants.two_tanks(), {"h2": 2.0})
+    Traceback (most recent call last):
+    ...
+    ValueError: the operating point lacks ['h1', 'u']: give every state and input of plant 'two_tanks' (e.g. plant.steady_state(...)) or an (x, u) pair
+    """
+    if isinstance(operating_point, Mapping):
+        missing = [n for n in (*plant.state_names, *plant.input_names) if n not in operating_point]
+        if missing:
+            raise error(f"the operating point lacks {missing}: give every state and input of plant {plant.name!r} "
+                        f"(e.g. plant.steady_state(...)) or an (x, u) pair")
+        return (np.array([operating_point[n] for n in plant.state_names], dtype=float),
+                np.array([operating_point[n] for n in plant.input_names], dtype=float))
+    try:
+        x, u = operating_point
+    except (TypeError, ValueError):
+        raise error(f"operating_point must be (x, u) or a mapping of states and inputs, got "
+                    f"{operating_point!r}") from None
+    try:
+        return plant.state_vector(x), plant.input_vector(u)
+    except ValueError as err:  # a PlantError is a ValueError
+        raise error(f"operating point of plant {plant.name!r}: {err}") from None
+
+
+def loop_pairs(plant, loops, error: type[ValueError] = ValueError) -> list[tuple[str, str]]:
+    """The ``(output, input)`` pairs of decentralized loops, from pairs or ``{output: input}``:
+    names of the plant, each output and each input in one loop only.
+
+    Examples
+    --------
+    >>> from mfpc_casadi import plants
+    >>> loop_pairs(plants.cstr(), {"c": "Tc", "h": "F"})
+    [('c', 'Tc'), ('h', 'F')]
+    >>> loop_pairs(plants.cstr(), [("c", "Tc"), ("h", "Tc")])
+    Traceback (most recent call last):
+    ...
+    ValueError: input(s) ['Tc'] appear in more than one loop: each loop pairs its own output with its own input
+    """
+    items = list(loops.items()) if isinstance(loops, Mapping) else list(loops)
+    if not items:
+        raise error("loops is empty: give (output, input) pairs, e.g. [('h2', 'u')]")
+    for item in items:
+        if not (isinstance(item, tuple) and len(item) == 2 and all(isinstance(v, str) for v in item)):
+            raise error(f"each loop must be an (output, input) pair of names, got {item!r}")
+        output, input_name = item
+        if output not in plant.output_names:
+            raise error(f"{output!r} is not a measured output of plant {plant.name!r}; outputs: "
+                        f"{list(plant.output_names)}")
+        if input_name not in plant.input_names:
+            raise error(f"{input_name!r} is not an input of plant {plant.name!r}; inputs: {list(plant.input_names)}")
+    for k, what in ((0, "output"), (1, "input")):
+        names = [item[k] for item in items]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise error(f"{what}(s) {twice} appear in more than one loop: each loop pairs its own output with its "
+                        f"own input")
+    return items

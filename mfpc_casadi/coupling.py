@@ -52,13 +52,13 @@ from __future__ import annotations
 import itertools
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.linalg import expm
 
 from .estimation import estimator_weights
-from .interaction import CouplingWarning, InteractionError, _complex, interaction
+from .interaction import CouplingWarning, InteractionError, format_complex, interaction
 
 
 @dataclass(frozen=True)
@@ -238,7 +238,8 @@ def coupling_message(tuning) -> str | None:
                      + (f": {'; '.join(problems)} -- with the integral action of F's estimate in every loop this "
                         f"pairing fails whatever the gains" if problems else ""))
         if found.rhp_zeros.size:
-            parts.append(f"right half-plane transmission zero(s) {', '.join(_complex(z) for z in found.rhp_zeros)}")
+            zeros = ", ".join(format_complex(z) for z in found.rhp_zeros)
+            parts.append(f"right half-plane transmission zero(s) {zeros}")
     remedies = []
     if found is not None and found.pairing_suggestion is not None and found.pairing_suggestion != found.loops:
         remedies.append("pair " + ", ".join(f"{o}<-{u}" for o, u in found.pairing_suggestion)
@@ -249,13 +250,9 @@ def coupling_message(tuning) -> str | None:
     return f"model-free loops {names}: " + "; ".join(parts) + ". Remedy: " + "; or ".join(remedies)
 
 
-def analyse_coupling(tuning, plant, x, u, strict: bool, error_type):
+def analyse_coupling(tuning, plant, x, u, strict: bool, error_type, margin_cap: float):
     """The tuning with its coupled fields and interaction (several loops), after the warning or
-    (``strict``) the error."""
-    from dataclasses import replace
-
-    from .tuning import MARGIN_CAP
-
+    (``strict``) the error; the coupled margin is searched up to ``margin_cap``."""
     pairs = [(lp.output, lp.input) for lp in tuning.loops]
     try:
         with warnings.catch_warnings():
@@ -274,7 +271,7 @@ def analyse_coupling(tuning, plant, x, u, strict: bool, error_type):
         rho = coupled_radius(sampled, loops, [1.0] * len(loops), m, ts)
         worst = max(rho, corner_radius(sampled, loops, tuning.requested_margin, m, ts)) if rho < 1.0 else rho
         fields.update(coupled_radius=rho, coupled_worst_radius=worst,
-                      coupled_margin=coupled_margin(sampled, loops, m, ts, MARGIN_CAP))
+                      coupled_margin=coupled_margin(sampled, loops, m, ts, margin_cap))
     tuning = replace(tuning, **fields)
     message = coupling_message(tuning)
     if message is not None:

@@ -65,6 +65,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import loop_pairs, point_vectors
+
 #: Largest number of loops whose pairings :func:`interaction` enumerates (``n!`` permutations).
 MAX_PAIRING_LOOPS = 7
 
@@ -174,9 +176,9 @@ class Interaction:
                                                     if self.gain is not None else "")
                  for i, ((o, u), lam) in enumerate(zip(self.loops, self.relative_gains))]
         lines.append(f"Niederlinski index: {self.niederlinski:.4g} ({where})")
-        lines.append("transmission zeros: " + (", ".join(_complex(z) for z in self.zeros) or "none"))
+        lines.append("transmission zeros: " + (", ".join(format_complex(z) for z in self.zeros) or "none"))
         rhp = self.rhp_zeros
-        lines.append("right half-plane zeros: " + (", ".join(_complex(z) for z in rhp) if rhp.size else "none"))
+        lines.append("right half-plane zeros: " + (", ".join(format_complex(z) for z in rhp) if rhp.size else "none"))
         if self.pairing_suggestion is None:
             lines.append(f"suggested pairing: none ({self.pairing_reason})")
         else:
@@ -216,13 +218,8 @@ def interaction(plant, operating_point, loops) -> Interaction:
     >>> found.pairing_suggestion
     (('c', 'Tc'), ('h', 'F'))
     """
-    from .tuning import TuningError, _pairs, _split_point
-
-    try:
-        pairs = tuple(_pairs(plant, loops))
-        x, u = _split_point(plant, operating_point)
-    except TuningError as err:
-        raise InteractionError(str(err)) from None
+    pairs = tuple(loop_pairs(plant, loops, InteractionError))
+    x, u = point_vectors(plant, operating_point, InteractionError)
     import control
 
     a, b, c = _square_linearization(plant, pairs, x, u)
@@ -321,7 +318,8 @@ def _suggest_pairing(pairs, gain: np.ndarray, rga: np.ndarray):
                         f"the positive ones closest to 1{same}")
 
 
-def _complex(z) -> str:
+def format_complex(z) -> str:
+    """A zero or pole as text, 4 significant digits: ``0.01276``, ``-0.05+0.2j``."""
     z = complex(z)
     return f"{z.real:.4g}" if z.imag == 0 else f"{z.real:.4g}{z.imag:+.4g}j"
 

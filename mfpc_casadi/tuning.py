@@ -169,7 +169,7 @@ from typing import TYPE_CHECKING, Mapping
 import numpy as np
 from scipy.linalg import solve_discrete_lyapunov
 
-from .checks import positive, whole_multiple
+from .checks import loop_pairs, point_vectors, positive, whole_multiple
 from .coupling import analyse_coupling, coupled_plant
 from .estimation import estimator_weights
 from .plant import DRIFT_TOL, PlantError
@@ -484,7 +484,7 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
     >>> [(lp.order, lp.window > 1.0, lp.margin > 2.0) for lp in tuning.loops]   # windows beyond one period
     [(2, True, True), (1, True, True)]
     """
-    pairs = _pairs(plant, loops)
+    pairs = loop_pairs(plant, loops, TuningError)
     ts = positive("sample_time", sample_time, TuningError)
     m = whole_multiple(control_period, ts, "control_period", "sample_time", TuningError)
     if isinstance(margin, bool) or not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin > 1.0):
@@ -493,7 +493,7 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
     if noise_std is not None and (isinstance(noise_std, bool) or not (
             isinstance(noise_std, (int, float)) and math.isfinite(noise_std) and noise_std >= 0)):
         raise TuningError(f"noise_std must be a finite number >= 0 (0 for a noise-free sensor), got {noise_std!r}")
-    x, u = _split_point(plant, operating_point)
+    x, u = point_vectors(plant, operating_point, TuningError)
     # the margins below come from the plant's slopes at this point: at a drifting one they describe
     # a moment of a transient, not the loop around an equilibrium (Plant.linearize's check)
     plant._warn_if_drifting(x, u, None, DRIFT_TOL, doing="tuning model-free loops of",
@@ -510,52 +510,7 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
     tuning = ModelFreeTuning(tuple(tuned), ts, float(control_period), float(margin))
     if len(tuned) < 2:
         return tuning
-    return analyse_coupling(tuning, plant, x, u, strict, TuningError)
-
-
-def _split_point(plant, operating_point) -> tuple[np.ndarray, np.ndarray]:
-    """``(x, u)`` from a ``(x, u)`` pair or one mapping of states and inputs (what
-    :meth:`~mfpc_casadi.plant.Plant.steady_state` returns)."""
-    if isinstance(operating_point, Mapping):
-        missing = [n for n in (*plant.state_names, *plant.input_names) if n not in operating_point]
-        if missing:
-            raise TuningError(f"the operating point lacks {missing}: give every state and input of plant "
-                              f"{plant.name!r} (e.g. plant.steady_state(...)) or an (x, u) pair")
-        return (np.array([operating_point[n] for n in plant.state_names], dtype=float),
-                np.array([operating_point[n] for n in plant.input_names], dtype=float))
-    try:
-        x, u = operating_point
-    except (TypeError, ValueError):
-        raise TuningError(f"operating_point must be (x, u) or a mapping of states and inputs, got "
-                          f"{operating_point!r}") from None
-    try:
-        return plant.state_vector(x), plant.input_vector(u)
-    except (PlantError, ValueError) as err:
-        raise TuningError(f"operating point of plant {plant.name!r}: {err}") from None
-
-
-def _pairs(plant, loops) -> list[tuple[str, str]]:
-    """The ``(output, input)`` pairs: names of the plant, each output and each input once."""
-    items = list(loops.items()) if isinstance(loops, Mapping) else list(loops)
-    if not items:
-        raise TuningError("loops is empty: give (output, input) pairs, e.g. [('h2', 'u')]")
-    for item in items:
-        if not (isinstance(item, tuple) and len(item) == 2 and all(isinstance(v, str) for v in item)):
-            raise TuningError(f"each loop must be an (output, input) pair of names, got {item!r}")
-        output, input_name = item
-        if output not in plant.output_names:
-            raise TuningError(f"{output!r} is not a measured output of plant {plant.name!r}; outputs: "
-                              f"{list(plant.output_names)}")
-        if input_name not in plant.input_names:
-            raise TuningError(f"{input_name!r} is not an input of plant {plant.name!r}; inputs: "
-                              f"{list(plant.input_names)}")
-    for k, what in ((0, "output"), (1, "input")):
-        names = [item[k] for item in items]
-        twice = sorted({n for n in names if names.count(n) > 1})
-        if twice:
-            raise TuningError(f"{what}(s) {twice} appear in more than one loop: each loop pairs its own output "
-                              f"with its own input")
-    return items
+    return analyse_coupling(tuning, plant, x, u, strict, TuningError, MARGIN_CAP)
 
 
 def _order_and_alpha(plant, output: str, input_name: str, x, u) -> tuple[int, float]:

@@ -26,6 +26,7 @@ from scipy.linalg import expm
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants
+from mfpc_casadi.checks import point_vectors
 from mfpc_casadi.coupling import zero_order_hold
 from mfpc_casadi.estimation import estimator_weights
 from mfpc_casadi.tuning import MARGIN_CAP, RATE_GRID, period_map
@@ -249,7 +250,7 @@ def test_minimal_channel_of_the_cstr_keeps_the_transfer_function():
 
     reactor, point = plants.cstr(), plants.cstr_operating_point()
     A, B = reactor.jacobians(point, point)
-    x, u = tuning_module._split_point(reactor, point)
+    x, u = point_vectors(reactor, point)
     _, alpha = reactor.input_gain("c", "Tc", point, point)
     channel = tuning_module._linear_channel(reactor, "c", "Tc", x, u, 2, alpha, 0.1)
     assert channel.a.shape == (2, 2)
@@ -542,7 +543,7 @@ def cstr_c_map_radius(b, inlet_flow):
     reactor = cstr_with_coolant_gain(b).with_params(F0=inlet_flow)
     ss = reactor.steady_state(u={"F": inlet_flow}, fix={"c": op["c"], "h": op["h"]},
                               guess={"T": op["T"], "Tc": op["Tc"]})
-    x, u = tuning_module._split_point(reactor, ss)
+    x, u = point_vectors(reactor, ss)
     alpha = reactor.input_gain("c", "Tc", x, u)[1]
     channel = tuning_module._linear_channel(reactor, "c", "Tc", x, u, 2, alpha, 0.1)
     phi = tuning_module._channel_map(channel, 2, 1.0, c.alpha, c.gain, c.derivative_gain, round(c.window / 0.1), 10,
@@ -576,7 +577,7 @@ def test_without_the_linearization_the_cstr_margin_fails_as_the_linearization_sa
     assert c.margin >= 2.0 and c.plant_margin is None and c.rate > cstr_tuning().loops[0].rate
     import mfpc_casadi.tuning as tuning_module
 
-    x, u = tuning_module._split_point(reactor, point)
+    x, u = point_vectors(reactor, point)
     channel = tuning_module._linear_channel(reactor, "c", "Tc", x, u, 2, c.alpha, 0.1)
     loop = tuning_module._Loop("c", "Tc", 2, c.alpha, 0.1, 10, 2.0, channel)
     assert tuning_module._radii(loop, c.rate, round(c.window / 0.1), [2.0], plant=True)[0] > 1.0
