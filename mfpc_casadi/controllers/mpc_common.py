@@ -6,7 +6,8 @@
 - the controller's own model, when it is not the scenario's nominal plant (:func:`model_view`: the
   run in the model's terms, the scenario's outputs mapped to the model's by name);
 - the controlled outputs (:func:`controlled_indices`) and tightened bounds (:func:`tightened_bounds`);
-- the steady-state target checks (:func:`target_violation`, :class:`TargetMonitor`);
+- the steady-state target checks (:func:`target_violation`, :class:`TargetMonitor`) and the
+  least-squares target used when no exact one exists (:class:`LeastSquaresTarget`);
 - the fallback policy on a failed solve (:class:`Fallback`) and the signals both record
   (:func:`record_solve`, :func:`clear_solve`, :func:`record_estimates`).
 
@@ -24,6 +25,7 @@ import warnings
 from dataclasses import dataclass, replace
 from typing import Callable, Mapping, Sequence
 
+import casadi as ca
 import numpy as np
 
 from .. import signals
@@ -681,6 +683,71 @@ class TargetMonitor:
             warnings.warn(f"{self.controller_name}: no feasible steady-state target for the set-points at t = {t:g} "
                           f"({why}); counted in signals['target_success'] and in the result's solver health",
                           InfeasibleTargetWarning, stacklevel=stacklevel)
+
+
+class LeastSquaresTarget:
+    """The steady state nearest the set-points when no exact target lies within the bounds.
+
+    Minimizes the weighted squared error of the controlled outputs to their set-points subject
+    to the steady-state equations (with the disturbance estimate) and the state and input
+    bounds: the outputs' equalities of the exact target become soft, the model's stay hard
+    (Muske and Badgwell 2002; Pannocchia and Rawlings 2003). Where an exact target within the
+    bounds exists, it is a minimizer (zero error), so the two agree. Shared by NMPC and LinearMPC.
+
+    Parameters
+    ----------
+    residual : casadi.Function
+        ``(z, tp) -> [steady-state equations (n_eq); controlled-output errors]``, ``z = [x; u]``.
+    n_eq : int
+        How many of the residuals are the (hard) steady-state equations.
+    weights : sequence of float
+        Weight of each controlled output's squared error (> 0).
+    lower, upper : numpy.ndarray
+        Bounds on ``z`` (``-inf``/``inf`` where none).
+
+    Examples
+    --------
+    >>> import casadi as ca
+    >>> z, tp = ca.SX.sym("z", 2), ca.SX.sym("tp", 1)      # x' = -x + u, y = x, u in [0, 1]
+    >>> res = ca.Function("r", [z, tp], [ca.vertcat(-z[0] + z[1], z[0] - tp)])
+    >>> lst = LeastSquaresTarget(res, 1, [1.0], np.array([-np.inf, 0.0]), np.array([np.inf, 1.0]))
+    >>> zs, ok = lst.solve(np.array([2.0]), np.zeros(2))  # set-point 2 out of reach: y = u = 1
+    >>> bool(ok), np.round(zs, 6).tolist()
+    (True, [1.0, 1.0])
+    """
+
+    def __init__(self, residual, n_eq: int, weights, lower: np.ndarray, upper: np.ndarray):
+        w = np.asarray(weights, dtype=float).ravel()
+        n_out = residual.size1_out(0) - n_eq
+        if w.shape != (n_out,) or np.any(~(w > 0)):
+            raise ValueError(f"the least-squares target needs {n_out} positive output weights, got {w.tolist()}")
+        z = ca.MX.sym("z", residual.size1_in(0))
+        tp = ca.MX.sym("tp", residual.size1_in(1))
+        r = residual(z, tp)
+        err = r[n_eq:]
+        self.n_eq, self.lower, self.upper = n_eq, np.asarray(lower, float), np.asarray(upper, float)
+        self.residual = residual
+        self.solver = ca.nlpsol("least_squares_target", "ipopt",
+                                {"x": z, "p": tp, "f": ca.sumsqr(ca.sqrt(ca.DM(w)) * err), "g": r[:n_eq]},
+                                {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+                                 "ipopt.tol": 1e-12, "ipopt.max_iter": 200})
+
+    def solve(self, tp: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The least-squares target ``z`` and whether it was found (else ``guess`` is returned).
+
+        Parameters
+        ----------
+        tp : numpy.ndarray
+            The residual's parameters (model parameters, disturbance estimate, set-points).
+        guess : numpy.ndarray
+            Starting point (the last target), clipped into the bounds.
+        """
+        x0 = np.clip(np.asarray(guess, float), self.lower, self.upper)
+        sol = self.solver(x0=x0, p=tp, lbx=self.lower, ubx=self.upper, lbg=0.0, ubg=0.0)
+        zs = np.asarray(sol["x"], dtype=float).ravel()
+        eq = np.asarray(self.residual(zs, tp), dtype=float).ravel()[:self.n_eq]
+        ok = bool(self.solver.stats()["success"]) and np.all(np.isfinite(zs)) and np.max(np.abs(eq), initial=0) < 1e-7
+        return (zs, True) if ok else (np.asarray(guess, float), False)
 
 
 # ---------------------------------------------------------------------------- fallback and signals

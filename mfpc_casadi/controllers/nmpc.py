@@ -46,8 +46,8 @@ from ..optimal import OptimalControlError
 from ..plant import Plant
 from ..plugin_options import check_plugin_options
 from .base import ControlSetup, Controller, Observation
-from .mpc_common import (DisturbanceModel, Fallback, ModelView, MPCError, TargetMonitor, check_detectable,
-                         check_model_detectable, clear_solve, controlled_indices, knowledge_of, model_view, noise_std,
+from .mpc_common import (DisturbanceModel, Fallback, LeastSquaresTarget, ModelView, MPCError, TargetMonitor,
+                         check_detectable, check_model_detectable, clear_solve, controlled_indices, knowledge_of, model_view, noise_std,
                          output_matrix, record_estimates, record_solve, resolve_disturbance_model, target_violation,
                          tightened_bounds)
 from .mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
@@ -125,9 +125,12 @@ class SteadyStateTarget:
         Indices of the controlled outputs.
     bounds : tuple
         ``((x_lo, x_hi), (u_lo, u_hi))``: a target outside them is not a success.
+    weights : sequence of float or None
+        Weights of the controlled outputs in the least-squares target (default: 1 each).
     """
 
-    def __init__(self, model: Plant, Bd_u: np.ndarray, Cd: np.ndarray, controlled: tuple[int, ...], bounds):
+    def __init__(self, model: Plant, Bd_u: np.ndarray, Cd: np.ndarray, controlled: tuple[int, ...], bounds,
+                 weights=None):
         nx, nu, nd = len(model.state_names), len(model.input_names), Bd_u.shape[1]
         self.model, self.bounds, self.p = model, bounds, model.param_vector()
         n_p = self.p.size
@@ -141,13 +144,19 @@ class SteadyStateTarget:
         self.residual = ca.Function("target_res", [z, tp], [res])
         self.rootfinder = ca.rootfinder("nmpc_target", "newton", self.residual,
                                         {"error_on_fail": False, "abstol": 1e-12, "max_iter": 50})
+        (x_lo, x_hi), (u_lo, u_hi) = bounds
+        self.least_squares = LeastSquaresTarget(
+            self.residual, nx, np.ones(len(controlled)) if weights is None else weights,
+            np.concatenate([x_lo, u_lo]).astype(float), np.concatenate([x_hi, u_hi]).astype(float))
 
     def solve(self, setpoints: np.ndarray, d: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, bool, str]:
         """``[x_s; u_s]``, whether it is a feasible target, and why not.
 
-        When the steady-state equations have no solution ``guess`` is returned (the last target
-        is kept); a solution outside the bounds is returned (the OCP's constraints keep the plan
-        feasible, so the plant goes as near as it can) but is not a success either.
+        When the steady-state equations have no solution within the bounds, the least-squares
+        target (:class:`~mfpc_casadi.controllers.mpc_common.LeastSquaresTarget`: the steady state
+        within the bounds nearest the set-points) is returned; it is not a success (the exact
+        target failed). Should that fail too, a solution outside the bounds is returned (the
+        OCP's constraints keep the plan feasible), else ``guess`` (the last target is kept).
 
         Parameters
         ----------
@@ -161,13 +170,20 @@ class SteadyStateTarget:
         tp = np.concatenate([self.p, d, setpoints])
         zs = np.asarray(self.rootfinder(guess, tp), dtype=float).ravel()
         resid = np.asarray(self.residual(zs, tp), dtype=float).ravel()
-        if not (np.all(np.isfinite(zs)) and np.max(np.abs(resid)) < 1e-8):
-            return guess, False, (f"the steady-state equations have no solution for set-point(s) "
-                                  f"{setpoints.tolist()}; the last target is kept")
         nx = len(self.model.state_names)
-        why = target_violation(zs[:nx], zs[nx:], *self.bounds, [*self.model.state_names, *self.model.input_names])
-        reason = f"the target for set-point(s) {setpoints.tolist()} has {why}, outside the bounds" if why else ""
-        return zs, not why, reason
+        if not (np.all(np.isfinite(zs)) and np.max(np.abs(resid)) < 1e-8):
+            why = f"the steady-state equations have no solution for set-point(s) {setpoints.tolist()}"
+        else:
+            why = target_violation(zs[:nx], zs[nx:], *self.bounds, [*self.model.state_names, *self.model.input_names])
+            if not why:
+                return zs, True, ""
+            why = f"the target for set-point(s) {setpoints.tolist()} has {why}, outside the bounds"
+        z_ls, found = self.least_squares.solve(tp, guess)
+        if found:
+            return z_ls, False, f"{why}; the least-squares target is used"
+        if np.all(np.isfinite(zs)) and np.max(np.abs(resid)) < 1e-8:
+            return zs, False, why  # outside the bounds: the OCP's constraints keep the plan feasible
+        return guess, False, f"{why}; the last target is kept"
 
 
 # ---------------------------------------------------------------------------- the design
@@ -255,7 +271,8 @@ def nmpc_design(settings: NMPCSettings, setup: ControlSetup) -> NMPCDesign:
     m = int(s.intervals_per_period)
     N = int(s.n_horizon) * m
     ocp = _collocation_ocp(model, s, Bd_u, N, setup.control_period, x_bounds, u_bounds, (Q, R, rate, terminal))
-    target = SteadyStateTarget(model, Bd_u, Cd, controlled, (x_bounds, u_bounds))
+    q_out = np.diag(weight_matrix("Q", s.Q, len(model.output_names), error=NMPCError))[list(controlled)]
+    target = SteadyStateTarget(model, Bd_u, Cd, controlled, (x_bounds, u_bounds), np.where(q_out > 0, q_out, 1.0))
     return NMPCDesign(
         model=model, p=model.param_vector(), controlled=controlled, x_bounds=x_bounds, u_bounds=u_bounds, Q=Q, R=R,
         rate_weight=rate, terminal_weight=terminal, disturbance_model=dm, Bd_u=Bd_u, Cd=Cd, intervals_per_period=m,
