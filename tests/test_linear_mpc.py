@@ -269,3 +269,17 @@ def test_a_qp_solver_option_of_the_wrong_type_is_named_at_construction():
     with pytest.raises(mc.LinearMPCError, match=r"solver_options\['warmstart'\] is not an option of conic plugin 'osqp'"):
         mc.LinearMPC(op, n_horizon=5, Q=Q, R=R, solver="osqp", solver_options={"warmstart": True})
     mc.LinearMPC(op, n_horizon=5, Q=Q, R=R, solver="osqp", solver_options={"osqp": {"verbose": False}})
+
+
+def test_out_of_reach_setpoint_gives_the_least_squares_target():
+    """The motor's current limit |i| <= 0.8 caps the steady speed: i = b w / K, so w <= 0.08
+    (v = R i + K w = 0.8008). A set-point w = 0.5 has an exact target at i = 5 (outside); the
+    target is then the bounded steady state nearest it."""
+    mpc = mc.LinearMPC({"i": 0.0, "w": 0.0, "v": 0.0}, n_horizon=5, Q=[1.0], R=[1e-3])
+    des = mpc.design(motor(), 0.05)
+    xs, us = des.exact_target(np.array([0.5]), np.zeros(des.Bd.shape[1]))
+    assert xs[0] == pytest.approx(5.0, rel=1e-6)
+    xs, us = des.target(np.array([0.5]), np.zeros(des.Bd.shape[1]))
+    np.testing.assert_allclose(np.concatenate([xs, us]), [0.8, 0.08, 0.8008], atol=1e-7)
+    xs, us = des.target(np.array([0.05]), np.zeros(des.Bd.shape[1]))  # within reach: exact
+    np.testing.assert_allclose(np.concatenate([xs, us]), [0.5, 0.05, 0.5005], atol=1e-9)

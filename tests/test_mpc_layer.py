@@ -14,7 +14,7 @@ import pytest
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants, signals
-from mfpc_casadi.controllers.mpc_common import Fallback
+from mfpc_casadi.controllers.mpc_common import Fallback, LeastSquaresTarget
 from mfpc_casadi.experiments.nmpc import CSTR_NMPC
 
 CSTR_DISTURBANCES = mc.DisturbanceModel(inputs=("F",), outputs=("c", "T"))
@@ -380,3 +380,37 @@ def test_bounds_and_controlled_outputs_are_settings_of_both():
         mc.LinearMPC(op, input_bounds={"F": (0.2, 0.1)}).design(cstr, 1.0, ["c", "h"])
     with pytest.raises(mc.MPCError, match=r"controlled output\(s\) \['y'\] are not measured outputs"):
         mc.LinearMPC(op, controlled_outputs=("y",)).design(cstr, 1.0)
+
+
+# ---------------------------------------------------------------- the least-squares target
+def test_least_squares_target_is_the_constrained_optimum_when_no_exact_target_exists():
+    """x1' = -x1 + u1 + u2, x2' = -2 x2 + u2, y = x, u in [0, 1]: the set-points (3, 2) are out
+    of reach (x2 = u2 / 2 <= 0.5); the optimum is checked against scipy's SLSQP."""
+    import scipy.optimize
+
+    z, tp = ca.SX.sym("z", 4), ca.SX.sym("tp", 2)
+    res = ca.vertcat(-z[0] + z[2] + z[3], -2 * z[1] + z[3], z[0] - tp[0], z[1] - tp[1])
+    lo, hi = np.array([-np.inf, -np.inf, 0.0, 0.0]), np.array([np.inf, np.inf, 1.0, 1.0])
+    w, sp = np.array([1.0, 4.0]), np.array([3.0, 2.0])
+    zs, found = LeastSquaresTarget(ca.Function("r", [z, tp], [res]), 2, w, lo, hi).solve(sp, np.zeros(4))
+    ref = scipy.optimize.minimize(
+        lambda v: w @ (v[:2] - sp) ** 2, np.full(4, 0.5), method="SLSQP", bounds=list(zip(lo, hi)),
+        constraints={"type": "eq", "fun": lambda v: [-v[0] + v[2] + v[3], -2 * v[1] + v[3]]},
+        options={"ftol": 1e-14, "maxiter": 500})
+    assert found and ref.success
+    np.testing.assert_allclose(zs, ref.x, atol=1e-6)
+    np.testing.assert_allclose(zs, [2.0, 0.5, 1.0, 1.0], atol=1e-8)  # both inputs at their upper bound
+
+
+def test_least_squares_target_equals_the_exact_one_when_that_exists():
+    mpc = mc.NMPC(CSTR_NMPC)
+    mc.simulate(plants.cstr(), mpc, dataclasses.replace(plants.cstr_scenario(), duration=1.0, disturbances=()))
+    target = mpc.design_.target
+    x_op = plants.cstr_operating_point()
+    guess = np.array([x_op[n] for n in (*target.model.state_names, *target.model.input_names)])
+    sp, d = guess[[0, 2]] * np.array([1.01, 0.99]), np.array([0.002, -0.01, 0.5])
+    zs, ok, _ = target.solve(sp, d, guess)
+    assert ok
+    z_ls, found = target.least_squares.solve(np.concatenate([target.p, d, sp]), guess)
+    assert found
+    np.testing.assert_allclose(z_ls, zs, rtol=1e-8, atol=1e-8)

@@ -211,3 +211,16 @@ def test_right_solver_options_pass_the_check():
     s = NMPCSettings(solver_options={"ipopt.max_iter": 50, "ipopt": {"tol": 1e-8}, "print_time": False,
                                      "show_eval_warnings": False})
     assert s.solver_options["ipopt.max_iter"] == 50
+
+
+def test_shipped_cstr_nmpc_survives_a_heat_of_reaction_20_percent_above_its_model():
+    """The exact target has no solution while the disturbance estimates are large (4 of the
+    first 5 solves); the stale target ran the reactor away at t = 4.6 min (T 425 K). With the
+    least-squares target it stays near the operating point (T <= 340 K)."""
+    true = plants.cstr().with_params(dH=plants.CSTR_PARAMS["dH"] * 1.2)
+    sc = dataclasses.replace(plants.cstr_scenario(), true_plant=true, duration=12.0)
+    with pytest.warns(mc.InfeasibleTargetWarning, match="least-squares target is used"):
+        res = mc.simulate(plants.cstr(), NMPC(CSTR_NMPC), sc, on_error="record")
+    assert res.outcome.completed and not res.outcome.diverged_at
+    assert res.solver_health().target_failures >= 1
+    assert np.max(res.y_true[:, list(res.output_names).index("T")]) < 340.0

@@ -40,8 +40,8 @@ from ..observers import SteadyStateKalmanFilter
 from ..plant import Plant
 from ..plugin_options import check_plugin_options
 from .base import ControlSetup, Controller, Observation
-from .mpc_common import (DisturbanceModel, Fallback, ModelView, MPCError, TargetMonitor, check_detectable,
-                         check_model_detectable, clear_solve, controlled_indices, knowledge_of, model_view, noise_std,
+from .mpc_common import (DisturbanceModel, Fallback, LeastSquaresTarget, ModelView, MPCError, TargetMonitor,
+                         check_detectable, check_model_detectable, clear_solve, controlled_indices, knowledge_of, model_view, noise_std,
                          record_estimates, record_solve, resolve_disturbance_model, target_violation,
                          tightened_bounds)
 from .mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
@@ -160,6 +160,8 @@ class LinearMPCDesign:
         The linear map of the target problem (:meth:`target`).
     x_bounds, u_bounds : (lower, upper) arrays
         The plant's bounds tightened by the settings (absolute values).
+    least_squares : LeastSquaresTarget or None
+        The least-squares target used when the exact one lies outside the bounds (:meth:`target`).
     """
 
     sysd: object
@@ -183,11 +185,32 @@ class LinearMPCDesign:
     x_bounds: tuple[np.ndarray, np.ndarray]
     u_bounds: tuple[np.ndarray, np.ndarray]
 
+    least_squares: LeastSquaresTarget | None = None
+
     def target(self, r_dev: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Steady-state target ``(xs, us)`` (deviations) for controlled-output set-points ``r_dev``.
 
         Solves ``xs = A xs + B us + Bd d``, ``y_c(xs, d) = r`` exactly (minimal weighted
-        ``|us|`` when inputs outnumber controlled outputs).
+        ``|us|`` when inputs outnumber controlled outputs); when that target lies outside the
+        bounds, the steady state within them nearest the set-points (:attr:`least_squares`).
+
+        Parameters
+        ----------
+        r_dev : numpy.ndarray
+            Set-points of the controlled outputs, as deviations from the operating point.
+        d : numpy.ndarray
+            Disturbance estimate.
+        """
+        xs, us = self.exact_target(r_dev, d)
+        if self.least_squares is None or not target_violation(xs + self.x_op, us + self.u_op, self.x_bounds,
+                                                              self.u_bounds, [""] * (xs.size + us.size)):
+            return xs, us
+        z, found = self.least_squares.solve(np.concatenate([d, r_dev]), np.concatenate([xs, us]))
+        nx = self.A.shape[0]
+        return (z[:nx], z[nx:]) if found else (xs, us)
+
+    def exact_target(self, r_dev: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The exact target of :meth:`target`, within the bounds or not.
 
         Parameters
         ----------
@@ -250,7 +273,26 @@ def linear_mpc_design(settings: LinearMPCSettings, operating_point: Mapping[str,
         K=np.asarray(K, float), L=_kalman_gain(s, plant, dm, A, Bd, C, Cd), x_op=x_op, u_op=u_op,
         y_op=x_op[plant.output_indices], controlled=controlled,
         target_map=_target_map(A, B, C, controlled, np.diag(_input_target_weight(s, R))),
-        x_bounds=x_bounds, u_bounds=u_bounds)
+        x_bounds=x_bounds, u_bounds=u_bounds,
+        least_squares=_least_squares_target(A, B, C, Bd, Cd, controlled, np.diag(weight_matrix(
+            "Q", s.Q, ny, error=LinearMPCError)), (x_bounds, u_bounds), (x_op, u_op)))
+
+
+def _least_squares_target(A, B, C, Bd, Cd, controlled, q_out, bounds, op) -> LeastSquaresTarget:
+    """The shared least-squares target on the linear model, in deviations, parameters ``(d, r)``."""
+    nx, nu, nd = A.shape[0], B.shape[1], Bd.shape[1]
+    Hc = np.eye(C.shape[0])[list(controlled)]
+    z, tp = ca.SX.sym("z", nx + nu), ca.SX.sym("tp", nd + len(controlled))
+    d, r = tp[:nd], tp[nd:]
+    eq, err = ca.DM(A - np.eye(nx)) @ z[:nx] + ca.DM(B) @ z[nx:], ca.DM(Hc @ C) @ z[:nx] - r
+    if nd:  # CasADi refuses an empty product (no disturbance model)
+        eq, err = eq + ca.DM(Bd) @ d, err + ca.DM(Hc @ Cd) @ d
+    res = ca.vertcat(eq, err)
+    w = np.asarray(q_out, float)[list(controlled)]
+    (x_lo, x_hi), (u_lo, u_hi) = bounds
+    x_op, u_op = op
+    return LeastSquaresTarget(ca.Function("lmpc_target_res", [z, tp], [res]), nx, np.where(w > 0, w, 1.0),
+                              np.concatenate([x_lo - x_op, u_lo - u_op]), np.concatenate([x_hi - x_op, u_hi - u_op]))
 
 
 def _operating_point(plant: Plant, operating_point: Mapping[str, float], tol: float):
@@ -732,12 +774,15 @@ class LinearMPC(Controller):
     def _check_target(self, r_dev: np.ndarray, d: np.ndarray, t: float) -> np.ndarray:
         """Whether the current set-points have a steady-state target within the bounds; its input."""
         des, model = self.design_, self.view_.model
-        xs, us = des.target(r_dev, d)
+        xs, us = des.exact_target(r_dev, d)
         why = target_violation(xs + des.x_op, us + des.u_op, des.x_bounds, des.u_bounds,
                                [*model.state_names, *model.input_names])
         self._target_ok = not why
-        self._target_monitor.record(self._target_ok, t, f"the target has {why}, outside the bounds")
-        return us
+        if self._target_ok:
+            return us
+        self._target_monitor.record(False, t, f"the target has {why}, outside the bounds; the least-squares "
+                                    "target is used")
+        return des.target(r_dev, d)[1]
 
     def __repr__(self) -> str:
         s = self.settings
