@@ -13,7 +13,8 @@ Offset-free tracking follows Pannocchia & Rawlings (2003): the model is augmente
 integrating disturbances ``d`` (``x+ = A x + B u + Bd d``, ``y = C x + Cd d``, ``d+ = d``; the
 shared :class:`~mfpc_casadi.DisturbanceModel`), a steady-state Kalman filter (``control.dlqe``;
 :class:`~mfpc_casadi.observers.SteadyStateKalmanFilter`) estimates ``(x, d)``, and a
-steady-state target ``(xs, us)`` is recomputed from the set-points and ``d`` at every step.
+steady-state target ``(xs, us)`` is recomputed from the set-points and ``d`` at every step
+(the least-squares one when the exact target lies outside the bounds: Muske & Badgwell 2002).
 With as many disturbances as measured outputs (and the augmented system detectable), the
 controlled outputs reach their set-points despite constant unmeasured disturbances and model
 mismatch.
@@ -603,8 +604,8 @@ class LinearMPC(Controller):
     the input actually applied and one correction with the measurement, the target, one QP
     solve. On a QP failure the shared fallback applies (the previous plan shifted, or the input
     held); ``signals`` record ``solver_success``, ``fallback`` and ``target_success`` (0 when the
-    steady-state target for the set-points lies outside the bounds: the QP then drives the
-    plant as near as its constraints allow; an
+    exact steady-state target for the set-points lies outside the bounds: the least-squares
+    target, the steady state within the bounds nearest the set-points, is then used; an
     :class:`~mfpc_casadi.controllers.mpc_common.InfeasibleTargetWarning` is issued at the first
     one), the estimates ``<state>_hat`` and ``<input or output>_disturbance``, ``estimator_ok``,
     ``<input>_target``, ``<output>_missing`` and ``state_slack``: the same names as

@@ -6,7 +6,9 @@ At every control instant the controller
    measurement sample;
 2. computes steady-state targets ``(x_s, u_s)`` for the previewed set-points and the current
    disturbance estimate (:class:`SteadyStateTarget`: a Newton rootfinder on
-   ``f(x_s, u_s + d) = 0``, controlled outputs at their set-points);
+   ``f(x_s, u_s + d) = 0``, controlled outputs at their set-points; when it has no solution
+   within the bounds, the least-squares target of the shared layer, the steady state within
+   the bounds nearest the set-points, counted as a target failure);
 3. solves the collocation OCP (:class:`~mfpc_casadi.collocation.CollocationOCP`, built once at
    reset) as a parametric NLP, warm-started with the previous solution shifted by one control
    period, primal *and* dual, with IPOPT's ``warm_start_init_point``;
