@@ -491,6 +491,8 @@ def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog
                 b = int(active[pos])
                 start = (x[pos], u_applied[pos] + bias[pos], params[pos], t)
                 first_exits[b], why = _check_state(runs[b], x_next[pos], t_next, first_exits.get(b), start)
+                if first_exits[b] is not None:  # recorded: from now on only a divergence needs a look
+                    lo[pos], hi[pos] = runs[b].plausible
                 if why is not None:
                     log.x[k + 1, b] = x_next[pos]
                     ends.end(b, k + 1, u_applied[pos], u_requested[pos],

@@ -37,7 +37,7 @@ from .interrupts import interrupt_guard, raise_if_interrupted
 from .limits import magnitude_limits, plausible_range
 from .oscillation import warn_if_oscillating
 from .plant import (DEFAULT_RK4_SUBSTEPS, MAX_RK4_SUBSTEPS, RK4_STEP_RATIO, IntegrationWarning, Plant,  # noqa: F401
-                    _short, describe_integrator_error, rk4_needed, rk4_substeps,
+                    _short, describe_integrator_error, rk4_substeps,
                     spectral_radius_at)
 from .result import Outcome, Result
 from .scenario import InputBias, ParameterStep, Scenario, ScenarioError
@@ -80,10 +80,11 @@ def choose_integration(true: Plant, scenario: Scenario, x0, u0, p0) -> tuple[str
     """
     if scenario.integrator != "rk4":
         return scenario.integrator, 0
-    if scenario.substeps is None and rk4_needed(true, scenario.sample_time, x0, u0, p0)[0] > MAX_RK4_SUBSTEPS:
+    substeps = rk4_substeps(true, scenario.sample_time, x0, u0, p0, scenario.substeps,
+                            "substeps=None (automatic) or integrator='cvodes'", stacklevel=5)
+    if scenario.substeps is None and substeps > MAX_RK4_SUBSTEPS:  # the automatic choice: RK4 is the wrong tool
         return "cvodes", 0
-    return "rk4", rk4_substeps(true, scenario.sample_time, x0, u0, p0, scenario.substeps,
-                               "substeps=None (automatic) or integrator='cvodes'", stacklevel=5)
+    return "rk4", substeps
 
 
 def _check_seed(seed) -> int:
@@ -454,6 +455,8 @@ def _loop(run: _Run, controller: Controller, log: _Log) -> tuple[Outcome, BaseEx
         why = None
         if not ((x_next >= watch_lo) & (x_next <= watch_hi)).all():  # rare (NaN too): a bound left, or divergence
             first_exit, why = _check_state(run, x_next, float(times[k + 1]), first_exit, (x, u_plant, run.params[k], t))
+            if first_exit is not None:  # recorded: from now on only a divergence needs a look
+                watch_lo, watch_hi = run.plausible
         x = x_next
         if why is not None:
             log.x[k + 1] = x
