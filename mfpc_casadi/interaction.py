@@ -331,14 +331,15 @@ def study_interaction(plant, controllers, scenarios) -> tuple[str, str | None]:
 
     The point is the first scenario's initial state and input that is a steady state of
     ``plant`` (the relative gains are steady-state figures); the summary says when there is
-    none. A factory that raises is left to the runs, which report it.
+    none.
 
     Parameters
     ----------
     plant : Plant
         The controllers' model.
-    controllers : mapping of str to callable
-        Name -> factory, as :func:`~mfpc_casadi.study.compare` takes them.
+    controllers : mapping of str to Controller
+        Name -> one controller its factory built (:func:`~mfpc_casadi.study.compare` builds one
+        per name before any run; a factory is not called again here).
     scenarios : mapping of str to Scenario
         The study's scenarios.
 
@@ -351,7 +352,7 @@ def study_interaction(plant, controllers, scenarios) -> tuple[str, str | None]:
     --------
     >>> import mfpc_casadi as mc
     >>> from mfpc_casadi import plants
-    >>> text, warning = study_interaction(plants.two_tanks(), {"PI": lambda: mc.PI([mc.PILoop("h2", "u", 0.5, 20.0)])},
+    >>> text, warning = study_interaction(plants.two_tanks(), {"PI": mc.PI([mc.PILoop("h2", "u", 0.5, 20.0)])},
     ...                                   {"run": plants.two_tanks_scenario(duration=10.0)})
     >>> text, warning          # one loop: nothing to say
     ('', None)
@@ -361,11 +362,7 @@ def study_interaction(plant, controllers, scenarios) -> tuple[str, str | None]:
     from .plant import DRIFT_TOL
 
     groups: dict[tuple, list[str]] = {}
-    for name, factory in controllers.items():
-        try:
-            built = factory()
-        except Exception:  # noqa: BLE001 - the study's runs name a failing factory
-            continue
+    for name, built in controllers.items():
         if isinstance(built, (ModelFreeController, PI)) and len(built.loops) > 1:
             groups.setdefault(tuple((lp.output, lp.input) for lp in built.loops), []).append(name)
     if not groups:

@@ -379,7 +379,7 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
     controllers, built = _check_controllers(controllers)
     scenarios = _check_scenarios(plant, scenarios)
     seeds = _check_seeds(seeds)
-    interaction, coupling = study_interaction(plant, controllers, scenarios)
+    interaction, coupling = study_interaction(plant, built, scenarios)
     if coupling is not None:
         warnings.warn(coupling, CouplingWarning, stacklevel=2)
     jobs = [Job(c, s, seed) for c in controllers for s in scenarios for seed in seeds]
