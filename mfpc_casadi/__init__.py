@@ -64,6 +64,7 @@ from .linear_models import ArxModel, ArxOrderSearch, LinearModelError, arx_order
 # Comparisons at scale: many runs, one table.
 from .study import Comparison, StudyError, compare
 from .fingerprints import StoreWarning
+from .controller_tuning import ControllerTuning, tune_controller
 
 # Deployment: generated C for the model-free controllers, run in the loop (issue 13).
 from .codegen import CodegenError, GeneratedC, generate_c, scenario_setup
@@ -108,6 +109,7 @@ __all__ = [
     # comparisons at scale
     "compare", "Comparison", "StudyError", "StoreWarning", "scenario_grid", "Axis", "true_plant_axis", "param_axis",
     "noise_axis", "disturbance_axis", "setpoint_axis", "nominal_scenario",
+    "tune_controller", "ControllerTuning",
     # deployment
     "generate_c", "scenario_setup", "GeneratedC", "CodegenError", "CompiledController", "CompilerError",
 ]

@@ -303,14 +303,14 @@ def _json_default(value):
     return str(value)
 
 
-def _progress_bar(total: int, progress):
+def _progress_bar(total: int, progress, desc: str = "runs", unit: str = "run"):
     if progress is None:
         progress = sys.stderr.isatty() and not os.environ.get("CI")
     if not progress or total == 0:
         return None
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc="runs", unit="run")
+    return tqdm(total=total, desc=desc, unit=unit)
 
 
 def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Executor | None = None,
