@@ -65,6 +65,13 @@ GLOSSARY: dict[str, Term] = {
     "seed": Term("seed of the simulated measurement noise (recorded in the result)", "-"),
     "model": Term("a controller's own model when it is not the scenario's nominal plant (identified, learned)", "-"),
     "initial_state": Term("the model's state at the start of a run (a model with its own states)", "state"),
+    "budget": Term("the number of trials of a controller's tuning, each one comparison of all its runs", "count"),
+    "space": Term("{parameter: (low, high, 'linear' or 'log') or [choices]}: the settings a tuning searches", "-"),
+    "objective": Term("what a tuning minimizes: 'iae', 'ise' (scaled, summed over the controlled outputs, mean "
+                      "per run) or a callable of the Comparison", "time (iae, ise)"),
+    "sampler_seed": Term("seed of a tuning's TPE sampler: the same seed, the same trials", "-"),
+    "error_scales": Term("{output: scale} dividing each output's IAE (ISE: its square) in a tuning's objective",
+                         "output"),
 }
 
 #: Names a concept had before 0.2 (or in another class), and the one name it has now.
@@ -86,4 +93,5 @@ RETIRED: dict[str, str] = {
     "dt": "sample_time",
     "Ts": "sample_time",
     "period": "control_period",
+    "n_trials": "budget",
 }
