@@ -92,7 +92,7 @@ def _optuna():
     """optuna, imported on first use (an optional dependency)."""
     try:
         import optuna
-    except ImportError:  # pragma: no cover - the test extra installs optuna
+    except ImportError:
         raise ImportError("tune_controller needs optuna: pip install mfpc-casadi[tuning] "
                           "(or pip install optuna)") from None
     return optuna

@@ -192,3 +192,23 @@ def test_the_convergence_figure_shows_every_trial_and_the_best_so_far():
     assert np.nanmin(best) == tuning.value and np.all(np.diff(best[np.isfinite(best)]) <= 0)
     assert f"diverged or failed runs ({(~good).sum()})" in lines
     plt.close(fig)
+
+
+def test_optuna_stays_quiet_and_its_verbosity_is_restored(capfd):
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.INFO)
+    try:
+        tune(budget=2)
+        assert optuna.logging.get_verbosity() == optuna.logging.INFO
+    finally:
+        optuna.logging.set_verbosity(optuna.logging.WARNING)
+    assert "A new study created" not in capfd.readouterr().err  # optuna logs it at INFO
+
+
+def test_without_optuna_the_error_says_what_to_install(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "optuna", None)  # import optuna now raises ImportError
+    with pytest.raises(ImportError, match=r"pip install mfpc-casadi\[tuning\]"):
+        tune(budget=2)
