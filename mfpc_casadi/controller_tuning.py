@@ -39,7 +39,11 @@ sampler is told a finite value instead, :data:`FAILED_VALUE` times ``1 +`` the f
 larger than any score a completed run can have: TPE ranks such trials last (among them, those with
 fewer bad runs first) and keeps learning from them, which it would not from a failed trial state.
 A completed run with solver trouble (status ``ok with solver trouble``) keeps its score; the table
-counts it in ``troubled``.
+counts it in ``troubled``, and the runs ending in a sustained oscillation or with a chattering input in
+``oscillating`` and ``chattering`` (instead of :func:`~mfpc_casadi.study.compare`'s warning per trial).
+A :class:`~mfpc_casadi.interaction.CouplingWarning` or :class:`~mfpc_casadi.fingerprints.StoreWarning`
+comes once, from the first trial (the loops' pairing and whether the settings can be described do not
+change with the values tried).
 
 Ctrl-C stops the search: the ``KeyboardInterrupt`` propagates with the finished trials attached as
 ``err.result`` (a :class:`ControllerTuning`, ``interrupted=True``), as :func:`~mfpc_casadi.simulate.simulate`
@@ -306,10 +310,12 @@ class _Trial:
 
 
 def _run_trial(make: Callable, params: dict, plant: Plant, scenarios: dict, seeds, executor, store,
-               score: Callable[[Comparison], float]) -> _Trial:
+               score: Callable[[Comparison], float], first: bool) -> _Trial:
     import warnings
 
     from .chattering import ChatteringWarning
+    from .fingerprints import StoreWarning
+    from .interaction import CouplingWarning
     from .oscillation import OscillationWarning
 
     start = time.perf_counter()
@@ -323,6 +329,9 @@ def _run_trial(make: Callable, params: dict, plant: Plant, scenarios: dict, seed
         # counted per trial in the table's oscillating and chattering columns instead of a warning per trial
         warnings.simplefilter("ignore", OscillationWarning)
         warnings.simplefilter("ignore", ChatteringWarning)
+        if not first:  # the loops' pairing and the settings' describability do not change with the values tried
+            warnings.simplefilter("ignore", CouplingWarning)
+            warnings.simplefilter("ignore", StoreWarning)
         cmp = compare(plant, {_label(params): functools.partial(make, **params)}, scenarios, seeds=seeds,
                       executor=executor, store=store, progress=False)
     counts = _counts(cmp)
@@ -557,7 +566,8 @@ def tune_controller(make: Callable, space: Mapping, plant: Plant, scenarios, *, 
             study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=sampler_seed))
             for _ in range(int(budget)):
                 trial = study.ask(distributions)
-                done = _run_trial(make, dict(trial.params), plant, scenarios, seeds, executor, store, score)
+                done = _run_trial(make, dict(trial.params), plant, scenarios, seeds, executor, store, score,
+                                  first=not trials)
                 study.tell(trial, done.told)
                 trials.append(_Trial({"trial": trial.number, **trial.params, **done.row}, done.comparison, done.told))
                 if bar is not None:

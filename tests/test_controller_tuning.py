@@ -212,3 +212,19 @@ def test_without_optuna_the_error_says_what_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "optuna", None)  # import optuna now raises ImportError
     with pytest.raises(ImportError, match=r"pip install mfpc-casadi\[tuning\]"):
         tune(budget=2)
+
+
+def make_two_pi(kp1: float, kp2: float) -> mc.PI:
+    return mc.PI([mc.PILoop("h1", "v1", kp=kp1, ti=60.0), mc.PILoop("h2", "v2", kp=kp2, ti=90.0)])
+
+
+def test_a_bad_pairing_warns_once_for_the_whole_search():
+    from quadruple_tank import operating_point, quadruple_tank
+
+    plant, point = quadruple_tank("non_minimum_phase"), operating_point("non_minimum_phase")
+    sc = mc.Scenario(duration=20.0, sample_time=1.0, x0={s: point[s] for s in plant.state_names},
+                     u0={u: point[u] for u in plant.input_names}, setpoints={"h1": point["h1"] + 0.5, "h2": point["h2"]})
+    with pytest.warns(mc.CouplingWarning, match=r"pairs h1<-v1, h2<-v2 with lambda\(h1<-v1\) = -0.636") as caught:
+        mc.tune_controller(make_two_pi, {"kp1": (0.5, 2.0, "log"), "kp2": (0.5, 2.0, "log")}, plant, sc, budget=3,
+                           seeds=1, progress=False)
+    assert len([w for w in caught if w.category is mc.CouplingWarning]) == 1
