@@ -51,14 +51,26 @@ does with its partial run.
 
 Examples
 --------
-A study can tune every family with the same budget on nominal scenarios, then evaluate the winners on
-a mismatch grid with other seeds::
+A study tunes every family with the same budget on the nominal scenario, then evaluates the winners on
+a mismatch grid (the true tanks off the model by ``nabla``) with other seeds:
 
-    tuned = {}
-    for family, (make, space) in families.items():   # e.g. {"PI": (make_pi, {"kp": ..., "ti": ...}), ...}
-        tuning = mc.tune_controller(make, space, plant, nominal, budget=40, seeds=[0, 1, 2])
-        tuned[family] = tuning.factory()             # functools.partial(make, **tuning.params)
-    held_out = mc.compare(plant, tuned, mismatch_grid, seeds=range(100, 110))
+>>> import mfpc_casadi as mc
+>>> from mfpc_casadi import plants
+>>> def make_pi(kp, ti):
+...     return mc.PI([mc.PILoop("h2", "u", kp=kp, ti=ti)])
+>>> def make_ip(alpha, gain):
+...     return mc.IntelligentP([mc.IPLoop("h2", "u", alpha=alpha, window=3.0, gain=gain)])
+>>> families = {"PI": (make_pi, {"kp": (0.05, 2.0, "log"), "ti": (5.0, 50.0, "log")}),
+...             "iP": (make_ip, {"alpha": (1.0, 20.0, "log"), "gain": (0.05, 1.0, "log")})}
+>>> nominal = plants.two_tanks_scenario(duration=40.0)
+>>> tuned = {}
+>>> for family, (make, space) in families.items():   # the same budget, runs and seeds for each
+...     tuning = mc.tune_controller(make, space, plants.two_tanks(), nominal, budget=5, seeds=[0], progress=False)
+...     tuned[family] = tuning.factory()                 # functools.partial(make, **tuning.params)
+>>> grid = mc.scenario_grid(nominal, mc.true_plant_axis("nabla", [-0.2, 0.2], lambda v: plants.two_tanks(nabla=v)))
+>>> held_out = mc.compare(plants.two_tanks(), tuned, grid, seeds=[10, 11], progress=False)
+>>> held_out.table.groupby("controller")["ok"].sum().to_dict()
+{'PI': 4, 'iP': 4}
 """
 
 from __future__ import annotations
