@@ -79,8 +79,8 @@ import functools
 import logging
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -262,10 +262,7 @@ def _error_score(cmp: Comparison, metric: str, scales: Mapping[str, float]) -> f
     import pandas as pd
 
     t = cmp.table
-    columns = [c for c in t.columns if c.endswith(f".{metric}")]
-    if not columns:
-        raise TuningError(f"objective {metric!r}: no output has a set-point in the scenarios (no '<y>.{metric}' "
-                          "column); give set-points or a callable objective")
+    columns = [c for c in t.columns if c.endswith(f".{metric}")]  # some: _scorer checked the set-points
     power = 1 if metric == "iae" else 2
     total = 0.0
     for c in columns:  # an output without a set-point in some scenario has NaN there: it adds nothing
@@ -273,18 +270,23 @@ def _error_score(cmp: Comparison, metric: str, scales: Mapping[str, float]) -> f
     return float(np.mean(total))
 
 
-def _scorer(objective, scales: Mapping[str, float]) -> Callable[[Comparison], float]:
+def _scorer(objective, scales: Mapping[str, float], scenarios: Mapping[str, Scenario]) -> Callable[[Comparison], float]:
     if callable(objective):
         return objective
     if objective not in OBJECTIVES:
         raise TuningError(f"objective must be one of {OBJECTIVES} or a callable(Comparison) -> float, got "
                           f"{objective!r}")
+    if not any(y in sc.setpoints for sc in scenarios.values() for y in scales):
+        raise TuningError(f"objective {objective!r}: no output has a set-point in the scenarios; give set-points "
+                          "or a callable objective")
     return functools.partial(_error_score, metric=objective, scales=scales)
 
 
+#: The counts of a trial's runs in its row of the trials table.
+_COUNTS = ("runs", "ok", "troubled", "diverged", "failed", "oscillating", "chattering", "reused_runs")
+
 #: The trials table's own columns (a parameter may not take one of these names).
-TRIAL_COLUMNS = ("trial", "value", "runs", "ok", "troubled", "diverged", "failed", "oscillating", "chattering",
-                 "reused_runs", "seconds", "reason")
+TRIAL_COLUMNS = ("trial", "value", *_COUNTS, "seconds", "reason")
 
 
 def _label(params: Mapping) -> str:
@@ -334,7 +336,7 @@ def _run_trial(make: Callable, params: dict, plant: Plant, scenarios: dict, seed
     try:
         make(**params)  # a setting make refuses is a bad trial, not an error of the search
     except Exception as err:  # noqa: BLE001 - recorded in the trial's row
-        row = {"value": math.inf, **dict.fromkeys(TRIAL_COLUMNS[2:10], 0),
+        row = {"value": math.inf, **dict.fromkeys(_COUNTS, 0),
                "reason": f"make raised {type(err).__name__}: {err}"}
         return _Trial({**row, "seconds": time.perf_counter() - start}, None, 2 * FAILED_VALUE)
     with warnings.catch_warnings():
@@ -354,6 +356,9 @@ def _run_trial(make: Callable, params: dict, plant: Plant, scenarios: dict, seed
         value, reason = float(score(cmp)), ""
         if not math.isfinite(value):
             value, told, reason = math.inf, 2 * FAILED_VALUE, f"the objective gave {value!r}"
+        elif abs(value) >= FAILED_VALUE:
+            raise TuningError(f"the objective gave {value:g} for {params}, beyond FAILED_VALUE = {FAILED_VALUE:g} "
+                              "(what the sampler is told for diverged runs); scale it down")
         else:
             told = value
     row = {"value": value, **counts, "seconds": time.perf_counter() - start, "reason": reason}
@@ -390,6 +395,19 @@ class ControllerTuning:
         The best trial's comparison (its runs' table).
     interrupted : bool
         Ctrl-C stopped the search before ``budget`` trials.
+
+    Examples
+    --------
+    >>> import mfpc_casadi as mc
+    >>> from mfpc_casadi import plants
+    >>> def make_pi(kp):
+    ...     return mc.PI([mc.PILoop("h2", "u", kp=kp, ti=20.0)])
+    >>> tuning = mc.tune_controller(make_pi, {"kp": (0.1, 2.0, "log")}, plants.two_tanks(),
+    ...                             plants.two_tanks_scenario(duration=20.0), budget=3, seeds=1, progress=False)
+    >>> list(tuning.trials.columns)
+    ['trial', 'kp', 'value', 'runs', 'ok', 'troubled', 'diverged', 'failed', 'oscillating', 'chattering', 'reused_runs', 'seconds', 'reason']
+    >>> tuning.table(top=1)["kp"].item() == tuning.params["kp"]
+    True
     """
 
     params: dict | None
@@ -523,7 +541,8 @@ def tune_controller(make: Callable, space: Mapping, plant: Plant, scenarios, *, 
         The noise seeds of every trial's runs (as in :func:`compare`).
     objective : {"iae", "ise"} or callable
         What is minimized: the mean over the runs of the scaled IAE (ISE) summed over the controlled
-        outputs, or ``objective(comparison) -> float``.
+        outputs, or ``objective(comparison) -> float`` (called for trials whose runs all completed; its
+        values must stay below :data:`FAILED_VALUE`).
     executor : concurrent.futures.Executor, optional
         Where each trial's runs go (as in :func:`compare`).
     store : path, optional
@@ -544,8 +563,9 @@ def tune_controller(make: Callable, space: Mapping, plant: Plant, scenarios, *, 
     Raises
     ------
     TuningError
-        For a bad space, budget or objective (before any run), or when every trial had diverged or
-        failed runs (the message gives the first reasons).
+        For a bad space, budget or objective (before any run), a callable objective's value beyond
+        :data:`FAILED_VALUE`, or when every trial had diverged or failed runs (the message gives the
+        first reasons).
     KeyboardInterrupt
         On Ctrl-C, with the finished trials as ``err.result`` (``interrupted=True``).
 
@@ -568,7 +588,7 @@ def tune_controller(make: Callable, space: Mapping, plant: Plant, scenarios, *, 
     scenarios = _check_scenarios(plant, scenarios)
     _check_seeds(seeds)
     scales = output_scales(plant, scenarios, error_scales)
-    score = _scorer(objective, scales)
+    score = _scorer(objective, scales, scenarios)
     distributions = {d.name: d.distribution(optuna) for d in dims}
     trials: list[_Trial] = []
     finish = functools.partial(_result, trials, dims, budget, objective, sampler_seed, scales, make)

@@ -124,6 +124,9 @@ def test_bad_budget_objective_and_scales_raise_before_any_run():
         tune(objective="itae")
     with pytest.raises(mc.TuningError, match="error_scales names 'T', not an output"):
         tune(error_scales={"T": 1.0})
+    regulation = mc.Scenario(duration=5.0, sample_time=0.1, x0={"x1": 0.0, "y": 0.0}, u0={"u": 0.0})
+    with pytest.raises(mc.TuningError, match="objective 'iae': no output has a set-point in the scenarios"):
+        mc.tune_controller(make_pi, SPACE, lag_plant(), regulation, budget=2, seeds=1)
 
 
 def test_integer_ranges_choices_ise_and_a_callable_objective():
@@ -145,6 +148,9 @@ def test_integer_ranges_choices_ise_and_a_callable_objective():
                                   objective=worst_final_error, progress=False)
     assert by_final.objective == "worst_final_error"
     assert by_final.value == by_final.best_comparison.table["y.final_abs_error"].max()
+    with pytest.raises(mc.TuningError, match="the objective gave 1e[+]200 .* beyond FAILED_VALUE = 1e[+]100"):
+        mc.tune_controller(make, space, lag_plant(), scenario(10.0), budget=2, seeds=1, objective=lambda cmp: 1e200,
+                           progress=False)
 
 
 def test_a_store_makes_a_rerun_reuse_every_run(tmp_path):
