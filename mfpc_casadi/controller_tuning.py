@@ -443,10 +443,11 @@ class ControllerTuning:
         import matplotlib.pyplot as plt
 
         t = self.trials
-        fig, ax = plt.subplots(figsize=(7.0, 4.0))
+        fig, ax = plt.subplots(figsize=(8.0, 4.0))
         good = np.isfinite(t["value"].to_numpy(dtype=float))
         ax.plot(t["trial"][good], t["value"][good], "o", color="tab:blue", alpha=0.6, label="trial")
-        ax.step(t["trial"], t["value"].where(good).cummin(), where="post", color="tab:orange", label="best so far")
+        best = t["value"].where(good).cummin().ffill()  # a bad trial keeps the best so far
+        ax.step(t["trial"], best, where="post", color="tab:orange", label="best so far")
         if (~good).any():
             ax.plot(t["trial"][~good], np.full((~good).sum(), 0.97), "x", color="tab:red",
                     transform=ax.get_xaxis_transform(), label=f"diverged or failed runs ({(~good).sum()})")
@@ -454,9 +455,10 @@ class ControllerTuning:
         if len(values) and values.min() > 0 and values.max() / values.min() > 20:
             ax.set_yscale("log")
         ax.set_xlabel("trial")
-        ax.set_ylabel(f"{self.objective} (lower is better)")
+        what = {"iae": "IAE", "ise": "ISE"}.get(self.objective)
+        ax.set_ylabel(f"scaled {what}, mean per run" if what else f"{self.objective} (lower is better)")
         ax.set_title(f"tune_controller: {len(t)} of {self.budget} trials, best {self.value:.4g}")
-        ax.legend(loc="upper right")
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
         fig.tight_layout()
         return fig
 

@@ -196,6 +196,7 @@ def test_the_convergence_figure_shows_every_trial_and_the_best_so_far():
     assert len(lines["trial"].get_xdata()) == good.sum()
     best = lines["best so far"].get_ydata()
     assert np.nanmin(best) == tuning.value and np.all(np.diff(best[np.isfinite(best)]) <= 0)
+    assert np.isfinite(best[int(np.argmax(good)):]).all()  # a bad trial keeps the best so far
     assert f"diverged or failed runs ({(~good).sum()})" in lines
     plt.close(fig)
 
