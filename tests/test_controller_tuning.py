@@ -201,16 +201,19 @@ def test_the_convergence_figure_shows_every_trial_and_the_best_so_far():
     plt.close(fig)
 
 
-def test_optuna_stays_quiet_and_its_verbosity_is_restored(capfd):
+def test_one_progress_bar_over_the_trials_and_optuna_stays_quiet(capfd):
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.INFO)
     try:
-        tune(budget=2)
-        assert optuna.logging.get_verbosity() == optuna.logging.INFO
+        tune(budget=2, progress=True)
+        assert optuna.logging.get_verbosity() == optuna.logging.INFO  # restored
     finally:
         optuna.logging.set_verbosity(optuna.logging.WARNING)
-    assert "A new study created" not in capfd.readouterr().err  # optuna logs it at INFO
+    err = capfd.readouterr().err
+    assert "trials: 100%" in err and "2/2" in err and "best=" in err
+    assert "runs:" not in err  # no bar per trial's compare
+    assert "A new study created" not in err  # optuna logs it at INFO
 
 
 def test_without_optuna_the_error_says_what_to_install(monkeypatch):
