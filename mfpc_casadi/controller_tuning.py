@@ -365,7 +365,7 @@ def _run_trial(make: Callable, params: dict, plant: Plant, scenarios: dict, seed
     return _Trial(row, cmp, told)
 
 
-@dataclass(frozen=True, repr=False)
+@dataclass(frozen=True, repr=False, eq=False)  # eq: a DataFrame has no truth value
 class ControllerTuning:
     """What :func:`tune_controller` found.
 
