@@ -1,0 +1,230 @@
+"""The controller families of the equal-budget tuning: a builder, its search space, its hand tuning.
+
+Each :class:`Family` is what :func:`~mfpc_casadi.tune_controller` needs to tune one controller
+family on one plant: ``make(**params)`` builds a fresh controller, ``space`` says where each
+parameter may go (``(low, high, "log" | "linear")`` or a list of choices), and ``hand`` are the
+parameters of the shipped experiment's hand tuning in the space's terms, so that
+``make(**hand)`` is the experiment's controller (a test checks it run for run) and the search
+can start from it.
+
+The spaces are chosen the same way for every family: each parameter a practitioner would turn
+(PI gains and integral times; iP gains, alphas and estimator windows; MFPC alphas, weights,
+horizons and windows; HEOL gains and window; MPC weights, horizon and disturbance-noise level),
+over one to two decades around the hand tuning, log-scaled where the parameter is a scale. The
+signs the loops need (the CSTR's negative gains and alphas) are fixed in the builders, so a log
+scale searches the magnitude. Nothing else differs between the families: the same budget, the
+same scenarios, the same seeds (:mod:`mfpc_casadi.studies`).
+
+Examples
+--------
+>>> fam = families("cstr")["PI"]
+>>> sorted(fam.space)
+['kp_c', 'kp_h', 'ti_c', 'ti_h']
+>>> fam.make(**fam.hand).loops[0].kp          # the hand tuning of cstr-pi
+-40.0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass, field
+from typing import Callable, Mapping
+
+from . import plants
+from .controllers.base import Controller
+from .controllers.heol import HEOL
+from .controllers.ip import IntelligentP, IPLoop
+from .controllers.mfpc import MFPC, MFPCLoop
+from .controllers.nmpc import NMPC
+from .controllers.pi import PI, PILoop
+from .experiments import heol as _heol
+from .experiments import lmpc as _lmpc
+from .experiments import mfpc as _mfpc
+from .experiments import nmpc as _nmpc
+
+
+@dataclass(frozen=True)
+class Family:
+    """One controller family on one plant, ready for :func:`~mfpc_casadi.tune_controller`.
+
+    Attributes
+    ----------
+    name : str
+        The family's name in comparisons (``"PI"``, ``"NMPC"``, ...).
+    make : callable
+        ``make(**params) -> Controller``, a module-level function (picklable with
+        :func:`functools.partial`, so process and dask executors can run it).
+    space : mapping
+        Parameter -> ``(low, high, "log" | "linear")`` or a list of choices.
+    hand : mapping
+        The shipped experiment's hand tuning, in the space's terms (inside the space).
+    """
+
+    name: str
+    make: Callable[..., Controller]
+    space: Mapping[str, object]
+    hand: Mapping[str, object] = field(default_factory=dict)
+
+    def factory(self, **params) -> Callable[[], Controller]:
+        """A picklable ``() -> Controller`` for ``params`` (the hand tuning when none are given)."""
+        return functools.partial(self.make, **(params or dict(self.hand)))
+
+
+# ------------------------------------------------------------------------------- CSTR builders
+# Signs: c <- Tc and h <- F both have negative gains and alphas on the CSTR.
+
+def cstr_pi(kp_c: float, ti_c: float, kp_h: float, ti_h: float) -> PI:
+    """Two PI loops, c <- Tc and h <- F (``kp_*`` are magnitudes; both loops' gains are negative)."""
+    return PI([PILoop("c", "Tc", kp=-kp_c, ti=ti_c), PILoop("h", "F", kp=-kp_h, ti=ti_h)])
+
+
+def cstr_ip(gain_c: float, gain_h: float, alpha_c: float, alpha_h: float, window: float) -> IntelligentP:
+    """An iP per loop (``alpha_*`` are magnitudes of the negative alphas)."""
+    loops = [IPLoop("c", "Tc", -alpha_c, window, gain=gain_c), IPLoop("h", "F", -alpha_h, window, gain=gain_h)]
+    return IntelligentP(loops, alpha_true=plants.cstr_true_alpha())
+
+
+def cstr_mfpc(alpha_c: float, alpha_h: float, q_c: float, q_h: float, horizon_c: float, horizon_h: float,
+              window: float) -> MFPC:
+    """MFPC per loop, hold for the control period (``r = 1``; ``q_*`` are the ratios q/r)."""
+    loops = (MFPCLoop("c", "Tc", alpha=-alpha_c, horizon=horizon_c, window=window, q=q_c, r=1.0),
+             MFPCLoop("h", "F", alpha=-alpha_h, horizon=horizon_h, window=window, q=q_h, r=1.0))
+    return MFPC(loops, update="hold", alpha_true=plants.cstr_true_alpha())
+
+
+def cstr_heol(gain: float, window: float) -> HEOL:
+    """HEOL with one gain and one estimator window for both homeostats."""
+    return HEOL(plants.cstr_flat_system(), gain=gain, window=window)
+
+
+def cstr_lmpc(q_c: float, q_h: float, n_horizon: int, disturbance_noise_std: float):
+    """The offset-free LinearMPC of ``cstr-lmpc``, its c and h weights scaled by ``q_c``, ``q_h``."""
+    base = _lmpc.cstr_lmpc()
+    Q = base.settings.Q * [q_c, 1.0, q_h]
+    return _lmpc.cstr_lmpc(n_horizon=int(n_horizon), Q=Q, disturbance_noise_std=disturbance_noise_std)
+
+
+def cstr_nmpc(q_c: float, q_h: float, n_horizon: int, disturbance_noise_std: float, **fields) -> NMPC:
+    """The offset-free NMPC of ``cstr-nmpc``: the c and h weights, the horizon and the disturbances'
+    random-walk std (the one on T ten times the others', as shipped); ``fields`` go to the settings
+    (e.g. ``method``)."""
+    s = _nmpc.CSTR_NMPC
+    settings = dataclasses.replace(
+        s, Q=[q_c, 0.0, q_h], n_horizon=int(n_horizon),
+        disturbance_noise_std=[disturbance_noise_std, disturbance_noise_std, 10 * disturbance_noise_std],
+        solver_options={**s.solver_options, "show_eval_warnings": False}, **fields)
+    return NMPC(settings)
+
+
+def _cstr_families() -> dict[str, Family]:
+    mf = {lp.output: lp for lp in _mfpc.CSTR_MFPC_LOOPS}
+    return {
+        "MFPC": Family("MFPC", cstr_mfpc, {
+            "alpha_c": (0.005, 0.5, "log"), "alpha_h": (0.5, 50.0, "log"), "q_c": (1e-2, 1e2, "log"),
+            "q_h": (1e-4, 1.0, "log"), "horizon_c": (0.5, 10.0, "log"), "horizon_h": (0.5, 20.0, "log"),
+            "window": (0.5, 3.0, "linear")},
+            {"alpha_c": -mf["c"].alpha, "alpha_h": -mf["h"].alpha, "q_c": mf["c"].q, "q_h": mf["h"].q,
+             "horizon_c": mf["c"].horizon, "horizon_h": mf["h"].horizon, "window": mf["c"].window}),
+        "iP": Family("iP", cstr_ip, {
+            "gain_c": (0.05, 3.0, "log"), "gain_h": (0.05, 3.0, "log"), "alpha_c": (0.005, 0.5, "log"),
+            "alpha_h": (0.5, 50.0, "log"), "window": (0.5, 3.0, "linear")},
+            {"gain_c": mf["c"].gain, "gain_h": mf["h"].gain, "alpha_c": -mf["c"].alpha, "alpha_h": -mf["h"].alpha,
+             "window": mf["c"].window}),
+        "HEOL": Family("HEOL", cstr_heol, {"gain": (0.05, 5.0, "log"), "window": (0.5, 3.0, "linear")},
+                       {"gain": _heol.CSTR_HEOL_GAIN, "window": _heol.CSTR_HEOL_WINDOW}),
+        "NMPC": Family("NMPC", cstr_nmpc, {
+            "q_c": (1e2, 1e6, "log"), "q_h": (1e2, 1e6, "log"), "n_horizon": [10, 20, 30],
+            "disturbance_noise_std": (1e-4, 1e-1, "log")},
+            {"q_c": _nmpc.CSTR_NMPC.Q[0], "q_h": _nmpc.CSTR_NMPC.Q[2], "n_horizon": _nmpc.CSTR_NMPC.n_horizon,
+             "disturbance_noise_std": _nmpc.CSTR_NMPC.disturbance_noise_std[0]}),
+        "LinearMPC": Family("LinearMPC", cstr_lmpc, {
+            "q_c": (1e-2, 1e2, "log"), "q_h": (1e-2, 1e2, "log"), "n_horizon": [5, 10, 20],
+            "disturbance_noise_std": (1e-2, 1e1, "log")},
+            {"q_c": 1.0, "q_h": 1.0, "n_horizon": 10, "disturbance_noise_std": 1.0}),
+        "PI": Family("PI", cstr_pi, {
+            "kp_c": (2.0, 400.0, "log"), "ti_c": (0.2, 10.0, "log"), "kp_h": (0.008, 0.8, "log"),
+            "ti_h": (0.3, 30.0, "log")},
+            {"kp_c": 40.0, "ti_c": 1.0, "kp_h": 0.08, "ti_h": 3.0}),
+    }
+
+
+# ---------------------------------------------------------------------------- two-tank builders
+
+def tanks_pi(kp: float, ti: float) -> PI:
+    """One PI loop h2 <- u."""
+    return PI([PILoop("h2", "u", kp=kp, ti=ti)])
+
+
+def tanks_ip(gain: float, alpha: float, window: float) -> IntelligentP:
+    """One iP loop h2 <- u."""
+    return IntelligentP([IPLoop("h2", "u", alpha, window, gain=gain)])
+
+
+def tanks_mfpc(alpha: float, q: float, horizon: float, window: float) -> MFPC:
+    """MFPC on h2 <- u (``r = 1``; ``q`` is the ratio q/r)."""
+    return MFPC((MFPCLoop("h2", "u", alpha=alpha, horizon=horizon, window=window, q=q, r=1.0),))
+
+
+def tanks_heol(gain: float, window: float) -> HEOL:
+    """HEOL with ``two_tanks-heol``'s Bézier transitions."""
+    return HEOL(plants.two_tanks_flat_system(), gain=gain, window=window, transition=_heol.TANKS_HEOL_TRANSITION,
+                smoothness=2)
+
+
+def tanks_lmpc(q: float, n_horizon: int, disturbance_noise_std: float):
+    """The LinearMPC of ``two_tanks-lmpc`` (R = 1) with weight ``q`` on h2."""
+    base = _lmpc.tanks_lmpc(n_horizon=int(n_horizon))
+    return type(base)(base.operating_point, dataclasses.replace(
+        base.settings, Q=q, disturbance_noise_std=disturbance_noise_std))
+
+
+def tanks_nmpc(q: float, n_horizon: int, disturbance_noise_std: float, **fields) -> Controller:
+    """The NMPC of ``two_tanks-nmpc`` (R = 1, 1-s control period inside the 0.1-s scenario);
+    ``fields`` go to the settings (e.g. ``method``)."""
+    from .studies import ControlPeriod  # the studies import this module
+
+    s = _nmpc.TANKS_NMPC
+    settings = dataclasses.replace(s, Q=q, n_horizon=int(n_horizon), disturbance_noise_std=disturbance_noise_std,
+                                   solver_options={**s.solver_options, "show_eval_warnings": False}, **fields)
+    return ControlPeriod(NMPC(settings), _nmpc.TANKS_CONTROL_PERIOD)
+
+
+def _tanks_families() -> dict[str, Family]:
+    mf = _mfpc.TANKS_MFPC_LOOPS[0]
+    return {
+        "MFPC": Family("MFPC", tanks_mfpc, {
+            "alpha": (0.5, 50.0, "log"), "q": (1e-6, 1e-1, "log"), "horizon": (1.0, 30.0, "log"),
+            "window": (0.5, 10.0, "linear")},
+            {"alpha": mf.alpha, "q": mf.q, "horizon": mf.horizon, "window": mf.window}),
+        "iP": Family("iP", tanks_ip, {
+            "gain": (0.01, 1.0, "log"), "alpha": (0.5, 50.0, "log"), "window": (0.5, 10.0, "linear")},
+            {"gain": mf.gain, "alpha": mf.alpha, "window": mf.window}),
+        "HEOL": Family("HEOL", tanks_heol, {"gain": (0.01, 1.0, "log"), "window": (1.0, 30.0, "log")},
+                       {"gain": _heol.TANKS_HEOL_GAIN, "window": _heol.TANKS_HEOL_WINDOW}),
+        "NMPC": Family("NMPC", tanks_nmpc, {
+            "q": (1e-2, 1e2, "log"), "n_horizon": [10, 20, 30, 40], "disturbance_noise_std": (1e-4, 1e-1, "log")},
+            {"q": 1.0, "n_horizon": _nmpc.TANKS_NMPC.n_horizon,
+             "disturbance_noise_std": _nmpc.TANKS_NMPC.disturbance_noise_std}),
+        "LinearMPC": Family("LinearMPC", tanks_lmpc, {
+            "q": (1e-2, 1e2, "log"), "n_horizon": [10, 20, 30, 60], "disturbance_noise_std": (1e-4, 1e-1, "log")},
+            {"q": 1.0, "n_horizon": 30, "disturbance_noise_std": _lmpc.tanks_lmpc().settings.disturbance_noise_std}),
+        "PI": Family("PI", tanks_pi, {"kp": (0.01, 3.0, "log"), "ti": (1.0, 100.0, "log")},
+                     {"kp": 0.3, "ti": 15.0}),
+    }
+
+
+_FAMILIES = {"cstr": _cstr_families, "two_tanks": _tanks_families}
+
+
+def families(plant: str) -> dict[str, Family]:
+    """The tunable controller families of the plant ``plant`` (``"cstr"`` or ``"two_tanks"``).
+
+    Raises
+    ------
+    KeyError
+        For another plant, naming the ones there are.
+    """
+    if plant not in _FAMILIES:
+        raise KeyError(f"no controller families for the plant {plant!r}; there are {sorted(_FAMILIES)}")
+    return _FAMILIES[plant]()
