@@ -125,6 +125,16 @@ class _Dimension:
     log: bool = False
     choices: tuple = ()
 
+    def contains(self, value) -> bool:
+        """Whether ``value`` is a point of this dimension."""
+        if self.kind == "choice":
+            return any(type(value) is type(c) and value == c for c in self.choices)
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            return False
+        if self.kind == "int" and int(value) != value:
+            return False
+        return self.low <= value <= self.high
+
     def distribution(self, optuna):
         d = optuna.distributions
         if self.kind == "choice":
@@ -500,6 +510,35 @@ def _check_call(make, plant, budget, space) -> tuple[_Dimension, ...]:
     return dims
 
 
+def check_initial(initial: Mapping | None, dims: tuple[_Dimension, ...]) -> dict | None:
+    """``initial`` checked against the space: every keyword once, each value inside its dimension.
+
+    Examples
+    --------
+    >>> dims = check_space({"kp": (0.1, 10.0, "log"), "n": [10, 20]})
+    >>> check_initial({"kp": 2.0, "n": 20}, dims)
+    {'kp': 2.0, 'n': 20}
+    >>> check_initial({"kp": 20.0, "n": 20}, dims)
+    Traceback (most recent call last):
+    ...
+    mfpc_casadi.tuning.TuningError: initial['kp'] = 20.0 is outside the space (0.1 .. 10.0); move it inside or widen the space
+    """
+    if initial is None:
+        return None
+    if not isinstance(initial, Mapping):
+        raise TuningError(f"initial must map each keyword of the space to a value, got {initial!r}")
+    names = [d.name for d in dims]
+    if set(initial) != set(names):
+        raise TuningError(f"initial has the keywords {sorted(initial)}, the space {sorted(names)}; give one value "
+                          "for each keyword of the space")
+    for d in dims:
+        if not d.contains(initial[d.name]):
+            where = f"the choices {list(d.choices)}" if d.kind == "choice" else f"({d.low} .. {d.high})"
+            raise TuningError(f"initial[{d.name!r}] = {initial[d.name]!r} is outside the space {where}; move it "
+                              "inside or widen the space")
+    return {n: initial[n] for n in names}
+
+
 def _best(trials: list[_Trial]) -> _Trial | None:
     finite = [t for t in trials if math.isfinite(t.row["value"])]
     return min(finite, key=lambda t: t.row["value"]) if finite else None  # min keeps the first of equal values
@@ -522,7 +561,7 @@ def _result(trials: list[_Trial], dims, budget, objective, sampler_seed, scales,
 def tune_controller(make: Callable, space: Mapping, plant: Plant, scenarios, *, budget: int, seeds,
                     objective: str | Callable[[Comparison], float] = "iae", executor=None, store=None,
                     progress: bool | None = None, sampler_seed: int = 0,
-                    error_scales: Mapping[str, float] | None = None) -> ControllerTuning:
+                    error_scales: Mapping[str, float] | None = None, initial: Mapping | None = None) -> ControllerTuning:
     """Search a controller's settings with ``budget`` trials of optuna's TPE sampler, each one :func:`compare`.
 
     Parameters
@@ -557,6 +596,10 @@ def tune_controller(make: Callable, space: Mapping, plant: Plant, scenarios, *, 
     error_scales : mapping of str to float, optional
         ``{output: s_y}``, the scales of the outputs' errors in ``"iae"`` and ``"ise"`` (default:
         :func:`output_scales`).
+    initial : mapping, optional
+        Settings tried first, as one of the ``budget`` trials (e.g. the hand tuning, so the search
+        starts from it: the best is then never worse on these scenarios). Default: none, every trial
+        from the sampler.
 
     Returns
     -------
@@ -587,6 +630,7 @@ def tune_controller(make: Callable, space: Mapping, plant: Plant, scenarios, *, 
 
     optuna = _optuna()
     dims = _check_call(make, plant, budget, space)
+    start = check_initial(initial, dims)
     scenarios = _check_scenarios(plant, scenarios)
     _check_seeds(seeds)
     scales = output_scales(plant, scenarios, error_scales)
@@ -598,6 +642,8 @@ def tune_controller(make: Callable, space: Mapping, plant: Plant, scenarios, *, 
     try:
         with interrupt_guard(), _QuietOptuna(optuna):
             study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=sampler_seed))
+            if start is not None:
+                study.enqueue_trial(start)
             for _ in range(int(budget)):
                 trial = study.ask(distributions)
                 done = _run_trial(make, dict(trial.params), plant, scenarios, seeds, executor, store, score,

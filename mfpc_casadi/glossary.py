@@ -69,6 +69,7 @@ GLOSSARY: dict[str, Term] = {
     "space": Term("{parameter: (low, high, 'linear' or 'log') or [choices]}: the settings a tuning searches", "-"),
     "objective": Term("what a tuning minimizes: 'iae', 'ise' (scaled, summed over the controlled outputs, mean "
                       "per run) or a callable of the Comparison", "time (iae, ise)"),
+    "initial": Term("settings a tuning tries first, as one of its budget's trials (e.g. the hand tuning)", "-"),
     "sampler_seed": Term("seed of a tuning's TPE sampler: the same seed, the same trials", "-"),
     "error_scales": Term("{output: scale} dividing each output's IAE (ISE: its square) in a tuning's objective",
                          "output"),

@@ -238,3 +238,25 @@ def test_a_bad_pairing_warns_once_for_the_whole_search():
         mc.tune_controller(make_two_pi, {"kp1": (0.5, 2.0, "log"), "kp2": (0.5, 2.0, "log")}, plant, sc, budget=3,
                            seeds=1, progress=False)
     assert len([w for w in caught if w.category is mc.CouplingWarning]) == 1
+
+
+def test_initial_settings_are_the_first_trial_and_the_best_is_never_worse():
+    start = {"kp": 0.2, "ti": 10.0}
+    tuning = tune(budget=6, initial=start)
+    first = tuning.trials.iloc[0]
+    assert (first["kp"], first["ti"]) == (0.2, 10.0)
+    poor = mc.compare(lag_plant(), {"poor": functools.partial(make_pi, **start)}, scenario(), seeds=2, progress=False)
+    assert first["value"] == pytest.approx(poor.table["y.iae"].mean(), rel=1e-12)
+    assert tuning.value <= first["value"]
+    assert len(tuning.trials) == 6  # one of the budget's trials
+
+
+@pytest.mark.parametrize("initial, message", [
+    ({"kp": 0.2}, "give one value for each keyword"),
+    ({"kp": 500.0, "ti": 10.0}, r"initial\['kp'\] = 500.0 is outside the space"),
+    ({"kp": "big", "ti": 10.0}, "outside the space"),
+    ([0.2, 10.0], "initial must map"),
+])
+def test_bad_initial_settings_raise_before_any_run(initial, message):
+    with pytest.raises(mc.TuningError, match=message):
+        tune(initial=initial)
