@@ -10,10 +10,13 @@ can start from it.
 The spaces are chosen the same way for every family: each parameter a practitioner would turn
 (PI gains and integral times; iP gains, alphas and estimator windows; MFPC alphas, weights,
 horizons and windows; HEOL gains and window; MPC weights, horizon and disturbance-noise level),
-over one to two decades around the hand tuning, log-scaled where the parameter is a scale. The
-signs the loops need (the CSTR's negative gains and alphas) are fixed in the builders, so a log
-scale searches the magnitude. Nothing else differs between the families: the same budget, the
-same scenarios, the same seeds (:mod:`mfpc_casadi.studies`).
+by one rule: every continuous parameter from its hand value divided by :data:`SPAN` (4) to its hand
+value times 4, on a log scale (an estimator window, a whole number of samples, the same on the
+integers), and every MPC horizon among half, once and twice its hand value. A
+family is not handicapped by a wider space with more unstable settings than another's. The signs
+the loops need (the CSTR's negative gains and alphas) are fixed in the builders, so the log scale
+searches the magnitude. Nothing else differs between the families: the same budget, the same
+scenarios, the same seeds (:mod:`mfpc_casadi.equal_budget`).
 
 Examples
 --------
@@ -71,6 +74,34 @@ class Family:
         return functools.partial(self.make, **(params or dict(self.hand)))
 
 
+#: How far each continuous parameter is searched: from its hand value divided by this to the hand
+#: value times this, on a log scale (the same for every parameter of every family).
+SPAN = 4.0
+
+
+def _around(name: str, make: Callable[..., Controller], hand: dict, horizons: tuple[str, ...] = ()) -> Family:
+    """The family whose space is the same rule for everyone: every continuous parameter from
+    ``hand / SPAN`` to ``hand * SPAN`` (log scale); an estimator window, a whole number of samples
+    (``window_samples``), the same on the integers; every MPC horizon in ``hand / 2, hand, 2 hand``."""
+    def dimension(key, value):
+        if key in horizons:
+            return [max(1, value // 2), value, 2 * value]
+        if key.endswith("_samples"):
+            return (max(2, round(value / SPAN)), round(value * SPAN), "log")
+        return (value / SPAN, value * SPAN, "log")
+    return Family(name, make, {k: dimension(k, v) for k, v in hand.items()}, hand)
+
+
+def _samples(window: float, sample_time: float) -> int:
+    """A window as its whole number of samples (how the families search it)."""
+    return int(round(window / sample_time))
+
+
+#: The scenarios' sample times (the estimator windows are searched as whole numbers of samples).
+CSTR_SAMPLE_TIME = plants.cstr_scenario().sample_time
+TANKS_SAMPLE_TIME = plants.two_tanks_scenario().sample_time
+
+
 # ------------------------------------------------------------------------------- CSTR builders
 # Signs: c <- Tc and h <- F both have negative gains and alphas on the CSTR.
 
@@ -79,23 +110,26 @@ def cstr_pi(kp_c: float, ti_c: float, kp_h: float, ti_h: float) -> PI:
     return PI([PILoop("c", "Tc", kp=-kp_c, ti=ti_c), PILoop("h", "F", kp=-kp_h, ti=ti_h)])
 
 
-def cstr_ip(gain_c: float, gain_h: float, alpha_c: float, alpha_h: float, window: float) -> IntelligentP:
-    """An iP per loop (``alpha_*`` are magnitudes of the negative alphas)."""
+def cstr_ip(gain_c: float, gain_h: float, alpha_c: float, alpha_h: float, window_samples: int) -> IntelligentP:
+    """An iP per loop (``alpha_*`` are magnitudes of the negative alphas; the window in 0.1-min samples)."""
+    window = window_samples * CSTR_SAMPLE_TIME
     loops = [IPLoop("c", "Tc", -alpha_c, window, gain=gain_c), IPLoop("h", "F", -alpha_h, window, gain=gain_h)]
     return IntelligentP(loops, alpha_true=plants.cstr_true_alpha())
 
 
 def cstr_mfpc(alpha_c: float, alpha_h: float, q_c: float, q_h: float, horizon_c: float, horizon_h: float,
-              window: float) -> MFPC:
-    """MFPC per loop, hold for the control period (``r = 1``; ``q_*`` are the ratios q/r)."""
+              window_samples: int) -> MFPC:
+    """MFPC per loop, hold for the control period (``r = 1``; ``q_*`` are the ratios q/r; the window in
+    0.1-min samples)."""
+    window = window_samples * CSTR_SAMPLE_TIME
     loops = (MFPCLoop("c", "Tc", alpha=-alpha_c, horizon=horizon_c, window=window, q=q_c, r=1.0),
              MFPCLoop("h", "F", alpha=-alpha_h, horizon=horizon_h, window=window, q=q_h, r=1.0))
     return MFPC(loops, update="hold", alpha_true=plants.cstr_true_alpha())
 
 
-def cstr_heol(gain: float, window: float) -> HEOL:
-    """HEOL with one gain and one estimator window for both homeostats."""
-    return HEOL(plants.cstr_flat_system(), gain=gain, window=window)
+def cstr_heol(gain: float, window_samples: int) -> HEOL:
+    """HEOL with one gain and one estimator window (in 0.1-min samples) for both homeostats."""
+    return HEOL(plants.cstr_flat_system(), gain=gain, window=window_samples * CSTR_SAMPLE_TIME)
 
 
 def cstr_lmpc(q_c: float, q_h: float, n_horizon: int, disturbance_noise_std: float):
@@ -119,34 +153,21 @@ def cstr_nmpc(q_c: float, q_h: float, n_horizon: int, disturbance_noise_std: flo
 
 def _cstr_families() -> dict[str, Family]:
     mf = {lp.output: lp for lp in _mfpc.CSTR_MFPC_LOOPS}
-    return {
-        "MFPC": Family("MFPC", cstr_mfpc, {
-            "alpha_c": (0.005, 0.5, "log"), "alpha_h": (0.5, 50.0, "log"), "q_c": (1e-2, 1e2, "log"),
-            "q_h": (1e-4, 1.0, "log"), "horizon_c": (0.5, 10.0, "log"), "horizon_h": (0.5, 20.0, "log"),
-            "window": (0.5, 3.0, "linear")},
-            {"alpha_c": -mf["c"].alpha, "alpha_h": -mf["h"].alpha, "q_c": mf["c"].q, "q_h": mf["h"].q,
-             "horizon_c": mf["c"].horizon, "horizon_h": mf["h"].horizon, "window": mf["c"].window}),
-        "iP": Family("iP", cstr_ip, {
-            "gain_c": (0.05, 3.0, "log"), "gain_h": (0.05, 3.0, "log"), "alpha_c": (0.005, 0.5, "log"),
-            "alpha_h": (0.5, 50.0, "log"), "window": (0.5, 3.0, "linear")},
-            {"gain_c": mf["c"].gain, "gain_h": mf["h"].gain, "alpha_c": -mf["c"].alpha, "alpha_h": -mf["h"].alpha,
-             "window": mf["c"].window}),
-        "HEOL": Family("HEOL", cstr_heol, {"gain": (0.05, 5.0, "log"), "window": (0.5, 3.0, "linear")},
-                       {"gain": _heol.CSTR_HEOL_GAIN, "window": _heol.CSTR_HEOL_WINDOW}),
-        "NMPC": Family("NMPC", cstr_nmpc, {
-            "q_c": (1e2, 1e6, "log"), "q_h": (1e2, 1e6, "log"), "n_horizon": [10, 20, 30],
-            "disturbance_noise_std": (1e-4, 1e-1, "log")},
-            {"q_c": _nmpc.CSTR_NMPC.Q[0], "q_h": _nmpc.CSTR_NMPC.Q[2], "n_horizon": _nmpc.CSTR_NMPC.n_horizon,
-             "disturbance_noise_std": _nmpc.CSTR_NMPC.disturbance_noise_std[0]}),
-        "LinearMPC": Family("LinearMPC", cstr_lmpc, {
-            "q_c": (1e-2, 1e2, "log"), "q_h": (1e-2, 1e2, "log"), "n_horizon": [5, 10, 20],
-            "disturbance_noise_std": (1e-2, 1e1, "log")},
-            {"q_c": 1.0, "q_h": 1.0, "n_horizon": 10, "disturbance_noise_std": 1.0}),
-        "PI": Family("PI", cstr_pi, {
-            "kp_c": (2.0, 400.0, "log"), "ti_c": (0.2, 10.0, "log"), "kp_h": (0.008, 0.8, "log"),
-            "ti_h": (0.3, 30.0, "log")},
-            {"kp_c": 40.0, "ti_c": 1.0, "kp_h": 0.08, "ti_h": 3.0}),
-    }
+    nmpc = _nmpc.CSTR_NMPC
+    return {name: _around(name, make, hand, horizons) for name, make, hand, horizons in (
+        ("MFPC", cstr_mfpc, {"alpha_c": -mf["c"].alpha, "alpha_h": -mf["h"].alpha, "q_c": mf["c"].q, "q_h": mf["h"].q,
+                             "horizon_c": mf["c"].horizon, "horizon_h": mf["h"].horizon,
+                             "window_samples": _samples(mf["c"].window, CSTR_SAMPLE_TIME)}, ()),
+        ("iP", cstr_ip, {"gain_c": mf["c"].gain, "gain_h": mf["h"].gain, "alpha_c": -mf["c"].alpha,
+                         "alpha_h": -mf["h"].alpha, "window_samples": _samples(mf["c"].window, CSTR_SAMPLE_TIME)},
+         ()),
+        ("HEOL", cstr_heol, {"gain": _heol.CSTR_HEOL_GAIN,
+                             "window_samples": _samples(_heol.CSTR_HEOL_WINDOW, CSTR_SAMPLE_TIME)}, ()),
+        ("NMPC", cstr_nmpc, {"q_c": nmpc.Q[0], "q_h": nmpc.Q[2], "n_horizon": nmpc.n_horizon,
+                             "disturbance_noise_std": nmpc.disturbance_noise_std[0]}, ("n_horizon",)),
+        ("LinearMPC", cstr_lmpc, {"q_c": 1.0, "q_h": 1.0, "n_horizon": 10, "disturbance_noise_std": 1.0}, ("n_horizon",)),
+        ("PI", cstr_pi, {"kp_c": 40.0, "ti_c": 1.0, "kp_h": 0.08, "ti_h": 3.0}, ()),
+    )}
 
 
 # ---------------------------------------------------------------------------- two-tank builders
@@ -156,20 +177,21 @@ def tanks_pi(kp: float, ti: float) -> PI:
     return PI([PILoop("h2", "u", kp=kp, ti=ti)])
 
 
-def tanks_ip(gain: float, alpha: float, window: float) -> IntelligentP:
-    """One iP loop h2 <- u."""
-    return IntelligentP([IPLoop("h2", "u", alpha, window, gain=gain)])
+def tanks_ip(gain: float, alpha: float, window_samples: int) -> IntelligentP:
+    """One iP loop h2 <- u (the window in 0.1-s samples)."""
+    return IntelligentP([IPLoop("h2", "u", alpha, window_samples * TANKS_SAMPLE_TIME, gain=gain)])
 
 
-def tanks_mfpc(alpha: float, q: float, horizon: float, window: float) -> MFPC:
-    """MFPC on h2 <- u (``r = 1``; ``q`` is the ratio q/r)."""
+def tanks_mfpc(alpha: float, q: float, horizon: float, window_samples: int) -> MFPC:
+    """MFPC on h2 <- u (``r = 1``; ``q`` is the ratio q/r; the window in 0.1-s samples)."""
+    window = window_samples * TANKS_SAMPLE_TIME
     return MFPC((MFPCLoop("h2", "u", alpha=alpha, horizon=horizon, window=window, q=q, r=1.0),))
 
 
-def tanks_heol(gain: float, window: float) -> HEOL:
-    """HEOL with ``two_tanks-heol``'s Bézier transitions."""
-    return HEOL(plants.two_tanks_flat_system(), gain=gain, window=window, transition=_heol.TANKS_HEOL_TRANSITION,
-                smoothness=2)
+def tanks_heol(gain: float, window_samples: int) -> HEOL:
+    """HEOL with ``two_tanks-heol``'s Bézier transitions (the window in 0.1-s samples)."""
+    return HEOL(plants.two_tanks_flat_system(), gain=gain, window=window_samples * TANKS_SAMPLE_TIME,
+                transition=_heol.TANKS_HEOL_TRANSITION, smoothness=2)
 
 
 def tanks_lmpc(q: float, n_horizon: int, disturbance_noise_std: float):
@@ -192,26 +214,20 @@ def tanks_nmpc(q: float, n_horizon: int, disturbance_noise_std: float, **fields)
 
 def _tanks_families() -> dict[str, Family]:
     mf = _mfpc.TANKS_MFPC_LOOPS[0]
-    return {
-        "MFPC": Family("MFPC", tanks_mfpc, {
-            "alpha": (0.5, 50.0, "log"), "q": (1e-6, 1e-1, "log"), "horizon": (1.0, 30.0, "log"),
-            "window": (0.5, 10.0, "linear")},
-            {"alpha": mf.alpha, "q": mf.q, "horizon": mf.horizon, "window": mf.window}),
-        "iP": Family("iP", tanks_ip, {
-            "gain": (0.01, 1.0, "log"), "alpha": (0.5, 50.0, "log"), "window": (0.5, 10.0, "linear")},
-            {"gain": mf.gain, "alpha": mf.alpha, "window": mf.window}),
-        "HEOL": Family("HEOL", tanks_heol, {"gain": (0.01, 1.0, "log"), "window": (1.0, 30.0, "log")},
-                       {"gain": _heol.TANKS_HEOL_GAIN, "window": _heol.TANKS_HEOL_WINDOW}),
-        "NMPC": Family("NMPC", tanks_nmpc, {
-            "q": (1e-2, 1e2, "log"), "n_horizon": [10, 20, 30, 40], "disturbance_noise_std": (1e-4, 1e-1, "log")},
-            {"q": 1.0, "n_horizon": _nmpc.TANKS_NMPC.n_horizon,
-             "disturbance_noise_std": _nmpc.TANKS_NMPC.disturbance_noise_std}),
-        "LinearMPC": Family("LinearMPC", tanks_lmpc, {
-            "q": (1e-2, 1e2, "log"), "n_horizon": [10, 20, 30, 60], "disturbance_noise_std": (1e-4, 1e-1, "log")},
-            {"q": 1.0, "n_horizon": 30, "disturbance_noise_std": _lmpc.tanks_lmpc().settings.disturbance_noise_std}),
-        "PI": Family("PI", tanks_pi, {"kp": (0.01, 3.0, "log"), "ti": (1.0, 100.0, "log")},
-                     {"kp": 0.3, "ti": 15.0}),
-    }
+    nmpc, lmpc = _nmpc.TANKS_NMPC, _lmpc.tanks_lmpc().settings
+    return {name: _around(name, make, hand, horizons) for name, make, hand, horizons in (
+        ("MFPC", tanks_mfpc, {"alpha": mf.alpha, "q": mf.q, "horizon": mf.horizon,
+                              "window_samples": _samples(mf.window, TANKS_SAMPLE_TIME)}, ()),
+        ("iP", tanks_ip, {"gain": mf.gain, "alpha": mf.alpha, "window_samples": _samples(mf.window, TANKS_SAMPLE_TIME)},
+         ()),
+        ("HEOL", tanks_heol, {"gain": _heol.TANKS_HEOL_GAIN,
+                              "window_samples": _samples(_heol.TANKS_HEOL_WINDOW, TANKS_SAMPLE_TIME)}, ()),
+        ("NMPC", tanks_nmpc, {"q": 1.0, "n_horizon": nmpc.n_horizon,
+                              "disturbance_noise_std": nmpc.disturbance_noise_std}, ("n_horizon",)),
+        ("LinearMPC", tanks_lmpc, {"q": 1.0, "n_horizon": lmpc.n_horizon,
+                                   "disturbance_noise_std": lmpc.disturbance_noise_std}, ("n_horizon",)),
+        ("PI", tanks_pi, {"kp": 0.3, "ti": 15.0}, ()),
+    )}
 
 
 _FAMILIES = {"cstr": _cstr_families, "two_tanks": _tanks_families}

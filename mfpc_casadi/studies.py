@@ -169,6 +169,7 @@ class Size:
     seeds: int
     f0_step: tuple[float, ...]
     mismatch: tuple[float, ...]
+    budget: int = 8  # trials per controller family in the equal-budget (tuned) studies
 
 
 #: Full size: the issue's grids, 20 seeds (``mfpc-casadi reproduce --full``).

@@ -42,3 +42,18 @@ def test_hand_tuning_builds_the_shipped_controller(plant, family):
 def test_unknown_plant_names_the_known_ones():
     with pytest.raises(KeyError, match="cstr"):
         families.families("van_der_pol")
+
+
+@pytest.mark.parametrize("plant,family", CASES)
+def test_every_space_follows_the_same_rule(plant, family):
+    """A factor SPAN either side of the hand value (log) for every continuous parameter; half and
+    twice the hand horizon: no family gets a wider or narrower search than another."""
+    fam = families.families(plant)[family]
+    for name, dim in fam.space.items():
+        hand = fam.hand[name]
+        if isinstance(dim, list):
+            assert dim == [hand // 2, hand, 2 * hand]
+        elif name.endswith("_samples"):
+            assert dim == (round(hand / families.SPAN), round(hand * families.SPAN), "log")
+        else:
+            assert dim == pytest.approx((hand / families.SPAN, hand * families.SPAN, "log"))
