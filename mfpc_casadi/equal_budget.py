@@ -134,8 +134,8 @@ def run_cstr_tuned(size, seeds: Sequence[int] | None = None, **compare_kwargs) -
 
 
 def tunings_markdown(cmp: TunedComparison) -> str:
-    """The tunings as Markdown: per family, the hand tuning's and the tuned score on the tuning
-    scenarios, the trials that diverged or failed, and the tuned parameters."""
+    """The tunings as Markdown: per family, the hand tuning's score (the first trial) and the tuned
+    score on the tuning scenarios, the trials with diverged or failed runs, the tuned parameters."""
     lines = ["| family | hand-tuned score | tuned score | trials with bad runs | tuned parameters |",
              "|---|---|---|---|---|"]
     for name, t in cmp.tunings.items():
@@ -144,3 +144,17 @@ def tunings_markdown(cmp: TunedComparison) -> str:
         params = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in t.params.items())
         lines.append(f"| {name} | {hand:.4g} | {t.value:.4g} | {bad} of {t.budget} | {params} |")
     return "\n".join(lines) + "\n"
+
+
+def tanks_tuned_medians(cmp: TunedComparison) -> str:
+    """The two-tank median table of the tuned controllers, then their tunings."""
+    from .studies import tanks_medians
+
+    return f"{tanks_medians(cmp)}\n### the tunings (on nabla = 0, seeds {TUNING_SEED}..)\n\n{tunings_markdown(cmp)}"
+
+
+def cstr_tuned_medians(cmp: TunedComparison) -> str:
+    """The CSTR median table of the tuned controllers, then their tunings."""
+    from .studies import cstr_medians
+
+    return f"{cstr_medians(cmp)}\n### the tunings (on the exact model, every F0 step)\n\n{tunings_markdown(cmp)}"

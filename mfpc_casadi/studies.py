@@ -46,7 +46,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from . import plants
+from . import equal_budget, plants
 from .controllers.base import Controller, ControllerError
 from .experiments import heol as _heol
 from .experiments import lmpc as _lmpc
@@ -162,7 +162,8 @@ def cstr_controllers() -> dict[str, Callable[[], Controller]]:
 
 @dataclass(frozen=True)
 class Size:
-    """How big a study is: the grid's values and the number of noise seeds."""
+    """How big a study is: the grid's values, the number of noise seeds and, for the equal-budget
+    studies (:mod:`mfpc_casadi.equal_budget`), the trials per controller family."""
 
     nabla: tuple[float, ...]
     noise: tuple[float, ...]
@@ -174,7 +175,7 @@ class Size:
 
 #: Full size: the issue's grids, 20 seeds (``mfpc-casadi reproduce --full``).
 FULL = Size(nabla=(-0.4, -0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3, 0.4), noise=(0.0, 0.1, 0.2), seeds=20,
-            f0_step=(-0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3), mismatch=(-0.2, 0.0, 0.2))
+            f0_step=(-0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3), mismatch=(-0.2, 0.0, 0.2), budget=40)
 
 #: Reduced size (``mfpc-casadi reproduce``): 60 + 162 runs, 110 s on the 2-core development
 #: machine (``--seeds 2``: 30 more two-tank runs, about +40 s).
@@ -571,6 +572,15 @@ _STUDIES = {s.name: s for s in (
           run_cstr, cstr_figure, by=(("controller", "F0_step"), ("controller", "k0_error", "dH_error")),
           columns=("c.iae", "h.iae", "c.max_abs_error", "h.max_abs_error", "c.final_abs_error", "h.final_abs_error"),
           medians=cstr_medians),
+    Study("two_tanks-tuned", "two_tanks",
+          "two_tanks-robustness's grid, every family tuned with the same budget on nabla = 0 (other seeds)",
+          equal_budget.run_two_tanks_tuned, tanks_figure, by=(("controller", "nabla"), ("controller", "noise")),
+          columns=("h2.iae", "h2.final_abs_error"), medians=equal_budget.tanks_tuned_medians),
+    Study("cstr-tuned", "cstr",
+          "cstr-robustness's grid, every family tuned with the same budget on the exact model",
+          equal_budget.run_cstr_tuned, cstr_figure, by=(("controller", "F0_step"), ("controller", "k0_error", "dH_error")),
+          columns=("c.iae", "h.iae", "c.max_abs_error", "h.max_abs_error", "c.final_abs_error", "h.final_abs_error"),
+          medians=equal_budget.cstr_tuned_medians),
 )}
 
 
