@@ -352,6 +352,10 @@ class DirectCollocation:
         states (a continuous input; no rate weight then). Default: ``"piecewise_constant"``.
     intervals_per_input : int
         Intervals sharing one held input (``n_intervals`` must be a multiple of it). Default: 1.
+    interval_parameters : bool
+        Model parameters given per mesh interval: the parameter ``p`` of the NLP then has
+        ``n_p * n_intervals`` entries, ``n_p`` for each interval in turn (a scenario tree's
+        branches change a parameter along the horizon). Default: False (one ``p`` for all).
 
     Examples
     --------
@@ -367,6 +371,7 @@ class DirectCollocation:
     scheme: str = "radau"
     input_mode: str = "piecewise_constant"
     intervals_per_input: int = 1
+    interval_parameters: bool = False
 
     def __post_init__(self):
         N, m = self.n_intervals, self.intervals_per_input
@@ -416,9 +421,13 @@ class DirectCollocation:
         """Symbols of x0, p, per-interval references, the terminal reference and the input before."""
         nx, nu, N = problem.nx, problem.nu, self.n_intervals
         xref, uref = ca.SX.sym("xref", nx, N), ca.SX.sym("uref", nu, N)
-        params = {"x0": ca.SX.sym("x0", nx), "p": ca.SX.sym("p", problem.n_p), "xref": ca.vec(xref),
+        n_p = problem.n_p * N if self.interval_parameters else problem.n_p
+        params = {"x0": ca.SX.sym("x0", nx), "p": ca.SX.sym("p", n_p), "xref": ca.vec(xref),
                   "uref": ca.vec(uref), "xT": ca.SX.sym("xrefT", nx), "uprev": ca.SX.sym("uprev", nu)}
-        sizes = [nx, problem.n_p, nx * N, nu * N, nx, nu]
+        # the parameters of interval k: its own column, or the one p of every interval
+        params["p_matrix"] = (ca.reshape(params["p"], problem.n_p, N) if self.interval_parameters
+                              else ca.repmat(params["p"], 1, N))
+        sizes = [nx, n_p, nx * N, nu * N, nx, nu]
         offsets = np.cumsum([0] + sizes)
         p_slices = dict(zip(_PARAMETERS, (slice(a, b) for a, b in zip(offsets[:-1], offsets[1:]))))
         params["xref_matrix"], params["uref_matrix"] = xref, uref  # the same symbols, by interval
@@ -475,7 +484,7 @@ class DirectCollocation:
             for j in range(1, d + 1):
                 xp = sum(C[r, j - 1] * X[k][r] for r in range(d + 1))
                 uk = U[k // self.intervals_per_input] if self.input_mode == "piecewise_constant" else U[k][j - 1]
-                g.append(xp - h * problem.dynamics(X[k][j], uk, params["p"]))
+                g.append(xp - h * problem.dynamics(X[k][j], uk, params["p_matrix"][:, k]))
                 idx_g[k, j - 1] = np.arange(gcount, gcount + nx)
                 gcount += nx
                 ex, eu = X[k][j] - xr, uk - ur
@@ -626,6 +635,45 @@ class OCPSolution:
         return out
 
 
+def shift_index_maps(nlp: CollocationNLP, method: DirectCollocation, shift: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index maps ``(w_map, g_map)`` of one transcription moved ``shift`` intervals ahead.
+
+    See :meth:`CollocationOCP.shift_maps` (which caches them); a scenario tree applies them to
+    each of its transcriptions.
+
+    Parameters
+    ----------
+    nlp : CollocationNLP
+        The transcription (its index tables).
+    method : DirectCollocation
+        The mesh it was made on.
+    shift : int
+        Mesh intervals to move.
+    """
+    s, N, d = int(shift), method.n_intervals, method.degree
+    nx = nlp.idx_xN.size
+    w_map = np.arange(nlp.n_w)
+    g_map = np.arange(nlp.n_g)
+    for k in range(N):
+        if k + s < N:
+            w_map[nlp.idx_x[k]] = nlp.idx_x[k + s]
+            g_map[nlp.idx_g[k]] = nlp.idx_g[k + s]
+        else:
+            w_map[nlp.idx_x[k]] = np.broadcast_to(nlp.idx_xN, (d + 1, nx))
+            g_map[nlp.idx_g[k]] = nlp.idx_g[N - 1]
+    if method.input_mode == "piecewise_constant":
+        if s % method.intervals_per_input:
+            raise OptimalControlError(
+                f"a shift of {s} intervals does not align with inputs held for {method.intervals_per_input}")
+        sm = s // method.intervals_per_input
+        for m in range(nlp.n_moves):
+            w_map[nlp.idx_u[m]] = nlp.idx_u[min(m + sm, nlp.n_moves - 1)]
+    else:
+        for k in range(N):
+            w_map[nlp.idx_u[k]] = nlp.idx_u[min(k + s, N - 1)]
+    return w_map, g_map
+
+
 # ---------------------------------------------------------------------------- the solver
 class CollocationOCP:
     """An :class:`OCPProblem` transcribed by :class:`DirectCollocation`, built once, solved many times.
@@ -726,13 +774,17 @@ class CollocationOCP:
 
     def _build(self, problem: OCPProblem, method: DirectCollocation, solver_options) -> None:
         self.problem, self.method = problem, method
-        self.nlp = method.transcribe(problem)
+        self.nlp = self._transcribe(problem, method)
         self.nx, self.nu, self.n_p = problem.nx, problem.nu, problem.n_p
         self.horizon, self.n_intervals, self.degree = problem.horizon, method.n_intervals, method.degree
         self.scheme, self.input_mode = method.scheme, method.input_mode
         self.intervals_per_input, self.n_moves, self.mesh = method.intervals_per_input, self.nlp.n_moves, self.nlp.mesh
         self._shift_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.set_solver_options(solver_options)
+
+    def _transcribe(self, problem: OCPProblem, method: DirectCollocation) -> CollocationNLP:
+        """The NLP solved (one transcription here; a scenario tree joins several)."""
+        return method.transcribe(problem)
 
     def set_solver_options(self, solver_options: Mapping | None = None) -> None:
         """(Re)create the cold and warm IPOPT solvers with these ``nlpsol`` options.
@@ -836,30 +888,9 @@ class CollocationOCP:
             Mesh intervals to move (a multiple of ``intervals_per_input`` for held inputs).
         """
         s = int(shift)
-        if s in self._shift_cache:
-            return self._shift_cache[s]
-        nlp, N, d = self.nlp, self.n_intervals, self.degree
-        w_map = np.arange(nlp.n_w)
-        g_map = np.arange(nlp.n_g)
-        for k in range(N):
-            if k + s < N:
-                w_map[nlp.idx_x[k]] = nlp.idx_x[k + s]
-                g_map[nlp.idx_g[k]] = nlp.idx_g[k + s]
-            else:
-                w_map[nlp.idx_x[k]] = np.broadcast_to(nlp.idx_xN, (d + 1, self.nx))
-                g_map[nlp.idx_g[k]] = nlp.idx_g[N - 1]
-        if self.input_mode == "piecewise_constant":
-            if s % self.intervals_per_input:
-                raise OptimalControlError(
-                    f"a shift of {s} intervals does not align with inputs held for {self.intervals_per_input}")
-            sm = s // self.intervals_per_input
-            for m in range(self.n_moves):
-                w_map[nlp.idx_u[m]] = nlp.idx_u[min(m + sm, self.n_moves - 1)]
-        else:
-            for k in range(N):
-                w_map[nlp.idx_u[k]] = nlp.idx_u[min(k + s, N - 1)]
-        self._shift_cache[s] = (w_map, g_map)
-        return w_map, g_map
+        if s not in self._shift_cache:
+            self._shift_cache[s] = shift_index_maps(self.nlp, self.method, s)
+        return self._shift_cache[s]
 
     def shifted_guess(self, solution: OCPSolution, shift: int, x0) -> np.ndarray:
         """The primal values of ``solution`` moved ``shift`` intervals ahead, starting at ``x0``.

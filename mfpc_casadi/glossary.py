@@ -65,6 +65,10 @@ GLOSSARY: dict[str, Term] = {
     "seed": Term("seed of the simulated measurement noise (recorded in the result)", "-"),
     "model": Term("a controller's own model when it is not the scenario's nominal plant (identified, learned)", "-"),
     "initial_state": Term("the model's state at the start of a run (a model with its own states)", "state"),
+    "uncertainty": Term("{parameter: values}: the values each uncertain model parameter may take "
+                        "(a multi-stage NMPC's scenario tree)", "parameter"),
+    "robust_horizon": Term("control periods at which a scenario tree branches, then each scenario stays constant",
+                           "count"),
 }
 
 #: Names a concept had before 0.2 (or in another class), and the one name it has now.

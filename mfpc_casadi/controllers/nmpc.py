@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -53,6 +53,7 @@ from .mpc_common import (DisturbanceModel, Fallback, LeastSquaresTarget, ModelVi
                          output_matrix, record_estimates, record_solve, resolve_disturbance_model, target_violation,
                          tightened_bounds)
 from .mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
+from .multistage import MultiStageOCP, check_uncertainty, scenario_tree
 
 
 class NMPCError(MPCError):
@@ -78,6 +79,20 @@ class NMPCSettings(MPCSettings):
         IPOPT's ``warm_start_init_point``), ``"primal"`` (shifted primal values only, as a plain
         initial guess; for comparison) or False (a flat guess at the current estimate).
         Default: True.
+    uncertainty : mapping of str to sequence of float, optional
+        Multi-stage robust NMPC (:mod:`~mfpc_casadi.controllers.multistage`): the values each
+        uncertain model parameter may take (``{"dH": [-4e4, -5e4, -6e4]}``); the OCP becomes a
+        scenario tree over them. The EKF, the disturbance model and the targets keep the model's
+        nominal parameters. Default: None (the nominal OCP).
+    robust_horizon : int
+        Control periods at which the scenario tree branches (1..``n_horizon``); then each
+        scenario's parameters stay constant. Default: 1 (only the first move is shared).
+    scenario_weights : sequence of float, optional
+        One positive weight per scenario (normalized to sum 1). Default: equal weights.
+    scenario_offsets : bool
+        Correct each scenario's model so that the nominal target is its steady state, which makes
+        the tree offset-free (see :mod:`~mfpc_casadi.controllers.multistage`; False: the plain
+        tree, as do-mpc's, which leaves an offset under a plant-model mismatch). Default: True.
 
     Examples
     --------
@@ -92,9 +107,19 @@ class NMPCSettings(MPCSettings):
     intervals_per_period: int = 1
     initial_std: float = 1e-2
     warm_start: bool | str = True
+    uncertainty: Mapping[str, Sequence[float]] | None = None
+    robust_horizon: int = 1
+    scenario_weights: Sequence[float] | None = None
+    scenario_offsets: bool = True
 
     def __post_init__(self):
         super().__post_init__()
+        # the scenario tree is one IPOPT NLP (a solver method without an NLP cannot take it)
+        for name, value in zip(("uncertainty", "robust_horizon", "scenario_weights"), check_uncertainty(
+                self.uncertainty, self.robust_horizon, self.scenario_weights, self.n_horizon, NMPCError)):
+            object.__setattr__(self, name, value)
+        if not isinstance(self.scenario_offsets, (bool, np.bool_)):
+            raise NMPCError(f"scenario_offsets must be True or False, got {self.scenario_offsets!r}")
         if not (isinstance(self.intervals_per_period, (int, np.integer)) and self.intervals_per_period >= 1):
             raise NMPCError(f"intervals_per_period must be an integer >= 1, got {self.intervals_per_period!r}")
         if self.scheme not in ("radau", "legendre"):
@@ -309,11 +334,33 @@ def _collocation_ocp(model: Plant, s: NMPCSettings, Bd_u: np.ndarray, N: int, pe
     xdot = model.ode_function(xs, us + ca.DM(Bd_u) @ pp[n_p:], pp[:n_p])
     f = ca.Function("nmpc_model", [xs, us, pp], [xdot])
     Q, R, rate, terminal = weights
+    if s.uncertainty is not None:  # multi-stage: the same OCP, one copy per scenario of the tree
+        return _multistage_ocp(model, s, f, N * period / m, N, x_bounds, u_bounds, weights)
     try:
         return CollocationOCP(
             f, horizon=N * period / m, n_intervals=N, degree=s.degree, scheme=s.scheme,
             input_mode="piecewise_constant", intervals_per_input=m, state_bounds=x_bounds, input_bounds=u_bounds,
             Q=Q, R=R, rate_weight=rate, terminal_weight=terminal, solver_options=s.solver_options)
+    except OptimalControlError as err:
+        raise NMPCError(str(err)) from None
+
+
+def _multistage_ocp(model: Plant, s: NMPCSettings, f: ca.Function, horizon: float, N: int, x_bounds, u_bounds,
+                    weights) -> MultiStageOCP:
+    """The scenario tree of ``s.uncertainty`` over the OCP on ``f`` (parameters: the model's, then ``d``)."""
+    unknown = [n for n in s.uncertainty if n not in model.param_names]
+    if unknown:
+        raise NMPCError(f"uncertainty names {unknown}, not parameters of the model {model.name!r}; "
+                        f"its parameters are {list(model.param_names)}")
+    index = [model.param_names.index(n) for n in s.uncertainty]
+    Q, R, rate, terminal = weights
+    try:
+        return MultiStageOCP(
+            f, scenario_tree(s.uncertainty, s.robust_horizon, s.scenario_weights), index,
+            model.param_vector()[index], horizon, N, degree=s.degree, scheme=s.scheme,
+            intervals_per_input=int(s.intervals_per_period), state_bounds=x_bounds, input_bounds=u_bounds, Q=Q, R=R,
+            rate_weight=rate, terminal_weight=terminal, scenario_offsets=s.scenario_offsets,
+            solver_options=s.solver_options)
     except OptimalControlError as err:
         raise NMPCError(str(err)) from None
 
