@@ -129,3 +129,11 @@ def test_an_unknown_parameter_is_named_at_reset():
     ctrl = mc.NMPC(dataclasses.replace(CSTR_NMPC, uncertainty={"dh": [DH]}))
     with pytest.raises(mc.NMPCError, match=r"\['dh'\], not parameters of the model 'cstr'.*'dH'"):
         mc.simulate(plants.cstr(), ctrl, dataclasses.replace(plants.cstr_scenario(), duration=1.0))
+
+
+def test_the_shipped_multistage_experiment_is_offset_free():
+    from mfpc_casadi import experiments
+
+    res = experiments.run("cstr-nmpc-multistage")
+    out = res.metrics().to_dict()["outputs"]
+    assert res.status == "ok" and out["c"]["final_abs_error"] < 1e-8 and out["h"]["final_abs_error"] < 1e-8

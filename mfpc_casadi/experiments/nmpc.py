@@ -4,6 +4,8 @@
 disturbance on F and output disturbances on c and T (n_d = n_y = 3; an output disturbance on
 the integrating level h would not be detectable). ``cstr-nmpc-no-disturbance-model``: the same
 without it; the unmeasured inlet-flow step leaves an offset (the textbook result).
+``cstr-nmpc-multistage``: ``cstr-nmpc`` with a scenario tree on the heat of reaction (0.8, 1 and
+1.2 times the model's dH, robust horizon 1; :mod:`mfpc_casadi.controllers.multistage`).
 ``two_tanks-nmpc``: the nominal model (``two_tanks()``) controls the nabla = 0.2, noisy tanks.
 """
 
@@ -65,6 +67,15 @@ def build_cstr_nmpc_no_disturbance_model():
     return plants.cstr(), NMPC(settings), plants.cstr_scenario()
 
 
+#: The heat of reaction's values in ``cstr-nmpc-multistage``'s scenario tree: the model's, +-20 %.
+CSTR_DH_TREE = {"dH": [plants.CSTR_PARAMS["dH"] * f for f in (0.8, 1.0, 1.2)]}
+
+
+def build_cstr_nmpc_multistage():
+    """The CSTR NMPC with a scenario tree on dH (robust horizon 1): multi-stage robust NMPC."""
+    return plants.cstr(), NMPC(dataclasses.replace(CSTR_NMPC, uncertainty=CSTR_DH_TREE)), plants.cstr_scenario()
+
+
 def build_tanks_nmpc():
     """The nominal tank model (nabla = 0) in the NMPC, the nabla = 0.2 tanks in the simulation."""
     return plants.two_tanks(), NMPC(TANKS_NMPC), plants.two_tanks_scenario(control_period=TANKS_CONTROL_PERIOD)
@@ -80,6 +91,12 @@ register(Experiment(
     panels=plants.cstr_panels, in_comparison=False,
     description="CSTR, NMPC without a disturbance model: the inlet-flow step leaves an offset",
     title="Chemical reactor: nonlinear MPC without disturbance model",
+))
+register(Experiment(
+    name="cstr-nmpc-multistage", plant=plants.cstr(), build=build_cstr_nmpc_multistage,
+    panels=plants.cstr_panels, in_comparison=False,
+    description="CSTR, the offset-free NMPC with a scenario tree on the heat of reaction (0.8, 1, 1.2 x dH)",
+    title="Chemical reactor: multi-stage robust NMPC",
 ))
 register(Experiment(
     name="two_tanks-nmpc", plant=plants.two_tanks(), build=build_tanks_nmpc, panels=plants.two_tanks_panels,
