@@ -32,11 +32,11 @@ import numpy as np
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants
-from mfpc_casadi.controllers.base import Controller
 from mfpc_casadi.experiments.nmpc import CSTR_NMPC
 from mfpc_casadi.studies import _true_param
 
-from bench_compare import machine  # the sibling script (benchmarks/ is on sys.path when run)
+from bench_compare import machine  # the sibling scripts (benchmarks/ is on sys.path when run)
+from bench_nmpc import DoMPCController
 
 DH = plants.CSTR_PARAMS["dH"]
 VALUES = [0.8 * DH, DH, 1.2 * DH]
@@ -81,8 +81,8 @@ def ours() -> float:
         ctrl, res = best_run(lambda: mc.NMPC(dataclasses.replace(CSTR_NMPC, **extra)))
         out[label] = report(label, res, ctrl)
     (nom, t_nom), (ms, t_ms) = out["nominal NMPC (CSTR_NMPC)"], out["multi-stage NMPC"]
-    print(f"multi-stage / nominal: IAE c {ms['c']['iae'] / nom['c']['iae']:.3f}, h {ms['h']['iae'] / nom['h']['iae']:.3f}; "
-          f"median step {t_ms / t_nom:.2f}x")
+    ratio = {n: ms[n]["iae"] / nom[n]["iae"] for n in ("c", "h")}
+    print(f"multi-stage / nominal: IAE c {ratio['c']:.3f}, h {ratio['h']:.3f}; median step {t_ms / t_nom:.2f}x")
     return t_ms
 
 
@@ -160,11 +160,10 @@ def same_ocp() -> None:
           f"iterations, ours {sol.iterations}")
 
 
-class DoMPCMultiStage(Controller):
+class DoMPCMultiStage(DoMPCController):
     """do-mpc's multi-stage MPC behind our Controller protocol (state feedback from the measured c, T, h)."""
 
     name = "do-mpc multi-stage"
-    knowledge = "full model"
 
     def _reset(self, setup):
         x_op, u_op = operating_point()
@@ -175,13 +174,6 @@ class DoMPCMultiStage(Controller):
             lambda x, u: qc * (x[0] - x_op[0]) ** 2 + qh * (x[2] - x_op[2]) ** 2 + rTc * (u[0] - u_op[0]) ** 2
             + rF * (u[1] - u_op[1]) ** 2, lambda x: ca.DM(0.0), (0.0, 0.0))
         self.iterations = []
-
-    def step(self, obs):
-        if not obs.control_instant:
-            return None
-        u = np.asarray(self.mpc.make_step(obs.y.reshape(-1, 1)), dtype=float).ravel()
-        self.iterations.append(int(self.mpc.solver_stats["iter_count"]))
-        return u
 
 
 def main() -> None:

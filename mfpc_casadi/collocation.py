@@ -870,11 +870,16 @@ class CollocationOCP:
             The input every input value starts at; default 0.
         """
         nlp = self.nlp
+        idx_x, idx_xN, idx_u = self._guess_indices()
         w = np.zeros(nlp.n_w)
-        w[nlp.idx_x] = np.asarray(x0, dtype=float).reshape(-1)
-        w[nlp.idx_xN] = np.asarray(x0, dtype=float).reshape(-1)
-        w[nlp.idx_u] = 0.0 if u is None else np.asarray(u, dtype=float).reshape(-1)
+        w[idx_x] = np.asarray(x0, dtype=float).reshape(-1)
+        w[idx_xN] = np.asarray(x0, dtype=float).reshape(-1)
+        w[idx_u] = 0.0 if u is None else np.asarray(u, dtype=float).reshape(-1)
         return np.clip(w, nlp.lbw, nlp.ubw)
+
+    def _guess_indices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where the state nodes, the final state and the inputs are (a scenario tree: all its copies)."""
+        return self.nlp.idx_x, self.nlp.idx_xN, self.nlp.idx_u
 
     def shift_maps(self, shift: int) -> tuple[np.ndarray, np.ndarray]:
         """Index maps ``(w_map, g_map)`` moving a solution ``shift`` intervals ahead in time.
@@ -906,8 +911,12 @@ class CollocationOCP:
         """
         w_map, _ = self.shift_maps(shift) if shift else (slice(None), None)
         w0 = solution.w[w_map].copy()
-        w0[self.nlp.idx_x[0, 0]] = np.asarray(x0, dtype=float).reshape(-1)  # pinned to x0 anyway
+        w0[self._initial_nodes()] = np.asarray(x0, dtype=float).reshape(-1)  # pinned to x0 anyway
         return np.clip(w0, self.nlp.lbw, self.nlp.ubw)
+
+    def _initial_nodes(self) -> np.ndarray:
+        """Where the initial state is in the decision vector (a scenario tree has one per scenario)."""
+        return self.nlp.idx_x[0, 0]
 
     def solve(self, x0, p=None, x_ref=None, u_ref=None, x_ref_terminal=None, u_prev=None,
               guess: np.ndarray | None = None, warm_start: OCPSolution | None = None,

@@ -347,21 +347,14 @@ class MultiStageOCP(CollocationOCP):
             n_params=int(offsets[-1]), n_w=S * one.n_w, n_g=int(sum(gi.numel() for gi in g)), n_moves=one.n_moves,
             mesh=one.mesh)
 
-    def initial_guess(self, x0, u=None) -> np.ndarray:
-        """A flat primal guess for every scenario (see :meth:`CollocationOCP.initial_guess`).
+    def _every_copy(self, idx: np.ndarray) -> np.ndarray:
+        """``idx`` (into one scenario's variables) for every scenario: shape ``(S, *idx.shape)``."""
+        one = self.scenario_nlp
+        return idx[None] + one.n_w * np.arange(self.n_scenarios).reshape((-1,) + (1,) * idx.ndim)
 
-        Parameters
-        ----------
-        x0 : array_like
-            The state every node starts at.
-        u : array_like, optional
-            The input every input value starts at; default 0.
-        """
-        one, x0 = self.scenario_nlp, np.asarray(x0, dtype=float).reshape(-1)
-        w = np.zeros(one.n_w)
-        w[one.idx_x], w[one.idx_xN] = x0, x0
-        w[one.idx_u] = 0.0 if u is None else np.asarray(u, dtype=float).reshape(-1)
-        return np.clip(np.tile(w, self.n_scenarios), self.nlp.lbw, self.nlp.ubw)
+    def _guess_indices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        one = self.scenario_nlp  # a flat guess sets every scenario's copy
+        return self._every_copy(one.idx_x), self._every_copy(one.idx_xN), self._every_copy(one.idx_u)
 
     def shift_maps(self, shift: int) -> tuple[np.ndarray, np.ndarray]:
         """Every scenario's copy shifted like the nominal plan; the coupling constraints' multipliers kept.
@@ -380,24 +373,9 @@ class MultiStageOCP(CollocationOCP):
                                                    + [np.arange(S * one.n_g, self.nlp.n_g)]))
         return self._shift_cache[s]
 
-    def shifted_guess(self, solution: OCPSolution, shift: int, x0) -> np.ndarray:
-        """The primal values of ``solution`` moved ``shift`` intervals ahead, every scenario at ``x0``.
-
-        Parameters
-        ----------
-        solution : OCPSolution
-            A previous solution.
-        shift : int
-            Mesh intervals since it was computed.
-        x0 : array_like
-            The new initial state.
-        """
-        w_map, _ = self.shift_maps(shift) if shift else (slice(None), None)
-        w0 = solution.w[w_map].copy()
-        one = self.scenario_nlp
-        for k in range(self.n_scenarios):
-            w0[one.idx_x[0, 0] + k * one.n_w] = np.asarray(x0, dtype=float).reshape(-1)
-        return np.clip(w0, self.nlp.lbw, self.nlp.ubw)
+    def _initial_nodes(self) -> np.ndarray:
+        """``(S, nx)``: every scenario's initial state node (each is pinned to the estimate)."""
+        return self._every_copy(self.scenario_nlp.idx_x[0, 0])
 
     def _solution(self, out, stats, elapsed: float, warm: bool) -> MultiStageSolution:
         base = super()._solution(out, stats, elapsed, warm)
