@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -75,6 +76,48 @@ def test_a_tree_of_identical_branches_is_the_nominal_ocp():
     assert sol.cost == pytest.approx(ref.cost, rel=1e-9)
 
 
+def cstr_ocp_args(**kw):
+    plant = plants.cstr()
+    op = plants.cstr_operating_point()
+    x_op, u_op = np.array([op[n] for n in plant.state_names]), np.array([op[n] for n in plant.input_names])
+    kw = dict(horizon=8.0, n_intervals=8, Q=np.diag([1e4, 0.0, 1e4]), R=np.diag([1e-2, 1e2]), **kw)
+    return plant, x_op, u_op, kw
+
+
+def test_each_scenario_is_the_nominal_transcription_with_its_own_parameters():
+    """The tree's cost is the weighted sum of the nominal NLP's costs at each scenario's values of dH."""
+    plant, x_op, u_op, kw = cstr_ocp_args()
+    i = plant.param_names.index("dH")
+    tree = MultiStageOCP(plant.ode_function, scenario_tree(TREE, weights=[1.0, 2.0, 3.0]), [i], [DH], **kw)
+    x0 = x_op + [0.03, 3.0, 0.01]
+    sol = tree.solve(x0, plant.param_vector(), x_ref=x_op, u_ref=u_op, u_prev=u_op, guess=tree.initial_guess(x0, u_op))
+    nominal = mc.CollocationOCP(plant.ode_function, **kw)
+    F = ca.Function("F", [nominal.nlp.nlp["x"], nominal.nlp.nlp["p"]], [nominal.nlp.nlp["f"], nominal.nlp.nlp["g"]])
+    costs = []
+    for s, w_s in enumerate(sol.w.reshape(3, -1)):
+        p_s = plant.param_vector().copy()
+        p_s[i] = TREE["dH"][s]
+        f_s, g_s = F(w_s, nominal.parameter_vector(x0, p_s, x_op, u_op, None, u_op))
+        assert np.max(np.abs(np.asarray(g_s))) < 1e-8  # scenario s obeys the model with its own dH
+        costs.append(float(f_s))
+    assert sol.success and sol.cost == pytest.approx(np.dot([1 / 6, 2 / 6, 3 / 6], costs), rel=1e-10)
+    assert len(set(np.round(costs, 6))) == 3  # the scenarios do differ
+
+
+@pytest.mark.parametrize("offsets", [True, False])
+def test_scenario_offsets_make_the_nominal_target_every_scenarios_rest(offsets):
+    """At the target, the corrected scenarios stay put at zero cost; the plain ones drift away."""
+    plant, x_op, u_op, kw = cstr_ocp_args(rate_weight=np.diag([1.0, 1e3]))
+    assert np.max(np.abs(np.asarray(plant.ode_function(x_op, u_op, plant.param_vector())))) < 1e-9  # a nominal steady state
+    tree = MultiStageOCP(plant.ode_function, scenario_tree(TREE), [plant.param_names.index("dH")], [DH],
+                         scenario_offsets=offsets, **kw)
+    sol = tree.solve(x_op, plant.param_vector(), x_ref=x_op, u_ref=u_op, u_prev=u_op,
+                     guess=tree.initial_guess(x_op, u_op))
+    assert sol.success
+    at_rest = bool(np.max(np.abs(sol.scenario_u_values - u_op)) < 1e-6 and sol.cost < 1e-10)
+    assert at_rest is offsets
+
+
 # ---------------------------------------------------------------------------- one scenario = the NMPC
 @pytest.mark.parametrize("offsets", [True, False])
 def test_one_scenario_is_the_nominal_nmpc(mismatched, offsets):
@@ -128,7 +171,7 @@ def test_bad_settings_are_rejected(fields, match):
 def test_an_unknown_parameter_is_named_at_reset():
     ctrl = mc.NMPC(dataclasses.replace(CSTR_NMPC, uncertainty={"dh": [DH]}))
     with pytest.raises(mc.NMPCError, match=r"\['dh'\], not parameters of the model 'cstr'.*'dH'"):
-        mc.simulate(plants.cstr(), ctrl, dataclasses.replace(plants.cstr_scenario(), duration=1.0))
+        mc.simulate(plants.cstr(), ctrl, plants.cstr_scenario())  # raised at reset, before any step
 
 
 def test_the_shipped_multistage_experiment_is_offset_free():
