@@ -18,7 +18,10 @@ that also has do-mpc (not a dependency of mfpc_casadi)::
    the same in both: the input is held over the period); near the operating point, since the
    hot scenario has two local solutions further away (see ``same_ocp``). (b) do-mpc's multi-stage MPC in the
    closed loop (state feedback, its tracking ``lterm``, no disturbance model) on the same plant:
-   IAE, median step time and the ratio to our multi-stage NMPC.
+   IAE, median step time and the ratio to our multi-stage NMPC; its nominal MPC beside it.
+   Our NMPCs without the disturbance model are the comparable rows (no offset-free claim there:
+   the plain tree's compromise is what lowers the c IAE, and the scenario offsets, which anchor
+   every scenario at the nominal target, remove that gain).
 """
 
 from __future__ import annotations
@@ -73,9 +76,14 @@ def report(label, res, ctrl=None):
 
 
 def ours() -> float:
+    tree = {"uncertainty": {"dH": VALUES}}
     runs = {"nominal NMPC (CSTR_NMPC)": {},
-            "multi-stage NMPC": {"uncertainty": {"dH": VALUES}},
-            "multi-stage NMPC, plain tree": {"uncertainty": {"dH": VALUES}, "scenario_offsets": False}}
+            "multi-stage NMPC": tree,
+            "multi-stage NMPC, plain tree": {**tree, "scenario_offsets": False},
+            # the issue's calibration setting (do-mpc's below): no disturbance model, so no offset-free claim
+            "no disturbance model: nominal": {"disturbance_model": None},
+            "no disturbance model: multi-stage": {**tree, "disturbance_model": None},
+            "no disturbance model: plain tree": {**tree, "disturbance_model": None, "scenario_offsets": False}}
     out = {}
     for label, extra in runs.items():
         ctrl, res = best_run(lambda: mc.NMPC(dataclasses.replace(CSTR_NMPC, **extra)))
@@ -87,8 +95,8 @@ def ours() -> float:
 
 
 # ---------------------------------------------------------------------------- do-mpc
-def do_mpc_mpc(x0, u0, lterm_of, mterm_of, rterm, tol=None):
-    """do-mpc's multi-stage MPC on the CSTR model with dH uncertain (n_robust = 1)."""
+def do_mpc_mpc(x0, u0, lterm_of, mterm_of, rterm, tol=None, values=VALUES):
+    """do-mpc's multi-stage MPC on the CSTR model with dH in ``values`` (n_robust = 1; one value: nominal)."""
     import do_mpc
 
     plant = plants.cstr()
@@ -115,7 +123,7 @@ def do_mpc_mpc(x0, u0, lterm_of, mterm_of, rterm, tol=None):
     mpc.set_objective(lterm=lterm_of(x, u), mterm=mterm_of(x))
     mpc.set_rterm(Tc=rterm[0], F=rterm[1])
     mpc.bounds["lower", "_u", "F"] = 0.0
-    mpc.set_uncertainty_values(dH=np.array(VALUES))
+    mpc.set_uncertainty_values(dH=np.array(values))
     mpc.setup()
     mpc.x0, mpc.u0 = np.asarray(x0, dtype=float), np.asarray(u0, dtype=float)
     mpc.set_initial_guess()
@@ -164,6 +172,7 @@ class DoMPCMultiStage(DoMPCController):
     """do-mpc's multi-stage MPC behind our Controller protocol (state feedback from the measured c, T, h)."""
 
     name = "do-mpc multi-stage"
+    values = VALUES
 
     def _reset(self, setup):
         x_op, u_op = operating_point()
@@ -172,8 +181,15 @@ class DoMPCMultiStage(DoMPCController):
         self.mpc = do_mpc_mpc(
             setup.x0, setup.u0,
             lambda x, u: qc * (x[0] - x_op[0]) ** 2 + qh * (x[2] - x_op[2]) ** 2 + rTc * (u[0] - u_op[0]) ** 2
-            + rF * (u[1] - u_op[1]) ** 2, lambda x: ca.DM(0.0), (0.0, 0.0))
+            + rF * (u[1] - u_op[1]) ** 2, lambda x: ca.DM(0.0), (0.0, 0.0), values=self.values)
         self.iterations = []
+
+
+class DoMPCNominal(DoMPCMultiStage):
+    """The same do-mpc MPC with the nominal dH only (one scenario)."""
+
+    name = "do-mpc nominal"
+    values = [DH]
 
 
 def main() -> None:
@@ -189,6 +205,7 @@ def main() -> None:
     same_ocp()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)  # casadi 3.8 on numpy calls inside do-mpc
+        report("do-mpc nominal (state feedback)", best_run(DoMPCNominal)[1])
         ctrl, res = best_run(DoMPCMultiStage)
     _, t_do = report("do-mpc multi-stage (state feedback)", res)
     print(f"do-mpc iterations median {statistics.median(ctrl.iterations):.0f}; "

@@ -41,6 +41,15 @@ at steady state the shared first move is ``u_s`` and the loop is offset-free; th
 still differ in their dynamics away from the target (gains, transients), which is what the
 tree is for. The nominal scenario's correction is zero, so a one-scenario tree is the nominal
 NMPC with or without it.
+
+Measured (``benchmarks/bench_multistage.py``: the shipped CSTR NMPC, true dH 1.2 x the model's,
+tree over 0.8 / 1 / 1.2 x dH): with the disturbance model, the corrected tree is offset-free
+(final |e| c 3e-6, as the nominal NMPC) with an IAE on c of 0.133 against 0.137; the plain tree
+ends 1.5e-3 off in c (IAE 0.148). Without the disturbance model (no offset-free claim, the
+setting of do-mpc's state-feedback MPC) it is the other way round: the plain tree's compromise
+leans towards the true plant and lowers the c IAE from 0.94 to 0.63 (do-mpc: 0.81 to 0.54),
+while the correction, which anchors every scenario at the (wrong) nominal target, removes that
+gain (0.95).
 """
 
 from __future__ import annotations
