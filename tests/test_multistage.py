@@ -180,3 +180,12 @@ def test_the_shipped_multistage_experiment_is_offset_free():
     res = experiments.run("cstr-nmpc-multistage")
     out = res.metrics().to_dict()["outputs"]
     assert res.status == "ok" and out["c"]["final_abs_error"] < 1e-8 and out["h"]["final_abs_error"] < 1e-8
+
+
+def test_without_the_disturbance_model_the_plain_tree_is_the_better_one(mismatched):
+    """The module docstring's other half: no disturbance model, the plain tree's compromise lowers the c IAE."""
+    plain = dataclasses.replace(CSTR_NMPC, disturbance_model=None, uncertainty=TREE, scenario_offsets=False)
+    _, nom = run(dataclasses.replace(CSTR_NMPC, disturbance_model=None), mismatched)
+    _, tree = run(plain, mismatched)
+    c_nom, c_tree = (r.metrics().to_dict()["outputs"]["c"]["iae"] for r in (nom, tree))
+    assert tree.outcome.completed and c_tree < 0.8 * c_nom
