@@ -189,3 +189,10 @@ def test_without_the_disturbance_model_the_plain_tree_is_the_better_one(mismatch
     _, tree = run(plain, mismatched)
     c_nom, c_tree = (r.metrics().to_dict()["outputs"]["c"]["iae"] for r in (nom, tree))
     assert tree.outcome.completed and c_tree < 0.8 * c_nom
+
+
+@pytest.mark.parametrize("index,nominal,match", [([0, 1], [DH], "give as many indices"), ([99], [DH], "out of range")])
+def test_bad_tree_arguments_are_rejected(index, nominal, match):
+    plant = plants.cstr()
+    with pytest.raises(mc.OptimalControlError, match=match):
+        MultiStageOCP(plant.ode_function, scenario_tree(TREE), index, nominal, horizon=4.0, n_intervals=4)

@@ -65,6 +65,7 @@ import numpy as np
 
 from ..collocation import (CollocationNLP, CollocationOCP, DirectCollocation, OCPProblem, OCPSolution,
                            shift_index_maps)
+from ..optimal import OptimalControlError
 
 
 # ---------------------------------------------------------------------------- settings
@@ -291,12 +292,19 @@ class MultiStageOCP(CollocationOCP):
                  solver_options: Mapping | None = None):
         self.tree, self.scenario_offsets = tree, bool(scenario_offsets)
         self.uncertain_index = tuple(int(i) for i in uncertain_index)
-        nominal = np.asarray(nominal, dtype=float)
+        nominal = np.asarray(nominal, dtype=float).reshape(-1)
+        n_p, nx = dynamics.size1_in(2), dynamics.size1_in(0)
+        if not (len(self.uncertain_index) == nominal.size == len(tree.names)):
+            raise OptimalControlError(
+                f"the tree has {len(tree.names)} uncertain parameters {list(tree.names)}: give as many indices into p "
+                f"(got {list(self.uncertain_index)}) and nominal values (got {nominal.tolist()})")
+        if not all(0 <= i < n_p for i in self.uncertain_index):
+            raise OptimalControlError(f"uncertain_index {list(self.uncertain_index)} out of range 0..{n_p - 1} "
+                                      f"(the dynamics' p has {n_p} entries)")
         spread = [np.abs(tree.values(s, k) - nominal) / np.maximum(np.abs(nominal), 1e-300)
                   for s in range(tree.n_scenarios) for k in range(tree.robust_horizon)]
         self.representative = int(np.argmin(np.reshape(np.sum(spread, axis=1), (tree.n_scenarios, -1)).sum(axis=1)))
         # the scenario model: f(x, u, p) - c, with c (per interval) the correction of scenario_offsets
-        n_p, nx = dynamics.size1_in(2), dynamics.size1_in(0)
         xs, us, pc = ca.SX.sym("x", nx), ca.SX.sym("u", dynamics.size1_in(1)), ca.SX.sym("pc", n_p + nx)
         self._nominal_dynamics = dynamics
         shifted = ca.Function("scenario_model", [xs, us, pc], [dynamics(xs, us, pc[:n_p]) - pc[n_p:]])
