@@ -187,13 +187,13 @@ def test_compare_warns_once_and_counts_the_chattering_runs():
 #: Shipped experiments whose own tests assert a status of "ok" (which a chattering input would
 #: change) or ``inputs[u].chattering is False``: tests/test_mfpc_experiments.py,
 #: test_mfpc2_experiments.py, test_heol.py, test_nmpc.py, test_linear_mpc.py,
-#: test_learned_experiments.py. The paper-literal CSTR diverges (no verdict). Every other
-#: experiment, including any added later, is run here.
+#: test_learned_experiments.py, test_multistage.py. The paper-literal CSTR diverges (no verdict).
+#: Every other experiment, including any added later, is run here.
 COVERED_ELSEWHERE = {
     "cstr-mfpc", "two_tanks-mfpc", "two_tanks-ip", "cstr-mfpc2", "two_tanks-mfpc2", "two_tanks-mfpc2-constrained",
     "van_der_pol-ip-order1", "van_der_pol-mfpc-tuned", "cstr-heol", "two_tanks-heol", "cstr-nmpc",
     "cstr-nmpc-no-disturbance-model", "two_tanks-nmpc", "cstr-lmpc", "cstr-lmpc-no-disturbance-model",
-    "two_tanks-lmpc", "two_tanks-nn-nmpc", "cstr-mfpc-paper-literal",
+    "two_tanks-lmpc", "two_tanks-nn-nmpc", "cstr-mfpc-paper-literal", "cstr-nmpc-multistage",
 }
 
 
