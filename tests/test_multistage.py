@@ -196,3 +196,17 @@ def test_bad_tree_arguments_are_rejected(index, nominal, match):
     plant = plants.cstr()
     with pytest.raises(mc.OptimalControlError, match=match):
         MultiStageOCP(plant.ode_function, scenario_tree(TREE), index, nominal, horizon=4.0, n_intervals=4)
+
+
+def test_parameters_per_interval_drive_each_interval():
+    """dx/dt = p with p = 1, 2, 3, 4 on four intervals of 0.5: x(H) = 0.5 (1 + 2 + 3 + 4) = 5 (collocation is exact)."""
+    x, u, p = ca.SX.sym("x"), ca.SX.sym("u"), ca.SX.sym("p")
+    problem = mc.OCPProblem(ca.Function("f", [x, u, p], [p + 0 * u]), horizon=2.0, R=1.0)
+    nlp = mc.DirectCollocation(n_intervals=4, interval_parameters=True).transcribe(problem)
+    assert nlp.p_slices["p"].stop - nlp.p_slices["p"].start == 4
+    pv = np.zeros(nlp.n_params)
+    pv[nlp.p_slices["p"]] = [1.0, 2.0, 3.0, 4.0]
+    solver = ca.nlpsol("s", "ipopt", nlp.nlp, {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"})
+    w = np.asarray(solver(x0=np.zeros(nlp.n_w), p=pv, lbg=0, ubg=0)["x"]).ravel()
+    assert w[nlp.idx_x[:, 0, 0]] == pytest.approx([0.0, 0.5, 1.5, 3.0], abs=1e-9)
+    assert w[nlp.idx_xN][0] == pytest.approx(5.0, abs=1e-9)
