@@ -136,6 +136,7 @@ def test_the_tree_survives_the_mismatched_cstr_offset_free(mismatched):
     nom_ctrl, nom = run(CSTR_NMPC, mismatched)
     tree_ctrl, tree = run(dataclasses.replace(CSTR_NMPC, uncertainty=TREE), mismatched)
     assert tree_ctrl.ocp.n_scenarios == 3
+    assert [e["warm"] for e in tree_ctrl.solver_log] == [False] + [True] * (len(tree_ctrl.solver_log) - 1)
     assert tree.outcome.completed and all(e["success"] for e in tree_ctrl.solver_log)
     m_nom, m_tree = nom.metrics().to_dict()["outputs"], tree.metrics().to_dict()["outputs"]
     assert m_tree["c"]["final_abs_error"] < 1e-4 and m_tree["h"]["final_abs_error"] < 1e-4
