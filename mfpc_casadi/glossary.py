@@ -73,6 +73,10 @@ GLOSSARY: dict[str, Term] = {
     "sampler_seed": Term("seed of a tuning's TPE sampler: the same seed, the same trials", "-"),
     "error_scales": Term("{output: scale} dividing each output's IAE (ISE: its square) in a tuning's objective",
                          "output"),
+    "uncertainty": Term("{parameter: values}: the values each uncertain model parameter may take "
+                        "(a multi-stage NMPC's scenario tree)", "parameter"),
+    "robust_horizon": Term("control periods at which a scenario tree branches, then each scenario stays constant",
+                           "count"),
 }
 
 #: Names a concept had before 0.2 (or in another class), and the one name it has now.
