@@ -50,6 +50,7 @@ from .controllers.mpc_common import DisturbanceModel, InfeasibleTargetWarning, M
 from .controllers.mpc_settings import MPCSettings
 from .controllers.linear_mpc import LinearMPC, LinearMPCError, LinearMPCSettings
 from .controllers.nmpc import NMPC, NMPCError, NMPCSettings
+from .controllers.rti import CompilationWarning
 
 # Data and learned models.
 from .dataset import DataError, Dataset
@@ -98,7 +99,7 @@ __all__ = [
     "LinearMPC", "LinearMPCSettings", "LinearMPCError",
     "OCPProblem", "DirectCollocation", "CollocationNLP", "CollocationOCP", "CollocationScheme", "OCPSolution",
     "collocation_scheme", "solve_ultra_local_ocp", "ExtendedKalmanFilter", "SteadyStateKalmanFilter",
-    "NMPC", "NMPCSettings", "NMPCError",
+    "NMPC", "NMPCSettings", "NMPCError", "CompilationWarning",
     # data and learned models
     "Dataset", "DataError", "datasets", "Excitation", "ExcitationError", "random_steps", "prbs", "multisine",
     "collect", "PlayedInput", "Dithered", "ArxModel", "ArxOrderSearch", "LinearModelError", "fit_arx",

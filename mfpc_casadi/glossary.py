@@ -62,6 +62,12 @@ GLOSSARY: dict[str, Term] = {
     "noise_std": Term("standard deviation of the simulated measurement noise", "output"),
     "references": Term("{output: Reference}: smooth trajectories y*(t) a controller tracks", "-"),
     "solver_options": Term("options passed to the CasADi solver plugin", "-"),
+    "method": Term("the numerical method of a computation: an integrator ('rk4', 'cvodes'); how an NMPC "
+                   "solves its OCP each control period ('ipopt': the collocation NLP to convergence; 'rti': "
+                   "real-time iteration, Gauss–Newton SQP on multiple shooting)", "-"),
+    "max_iterations": Term("SQP iterations per control period of a real-time-iteration NMPC (1: the RTI proper)",
+                           "count"),
+    "qp_solver": Term("the CasADi conic plugin that solves a real-time iteration's QPs", "-"),
     "seed": Term("seed of the simulated measurement noise (recorded in the result)", "-"),
     "model": Term("a controller's own model when it is not the scenario's nominal plant (identified, learned)", "-"),
     "initial_state": Term("the model's state at the start of a run (a model with its own states)", "state"),

@@ -53,6 +53,7 @@ from .mpc_common import (DisturbanceModel, Fallback, LeastSquaresTarget, ModelVi
                          output_matrix, record_estimates, record_solve, resolve_disturbance_model, target_violation,
                          tightened_bounds)
 from .mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
+from .rti import QP_SOLVERS, rti_solve, rti_solver
 
 
 class NMPCError(MPCError):
@@ -77,7 +78,23 @@ class NMPCSettings(MPCSettings):
         Warm-start each solve from the previous one: True (shifted primal and dual values,
         IPOPT's ``warm_start_init_point``), ``"primal"`` (shifted primal values only, as a plain
         initial guess; for comparison) or False (a flat guess at the current estimate).
+        IPOPT's only (the real-time iteration always starts from the shifted solution).
         Default: True.
+    method : {"ipopt", "rti"}
+        How the OCP is solved at each control instant. ``"ipopt"``: the collocation NLP, solved
+        to convergence by IPOPT. ``"rti"``: real-time iteration (:mod:`mfpc_casadi.controllers.rti`):
+        ``max_iterations`` Gauss–Newton SQP iterations on the multiple-shooting problem (the
+        model's RK4 over each mesh interval; ``scheme`` and ``degree`` do not apply), linearized
+        at the shifted previous solution before the measurement, one QP per iteration by
+        ``qp_solver``; ``solver_options`` are then that plugin's. Type: str. Default: ``"ipopt"``.
+    max_iterations : int or None
+        SQP iterations per control instant with ``method="rti"`` (>= 1; 1 is the real-time
+        iteration proper, more approach the converged multiple-shooting solution). None: 1.
+        An error with ``method="ipopt"`` (IPOPT's own limit is ``solver_options={"ipopt.max_iter": n}``).
+        Type: int. Default: None.
+    qp_solver : str
+        The CasADi ``conic`` plugin of the real-time iteration's QPs: ``"qrqp"``, ``"qpoases"``,
+        ``"hpipm"``, ``"osqp"`` or ``"daqp"``. Type: str. Default: ``"qrqp"``.
 
     Examples
     --------
@@ -92,6 +109,9 @@ class NMPCSettings(MPCSettings):
     intervals_per_period: int = 1
     initial_std: float = 1e-2
     warm_start: bool | str = True
+    method: str = "ipopt"
+    max_iterations: int | None = None
+    qp_solver: str = "qrqp"
 
     def __post_init__(self):
         super().__post_init__()
@@ -105,7 +125,25 @@ class NMPCSettings(MPCSettings):
             raise NMPCError(f"warm_start must be True, False or 'primal', got {self.warm_start!r}")
         if not self.initial_std > 0:
             raise NMPCError(f"initial_std must be positive, got {self.initial_std}")
-        check_plugin_options("nlpsol", "ipopt", self.solver_options, NMPCError)
+        self._check_method()
+
+    def _check_method(self) -> None:
+        """``method``, ``max_iterations`` and ``qp_solver`` fit together; the options fit the plugin."""
+        if self.method not in ("ipopt", "rti"):
+            raise NMPCError(f"unknown method {self.method!r}; use 'ipopt' (the collocation NLP by IPOPT) or 'rti' "
+                            f"(real-time iteration)")
+        k = self.max_iterations
+        if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1):
+            raise NMPCError(f"max_iterations must be an integer >= 1 (SQP iterations per step), got {k!r}")
+        if k is not None and self.method != "rti":
+            raise NMPCError(f"max_iterations={k!r} is the real-time iteration's: use method='rti', or limit IPOPT "
+                            f"with solver_options={{'ipopt.max_iter': {k!r}}}")
+        if self.qp_solver not in QP_SOLVERS:
+            raise NMPCError(f"unknown qp_solver {self.qp_solver!r}; use one of {', '.join(QP_SOLVERS)}")
+        if self.method == "rti":
+            check_plugin_options("conic", self.qp_solver, self.solver_options, NMPCError)
+        else:
+            check_plugin_options("nlpsol", "ipopt", self.solver_options, NMPCError)
 
 
 # ---------------------------------------------------------------------------- the steady-state target
@@ -313,7 +351,8 @@ def _collocation_ocp(model: Plant, s: NMPCSettings, Bd_u: np.ndarray, N: int, pe
         return CollocationOCP(
             f, horizon=N * period / m, n_intervals=N, degree=s.degree, scheme=s.scheme,
             input_mode="piecewise_constant", intervals_per_input=m, state_bounds=x_bounds, input_bounds=u_bounds,
-            Q=Q, R=R, rate_weight=rate, terminal_weight=terminal, solver_options=s.solver_options)
+            Q=Q, R=R, rate_weight=rate, terminal_weight=terminal,
+            solver_options=s.solver_options if s.method == "ipopt" else None)
     except OptimalControlError as err:
         raise NMPCError(str(err)) from None
 
@@ -398,6 +437,7 @@ class NMPC(Controller):
         self.observer: ExtendedKalmanFilter | None = None
         self.fallback = Fallback()
         self.solver_log: list[dict] = []
+        self.rti_ = None
 
     def _reset(self, setup: ControlSetup) -> None:
         s = self.settings
@@ -405,6 +445,7 @@ class NMPC(Controller):
         run = self.view_.setup  # the run in the model's terms
         self.design_ = nmpc_design(s, run)
         self.observer = nmpc_observer(s, self.design_, run)
+        self.rti_ = rti_solver(s, self.design_, run) if s.method == "rti" else None
         self._target_guess = np.concatenate([run.x0, run.u0]).astype(float)
         self.fallback = Fallback()
         self.solver_log = []
@@ -482,6 +523,8 @@ class NMPC(Controller):
 
     def _solve(self, xhat, dhat, x_ref, u_ref, x_ref_T, u_applied) -> tuple[OCPSolution | None, dict]:
         """One OCP solve, warm-started from the last good plan when there is one; never raises."""
+        if self.rti_ is not None:
+            return rti_solve(self.rti_, xhat, dhat, x_ref, u_ref, x_ref_T, u_applied)
         des, ocp, mode = self.design_, self.design_.ocp, self.settings.warm_start
         p_ocp = np.concatenate([des.p, dhat])  # output disturbances: zero columns in the model
         warm, shift = None, 0
