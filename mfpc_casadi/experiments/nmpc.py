@@ -5,6 +5,9 @@ disturbance on F and output disturbances on c and T (n_d = n_y = 3; an output di
 the integrating level h would not be detectable). ``cstr-nmpc-no-disturbance-model``: the same
 without it; the unmeasured inlet-flow step leaves an offset (the textbook result).
 ``two_tanks-nmpc``: the nominal model (``two_tanks()``) controls the nabla = 0.2, noisy tanks.
+``cstr-nmpc-rti``, ``two_tanks-nmpc-rti``: the same NMPCs solved by real-time iteration
+(:mod:`mfpc_casadi.controllers.rti`), with the fewest SQP iterations per step whose IAE is within
+5 % of the IPOPT NMPC's on every output.
 """
 
 from __future__ import annotations
@@ -54,6 +57,27 @@ TANKS_NMPC = NMPCSettings(
 TANKS_CONTROL_PERIOD = 1.0
 
 
+#: SQP iterations per step of ``cstr-nmpc-rti``: the fewest whose IAE is within 5 % of
+#: ``cstr-nmpc``'s on every output (seed 0; IAE ratio RTI / IPOPT, c and h):
+#:
+#: ========== ======= =======
+#: iterations   c       h
+#: ========== ======= =======
+#: 1          1.051   0.953
+#: 2          1.013   0.953
+#: 3          1.013   0.953
+#: ========== ======= =======
+#:
+#: One iteration lags after the abrupt inlet-flow step (the linearization point is the plan made
+#: before it); the level does better than IPOPT's collocation by a hair (the multiple-shooting
+#: cost weighs the interval ends, collocation its Radau points).
+CSTR_RTI_ITERATIONS = 2
+
+#: SQP iterations per step of ``two_tanks-nmpc-rti`` (same rule; IAE ratio on h2: 1 iteration
+#: 0.998, 2: 1.000, 3: 1.000, 4: 1.000): the set-point steps are smooth enough for one.
+TANKS_RTI_ITERATIONS = 1
+
+
 def build_cstr_nmpc():
     """Offset-free NMPC on the nominal CSTR model against the unmeasured F0 step."""
     return plants.cstr(), NMPC(CSTR_NMPC), plants.cstr_scenario()
@@ -68,6 +92,18 @@ def build_cstr_nmpc_no_disturbance_model():
 def build_tanks_nmpc():
     """The nominal tank model (nabla = 0) in the NMPC, the nabla = 0.2 tanks in the simulation."""
     return plants.two_tanks(), NMPC(TANKS_NMPC), plants.two_tanks_scenario(control_period=TANKS_CONTROL_PERIOD)
+
+
+def build_cstr_nmpc_rti():
+    """``cstr-nmpc``'s NMPC (weights, horizon, estimator, scenario) solved by real-time iteration."""
+    settings = dataclasses.replace(CSTR_NMPC, method="rti", max_iterations=CSTR_RTI_ITERATIONS)
+    return plants.cstr(), NMPC(settings), plants.cstr_scenario()
+
+
+def build_tanks_nmpc_rti():
+    """``two_tanks-nmpc``'s NMPC solved by real-time iteration."""
+    settings = dataclasses.replace(TANKS_NMPC, method="rti", max_iterations=TANKS_RTI_ITERATIONS)
+    return plants.two_tanks(), NMPC(settings), plants.two_tanks_scenario(control_period=TANKS_CONTROL_PERIOD)
 
 
 register(Experiment(
@@ -85,4 +121,17 @@ register(Experiment(
     name="two_tanks-nmpc", plant=plants.two_tanks(), build=build_tanks_nmpc, panels=plants.two_tanks_panels,
     description="two tanks, nabla = 0.2, noise std 0.1, NMPC on the nominal model (1-s control period)",
     title="Two tanks: nonlinear MPC (nominal model)",
+))
+register(Experiment(
+    name="cstr-nmpc-rti", plant=plants.cstr(), build=build_cstr_nmpc_rti, panels=plants.cstr_panels,
+    in_comparison=False,
+    description="CSTR, the offset-free cstr-nmpc solved by real-time iteration (2 Gauss-Newton SQP "
+                "iterations per step on multiple shooting, compiled QP data, qrqp)",
+    title="Chemical reactor: real-time-iteration NMPC (offset-free)",
+))
+register(Experiment(
+    name="two_tanks-nmpc-rti", plant=plants.two_tanks(), build=build_tanks_nmpc_rti, panels=plants.two_tanks_panels,
+    in_comparison=False,
+    description="two tanks, two_tanks-nmpc solved by real-time iteration (1 Gauss-Newton SQP iteration per step)",
+    title="Two tanks: real-time-iteration NMPC (nominal model)",
 ))
