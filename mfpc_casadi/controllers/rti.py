@@ -418,6 +418,11 @@ class RTISolver:
         self._since_success, self._w_ok = 0, None
         self._lam = (np.zeros(self.qp.lbw.size), np.zeros((self.qp.N + 1) * self.qp.nx))
         self.prepare(self.qp.flat(x0, u0), d0)
+        A, b, D, w, _ = self._prepared
+        with silenced_stdout(self.qp_solver == "qpoases"):
+            # The first call allocates the plugin's memory (qpOASES prints its banner then) and
+            # makes the first control step as fast as the others; its result is not used.
+            self._feedback(A, b, D, x0, d0, np.zeros(self.qp.G.shape[1]), w, *self._lam)
 
     def prepare(self, w_bar: np.ndarray, d_bar: np.ndarray) -> float:
         """Linearize at ``w_bar`` with the disturbance estimate ``d_bar``; the time it took, s.
