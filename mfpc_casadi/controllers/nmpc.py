@@ -500,7 +500,7 @@ class NMPC(Controller):
             sp = np.array(np.atleast_2d(self.view_.setup.setpoint_preview(times))[:, ctrl], dtype=float)
         else:
             sp = np.tile(np.asarray(obs.setpoint, dtype=float)[ctrl], (times.size, 1))
-        for k in range(1, sp.shape[0]):
+        for k in range(1, sp.shape[0]) if not np.all(np.isfinite(sp)) else ():
             # a set-point missing later in the preview: keep the previous one
             sp[k] = np.where(np.isfinite(sp[k]), sp[k], sp[k - 1])
         if not np.all(np.isfinite(sp[0])):
@@ -511,13 +511,14 @@ class NMPC(Controller):
         """State and input references per interval, the terminal state reference, feasibility."""
         des = self.design_
         targets, target_ok, why = {}, True, ""
-        for row in np.unique(sp, axis=0):
-            zs, ok, reason = des.target.solve(row, dhat, self._target_guess)
+        # the distinct rows in np.unique's (lexicographic) order, without its cost (a tenth of a step)
+        for row in sorted(set(map(tuple, sp.tolist()))):
+            zs, ok, reason = des.target.solve(np.array(row), dhat, self._target_guess)
             self._target_guess = zs
             target_ok, why = target_ok and ok, why or reason
-            targets[tuple(row)] = zs
+            targets[row] = zs
         self._target_monitor.record(target_ok, t, why, stacklevel=5)
-        Z = np.array([targets[tuple(r)] for r in sp])
+        Z = np.array([targets[r] for r in map(tuple, sp.tolist())])
         N, nx = des.n_intervals, len(des.model.state_names)
         return Z[:N, :nx], Z[:N, nx:], Z[N, :nx], target_ok
 
