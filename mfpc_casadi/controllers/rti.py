@@ -181,6 +181,7 @@ class MultipleShootingQP:
     lbw: np.ndarray
     ubw: np.ndarray
     substeps: int
+    _shifts: dict = field(default_factory=dict, repr=False)
 
     def x_index(self, k: int) -> slice:
         """Where ``x_k`` is in ``w``."""
@@ -204,13 +205,20 @@ class MultipleShootingQP:
         """The decision vector of states at the mesh points and moves."""
         return np.concatenate([np.ravel(x_mesh), np.ravel(u_values)])
 
+    def shift_index(self, periods: int) -> tuple[np.ndarray, np.ndarray]:
+        """Index maps moving ``w`` and the equalities' multipliers ``periods`` control periods ahead
+        (the tail repeats the last state and move); cached."""
+        if periods not in self._shifts:
+            rows = np.minimum(np.arange(self.N + 1) + periods * self.m, self.N)
+            x_idx = (rows[:, None] * self.nx + np.arange(self.nx)).ravel()
+            moves = np.minimum(np.arange(self.M) + periods, self.M - 1)
+            u_idx = (self.N + 1) * self.nx + (moves[:, None] * self.nu + np.arange(self.nu)).ravel()
+            self._shifts[periods] = (np.concatenate([x_idx, u_idx]), x_idx)
+        return self._shifts[periods]
+
     def shifted(self, w: np.ndarray, periods: int) -> np.ndarray:
         """``w`` moved ``periods`` control periods ahead; the tail repeats the last state and move."""
-        X, U = self.split(w)
-        s = periods * self.m
-        Xn = X[np.minimum(np.arange(self.N + 1) + s, self.N)]
-        Un = U[np.minimum(np.arange(self.M) + periods, self.M - 1)]
-        return self.join(Xn, Un)
+        return w[self.shift_index(periods)[0]]
 
     def flat(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Every state at ``x``, every move at ``u``, within the bounds (``x_0`` unbounded)."""
@@ -399,12 +407,14 @@ class RTISolver:
     def __init__(self, qp: MultipleShootingQP, p: np.ndarray, qp_solver: str = "qrqp", solver_options=None,
                  max_iterations: int = 1, compile: bool = True, compiler: str | None = None):
         self.qp, self.p, self.max_iterations = qp, np.asarray(p, dtype=float), int(max_iterations)
-        self.linearize, self.compiled = compiled_function(qp.linearize, compiler) if compile else (qp.linearize, False)
+        # one packed input, one packed output: each numpy <-> CasADi conversion costs ~10 us
+        packed = _packed_linearize(qp)
+        self.linearize, self.compiled = compiled_function(packed, compiler) if compile else (packed, False)
         self.qp_solver = qp_solver
         self._feedback = _feedback_function(qp, qp_solver, solver_options)
         self._since_success = 0
         self._w_ok: np.ndarray | None = None  # the last successful solution
-        self._lam = (np.zeros(qp.lbw.size), np.zeros((qp.N + 1) * qp.nx))
+        self._lam = self._lam_ok = (np.zeros(qp.lbw.size), np.zeros((qp.N + 1) * qp.nx))
         self._prepared = None
 
     def reset(self, x0: np.ndarray, u0: np.ndarray, d0: np.ndarray) -> None:
@@ -416,13 +426,13 @@ class RTISolver:
             The initial state estimate, input and disturbance estimate (known before the run).
         """
         self._since_success, self._w_ok = 0, None
-        self._lam = (np.zeros(self.qp.lbw.size), np.zeros((self.qp.N + 1) * self.qp.nx))
+        self._lam = self._lam_ok = (np.zeros(self.qp.lbw.size), np.zeros((self.qp.N + 1) * self.qp.nx))
         self.prepare(self.qp.flat(x0, u0), d0)
         A, b, D, w, _ = self._prepared
         with silenced_stdout(self.qp_solver == "qpoases"):
             # The first call allocates the plugin's memory (qpOASES prints its banner then) and
             # makes the first control step as fast as the others; its result is not used.
-            self._feedback(A, b, D, x0, d0, np.zeros(self.qp.G.shape[1]), w, *self._lam)
+            self._feedback(A, b, D, np.concatenate([x0, d0, np.zeros(self.qp.G.shape[1]), w, *self._lam]))
 
     def prepare(self, w_bar: np.ndarray, d_bar: np.ndarray) -> float:
         """Linearize at ``w_bar`` with the disturbance estimate ``d_bar``; the time it took, s.
@@ -435,7 +445,7 @@ class RTISolver:
             The disturbance estimate known now.
         """
         start = time.perf_counter()
-        A, b, D = self.linearize(w_bar, self.p, d_bar)
+        A, b, D = self.linearize(np.concatenate([w_bar, self.p, d_bar]))
         elapsed = time.perf_counter() - start
         self._prepared = (A, b, D, w_bar, elapsed)
         return elapsed
@@ -457,23 +467,24 @@ class RTISolver:
         try:
             for i in range(self.max_iterations):
                 if i:  # later iterations: re-linearized at the new iterate, with the current estimate
-                    A, b, D = self.linearize(w, self.p, d)
-                w_new, lx, la = self._feedback(A, b, D, x0, d, r, w, lam_x, lam_a)
+                    A, b, D = self.linearize(np.concatenate([w, self.p, d]))
+                out = self._feedback(A, b, D, np.concatenate([x0, d, r, w, lam_x, lam_a])).full().ravel()
                 stats = self._feedback.stats()
                 done += 1
-                w_new = np.asarray(w_new, dtype=float).ravel()
+                n = w.size
+                w_new, lx, la = out[:n], out[n:2 * n], out[2 * n:]
                 if not (stats.get("success", False) and np.all(np.isfinite(w_new))):
                     status = str(stats.get("return_status", "QP_Failed")) or "QP_Failed"
                     break
-                w, lam_x, lam_a = w_new, np.asarray(lx, dtype=float).ravel(), np.asarray(la, dtype=float).ravel()
+                w, lam_x, lam_a = w_new, lx, la
         except RuntimeError as err:  # CasADi raised (a NaN in an evaluation): a failed solve like any other
             status = f"exception: {err}".splitlines()[0][:200]
         success = status == "Solve_Succeeded"
         X, U = self.qp.split(w)
-        sol = RTISolution(success=success, status=status, iterations=done, x_mesh=X.copy(), u_values=U.copy(),
-                          w=w.copy(), prepare_time=prepare_time, feedback_time=time.perf_counter() - start)
+        sol = RTISolution(success=success, status=status, iterations=done, x_mesh=X, u_values=U,
+                          w=w, prepare_time=prepare_time, feedback_time=time.perf_counter() - start)
         if success:
-            self._w_ok, self._since_success, self._lam = w, 0, (lam_x, lam_a)
+            self._w_ok, self._since_success, self._lam_ok = w, 0, (lam_x, lam_a)
         else:
             self._since_success += 1
         return sol
@@ -486,21 +497,34 @@ class RTISolver:
         x_hat, u_applied, d_hat : numpy.ndarray
             The current estimates and input (the flat guess once no plan is left).
         """
+        start = time.perf_counter()  # the shift is part of the preparation
         periods = self._since_success + 1
         if self._w_ok is None or periods >= self.qp.M:
-            return self.prepare(self.qp.flat(x_hat, u_applied), d_hat)
-        lam_x, lam_a = self._lam
-        rows = np.minimum(np.arange(self.qp.N + 1) + periods * self.qp.m, self.qp.N)
-        self._lam = (self.qp.shifted(lam_x, periods), lam_a.reshape(self.qp.N + 1, self.qp.nx)[rows].ravel())
-        return self.prepare(self.qp.shifted(self._w_ok, periods), d_hat)
+            self.prepare(self.qp.flat(x_hat, u_applied), d_hat)
+        else:
+            w_idx, g_idx = self.qp.shift_index(periods)
+            self._lam = (self._lam_ok[0][w_idx], self._lam_ok[1][g_idx])  # the duals of that solution
+            self.prepare(self._w_ok[w_idx], d_hat)
+        elapsed = time.perf_counter() - start
+        self._prepared = (*self._prepared[:4], elapsed)
+        return elapsed
+
+
+def _packed_linearize(qp: MultipleShootingQP) -> ca.Function:
+    """``(w, p, d) -> (A, b, D)`` of :attr:`MultipleShootingQP.linearize` with its inputs in one vector."""
+    f = qp.linearize
+    z = ca.MX.sym("z", sum(f.numel_in(i) for i in range(3)))
+    parts = ca.vertsplit(z, list(np.cumsum([0] + [f.numel_in(i) for i in range(3)])))
+    return ca.Function("rti_linearize_packed", [z], f(*parts), ["z"], ["A", "b", "D"])
 
 
 def _feedback_function(qp: MultipleShootingQP, plugin: str, solver_options) -> ca.Function:
-    """``(A, b, D, x0, d, r, w0, lam_x0, lam_a0) -> (w, lam_x, lam_a)``: the QP with the new data."""
+    """``(A, b, D, (x0, d, r, w0, lam_x0, lam_a0)) -> (w, lam_x, lam_a)``: the QP with the new data."""
     A = ca.MX.sym("A", qp.linearize.sparsity_out(0))
     b, D = ca.MX.sym("b", qp.linearize.sparsity_out(1)), ca.MX.sym("D", qp.linearize.sparsity_out(2))
-    x0, d, r = ca.MX.sym("x0", qp.nx), ca.MX.sym("d", qp.nd), ca.MX.sym("r", qp.G.shape[1])
-    w0, lx0, la0 = ca.MX.sym("w0", qp.lbw.size), ca.MX.sym("lam_x0", qp.lbw.size), ca.MX.sym("lam_a0", b.shape[0])
+    sizes = [qp.nx, qp.nd, qp.G.shape[1], qp.lbw.size, qp.lbw.size, b.shape[0]]
+    v = ca.MX.sym("v", sum(sizes))
+    x0, d, r, w0, lx0, la0 = ca.vertsplit(v, list(np.cumsum([0] + sizes)))
     H = ca.sparsify(ca.DM(qp.H))
     opts = {**_QUIET.get(plugin, {}), "error_on_fail": False, **dict(solver_options or {})}
     with silenced_stdout(plugin == "qpoases"):
@@ -508,7 +532,7 @@ def _feedback_function(qp: MultipleShootingQP, plugin: str, solver_options) -> c
     rhs = b + ca.vertcat(x0, ca.MX(qp.N * qp.nx, 1)) - (D @ d if qp.nd else 0)
     res = solver(h=H, g=ca.sparsify(ca.DM(qp.G)) @ r, a=A, lba=rhs, uba=rhs, lbx=qp.lbw, ubx=qp.ubw, x0=w0,
                  lam_x0=lx0, lam_a0=la0)
-    return ca.Function("rti_feedback", [A, b, D, x0, d, r, w0, lx0, la0], [res["x"], res["lam_x"], res["lam_a"]])
+    return ca.Function("rti_feedback", [A, b, D, v], [ca.vertcat(res["x"], res["lam_x"], res["lam_a"])])
 
 
 # ---------------------------------------------------------------------------- NMPC's entry points
