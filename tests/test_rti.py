@@ -157,3 +157,15 @@ def test_a_failed_qp_is_a_fallback_not_an_exception():
 def test_bad_settings_raise(fields, match):
     with pytest.raises(mc.NMPCError, match=match):
         mc.NMPCSettings(**fields)
+
+
+@pytest.mark.parametrize("rti_name, ipopt_name", [("cstr-nmpc-rti", "cstr-nmpc"), ("two_tanks-nmpc-rti", "two_tanks-nmpc")])
+def test_the_rti_experiments_are_within_five_percent_of_ipopt(rti_name, ipopt_name):
+    from mfpc_casadi import experiments
+
+    rti, ipopt = experiments.run(rti_name), experiments.run(ipopt_name)
+    assert rti.status == "ok"
+    assert np.all(rti.signals["solver_success"][np.isfinite(rti.signals["solver_success"])] == 1)
+    iae_rti, iae_ipopt = rti.metrics().to_dict()["outputs"], ipopt.metrics().to_dict()["outputs"]
+    for name, out in iae_ipopt.items():
+        assert iae_rti[name]["iae"] <= 1.05 * out["iae"], name

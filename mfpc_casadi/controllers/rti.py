@@ -32,8 +32,11 @@ references ``r``. One SQP iteration from the linearization point ``w̄`` is the 
 with ``A = dg/dw``, ``D = dg/dd`` at ``(w̄, d̄)``; it is written in ``w`` itself (not the step), so
 the bounds are those of the NLP and ``k`` iterations are ``w_(i+1) = QP(w_i)``. The QP is solved
 by a CasADi ``conic`` plugin, ``qrqp`` by default (the ``qp_solver`` setting): on the CSTR (103
-variables, 63 equalities) it is the fastest of qrqp, qpOASES, HPIPM, OSQP and DAQP that solved
-every QP of the run (measured with ``benchmarks/bench_nmpc.py``).
+variables, 63 equalities, sparse) it is the fastest plugin that solves every QP of the run
+(``benchmarks/bench_nmpc.py``, median feedback: qrqp 0.2 ms, OSQP 0.36 ms, qpOASES 1.9 ms). DAQP
+fails every QP (it needs a positive definite Hessian; ``H`` is singular on an unweighted state,
+the CSTR's temperature) and HPIPM refuses the problem (it needs the stage-wise OCP dimensions,
+which this generic sparse QP does not pass).
 
 Preparation and feedback (Diehl's real-time iteration; acados' ``rti_phase`` 1 and 2)
 -------------------------------------------------------------------------------------
