@@ -94,7 +94,8 @@ class NMPCSettings(MPCSettings):
         Type: int. Default: None.
     qp_solver : str
         The CasADi ``conic`` plugin of the real-time iteration's QPs: ``"qrqp"``, ``"qpoases"``,
-        ``"hpipm"``, ``"osqp"`` or ``"daqp"``. Type: str. Default: ``"qrqp"``.
+        ``"hpipm"``, ``"osqp"`` or ``"daqp"`` (HPIPM refuses the sparse QP and DAQP needs a
+        positive definite Hessian: :mod:`mfpc_casadi.controllers.rti`). Type: str. Default: ``"qrqp"``.
 
     Examples
     --------
@@ -387,7 +388,7 @@ def nmpc_observer(settings: NMPCSettings, design: NMPCDesign, setup: ControlSetu
 
 # ---------------------------------------------------------------------------- the controller
 class NMPC(Controller):
-    """Nonlinear MPC on the full model, by direct collocation and IPOPT.
+    """Nonlinear MPC on the full model, by direct collocation and IPOPT (or real-time iteration: ``method``).
 
     Parameters
     ----------
