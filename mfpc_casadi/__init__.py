@@ -51,6 +51,7 @@ from .controllers.mpc_settings import MPCSettings
 from .controllers.linear_mpc import LinearMPC, LinearMPCError, LinearMPCSettings
 from .controllers.nmpc import NMPC, NMPCError, NMPCSettings
 from .controllers.multistage import MultiStageOCP, MultiStageSolution, ScenarioTree, scenario_tree
+from .controllers.rti import CompilationWarning
 
 # Data and learned models.
 from .dataset import DataError, Dataset
@@ -100,7 +101,8 @@ __all__ = [
     "LinearMPC", "LinearMPCSettings", "LinearMPCError",
     "OCPProblem", "DirectCollocation", "CollocationNLP", "CollocationOCP", "CollocationScheme", "OCPSolution",
     "collocation_scheme", "solve_ultra_local_ocp", "ExtendedKalmanFilter", "SteadyStateKalmanFilter",
-    "NMPC", "NMPCSettings", "NMPCError", "MultiStageOCP", "MultiStageSolution", "ScenarioTree", "scenario_tree",
+    "NMPC", "NMPCSettings", "NMPCError", "CompilationWarning", "MultiStageOCP", "MultiStageSolution",
+    "ScenarioTree", "scenario_tree",
     # data and learned models
     "Dataset", "DataError", "datasets", "Excitation", "ExcitationError", "random_steps", "prbs", "multisine",
     "collect", "PlayedInput", "Dithered", "ArxModel", "ArxOrderSearch", "LinearModelError", "fit_arx",
