@@ -159,6 +159,7 @@ def tiny_reproduce(monkeypatch):
 
     stand_ins["cstr-robustness"] = dataclasses.replace(real["cstr-robustness"], run=boom)
     monkeypatch.setattr(studies, "get", lambda name: stand_ins[name])
+    monkeypatch.setattr(studies, "names", lambda: list(stand_ins))
     monkeypatch.setattr(identification_studies, "names", lambda: [])
     return calls
 
