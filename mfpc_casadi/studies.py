@@ -48,6 +48,7 @@ import numpy as np
 
 from . import equal_budget, plants
 from .controllers.base import Controller, ControllerError
+from .controllers.nmpc import NMPC
 from .experiments import heol as _heol
 from .experiments import lmpc as _lmpc
 from .experiments import mfpc as _mfpc
@@ -126,12 +127,35 @@ def _quiet_nmpc(build: Callable) -> Controller:
     (``show_eval_warnings``), which a run that diverges would print by the dozen: the outcome
     already records it."""
     nmpc = build()[1]
+    if nmpc.settings.method != "ipopt":  # the real-time iteration's QP plugin has no such option
+        return nmpc
     options = {**nmpc.settings.solver_options, "show_eval_warnings": False}
     return type(nmpc)(dataclasses.replace(nmpc.settings, solver_options=options))
 
 
 def _with_period(build: Callable, control_period: float) -> Controller:
     return ControlPeriod(_quiet_nmpc(build), control_period)
+
+
+#: The relative errors a robust (multi-stage) NMPC of the studies is built for: the model's value of
+#: each uncertain parameter times 0.8, 1 and 1.2 (the CSTR grid's k0 and dH errors; the tanks' k1 and
+#: k2, which nabla moves in opposite directions, each uncertain on its own).
+TREE_FACTORS = (0.8, 1.0, 1.2)
+
+
+def _tree(params: dict, names: Sequence[str]) -> dict:
+    return {name: [params[name] * f for f in TREE_FACTORS] for name in names}
+
+
+def _cstr_multistage():
+    """``cstr-nmpc`` with a scenario tree on k0 and dH (9 scenarios, robust horizon 1)."""
+    return plants.cstr(), NMPC(dataclasses.replace(_nmpc.CSTR_NMPC, uncertainty=_tree(plants.CSTR_PARAMS, ("k0", "dH")))), None
+
+
+def _tanks_multistage():
+    """``two_tanks-nmpc`` with a scenario tree on k1 and k2 (9 scenarios, robust horizon 1)."""
+    tree = _tree(plants.two_tanks().params, ("k1", "k2"))
+    return plants.two_tanks(), NMPC(dataclasses.replace(_nmpc.TANKS_NMPC, uncertainty=tree)), None
 
 
 def _factory(build: Callable) -> Callable[[], Controller]:
@@ -146,6 +170,8 @@ def tanks_controllers() -> dict[str, Callable[[], Controller]]:
             "iP": _factory(_mfpc.build_tanks_ip),
             "HEOL": _factory(_heol.build_tanks_heol),
             "NMPC": functools.partial(_with_period, _nmpc.build_tanks_nmpc, _nmpc.TANKS_CONTROL_PERIOD),
+            "NMPC-RTI": functools.partial(_with_period, _nmpc.build_tanks_nmpc_rti, _nmpc.TANKS_CONTROL_PERIOD),
+            "NMPC-multistage": functools.partial(_with_period, _tanks_multistage, _nmpc.TANKS_CONTROL_PERIOD),
             "LinearMPC": _factory(_lmpc.build_tanks_lmpc), "PI": _factory(_pi.build_tanks_pi)}
 
 
@@ -155,6 +181,8 @@ def cstr_controllers() -> dict[str, Callable[[], Controller]]:
     return {"MFPC": _factory(_mfpc.build_cstr_mfpc), "MFPC2": _factory(_mfpc2.build_cstr_mfpc2),
             "iP": _factory(_mfpc.build_cstr_ip),
             "HEOL": _factory(_heol.build_cstr_heol), "NMPC": functools.partial(_quiet_nmpc, _nmpc.build_cstr_nmpc),
+            "NMPC-RTI": functools.partial(_quiet_nmpc, _nmpc.build_cstr_nmpc_rti),
+            "NMPC-multistage": functools.partial(_quiet_nmpc, _cstr_multistage),
             "LinearMPC": _factory(_lmpc.build_cstr_lmpc), "PI": _factory(_pi.build_cstr_pi)}
 
 

@@ -181,6 +181,8 @@ def test_the_shipped_multistage_experiment_is_offset_free():
     res = experiments.run("cstr-nmpc-multistage")
     out = res.metrics().to_dict()["outputs"]
     assert res.status == "ok" and out["c"]["final_abs_error"] < 1e-8 and out["h"]["final_abs_error"] < 1e-8
+    # what it knows beyond the model is in its knowledge column (unequal information is never hidden)
+    assert res.metrics().to_dict()["knowledge"] == "full model + ranges of dH"
 
 
 def test_without_the_disturbance_model_the_plain_tree_is_the_better_one(mismatched):

@@ -483,6 +483,8 @@ class NMPC(Controller):
         super().__init__()
         self.settings: NMPCSettings = settings_from(NMPCSettings, settings, fields, "NMPC")
         own = "full model" if self.settings.model is None else f"its own model {self.settings.model.name!r}"
+        if self.settings.uncertainty:  # the tree knows how far each parameter may be off: more than a model
+            own += f" + ranges of {', '.join(self.settings.uncertainty)}"
         self.knowledge = knowledge_of(own, self.settings.preview)
         self.view_: ModelView | None = None
         self.design_: NMPCDesign | None = None
