@@ -133,10 +133,10 @@ def _printed_table(args: argparse.Namespace, out: Path, compact: Callable[[tuple
         raise UsageError(f"--columns: {err.args[0]} (the tables are written in {out})") from None
 
 
-def _executor_options(command: argparse.ArgumentParser) -> None:
+def _executor_options(command: argparse.ArgumentParser, default: str = "here, one after the other") -> None:
     where = command.add_mutually_exclusive_group()
     where.add_argument("--workers", type=_count("--workers"), metavar="N",
-                       help="run on N worker processes (a ProcessPoolExecutor; default: here, one after the other)")
+                       help=f"run on N worker processes (a ProcessPoolExecutor; default: {default})")
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="run on a running dask scheduler, e.g. tcp://127.0.0.1:8786 (pip install mfpc-casadi[distributed])")
 
@@ -153,7 +153,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="robustness studies at full size (the whole grids, 20 noise seeds; default: reduced)")
     rep.add_argument("--seeds", type=_count("--seeds"), metavar="N",
                      help="noise seeds of the robustness studies: --seed .. --seed+N-1 (default 1, with --full 20)")
-    _executor_options(rep)
+    _executor_options(rep, default="the cores, at most 2")
     cmp_ = sub.add_parser("compare", help="compare controllers: a built-in plant's experiments, or your own study")
     cmp_.add_argument("target", metavar="PLANT|STUDY",
                       help="a built-in plant (cstr, two_tanks), or a study: path/to/study.py[:function] or "
@@ -229,7 +229,8 @@ def _list(args: argparse.Namespace) -> int:
     for name in experiments.names():
         print(f"{name:28s} {experiments.get(name).description}")
     for name in studies.names():
-        print(f"{name:28s} (study, in reproduce) {studies.get(name).description}")
+        where = "reproduce --full" if studies.get(name).full_only else "reproduce"
+        print(f"{name:28s} (study, in {where}) {studies.get(name).description}")
     for name in identification_studies.names():
         print(f"{name:28s} (identification, in reproduce) {identification_studies.get(name).description}")
     return 0
@@ -771,9 +772,18 @@ def _run_identifications(manifest: _Manifest) -> list[str]:
     return failed
 
 
+def _default_workers() -> int | None:
+    """``reproduce``'s worker processes without ``--workers``: the cores this process may use, at most
+    2 (None on one core: run here)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return min(2, cores) if cores > 1 else None
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     names = experiments.names()
-    study_names = studies.names()
+    study_names = [name for name in studies.names() if args.full or not studies.get(name).full_only]
+    if not (args.workers or args.scheduler):  # the studies use the machine's cores (at most 2) by default
+        args.workers = _default_workers()
     out = _writable_out(args.out)
     _need_distributed(args)
     for name in _previous_files(out):

@@ -205,10 +205,12 @@ class Size:
 FULL = Size(nabla=(-0.4, -0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3, 0.4), noise=(0.0, 0.1, 0.2), seeds=20,
             f0_step=(-0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3), mismatch=(-0.2, 0.0, 0.2), budget=40)
 
-#: Reduced size (``mfpc-casadi reproduce``): 60 + 162 runs, 110 s on the 2-core development
-#: machine (``--seeds 2``: 30 more two-tank runs, about +40 s).
-REDUCED = Size(nabla=(-0.4, -0.2, 0.0, 0.2, 0.4), noise=(0.0, 0.2), seeds=1,
-               f0_step=(-0.3, 0.1, 0.3), mismatch=(-0.2, 0.0, 0.2))
+#: Reduced size (``mfpc-casadi reproduce``, a first look in minutes): nabla -0.3, 0, +0.3 x noise
+#: 0, 0.2, one seed (54 runs); the paper's F0 step (+10 %) x k0 and dH off by -20, 0, +20 % (81
+#: runs); 8 trials per family in ``cstr-tuned`` (``two_tanks-tuned`` runs with ``--full`` only).
+#: The README's tables come from the full grids (``benchmarks/robustness_tables.py``).
+REDUCED = Size(nabla=(-0.3, 0.0, 0.3), noise=(0.0, 0.2), seeds=1,
+               f0_step=(0.1,), mismatch=(-0.2, 0.0, 0.2), budget=8)
 
 
 def _tanks_true_plant(nabla: float):
@@ -566,6 +568,8 @@ class Study:
     medians : callable, optional
         ``medians(comparison) -> str``: the Markdown table the README quotes (written first in
         ``NAME.md``, with the grid it comes from).
+    full_only : bool
+        Run by ``reproduce --full`` only (too long for the reduced size's few minutes).
     """
 
     name: str
@@ -576,6 +580,7 @@ class Study:
     by: tuple[tuple[str, ...], ...]
     columns: tuple[str, ...]
     medians: Callable[[Comparison], str] | None = None
+    full_only: bool = False
 
     @property
     def files(self) -> list[str]:
@@ -603,7 +608,7 @@ _STUDIES = {s.name: s for s in (
     Study("two_tanks-tuned", "two_tanks",
           "two_tanks-robustness's grid, every family tuned with the same budget on nabla = 0 (other seeds)",
           equal_budget.run_two_tanks_tuned, tanks_figure, by=(("controller", "nabla"), ("controller", "noise")),
-          columns=("h2.iae", "h2.final_abs_error"), medians=equal_budget.tanks_tuned_medians),
+          columns=("h2.iae", "h2.final_abs_error"), medians=equal_budget.tanks_tuned_medians, full_only=True),
     Study("cstr-tuned", "cstr",
           "cstr-robustness's grid, every family tuned with the same budget on the exact model",
           equal_budget.run_cstr_tuned, cstr_figure, by=(("controller", "F0_step"), ("controller", "k0_error", "dH_error")),

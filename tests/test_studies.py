@@ -5,6 +5,7 @@ import dataclasses
 import json
 import math
 import pickle
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pandas as pd
@@ -12,7 +13,7 @@ import pytest
 from matplotlib.figure import Figure
 
 import mfpc_casadi as mc
-from mfpc_casadi import experiments, identification_studies, plants, studies
+from mfpc_casadi import cli, experiments, identification_studies, plants, studies
 from mfpc_casadi.cli import main
 from mfpc_casadi.experiments.mfpc import TANKS_MFPC_LOOPS
 from mfpc_casadi.experiments.nmpc import TANKS_CONTROL_PERIOD, TANKS_NMPC
@@ -38,12 +39,20 @@ def test_control_period_must_be_a_whole_multiple(period):
 
 def test_the_studies_use_the_experiments_controllers_and_pickle():
     tanks, cstr = studies.tanks_controllers(), studies.cstr_controllers()
-    assert list(tanks) == list(cstr) == ["MFPC", "MFPC2", "iP", "HEOL", "NMPC", "LinearMPC", "PI"]
+    assert list(tanks) == list(cstr) == ["MFPC", "MFPC2", "iP", "HEOL", "NMPC", "NMPC-RTI", "NMPC-multistage",
+                                         "LinearMPC", "PI"]
     assert tanks["MFPC"]().loops == mc.MFPC(TANKS_MFPC_LOOPS).loops
     nmpc = tanks["NMPC"]()
     assert isinstance(nmpc, studies.ControlPeriod) and nmpc.control_period == 1.0
     assert dataclasses.replace(nmpc.inner.settings, solver_options={}) == TANKS_NMPC  # only quieter
     assert isinstance(cstr["NMPC"](), mc.NMPC) and isinstance(cstr["HEOL"](), mc.HEOL)
+    # the RTI NMPC is the experiment's; the multi-stage one the experiment's NMPC with a tree on the
+    # parameters the grid perturbs, each at 0.8, 1 and 1.2 times the model's value (it says so)
+    assert cstr["NMPC-RTI"]().settings.method == "rti" and tanks["NMPC-RTI"]().inner.settings.method == "rti"
+    tree = cstr["NMPC-multistage"]()
+    assert tree.settings.uncertainty["dH"] == pytest.approx([-5e4 * f for f in (0.8, 1.0, 1.2)])
+    assert set(tree.settings.uncertainty) == {"k0", "dH"} and tree.knowledge == "full model + ranges of k0, dH"
+    assert tanks["NMPC-multistage"]().inner.settings.uncertainty["k2"] == pytest.approx([0.4, 0.5, 0.6])
     grid, _ = studies.tanks_grid([0.2], [0.1])
     pickle.loads(pickle.dumps((tanks, cstr, grid)))  # for process pools
 
@@ -61,7 +70,7 @@ def test_the_full_grids_and_their_axes():
     assert true["k0"] == pytest.approx(7.2e10 * 1.2) and true["dH"] == pytest.approx(-5e4 * 0.8)
     assert [d.value for d in grid[name].disturbances] == [pytest.approx(0.07)]
     plant, controllers, scenarios = studies.cstr_robustness()  # the form `mfpc-casadi compare` takes
-    assert plant.name == "cstr" and len(scenarios) == 63 and len(controllers) == 7
+    assert plant.name == "cstr" and len(scenarios) == 63 and len(controllers) == 9
 
 
 def test_a_grid_runs_noise_free_scenarios_once_and_keeps_the_axes(monkeypatch):
@@ -173,7 +182,9 @@ def test_reproduce_runs_the_studies_writes_their_files_and_lists_them(tiny_repro
     assert tanks["files"] == ["two_tanks-robustness.csv", "two_tanks-robustness.md", "two_tanks-robustness.png"]
     assert cstr["status"] == "failed" and cstr["error"] == "RuntimeError: solver exploded" and cstr["files"] == []
     (size, seeds, kwargs), = tiny_reproduce
-    assert size is studies.REDUCED and seeds == [4, 5, 6] and kwargs == {"executor": None}
+    assert size is studies.REDUCED and seeds == [4, 5, 6] and list(kwargs) == ["executor"]
+    # without --workers the studies use the machine's cores, at most 2
+    assert isinstance(kwargs["executor"], ProcessPoolExecutor) == (cli._default_workers() is not None)
     assert len(pd.read_csv(tmp_path / "two_tanks-robustness.csv")) == 2
     assert "## by controller, nabla" in (tmp_path / "two_tanks-robustness.md").read_text()
     assert (tmp_path / "two_tanks-robustness.png").read_bytes()[:4] == b"\x89PNG"
