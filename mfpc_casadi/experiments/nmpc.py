@@ -141,14 +141,12 @@ register(Experiment(
 ))
 register(Experiment(
     name="cstr-nmpc-rti", plant=plants.cstr(), build=build_cstr_nmpc_rti, panels=plants.cstr_panels,
-    in_comparison=False,
     description="CSTR, the offset-free cstr-nmpc solved by real-time iteration (2 Gauss-Newton SQP "
                 "iterations per step on multiple shooting, compiled QP data, qrqp)",
     title="Chemical reactor: real-time-iteration NMPC (offset-free)",
 ))
 register(Experiment(
     name="two_tanks-nmpc-rti", plant=plants.two_tanks(), build=build_tanks_nmpc_rti, panels=plants.two_tanks_panels,
-    in_comparison=False,
     description="two tanks, two_tanks-nmpc solved by real-time iteration (1 Gauss-Newton SQP iteration per step)",
     title="Two tanks: real-time-iteration NMPC (nominal model)",
 ))
