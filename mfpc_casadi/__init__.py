@@ -45,7 +45,7 @@ from .controllers import HEOL
 # Optimal-control references: collocation, NMPC, linear MPC.
 from .collocation import (CollocationNLP, CollocationOCP, CollocationScheme, DirectCollocation, OCPProblem, OCPSolution,
                           collocation_scheme, solve_ultra_local_ocp)
-from .observers import ExtendedKalmanFilter, SteadyStateKalmanFilter
+from .observers import ExtendedKalmanFilter, SteadyStateKalmanFilter, ekf_update_function
 from .controllers.mpc_common import DisturbanceModel, InfeasibleTargetWarning, MPCError
 from .controllers.mpc_settings import MPCSettings
 from .controllers.linear_mpc import LinearMPC, LinearMPCError, LinearMPCSettings
@@ -101,6 +101,7 @@ __all__ = [
     "LinearMPC", "LinearMPCSettings", "LinearMPCError",
     "OCPProblem", "DirectCollocation", "CollocationNLP", "CollocationOCP", "CollocationScheme", "OCPSolution",
     "collocation_scheme", "solve_ultra_local_ocp", "ExtendedKalmanFilter", "SteadyStateKalmanFilter",
+    "ekf_update_function",
     "NMPC", "NMPCSettings", "NMPCError", "CompilationWarning", "MultiStageOCP", "MultiStageSolution",
     "ScenarioTree", "scenario_tree",
     # data and learned models

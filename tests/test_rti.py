@@ -9,7 +9,7 @@ import pytest
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants
-from mfpc_casadi.controllers.rti import RTISolver, multiple_shooting_qp
+from mfpc_casadi.controllers.rti import BufferedCall, RTISolver, multiple_shooting_qp
 from mfpc_casadi.experiments.nmpc import CSTR_NMPC
 
 N_MOVES, M = 4, 2  # a short horizon, two mesh intervals per move: reduced sizes
@@ -170,3 +170,30 @@ def test_the_rti_experiments_are_within_five_percent_of_ipopt(rti_name, ipopt_na
     iae_rti, iae_ipopt = rti.metrics().to_dict()["outputs"], ipopt.metrics().to_dict()["outputs"]
     for name, out in iae_ipopt.items():
         assert iae_rti[name]["iae"] <= 1.05 * out["iae"], name
+
+
+def test_the_fused_ekf_update_is_the_numpy_one():
+    # the NMPC's compiled one-call update against the filter's numpy steps, from the same state
+    ctrl = mc.NMPC(dataclasses.replace(CSTR_NMPC, n_horizon=5, method="rti"))
+    res = mc.simulate(plants.cstr(), ctrl, plants.cstr_scenario(duration=2.0))
+    fused = ctrl.observer
+    assert isinstance(fused.fused_update, BufferedCall)
+    numpy_ekf = mc.ExtendedKalmanFilter(fused.transition, fused.H, fused.process_cov, fused.measurement_cov,
+                                        fused.z, fused.P)
+    rng = np.random.default_rng(5)
+    for k in range(12):
+        y = res.y_meas[k] * (1 + 1e-3 * rng.standard_normal(3))
+        if k % 4 < 3:
+            y[k % 4] = np.nan  # each output missing in turn, then none
+        if k == 7:
+            y[:] = np.nan  # nothing measured: the prediction alone
+        u = None if k == 4 else res.u[k] * (1 + 1e-2 * rng.standard_normal(2))  # None: no prediction
+        numpy_ekf.z, numpy_ekf.P = fused.z.copy(), fused.P.copy()
+        assert fused.update(y, u) and numpy_ekf.update(y, u)
+        np.testing.assert_allclose(fused.z, numpy_ekf.z, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(fused.P, numpy_ekf.P, rtol=0, atol=1e-12 * np.abs(numpy_ekf.P).max())
+    # a breakdown (a NaN input) keeps the last estimate, as the numpy filter does
+    z, P = fused.z.copy(), fused.P.copy()
+    assert not fused.update(res.y_meas[0], np.array([np.nan, 0.1]))
+    np.testing.assert_array_equal(fused.z, z)
+    np.testing.assert_array_equal(fused.P, P)

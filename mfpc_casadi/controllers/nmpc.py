@@ -43,7 +43,7 @@ import scipy.linalg
 
 from ..checks import weight_matrix
 from ..collocation import IPOPT_STATUS_CODES, CollocationOCP, OCPSolution
-from ..observers import ExtendedKalmanFilter
+from ..observers import ExtendedKalmanFilter, ekf_update_function
 from ..optimal import OptimalControlError
 from ..plant import Plant
 from ..plugin_options import check_plugin_options
@@ -54,7 +54,7 @@ from .mpc_common import (DisturbanceModel, Fallback, LeastSquaresTarget, ModelVi
                          tightened_bounds)
 from .mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
 from .multistage import MultiStageOCP, check_uncertainty, scenario_tree
-from .rti import QP_SOLVERS, rti_solve, rti_solver
+from .rti import QP_SOLVERS, BufferedCall, compiled_function, rti_solve, rti_solver
 
 
 class NMPCError(MPCError):
@@ -431,10 +431,15 @@ def nmpc_observer(settings: NMPCSettings, design: NMPCDesign, setup: ControlSetu
     qw = noise_std("process_noise_std", s.process_noise_std, model.state_names, error=NMPCError)
     qd = noise_std("disturbance_noise_std", s.disturbance_noise_std, dm.names, error=NMPCError) if nd else np.zeros(0)
     rv = noise_std("measurement_noise_std", s.measurement_noise_std, model.output_names, positive=True, error=NMPCError)
+    H, Qn, Rn = np.hstack([output_matrix(model), design.Cd]), np.diag(np.concatenate([qw, qd]) ** 2), np.diag(rv**2)
+    # the whole update as one compiled call (the real-time iteration's machinery: cache, fallback);
+    # at every sample it is most of an RTI step's time otherwise
+    fused, _ = compiled_function(ekf_update_function(transition, H, Qn, Rn))
+    fused = BufferedCall(fused)
     return ExtendedKalmanFilter(
-        transition, H=np.hstack([output_matrix(model), design.Cd]), process_cov=np.diag(np.concatenate([qw, qd]) ** 2),
-        measurement_cov=np.diag(rv**2), z0=np.concatenate([np.asarray(setup.x0, dtype=float), np.zeros(nd)]),
-        P0=np.eye(nx + nd) * s.initial_std**2)
+        transition, H=H, process_cov=Qn, measurement_cov=Rn,
+        z0=np.concatenate([np.asarray(setup.x0, dtype=float), np.zeros(nd)]), P0=np.eye(nx + nd) * s.initial_std**2,
+        fused_update=fused)
 
 
 # ---------------------------------------------------------------------------- the controller

@@ -380,6 +380,48 @@ def compiled_function(f: ca.Function, compiler: str | None = None) -> tuple[ca.F
         return f, False
 
 
+class BufferedCall:
+    """A CasADi function called through its numeric buffers: numpy arrays in and out, no DM.
+
+    A plain call converts each numpy input to a ``casadi.DM`` and back (~25 us for a vector,
+    more than the compiled function itself takes); :meth:`casadi.Function.buffer` evaluates
+    on arrays bound once (~4 us). Inputs and outputs are the nonzeros of their sparsity
+    patterns, by columns (a dense vector: its entries).
+
+    Parameters
+    ----------
+    function : casadi.Function
+        The function (compiled or not).
+
+    Examples
+    --------
+    >>> x = ca.SX.sym("x", 2)
+    >>> f = BufferedCall(ca.Function("twice", [x], [2 * x, ca.sum1(x)]))
+    >>> [o.tolist() for o in f(np.array([1.0, 3.0]))]
+    [[2.0, 6.0], [4.0]]
+    """
+
+    def __init__(self, function: ca.Function):
+        self.function = function
+        self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
+        self._outputs = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
+        self._buffer, self._eval = function.buffer()
+        for i, a in enumerate(self._inputs):  # the buffer keeps pointers: these arrays live as long as it
+            self._buffer.set_arg(i, memoryview(a))
+        for i, a in enumerate(self._outputs):
+            self._buffer.set_res(i, memoryview(a))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for a, value in zip(self._inputs, args):
+            a[:] = value
+        self._eval()
+        return [o.copy() for o in self._outputs]
+
+    def stats(self) -> dict:
+        """The function's statistics of the last call (a ``conic``'s ``success``, ``return_status``)."""
+        return self._buffer.stats()
+
+
 # ---------------------------------------------------------------------------- the solver
 class RTISolver:
     """Prepare / feedback real-time iterations on a :class:`MultipleShootingQP` (module docstring).
