@@ -212,9 +212,18 @@ class SteadyStateTarget:
             model.ode_function(z[:nx], z[nx:] + ca.DM(Bd_u) @ d, tp[:n_p]),
             ca.DM(C[list(controlled)]) @ z[:nx] + ca.DM(Cd[list(controlled)]) @ d - tp[n_p + nd:])
         self.residual = ca.Function("target_res", [z, tp], [res])
-        self.rootfinder = ca.rootfinder("nmpc_target", "newton", self.residual,
+        # Newton's method as CasADi's fast_newton, which code generation takes (its "newton" does not);
+        # the root and its residual in one compiled function, called through its buffers: ~3 us
+        # instead of ~0.2 ms of interpreted calls and numpy <-> CasADi conversions
+        self.rootfinder = ca.rootfinder("nmpc_target", "fast_newton", self.residual,
                                         {"error_on_fail": False, "abstol": 1e-12, "max_iter": 50})
+        z0, tpm = ca.MX.sym("z0", nx + nu), ca.MX.sym("tp", tp.numel())
+        zs = self.rootfinder(z0, tpm)
+        self._root = BufferedCall(compiled_function(
+            ca.Function("nmpc_target_root", [z0, tpm], [zs, self.residual(zs, tpm)]))[0])
         (x_lo, x_hi), (u_lo, u_hi) = bounds
+        self._lower = np.concatenate([x_lo, u_lo]).astype(float)
+        self._upper = np.concatenate([x_hi, u_hi]).astype(float)
         self.least_squares = LeastSquaresTarget(
             self.residual, nx, np.ones(len(controlled)) if weights is None else weights,
             np.concatenate([x_lo, u_lo]).astype(float), np.concatenate([x_hi, u_hi]).astype(float))
@@ -238,11 +247,12 @@ class SteadyStateTarget:
             Starting point of the Newton iteration (the last target).
         """
         tp = np.concatenate([self.p, d, setpoints])
-        zs = np.asarray(self.rootfinder(guess, tp), dtype=float).ravel()
-        resid = np.asarray(self.residual(zs, tp), dtype=float).ravel()
+        zs, resid = self._root(guess, tp)
         nx = len(self.model.state_names)
         if not (np.all(np.isfinite(zs)) and np.max(np.abs(resid)) < 1e-8):
             why = f"the steady-state equations have no solution for set-point(s) {setpoints.tolist()}"
+        elif self._within_bounds(zs):
+            return zs, True, ""
         else:
             why = target_violation(zs[:nx], zs[nx:], *self.bounds, [*self.model.state_names, *self.model.input_names])
             if not why:
@@ -254,6 +264,11 @@ class SteadyStateTarget:
         if np.all(np.isfinite(zs)) and np.max(np.abs(resid)) < 1e-8:
             return zs, False, why  # outside the bounds: the OCP's constraints keep the plan feasible
         return guess, False, f"{why}; the last target is kept"
+
+    def _within_bounds(self, zs: np.ndarray) -> bool:
+        """:func:`target_violation` finds nothing (its tolerance), vectorized: the usual case costs ~2 us."""
+        tol = 1e-9 * np.maximum(1.0, np.abs(zs))
+        return bool(np.all((zs >= self._lower - tol) & (zs <= self._upper + tol)))
 
 
 # ---------------------------------------------------------------------------- the design

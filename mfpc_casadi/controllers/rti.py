@@ -457,6 +457,8 @@ class RTISolver:
         self.linearize, self.compiled = compiled_function(packed, compiler) if compile else (packed, False)
         self.qp_solver = qp_solver
         self._feedback = _feedback_function(qp, qp_solver, solver_options)
+        # both called through their buffers: A stays the nonzeros of its pattern from one to the other
+        self._linearize_call, self._feedback_call = BufferedCall(self.linearize), BufferedCall(self._feedback)
         self._since_success = 0
         self._w_ok: np.ndarray | None = None  # the last successful solution
         self._lam = self._lam_ok = (np.zeros(qp.lbw.size), np.zeros((qp.N + 1) * qp.nx))
@@ -477,7 +479,7 @@ class RTISolver:
         with silenced_stdout(self.qp_solver == "qpoases"):
             # The first call allocates the plugin's memory (qpOASES prints its banner then) and
             # makes the first control step as fast as the others; its result is not used.
-            self._feedback(A, b, D, np.concatenate([x0, d0, np.zeros(self.qp.G.shape[1]), w, *self._lam]))
+            self._feedback_call(A, b, D, np.concatenate([x0, d0, np.zeros(self.qp.G.shape[1]), w, *self._lam]))
 
     def prepare(self, w_bar: np.ndarray, d_bar: np.ndarray) -> float:
         """Linearize at ``w_bar`` with the disturbance estimate ``d_bar``; the time it took, s.
@@ -490,7 +492,7 @@ class RTISolver:
             The disturbance estimate known now.
         """
         start = time.perf_counter()
-        A, b, D = self.linearize(np.concatenate([w_bar, self.p, d_bar]))
+        A, b, D = self._linearize_call(np.concatenate([w_bar, self.p, d_bar]))
         elapsed = time.perf_counter() - start
         self._prepared = (A, b, D, w_bar, elapsed)
         return elapsed
@@ -512,9 +514,9 @@ class RTISolver:
         try:
             for i in range(self.max_iterations):
                 if i:  # later iterations: re-linearized at the new iterate, with the current estimate
-                    A, b, D = self.linearize(np.concatenate([w, self.p, d]))
-                out = self._feedback(A, b, D, np.concatenate([x0, d, r, w, lam_x, lam_a])).full().ravel()
-                stats = self._feedback.stats()
+                    A, b, D = self._linearize_call(np.concatenate([w, self.p, d]))
+                out = self._feedback_call(A, b, D, np.concatenate([x0, d, r, w, lam_x, lam_a]))[0]
+                stats = self._feedback_call.stats()
                 done += 1
                 n = w.size
                 w_new, lx, la = out[:n], out[n:2 * n], out[2 * n:]
