@@ -197,3 +197,13 @@ def test_the_fused_ekf_update_is_the_numpy_one():
     assert not fused.update(res.y_meas[0], np.array([np.nan, 0.1]))
     np.testing.assert_array_equal(fused.z, z)
     np.testing.assert_array_equal(fused.P, P)
+
+
+def test_repr_says_the_method_and_the_tree_and_rti_builds_no_collocation_nlp():
+    rti = mc.NMPC(dataclasses.replace(CSTR_NMPC, n_horizon=5, method="rti", max_iterations=2))
+    assert "method='rti', max_iterations=2, qp_solver='qrqp'" in repr(rti) and "radau" not in repr(rti)
+    assert "radau degree 3" in repr(mc.NMPC(CSTR_NMPC)) and "scenario tree" not in repr(mc.NMPC(CSTR_NMPC))
+    tree = mc.NMPC(dataclasses.replace(CSTR_NMPC, uncertainty={"dH": [-4e4, -6e4]}, robust_horizon=2))
+    assert "scenario tree over dH [-40000.0, -60000.0], robust_horizon=2" in repr(tree)
+    mc.simulate(plants.cstr(), rti, plants.cstr_scenario(duration=2.0))
+    assert rti.ocp is None and rti.rti_ is not None  # the IPOPT method's NLP is not built for nothing

@@ -212,15 +212,15 @@ class SteadyStateTarget:
             model.ode_function(z[:nx], z[nx:] + ca.DM(Bd_u) @ d, tp[:n_p]),
             ca.DM(C[list(controlled)]) @ z[:nx] + ca.DM(Cd[list(controlled)]) @ d - tp[n_p + nd:])
         self.residual = ca.Function("target_res", [z, tp], [res])
-        # Newton's method as CasADi's fast_newton, which code generation takes (its "newton" does not);
-        # the root and its residual in one compiled function, called through its buffers: ~3 us
-        # instead of ~0.2 ms of interpreted calls and numpy <-> CasADi conversions
-        self.rootfinder = ca.rootfinder("nmpc_target", "fast_newton", self.residual,
+        self.rootfinder = ca.rootfinder("nmpc_target", "newton", self.residual,
                                         {"error_on_fail": False, "abstol": 1e-12, "max_iter": 50})
+        # the root and its residual in one function called through its buffers: ~0.2 ms of calls and
+        # numpy <-> CasADi conversions less. Not compiled: code generation does not take "newton", and
+        # "fast_newton" (which it takes) solves some targets "newton" fails (the dH +20 % CSTR's
+        # first ones): the robustness studies would change
         z0, tpm = ca.MX.sym("z0", nx + nu), ca.MX.sym("tp", tp.numel())
         zs = self.rootfinder(z0, tpm)
-        self._root = BufferedCall(compiled_function(
-            ca.Function("nmpc_target_root", [z0, tpm], [zs, self.residual(zs, tpm)]))[0])
+        self._root = BufferedCall(ca.Function("nmpc_target_root", [z0, tpm], [zs, self.residual(zs, tpm)]))
         (x_lo, x_hi), (u_lo, u_hi) = bounds
         self._lower = np.concatenate([x_lo, u_lo]).astype(float)
         self._upper = np.concatenate([x_hi, u_hi]).astype(float)
@@ -300,8 +300,9 @@ class NMPCDesign:
         Mesh intervals of the horizon.
     control_period : float
         Time between moves.
-    ocp : CollocationOCP
-        The OCP, parameters ``(model parameters, input disturbances)``.
+    ocp : CollocationOCP or None
+        The OCP, parameters ``(model parameters, input disturbances)``; None with ``method="rti"``
+        (the real-time iteration builds its own multiple-shooting problem).
     target : SteadyStateTarget
         The steady-state target problem.
     """
@@ -321,7 +322,7 @@ class NMPCDesign:
     intervals_per_period: int
     n_intervals: int
     control_period: float
-    ocp: CollocationOCP
+    ocp: CollocationOCP | None
     target: SteadyStateTarget
 
 
@@ -355,7 +356,9 @@ def nmpc_design(settings: NMPCSettings, setup: ControlSetup) -> NMPCDesign:
     check_detectable(dm, A, B @ Bd_u, output_matrix(model), Cd, error=NMPCError)
     m = int(s.intervals_per_period)
     N = int(s.n_horizon) * m
-    ocp = _collocation_ocp(model, s, Bd_u, N, setup.control_period, x_bounds, u_bounds, (Q, R, rate, terminal))
+    # the IPOPT method's NLP only: the real-time iteration never solves it (building it is most of a reset)
+    ocp = None if s.method == "rti" else _collocation_ocp(model, s, Bd_u, N, setup.control_period, x_bounds,
+                                                          u_bounds, (Q, R, rate, terminal))
     q_out = np.diag(weight_matrix("Q", s.Q, len(model.output_names), error=NMPCError))[list(controlled)]
     target = SteadyStateTarget(model, Bd_u, Cd, controlled, (x_bounds, u_bounds), np.where(q_out > 0, q_out, 1.0))
     return NMPCDesign(
@@ -530,7 +533,7 @@ class NMPC(Controller):
 
     @property
     def ocp(self) -> CollocationOCP | None:
-        """The collocation OCP of the current run (None before a run)."""
+        """The collocation OCP of the current run (None before a run, and with ``method="rti"``)."""
         return None if self.design_ is None else self.design_.ocp
 
     @property
@@ -566,12 +569,12 @@ class NMPC(Controller):
         """Set-points of the controlled outputs at each mesh interval's midpoint and at the end."""
         des = self.design_
         N, h = des.n_intervals, des.control_period / des.intervals_per_period
-        times = obs.t + np.concatenate([(np.arange(N) + 0.5) * h, [N * h]])
         ctrl = list(des.controlled)
         if self.settings.preview:
+            times = obs.t + np.concatenate([(np.arange(N) + 0.5) * h, [N * h]])
             sp = np.array(np.atleast_2d(self.view_.setup.setpoint_preview(times))[:, ctrl], dtype=float)
         else:
-            sp = np.tile(np.asarray(obs.setpoint, dtype=float)[ctrl], (times.size, 1))
+            sp = np.tile(np.asarray(obs.setpoint, dtype=float)[ctrl], (N + 1, 1))
         for k in range(1, sp.shape[0]) if not np.all(np.isfinite(sp)) else ():
             # a set-point missing later in the preview: keep the previous one
             sp[k] = np.where(np.isfinite(sp[k]), sp[k], sp[k - 1])
@@ -582,6 +585,12 @@ class NMPC(Controller):
     def _targets(self, sp: np.ndarray, dhat: np.ndarray, t: float):
         """State and input references per interval, the terminal state reference, feasibility."""
         des = self.design_
+        N, nx = des.n_intervals, len(des.model.state_names)
+        if (sp == sp[0]).all():  # one set-point over the horizon (no preview, or a flat one): one target
+            zs, target_ok, why = des.target.solve(sp[0], dhat, self._target_guess)
+            self._target_guess = zs
+            self._target_monitor.record(target_ok, t, why, stacklevel=5)
+            return np.tile(zs[:nx], (N, 1)), np.tile(zs[nx:], (N, 1)), zs[:nx], target_ok
         targets, target_ok, why = {}, True, ""
         # the distinct rows in np.unique's (lexicographic) order, without its cost (a tenth of a step)
         for row in sorted(set(map(tuple, sp.tolist()))):
@@ -591,7 +600,6 @@ class NMPC(Controller):
             targets[row] = zs
         self._target_monitor.record(target_ok, t, why, stacklevel=5)
         Z = np.array([targets[r] for r in map(tuple, sp.tolist())])
-        N, nx = des.n_intervals, len(des.model.state_names)
         return Z[:N, :nx], Z[:N, nx:], Z[N, :nx], target_ok
 
     def _solve(self, xhat, dhat, x_ref, u_ref, x_ref_T, u_applied) -> tuple[OCPSolution | None, dict]:
@@ -620,5 +628,11 @@ class NMPC(Controller):
 
     def __repr__(self) -> str:
         s = self.settings
-        return (f"NMPC(n_horizon={s.n_horizon}, {s.scheme} degree {s.degree}, "
-                f"disturbance_model={s.disturbance_model!r})")
+        if s.method == "rti":  # multiple shooting: the collocation scheme does not apply
+            how = f"method='rti', max_iterations={s.max_iterations or 1}, qp_solver={s.qp_solver!r}"
+        else:
+            how = f"{s.scheme} degree {s.degree}"
+        tree = "" if s.uncertainty is None else (
+            f", scenario tree over {', '.join(f'{k} {list(v)}' for k, v in s.uncertainty.items())}, "
+            f"robust_horizon={s.robust_horizon}")
+        return f"NMPC(n_horizon={s.n_horizon}, {how}{tree}, disturbance_model={s.disturbance_model!r})"

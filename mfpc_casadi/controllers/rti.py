@@ -58,7 +58,11 @@ compiled: C code from :class:`casadi.CodeGenerator`, ``cc`` through
 controllers: no floating-point contraction), cached under the SHA-256 of the source, flags and
 compiler, and loaded with :func:`casadi.external`. Where no compiler works the interpreted
 function is used (the same numbers, slower), with a :class:`CompilationWarning`; the solver's
-``compiled`` attribute and each ``solver_log`` entry say which ran.
+``compiled`` attribute and each ``solver_log`` entry say which ran. Every function of a step is
+called through its numeric buffers (:class:`BufferedCall`): a plain call's numpy <-> ``DM``
+conversions cost more than a compiled function. The NMPC's EKF update and steady-state target
+are compiled and called the same way (:func:`~mfpc_casadi.controllers.nmpc.nmpc_observer`,
+:class:`~mfpc_casadi.controllers.nmpc.SteadyStateTarget`), for both methods.
 
 A QP the plugin does not solve (or a non-finite linearization) is a failed solve: NMPC applies
 its fallback, the linearization point for the next step is the last successful solution shifted
