@@ -33,7 +33,7 @@ with ``A = dg/dw``, ``D = dg/dd`` at ``(w̄, d̄)``; it is written in ``w`` itse
 the bounds are those of the NLP and ``k`` iterations are ``w_(i+1) = QP(w_i)``. The QP is solved
 by a CasADi ``conic`` plugin, ``qrqp`` by default (the ``qp_solver`` setting): on the CSTR (103
 variables, 63 equalities, sparse) it is the fastest plugin that solves every QP of the run
-(``benchmarks/bench_nmpc.py``, median feedback: qrqp 0.2 ms, OSQP 0.36 ms, qpOASES 1.9 ms). DAQP
+(``benchmarks/bench_nmpc.py``, median feedback: qrqp 0.11 ms, OSQP 0.22 ms, qpOASES 1.8 ms). DAQP
 fails every QP (it needs a positive definite Hessian; ``H`` is singular on an unweighted state,
 the CSTR's temperature) and HPIPM refuses the problem (it needs the stage-wise OCP dimensions,
 which this generic sparse QP does not pass).
