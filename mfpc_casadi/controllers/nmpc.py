@@ -43,7 +43,7 @@ import scipy.linalg
 
 from ..checks import weight_matrix
 from ..collocation import IPOPT_STATUS_CODES, CollocationOCP, OCPSolution
-from ..observers import ExtendedKalmanFilter
+from ..observers import ExtendedKalmanFilter, ekf_update_function
 from ..optimal import OptimalControlError
 from ..plant import Plant
 from ..plugin_options import check_plugin_options
@@ -54,7 +54,7 @@ from .mpc_common import (DisturbanceModel, Fallback, LeastSquaresTarget, ModelVi
                          tightened_bounds)
 from .mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
 from .multistage import MultiStageOCP, check_uncertainty, scenario_tree
-from .rti import QP_SOLVERS, rti_solve, rti_solver
+from .rti import QP_SOLVERS, BufferedCall, compiled_function, rti_solve, rti_solver
 
 
 class NMPCError(MPCError):
@@ -214,7 +214,16 @@ class SteadyStateTarget:
         self.residual = ca.Function("target_res", [z, tp], [res])
         self.rootfinder = ca.rootfinder("nmpc_target", "newton", self.residual,
                                         {"error_on_fail": False, "abstol": 1e-12, "max_iter": 50})
+        # the root and its residual in one function called through its buffers: ~0.2 ms of calls and
+        # numpy <-> CasADi conversions less. Not compiled: code generation does not take "newton", and
+        # "fast_newton" (which it takes) solves some targets "newton" fails (the dH +20 % CSTR's
+        # first ones): the robustness studies would change
+        z0, tpm = ca.MX.sym("z0", nx + nu), ca.MX.sym("tp", tp.numel())
+        zs = self.rootfinder(z0, tpm)
+        self._root = BufferedCall(ca.Function("nmpc_target_root", [z0, tpm], [zs, self.residual(zs, tpm)]))
         (x_lo, x_hi), (u_lo, u_hi) = bounds
+        self._lower = np.concatenate([x_lo, u_lo]).astype(float)
+        self._upper = np.concatenate([x_hi, u_hi]).astype(float)
         self.least_squares = LeastSquaresTarget(
             self.residual, nx, np.ones(len(controlled)) if weights is None else weights,
             np.concatenate([x_lo, u_lo]).astype(float), np.concatenate([x_hi, u_hi]).astype(float))
@@ -238,11 +247,12 @@ class SteadyStateTarget:
             Starting point of the Newton iteration (the last target).
         """
         tp = np.concatenate([self.p, d, setpoints])
-        zs = np.asarray(self.rootfinder(guess, tp), dtype=float).ravel()
-        resid = np.asarray(self.residual(zs, tp), dtype=float).ravel()
+        zs, resid = self._root(guess, tp)
         nx = len(self.model.state_names)
         if not (np.all(np.isfinite(zs)) and np.max(np.abs(resid)) < 1e-8):
             why = f"the steady-state equations have no solution for set-point(s) {setpoints.tolist()}"
+        elif self._within_bounds(zs):
+            return zs, True, ""
         else:
             why = target_violation(zs[:nx], zs[nx:], *self.bounds, [*self.model.state_names, *self.model.input_names])
             if not why:
@@ -254,6 +264,11 @@ class SteadyStateTarget:
         if np.all(np.isfinite(zs)) and np.max(np.abs(resid)) < 1e-8:
             return zs, False, why  # outside the bounds: the OCP's constraints keep the plan feasible
         return guess, False, f"{why}; the last target is kept"
+
+    def _within_bounds(self, zs: np.ndarray) -> bool:
+        """:func:`target_violation` finds nothing (its tolerance), vectorized: the usual case costs ~2 us."""
+        tol = 1e-9 * np.maximum(1.0, np.abs(zs))
+        return bool(np.all((zs >= self._lower - tol) & (zs <= self._upper + tol)))
 
 
 # ---------------------------------------------------------------------------- the design
@@ -285,8 +300,9 @@ class NMPCDesign:
         Mesh intervals of the horizon.
     control_period : float
         Time between moves.
-    ocp : CollocationOCP
-        The OCP, parameters ``(model parameters, input disturbances)``.
+    ocp : CollocationOCP or None
+        The OCP, parameters ``(model parameters, input disturbances)``; None with ``method="rti"``
+        (the real-time iteration builds its own multiple-shooting problem).
     target : SteadyStateTarget
         The steady-state target problem.
     """
@@ -306,7 +322,7 @@ class NMPCDesign:
     intervals_per_period: int
     n_intervals: int
     control_period: float
-    ocp: CollocationOCP
+    ocp: CollocationOCP | None
     target: SteadyStateTarget
 
 
@@ -340,7 +356,9 @@ def nmpc_design(settings: NMPCSettings, setup: ControlSetup) -> NMPCDesign:
     check_detectable(dm, A, B @ Bd_u, output_matrix(model), Cd, error=NMPCError)
     m = int(s.intervals_per_period)
     N = int(s.n_horizon) * m
-    ocp = _collocation_ocp(model, s, Bd_u, N, setup.control_period, x_bounds, u_bounds, (Q, R, rate, terminal))
+    # the IPOPT method's NLP only: the real-time iteration never solves it (building it is most of a reset)
+    ocp = None if s.method == "rti" else _collocation_ocp(model, s, Bd_u, N, setup.control_period, x_bounds,
+                                                          u_bounds, (Q, R, rate, terminal))
     q_out = np.diag(weight_matrix("Q", s.Q, len(model.output_names), error=NMPCError))[list(controlled)]
     target = SteadyStateTarget(model, Bd_u, Cd, controlled, (x_bounds, u_bounds), np.where(q_out > 0, q_out, 1.0))
     return NMPCDesign(
@@ -431,10 +449,15 @@ def nmpc_observer(settings: NMPCSettings, design: NMPCDesign, setup: ControlSetu
     qw = noise_std("process_noise_std", s.process_noise_std, model.state_names, error=NMPCError)
     qd = noise_std("disturbance_noise_std", s.disturbance_noise_std, dm.names, error=NMPCError) if nd else np.zeros(0)
     rv = noise_std("measurement_noise_std", s.measurement_noise_std, model.output_names, positive=True, error=NMPCError)
+    H, Qn, Rn = np.hstack([output_matrix(model), design.Cd]), np.diag(np.concatenate([qw, qd]) ** 2), np.diag(rv**2)
+    # the whole update as one compiled call (the real-time iteration's machinery: cache, fallback);
+    # at every sample it is most of an RTI step's time otherwise
+    fused, _ = compiled_function(ekf_update_function(transition, H, Qn, Rn))
+    fused = BufferedCall(fused)
     return ExtendedKalmanFilter(
-        transition, H=np.hstack([output_matrix(model), design.Cd]), process_cov=np.diag(np.concatenate([qw, qd]) ** 2),
-        measurement_cov=np.diag(rv**2), z0=np.concatenate([np.asarray(setup.x0, dtype=float), np.zeros(nd)]),
-        P0=np.eye(nx + nd) * s.initial_std**2)
+        transition, H=H, process_cov=Qn, measurement_cov=Rn,
+        z0=np.concatenate([np.asarray(setup.x0, dtype=float), np.zeros(nd)]), P0=np.eye(nx + nd) * s.initial_std**2,
+        fused_update=fused)
 
 
 # ---------------------------------------------------------------------------- the controller
@@ -512,7 +535,7 @@ class NMPC(Controller):
 
     @property
     def ocp(self) -> CollocationOCP | None:
-        """The collocation OCP of the current run (None before a run)."""
+        """The collocation OCP of the current run (None before a run, and with ``method="rti"``)."""
         return None if self.design_ is None else self.design_.ocp
 
     @property
@@ -548,12 +571,12 @@ class NMPC(Controller):
         """Set-points of the controlled outputs at each mesh interval's midpoint and at the end."""
         des = self.design_
         N, h = des.n_intervals, des.control_period / des.intervals_per_period
-        times = obs.t + np.concatenate([(np.arange(N) + 0.5) * h, [N * h]])
         ctrl = list(des.controlled)
         if self.settings.preview:
+            times = obs.t + np.concatenate([(np.arange(N) + 0.5) * h, [N * h]])
             sp = np.array(np.atleast_2d(self.view_.setup.setpoint_preview(times))[:, ctrl], dtype=float)
         else:
-            sp = np.tile(np.asarray(obs.setpoint, dtype=float)[ctrl], (times.size, 1))
+            sp = np.tile(np.asarray(obs.setpoint, dtype=float)[ctrl], (N + 1, 1))
         for k in range(1, sp.shape[0]) if not np.all(np.isfinite(sp)) else ():
             # a set-point missing later in the preview: keep the previous one
             sp[k] = np.where(np.isfinite(sp[k]), sp[k], sp[k - 1])
@@ -564,6 +587,12 @@ class NMPC(Controller):
     def _targets(self, sp: np.ndarray, dhat: np.ndarray, t: float):
         """State and input references per interval, the terminal state reference, feasibility."""
         des = self.design_
+        N, nx = des.n_intervals, len(des.model.state_names)
+        if (sp == sp[0]).all():  # one set-point over the horizon (no preview, or a flat one): one target
+            zs, target_ok, why = des.target.solve(sp[0], dhat, self._target_guess)
+            self._target_guess = zs
+            self._target_monitor.record(target_ok, t, why, stacklevel=5)
+            return np.tile(zs[:nx], (N, 1)), np.tile(zs[nx:], (N, 1)), zs[:nx], target_ok
         targets, target_ok, why = {}, True, ""
         # the distinct rows in np.unique's (lexicographic) order, without its cost (a tenth of a step)
         for row in sorted(set(map(tuple, sp.tolist()))):
@@ -573,7 +602,6 @@ class NMPC(Controller):
             targets[row] = zs
         self._target_monitor.record(target_ok, t, why, stacklevel=5)
         Z = np.array([targets[r] for r in map(tuple, sp.tolist())])
-        N, nx = des.n_intervals, len(des.model.state_names)
         return Z[:N, :nx], Z[:N, nx:], Z[N, :nx], target_ok
 
     def _solve(self, xhat, dhat, x_ref, u_ref, x_ref_T, u_applied) -> tuple[OCPSolution | None, dict]:
@@ -602,5 +630,11 @@ class NMPC(Controller):
 
     def __repr__(self) -> str:
         s = self.settings
-        return (f"NMPC(n_horizon={s.n_horizon}, {s.scheme} degree {s.degree}, "
-                f"disturbance_model={s.disturbance_model!r})")
+        if s.method == "rti":  # multiple shooting: the collocation scheme does not apply
+            how = f"method='rti', max_iterations={s.max_iterations or 1}, qp_solver={s.qp_solver!r}"
+        else:
+            how = f"{s.scheme} degree {s.degree}"
+        tree = "" if s.uncertainty is None else (
+            f", scenario tree over {', '.join(f'{k} {list(v)}' for k, v in s.uncertainty.items())}, "
+            f"robust_horizon={s.robust_horizon}")
+        return f"NMPC(n_horizon={s.n_horizon}, {how}{tree}, disturbance_model={s.disturbance_model!r})"

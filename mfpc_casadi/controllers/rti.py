@@ -33,7 +33,7 @@ with ``A = dg/dw``, ``D = dg/dd`` at ``(w̄, d̄)``; it is written in ``w`` itse
 the bounds are those of the NLP and ``k`` iterations are ``w_(i+1) = QP(w_i)``. The QP is solved
 by a CasADi ``conic`` plugin, ``qrqp`` by default (the ``qp_solver`` setting): on the CSTR (103
 variables, 63 equalities, sparse) it is the fastest plugin that solves every QP of the run
-(``benchmarks/bench_nmpc.py``, median feedback: qrqp 0.2 ms, OSQP 0.36 ms, qpOASES 1.9 ms). DAQP
+(``benchmarks/bench_nmpc.py``, median feedback: qrqp 0.11 ms, OSQP 0.22 ms, qpOASES 1.8 ms). DAQP
 fails every QP (it needs a positive definite Hessian; ``H`` is singular on an unweighted state,
 the CSTR's temperature) and HPIPM refuses the problem (it needs the stage-wise OCP dimensions,
 which this generic sparse QP does not pass).
@@ -58,7 +58,11 @@ compiled: C code from :class:`casadi.CodeGenerator`, ``cc`` through
 controllers: no floating-point contraction), cached under the SHA-256 of the source, flags and
 compiler, and loaded with :func:`casadi.external`. Where no compiler works the interpreted
 function is used (the same numbers, slower), with a :class:`CompilationWarning`; the solver's
-``compiled`` attribute and each ``solver_log`` entry say which ran.
+``compiled`` attribute and each ``solver_log`` entry say which ran. Every function of a step is
+called through its numeric buffers (:class:`BufferedCall`): a plain call's numpy <-> ``DM``
+conversions cost more than a compiled function. The NMPC's EKF update and steady-state target
+are compiled and called the same way (:func:`~mfpc_casadi.controllers.nmpc.nmpc_observer`,
+:class:`~mfpc_casadi.controllers.nmpc.SteadyStateTarget`), for both methods.
 
 A QP the plugin does not solve (or a non-finite linearization) is a failed solve: NMPC applies
 its fallback, the linearization point for the next step is the last successful solution shifted
@@ -380,6 +384,48 @@ def compiled_function(f: ca.Function, compiler: str | None = None) -> tuple[ca.F
         return f, False
 
 
+class BufferedCall:
+    """A CasADi function called through its numeric buffers: numpy arrays in and out, no DM.
+
+    A plain call converts each numpy input to a ``casadi.DM`` and back (~25 us for a vector,
+    more than the compiled function itself takes); :meth:`casadi.Function.buffer` evaluates
+    on arrays bound once (~4 us). Inputs and outputs are the nonzeros of their sparsity
+    patterns, by columns (a dense vector: its entries).
+
+    Parameters
+    ----------
+    function : casadi.Function
+        The function (compiled or not).
+
+    Examples
+    --------
+    >>> x = ca.SX.sym("x", 2)
+    >>> f = BufferedCall(ca.Function("twice", [x], [2 * x, ca.sum1(x)]))
+    >>> [o.tolist() for o in f(np.array([1.0, 3.0]))]
+    [[2.0, 6.0], [4.0]]
+    """
+
+    def __init__(self, function: ca.Function):
+        self.function = function
+        self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
+        self._outputs = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
+        self._buffer, self._eval = function.buffer()
+        for i, a in enumerate(self._inputs):  # the buffer keeps pointers: these arrays live as long as it
+            self._buffer.set_arg(i, memoryview(a))
+        for i, a in enumerate(self._outputs):
+            self._buffer.set_res(i, memoryview(a))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for a, value in zip(self._inputs, args):
+            a[:] = value
+        self._eval()
+        return [o.copy() for o in self._outputs]
+
+    def stats(self) -> dict:
+        """The function's statistics of the last call (a ``conic``'s ``success``, ``return_status``)."""
+        return self._buffer.stats()
+
+
 # ---------------------------------------------------------------------------- the solver
 class RTISolver:
     """Prepare / feedback real-time iterations on a :class:`MultipleShootingQP` (module docstring).
@@ -415,6 +461,8 @@ class RTISolver:
         self.linearize, self.compiled = compiled_function(packed, compiler) if compile else (packed, False)
         self.qp_solver = qp_solver
         self._feedback = _feedback_function(qp, qp_solver, solver_options)
+        # both called through their buffers: A stays the nonzeros of its pattern from one to the other
+        self._linearize_call, self._feedback_call = BufferedCall(self.linearize), BufferedCall(self._feedback)
         self._since_success = 0
         self._w_ok: np.ndarray | None = None  # the last successful solution
         self._lam = self._lam_ok = (np.zeros(qp.lbw.size), np.zeros((qp.N + 1) * qp.nx))
@@ -435,7 +483,7 @@ class RTISolver:
         with silenced_stdout(self.qp_solver == "qpoases"):
             # The first call allocates the plugin's memory (qpOASES prints its banner then) and
             # makes the first control step as fast as the others; its result is not used.
-            self._feedback(A, b, D, np.concatenate([x0, d0, np.zeros(self.qp.G.shape[1]), w, *self._lam]))
+            self._feedback_call(A, b, D, np.concatenate([x0, d0, np.zeros(self.qp.G.shape[1]), w, *self._lam]))
 
     def prepare(self, w_bar: np.ndarray, d_bar: np.ndarray) -> float:
         """Linearize at ``w_bar`` with the disturbance estimate ``d_bar``; the time it took, s.
@@ -448,7 +496,7 @@ class RTISolver:
             The disturbance estimate known now.
         """
         start = time.perf_counter()
-        A, b, D = self.linearize(np.concatenate([w_bar, self.p, d_bar]))
+        A, b, D = self._linearize_call(np.concatenate([w_bar, self.p, d_bar]))
         elapsed = time.perf_counter() - start
         self._prepared = (A, b, D, w_bar, elapsed)
         return elapsed
@@ -470,9 +518,9 @@ class RTISolver:
         try:
             for i in range(self.max_iterations):
                 if i:  # later iterations: re-linearized at the new iterate, with the current estimate
-                    A, b, D = self.linearize(np.concatenate([w, self.p, d]))
-                out = self._feedback(A, b, D, np.concatenate([x0, d, r, w, lam_x, lam_a])).full().ravel()
-                stats = self._feedback.stats()
+                    A, b, D = self._linearize_call(np.concatenate([w, self.p, d]))
+                out = self._feedback_call(A, b, D, np.concatenate([x0, d, r, w, lam_x, lam_a]))[0]
+                stats = self._feedback_call.stats()
                 done += 1
                 n = w.size
                 w_new, lx, la = out[:n], out[n:2 * n], out[2 * n:]
