@@ -1,8 +1,7 @@
 """Print a pip constraints file pinning each runtime dependency to its lowest allowed version.
 
-The pins are read from the ``>=`` lower bounds of ``[project] dependencies`` in pyproject.toml and of
-the extras in ``PINNED_EXTRAS``, so the versions CI tests as "lowest allowed" cannot drift from the
-ones the package declares. A
+The pins are read from the ``>=`` lower bounds of ``[project] dependencies`` in pyproject.toml, so
+the versions CI tests as "lowest allowed" cannot drift from the ones the package declares. A
 dependency without a ``>=`` bound is an error: every declared minimum must be a tested one.
 
     python .ci/min_constraints.py [pyproject.toml] > constraints-min.txt
@@ -17,15 +16,8 @@ from pathlib import Path
 REQUIREMENT = re.compile(r"^\s*([A-Za-z0-9][A-Za-z0-9._-]*)\s*(?:\[[^\]]*\])?\s*(.*)$")
 
 
-#: Extras whose lower bounds are pinned too: a feature of the package's own API depends on them
-#: (tune_controller on optuna's), while the others only carry runs elsewhere (dask) or write files.
-PINNED_EXTRAS = ("tuning",)
-
-
 def lowest_versions(pyproject: Path) -> dict[str, str]:
-    project = tomllib.loads(pyproject.read_text())["project"]
-    extras = project.get("optional-dependencies", {})
-    deps = project["dependencies"] + [dep for extra in PINNED_EXTRAS for dep in extras.get(extra, [])]
+    deps = tomllib.loads(pyproject.read_text())["project"]["dependencies"]
     pins = {}
     for dep in deps:
         name, spec = REQUIREMENT.match(dep.split(";")[0]).groups()

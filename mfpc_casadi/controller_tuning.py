@@ -105,12 +105,12 @@ _CHOICE_TYPES = (type(None), bool, int, float, str)
 
 
 def _optuna():
-    """optuna, imported on first use (an optional dependency)."""
+    """optuna, imported on first use (it takes a while to import, and only tuning needs it)."""
     try:
         import optuna
     except ImportError:
-        raise ImportError("tune_controller needs optuna: pip install mfpc-casadi[tuning] "
-                          "(or pip install optuna)") from None
+        raise ImportError("tune_controller needs optuna, a dependency of mfpc-casadi: pip install 'optuna>=3.1' "
+                          "(or reinstall mfpc-casadi)") from None
     return optuna
 
 

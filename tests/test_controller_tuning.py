@@ -220,7 +220,7 @@ def test_without_optuna_the_error_says_what_to_install(monkeypatch):
     import sys
 
     monkeypatch.setitem(sys.modules, "optuna", None)  # import optuna now raises ImportError
-    with pytest.raises(ImportError, match=r"pip install mfpc-casadi\[tuning\]"):
+    with pytest.raises(ImportError, match=r"pip install 'optuna>=3.1'"):
         tune(budget=2)
 
 
