@@ -35,7 +35,7 @@ import os
 import shutil
 import subprocess
 import tempfile
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -123,6 +123,46 @@ def _cache_dir() -> str:
     return os.path.join(tempfile.gettempdir(), f"mfpc_casadi_codegen_{os.getuid() if hasattr(os, 'getuid') else 0}")
 
 
+def cached_library(name: str, files: Mapping[str, bytes], source: str, compiler: str | None = None,
+                   flags: Sequence[str] = DEFAULT_FLAGS, prefix: str = "") -> str:
+    """``lib<name>.so`` built from ``files`` once per content, compiler and flags (the cache dir).
+
+    The files are written into a folder named by their hash; ``source`` (one of them) is compiled
+    to a private name, then renamed, so a concurrent run never loads a half-written library.
+
+    Parameters
+    ----------
+    name : str
+        The library's name.
+    files : mapping of str to bytes
+        File name -> content (sources and headers).
+    source : str
+        The file of ``files`` to compile.
+    compiler : str, optional
+        See :func:`find_compiler`.
+    flags : sequence of str
+        Compiler flags.
+    prefix : str
+        Prefix of the cache folder's name.
+    """
+    cc = find_compiler(compiler)
+    digest = hashlib.sha256()
+    for content in files.values():
+        digest.update(content)
+    digest.update(repr((cc, tuple(flags))).encode())
+    where = os.path.join(_cache_dir(), prefix + digest.hexdigest()[:20])
+    library = os.path.join(where, f"lib{name}.so")
+    if not os.path.exists(library):
+        os.makedirs(where, exist_ok=True)
+        for file_name, content in files.items():
+            with open(os.path.join(where, file_name), "wb") as fh:
+                fh.write(content)
+        partial = os.path.join(where, f".lib{name}.{os.getpid()}.so")
+        compile_shared(os.path.join(where, source), partial, cc, flags)
+        os.replace(partial, library)
+    return library
+
+
 def build_library(generated: GeneratedC, compiler: str | None = None, flags: Sequence[str] = DEFAULT_FLAGS) -> str:
     """The shared library of ``generated``, compiled once per source and flags (cached).
 
@@ -135,24 +175,11 @@ def build_library(generated: GeneratedC, compiler: str | None = None, flags: Seq
     flags : sequence of str
         Compiler flags.
     """
-    cc = find_compiler(compiler)
-    digest = hashlib.sha256()
+    files = {}
     for path in (generated.header, generated.source):
         with open(path, "rb") as f:
-            digest.update(f.read())
-    digest.update(repr((cc, tuple(flags))).encode())
-    key = digest.hexdigest()[:20]
-    where = os.path.join(_cache_dir(), key)
-    library = os.path.join(where, f"lib{generated.name}.so")
-    if not os.path.exists(library):
-        os.makedirs(where, exist_ok=True)
-        for path in (generated.header, generated.source):
-            shutil.copy(path, where)
-        # compile to a private name, then rename: a concurrent run never loads a half-written file
-        partial = os.path.join(where, f".lib{generated.name}.{os.getpid()}.so")
-        compile_shared(os.path.join(where, os.path.basename(generated.source)), partial, cc, flags)
-        os.replace(partial, library)
-    return library
+            files[os.path.basename(path)] = f.read()
+    return cached_library(generated.name, files, os.path.basename(generated.source), compiler, flags)
 
 
 def read_manifest(directory: str, name: str) -> dict:

@@ -352,7 +352,7 @@ def compiled_function(f: ca.Function, compiler: str | None = None) -> tuple[ca.F
     True
     """
     # imported here: mfpc_casadi.compiled imports the controllers (through codegen)
-    from ..compiled import DEFAULT_FLAGS, CompilerError, _cache_dir, compile_shared, find_compiler
+    from ..compiled import CompilerError, cached_library, find_compiler
 
     try:
         cc = find_compiler(compiler)
@@ -362,19 +362,9 @@ def compiled_function(f: ca.Function, compiler: str | None = None) -> tuple[ca.F
             source = gen.generate(scratch + os.sep)
             with open(source, "rb") as fh:
                 text = fh.read()
-        key = hashlib.sha256(text + repr((cc, DEFAULT_FLAGS)).encode()).hexdigest()[:20]
+        key = hashlib.sha256(text + cc.encode()).hexdigest()
         if key not in _LOADED:
-            where = os.path.join(_cache_dir(), f"rti_{key}")
-            library = os.path.join(where, f"lib{f.name()}.so")
-            if not os.path.exists(library):
-                os.makedirs(where, exist_ok=True)
-                src = os.path.join(where, f"{f.name()}.c")
-                with open(src, "wb") as fh:
-                    fh.write(text)
-                # compile to a private name, then rename: a concurrent run never loads a half-written file
-                partial = os.path.join(where, f".lib{f.name()}.{os.getpid()}.so")
-                compile_shared(src, partial, cc, DEFAULT_FLAGS)
-                os.replace(partial, library)
+            library = cached_library(f.name(), {f"{f.name()}.c": text}, f"{f.name()}.c", cc, prefix="rti_")
             _LOADED[key] = ca.external(f.name(), library)
         return _LOADED[key], True
     except (CompilerError, RuntimeError, OSError) as err:
