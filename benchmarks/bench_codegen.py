@@ -36,9 +36,9 @@ import time
 import numpy as np
 
 import mfpc_casadi as mc
-from mfpc_casadi import experiments
-from mfpc_casadi.codegen import CodegenError, scenario_setup
-from mfpc_casadi.compiled import CompilerError, find_compiler
+from mfpc_casadi.codegen.model_free import CodegenError, scenario_setup
+from mfpc_casadi.core.compiler import CompilerError, find_compiler
+from mfpc_casadi.reproduce import experiments
 
 EXPERIMENTS = ("two_tanks-mfpc", "two_tanks-ip", "cstr-mfpc", "two_tanks-mfpc2", "cstr-heol", "two_tanks-heol",
                "two_tanks-mfpc2-constrained")
@@ -52,7 +52,7 @@ DROPOUT_EVERY = 37
 
 def python_replay(ctrl, setup, times, ys, setpoints) -> tuple[np.ndarray, np.ndarray]:
     """Step ``ctrl`` on the observations (each sample's full output vector and set-points), the
-    applied input its own clipped command, as :func:`~mfpc_casadi.simulate.simulate` does; the
+    applied input its own clipped command, as :func:`~mfpc_casadi.engine.simulate.simulate` does; the
     inputs after each step and each call's time in seconds."""
     ctrl.reset(setup)
     u = setup.u0.copy()

@@ -16,7 +16,7 @@ import platform
 import statistics
 import time
 
-from mfpc_casadi import experiments
+from mfpc_casadi.reproduce import experiments
 
 
 def machine() -> str:

@@ -11,7 +11,7 @@ bound active, terminal met) and a terminal out of reach (one solve: its smallest
 Graded table: the paper's tanks with a 0.1-s control period, order 2 (two_tanks-mfpc2: alpha
 0.25, H 5 s, q = r = 1; steady input 0.87, so ``F = -0.22``) and order 1 (alpha 5, H 5 s, q
 1e-4, r 1), u >= 0: uniform pieces of 0.5, 0.2 and 0.1 s against graded ones (first piece
-0.1 s, then geometric, :func:`~mfpc_casadi.constrained.graded_pieces`) with 10, 15 and 20
+0.1 s, then geometric, :func:`~mfpc_casadi.model_free.constrained.graded_pieces`) with 10, 15 and 20
 pieces. Situations: a small error, a 2-m set-point drop (order 2: u >= 0 holds the first
 move), a 2-m rise (order 2: u >= 0 holds the braking, the first move is free), a bound active
 (order 1), a terminal out of reach. ``|du0|`` is the first move's distance to the 0.1-s uniform plan's
@@ -31,10 +31,10 @@ import time
 
 import casadi as ca
 import numpy as np
-
-from mfpc_casadi.constrained import SOLVERS, ConstrainedDesign, ConstrainedUltraLocalQP, InputConstraints, graded_pieces
-
 from bench_compare import machine  # the sibling script (benchmarks/ is on sys.path when run)
+
+from mfpc_casadi.model_free.constrained import (SOLVERS, ConstrainedDesign, ConstrainedUltraLocalQP, InputConstraints,
+                                                graded_pieces)
 
 #: (label, order, alpha, horizon, {bounds: {situation: solve() keywords}}).
 PROBLEMS = (

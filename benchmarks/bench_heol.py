@@ -14,7 +14,8 @@ import time
 import numpy as np
 
 import mfpc_casadi as mc
-from mfpc_casadi import experiments, plants
+from mfpc_casadi import plants
+from mfpc_casadi.reproduce import experiments
 
 
 def timed(func, repeat: int) -> list[float]:

@@ -2,7 +2,7 @@
 
 Run: ``python benchmarks/bench_learned.py [--seeds 3]``. For each of ``two_tanks-nmpc``
 (nominal model), ``two_tanks-greybox-nmpc`` and ``two_tanks-nn-nmpc`` (models learned from
-2,000 samples of the true tanks, :mod:`mfpc_casadi.experiments.learned`): the training time
+2,000 samples of the true tanks, :mod:`mfpc_casadi.reproduce.experiments.learned`): the training time
 and size of the model, its check RMSE, and per seed the median NMPC step time, IAE and the
 worst segment-final error. Target: the neural model's median step within 3x the nominal's.
 """
@@ -13,8 +13,8 @@ import argparse
 import statistics
 
 import mfpc_casadi as mc
-from mfpc_casadi import experiments
-from mfpc_casadi.experiments import learned
+from mfpc_casadi.reproduce import experiments
+from mfpc_casadi.reproduce.experiments import learned
 
 NAMES = {"two_tanks-nmpc": None, "two_tanks-greybox-nmpc": "greybox", "two_tanks-nn-nmpc": "nn"}
 

@@ -20,12 +20,12 @@ import time
 import control
 import control.optimal as opt
 import numpy as np
+from bench_compare import machine  # the sibling script (benchmarks/ is on sys.path when run)
 
 import mfpc_casadi as mc
-from mfpc_casadi import experiments, plants
-from mfpc_casadi.experiments.lmpc import cstr_lmpc
-
-from bench_compare import machine  # the sibling script (benchmarks/ is on sys.path when run)
+from mfpc_casadi import plants
+from mfpc_casadi.reproduce import experiments
+from mfpc_casadi.reproduce.experiments.lmpc import cstr_lmpc
 
 
 def visited_states(n: int) -> np.ndarray:

@@ -7,7 +7,7 @@ Run: ``python benchmarks/bench_mfpc.py``. Prints medians in microseconds, measur
 - ``estimator + first move``: the update plus ``u*(0) = -(F_est + K e) / alpha`` with the gain
   ``K = lambda coth(lambda H)`` computed once (what :class:`MFPC` does with ``update="hold"``);
 - ``MFPC.step``: the controller's whole call (observation in, input vector out, signals);
-- ``IPOPT``: :func:`mfpc_casadi.collocation.solve_ultra_local_ocp` of the same problem, the first
+- ``IPOPT``: :func:`mfpc_casadi.optimal_control.collocation.solve_ultra_local_ocp` of the same problem, the first
   call (transcription + solve) and the median of cached solves; the ratios use the cached solve.
 
 Target: <= 20 us per loop update in pure Python/numpy.
@@ -41,7 +41,7 @@ def main() -> None:
     est = mc.AlgebraicEstimator(alpha, window, ts)
     for _ in range(20):
         est.update(y_sp, 0.1)
-    gain = mc.mfpc_gain(alpha, horizon, q, r)
+    gain = mc.model_free.mfpc_gain(alpha, horizon, q, r)
 
     def estimator():
         est.update(y_sp + 1e-3, 0.1)
@@ -80,7 +80,7 @@ def main() -> None:
 
 def report(rows, alpha, horizon, q, r, y_sp, F_true) -> None:
     """Print the update timings beside one IPOPT solve of the same ultra-local OCP."""
-    from mfpc_casadi.collocation import solve_ultra_local_ocp
+    from mfpc_casadi.optimal_control.collocation import solve_ultra_local_ocp
 
     start = time.perf_counter()  # the first call transcribes the OCP (cached afterwards)
     solve_ultra_local_ocp(y_sp + 1e-3, y_sp, F_true, alpha, horizon, q, r)

@@ -18,9 +18,9 @@ Targets (issue 12): an order-2 MFPC update <= 20 us, a constrained update <= 200
 from __future__ import annotations
 
 import numpy as np
+from bench_mfpc import median_us  # the benchmarks' timer (this folder is on the path when run as a script)
 
 import mfpc_casadi as mc
-from bench_mfpc import median_us  # the benchmarks' timer (this folder is on the path when run as a script)
 from mfpc_casadi.controllers.base import ControlSetup, Observation
 
 
@@ -29,7 +29,7 @@ def estimator_rows(order: int, alpha: float, window: float, horizon: float, q: f
     est = mc.AlgebraicEstimator(alpha, window, ts, order=order)
     for k in range(int(window / ts) + 2):
         est.update(3.0 + 1e-3 * k, 0.8)
-    gains = mc.mfpc_pd_gains(alpha, horizon, q, 1.0) if order == 2 else (mc.mfpc_gain(alpha, horizon, q, 1.0), 0.0)
+    gains = mc.model_free.mfpc_pd_gains(alpha, horizon, q, 1.0) if order == 2 else (mc.model_free.mfpc_gain(alpha, horizon, q, 1.0), 0.0)
     extra = {"order": 2, "ydot0": 0.0} if order == 2 else {}
 
     def estimator():

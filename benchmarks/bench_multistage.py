@@ -10,7 +10,7 @@ that also has do-mpc (not a dependency of mfpc_casadi)::
    the model's): the shipped ``CSTR_NMPC`` (nominal OCP) against the same NMPC with the scenario
    tree ``uncertainty={"dH": [0.8, 1, 1.2] x dH}`` (robust horizon 1), with and without the
    scenario offsets: IAE per output, median step time, ratios.
-2. With do-mpc: (a) one OCP solved by both, our :class:`~mfpc_casadi.MultiStageOCP` (plain tree)
+2. With do-mpc: (a) one OCP solved by both, our :class:`~mfpc_casadi.controllers.MultiStageOCP` (plain tree)
    and do-mpc's multi-stage MPC (``n_robust=1``, the same three dH values) from the same state:
    every scenario's inputs and states must agree to 1e-6. The stage cost is on the inputs only
    plus a terminal state weight, because do-mpc evaluates its ``lterm`` at the start of each
@@ -32,14 +32,13 @@ import warnings
 
 import casadi as ca
 import numpy as np
+from bench_compare import machine  # the sibling scripts (benchmarks/ is on sys.path when run)
+from bench_nmpc import DoMPCController
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants
-from mfpc_casadi.experiments.nmpc import CSTR_NMPC
-from mfpc_casadi.studies import _true_param
-
-from bench_compare import machine  # the sibling scripts (benchmarks/ is on sys.path when run)
-from bench_nmpc import DoMPCController
+from mfpc_casadi.reproduce.experiments.nmpc import CSTR_NMPC
+from mfpc_casadi.reproduce.robustness import _true_param
 
 DH = plants.CSTR_PARAMS["dH"]
 VALUES = [0.8 * DH, DH, 1.2 * DH]
@@ -145,7 +144,7 @@ def same_ocp() -> None:
     # ignites, T 95 K higher; costs 0.79044 and 0.79046), and the two solvers found one each.
     x0 = x_op + np.array([0.02, 2.0, 0.01])
     R, S, P = np.diag(CSTR_NMPC.R), np.diag([1.0, 1e3]), np.diag([2e5, 1e2, 2e5])
-    ocp = mc.MultiStageOCP(plant.ode_function, mc.scenario_tree({"dH": VALUES}), [plant.param_names.index("dH")],
+    ocp = mc.controllers.MultiStageOCP(plant.ode_function, mc.controllers.scenario_tree({"dH": VALUES}), [plant.param_names.index("dH")],
                            [DH], horizon=float(CSTR_NMPC.n_horizon), n_intervals=CSTR_NMPC.n_horizon, Q=0.0, R=R,
                            rate_weight=S, terminal_weight=P, input_bounds=([-np.inf, 0.0], [np.inf, np.inf]),
                            solver_options={"ipopt.tol": 1e-12})

@@ -37,8 +37,8 @@ import numpy as np
 import mfpc_casadi as mc
 from mfpc_casadi import plants
 from mfpc_casadi.controllers.base import Controller
-from mfpc_casadi import experiments
-from mfpc_casadi.experiments.nmpc import CSTR_NMPC, CSTR_RTI_ITERATIONS, TANKS_RTI_ITERATIONS
+from mfpc_casadi.reproduce import experiments
+from mfpc_casadi.reproduce.experiments.nmpc import CSTR_NMPC, CSTR_RTI_ITERATIONS, TANKS_RTI_ITERATIONS
 
 
 def machine() -> str:

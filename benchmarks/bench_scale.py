@@ -5,7 +5,7 @@ Run: ``python benchmarks/bench_scale.py [--runs 1000] [--subset 20] [--nmpc-runs
 
 - ``simulate_many`` (sequential, one run at a time) on ``--subset`` runs: seconds per run;
 - ``simulate_batch`` on ``--runs`` runs, the first call of the process (it compiles the plant's
-  vectorized step, :func:`mfpc_casadi.plant.batch_kernel`) and a second call (compiled): total
+  vectorized step, :func:`mfpc_casadi.core.plant.batch_kernel`) and a second call (compiled): total
   seconds, seconds per run, the ratio to ``simulate_many``, and where the time goes (set-up,
   the loop's plant steps and controller updates, the rest of the loop, assembly);
 - the plant step alone for ``--runs`` runs (one CasADi call per sample): mapped, the JIT-compiled
@@ -36,11 +36,11 @@ from pathlib import Path
 import numpy as np
 
 import mfpc_casadi as mc
-from mfpc_casadi import batch as batch_module
 from mfpc_casadi import plants
-from mfpc_casadi.experiments.mfpc import TANKS_MFPC_LOOPS
-from mfpc_casadi.experiments.nmpc import TANKS_CONTROL_PERIOD, TANKS_NMPC
-from mfpc_casadi.plant import jit_compiled
+from mfpc_casadi.core.plant import jit_compiled
+from mfpc_casadi.engine import batch as batch_module
+from mfpc_casadi.reproduce.experiments.mfpc import TANKS_MFPC_LOOPS
+from mfpc_casadi.reproduce.experiments.nmpc import TANKS_CONTROL_PERIOD, TANKS_NMPC
 
 
 class _Clock:

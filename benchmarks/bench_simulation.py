@@ -13,8 +13,9 @@ import time
 import numpy as np
 
 import mfpc_casadi as mc
-from mfpc_casadi import experiments, plants
-from mfpc_casadi.simulate import choose_integration
+from mfpc_casadi import plants
+from mfpc_casadi.engine.simulate import choose_integration
+from mfpc_casadi.reproduce import experiments
 
 
 def best_of(func, repeat: int = 5) -> float:

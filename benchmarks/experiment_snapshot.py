@@ -28,8 +28,7 @@ def flat(d: dict, prefix: str = "") -> dict:
 
 
 def save(directory: Path) -> None:
-    from mfpc_casadi import experiments
-
+    from mfpc_casadi.reproduce import experiments
     directory.mkdir(parents=True, exist_ok=True)
     for name in experiments.names():
         with warnings.catch_warnings():

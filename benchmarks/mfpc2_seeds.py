@@ -1,7 +1,7 @@
 """Issue 12's tank claims over noise seeds: order-1 vs order-2 MFPC, constrained, tuned.
 
 Run: ``python benchmarks/mfpc2_seeds.py [--seeds 5]``. Prints, per experiment of
-:mod:`mfpc_casadi.experiments.mfpc2` (and the paper's ``two_tanks-mfpc``), the h2 IAE per seed,
+:mod:`mfpc_casadi.reproduce.experiments.mfpc_order2` (and the paper's ``two_tanks-mfpc``), the h2 IAE per seed,
 the worst segment-final error, the level range, the smallest applied input, the saturation
 fraction, the input's total variation (the price of a faster loop under noise) and whether any
 run oscillates, on the paper's scenario (nabla = 0.2, noise std 0.1).
@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 import mfpc_casadi as mc
-from mfpc_casadi import experiments
+from mfpc_casadi.reproduce import experiments
 
 NAMES = ("two_tanks-mfpc", "two_tanks-mfpc2", "two_tanks-mfpc2-constrained", "two_tanks-mfpc-tuned")
 

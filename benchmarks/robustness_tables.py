@@ -2,7 +2,7 @@
 
 Run: ``python benchmarks/robustness_tables.py cstr-robustness cstr-tuned --seeds 1 --workers 2``
 (any names of ``mfpc-casadi list``'s studies; default all four). Each study runs on its full grid
-(:data:`mfpc_casadi.studies.FULL`: the ``nabla`` x noise and F0-step x k0 x dH grids, the tuned
+(:data:`mfpc_casadi.reproduce.robustness.FULL`: the ``nabla`` x noise and F0-step x k0 x dH grids, the tuned
 studies' 40 trials per family) with ``--seeds`` noise seeds instead of the full size's 20
 (``--budget`` changes the trials), every finished run stored in ``--store`` (a rerun after Ctrl-C
 runs only what is missing), and writes ``NAME.md`` (the medians and the summaries, as
@@ -18,8 +18,8 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from mfpc_casadi import studies
-from mfpc_casadi.files import atomic_write_text
+from mfpc_casadi.core.files import atomic_write_text
+from mfpc_casadi.reproduce import robustness as studies
 
 
 def main() -> None:

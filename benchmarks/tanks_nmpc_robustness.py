@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import argparse
 
-from mfpc_casadi import plants, studies
+from mfpc_casadi import plants
+from mfpc_casadi.reproduce import robustness as studies
 
 
 def main() -> None:

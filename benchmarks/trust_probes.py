@@ -5,12 +5,19 @@ plants, bad plants and scenarios, extreme settings).
 Run: ``python benchmarks/trust_probes.py``. Its 0.1 version (the same probes on the dict metrics)
 gave the "before" column of issue 8's closing note on commit c11b335.
 """
-import dataclasses, math, warnings, json, sys
+import dataclasses
+import json
+import math
+import sys
+import warnings
+
 import numpy as np
+
 warnings.simplefilter("ignore")
 import mfpc_casadi as mc
 from mfpc_casadi import plants
-from mfpc_casadi.summary import summary_rows
+from mfpc_casadi.comparison.tables import summary_rows
+
 
 def probe(label, fn):
     try:
@@ -36,7 +43,9 @@ def item2():
     r = mc.simulate(plants.two_tanks(), Req(-0.5, 10.0), plants.two_tanks_scenario(duration=20.0)).metrics().to_dict()
     return f"max_violation {r['constraints']['max_violation']}, saturation_fraction {r['inputs']['u'].get('saturation_fraction', 'n/a')}"
 probe("2 requested input", item2)
-from mfpc_casadi.experiments.nmpc import CSTR_NMPC, TANKS_CONTROL_PERIOD, TANKS_NMPC
+from mfpc_casadi.reproduce.experiments.nmpc import CSTR_NMPC, TANKS_CONTROL_PERIOD, TANKS_NMPC
+
+
 def item3():
     res = mc.simulate(plants.cstr(), mc.NMPC(dataclasses.replace(CSTR_NMPC, solver_options={"ipopt.max_iter": 1})), plants.cstr_scenario(duration=3.0))
     return f"status {res.status!r}; metrics solver {res.metrics().to_dict().get('solver', 'n/a')}"
@@ -75,7 +84,9 @@ class Outlier(mc.Controller):
     def step(self, obs):
         if obs.k == 300: obs = dataclasses.replace(obs, y=np.full_like(obs.y, 1e6))
         c = self.inner.step(obs); self.signals = self.inner.signals; return c
-from mfpc_casadi.experiments.mfpc import TANKS_MFPC_LOOPS
+from mfpc_casadi.reproduce.experiments.mfpc import TANKS_MFPC_LOOPS
+
+
 def item9():
     res = mc.simulate(plants.two_tanks(), Outlier(mc.MFPC(TANKS_MFPC_LOOPS)), plants.two_tanks_scenario(duration=100.0))
     return f"MFPC with one 1e6 sample: status {res.status!r}, max level {np.nanmax(res.x):.3g} m"
@@ -92,6 +103,7 @@ def item10b():
     return mc.simulate(b, mc.ConstantInput(), mc.Scenario(duration=2.0, sample_time=0.1, x0={"x": 1.0}, u0={"u": 0.0}, integrator="cvodes")).status
 probe("10 cvodes failure", item10b)
 import math as m_
+
 probe("12 math.exp in ODE", lambda: mc.Plant("m", ["x"], ["u"], {}, ode=lambda x, u, p: {"x": m_.exp(-x.x) + u.u}).rhs([1.0], [0.0]).tolist())
 probe("12 python if", lambda: mc.Plant("m", ["x"], ["u"], {}, ode=lambda x, u, p: {"x": (1.0 if x.x > 0 else 0.0) + u.u}))
 probe("12 NaN bound", lambda: mc.Plant("m", ["x"], ["u"], {}, ode=lambda x, u, p: {"x": u.u}, bounds={"x": (float("nan"), 1)}).bounds)
@@ -109,6 +121,6 @@ def item15():
                              "S": -p.mu * x.S / (p.K + x.S) * x.X / p.Y + u.D * (p.Sin - x.S)})
     return mc.FlatSystem(chem, [chem.x.X / (chem.p.Y * (chem.p.Sin - chem.x.S))]).relative_degrees
 probe("15 chemostat relative degree", item15)
-probe("16 estimator_weights(2.9)", lambda: mc.estimator_weights(2.9, 0.1).u_weights.size)
-probe("16 Ts = 1e-200", lambda: mc.estimator_weights(10, 1e-200).u_weights[:2].tolist())
-probe("16 mfpc_gain q/r huge", lambda: mc.mfpc_gain(1.0, 1.0, 1e308, 1e-308))
+probe("16 estimator_weights(2.9)", lambda: mc.model_free.estimator_weights(2.9, 0.1).u_weights.size)
+probe("16 Ts = 1e-200", lambda: mc.model_free.estimator_weights(10, 1e-200).u_weights[:2].tolist())
+probe("16 mfpc_gain q/r huge", lambda: mc.model_free.mfpc_gain(1.0, 1.0, 1e308, 1e-308))

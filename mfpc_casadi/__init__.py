@@ -1,120 +1,66 @@
 """mfpc_casadi: model-free predictive control, HEOL and model-based MPC on CasADi plants.
 
+The front door holds what the Quickstart and the common workflows need; everything else is in
+the subpackage that owns it, lowest layer first:
+
+- :mod:`~mfpc_casadi.core`: the plant, scenarios, signals, checks, files, the C compiler;
+- :mod:`~mfpc_casadi.model_free`: the ultra-local estimator, the closed-form MFPC, constraints, stability;
+- :mod:`~mfpc_casadi.flatness`: flat outputs and references (HEOL);
+- :mod:`~mfpc_casadi.optimal_control`: collocation and the Kalman filters;
+- :mod:`~mfpc_casadi.controllers`: every controller behind ``reset``/``step``;
+- :mod:`~mfpc_casadi.design`: loop interaction, coupling, automatic tuning of model-free loops;
+- :mod:`~mfpc_casadi.engine`: one run, many runs, results and diagnostics;
+- :mod:`~mfpc_casadi.learning`: data, excitation, grey-box, ARX and neural models;
+- :mod:`~mfpc_casadi.plants`: the paper's plants and their scenarios;
+- :mod:`~mfpc_casadi.comparison`: comparisons at scale, grids, tables, equal-budget tuning;
+- :mod:`~mfpc_casadi.codegen`: generated C and the compiled controller;
+- :mod:`~mfpc_casadi.reproduce`: the experiments and studies of ``mfpc-casadi reproduce``.
+
+A module imports only from its own layer or lower ones (``tests/test_architecture.py``).
+
 Examples
 --------
 >>> import mfpc_casadi as mc
 >>> from mfpc_casadi import plants
 >>> res = mc.simulate(plants.two_tanks(), mc.PI([mc.PILoop("h2", "u", kp=0.5, ti=20.0)]),
 ...                   plants.two_tanks_scenario(duration=20.0))
+>>> mc.learning.fit_arx is not None
+True
 """
 
-# Foundation: plants, scenarios, the closed-loop engine, results.
-from .controllers import PI, ConstantInput, ControlSetup, Controller, ControllerError, Observation, PILoop
-from .plant import Bounds, NonUniqueSteadyStateWarning, NotSteadyStateWarning, Plant, PlantError, Symbols
-from .result import Outcome, Result, SolverHealth
-from .scenario import (InputBias, ParameterStep, Scenario, ScenarioError, Schedule, UnusedDisturbanceWarning,
-                       piecewise_constant)
-from .simulate import BoundExit, IntegrationWarning, SimulationError, simulate, simulate_many
-from .batch import BatchError, simulate_batch
-from .grids import (Axis, disturbance_axis, nominal_scenario, noise_axis, param_axis, scenario_grid, setpoint_axis,
-                    true_plant_axis)
-
-# Model-free core: estimator, closed-form MFPC, iP/MFPC controllers, stability.
-from .estimation import AlgebraicEstimator, EstimatorError, EstimatorWeights, estimate_F, estimator_weights
-from .optimal import (EulerLagrange, OptimalControlError, UltraLocalTrajectory, euler_lagrange, mfpc_closed_form,
-                      mfpc_gain, mfpc_pd_gains, pd_decay_shapes)
-from .controllers import MFPC, IntelligentP, IPLoop, MFPCLoop, ModelFreeLoop, ModelFreeLoops
-from .stability import (LoopStability, StabilityError, UnstableLoopWarning, check_loop, closed_loop_matrix,
-                        settling_time, spectral_radius, stable_gain_range, stable_gain_region)
-
-# Model-free control beyond the paper: constraints inside the optimization, tuning, diagnostics.
-from .constrained import (ConstrainedDesign, ConstrainedPlan, ConstrainedProblemError, ConstrainedUltraLocalQP,
-                          InputConstraints, graded_pieces)
-from .tuning import LoopTuning, ModelFreeTuning, NoiseAssumptionWarning, TuningError, tune_model_free
-from .interaction import CouplingWarning, Interaction, InteractionError, interaction
-from .oscillation import Oscillation, OscillationError, OscillationSettings, OscillationWarning, detect_oscillation
-from .chattering import Chattering, ChatteringError, ChatteringSettings, ChatteringWarning, detect_chattering
-
-# Flatness and HEOL.
-from .flatness import FlatnessError, FlatSystem
-from .trajectories import (BezierTransition, ConstantReference, InputBoundsWarning, NominalTrajectory,
-                           PiecewiseReference, Reference, TrajectoryError, bezier_coefficients, bezier_transition,
-                           nominal_inputs, nominal_trajectory, setpoint_reference)
-from .controllers import HEOL
-
-# Optimal-control references: collocation, NMPC, linear MPC.
-from .collocation import (CollocationNLP, CollocationOCP, CollocationScheme, DirectCollocation, OCPProblem, OCPSolution,
-                          collocation_scheme, solve_ultra_local_ocp)
-from .observers import ExtendedKalmanFilter, SteadyStateKalmanFilter, ekf_update_function
-from .controllers.mpc_common import DisturbanceModel, InfeasibleTargetWarning, MPCError
-from .controllers.mpc_settings import MPCSettings
-from .controllers.linear_mpc import LinearMPC, LinearMPCError, LinearMPCSettings
-from .controllers.nmpc import NMPC, NMPCError, NMPCSettings
-from .controllers.multistage import MultiStageOCP, MultiStageSolution, ScenarioTree, scenario_tree
-from .controllers.rti import CompilationWarning
-
-# Data and learned models.
-from .dataset import DataError, Dataset
-from . import datasets
-from .excitation import (Dithered, Excitation, ExcitationError, PlayedInput, collect, multisine, prbs,
-                         random_steps)
-from .identification import (FitError, FitResult, FitWarning, Validation, estimate_initial_state, fit_parameters,
-                             simulate_model, validate_model)
-from .neural import NeuralError, NeuralFit, NeuralStateSpace, Normalization
-from .linear_models import ArxModel, ArxOrderSearch, LinearModelError, arx_order_search, fit_arx, zoh_to_continuous
-
-# Comparisons at scale: many runs, one table.
-from .study import Comparison, StudyError, compare
-from .fingerprints import StoreWarning
-from .controller_tuning import ControllerTuning, tune_controller
-
-# Deployment: generated C for the model-free controllers, run in the loop (issue 13).
-from .codegen import CodegenError, GeneratedC, generate_c, scenario_setup
-from .compiled import CompiledController, CompilerError
+from mfpc_casadi import (codegen, comparison, controllers, core, design, engine, flatness, learning, model_free,
+                         optimal_control, plants)
+from mfpc_casadi.codegen import CompiledController, generate_c
+from mfpc_casadi.comparison import (Comparison, compare, disturbance_axis, noise_axis, param_axis, scenario_grid,
+                                    setpoint_axis, true_plant_axis, tune_controller)
+from mfpc_casadi.controllers import (HEOL, MFPC, NMPC, PI, ConstantInput, ControlSetup, Controller, ControllerError,
+                                     DisturbanceModel, IntelligentP, IPLoop, LinearMPC, LinearMPCSettings,
+                                     MFPCLoop, MPCSettings, NMPCSettings, Observation, PILoop)
+from mfpc_casadi.core import (InputBias, ParameterStep, Plant, PlantError, Scenario, ScenarioError,
+                              piecewise_constant)
+from mfpc_casadi.design import interaction, tune_model_free
+from mfpc_casadi.engine import Outcome, Result, SimulationError, simulate, simulate_batch, simulate_many
+from mfpc_casadi.flatness import FlatSystem
+from mfpc_casadi.learning import Dataset, Excitation, NeuralStateSpace, collect, fit_arx, fit_parameters, prbs
+from mfpc_casadi.model_free import AlgebraicEstimator, InputConstraints, check_loop, mfpc_closed_form
 
 __all__ = [
-    # foundation
-    "Bounds", "Plant", "PlantError", "Symbols", "NotSteadyStateWarning", "NonUniqueSteadyStateWarning",
-    "Scenario", "ScenarioError", "Schedule", "piecewise_constant", "ParameterStep", "InputBias", "UnusedDisturbanceWarning",
-    "simulate", "simulate_many", "SimulationError", "IntegrationWarning", "BoundExit", "Result", "Outcome", "SolverHealth",
-    "simulate_batch", "BatchError",
+    # a plant, a scenario, a run
+    "Plant", "PlantError", "Scenario", "ScenarioError", "ParameterStep", "InputBias", "piecewise_constant",
+    "simulate", "simulate_many", "simulate_batch", "Result", "Outcome", "SimulationError",
+    # controllers
     "Controller", "ControlSetup", "Observation", "ControllerError", "PI", "PILoop", "ConstantInput",
-    # model-free core
-    "AlgebraicEstimator", "EstimatorError", "EstimatorWeights", "estimate_F", "estimator_weights",
-    "mfpc_closed_form", "mfpc_gain", "UltraLocalTrajectory", "OptimalControlError",
-    "euler_lagrange", "EulerLagrange", "IntelligentP", "IPLoop", "MFPC", "MFPCLoop", "ModelFreeLoop", "ModelFreeLoops",
-    "LoopStability", "StabilityError", "UnstableLoopWarning", "check_loop", "closed_loop_matrix", "spectral_radius",
-    "stable_gain_range", "stable_gain_region", "settling_time", "mfpc_pd_gains", "pd_decay_shapes",
-    # model-free control beyond the paper
-    "InputConstraints", "ConstrainedDesign", "ConstrainedUltraLocalQP", "ConstrainedPlan", "ConstrainedProblemError",
-    "graded_pieces",
-    "tune_model_free", "ModelFreeTuning", "LoopTuning", "TuningError", "NoiseAssumptionWarning",
-    "interaction", "Interaction", "InteractionError", "CouplingWarning",
-    "detect_oscillation", "Oscillation", "OscillationSettings", "OscillationError", "OscillationWarning",
-    "detect_chattering", "Chattering", "ChatteringSettings", "ChatteringError", "ChatteringWarning",
-    # flatness and HEOL
-    "FlatSystem", "FlatnessError", "HEOL", "bezier_transition", "bezier_coefficients", "BezierTransition",
-    "Reference", "ConstantReference", "PiecewiseReference", "setpoint_reference", "nominal_trajectory", "nominal_inputs",
-    "NominalTrajectory", "TrajectoryError", "InputBoundsWarning",
-    # optimal-control references
-    "MPCSettings", "MPCError", "DisturbanceModel", "InfeasibleTargetWarning",
-    "LinearMPC", "LinearMPCSettings", "LinearMPCError",
-    "OCPProblem", "DirectCollocation", "CollocationNLP", "CollocationOCP", "CollocationScheme", "OCPSolution",
-    "collocation_scheme", "solve_ultra_local_ocp", "ExtendedKalmanFilter", "SteadyStateKalmanFilter",
-    "ekf_update_function",
-    "NMPC", "NMPCSettings", "NMPCError", "CompilationWarning", "MultiStageOCP", "MultiStageSolution",
-    "ScenarioTree", "scenario_tree",
+    "IntelligentP", "IPLoop", "MFPC", "MFPCLoop", "HEOL", "NMPC", "NMPCSettings", "LinearMPC",
+    "LinearMPCSettings", "MPCSettings", "DisturbanceModel",
+    # model-free control: the law, its estimator, its design
+    "AlgebraicEstimator", "mfpc_closed_form", "InputConstraints", "check_loop", "tune_model_free", "interaction",
+    "FlatSystem",
     # data and learned models
-    "Dataset", "DataError", "datasets", "Excitation", "ExcitationError", "random_steps", "prbs", "multisine",
-    "collect", "PlayedInput", "Dithered", "ArxModel", "ArxOrderSearch", "LinearModelError", "fit_arx",
-    "arx_order_search", "zoh_to_continuous", "fit_parameters", "FitResult", "FitError", "FitWarning", "Validation",
-    "estimate_initial_state", "simulate_model", "validate_model", "NeuralStateSpace", "NeuralFit", "Normalization",
-    "NeuralError",
+    "Dataset", "Excitation", "prbs", "collect", "fit_parameters", "fit_arx", "NeuralStateSpace",
     # comparisons at scale
-    "compare", "Comparison", "StudyError", "StoreWarning", "scenario_grid", "Axis", "true_plant_axis", "param_axis",
-    "noise_axis", "disturbance_axis", "setpoint_axis", "nominal_scenario",
-    "tune_controller", "ControllerTuning",
+    "compare", "Comparison", "scenario_grid", "true_plant_axis", "param_axis", "noise_axis", "disturbance_axis",
+    "setpoint_axis", "tune_controller",
     # deployment
-    "generate_c", "scenario_setup", "GeneratedC", "CodegenError", "CompiledController", "CompilerError",
+    "generate_c", "CompiledController",
 ]
-__version__ = "0.2.0"
+__version__ = "0.3.0"

@@ -5,7 +5,7 @@ options (an unwritable ``--out`` is found before anything is computed), ``mfpc-c
 interrupted`` with exit code 130 on Ctrl-C (while parsing the arguments too; during the imports
 the launcher :mod:`mfpc_casadi_cli` says it), ``mfpc-casadi: cannot write PATH: No space left on
 device`` with exit code 2 on a full disk. Output closed early (``... --json | head -n 1``) ends
-the command quietly with exit code 1. Every file is written atomically (:mod:`mfpc_casadi.files`).
+the command quietly with exit code 1. Every file is written atomically (:mod:`mfpc_casadi.core.files`).
 
 ``reproduce`` keeps ``manifest.json`` in its output folder: what ran, the status and the files of
 each experiment, start and end times (UTC), seed and versions, and ``"complete"``. It is rewritten
@@ -14,10 +14,10 @@ tables were written. A new ``reproduce`` first deletes the files the previous ma
 no others), and the hidden temporary files a killed run left there, so old results never stay
 next to a new summary. An experiment that raises is recorded as ``"failed"`` with its error,
 reported in one line, and the others still run (exit code 1); a full disk stops the run.
-After the experiments it runs the robustness studies (:mod:`mfpc_casadi.studies`; listed under
+After the experiments it runs the robustness studies (:mod:`mfpc_casadi.reproduce.robustness`; listed under
 ``"studies"`` in the manifest) at a reduced size, or at full size with ``--full``; ``--seeds N``
 sets their number of noise seeds and ``--workers N`` / ``--scheduler ADDRESS`` where their runs go.
-Last come the identification studies (:mod:`mfpc_casadi.identification_studies`; under
+Last come the identification studies (:mod:`mfpc_casadi.reproduce.identification`; under
 ``"identifications"``): models fitted to data, scored free-run; ``run NAME`` runs one of them.
 
 ``compare PLANT`` runs the registered experiments of a built-in plant (``cstr``, ``two_tanks``),
@@ -29,7 +29,7 @@ one run each, and writes ``compare-PLANT.csv/.md``. ``compare path/to/study.py[:
 in ``--out`` (default ``results/<study name>``) and prints a compact Markdown summary per
 controller and scenario: runs, diverged, failed, each output's median IAE, each input's
 chattering count (where the metrics flag it) and median total variation, the median controller
-step (:func:`~mfpc_casadi.summary.compact_summary`; ``compare PLANT`` prints the same columns
+step (:func:`~mfpc_casadi.comparison.tables.compact_summary`; ``compare PLANT`` prints the same columns
 per experiment). ``--columns h2.final_abs_error,...`` adds columns, ``--columns all`` prints
 every one (the saved tables always have them all); ``--json`` prints the whole summary as JSON,
 with no progress bar. A study that cannot be loaded, a function that does not
@@ -69,10 +69,12 @@ from typing import Callable
 
 import numpy as np
 
-from . import experiments, identification_studies, studies
-from .files import atomic_path, atomic_write_text, remove_stale_temporaries
-from .grids import nominal_scenario
-from .summary import compact_rows, compact_summary, markdown_table, write_summary
+from mfpc_casadi.comparison.grids import nominal_scenario
+from mfpc_casadi.comparison.tables import compact_rows, compact_summary, markdown_table, write_summary
+from mfpc_casadi.core.files import atomic_path, atomic_write_text, remove_stale_temporaries
+from mfpc_casadi.reproduce import experiments
+from mfpc_casadi.reproduce import identification as identification_studies
+from mfpc_casadi.reproduce import robustness as studies
 
 MANIFEST = "manifest.json"
 
@@ -250,7 +252,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.name in studies.names():
         function = args.name.replace("-", "_")
         raise UsageError(f"{args.name} is a robustness study: `mfpc-casadi reproduce` runs it (--full for the "
-                         f"whole grid), `mfpc-casadi compare mfpc_casadi.studies:{function}` runs its grid")
+                         f"whole grid), `mfpc-casadi compare mfpc_casadi.reproduce.robustness:{function}` runs its grid")
     if args.name in identification_studies.names():
         paths = _run_identification(args.name, _writable_out(args.out))
         print(f"{args.name}: wrote {', '.join(str(p) for p in paths)}")
@@ -416,7 +418,7 @@ def _load_study(target: _StudyTarget):
 
 def _scenario_items(scenarios) -> list:
     """``[(name, Scenario), ...]`` of what compare takes (a Scenario, a mapping, pairs)."""
-    from .scenario import Scenario
+    from mfpc_casadi.core.scenario import Scenario
 
     if isinstance(scenarios, Scenario):
         return [(scenarios.name or "scenario", scenarios)]
@@ -506,8 +508,8 @@ def _upload_study_file(client, target: _StudyTarget) -> None:
 
 def _compare_study(args: argparse.Namespace, target: _StudyTarget) -> int:
     """``compare path/to/study.py[:function]`` / ``package.module[:function]``: mc.compare and save."""
-    from .interaction import CouplingWarning
-    from .study import StudyError, compare
+    from mfpc_casadi.comparison.compare import StudyError, compare
+    from mfpc_casadi.design.interaction import CouplingWarning
 
     _need_distributed(args)
     out = _writable_out(args.out or Path("results") / target.name)
@@ -578,7 +580,7 @@ class _Manifest:
 
         import casadi
 
-        from . import __version__
+        from mfpc_casadi import __version__
 
         self.out = out
         self.data = {
@@ -829,7 +831,8 @@ def _state_size(generated) -> str:
     saying why not without a compiler: the files are still useful, the size is this machine's)."""
     import ctypes
 
-    from .compiled import CompilerError, build_library
+    from mfpc_casadi.codegen.compiled import build_library
+    from mfpc_casadi.core.compiler import CompilerError
 
     try:
         library = ctypes.CDLL(build_library(generated))
@@ -841,8 +844,8 @@ def _state_size(generated) -> str:
 
 
 def _codegen(args: argparse.Namespace) -> int:
-    from .codegen import CodegenError, describe, generate_c, scenario_setup
-    from .controllers.heol import HEOL
+    from mfpc_casadi.codegen.model_free import CodegenError, describe, generate_c, scenario_setup
+    from mfpc_casadi.controllers.heol import HEOL
 
     if args.experiment in studies.names() or args.experiment in identification_studies.names():
         raise UsageError(f"{args.experiment} is a study, not an experiment: codegen takes an experiment with an "

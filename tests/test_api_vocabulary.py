@@ -1,13 +1,13 @@
 """Guards that keep the public API to one vocabulary (after python-control's kwargs_test.py and
 docstrings_test.py).
 
-For every public callable in ``mfpc_casadi.__all__`` (functions and classes, whose constructor
-parameters count):
+For every public callable of the package (the front door's ``__all__`` and every subpackage's;
+functions and classes, whose constructor parameters count):
 
 (a) every parameter is documented in the numpydoc ``Parameters`` section (for a class: its
     ``Parameters`` or ``Attributes`` section);
 (b) no parameter uses a retired name for a concept the glossary names
-    (:data:`mfpc_casadi.glossary.RETIRED`);
+    (:data:`mfpc_casadi.core.glossary.RETIRED`);
 (c) a callable that takes ``**kwargs`` rejects an unknown keyword with a clear error (each has a
     check in ``KWARGS_CHECKS``).
 """
@@ -19,7 +19,8 @@ import pytest
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants
-from mfpc_casadi.glossary import GLOSSARY, RETIRED
+from mfpc_casadi.core.glossary import GLOSSARY, RETIRED
+from tests.public_api import public_names
 
 #: Parameters allowed to keep a retired name, with the reason.
 ALLOWED = {
@@ -31,8 +32,7 @@ ALLOWED = {
 def public_callables():
     """``(qualified name, object, docstring owner)`` for every public callable of the package."""
     out = []
-    for name in mc.__all__:
-        obj = getattr(mc, name)
+    for name, obj in public_names().items():
         if inspect.isclass(obj):
             if issubclass(obj, BaseException) or getattr(obj, "_is_protocol", False):
                 continue  # exceptions and typing.Protocol classes take no settings

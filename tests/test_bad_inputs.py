@@ -38,15 +38,15 @@ def test_a_setpoint_that_is_not_a_schedule_is_named(value, match):
 
 
 def test_a_disturbance_after_the_end_of_the_run_warns_and_one_before_does_not():
-    with pytest.warns(mc.UnusedDisturbanceWarning, match=r"t = 20, not before the run's end \(duration 10\)"):
+    with pytest.warns(mc.core.UnusedDisturbanceWarning, match=r"t = 20, not before the run's end \(duration 10\)"):
         base(disturbances=[mc.InputBias("u", 20.0, 0.1)])
-    with pytest.warns(mc.UnusedDisturbanceWarning, match="t = 10,"):  # at the end: acts on no step either
+    with pytest.warns(mc.core.UnusedDisturbanceWarning, match="t = 10,"):  # at the end: acts on no step either
         base(disturbances=[mc.InputBias("u", 10.0, 0.1)])
     with warnings.catch_warnings():
-        warnings.simplefilter("error", mc.UnusedDisturbanceWarning)
+        warnings.simplefilter("error", mc.core.UnusedDisturbanceWarning)
         base(disturbances=[mc.InputBias("u", 9.9, 0.1)])
         plants.cstr_scenario()  # the paper's F0 step at t = 10 of 50 min
-    with pytest.warns(mc.UnusedDisturbanceWarning, match="ParameterStep"):  # a shorter run of it: said, not refused
+    with pytest.warns(mc.core.UnusedDisturbanceWarning, match="ParameterStep"):  # a shorter run of it: said, not refused
         plants.cstr_scenario(duration=5.0)
 
 

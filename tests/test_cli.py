@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from mfpc_casadi import experiments
 from mfpc_casadi.cli import main
+from mfpc_casadi.reproduce import experiments
 
 
 def test_list_shows_the_registered_experiments(capsys):

@@ -8,9 +8,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from cli_helpers import one_error_line as _one_error_line
-from cli_helpers import run_cli as _code
 from mfpc_casadi.cli import main
+from tests.cli_helpers import one_error_line as _one_error_line
+from tests.cli_helpers import run_cli as _code
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -90,7 +90,7 @@ def test_the_same_table_with_worker_processes(tiny, tmp_path, capsys):
 
 
 def test_a_store_resumes_and_runs_nothing_again(tiny, tmp_path, monkeypatch, capsys):
-    import mfpc_casadi.study as study
+    import mfpc_casadi.comparison.compare as study
 
     store = tmp_path / "store"
     assert main(["compare", str(tiny), "--store", str(store), "--out", str(tmp_path / "a")]) == 0

@@ -15,12 +15,11 @@ import pytest
 from matplotlib.figure import Figure
 
 import mfpc_casadi
-from mfpc_casadi import experiments, identification_studies, studies
-from cli_helpers import one_error_line as _one_error_line
-from cli_helpers import run_cli as _code
 from mfpc_casadi.cli import main
-from mfpc_casadi.files import atomic_path, atomic_write_bytes, atomic_write_text
-
+from mfpc_casadi.core.files import atomic_path, atomic_write_bytes, atomic_write_text
+from mfpc_casadi.reproduce import experiments, identification, robustness
+from tests.cli_helpers import one_error_line as _one_error_line
+from tests.cli_helpers import run_cli as _code
 
 # ---------------------------------------------------------------------------- atomic helpers
 
@@ -105,8 +104,8 @@ def registry(monkeypatch, base_results):
             raise experiments.UnknownExperimentError(f"no experiments for plant {plant!r}")
         return found
 
-    monkeypatch.setattr(studies, "names", lambda: [])  # the robustness studies: tests/test_studies.py
-    monkeypatch.setattr(identification_studies, "names", lambda: [])  # tests/test_identification_studies.py
+    monkeypatch.setattr(robustness, "names", lambda: [])  # the robustness studies: tests/test_studies.py
+    monkeypatch.setattr(identification, "names", lambda: [])  # tests/test_identification_studies.py
     monkeypatch.setattr(experiments, "names", lambda: sorted(reg))
     monkeypatch.setattr(experiments, "get", get)
     monkeypatch.setattr(experiments, "for_plant", for_plant)
@@ -296,7 +295,7 @@ def test_reproduce_removes_the_temporary_files_a_killed_run_left(tmp_path, regis
 
 
 def test_remove_stale_temporaries_matches_the_names_atomic_path_gives(tmp_path, monkeypatch):
-    from mfpc_casadi.files import remove_stale_temporaries
+    from mfpc_casadi.core.files import remove_stale_temporaries
 
     kept = []
     for target in ("fig.png", "manifest.json", "Makefile", "archive.tar.gz"):
@@ -448,7 +447,7 @@ def test_a_multi_line_error_is_reported_on_one_line(tmp_path, registry, capsys):
 def test_write_summary_interrupted_keeps_the_previous_table(tmp_path, monkeypatch):
     import csv
 
-    from mfpc_casadi.summary import write_summary
+    from mfpc_casadi.comparison.tables import write_summary
 
     write_summary([{"experiment": "old", "iae": 1.0}], tmp_path)
     before = (tmp_path / "summary.csv").read_text()

@@ -4,13 +4,14 @@ import numpy as np
 import pytest
 
 import mfpc_casadi as mc
-from mfpc_casadi import plants, signals
+from mfpc_casadi import plants
+from mfpc_casadi.core import signals
 
 #: h2 from 3 to 5 m: a 50-s quintic Bézier transition (two_tanks-heol's) starting at 100 s, once the
 #: perturbed plant (nabla = 0.2, started at the nominal steady state) has settled; s = 2 >= h2's
 #: relative degree
 SCHEDULE = [(0.0, 3.0), (100.0, 5.0)]
-REFERENCE = mc.setpoint_reference(SCHEDULE, transition=50.0, smoothness=2)
+REFERENCE = mc.flatness.setpoint_reference(SCHEDULE, transition=50.0, smoothness=2)
 
 
 def scenario():

@@ -14,13 +14,13 @@ import pytest
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants
+from mfpc_casadi.comparison.tables import summary_rows
 from mfpc_casadi.controllers.mpc_common import InfeasibleTargetWarning
-from mfpc_casadi.experiments.heol import TANKS_HEOL_GAIN, TANKS_HEOL_WINDOW
-from mfpc_casadi.experiments.lmpc import tanks_lmpc
-from mfpc_casadi.experiments.mfpc import TANKS_MFPC_LOOPS
-from mfpc_casadi.experiments.nmpc import CSTR_NMPC, TANKS_CONTROL_PERIOD, TANKS_NMPC
-from mfpc_casadi.simulate import IntegrationWarning
-from mfpc_casadi.summary import summary_rows
+from mfpc_casadi.engine.simulate import IntegrationWarning
+from mfpc_casadi.reproduce.experiments.heol import TANKS_HEOL_GAIN, TANKS_HEOL_WINDOW
+from mfpc_casadi.reproduce.experiments.lmpc import tanks_lmpc
+from mfpc_casadi.reproduce.experiments.mfpc import TANKS_MFPC_LOOPS
+from mfpc_casadi.reproduce.experiments.nmpc import CSTR_NMPC, TANKS_CONTROL_PERIOD, TANKS_NMPC
 
 
 def tanks_pi():
@@ -357,7 +357,7 @@ def test_plots_have_units_bounds_events_and_mark_a_divergence():
 # ---------------------------------------------------------------- 8. wrong sign of alpha
 def test_a_loop_with_the_wrong_sign_warns_and_ends_as_diverged():
     wrong = mc.MFPC([mc.MFPCLoop("h2", "u", alpha=-5.0, horizon=5.0, window=3.0, q=1e-4)])
-    with pytest.warns(mc.UnstableLoopWarning, match=r"alpha = -5 has the opposite sign .* dh2''/du = 0\.2"):
+    with pytest.warns(mc.model_free.UnstableLoopWarning, match=r"alpha = -5 has the opposite sign .* dh2''/du = 0\.2"):
         res = mc.simulate(plants.two_tanks(), wrong, plants.two_tanks_scenario())
     assert res.outcome.diverged and ("h1" in res.outcome.reason or "h2" in res.outcome.reason)
     assert np.nanmax(res.x) <= 20.0 + 5.0  # stopped once a level left 0..10 m by more than 10 m

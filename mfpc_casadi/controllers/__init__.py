@@ -1,17 +1,24 @@
-"""Controllers behind one protocol (:class:`~mfpc_casadi.controllers.base.Controller`)."""
+"""Every controller behind one protocol (:class:`~mfpc_casadi.controllers.base.Controller`:
+``reset(ControlSetup)`` then ``step(Observation)``): PI, the model-free iP and MFPC, HEOL, NMPC
+(IPOPT, real-time iteration, multi-stage), linear MPC, and the control-period wrapper.
+"""
 
-from .base import ControlSetup, Controller, ControllerError, Observation
-from .pi import PI, ConstantInput, PILoop
-from .ip import IntelligentP, IPLoop
-from .mfpc import MFPC, MFPCLoop
-from .model_free import ModelFreeLoop, ModelFreeLoops
-from .heol import HEOL
-from .mpc_common import DisturbanceModel, MPCError
-from .mpc_settings import MPCSettings
-from .linear_mpc import LinearMPC, LinearMPCError, LinearMPCSettings
-from .nmpc import NMPC, NMPCError, NMPCSettings
+from mfpc_casadi.controllers.base import BatchError, Controller, ControllerError, ControlSetup, Observation
+from mfpc_casadi.controllers.control_period import ControlPeriod
+from mfpc_casadi.controllers.heol import HEOL
+from mfpc_casadi.controllers.ip import IntelligentP, IPLoop
+from mfpc_casadi.controllers.linear_mpc import LinearMPC, LinearMPCError, LinearMPCSettings
+from mfpc_casadi.controllers.mfpc import MFPC, MFPCLoop
+from mfpc_casadi.controllers.model_free import LoopEstimators, UltraLocalLoop
+from mfpc_casadi.controllers.mpc_common import DisturbanceModel, InfeasibleTargetWarning, MPCError
+from mfpc_casadi.controllers.mpc_settings import MPCSettings
+from mfpc_casadi.controllers.multistage import MultiStageOCP, MultiStageSolution, ScenarioTree, scenario_tree
+from mfpc_casadi.controllers.nmpc import NMPC, NMPCError, NMPCSettings
+from mfpc_casadi.controllers.pi import PI, ConstantInput, PILoop
+from mfpc_casadi.controllers.rti import CompilationWarning
 
 __all__ = ["ControlSetup", "Controller", "ControllerError", "Observation", "PI", "ConstantInput", "PILoop",
-           "IntelligentP", "IPLoop", "MFPC", "MFPCLoop", "ModelFreeLoop", "ModelFreeLoops", "HEOL",
+           "IntelligentP", "IPLoop", "MFPC", "MFPCLoop", "UltraLocalLoop", "LoopEstimators", "HEOL", "ControlPeriod",
            "MPCSettings", "MPCError", "DisturbanceModel", "LinearMPC", "LinearMPCSettings", "LinearMPCError",
-           "NMPC", "NMPCSettings", "NMPCError"]
+           "NMPC", "NMPCSettings", "NMPCError", "MultiStageOCP", "MultiStageSolution", "ScenarioTree",
+           "scenario_tree", "CompilationWarning", "InfeasibleTargetWarning", "BatchError"]

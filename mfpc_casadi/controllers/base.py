@@ -10,7 +10,7 @@ see the saturated value (anti-windup by construction).
 A new controller subclasses :class:`Controller` and implements ``_reset`` and ``step``; see
 :mod:`mfpc_casadi.controllers.pi` for a complete small example.
 
-Batches. :func:`~mfpc_casadi.batch.simulate_batch` runs ``B`` closed loops in one pass. A
+Batches. :func:`~mfpc_casadi.engine.batch.simulate_batch` runs ``B`` closed loops in one pass. A
 controller class that can take part implements the classmethod ``batched(controllers)``, next to
 its per-run code and sharing its maths: it takes the ``B`` per-run controllers (each reset for its
 own run, so every check and warning of a run happens as in ``simulate``) and returns a
@@ -27,8 +27,8 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from ..limits import plausible_range, screen_measurements
-from ..plant import Plant
+from mfpc_casadi.core.limits import plausible_range, screen_measurements
+from mfpc_casadi.core.plant import Plant
 
 
 class ControllerError(ValueError):
@@ -36,7 +36,7 @@ class ControllerError(ValueError):
 
 
 class BatchError(ControllerError):
-    """A controller cannot run in a batch (:func:`~mfpc_casadi.batch.simulate_batch`)."""
+    """A controller cannot run in a batch (:func:`~mfpc_casadi.engine.batch.simulate_batch`)."""
 
 
 @dataclass(frozen=True)
@@ -139,7 +139,7 @@ class Controller:
         of 0..10 m read as 1e6) is a sensor fault, not information: estimating controllers
         call this first and treat it like a dropout. ``self.dropouts`` counts the NaN
         measurements per output so far (faults and missing samples); see
-        :func:`~mfpc_casadi.limits.screen_measurements`.
+        :func:`~mfpc_casadi.core.limits.screen_measurements`.
         """
         lo, hi = self._plausible_y
         y = obs.y

@@ -9,13 +9,13 @@ mean to second order); the correction of each loop acts on the *homeostat*
 with the intelligent-proportional law ``du = -(F_est + K dy) / alpha(t)``, which gives
 ``(d/dt + K) dy = 0`` when ``F_est = F``. ``alpha`` is the homeostat coefficient of the tangent
 linear system (the decoupling matrix's diagonal, or the user's override in the
-:class:`~mfpc_casadi.flatness.FlatSystem`), evaluated along the reference (time-varying) or held
+:class:`~mfpc_casadi.flatness.flat_system.FlatSystem`), evaluated along the reference (time-varying) or held
 constant. ``F`` is estimated from ``(dy, du)`` by the algebraic estimator of each loop, fed with
 the *applied* (saturated) ``du = u_applied - u*``.
 
 A time-varying ``alpha`` enters the estimator (paper Eq. (11)) as the product ``alpha(t) du(t)``:
 the FIR filter's input part is a dot product with the past ``alpha du`` values, so each loop's
-:class:`~mfpc_casadi.estimation.AlgebraicEstimator` runs with ``alpha = 1`` and is fed
+:class:`~mfpc_casadi.model_free.estimation.AlgebraicEstimator` runs with ``alpha = 1`` and is fed
 ``alpha(t_j) du_j``.
 """
 
@@ -27,13 +27,15 @@ from typing import Mapping
 
 import numpy as np
 
-from .. import signals
-from ..checks import check_alpha, per_name
-from ..flatness import FlatSystem
-from ..trajectories import PiecewiseReference, as_reference, nominal_trajectory
-from .base import BatchController, BatchObservation, ControlSetup, Controller, ControllerError, Observation
-from .ip import ip_law
-from .model_free import STARTUP_POLICIES, BatchModelFreeLoops, ModelFreeLoop, ModelFreeLoops, same_across_runs
+from mfpc_casadi.controllers.base import (BatchController, BatchObservation, Controller, ControllerError, ControlSetup,
+                                          Observation)
+from mfpc_casadi.controllers.ip import ip_law
+from mfpc_casadi.controllers.model_free import (STARTUP_POLICIES, BatchLoopEstimators, LoopEstimators, UltraLocalLoop,
+                                                same_across_runs)
+from mfpc_casadi.core import signals
+from mfpc_casadi.core.checks import check_alpha, per_name
+from mfpc_casadi.flatness.flat_system import FlatSystem
+from mfpc_casadi.flatness.trajectories import PiecewiseReference, as_reference, nominal_trajectory
 
 #: Samples of nominal trajectory computed at a time (one batched flat-map evaluation).
 CHUNK_SAMPLES = 500
@@ -61,8 +63,8 @@ class HEOL(Controller):
         Estimator window ``T`` per loop, a whole multiple (>= 2) of the sample time.
     references : mapping, optional
         ``{output: Reference}`` for every flat output
-        (:class:`~mfpc_casadi.trajectories.Reference`, e.g.
-        :func:`~mfpc_casadi.trajectories.setpoint_reference`; a number is a constant), each at least
+        (:class:`~mfpc_casadi.flatness.trajectories.Reference`, e.g.
+        :func:`~mfpc_casadi.flatness.trajectories.setpoint_reference`; a number is a constant), each at least
         as smooth as the output's relative degree. Default: built online from the scenario's
         set-points, a Bézier transition of ``transition`` starting at each step change
         (piecewise-constant set-points).
@@ -75,7 +77,7 @@ class HEOL(Controller):
         ``"reference"``: ``alpha(t)`` along the reference (from the flat system, including its
         user override); ``"initial"``: that value at the start, held; numbers: constants.
     startup : {"steady", "wait"}
-        Estimator start-up (see :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`);
+        Estimator start-up (see :class:`~mfpc_casadi.controllers.model_free.UltraLocalLoop`);
         without an estimate the controller applies ``u*``.
     update : {"play", "hold"}
         Between control instants: ``"play"`` applies ``u*(t) + du`` with ``du`` held from the last
@@ -122,7 +124,7 @@ class HEOL(Controller):
         self.alpha_mode, self._alpha_const = self._checked_alpha(alpha)
         self.guess = dict(guess) if guess else None
         # alpha = 1 in the estimators: they are fed alpha(t) du (see the module docstring).
-        self.loops = ModelFreeLoops([ModelFreeLoop(o, u, 1.0, self.windows[o], startup) for o, u in zip(outs, flat.inputs)])
+        self.loops = LoopEstimators([UltraLocalLoop(o, u, 1.0, self.windows[o], startup) for o, u in zip(outs, flat.inputs)])
 
     def _checked_references(self, references: Mapping) -> dict:
         outs = self.flat.outputs
@@ -174,7 +176,7 @@ class HEOL(Controller):
         self._ustar_prev = self._alpha_prev = None
         if self.alpha_mode == "initial":  # the value at *this* run's start (not a previous run's)
             self._alpha_const = None
-        self._signal_names = [(signals.reference(o), signals.alpha(o), signals.estimate_F(o), signals.missing(o))
+        self._signal_names = [(signals.reference(o), signals.alpha(o), signals.F_estimate(o), signals.missing(o))
                               for o in flat.outputs]
         self._missing_names = [names[3] for names in self._signal_names]
         self._nominal_names = [signals.nominal(u) for u in model.input_names]
@@ -283,7 +285,7 @@ class HEOL(Controller):
         ----------
         controllers : sequence of HEOL
             One per run, with the same flat outputs, windows, start-up and ``update`` (gains may
-            differ). Runs whose controllers share one :class:`~mfpc_casadi.flatness.FlatSystem`
+            differ). Runs whose controllers share one :class:`~mfpc_casadi.flatness.flat_system.FlatSystem`
             and settings and see the same set-points share one nominal trajectory.
         """
         return BatchHEOL(controllers)
@@ -312,7 +314,7 @@ class BatchHEOL(BatchController):
                                     c.startup, c.update))
         first = controllers[0]
         self.update = first.update
-        self.loops = BatchModelFreeLoops([c.loops for c in controllers])
+        self.loops = BatchLoopEstimators([c.loops for c in controllers])
         self._out_idx, self._in_idx = first._out_idx, first._in_idx
         self._gain = np.array([c._gain for c in controllers], dtype=float)
         self._du = np.array([c._du for c in controllers], dtype=float)

@@ -7,7 +7,7 @@ an output of relative degree 2) the loop is an intelligent PD:
 ``u = -(F_est - d2y*/dt2 + K_P e + K_D de/dt) / alpha`` with ``de/dt = dy_est/dt - dy*/dt`` from
 the same estimator, so that ``e'' + K_D e' + K_P e = 0`` on the ultra-local model (``K_P = mu^2``,
 ``K_D = sqrt(2) mu``: both roots at ``mu (-1 +- i) / sqrt(2)``, the infinite-horizon MFPC's). ``y*`` is the scenario's set-point (``dy*/dt = 0``) or a smooth
-:class:`~mfpc_casadi.trajectories.Reference` (``y*`` and ``dy*/dt`` from ``derivatives(t, 1)``).
+:class:`~mfpc_casadi.flatness.trajectories.Reference` (``y*`` and ``dy*/dt`` from ``derivatives(t, 1)``).
 The estimator is fed the input *actually applied* (after saturation), so a saturated loop does
 not wind up: ``F_est`` absorbs what the input could not do.
 """
@@ -19,9 +19,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..checks import positive
-from .base import BatchObservation, ControlSetup, ControllerError, Observation
-from .model_free import BatchModelFreeController, ModelFreeController, ModelFreeLoop
+from mfpc_casadi.controllers.base import BatchObservation, ControllerError, ControlSetup, Observation
+from mfpc_casadi.controllers.model_free import BatchModelFreeController, ModelFreeController, UltraLocalLoop
+from mfpc_casadi.core.checks import positive
 
 
 def ip_law(F, gain, error, alpha, slope=None, derivative_gain=None, error_rate=None):
@@ -64,8 +64,8 @@ def ip_law(F, gain, error, alpha, slope=None, derivative_gain=None, error_rate=N
 
 
 @dataclass(frozen=True, kw_only=True)
-class IPLoop(ModelFreeLoop):
-    """One iP loop: the settings of :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`
+class IPLoop(UltraLocalLoop):
+    """One iP loop: the settings of :class:`~mfpc_casadi.controllers.model_free.UltraLocalLoop`
     (``output``, ``input``, ``alpha``, ``window``, ``startup``) plus its gain.
 
     Parameters
@@ -79,7 +79,7 @@ class IPLoop(ModelFreeLoop):
     window : float
         Estimator window ``T``, a whole multiple (>= 2) of the sample time.
     startup : {"wait", "steady"}
-        Estimator start-up (see :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`).
+        Estimator start-up (see :class:`~mfpc_casadi.controllers.model_free.UltraLocalLoop`).
     order : {1, 2}
         Order of the ultra-local model (2: an iPD on ``d2y/dt2 = F + alpha u``). Default: 1.
     gain : float
@@ -88,7 +88,7 @@ class IPLoop(ModelFreeLoop):
     derivative_gain : float, optional
         ``K_D > 0`` of an order-2 loop (1 / time unit), required there and refused for order 1;
         ``K_P = mu^2, K_D = sqrt(2) mu`` puts both closed-loop roots at ``mu (-1 +- i)/sqrt(2)``
-        (:func:`~mfpc_casadi.tuning.tune_model_free` chooses ``mu``).
+        (:func:`~mfpc_casadi.design.tuning.tune_model_free` chooses ``mu``).
     """
 
     gain: float
@@ -119,12 +119,12 @@ class IntelligentP(ModelFreeController):
     loops : sequence of IPLoop
         One loop per output/input pair.
     references : mapping, optional
-        ``{output: Reference}`` (:class:`~mfpc_casadi.trajectories.Reference`, e.g.
-        :func:`~mfpc_casadi.trajectories.setpoint_reference`; a number is a constant) for loops
+        ``{output: Reference}`` (:class:`~mfpc_casadi.flatness.trajectories.Reference`, e.g.
+        :func:`~mfpc_casadi.flatness.trajectories.setpoint_reference`; a number is a constant) for loops
         tracking a smooth reference: ``y*`` and ``dy*/dt`` from ``derivatives(t, 1)``. Other
         loops track the scenario's set-point with ``dy*/dt = 0`` (piecewise-constant set-points).
     check_stability : bool
-        Warn (:class:`~mfpc_casadi.stability.UnstableLoopWarning`) at ``reset`` when a loop is
+        Warn (:class:`~mfpc_casadi.model_free.stability.UnstableLoopWarning`) at ``reset`` when a loop is
         predicted unstable on its ultra-local model with the run's control period.
     alpha_true : mapping, optional
         ``{output: true high-frequency gain}`` for that check, where it is known (e.g. an
@@ -132,7 +132,7 @@ class IntelligentP(ModelFreeController):
 
     Notes
     -----
-    ``<y>_ref`` (:func:`~mfpc_casadi.signals.reference`) logs the ``y*`` of each move.
+    ``<y>_ref`` (:func:`~mfpc_casadi.core.signals.reference`) logs the ``y*`` of each move.
 
     Examples
     --------
@@ -140,7 +140,7 @@ class IntelligentP(ModelFreeController):
     >>> from mfpc_casadi import plants
     >>> ip = mc.IntelligentP([mc.IPLoop("h2", "u", alpha=5.0, gain=0.2, window=3.0)])
     >>> res = mc.simulate(plants.two_tanks(), ip, plants.two_tanks_scenario(duration=20.0))
-    >>> ramp = mc.setpoint_reference([(0.0, 3.0), (10.0, 3.5)], transition=20.0)
+    >>> ramp = mc.flatness.setpoint_reference([(0.0, 3.0), (10.0, 3.5)], transition=20.0)
     >>> ip = mc.IntelligentP([mc.IPLoop("h2", "u", alpha=5.0, gain=0.2, window=3.0)], references={"h2": ramp})
     """
 

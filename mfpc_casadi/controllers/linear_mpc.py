@@ -1,6 +1,6 @@
 """Linearized MPC: the model-based reference built with python-control and a CasADi QP.
 
-The plant is linearized at a steady state (:meth:`~mfpc_casadi.plant.Plant.linearize`),
+The plant is linearized at a steady state (:meth:`~mfpc_casadi.core.plant.Plant.linearize`),
 discretized with a zero-order hold at the control period (``control.c2d``), and controlled by
 a condensed quadratic program solved with CasADi's ``conic`` interface (qpOASES by default),
 built once and re-solved every control period. The terminal weight is by default the discrete
@@ -12,7 +12,7 @@ QP always).
 Offset-free tracking follows Pannocchia & Rawlings (2003): the model is augmented with
 integrating disturbances ``d`` (``x+ = A x + B u + Bd d``, ``y = C x + Cd d``, ``d+ = d``; the
 shared :class:`~mfpc_casadi.DisturbanceModel`), a steady-state Kalman filter (``control.dlqe``;
-:class:`~mfpc_casadi.observers.SteadyStateKalmanFilter`) estimates ``(x, d)``, and a
+:class:`~mfpc_casadi.optimal_control.observers.SteadyStateKalmanFilter`) estimates ``(x, d)``, and a
 steady-state target ``(xs, us)`` is recomputed from the set-points and ``d`` at every step
 (the least-squares one when the exact target lies outside the bounds: Muske & Badgwell 2002).
 With as many disturbances as measured outputs (and the augmented system detectable), the
@@ -34,18 +34,19 @@ from typing import ClassVar, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from .. import signals
-from ..checks import weight_matrix
-from ..conic import QUIET_OPTIONS, silenced_stdout
-from ..observers import SteadyStateKalmanFilter
-from ..plant import Plant
-from ..plugin_options import check_plugin_options
-from .base import ControlSetup, Controller, Observation
-from .mpc_common import (DisturbanceModel, Fallback, LeastSquaresTarget, ModelView, MPCError, TargetMonitor,
-                         check_detectable, check_model_detectable, clear_solve, controlled_indices, knowledge_of, model_view, noise_std,
-                         record_estimates, record_solve, resolve_disturbance_model, target_violation,
-                         tightened_bounds)
-from .mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
+from mfpc_casadi.controllers.base import Controller, ControlSetup, Observation
+from mfpc_casadi.controllers.mpc_common import (DisturbanceModel, Fallback, LeastSquaresTarget, ModelView, MPCError,
+                                                TargetMonitor, check_detectable, check_model_detectable, clear_solve,
+                                                controlled_indices, knowledge_of, model_view, noise_std,
+                                                record_estimates, record_solve, resolve_disturbance_model,
+                                                target_violation, tightened_bounds)
+from mfpc_casadi.controllers.mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
+from mfpc_casadi.core import signals
+from mfpc_casadi.core.checks import weight_matrix
+from mfpc_casadi.core.conic import QUIET_OPTIONS, silenced_stdout
+from mfpc_casadi.core.plant import Plant
+from mfpc_casadi.core.plugin_options import check_plugin_options
+from mfpc_casadi.optimal_control.observers import SteadyStateKalmanFilter
 
 
 class LinearMPCError(MPCError):
@@ -588,7 +589,7 @@ class LinearMPC(Controller):
     operating_point : mapping
         A steady state of the controller's model (the ``model`` setting when given, else the
         scenario's nominal plant): every state and input by name (what
-        :meth:`~mfpc_casadi.plant.Plant.steady_state` returns). Not a steady state → error.
+        :meth:`~mfpc_casadi.core.plant.Plant.steady_state` returns). Not a steady state → error.
     settings : LinearMPCSettings, optional
         Start from these settings (default ``LinearMPCSettings()``).
     **fields

@@ -3,12 +3,12 @@
 Per loop, at each control instant ``t_c``: ``F`` in ``dy/dt = F + alpha u`` is frozen at the
 latest algebraic estimate ``a = F_est(t_c)``, and ``J = int q (y - y_sp)^2 + r u^2`` is minimized
 over the horizon with ``y(t_c) = y`` measured and ``y(t_c + H) = y_sp``
-(:func:`~mfpc_casadi.optimal.mfpc_closed_form`). How the optimum is applied until the next
+(:func:`~mfpc_casadi.model_free.optimal.mfpc_closed_form`). How the optimum is applied until the next
 control instant (``update``):
 
 - ``"hold"``: ``u*(0)`` held for the control period (the paper's scheme). ``u*(0)`` is exactly an
   iP with gain ``K = lambda coth(lambda H)``, so with a control period ``Delta`` the ultra-local
-  loop is stable only for ``K Delta < 2`` (see :mod:`mfpc_casadi.stability`).
+  loop is stable only for ``K Delta < 2`` (see :mod:`mfpc_casadi.model_free.stability`).
 - ``"play"``: ``u*(t)`` played open loop inside the period (sample-averaged: the zero-order-hold
   input that puts ``y`` on ``y*`` at the samples if the model holds).
 - ``"feedback"``: the closed-form feedback ``u = -(a + K (y - y_sp)) / alpha`` recomputed at
@@ -19,7 +19,7 @@ handled: frozen to first order over the horizon. At ``t_c`` the reference is tak
 ``y*(t_c) + dy*/dt(t_c) tau``, and the problem is posed on the error ``e = y - y*``, whose
 ultra-local model is ``de/dt = (a - dy*/dt(t_c)) + alpha u``: minimize ``int q e^2 + r u^2``
 with ``e(H) = 0`` -- the plan ends on the extrapolated reference at ``t_c + H``. Its closed form
-is :func:`~mfpc_casadi.optimal.mfpc_closed_form` with ``y_sp = y*(t_c)`` and
+is :func:`~mfpc_casadi.model_free.optimal.mfpc_closed_form` with ``y_sp = y*(t_c)`` and
 ``a - dy*/dt(t_c)`` for ``a``, so the first move is the iP's, with its feedforward:
 ``u*(0) = -(a - dy*/dt + K (y - y*)) / alpha`` (``"hold"``; ``"feedback"`` takes ``y*`` and
 ``dy*/dt`` at every sample; ``"play"`` plays ``u*`` plus the ramp's ``dy*/dt / alpha``). On the
@@ -33,9 +33,9 @@ after the last final time).
 
 Order 2 (``MFPCLoop(order=2)``, for an output of relative degree 2): ``d2y/dt2 = F + alpha u``
 with ``e(0), de/dt(0)`` from the estimator and ``e(H) = de/dt(H) = 0``
-(:func:`~mfpc_casadi.optimal.mfpc_closed_form` with ``order=2``). The first move is an iPD,
+(:func:`~mfpc_casadi.model_free.optimal.mfpc_closed_form` with ``order=2``). The first move is an iPD,
 ``u*(0) = -(a - d2y*/dt2 + K_P e + K_D de/dt) / alpha`` with ``(K_P, K_D)`` from
-:func:`~mfpc_casadi.optimal.mfpc_pd_gains` (``(mu^2, sqrt(2) mu)`` for ``H = inf``); updates
+:func:`~mfpc_casadi.model_free.optimal.mfpc_pd_gains` (``(mu^2, sqrt(2) mu)`` for ``H = inf``); updates
 ``"hold"`` and ``"feedback"``.
 
 Constraints (``MFPCLoop(constrained=True, rate_limit=...)``, update ``"hold"``): the input bounds
@@ -44,7 +44,7 @@ sampled at the starts of the plan's pieces (the first one control period long, t
 growing to fill the horizon); when it respects the bounds and the rate limit there it is taken
 as the constrained optimum (the problem is convex) and its first move is applied, the same as
 the unconstrained MFPC's. Otherwise the piecewise-constant problem with the bounds is solved
-as a QP built once per loop (:class:`~mfpc_casadi.constrained.ConstrainedUltraLocalQP`) and its
+as a QP built once per loop (:class:`~mfpc_casadi.model_free.constrained.ConstrainedUltraLocalQP`) and its
 first piece applied. A failed QP solve applies the unconstrained move clipped to the bounds and
 to the rate limit's step from the input applied, counted in the run's solver health (a fallback).
 """
@@ -57,15 +57,16 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .. import signals
-from .. import optimal
-from ..constrained import (ConstrainedDesign, ConstrainedProblemError, ConstrainedUltraLocalQP, InputConstraints,
-                           graded_pieces)
-from ..optimal import OptimalControlError, decay_shape, mfpc_closed_form, mfpc_gain
-from ..stability import UPDATE_MODES
-from .base import BatchObservation, ControlSetup, ControllerError, Observation
-from .ip import ip_law
-from .model_free import BatchModelFreeController, ModelFreeController, ModelFreeLoop, order_options, same_across_runs
+from mfpc_casadi.controllers.base import BatchObservation, ControllerError, ControlSetup, Observation
+from mfpc_casadi.controllers.ip import ip_law
+from mfpc_casadi.controllers.model_free import (BatchModelFreeController, ModelFreeController, UltraLocalLoop,
+                                                order_options, same_across_runs)
+from mfpc_casadi.core import signals
+from mfpc_casadi.model_free import optimal
+from mfpc_casadi.model_free.constrained import (ConstrainedDesign, ConstrainedProblemError, ConstrainedUltraLocalQP,
+                                                InputConstraints, graded_pieces)
+from mfpc_casadi.model_free.optimal import OptimalControlError, decay_shape, mfpc_closed_form, mfpc_gain
+from mfpc_casadi.model_free.stability import UPDATE_MODES
 
 HORIZON_MODES = ("receding", "shrinking")
 
@@ -97,8 +98,8 @@ def played_input(y_start, y_end, a, alpha, sample_time: float):
 
 
 @dataclass(frozen=True, kw_only=True)
-class MFPCLoop(ModelFreeLoop):
-    """One MFPC loop: the settings of :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`
+class MFPCLoop(UltraLocalLoop):
+    """One MFPC loop: the settings of :class:`~mfpc_casadi.controllers.model_free.UltraLocalLoop`
     (``output``, ``input``, ``alpha``, ``window``, ``startup``) plus the optimal-control problem.
 
     Parameters
@@ -112,7 +113,7 @@ class MFPCLoop(ModelFreeLoop):
     window : float
         Estimator window ``T``, a whole multiple (>= 2) of the sample time.
     startup : {"wait", "steady"}
-        Estimator start-up (see :class:`~mfpc_casadi.controllers.model_free.ModelFreeLoop`).
+        Estimator start-up (see :class:`~mfpc_casadi.controllers.model_free.UltraLocalLoop`).
     order : {1, 2}
         Order of the ultra-local model (module docstring). Default: 1.
     horizon : float
@@ -133,7 +134,7 @@ class MFPCLoop(ModelFreeLoop):
     n_intervals : int
         With ``constrained``: the pieces of the horizon on which the QP's input is constant,
         >= 2: the first lasts one control period (what is applied), the next ones grow
-        geometrically to fill ``H`` (:func:`~mfpc_casadi.constrained.graded_pieces`; ``H``
+        geometrically to fill ``H`` (:func:`~mfpc_casadi.model_free.constrained.graded_pieces`; ``H``
         / control period pieces of one period when that is fewer). Default: 20 (on the tanks the
         first move is within 2e-3 of a 50-piece plan's, a QP solve about 0.13 ms; see
         ``benchmarks/bench_constrained.py``).
@@ -169,7 +170,7 @@ class MFPCLoop(ModelFreeLoop):
     @property
     def gain(self) -> float:
         """The equivalent iP gain ``K = lambda coth(lambda H)`` of the first optimal move (order 2:
-        ``K_P`` of the iPD, :func:`~mfpc_casadi.optimal.mfpc_pd_gains`)."""
+        ``K_P`` of the iPD, :func:`~mfpc_casadi.model_free.optimal.mfpc_pd_gains`)."""
         if self.order == 2:
             return optimal.mfpc_pd_gains(self.alpha, self.horizon, self.q, self.r)[0]
         return mfpc_gain(self.alpha, self.horizon, self.q, self.r)
@@ -209,7 +210,7 @@ class ConstrainedMove:
         The run's bounds of the loop's input.
     control_period : float
         The first piece of the plan (what is applied before the next move); the others grow
-        geometrically to fill the horizon (:func:`~mfpc_casadi.constrained.graded_pieces`).
+        geometrically to fill the horizon (:func:`~mfpc_casadi.model_free.constrained.graded_pieces`).
     """
 
     def __init__(self, loop: MFPCLoop, lower: float, upper: float, control_period: float):
@@ -291,13 +292,13 @@ class MFPC(ModelFreeController):
         With ``horizon_mode="shrinking"``: the final time(s) ``t_f`` (plant time unit); at ``t`` the
         horizon is ``t_f - t`` for the next ``t_f > t``, never below the loop's ``horizon``.
     references : mapping, optional
-        ``{output: Reference}`` (:class:`~mfpc_casadi.trajectories.Reference`, e.g.
-        :func:`~mfpc_casadi.trajectories.setpoint_reference`; a number is a constant) for loops
+        ``{output: Reference}`` (:class:`~mfpc_casadi.flatness.trajectories.Reference`, e.g.
+        :func:`~mfpc_casadi.flatness.trajectories.setpoint_reference`; a number is a constant) for loops
         tracking a smooth reference ``y*(t)`` (module docstring: the reference is extrapolated
         linearly over the horizon, its slope fed forward). Other loops track the scenario's
         set-point.
     check_stability : bool
-        Warn (:class:`~mfpc_casadi.stability.UnstableLoopWarning`) at ``reset`` when a loop is
+        Warn (:class:`~mfpc_casadi.model_free.stability.UnstableLoopWarning`) at ``reset`` when a loop is
         predicted unstable on its ultra-local model with the run's periods.
     alpha_true : mapping, optional
         ``{output: true high-frequency gain}`` for that check, where it is known (e.g. an
@@ -307,7 +308,7 @@ class MFPC(ModelFreeController):
     -----
     Until every estimator window is full the controller holds ``u0``. A NaN measurement is
     skipped by the estimator (its last estimate is kept); at a control instant with a NaN
-    measurement the input is held. ``<y>_ref`` (:func:`~mfpc_casadi.signals.reference`) logs the
+    measurement the input is held. ``<y>_ref`` (:func:`~mfpc_casadi.core.signals.reference`) logs the
     ``y*`` of each move, ``<y>_plan`` (``"play"``) the planned output.
 
     Examples
@@ -493,8 +494,8 @@ class BatchMFPC(BatchModelFreeController):
 
     The moves are :func:`~mfpc_casadi.controllers.ip.ip_law` (``"hold"``, ``"feedback"``) and
     :func:`played_input` on the plans' ``y*(t) = y_sp + e0 s(t)`` (``"play"``, ``s`` from
-    :func:`~mfpc_casadi.optimal.decay_shape`, the shape of
-    :func:`~mfpc_casadi.optimal.mfpc_closed_form`), per group of rows with the same loop settings.
+    :func:`~mfpc_casadi.model_free.optimal.decay_shape`, the shape of
+    :func:`~mfpc_casadi.model_free.optimal.mfpc_closed_form`), per group of rows with the same loop settings.
 
     Parameters
     ----------

@@ -6,29 +6,29 @@ ultra-local model ``dy/dt = F + alpha u`` (``order=1``) or ``d2y/dt2 = F + alpha
 for order 2, of ``dy/dt``, the derivative term's input). This module
 holds what they all need:
 
-- :class:`ModelFreeLoop` — the settings of one loop (names, ``alpha``, estimator window,
+- :class:`UltraLocalLoop` — the settings of one loop (names, ``alpha``, estimator window,
   ``startup``), validated on construction;
-- :class:`ModelFreeLoops` — given the :class:`~mfpc_casadi.controllers.base.ControlSetup`,
+- :class:`LoopEstimators` — given the :class:`~mfpc_casadi.controllers.base.ControlSetup`,
   resolves the loops' output/input indices, owns one
-  :class:`~mfpc_casadi.estimation.AlgebraicEstimator` per loop, is fed every sample and exposes
+  :class:`~mfpc_casadi.model_free.estimation.AlgebraicEstimator` per loop, is fed every sample and exposes
   the latest ``F`` estimates (``None`` until a loop's window is full);
 - :class:`ModelFreeController` — the base of the iP and the MFPC: their loops, their
-  ``references`` (:class:`~mfpc_casadi.trajectories.Reference`), the set-point check and the
+  ``references`` (:class:`~mfpc_casadi.flatness.trajectories.Reference`), the set-point check and the
   stability warning at ``reset``.
 
 The signals fed are chosen by the caller: an iP or an MFPC feeds the measured output and the
-*applied* (saturated) input (:meth:`ModelFreeLoops.update_from`); HEOL feeds deviations from
-its flat reference, ``y - y*`` and ``u - u*`` (:meth:`ModelFreeLoops.update`).
+*applied* (saturated) input (:meth:`LoopEstimators.update_from`); HEOL feeds deviations from
+its flat reference, ``y - y*`` and ``u - u*`` (:meth:`LoopEstimators.update`).
 
 Examples
 --------
 >>> import numpy as np
 >>> import mfpc_casadi as mc
 >>> from mfpc_casadi import plants
->>> from mfpc_casadi.controllers.model_free import ModelFreeLoop, ModelFreeLoops
+>>> from mfpc_casadi.controllers.model_free import UltraLocalLoop, LoopEstimators
 >>> setup = mc.ControlSetup(plants.two_tanks(), 0.1, 0.1, np.array([3.0, 3.0]), np.array([0.9]),
 ...                         np.array([0.0]), np.array([np.inf]), lambda t: np.full((np.size(t), 1), 3.0))
->>> loops = ModelFreeLoops([ModelFreeLoop("h2", "u", alpha=1.0, window=1.0)])
+>>> loops = LoopEstimators([UltraLocalLoop("h2", "u", alpha=1.0, window=1.0)])
 >>> loops.reset(setup)
 >>> loops.output_indices, loops.input_indices
 ((0,), (0,))
@@ -49,20 +49,20 @@ from typing import Sequence
 
 import numpy as np
 
-from .. import signals
-from ..checks import check_alpha, check_order, positive
-from ..estimation import AlgebraicEstimator, BatchAlgebraicEstimator, EstimatorError
-from ..stability import UnstableLoopWarning, check_loop, warn_if_unstable
-from ..trajectories import as_reference
-from .base import (BatchController, BatchError, BatchObservation, ControlSetup, Controller, ControllerError,
-                   Observation, loop_indices)
+from mfpc_casadi.controllers.base import (BatchController, BatchError, BatchObservation, Controller, ControllerError,
+                                          ControlSetup, Observation, loop_indices)
+from mfpc_casadi.core import signals
+from mfpc_casadi.core.checks import check_alpha, check_order, positive
+from mfpc_casadi.flatness.trajectories import as_reference
+from mfpc_casadi.model_free.estimation import AlgebraicEstimator, BatchAlgebraicEstimator, EstimatorError
+from mfpc_casadi.model_free.stability import UnstableLoopWarning, check_loop, warn_if_unstable
 
 #: Start-up policies of a loop's estimator (the glossary's ``startup``).
 STARTUP_POLICIES = ("wait", "steady")
 
 
 @dataclass(frozen=True)
-class ModelFreeLoop:
+class UltraLocalLoop:
     """One model-free loop: ``output`` driven by ``input`` through ``dy/dt = F + alpha u``
     (``order=1``) or ``d2y/dt2 = F + alpha u`` (``order=2``).
 
@@ -82,10 +82,10 @@ class ModelFreeLoop:
         ``"wait"``: no estimate until the window is full (the controller holds ``u0``);
         ``"steady"``: the window is pre-filled with the first sample and ``u0``, as if the plant
         had been at rest before the run (an estimate from the first sample on; see
-        :class:`~mfpc_casadi.estimation.AlgebraicEstimator`).
+        :class:`~mfpc_casadi.model_free.estimation.AlgebraicEstimator`).
     order : {1, 2}
         Order of the ultra-local model: 1 (the paper's), or 2 for an output whose relative degree
-        in the input is 2 (:meth:`~mfpc_casadi.plant.Plant.input_gain` tells), with a derivative
+        in the input is 2 (:meth:`~mfpc_casadi.core.plant.Plant.input_gain` tells), with a derivative
         term fed by the estimator's ``dy/dt``. Default: 1.
     """
 
@@ -105,7 +105,7 @@ def check_loop_settings(loop) -> None:
 
     Parameters
     ----------
-    loop : ModelFreeLoop
+    loop : UltraLocalLoop
         Or any object with ``output``, ``input``, ``alpha``, ``window`` and ``startup``.
     """
     name = f"loop {loop.output}<-{loop.input}"
@@ -124,7 +124,7 @@ def _cached_verdict(loop: str, alpha, gain, window, sample_time, control_period,
 
 
 def _loop_verdict(loop: str, alpha, gain, window, sample_time, control_period, alpha_true, options: dict):
-    """:func:`~mfpc_casadi.stability.check_loop`, remembered: a pure function of its settings,
+    """:func:`~mfpc_casadi.model_free.stability.check_loop`, remembered: a pure function of its settings,
     computed once for the many identical controllers of a study."""
     try:
         return _cached_verdict(loop, alpha, gain, window, sample_time, control_period, alpha_true,
@@ -152,13 +152,13 @@ def _input_gain(model, output: str, input_name: str, x0, u0):
     return known[key]
 
 
-class ModelFreeLoops:
+class LoopEstimators:
     """The estimators of a set of model-free loops, fed every sample.
 
     Parameters
     ----------
     loops : sequence
-        :class:`ModelFreeLoop` objects, or any objects with the same attributes (``output``,
+        :class:`UltraLocalLoop` objects, or any objects with the same attributes (``output``,
         ``input``, ``alpha``, ``window``, ``startup``), e.g. an iP's or an MFPC's loop settings.
 
     Attributes
@@ -220,7 +220,7 @@ class ModelFreeLoops:
             held before the run).
         """
         if self.sample_time is None:
-            raise ControllerError("ModelFreeLoops.update called before reset(setup)")
+            raise ControllerError("LoopEstimators.update called before reset(setup)")
         if self._k is None:
             if k != 0:
                 raise ControllerError(f"the first update must be at sample 0, got k = {k}")
@@ -259,10 +259,10 @@ class ModelFreeLoops:
 
     def signals(self) -> dict[str, float]:
         """``{"<output>_F_est": estimate or NaN, "<output>_missing": NaN samples so far}``
-        (:func:`~mfpc_casadi.signals.estimate_F`, :func:`~mfpc_casadi.signals.missing`), and
-        ``"<output>_ydot_est"`` for order-2 loops (:func:`~mfpc_casadi.signals.estimate_rate`), for
+        (:func:`~mfpc_casadi.core.signals.F_estimate`, :func:`~mfpc_casadi.core.signals.missing`), and
+        ``"<output>_ydot_est"`` for order-2 loops (:func:`~mfpc_casadi.core.signals.estimate_rate`), for
         a controller's ``signals`` (so a run's result counts the skipped measurements)."""
-        out = {signals.estimate_F(lp.output): (np.nan if e is None else e) for lp, e in zip(self.loops, self.estimates)}
+        out = {signals.F_estimate(lp.output): (np.nan if e is None else e) for lp, e in zip(self.loops, self.estimates)}
         for lp, est in zip(self.loops, self.estimators):
             out[signals.missing(lp.output)] = float(est.missing_samples)
         if self._second_order:
@@ -284,19 +284,19 @@ class ModelFreeController(Controller):
     loops : sequence of ``loop_type``
         One loop per output/input pair.
     references : mapping, optional
-        ``{output: Reference}`` (:class:`~mfpc_casadi.trajectories.Reference`, e.g.
-        :func:`~mfpc_casadi.trajectories.setpoint_reference`; a number is a constant) for loops
+        ``{output: Reference}`` (:class:`~mfpc_casadi.flatness.trajectories.Reference`, e.g.
+        :func:`~mfpc_casadi.flatness.trajectories.setpoint_reference`; a number is a constant) for loops
         tracking a smooth reference ``y*(t)``, with ``dy*/dt`` from ``derivatives(t, 1)``. Other
         loops track the scenario's set-point with ``dy*/dt = 0``.
     check_stability : bool
-        Warn (:class:`~mfpc_casadi.stability.UnstableLoopWarning`) at ``reset`` when a loop is
+        Warn (:class:`~mfpc_casadi.model_free.stability.UnstableLoopWarning`) at ``reset`` when a loop is
         predicted unstable on its ultra-local model with the run's periods.
     alpha_true : mapping, optional
         ``{output: true high-frequency gain}`` for that check, where it is known (e.g. an
         experiment on a known plant); default: the loop's own ``alpha`` (no gain error).
     """
 
-    loop_type: type = ModelFreeLoop
+    loop_type: type = UltraLocalLoop
 
     def __init__(self, loops: Sequence, references=None, check_stability: bool = True, alpha_true=None) -> None:
         super().__init__()
@@ -304,7 +304,7 @@ class ModelFreeController(Controller):
         for lp in self.loops:
             if not isinstance(lp, self.loop_type):
                 raise ControllerError(f"{type(self).__name__} loops must be {self.loop_type.__name__}, got {lp!r}")
-        self._mf = ModelFreeLoops(self.loops)
+        self._mf = LoopEstimators(self.loops)
         self.references = self._checked_references(references)
         # (loop position, reference) of the loops that track a reference
         self._tracked = [(n, self.references[lp.output]) for n, lp in enumerate(self.loops)
@@ -348,11 +348,11 @@ class ModelFreeController(Controller):
         return feedforward, self._derivative_gain, rate_error
 
     def _stability_options(self, loop) -> dict:
-        """Keyword arguments of :func:`~mfpc_casadi.stability.check_loop` for one loop."""
+        """Keyword arguments of :func:`~mfpc_casadi.model_free.stability.check_loop` for one loop."""
         return {"update": "hold", **order_options(loop)}
 
     def stability(self, sample_time: float, control_period: float, alpha_true=None) -> list:
-        """Per loop, the :class:`~mfpc_casadi.stability.LoopStability` verdict on the ultra-local model.
+        """Per loop, the :class:`~mfpc_casadi.model_free.stability.LoopStability` verdict on the ultra-local model.
 
         Parameters
         ----------
@@ -390,7 +390,7 @@ class ModelFreeController(Controller):
 
     def _warn_on_wrong_signs(self, setup: ControlSetup) -> None:
         """Warn when a loop's ``alpha`` has the opposite sign of the model's input gain at the
-        initial point (:meth:`~mfpc_casadi.plant.Plant.input_gain`): such a loop pushes the
+        initial point (:meth:`~mfpc_casadi.core.plant.Plant.input_gain`): such a loop pushes the
         output the wrong way and runs away, whatever its gain."""
         for lp in self.loops:
             found = _input_gain(setup.model, lp.output, lp.input, setup.x0, setup.u0)
@@ -408,12 +408,12 @@ class ModelFreeController(Controller):
 
 
 def order_options(loop) -> dict:
-    """The order-2 keywords of :func:`~mfpc_casadi.stability.check_loop` for a loop (none for
+    """The order-2 keywords of :func:`~mfpc_casadi.model_free.stability.check_loop` for a loop (none for
     order 1, whose check is unchanged).
 
     Parameters
     ----------
-    loop : ModelFreeLoop
+    loop : UltraLocalLoop
         A loop with ``order`` and, for order 2, ``derivative_gain``.
     """
     if loop.order == 1:
@@ -442,31 +442,31 @@ def same_across_runs(controllers: Sequence, what: str, value) -> None:
                              f"({first!r} and {value(c)!r}); run such runs in separate simulate_batch calls")
 
 
-class BatchModelFreeLoops:
-    """The model-free loops of ``B`` runs (their :class:`ModelFreeLoops`), fed together: one
-    :class:`~mfpc_casadi.estimation.BatchAlgebraicEstimator` per loop.
+class BatchLoopEstimators:
+    """The model-free loops of ``B`` runs (their :class:`LoopEstimators`), fed together: one
+    :class:`~mfpc_casadi.model_free.estimation.BatchAlgebraicEstimator` per loop.
 
     Parameters
     ----------
-    loop_sets : sequence of ModelFreeLoops
+    loop_sets : sequence of LoopEstimators
         One per run, reset, with the same loops (pairing, windows, start-ups); ``alpha`` may differ.
 
     Attributes
     ----------
     ready : numpy.ndarray of bool, shape (B,)
-        Rows where every loop has an estimate (:attr:`ModelFreeLoops.ready`).
+        Rows where every loop has an estimate (:attr:`LoopEstimators.ready`).
     failures : dict of int to Exception
         Rows whose estimator raised at the last update (the first loop's error first).
     """
 
-    def __init__(self, loop_sets: Sequence[ModelFreeLoops]):
+    def __init__(self, loop_sets: Sequence[LoopEstimators]):
         first = loop_sets[0]
         self.loops = first.loops
         self.output_indices, self.input_indices = first.output_indices, first.input_indices
         self._y_take, self._u_take = first._y_take, first._u_take
         self.estimators = tuple(BatchAlgebraicEstimator([ls.estimators[n] for ls in loop_sets])
                                 for n in range(len(self.loops)))
-        self._f_names = [signals.estimate_F(lp.output) for lp in self.loops]
+        self._f_names = [signals.F_estimate(lp.output) for lp in self.loops]
         self._missing_names = [signals.missing(lp.output) for lp in self.loops]
         self.ready = np.all([est.has_estimate for est in self.estimators], axis=0)
         self.estimates = np.column_stack([est.last for est in self.estimators])
@@ -493,7 +493,7 @@ class BatchModelFreeLoops:
 
     def update(self, y_values: np.ndarray, u_values: np.ndarray) -> np.ndarray:
         """Feed one sample of every loop of every row; the estimates ``(B, n_loops)``, NaN where
-        a loop has none (:meth:`ModelFreeLoops.update` on each row).
+        a loop has none (:meth:`LoopEstimators.update` on each row).
 
         Parameters
         ----------
@@ -527,7 +527,7 @@ class BatchModelFreeLoops:
         return self.update(obs.y[:, self._y_take], obs.u_applied[:, self._u_take])
 
     def signals(self) -> dict[str, np.ndarray]:
-        """The rows' :meth:`ModelFreeLoops.signals`: estimates (NaN where none) and missing counts."""
+        """The rows' :meth:`LoopEstimators.signals`: estimates (NaN where none) and missing counts."""
         out = {name: self.estimates[:, n] for n, name in enumerate(self._f_names)}
         for name, est in zip(self._missing_names, self.estimators):
             out[name] = est.missing_samples.astype(float)
@@ -623,7 +623,7 @@ class BatchModelFreeController(BatchController):
         same_across_runs(controllers, "loops (pairs, windows, start-ups)",
                          lambda c: [(lp.output, lp.input, lp.window, lp.startup) for lp in c.loops])
         same_across_runs(controllers, "tracked outputs", lambda c: [n for n, _ in c._tracked])
-        self._mf = BatchModelFreeLoops([c._mf for c in controllers])
+        self._mf = BatchLoopEstimators([c._mf for c in controllers])
         self._y_idx, self._u_idx = first._y_idx, first._u_idx
         self._alpha = np.array([c._alpha for c in controllers])
         self._gain = np.array([c._gain for c in controllers])

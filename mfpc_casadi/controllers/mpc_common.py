@@ -28,10 +28,10 @@ from typing import Callable, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from .. import signals
-from ..checks import per_name
-from ..plant import Plant, PlantError
-from .base import ControllerError, ControlSetup, Observation
+from mfpc_casadi.controllers.base import ControllerError, ControlSetup, Observation
+from mfpc_casadi.core import signals
+from mfpc_casadi.core.checks import per_name
+from mfpc_casadi.core.plant import Plant, PlantError
 
 
 class MPCError(ControllerError):

@@ -29,10 +29,11 @@ from typing import ClassVar, Mapping, Sequence
 
 import numpy as np
 
-from ..checks import weight_matrix
-from ..glossary import RETIRED
-from ..plant import Plant
-from .mpc_common import DisturbanceModel, MPCError, check_disturbance_setting, check_initial_state
+from mfpc_casadi.controllers.mpc_common import (DisturbanceModel, MPCError, check_disturbance_setting,
+                                                check_initial_state)
+from mfpc_casadi.core.checks import weight_matrix
+from mfpc_casadi.core.glossary import RETIRED
+from mfpc_casadi.core.plant import Plant
 
 #: The numpydoc entries of the shared fields; each settings class's docstring includes them.
 SHARED_FIELDS_DOC = """

@@ -14,11 +14,11 @@ the control period ``k``. The OCP is
                 bounds on every x^s and u^s
                 u^s_k = u^s'_k   when s and s' share the branches b_0 .. b_(k-1)   (k < R)
 
-with ``J`` the nominal NMPC's cost (:class:`~mfpc_casadi.collocation.OCPProblem`) and ``w_s``
+with ``J`` the nominal NMPC's cost (:class:`~mfpc_casadi.optimal_control.collocation.TrackingOCP`) and ``w_s``
 the ``scenario_weights`` normalized to sum 1 (equal by default). The last line is
 non-anticipativity: a move may only depend on what is known when it is applied. With ``R = 1``
 only the first move is shared; it is the move applied. Each scenario is one copy of the
-nominal collocation transcription (:class:`~mfpc_casadi.collocation.DirectCollocation`, its
+nominal collocation transcription (:class:`~mfpc_casadi.optimal_control.collocation.DirectCollocation`, its
 parameters given per interval); all copies and the coupling constraints form one NLP, solved by
 IPOPT with the NMPC's warm start (every copy shifted like the nominal plan) and fallback.
 
@@ -63,9 +63,9 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from ..collocation import (CollocationNLP, CollocationOCP, DirectCollocation, OCPProblem, OCPSolution,
-                           shift_index_maps)
-from ..optimal import OptimalControlError
+from mfpc_casadi.model_free.optimal import OptimalControlError
+from mfpc_casadi.optimal_control.collocation import (CollocationNLP, CollocationOCP, DirectCollocation, OCPSolution,
+                                                     TrackingOCP, shift_index_maps)
 
 
 # ---------------------------------------------------------------------------- settings
@@ -217,14 +217,14 @@ def scenario_tree(uncertainty: Mapping[str, Sequence[float]], robust_horizon: in
 # ---------------------------------------------------------------------------- the OCP
 @dataclass
 class MultiStageSolution(OCPSolution):
-    """One solve of a :class:`MultiStageOCP`: :class:`~mfpc_casadi.collocation.OCPSolution` of its
+    """One solve of a :class:`MultiStageOCP`: :class:`~mfpc_casadi.optimal_control.collocation.OCPSolution` of its
     representative scenario (the one nearest the nominal parameters; its first move is every
     scenario's), with every scenario's plan.
 
     Attributes
     ----------
     success, status, iterations, cost, solve_time, warm, t_mesh, x_nodes, x_final, u_values, w, lam_g, lam_x, ocp
-        As in :class:`~mfpc_casadi.collocation.OCPSolution`: the whole NLP's status, cost,
+        As in :class:`~mfpc_casadi.optimal_control.collocation.OCPSolution`: the whole NLP's status, cost,
         primal and dual vectors; the states and inputs of the representative scenario.
     scenario_u_values : numpy.ndarray
         ``(S, n_moves, nu)``: the inputs of each scenario.
@@ -242,7 +242,7 @@ class MultiStageSolution(OCPSolution):
 class MultiStageOCP(CollocationOCP):
     """The scenario-tree OCP (module docstring): one collocation transcription per scenario, one NLP.
 
-    It is solved like a :class:`~mfpc_casadi.collocation.CollocationOCP` (same :meth:`solve`
+    It is solved like a :class:`~mfpc_casadi.optimal_control.collocation.CollocationOCP` (same :meth:`solve`
     arguments: ``p`` holds the *nominal* parameters, the tree replaces the uncertain ones), so
     the NMPC uses either the same way. The solution is the representative scenario's (the
     scenario nearest the nominal values), with every scenario's plan attached
@@ -263,10 +263,10 @@ class MultiStageOCP(CollocationOCP):
     n_intervals : int
         Mesh intervals.
     degree, scheme, intervals_per_input
-        The collocation (:class:`~mfpc_casadi.collocation.DirectCollocation`); the inputs are
+        The collocation (:class:`~mfpc_casadi.optimal_control.collocation.DirectCollocation`); the inputs are
         held per ``intervals_per_input`` intervals, one stage of the tree.
     state_bounds, input_bounds, Q, R, rate_weight, terminal_weight
-        As in :class:`~mfpc_casadi.collocation.OCPProblem`, for every scenario.
+        As in :class:`~mfpc_casadi.optimal_control.collocation.TrackingOCP`, for every scenario.
     scenario_offsets : bool
         Correct each scenario's model so that the nominal target is its steady state (module
         docstring). Default: False.
@@ -308,7 +308,7 @@ class MultiStageOCP(CollocationOCP):
         xs, us, pc = ca.SX.sym("x", nx), ca.SX.sym("u", dynamics.size1_in(1)), ca.SX.sym("pc", n_p + nx)
         self._nominal_dynamics = dynamics
         shifted = ca.Function("scenario_model", [xs, us, pc], [dynamics(xs, us, pc[:n_p]) - pc[n_p:]])
-        problem = OCPProblem(shifted, horizon, Q=Q, R=R, rate_weight=rate_weight, terminal_weight=terminal_weight,
+        problem = TrackingOCP(shifted, horizon, Q=Q, R=R, rate_weight=rate_weight, terminal_weight=terminal_weight,
                              state_bounds=state_bounds, input_bounds=input_bounds)
         method = DirectCollocation(n_intervals, degree, scheme, "piecewise_constant", intervals_per_input,
                                    interval_parameters=True)
@@ -334,7 +334,7 @@ class MultiStageOCP(CollocationOCP):
             cols.append(ca.vertcat(pk, c))
         return ca.horzcat(*cols)
 
-    def _transcribe(self, problem: OCPProblem, method: DirectCollocation) -> CollocationNLP:
+    def _transcribe(self, problem: TrackingOCP, method: DirectCollocation) -> CollocationNLP:
         one = self.scenario_nlp = method.transcribe(problem)
         N, ipi, nx, nu = method.n_intervals, method.intervals_per_input, problem.nx, problem.nu
         n_p = problem.n_p - nx

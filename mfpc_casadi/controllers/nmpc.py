@@ -2,14 +2,14 @@
 
 At every control instant the controller
 1. has an estimate of the state and of integrating disturbances from an extended Kalman filter
-   (:class:`~mfpc_casadi.observers.ExtendedKalmanFilter`) on the augmented model, run at every
+   (:class:`~mfpc_casadi.optimal_control.observers.ExtendedKalmanFilter`) on the augmented model, run at every
    measurement sample;
 2. computes steady-state targets ``(x_s, u_s)`` for the previewed set-points and the current
    disturbance estimate (:class:`SteadyStateTarget`: a Newton rootfinder on
    ``f(x_s, u_s + d) = 0``, controlled outputs at their set-points; when it has no solution
    within the bounds, the least-squares target of the shared layer, the steady state within
    the bounds nearest the set-points, counted as a target failure);
-3. solves the collocation OCP (:class:`~mfpc_casadi.collocation.CollocationOCP`, built once at
+3. solves the collocation OCP (:class:`~mfpc_casadi.optimal_control.collocation.CollocationOCP`, built once at
    reset) as a parametric NLP, warm-started with the previous solution shifted by one control
    period, primal *and* dual, with IPOPT's ``warm_start_init_point``;
 4. applies the first input. When IPOPT fails (any status other than solved / solved to an
@@ -41,20 +41,21 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from ..checks import weight_matrix
-from ..collocation import IPOPT_STATUS_CODES, CollocationOCP, OCPSolution
-from ..observers import ExtendedKalmanFilter, ekf_update_function
-from ..optimal import OptimalControlError
-from ..plant import Plant
-from ..plugin_options import check_plugin_options
-from .base import ControlSetup, Controller, Observation
-from .mpc_common import (DisturbanceModel, Fallback, LeastSquaresTarget, ModelView, MPCError, TargetMonitor,
-                         check_detectable, check_model_detectable, clear_solve, controlled_indices, knowledge_of, model_view, noise_std,
-                         output_matrix, record_estimates, record_solve, resolve_disturbance_model, target_violation,
-                         tightened_bounds)
-from .mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
-from .multistage import MultiStageOCP, check_uncertainty, scenario_tree
-from .rti import QP_SOLVERS, BufferedCall, compiled_function, rti_solve, rti_solver
+from mfpc_casadi.controllers.base import Controller, ControlSetup, Observation
+from mfpc_casadi.controllers.mpc_common import (DisturbanceModel, Fallback, LeastSquaresTarget, ModelView, MPCError,
+                                                TargetMonitor, check_detectable, check_model_detectable, clear_solve,
+                                                controlled_indices, knowledge_of, model_view, noise_std, output_matrix,
+                                                record_estimates, record_solve, resolve_disturbance_model,
+                                                target_violation, tightened_bounds)
+from mfpc_casadi.controllers.mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
+from mfpc_casadi.controllers.multistage import MultiStageOCP, check_uncertainty, scenario_tree
+from mfpc_casadi.controllers.rti import QP_SOLVERS, BufferedCall, compiled_function, rti_solve, rti_solver
+from mfpc_casadi.core.checks import weight_matrix
+from mfpc_casadi.core.plant import Plant
+from mfpc_casadi.core.plugin_options import check_plugin_options
+from mfpc_casadi.model_free.optimal import OptimalControlError
+from mfpc_casadi.optimal_control.collocation import IPOPT_STATUS_CODES, CollocationOCP, OCPSolution
+from mfpc_casadi.optimal_control.observers import ExtendedKalmanFilter, ekf_update_function
 
 
 class NMPCError(MPCError):
@@ -483,7 +484,7 @@ class NMPC(Controller):
     ``solver_status`` (IPOPT's numeric code, 0 = solved), ``solver_iterations``,
     ``solver_success``, ``fallback`` and ``target_success`` at control instants (NaN between),
     plus the estimates ``<state>_hat`` and ``<input or output>_disturbance``, ``estimator_ok``,
-    ``<output>_missing`` and the targets ``<input>_target`` (:mod:`mfpc_casadi.signals`).
+    ``<output>_missing`` and the targets ``<input>_target`` (:mod:`mfpc_casadi.core.signals`).
 
     Fallback on a failed solve (IPOPT status other than solved / acceptable, or an exception):
     the move planned for now by the last successful solve; once that plan is used up (after

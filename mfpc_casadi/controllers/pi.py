@@ -8,8 +8,8 @@ from typing import Mapping
 
 import numpy as np
 
-from .base import (BatchController, BatchError, BatchObservation, ControlSetup, Controller, ControllerError,
-                   Observation, input_index, loop_indices)
+from mfpc_casadi.controllers.base import (BatchController, BatchError, BatchObservation, Controller, ControllerError,
+                                          ControlSetup, Observation, input_index, loop_indices)
 
 
 def pi_increment(error, previous_error, kp, ti, control_period: float):

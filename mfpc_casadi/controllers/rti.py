@@ -10,12 +10,12 @@ Multiple shooting on the NMPC's mesh: ``N = n_horizon * intervals_per_period`` i
 length ``h``, the held input ``U_j`` of control period ``j`` on the intervals ``k`` with
 ``k // intervals_per_period = j``, and the model's own fixed-step integrator over each interval
 (``Plant.stepper``'s RK4, its substeps by the engine's accuracy rule
-:func:`~mfpc_casadi.plant.rk4_needed` at the run's initial point, ``rho h / substeps <= 0.2``), on the disturbance-augmented model ``F(x, u + B_d d, p)``. The
+:func:`~mfpc_casadi.core.plant.rk4_needed` at the run's initial point, ``rho h / substeps <= 0.2``), on the disturbance-augmented model ``F(x, u + B_d d, p)``. The
 decision vector is ``w = (x_0, ..., x_N, U_0, ..., U_(M-1))``; the constraints are
 
     ``x_0 = x̂``,    ``x_(k+1) = F(x_k, U_(k//m), d)``,    bounds on ``x_1..x_N`` and on ``U``;
 
-the cost is the collocation OCP's (:class:`~mfpc_casadi.collocation.CollocationOCP`: the same
+the cost is the collocation OCP's (:class:`~mfpc_casadi.optimal_control.collocation.CollocationOCP`: the same
 ``Q``, ``R``, rate and terminal weights), with the stage integral taken by the right-endpoint
 rule (Radau's last node): ``sum_k h [(x_(k+1) - xr_k)' Q (x_(k+1) - xr_k) + (U - ur_k)' R (U - ur_k)]
 + sum_j (U_j - U_(j-1))' S (U_j - U_(j-1)) + (x_N - xr_T)' P (x_N - xr_T)``.
@@ -54,7 +54,7 @@ Preparation and feedback (Diehl's real-time iteration; acados' ``rti_phase`` 1 a
 
 The CasADi function that makes the QP data (``g``, ``A``, ``D``; RK4 and its Jacobians) is
 compiled: C code from :class:`casadi.CodeGenerator`, ``cc`` through
-:func:`~mfpc_casadi.compiled.compile_shared` (the same flags as the project's generated
+:func:`~mfpc_casadi.core.compiler.compile_shared` (the same flags as the project's generated
 controllers: no floating-point contraction), cached under the SHA-256 of the source, flags and
 compiler, and loaded with :func:`casadi.external`. Where no compiler works the interpreted
 function is used (the same numbers, slower), with a :class:`CompilationWarning`; the solver's
@@ -92,8 +92,9 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..conic import QUIET_OPTIONS, silenced_stdout
-from ..plant import Plant, rk4_needed
+from mfpc_casadi.core.compiler import CompilerError, cached_library, find_compiler
+from mfpc_casadi.core.conic import QUIET_OPTIONS, silenced_stdout
+from mfpc_casadi.core.plant import Plant, rk4_needed
 
 #: The conic plugins a real-time iteration can use (all ship with casadi 3.8).
 QP_SOLVERS = ("qrqp", "qpoases", "hpipm", "osqp", "daqp")
@@ -341,7 +342,7 @@ def compiled_function(f: ca.Function, compiler: str | None = None) -> tuple[ca.F
     f : casadi.Function
         A code-generatable function.
     compiler : str, optional
-        The C compiler (default ``$CC`` or ``cc``; :func:`~mfpc_casadi.compiled.find_compiler`).
+        The C compiler (default ``$CC`` or ``cc``; :func:`~mfpc_casadi.core.compiler.find_compiler`).
 
     Examples
     --------
@@ -351,9 +352,6 @@ def compiled_function(f: ca.Function, compiler: str | None = None) -> tuple[ca.F
     >>> float(fc(3.0)) == float(f(3.0))
     True
     """
-    # imported here: mfpc_casadi.compiled imports the controllers (through codegen)
-    from ..compiled import CompilerError, cached_library, find_compiler
-
     try:
         cc = find_compiler(compiler)
         with tempfile.TemporaryDirectory(prefix="mfpc_rti_") as scratch:

@@ -1,4 +1,4 @@
-r"""A grey-box model of the Cascaded Tanks benchmark (real data: :func:`mfpc_casadi.datasets.cascaded_tanks`).
+r"""A grey-box model of the Cascaded Tanks benchmark (real data: :func:`mfpc_casadi.learning.data.cascaded_tanks`).
 
 A pump (voltage :math:`u`, 0..10 V) fills an upper tank that drains through an orifice into a
 lower tank, whose level sensor (V) is the only measurement and saturates at 10 V; either tank
@@ -50,10 +50,10 @@ from typing import Mapping, Sequence
 
 import casadi as ca
 
-from ..dataset import Dataset
-from ..datasets import CASCADED_TANKS_SENSOR_MAX
-from ..identification import FitResult, fit_parameters
-from ..plant import Plant
+from mfpc_casadi.core.plant import Plant
+from mfpc_casadi.learning.data import CASCADED_TANKS_SENSOR_MAX
+from mfpc_casadi.learning.dataset import Dataset
+from mfpc_casadi.learning.grey_box import FitResult, fit_parameters
 
 #: The model's levels, from the simplest; each adds :data:`CASCADED_TANKS_LEVEL_PARAMS` of its own.
 CASCADED_TANKS_LEVELS = ("saturation", "overflow", "deadzone", "full")
@@ -108,7 +108,7 @@ def _cascaded_tanks_ode(x, u, p):
 def cascaded_tanks_measurement(x, p) -> dict:
     """The level sensor: ``y = h2 - softplus(h2 - 10, 0.05)``, a smooth ``min(h2, 10 V)``.
 
-    Use it as ``measurement=`` of :func:`mfpc_casadi.identification.fit_parameters` (without
+    Use it as ``measurement=`` of :func:`mfpc_casadi.learning.grey_box.fit_parameters` (without
     it, a cold start converges to nonsense: saturated samples pull the level down).
 
     Parameters
@@ -188,7 +188,7 @@ def fit_cascaded_tanks_ladder(estimation: Dataset, levels: Sequence[str] = CASCA
     Returns
     -------
     dict
-        Level -> :class:`~mfpc_casadi.identification.FitResult`, in climbing order.
+        Level -> :class:`~mfpc_casadi.learning.grey_box.FitResult`, in climbing order.
     """
     options = {"max_iter": CASCADED_TANKS_MAX_ITER, **dict(solver_options or {})}
     fits, values, x0 = {}, {}, None

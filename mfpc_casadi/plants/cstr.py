@@ -11,10 +11,10 @@ import math
 
 import casadi as ca
 
-from ..flatness import FlatSystem
-from ..plant import Plant
-from ..plotting import Line, Panel, measured, reference
-from ..scenario import ParameterStep, Scenario
+from mfpc_casadi.core.panels import Line, Panel, measured, reference
+from mfpc_casadi.core.plant import Plant
+from mfpc_casadi.core.scenario import ParameterStep, Scenario
+from mfpc_casadi.flatness.flat_system import FlatSystem
 
 #: Published parameters (Pannocchia & Rawlings 2003; Rawlings, Mayne & Diehl, Example 1.11).
 CSTR_PARAMS = {

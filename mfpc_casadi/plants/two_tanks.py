@@ -9,10 +9,10 @@ from typing import Sequence
 
 import casadi as ca
 
-from ..flatness import FlatSystem
-from ..plant import Plant
-from ..plotting import Line, Panel, reference
-from ..scenario import Scenario
+from mfpc_casadi.core.panels import Line, Panel, reference
+from mfpc_casadi.core.plant import Plant
+from mfpc_casadi.core.scenario import Scenario
+from mfpc_casadi.flatness.flat_system import FlatSystem
 
 TWO_TANKS_PARAMS = {"s1": 1.0, "s2": 1.0, "k1": 0.6, "k2": 0.5}
 

@@ -18,9 +18,9 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from ..plant import Plant
-from ..plotting import Line, Panel, measured, reference
-from ..scenario import Scenario
+from mfpc_casadi.core.panels import Line, Panel, measured, reference
+from mfpc_casadi.core.plant import Plant
+from mfpc_casadi.core.scenario import Scenario
 
 #: Nominal parameters: damping ``mu`` and input gain ``b``.
 VAN_DER_POL_PARAMS = {"mu": 1.0, "b": 1.0}
