@@ -82,6 +82,7 @@ from mfpc_casadi.controllers.ip import IntelligentP
 from mfpc_casadi.controllers.mfpc import MFPC
 from mfpc_casadi.controllers.model_free import LoopEstimators
 from mfpc_casadi.core.limits import plausible_range
+from mfpc_casadi.engine.simulate import control_setup
 
 #: Arithmetic of the generated code: ``name_real`` is this C type.
 PRECISIONS = ("double", "float")
@@ -417,9 +418,8 @@ def scenario_setup(model, scenario) -> ControlSetup:
     >>> setup.sample_time, setup.samples_per_period
     (0.1, 10)
     """
-    from mfpc_casadi.engine.simulate import _control_setup, _set_up  # simulate imports the controllers: import here
 
-    return _control_setup(_set_up(model, scenario, 0, build_step=False))
+    return control_setup(model, scenario)
 
 
 def generate_c(controller, setup: ControlSetup, directory: str, name: str, precision: str = "double",

@@ -165,6 +165,26 @@ def _control_setup(run: _Run) -> ControlSetup:
     )
 
 
+def control_setup(plant: Plant, scenario: Scenario) -> ControlSetup:
+    """What a controller is told at ``reset`` in a run of ``scenario`` on ``plant`` (validated).
+
+    Parameters
+    ----------
+    plant : Plant
+        The controller's model.
+    scenario : Scenario
+        The run's scenario.
+
+    Examples
+    --------
+    >>> from mfpc_casadi import plants
+    >>> setup = control_setup(plants.two_tanks(), plants.two_tanks_scenario(duration=10.0))
+    >>> setup.sample_time, setup.control_period
+    (0.1, 0.1)
+    """
+    return _control_setup(_set_up(plant, scenario, 0, build_step=False))
+
+
 class _Log:
     """The arrays a run fills, sample by sample."""
 
