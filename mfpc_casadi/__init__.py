@@ -24,7 +24,7 @@ Examples
 >>> from mfpc_casadi import plants
 >>> res = mc.simulate(plants.two_tanks(), mc.PI([mc.PILoop("h2", "u", kp=0.5, ti=20.0)]),
 ...                   plants.two_tanks_scenario(duration=20.0))
->>> mc.learning.fit_arx is not None
+>>> mc.learning.arx_order_search is not None
 True
 """
 
@@ -41,7 +41,8 @@ from mfpc_casadi.core import (InputBias, ParameterStep, Plant, PlantError, Scena
 from mfpc_casadi.design import interaction, tune_model_free
 from mfpc_casadi.engine import Outcome, Result, SimulationError, simulate, simulate_batch, simulate_many
 from mfpc_casadi.flatness import FlatSystem
-from mfpc_casadi.learning import Dataset, Excitation, NeuralStateSpace, collect, fit_arx, fit_parameters, prbs
+from mfpc_casadi.learning import (ArxModel, Dataset, Excitation, FitReport, GreyBoxModel, NeuralStateSpace, collect,
+                                  prbs)
 from mfpc_casadi.model_free import AlgebraicEstimator, InputConstraints, check_loop, mfpc_closed_form
 
 __all__ = [
@@ -56,7 +57,7 @@ __all__ = [
     "AlgebraicEstimator", "mfpc_closed_form", "InputConstraints", "check_loop", "tune_model_free", "interaction",
     "FlatSystem",
     # data and learned models
-    "Dataset", "Excitation", "prbs", "collect", "fit_parameters", "fit_arx", "NeuralStateSpace",
+    "Dataset", "Excitation", "prbs", "collect", "GreyBoxModel", "ArxModel", "NeuralStateSpace", "FitReport",
     # comparisons at scale
     "compare", "Comparison", "scenario_grid", "true_plant_axis", "param_axis", "noise_axis", "disturbance_axis",
     "setpoint_axis", "tune_controller",

@@ -4,7 +4,7 @@ ARX(``na``, ``nb``, ``nk``), one input and one output, sample time ``Ts``::
 
     y_k + a_1 y_{k-1} + ... + a_na y_{k-na} = b_1 u_{k-nk} + ... + b_nb u_{k-nk-nb+1} + e_k
 
-**Least squares** (:func:`fit_arx`). With ``p = max(na, nk + nb - 1)`` lags, the rows
+**Least squares** (:meth:`ArxModel.fit`). With ``p = max(na, nk + nb - 1)`` lags, the rows
 ``k = p, ..., n - 1`` give ``Y = Phi theta + E`` with
 ``Phi_k = [-y_{k-1}, ..., -y_{k-na}, u_{k-nk}, ..., u_{k-nk-nb+1}]`` and
 ``theta = [a_1..a_na, b_1..b_nb]``, solved by ``numpy.linalg.lstsq``. A rank-deficient
@@ -18,7 +18,7 @@ regressor, a constant ``c``; then ``ubar`` is the input mean and ``ybar = (sum b
 the equilibrium at ``ubar`` (exact on noise-free data with any operating point; needs
 ``1 + sum a != 0``). ``"none"``: raw data, ``ubar = ybar = 0``.
 
-**Free-run simulation** (:meth:`ArxModel.simulate`). ``yhat_k = y_init_k`` for the ``m`` given
+**Free-run simulation** (:meth:`ArxFit.free_run`). ``yhat_k = y_init_k`` for the ``m`` given
 initial outputs, then ``yhat_k = ybar - sum_i a_i (yhat_{k-i} - ybar) + sum_j b_j (u_{k-nk-j+1} - ubar)``,
 each output computed from past *simulated* outputs, never from measured ones; values before
 sample 0 are at the operating point (a model at rest).
@@ -36,7 +36,7 @@ so ``[[A_c, B_c], [0, 0]] = logm([[A_d, B_d], [0, I]]) / Ts`` (``scipy.linalg.lo
 logarithm: the continuous poles ``s = log(z) / Ts`` with ``|Im s| < pi / Ts``). A real logarithm
 exists only when ``A_d`` has no eigenvalue on the closed negative real axis: a pole at ``z = 0``
 (a pure delay, or ``nk + nb - 1 > na``) or at a negative real ``z`` (a sign-alternating mode)
-has no continuous-time counterpart, which is an error. :meth:`ArxModel.plant` returns
+has no continuous-time counterpart, which is an error. :meth:`ArxFit.realize` returns
 ``dz/dt = A_c (z - ybar e_1) + B_c (u - ubar)`` with output ``z_1``: its states, stepped over
 ``Ts`` with the input held, reproduce the discrete model.
 
@@ -51,11 +51,11 @@ Examples
 >>> import numpy as np
 >>> from scipy.signal import lfilter
 >>> from mfpc_casadi.learning.dataset import Dataset
->>> from mfpc_casadi.learning.arx import fit_arx
+>>> from mfpc_casadi.learning.arx import ArxModel
 >>> u = np.random.default_rng(0).standard_normal(200)
 >>> y = lfilter([0.0, 0.5, 0.2], [1.0, -1.2, 0.5], u)       # a_1 = -1.2, a_2 = 0.5, b = (0.5, 0.2)
->>> model = fit_arx(Dataset(u=u, y=y, sample_time=1.0, input_names=["u"], output_names=["y"]), 2, 2,
-...                 offset="none")
+>>> model = ArxModel(2, 2, offset="none").fit(Dataset(u=u, y=y, sample_time=1.0, input_names=["u"],
+...                                                   output_names=["y"]))
 >>> np.round(model.a, 9).tolist(), np.round(model.b, 9).tolist()
 ([-1.2, 0.5], [0.5, 0.2])
 """
@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import time
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping, Sequence
 
@@ -73,6 +74,7 @@ import scipy.linalg
 
 from mfpc_casadi.core.plant import Plant
 from mfpc_casadi.learning.dataset import Dataset
+from mfpc_casadi.learning.report import FitReport, Validation, output_rmse
 
 #: Ways of handling the operating point (see the module docstring).
 OFFSETS = ("mean", "intercept", "none")
@@ -90,9 +92,56 @@ def _order(label: str, value, least: int) -> int:
     return int(value)
 
 
-@dataclass(frozen=True, eq=False)
-class ArxModel:
+def _den(a: np.ndarray, order: int) -> np.ndarray:
+    return np.concatenate([[1.0], a, np.zeros(order - a.size)])
+
+
+def _state_space(a: np.ndarray, b: np.ndarray, nk: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(A_d, B_d, C, D)`` of the coefficients in observable canonical form."""
+    n = max(a.size, nk + b.size - 1)
+    A = np.zeros((n, n))
+    A[:, 0] = -_den(a, n)[1:]
+    A[:-1, 1:] += np.eye(n - 1)
+    beta = np.zeros(n + 1)
+    beta[nk:nk + b.size] = b
+    return A, beta[1:].reshape(n, 1), np.eye(1, n), np.zeros((1, 1))
+
+
+def _arx_free_run(a: np.ndarray, b: np.ndarray, nk: int, u_offset: float, y_offset: float, u,
+                  y_init=None) -> np.ndarray:
+    """The free-run recursion of the module docstring (outputs ``(n,)``)."""
+    u = _column("u", u)
+    y_init = np.zeros(0) if y_init is None else _column("y_init", y_init)
+    if y_init.size > u.size:
+        raise LinearModelError(f"y_init has {y_init.size} values for {u.size} inputs: give at most one per input")
+    na, nb = a.size, b.size
+    p, n = max(na, nk + nb - 1), u.size
+    ud = np.concatenate([np.zeros(p), u - u_offset])
+    yd = np.concatenate([np.zeros(p), y_init - y_offset, np.zeros(n - y_init.size)])
+    a_rev, b_rev = a[::-1], b[::-1]
+    lo_b = nk + nb - 1
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(p + y_init.size, p + n):
+            yd[k] = b_rev @ ud[k - lo_b:k - nk + 1] - (a_rev @ yd[k - na:k] if na else 0.0)
+    return yd[p:] + y_offset
+
+
+def _realizable(a: np.ndarray, b: np.ndarray, nk: int, sample_time: float) -> bool:
+    """Whether the coefficients have a real continuous-time realization (:func:`zoh_to_continuous`)."""
+    A, B, _, _ = _state_space(a, b, nk)
+    try:
+        zoh_to_continuous(A, B, sample_time)
+    except LinearModelError:
+        return False
+    return True
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ArxFit(FitReport):
     """An identified ARX model ``A(q) y = B(q) u`` (see the module docstring), one input, one output.
+
+    What :meth:`ArxModel.fit` returns (a :class:`~mfpc_casadi.learning.report.FitReport`); it can
+    also be written down from known coefficients.
 
     Attributes
     ----------
@@ -110,10 +159,22 @@ class ArxModel:
         The operating point ``(ubar, ybar)``.
     offset : str
         How it was fitted: ``"mean"``, ``"intercept"`` or ``"none"``.
-    fit_rmse : float
+    one_step_rmse : float
         RMS of the one-step-ahead residuals on the fitting data.
     units : mapping
         Units of the data's columns and of time.
+    plant : Plant or None
+        The continuous-time realization with the data's names (:meth:`realize`); None when the
+        discrete model has none (a pole at 0 or on the negative real axis). Derived, not given.
+    values : dict
+        ``{"a1": ..., "b1": ...}``, the coefficients by name. Derived, not given.
+    rmse : dict
+        Output -> RMSE of the free run over the fitting data from its first ``order`` measured
+        outputs (empty for a model written down by hand).
+    n_samples : int
+        Samples fitted (0 for a model written down by hand).
+    time_s : float
+        Wall-clock seconds of the fit.
     """
 
     a: np.ndarray
@@ -125,8 +186,13 @@ class ArxModel:
     u_offset: float = 0.0
     y_offset: float = 0.0
     offset: str = "none"
-    fit_rmse: float = math.nan
+    one_step_rmse: float = math.nan
     units: Mapping[str, str] = field(default_factory=dict)
+    plant: Plant | None = field(default=None, init=False)
+    values: dict = field(default_factory=dict, init=False)
+    rmse: dict = field(default_factory=dict)
+    n_samples: int = 0
+    time_s: float = 0.0
 
     def __post_init__(self):
         for label in ("a", "b"):
@@ -139,6 +205,10 @@ class ArxModel:
             raise LinearModelError("an ARX model needs at least one b coefficient (nb >= 1)")
         object.__setattr__(self, "nk", _order("nk", self.nk, 1))
         object.__setattr__(self, "units", dict(self.units or {}))
+        object.__setattr__(self, "values", {**{f"a{i}": float(v) for i, v in enumerate(self.a, start=1)},
+                                            **{f"b{j}": float(v) for j, v in enumerate(self.b, start=1)}})
+        realizable = _realizable(self.a, self.b, self.nk, self.sample_time)
+        object.__setattr__(self, "plant", self.realize() if realizable else None)
 
     @property
     def na(self) -> int:
@@ -156,7 +226,7 @@ class ArxModel:
     @property
     def den(self) -> np.ndarray:
         """Denominator of ``H(z)``, descending powers ``z^n ... z^0``."""
-        return np.concatenate([[1.0], self.a, np.zeros(self.order - self.na)])
+        return _den(self.a, self.order)
 
     @property
     def num(self) -> np.ndarray:
@@ -175,19 +245,13 @@ class ArxModel:
 
         Examples
         --------
-        >>> A, B, C, D = ArxModel(a=[-1.2, 0.5], b=[0.5, 0.2], nk=1, sample_time=1.0).state_space()
+        >>> A, B, C, D = ArxFit(a=[-1.2, 0.5], b=[0.5, 0.2], nk=1, sample_time=1.0).state_space()
         >>> A.tolist(), B.ravel().tolist(), C.tolist()
         ([[1.2, 1.0], [-0.5, 0.0]], [0.5, 0.2], [[1.0, 0.0]])
         """
-        n = self.order
-        A = np.zeros((n, n))
-        A[:, 0] = -self.den[1:]
-        A[:-1, 1:] += np.eye(n - 1)
-        B = self.num[1:].reshape(n, 1)
-        C = np.eye(1, n)
-        return A, B, C, np.zeros((1, 1))
+        return _state_space(self.a, self.b, self.nk)
 
-    def simulate(self, u, y_init=None) -> np.ndarray:
+    def free_run(self, u, y_init=None) -> np.ndarray:
         """Free-run simulation: each output from past *simulated* outputs and the inputs.
 
         Parameters
@@ -205,29 +269,64 @@ class ArxModel:
 
         Examples
         --------
-        >>> ArxModel(a=[-0.5], b=[1.0], nk=1, sample_time=1.0).simulate([1, 1, 1, 1]).tolist()
+        >>> ArxFit(a=[-0.5], b=[1.0], nk=1, sample_time=1.0).free_run([1, 1, 1, 1]).tolist()
         [0.0, 1.0, 1.5, 1.75]
         """
-        u = _column("u", u)
-        y_init = np.zeros(0) if y_init is None else _column("y_init", y_init)
-        if y_init.size > u.size:
-            raise LinearModelError(f"y_init has {y_init.size} values for {u.size} inputs: give at most one per input")
-        p, n = self.order, u.size
-        ud = np.concatenate([np.zeros(p), u - self.u_offset])
-        yd = np.concatenate([np.zeros(p), y_init - self.y_offset, np.zeros(n - y_init.size)])
-        a_rev, b_rev = self.a[::-1], self.b[::-1]
-        lo_b = self.nk + self.nb - 1
-        with np.errstate(over="ignore", invalid="ignore"):
-            for k in range(p + y_init.size, p + n):
-                yd[k] = b_rev @ ud[k - lo_b:k - self.nk + 1] - (a_rev @ yd[k - self.na:k] if self.na else 0.0)
-        return yd[p:] + self.y_offset
+        return _arx_free_run(self.a, self.b, self.nk, self.u_offset, self.y_offset, u, y_init)
 
-    def rest_state(self, state_names: Sequence[str] | None = None) -> dict[str, float]:
-        """The state of :meth:`plant` at rest at the operating point (``x0`` of a scenario).
+    def simulate(self, data: Dataset, y_init=None) -> np.ndarray:
+        """The free run with the input of ``data``: outputs ``(n, 1)`` (:meth:`free_run`).
+
+        Parameters
+        ----------
+        data : Dataset
+            One input (its column is simulated).
+        y_init : array_like, optional
+            As in :meth:`free_run`; default: the model at rest at the operating point.
+        """
+        u, _ = _siso(data, "ArxFit.simulate")
+        return self.free_run(u, y_init)[:, None]
+
+    def validate(self, data: Dataset, warmup: int = 50) -> Validation:
+        """Free-run RMSE on held-out data, the recursion started from its first ``warmup`` measured outputs.
+
+        Parameters
+        ----------
+        data : Dataset
+            Held-out data (one input, one output).
+        warmup : int
+            The first outputs taken as given (at least ``order``); the RMSE is over the rest.
 
         Examples
         --------
-        >>> ArxModel(a=[-0.5, 0.1], b=[1.0], nk=1, sample_time=1.0, y_offset=2.0).rest_state()
+        >>> from mfpc_casadi.learning.dataset import Dataset
+        >>> model = ArxFit(a=[-0.5], b=[1.0], nk=1, sample_time=1.0, output_name="h")
+        >>> data = Dataset(u=np.ones(6), y=model.free_run(np.ones(6)) + 0.1, sample_time=1.0,
+        ...                input_names=["u"], output_names=["h"])
+        >>> check = model.validate(data, warmup=2)     # from y_1 + 0.1, the free run loses the offset
+        >>> (check.y[2:, 0] - data.y[2:, 0]).round(6).tolist(), round(check.rmse["h"], 6)
+        ([-0.05, -0.075, -0.0875, -0.09375], 0.078375)
+        """
+        u, y = _siso(data, "ArxFit.validate")
+        warmup = _order("warmup", warmup, self.order)
+        if len(data) <= warmup:
+            raise LinearModelError(f"validate needs more than warmup = {warmup} samples, got {len(data)}")
+        sim = self.free_run(u, y[:warmup])[:, None]
+        name = data.output_names[0]
+        return Validation(rmse=output_rmse(sim[warmup:], data.y[warmup:], [name]),
+                          rmse_all=output_rmse(sim, data.y, [name]), x0={}, warmup=warmup, y=sim)
+
+    def rest_state(self, state_names: Sequence[str] | None = None) -> dict[str, float]:
+        """The state of :meth:`realize` at rest at the operating point (``x0`` of a scenario).
+
+        Parameters
+        ----------
+        state_names : sequence of str, optional
+            As in :meth:`realize`.
+
+        Examples
+        --------
+        >>> ArxFit(a=[-0.5, 0.1], b=[1.0], nk=1, sample_time=1.0, y_offset=2.0).rest_state()
         {'y': 2.0, 'x2': 0.0}
         """
         names = self._state_names(state_names, self.output_name)
@@ -242,8 +341,8 @@ class ArxModel:
                                    f"(the realization's first state is the output), got {list(names)}")
         return names
 
-    def plant(self, state_names: Sequence[str] | None = None, input_name: str | None = None,
-              output_name: str | None = None, name: str = "arx") -> Plant:
+    def realize(self, state_names: Sequence[str] | None = None, input_name: str | None = None,
+                output_name: str | None = None, name: str = "arx") -> Plant:
         """The continuous-time realization as a :class:`~mfpc_casadi.core.plant.Plant` (exact for a ZOH input).
 
         Parameters
@@ -262,8 +361,8 @@ class ArxModel:
 
         Examples
         --------
-        >>> m = ArxModel(a=[-0.9], b=[0.2], nk=1, sample_time=0.5, u_offset=1.0, y_offset=3.0)
-        >>> plant = m.plant()
+        >>> m = ArxFit(a=[-0.9], b=[0.2], nk=1, sample_time=0.5, u_offset=1.0, y_offset=3.0)
+        >>> plant = m.realize()
         >>> round(float(plant.integrate(m.rest_state(), {"u": 1.5}, dt=0.5)[0]), 6)   # 3 + 0.2 * 0.5
         3.1
         """
@@ -282,7 +381,7 @@ class ArxModel:
                      description=f"ARX({self.na}, {self.nb}, {self.nk}) realized in continuous time (ZOH-exact)")
 
     def __repr__(self) -> str:
-        return (f"ArxModel(na={self.na}, nb={self.nb}, nk={self.nk}, Ts={self.sample_time:g}, "
+        return (f"ArxFit(na={self.na}, nb={self.nb}, nk={self.nk}, Ts={self.sample_time:g}, "
                 f"{self.input_name} -> {self.output_name}, offset {self.offset!r})")
 
 
@@ -397,55 +496,14 @@ def arx_regressors(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int) -> t
     return np.column_stack(lag_y + lag_u) if rows.size else np.zeros((0, na + nb)), y[rows]
 
 
-def fit_arx(data: Dataset, na: int, nb: int, nk: int = 1, *, offset: str = "mean") -> ArxModel:
-    """An ARX(``na``, ``nb``, ``nk``) model of one-input one-output data, by least squares.
-
-    Parameters
-    ----------
-    data : Dataset
-        One input and one output (the estimation record).
-    na : int
-        Number of past outputs, >= 0.
-    nb : int
-        Number of past inputs, >= 1.
-    nk : int
-        Input delay in samples, >= 1 (a sampled continuous plant has no direct feedthrough).
-    offset : {"mean", "intercept", "none"}
-        The operating point (module docstring): fit on deviations from the data's means
-        (default), estimate a constant term, or use the raw data.
-
-    Returns
-    -------
-    ArxModel
-
-    Raises
-    ------
-    LinearModelError
-        Several inputs or outputs, bad orders, too few samples, or regressors without full
-        rank (an input that does not excite the model).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from mfpc_casadi.learning.dataset import Dataset
-    >>> u = np.random.default_rng(1).uniform(0, 1, 100)
-    >>> y = np.empty(100); y[0] = 2.0
-    >>> for k in range(1, 100): y[k] = 0.8 * y[k - 1] + 0.5 * u[k - 1] + 0.3
-    >>> m = fit_arx(Dataset(u=u, y=y, sample_time=1.0, input_names=["u"], output_names=["h"]), 1, 1,
-    ...             offset="intercept")
-    >>> round(float(m.a[0]), 9), round(float(m.b[0]), 9), bool(np.isclose(m.y_offset, (0.5 * m.u_offset + 0.3) / 0.2))
-    (-0.8, 0.5, True)
-    """
-    u, y = _siso(data, "fit_arx")
-    na, nb, nk = _order("na", na, 0), _order("nb", nb, 1), _order("nk", nk, 1)
-    if offset not in OFFSETS:
-        raise LinearModelError(f"offset must be one of {OFFSETS}, got {offset!r}")
+def _least_squares(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int, offset: str) -> dict:
+    """The ARX coefficients, operating point and one-step residual RMS of ``(u, y)`` (module docstring)."""
     u_bar, y_bar = (float(np.mean(u)), float(np.mean(y))) if offset == "mean" else (0.0, 0.0)
     Phi, Y = arx_regressors(u - u_bar, y - y_bar, na, nb, nk)
     if offset == "intercept":
         Phi = np.column_stack([Phi, np.ones(len(Y))])
     if len(Y) < Phi.shape[1]:
-        raise LinearModelError(f"ARX({na}, {nb}, {nk}) has {Phi.shape[1]} parameters but {len(data)} samples give "
+        raise LinearModelError(f"ARX({na}, {nb}, {nk}) has {Phi.shape[1]} parameters but {len(y)} samples give "
                                f"only {len(Y)} equations; use lower orders or more data")
     theta, _, rank, _ = np.linalg.lstsq(Phi, Y, rcond=None)
     if rank < Phi.shape[1]:
@@ -460,10 +518,90 @@ def fit_arx(data: Dataset, na: int, nb: int, nk: int = 1, *, offset: str = "mean
             raise LinearModelError("the fitted model integrates (1 + sum a = 0): it has no equilibrium for "
                                    "offset='intercept'; use offset='mean'")
         y_bar = (float(np.sum(b)) * u_bar + float(theta[-1])) / gain_den
-    rmse = float(np.sqrt(np.mean((Y - Phi @ theta) ** 2)))
-    return ArxModel(a=a, b=b, nk=nk, sample_time=data.sample_time, input_name=data.input_names[0],
-                    output_name=data.output_names[0], u_offset=u_bar, y_offset=y_bar, offset=offset,
-                    fit_rmse=rmse, units=data.units)
+    rms = float(np.sqrt(np.mean((Y - Phi @ theta) ** 2)))
+    return dict(a=a, b=b, u_offset=u_bar, y_offset=y_bar, one_step_rmse=rms)
+
+
+@dataclass(frozen=True)
+class ArxModel:
+    """An ARX(``na``, ``nb``, ``nk``) model of one-input one-output data, to be fitted by least squares.
+
+    ``ArxModel(na, nb, nk).fit(data)`` returns an :class:`ArxFit`.
+
+    Parameters
+    ----------
+    na : int
+        Number of past outputs, >= 0.
+    nb : int
+        Number of past inputs, >= 1.
+    nk : int
+        Input delay in samples, >= 1 (a sampled continuous plant has no direct feedthrough).
+    offset : {"mean", "intercept", "none"}
+        The operating point (module docstring): fit on deviations from the data's means
+        (default), estimate a constant term, or use the raw data.
+
+    Raises
+    ------
+    LinearModelError
+        Bad orders or offset.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mfpc_casadi.learning.dataset import Dataset
+    >>> u = np.random.default_rng(1).uniform(0, 1, 100)
+    >>> y = np.empty(100); y[0] = 2.0
+    >>> for k in range(1, 100): y[k] = 0.8 * y[k - 1] + 0.5 * u[k - 1] + 0.3
+    >>> m = ArxModel(1, 1, offset="intercept").fit(Dataset(u=u, y=y, sample_time=1.0, input_names=["u"],
+    ...                                                    output_names=["h"]))
+    >>> round(float(m.a[0]), 9), round(float(m.b[0]), 9), bool(np.isclose(m.y_offset, (0.5 * m.u_offset + 0.3) / 0.2))
+    (-0.8, 0.5, True)
+    """
+
+    na: int
+    nb: int
+    nk: int = 1
+    offset: str = "mean"
+
+    def __post_init__(self):
+        object.__setattr__(self, "na", _order("na", self.na, 0))
+        object.__setattr__(self, "nb", _order("nb", self.nb, 1))
+        object.__setattr__(self, "nk", _order("nk", self.nk, 1))
+        if self.offset not in OFFSETS:
+            raise LinearModelError(f"offset must be one of {OFFSETS}, got {self.offset!r}")
+
+    @property
+    def order(self) -> int:
+        """``max(na, nk + nb - 1)``: the lags the model needs."""
+        return max(self.na, self.nk + self.nb - 1)
+
+    def fit(self, data: Dataset) -> ArxFit:
+        """The least-squares fit on ``data``.
+
+        Parameters
+        ----------
+        data : Dataset
+            One input and one output (the estimation record).
+
+        Returns
+        -------
+        ArxFit
+
+        Raises
+        ------
+        LinearModelError
+            Several inputs or outputs, too few samples, or regressors without full rank (an
+            input that does not excite the model).
+        """
+        started = time.perf_counter()
+        u, y = _siso(data, "ArxModel.fit")
+        coefficients = _least_squares(u, y, self.na, self.nb, self.nk, self.offset)
+        sim = _arx_free_run(coefficients["a"], coefficients["b"], self.nk, coefficients["u_offset"],
+                            coefficients["y_offset"], u, y[:self.order])
+        return ArxFit(**coefficients, nk=self.nk, sample_time=data.sample_time, input_name=data.input_names[0],
+                      output_name=data.output_names[0], offset=self.offset, units=data.units,
+                      rmse=output_rmse(sim, y, data.output_names), n_samples=len(data),
+                      time_s=time.perf_counter() - started)
 
 
 def rmse(a, b) -> float:
@@ -488,7 +626,7 @@ class ArxOrderSearch:
     ----------
     best : (int, int, int)
         ``(na, nb, nk)`` with the smallest held-out free-run RMSE.
-    model : ArxModel
+    best_fit : ArxFit
         The best orders refitted on the whole estimation record.
     scores : dict
         ``{(na, nb, nk): RMSE on the held-out tail}`` (``inf`` for orders that could not be
@@ -498,7 +636,7 @@ class ArxOrderSearch:
     """
 
     best: tuple[int, int, int]
-    model: ArxModel
+    best_fit: ArxFit
     scores: dict
     holdout_fraction: float
 
@@ -515,25 +653,17 @@ def _candidates(orders) -> list[tuple[int, int, int]]:
     return out
 
 
-def _realizable(model: ArxModel) -> bool:
-    """Whether the model has a real continuous-time realization (:func:`zoh_to_continuous`)."""
-    A, B, _, _ = model.state_space()
-    try:
-        zoh_to_continuous(A, B, model.sample_time)
-    except LinearModelError:
-        return False
-    return True
-
-
-def _score(fitting: Dataset, order, u, y, lags: int, cut: int, offset: str, realizable: bool) -> float:
+def _score(u_fit, y_fit, sample_time: float, order, u, y, lags: int, cut: int, offset: str,
+           realizable: bool) -> float:
     """The held-out free-run RMSE of one candidate (``inf`` when it cannot be used)."""
+    na, nb, nk = order
     try:
-        model = fit_arx(fitting, *order, offset=offset)
+        c = _least_squares(u_fit, y_fit, na, nb, nk, offset)
     except LinearModelError:
         return math.inf
-    if realizable and not _realizable(model):
+    if realizable and not _realizable(c["a"], c["b"], nk, sample_time):
         return math.inf
-    return rmse(model.simulate(u, y[:lags])[cut:], y[cut:])
+    return rmse(_arx_free_run(c["a"], c["b"], nk, c["u_offset"], c["y_offset"], u, y[:lags])[cut:], y[cut:])
 
 
 def arx_order_search(data: Dataset, orders: Iterable[Sequence[int]], holdout_fraction: float = 0.25, *,
@@ -554,9 +684,9 @@ def arx_order_search(data: Dataset, orders: Iterable[Sequence[int]], holdout_fra
     holdout_fraction : float
         Share of the record held out at its end, in ``(0, 1)``.
     offset : {"mean", "intercept", "none"}
-        As in :func:`fit_arx`.
+        As in :class:`ArxModel`.
     realizable : bool
-        Keep only models with a continuous-time :meth:`ArxModel.plant` (no pole at 0 or on the
+        Keep only models with a continuous-time realization (:attr:`ArxFit.plant`; no pole at 0 or on the
         negative real axis; so ``nk + nb - 1 <= na``), both when scored and when refitted.
 
     Returns
@@ -584,11 +714,12 @@ def arx_order_search(data: Dataset, orders: Iterable[Sequence[int]], holdout_fra
         raise LinearModelError(f"holdout_fraction {holdout_fraction} of {len(data)} samples leaves no fitting part "
                                f"beyond the {lags} lags or no held-out tail; choose one nearer 0.25")
     u, y, fitting = data.u[:, 0], data.y[:, 0], data.window(0, cut)
-    scores = {o: _score(fitting, o, u, y, lags, cut, offset, realizable) for o in candidates}
+    u_fit, y_fit = fitting.u[:, 0], fitting.y[:, 0]
+    scores = {o: _score(u_fit, y_fit, data.sample_time, o, u, y, lags, cut, offset, realizable) for o in candidates}
     for best in sorted((o for o in candidates if math.isfinite(scores[o])), key=lambda o: (scores[o], sum(o))):
-        model = fit_arx(data, *best, offset=offset)
-        if not realizable or _realizable(model):
-            return ArxOrderSearch(best=best, model=model, scores=scores, holdout_fraction=float(holdout_fraction))
+        fit = ArxModel(*best, offset=offset).fit(data)
+        if not realizable or fit.plant is not None:
+            return ArxOrderSearch(best=best, best_fit=fit, scores=scores, holdout_fraction=float(holdout_fraction))
     why = " with a continuous-time realization" if realizable else ""
     raise LinearModelError(f"no candidate order could be fitted{why} and simulated on {data.name or 'the data'}; "
                            "try other orders")

@@ -40,13 +40,13 @@ Examples
 --------
 >>> import numpy as np
 >>> from mfpc_casadi import Dataset, plants
->>> from mfpc_casadi.learning.grey_box import fit_parameters, free_run
+>>> from mfpc_casadi.learning.grey_box import GreyBoxModel, free_run
 >>> true = plants.two_tanks()
 >>> u = np.repeat([1.0, 0.4, 0.8, 0.5], 25)[:, None]
 >>> y = free_run(true, Dataset(u=u, y=np.zeros((100, 1)), sample_time=1.0,
 ...                    input_names=["u"], output_names=["h2"]), x0={"h1": 1.0, "h2": 1.0}, substeps=4)
 >>> data = Dataset(u=u, y=y, sample_time=1.0, input_names=["u"], output_names=["h2"])
->>> fit = fit_parameters(true.with_params(k1=0.5, k2=0.6), data, ["k1", "k2"], substeps=4)
+>>> fit = GreyBoxModel(true.with_params(k1=0.5, k2=0.6), ["k1", "k2"], substeps=4).fit(data)
 >>> round(fit.values["k1"], 4), round(fit.values["k2"], 4), fit.converged
 (0.6, 0.5, True)
 """
@@ -57,7 +57,7 @@ import math
 import numbers
 import time
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Callable, Mapping, Sequence
 
 import casadi as ca
@@ -65,7 +65,9 @@ import numpy as np
 
 from mfpc_casadi.core.interrupts import interrupt_guard
 from mfpc_casadi.core.plant import Plant, PlantError
+from mfpc_casadi.learning.cache import Unkeyable, fit_key, jsonable_floats, load_entry, store_entry
 from mfpc_casadi.learning.dataset import DataError, Dataset
+from mfpc_casadi.learning.report import FitReport, Validation
 
 #: IPOPT settings of every fit unless ``solver_options`` changes them.
 DEFAULT_SOLVER_OPTIONS = {"ipopt.max_iter": 300, "ipopt.tol": 1e-8, "ipopt.print_level": 0, "ipopt.sb": "yes",
@@ -119,34 +121,9 @@ class FitWarning(UserWarning):
 
 
 # ---------------------------------------------------------------------------------------------- results
-@dataclass(frozen=True)
-class Validation:
-    """A free-run check of a model on held-out data (:meth:`FitResult.validate`).
-
-    Attributes
-    ----------
-    rmse : dict
-        Output -> RMSE of the free run over the samples after the warm-up.
-    rmse_all : dict
-        Output -> RMSE over all samples (the warm-up included).
-    x0 : dict
-        The initial state estimated on the warm-up samples.
-    warmup : int
-        Number of samples used only to estimate the initial state.
-    y : numpy.ndarray
-        The simulated outputs, ``(n, n_outputs)``.
-    """
-
-    rmse: dict
-    rmse_all: dict
-    x0: dict
-    warmup: int
-    y: np.ndarray = field(repr=False)
-
-
-@dataclass(frozen=True)
-class FitResult:
-    """The outcome of :func:`fit_parameters`.
+@dataclass(frozen=True, kw_only=True)
+class GreyBoxFit(FitReport):
+    """The outcome of :meth:`GreyBoxModel.fit`: a :class:`~mfpc_casadi.learning.report.FitReport`.
 
     Attributes
     ----------
@@ -154,12 +131,17 @@ class FitResult:
         The plant with the fitted values (``plant.with_params(**values)``).
     values : dict
         Fitted parameter -> value.
+    rmse : dict
+        Output -> RMSE of the free run over the fitting data (all datasets pooled).
+    n_samples : int
+        Samples fitted (all datasets).
+    time_s : float
+        Wall-clock time of the fit (set-up included), in seconds; for a fit loaded from the
+        cache, of the fit that made the entry.
     std_errors : dict
         Fitted parameter -> Gauss–Newton standard error (NaN when ``J^T J`` is singular).
     x0 : dict
         The initial state of the (first) dataset, fitted or held.
-    rmse : dict
-        Output -> RMSE of the free run over the fitting data (all datasets pooled).
     status : str
         IPOPT's return status, followed by what limits the estimate, if anything:
         ``"Solve_Succeeded; not identifiable: c, x0[z]; at a bound: k (lower 1.1)"``.
@@ -168,10 +150,6 @@ class FitResult:
         ``unidentified`` or ``at_bounds``).
     iterations : int
         IPOPT iterations (of both solves when the fit was solved again with the state bounds).
-    time_s : float
-        Wall-clock time of the fit (set-up included), in seconds.
-    n_samples : int
-        Samples fitted (all datasets).
     stopped_early : bool
         The held-out error stopped IPOPT (``validation`` and ``patience``).
     best_iteration : int or None
@@ -192,16 +170,11 @@ class FitResult:
         ignore the bound); with a :class:`FitWarning`.
     """
 
-    plant: Plant
-    values: dict
     std_errors: dict
     x0: dict
-    rmse: dict
     status: str
     converged: bool
     iterations: int
-    time_s: float
-    n_samples: int
     stopped_early: bool = False
     best_iteration: int | None = None
     initial_states: tuple = ()
@@ -222,7 +195,7 @@ class FitResult:
             Initial state; default: the fitted one (right for the fitting data only).
         """
         return free_run(self.plant, data, self.x0 if x0 is None else x0, measurement=self.measurement,
-                              substeps=self.substeps)
+                        substeps=self.substeps)
 
     def validate(self, data: Dataset, warmup: int = 50) -> Validation:
         """Free-run RMSE on held-out data after estimating the initial state on its first samples.
@@ -236,6 +209,33 @@ class FitResult:
         """
         return validate_model(self.plant, data, warmup=warmup, measurement=self.measurement,
                               substeps=self.substeps)
+
+    def record(self) -> dict:
+        """The report's figures as JSON-able data (a fit-cache entry; the plant and measurement left out)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("plant", "measurement")}
+        out.update(values=jsonable_floats(self.values), std_errors=jsonable_floats(self.std_errors),
+                   x0=jsonable_floats(self.x0), rmse=jsonable_floats(self.rmse), objective=float(self.objective),
+                   time_s=float(self.time_s), initial_states=[jsonable_floats(x) for x in self.initial_states],
+                   unidentified=list(self.unidentified), at_bounds=list(self.at_bounds))
+        return out
+
+    @classmethod
+    def from_record(cls, record: Mapping, plant: Plant, measurement: Callable | None) -> "GreyBoxFit":
+        """The report :meth:`record` wrote, with its fitted ``plant`` and the fit's ``measurement``.
+
+        Parameters
+        ----------
+        record : mapping
+            What :meth:`record` returned.
+        plant : Plant
+            The fitted plant.
+        measurement : callable or None
+            The fit's measurement map.
+        """
+        given = dict(record)
+        given.update(initial_states=tuple(dict(x) for x in given["initial_states"]),
+                     unidentified=tuple(given["unidentified"]), at_bounds=tuple(given["at_bounds"]))
+        return cls(plant=plant, measurement=measurement, **given)
 
 
 # ---------------------------------------------------------------------------------------------- checks
@@ -424,7 +424,7 @@ def free_run(plant: Plant, data: Dataset, x0: Mapping[str, float] | Sequence[flo
 
     Zero-order hold, ``substeps`` RK4 steps per sample: the map of
     ``plant.stepper(data.sample_time, "rk4", substeps)``, the continuity constraint of
-    :func:`fit_parameters`.
+    :class:`GreyBoxModel`.
 
     Parameters
     ----------
@@ -693,7 +693,7 @@ def _held_out_score(problem: _Problem, lay: _Layout, validation: Dataset) -> Cal
     Its initial state: when ``validation`` directly follows the last dataset (same sample time and
     ``t0`` one sample after its last sample, as :meth:`Dataset.window` keeps it), one step from
     that dataset's last node; otherwise the steady state at ``validation.u[0]`` with the iterate's
-    parameters (failing that, the default guess of :func:`fit_parameters`).
+    parameters (failing that, the default guess of :class:`GreyBoxModel`).
     """
     plant, last = problem.plant, problem.datasets[-1]
     u = _check_inputs(plant, validation)
@@ -757,7 +757,7 @@ def _solve_once(problem: _Problem, validation: Dataset | None, patience: int, so
         monitor = _Monitor(nlp["x"].shape[0], n_g, _held_out_score(problem, lay, validation), patience)
         opts["iteration_callback"] = monitor
     try:
-        solver = ca.nlpsol("fit_parameters", "ipopt", nlp, opts)
+        solver = ca.nlpsol("grey_box_fit", "ipopt", nlp, opts)
         with interrupt_guard():  # CasADi turns Ctrl-C into a failed solve: raise it instead
             sol = solver(x0=_initial_iterate(problem, lay, guesses, lbx, ubx), lbx=lbx, ubx=ubx, lbg=0, ubg=0)
     except RuntimeError as err:
@@ -936,7 +936,7 @@ def _checked_validation(problem: _Problem, validation, measurement) -> Dataset |
     return validation
 
 
-def _result(problem: _Problem, sol: _Solution, measurement, started: float, with_validation: bool) -> FitResult:
+def _result(problem: _Problem, sol: _Solution, measurement, started: float, with_validation: bool) -> GreyBoxFit:
     theta = np.clip(sol.layout.theta(sol.w), problem.lower, problem.upper)  # IPOPT relaxes bounds by ~1e-8
     values = dict(zip(problem.params, theta.tolist()))
     fitted = problem.plant.with_params(**values)
@@ -955,7 +955,7 @@ def _result(problem: _Problem, sol: _Solution, measurement, started: float, with
     status = sol.status + (f"; not identifiable: {', '.join(unidentified)}" if unidentified else "") \
         + (f"; at a bound: {', '.join(at_bounds)}" if at_bounds else "")
     states = tuple(problem.plant.as_dict("state", x) for x in x0s)
-    return FitResult(
+    return GreyBoxFit(
         plant=fitted, values=values, std_errors=_std_errors(problem, r, J, unidentified), x0=states[0],
         rmse=_rmse(problem, fitted, x0s), status=status, converged=converged, iterations=sol.iterations,
         time_s=time.perf_counter() - started, n_samples=sum(len(d) for d in problem.datasets),
@@ -964,30 +964,22 @@ def _result(problem: _Problem, sol: _Solution, measurement, started: float, with
         unidentified=tuple(unidentified), at_bounds=tuple(name.split(" (")[0] for name in at_bounds))
 
 
-def fit_parameters(plant: Plant, data: Dataset | Sequence[Dataset], params: Sequence[str], *,
-                   x0: Mapping[str, float] | None = None, fit_x0: bool | Sequence[str] = True,
-                   bounds: Mapping[str, tuple[float, float]] | None = None, measurement: Callable | None = None,
-                   regularization: float | Mapping[str, float] = 0.0, prior: Mapping[str, float] | None = None,
-                   substeps: int = 1, validation: Dataset | None = None, patience: int = 20,
-                   solver_options: Mapping | None = None) -> FitResult:
-    """Fit parameters of ``plant`` (and the initial state) to data by free-run multiple shooting.
+@dataclass(frozen=True, eq=False)
+class GreyBoxModel:
+    """Some parameters of a :class:`Plant` (and its initial state), to be fitted to data by free-run multiple shooting.
 
-    The NLP and the statistics are in the module docstring (:mod:`mfpc_casadi.learning.grey_box`).
+    ``GreyBoxModel(plant, params, ...).fit(data)`` returns a :class:`GreyBoxFit`. The NLP and
+    the statistics are in the module docstring (:mod:`mfpc_casadi.learning.grey_box`).
 
     Parameters
     ----------
     plant : Plant
         The model; its current values of ``params`` are the starting point.
-    data : Dataset or sequence of Dataset
-        Fitting data; several datasets share the parameters, each has its own initial state.
     params : sequence of str
         Parameters to fit (the others keep the plant's values).
-    x0 : mapping, optional
-        Initial-state guess (some or all states; or one mapping per dataset). Default: the steady
-        state at the first input, else the bounds' midpoints (or 1) with the measured states at
-        their first measurement.
     fit_x0 : bool or sequence of str
-        Estimate the initial state (True: all states; a sequence: those states); False: hold ``x0``.
+        Estimate the initial state (True: all states; a sequence: those states); False: hold the
+        ``x0`` given to :meth:`fit`.
     bounds : mapping, optional
         ``{param: (lower, upper)}`` for fitted parameters.
     measurement : callable, optional
@@ -1001,34 +993,18 @@ def fit_parameters(plant: Plant, data: Dataset | Sequence[Dataset], params: Sequ
         Values the regularization pulls towards; default: the starting values.
     substeps : int
         RK4 steps per sample in the shooting (and in :func:`free_run`).
-    validation : Dataset, optional
-        Held-out data for early stopping: every IPOPT iterate is scored by its free-run error on
-        it (initial state: one step on from the last node when it directly follows the last
-        dataset in time, else the steady state at its first input), the best iterate is returned
-        and IPOPT stops after ``patience`` iterations without improvement.
     patience : int
-        Iterations without held-out improvement before stopping.
+        With a ``validation`` record in :meth:`fit`: iterations without held-out improvement
+        before stopping.
     solver_options : mapping, optional
         nlpsol/IPOPT options; IPOPT's may drop the ``ipopt.`` prefix (``{"max_iter": 50}``).
         Defaults: :data:`DEFAULT_SOLVER_OPTIONS`.
-
-    Returns
-    -------
-    FitResult
 
     Raises
     ------
     FitError
         An unknown or repeated parameter, an empty ``params``, bounds or priors of parameters not
-        fitted, a starting value outside its bounds, a measurement not matching the data's outputs.
-    DataError
-        Data whose names do not match the plant.
-
-    Warns
-    -----
-    FitWarning
-        When IPOPT does not converge (``converged=False``), or ``J^T J`` is singular (NaN
-        standard errors).
+        fitted, a starting value outside its bounds, bad ``substeps``, ``patience`` or ``fit_x0``.
 
     Examples
     --------
@@ -1039,20 +1015,101 @@ def fit_parameters(plant: Plant, data: Dataset | Sequence[Dataset], params: Sequ
     >>> blank = Dataset(u=u, y=np.zeros((90, 1)), sample_time=2.0, input_names=["u"], output_names=["h2"])
     >>> y = free_run(tanks, blank, {"h1": 2.0, "h2": 2.5}, substeps=2)
     >>> data = Dataset(u=u, y=y, sample_time=2.0, input_names=["u"], output_names=["h2"])
-    >>> fit = fit_parameters(tanks.with_params(k2=0.4), data, ["k2"], substeps=2, bounds={"k2": (0.1, 2)})
+    >>> model = GreyBoxModel(tanks.with_params(k2=0.4), ["k2"], substeps=2, bounds={"k2": (0.1, 2)})
+    >>> fit = model.fit(data)
     >>> round(fit.values["k2"], 6), {k: round(v, 4) for k, v in fit.x0.items()}
     (0.5, {'h1': 2.0, 'h2': 2.5})
     """
-    started = time.perf_counter()
-    if not isinstance(plant, Plant):
-        raise FitError(f"plant must be a Plant, got {_short(plant)}")
-    names = _checked_params(plant, params)
-    problem = _problem(plant, data, names, x0=x0, fit_x0=fit_x0, bounds=bounds, measurement=measurement,
-                       regularization=regularization, prior=prior, substeps=substeps)
-    patience = _checked_int("patience", patience, 1)
-    validation = _checked_validation(problem, validation, measurement)
-    sol = _solve(problem, validation, patience, solver_options)
-    return _result(problem, sol, measurement, started, validation is not None)
+
+    plant: Plant
+    params: Sequence[str]
+    fit_x0: bool | Sequence[str] = True
+    bounds: Mapping[str, tuple[float, float]] | None = None
+    measurement: Callable | None = None
+    regularization: float | Mapping[str, float] = 0.0
+    prior: Mapping[str, float] | None = None
+    substeps: int = 1
+    patience: int = 20
+    solver_options: Mapping | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.plant, Plant):
+            raise FitError(f"plant must be a Plant, got {_short(self.plant)}")
+        names = _checked_params(self.plant, self.params)
+        object.__setattr__(self, "params", names)
+        _checked_bounds(self.plant, names, self.bounds)
+        _checked_weights(self.plant, names, self.regularization, self.prior)
+        _free_states(self.plant, self.fit_x0)
+        object.__setattr__(self, "substeps", _checked_int("substeps", self.substeps, 1))
+        object.__setattr__(self, "patience", _checked_int("patience", self.patience, 1))
+
+    def fit(self, data: Dataset | Sequence[Dataset], *, x0: Mapping[str, float] | None = None,
+            validation: Dataset | None = None, cache: bool = False) -> GreyBoxFit:
+        """Fit the parameters (and the initial state) to ``data``.
+
+        Parameters
+        ----------
+        data : Dataset or sequence of Dataset
+            Fitting data; several datasets share the parameters, each has its own initial state.
+        x0 : mapping, optional
+            Initial-state guess (some or all states; or one mapping per dataset). Default: the
+            steady state at the first input, else the bounds' midpoints (or 1) with the measured
+            states at their first measurement.
+        validation : Dataset, optional
+            Held-out data for early stopping: every IPOPT iterate is scored by its free-run error
+            on it (initial state: one step on from the last node when it directly follows the
+            last dataset in time, else the steady state at its first input), the best iterate is
+            returned and IPOPT stops after ``patience`` iterations without improvement.
+        cache : bool
+            Look the fit up in the fit cache (:mod:`mfpc_casadi.learning.cache`), keyed by the
+            data, ``x0``, ``validation``, the model and its settings; fit and store it on a miss.
+
+        Returns
+        -------
+        GreyBoxFit
+
+        Raises
+        ------
+        FitError
+            A measurement not matching the data's outputs, bad ``x0`` or ``validation``.
+        DataError
+            Data whose names do not match the plant.
+
+        Warns
+        -----
+        FitWarning
+            When IPOPT does not converge (``converged=False``), the data leave an unknown
+            unidentified, or a parameter stops at a bound (a fit loaded from the cache does not
+            warn again: its report says the same).
+        """
+        started = time.perf_counter()
+        problem = _problem(self.plant, data, self.params, x0=x0, fit_x0=self.fit_x0, bounds=self.bounds,
+                           measurement=self.measurement, regularization=self.regularization, prior=self.prior,
+                           substeps=self.substeps)
+        checked = _checked_validation(problem, validation, self.measurement)
+        key = self._cache_key(problem, x0, checked) if cache else None
+        if key is not None:
+            hit = load_entry("grey-box", key, self.params)
+            if hit is not None:
+                values, record = hit
+                fitted = self.plant.with_params(**dict(zip(self.params, values.tolist())))
+                return GreyBoxFit.from_record(record, fitted, self.measurement)
+        sol = _solve(problem, checked, self.patience, self.solver_options)
+        result = _result(problem, sol, self.measurement, started, checked is not None)
+        if key is not None:
+            store_entry("grey-box", key, self.params, [result.values[k] for k in self.params], result.record())
+        return result
+
+    def _cache_key(self, problem: _Problem, x0, validation: Dataset | None) -> str | None:
+        """The fit's cache key; None when a setting has no value the key can hold (then no cache)."""
+        try:
+            return fit_key("grey-box", {
+                "plant": self.plant, "params": self.params, "fit_x0": self.fit_x0, "bounds": self.bounds,
+                "measurement": problem.h, "regularization": self.regularization, "prior": self.prior,
+                "substeps": self.substeps, "patience": self.patience, "solver_options": self.solver_options,
+                "data": list(problem.datasets), "x0": x0, "validation": validation})
+        except Unkeyable:
+            return None
 
 
 def estimate_initial_state(plant: Plant, data: Dataset, *, measurement: Callable | None = None, substeps: int = 1,
@@ -1060,7 +1117,7 @@ def estimate_initial_state(plant: Plant, data: Dataset, *, measurement: Callable
                            ) -> dict[str, float]:
     """The initial state that best explains a short record, the parameters held.
 
-    The same free-run multiple shooting as :func:`fit_parameters`, with only the states as
+    The same free-run multiple shooting as :class:`GreyBoxModel`, with only the states as
     unknowns (the benchmark protocol: a warm-up window of the held-out data serves only to
     estimate the state the free run starts from).
 
@@ -1071,11 +1128,11 @@ def estimate_initial_state(plant: Plant, data: Dataset, *, measurement: Callable
     data : Dataset
         The warm-up window.
     measurement : callable, optional
-        As in :func:`fit_parameters`.
+        As in :class:`GreyBoxModel`.
     substeps : int
         RK4 steps per sample.
     x0 : mapping, optional
-        Guess; default as in :func:`fit_parameters`.
+        Guess; default as in :class:`GreyBoxModel`.
     solver_options : mapping, optional
         nlpsol/IPOPT options.
 
@@ -1129,7 +1186,7 @@ def validate_model(plant: Plant, data: Dataset, *, warmup: int = 50, measurement
         The first ``warmup`` samples serve only :func:`estimate_initial_state`; ``rmse`` is over
         the samples after them, ``rmse_all`` over all.
     measurement : callable, optional
-        As in :func:`fit_parameters`.
+        As in :class:`GreyBoxModel`.
     substeps : int
         RK4 steps per sample.
 

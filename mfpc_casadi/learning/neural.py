@@ -38,7 +38,7 @@ over seeds 0–4; purely neural, 2 states, 5 units and the linear bypass (38 wei
 depends on its start; the residual model much less).
 
 Training is grey-box identification of these parameters: :meth:`NeuralStateSpace.fit` calls
-:func:`mfpc_casadi.learning.grey_box.fit_parameters` (multiple shooting, one node per sample,
+:class:`mfpc_casadi.learning.grey_box.GreyBoxModel` (multiple shooting, one node per sample,
 IPOPT with the exact Hessian) on the free-run error
 
 .. math::
@@ -90,16 +90,15 @@ import numbers
 import time
 import warnings
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
 
 from mfpc_casadi.core.plant import Plant
 from mfpc_casadi.learning.dataset import Dataset
-
-if TYPE_CHECKING:
-    from mfpc_casadi.learning.grey_box import FitResult
+from mfpc_casadi.learning.grey_box import FitWarning, GreyBoxFit, GreyBoxModel
+from mfpc_casadi.learning.report import FitReport, Validation
 
 __all__ = ["NeuralStateSpace", "NeuralFit", "Normalization", "NeuralError", "weight_names", "ACTIVATIONS"]
 
@@ -313,9 +312,9 @@ class _NeuralODE:
 
 
 # ---------------------------------------------------------------------------------------------- results
-@dataclass(frozen=True, eq=False)
-class NeuralFit:
-    """A trained neural state-space model.
+@dataclass(frozen=True, kw_only=True, eq=False)
+class NeuralFit(FitReport):
+    """A trained neural state-space model (what :meth:`NeuralStateSpace.fit` returns, a :class:`FitReport`).
 
     Attributes
     ----------
@@ -323,9 +322,18 @@ class NeuralFit:
         The trained continuous-time plant (weights and physics parameters as its nominal
         parameters): usable in :func:`mfpc_casadi.engine.simulate`, NMPC, :meth:`Plant.linearize`.
         Step it with RK4 at the data's sample time and the fit's ``substeps`` to reproduce the fit.
-    result : FitResult
-        What :func:`~mfpc_casadi.learning.grey_box.fit_parameters` returned (values, initial state,
-        RMSE, solver status, iterations, early stopping).
+    values : dict
+        Fitted parameter (physics ones, then the weights) -> value.
+    rmse : dict
+        Output -> RMSE of the free run over the estimation part.
+    n_samples : int
+        Samples fitted (the estimation part).
+    time_s : float
+        Wall time of the whole fit (normalization and building the problem included; for a fit
+        loaded from the cache, the stored fit's solve time plus this call's set-up).
+    result : GreyBoxFit
+        The grey-box fit of the weights (values, initial state, RMSE, solver status, iterations,
+        early stopping).
     normalization : Normalization
         The fixed scaling the network was trained with.
     n_weights : int
@@ -334,22 +342,18 @@ class NeuralFit:
         The parameters fitted: the physics ones (if any) then the weights.
     estimation, held_out : Dataset or None
         The part fitted on, and the held-out tail used for early stopping (None without one).
-    time_s : float
-        Wall time of the whole fit (normalization and building the problem included).
     substeps : int
         RK4 steps per sample of the fit: simulate the plant with as many to reproduce it.
     weight_names : tuple of str
         The network's parameters (:attr:`NeuralStateSpace.weight_names`).
     """
 
-    plant: Plant
-    result: "FitResult"
+    result: GreyBoxFit
     normalization: Normalization
     n_weights: int
     fitted_params: tuple[str, ...]
     estimation: Dataset
     held_out: Dataset | None
-    time_s: float
     substeps: int = 1
     weight_names: tuple[str, ...] = ()
 
@@ -358,9 +362,29 @@ class NeuralFit:
         """The trained network weights by name."""
         return {k: self.plant.params[k] for k in self.weight_names}
 
-    def validate(self, data: Dataset, warmup: int = 50):
+    def simulate(self, data: Dataset, x0: Mapping[str, float] | None = None) -> np.ndarray:
+        """The trained model's free run with the inputs of ``data`` (:meth:`GreyBoxFit.simulate`).
+
+        Parameters
+        ----------
+        data : Dataset
+            Inputs (and output names) to simulate.
+        x0 : mapping, optional
+            Initial state; default: the fitted one (right for the estimation data only).
+        """
+        return self.result.simulate(data, x0)
+
+    def validate(self, data: Dataset, warmup: int = 50) -> Validation:
         """Free-run RMSE on held-out data after estimating the initial state on its first ``warmup``
-        samples, with the fit's measurement and RK4 substeps (:meth:`FitResult.validate`)."""
+        samples, with the fit's measurement and RK4 substeps (:meth:`GreyBoxFit.validate`).
+
+        Parameters
+        ----------
+        data : Dataset
+            Held-out data.
+        warmup : int
+            Samples used only to estimate the initial state.
+        """
         return self.result.validate(data, warmup=warmup)
 
     @property
@@ -421,6 +445,30 @@ class NeuralStateSpace:
         Fixed scaling; default: taken from the training data at the first :meth:`fit`, then kept.
     name : str, optional
         The plant's name. Default ``"neural_ss"``, or ``"<physics>_neural"``.
+    validation_fraction : float
+        Fraction in ``[0, 1)`` of the training samples (the tail) held out for early stopping; 0: none.
+    regularization : float
+        Weight ``lambda >= 0`` of ``sum(theta**2)`` over the network weights (not the physics
+        parameters), added to the fit's mean normalized squared error. For the Cascaded Tanks
+        (real, noisy data) ``1e-2`` suits the residual model and ``3e-2`` the purely neural
+        one (with 1e-3 the residual fits stop early after 2–3 iterations, at 0.25–0.31 V
+        over seeds 0–2, against 0.19–0.22 V); noise-free simulated data need far less
+        (``1e-4``: ``1e-2`` leaves a 50 % error on a first-order plant).
+    measurement : callable, optional
+        Measurement map of the fit (as in :class:`~mfpc_casadi.learning.grey_box.GreyBoxModel`,
+        e.g. a saturating sensor); default: the outputs are the output states.
+    substeps : int
+        RK4 steps per sample in training (use the same to simulate the trained plant).
+    fit_physics : bool or sequence of str
+        Fit physics parameters along with the weights: True for those the fit's ``warm_start``
+        fitted (a ``GreyBoxFit``) or else all of them; a list to choose; False to keep them fixed.
+    bounds : mapping, optional
+        ``{parameter: (lower, upper)}`` of fitted physics parameters (others are ignored),
+        e.g. to keep one RK4 step stable.
+    patience : int
+        IPOPT iterations without improvement of the held-out error before stopping.
+    solver_options : mapping, optional
+        IPOPT options, passed on (e.g. ``{"max_iter": 100}``).
 
     Attributes
     ----------
@@ -461,7 +509,11 @@ class NeuralStateSpace:
                  output_names: Sequence[str], state_names: Sequence[str] | None = None,
                  physics: Plant | None = None, residual_states: Sequence[str] | None = None,
                  activation: str = "tanh", linear: bool = False, seed: int = 0, weight_scale: float = 1.0,
-                 normalization: Normalization | None = None, name: str | None = None):
+                 normalization: Normalization | None = None, name: str | None = None,
+                 validation_fraction: float = 0.2, regularization: float = 1e-2, measurement: Callable | None = None,
+                 substeps: int = 1, fit_physics: bool | Sequence[str] = True,
+                 bounds: Mapping[str, tuple[float, float]] | None = None, patience: int = 20,
+                 solver_options: Mapping | None = None):
         self.hidden = _hidden_sizes(hidden)
         self.input_names = _names("input_names", input_names)
         self.output_names = _names("output_names", output_names)
@@ -487,6 +539,11 @@ class NeuralStateSpace:
         self.normalization = self._checked_normalization(normalization)
         self.name = name or (f"{physics.name}_neural" if physics is not None else "neural_ss")
         self.initial_weights = self._initial_weights()
+        self._check_training(validation_fraction, regularization, substeps, patience)
+        self.validation_fraction, self.regularization = float(validation_fraction), float(regularization)
+        self.measurement, self.substeps, self.fit_physics = measurement, int(substeps), fit_physics
+        self.bounds, self.patience = dict(bounds or {}), int(patience)
+        self.solver_options = dict(solver_options or {})
         self.last_fit: NeuralFit | None = None
         self.plant = self._build_plant({**(physics.params if physics else {}), **self.initial_weights})
 
@@ -496,6 +553,17 @@ class NeuralStateSpace:
         return len(self.weight_names)
 
     # ------------------------------------------------------------------ construction
+    @staticmethod
+    def _check_training(validation_fraction, regularization, substeps, patience) -> None:
+        lam = regularization
+        if not (isinstance(lam, numbers.Real) and not isinstance(lam, bool) and math.isfinite(lam) and lam >= 0):
+            raise NeuralError(f"regularization must be a number >= 0 (the weight of sum(theta**2)), got {lam!r}")
+        if not (isinstance(validation_fraction, numbers.Real) and 0.0 <= validation_fraction < 1.0):
+            raise NeuralError(f"validation_fraction must lie in [0, 1), got {validation_fraction!r}; "
+                              "0 fits on all the data without early stopping")
+        for label, value in (("substeps", substeps), ("patience", patience)):
+            _positive_int(label, value)
+
     @staticmethod
     def _check_settings(activation, seed, weight_scale) -> None:
         if activation not in ACTIVATIONS:
@@ -586,52 +654,31 @@ class NeuralStateSpace:
                      description=f"{kind}, MLP {'-'.join(map(str, self.sizes))} ({self.activation})")
 
     # ------------------------------------------------------------------ training
-    def fit(self, data: Dataset, *, validation_fraction: float = 0.2, regularization: float = 1e-2,
-            measurement=None, substeps: int = 1, warm_start=None, fit_physics: bool | Sequence[str] = True,
-            bounds: Mapping[str, tuple[float, float]] | None = None, x0: Mapping[str, float] | None = None,
-            patience: int = 20, solver_options: Mapping | None = None) -> NeuralFit:
+    def fit(self, data: Dataset, *, warm_start=None, x0: Mapping[str, float] | None = None,
+            cache: bool = False) -> NeuralFit:
         """Train the weights (and the physics parameters) on ``data``: grey-box identification.
 
         The last ``validation_fraction`` of ``data`` (its *tail*) is held out for early stopping:
         the fit runs on the first part and returns the iterate with the smallest free-run error
-        on the tail. Never pass a benchmark's validation record here.
+        on the tail. Never pass a benchmark's validation record here. The settings are the
+        model's (``regularization``, ``measurement``, ``substeps``, ...).
 
         Parameters
         ----------
         data : Dataset
             Estimation data, with the model's inputs and outputs by name.
-        validation_fraction : float
-            Fraction in ``[0, 1)`` of the samples (the tail) held out for early stopping; 0: none.
-        regularization : float
-            Weight ``lambda >= 0`` of ``sum(theta**2)`` over the network weights (not the physics
-            parameters), added to the fit's mean normalized squared error. For the Cascaded Tanks
-            (real, noisy data) ``1e-2`` suits the residual model and ``3e-2`` the purely neural
-            one (with 1e-3 the residual fits stop early after 2–3 iterations, at 0.25–0.31 V
-            over seeds 0–2, against 0.19–0.22 V); noise-free simulated data need far less
-            (``1e-4``: ``1e-2`` leaves a 50 % error on a first-order plant).
-        measurement : callable, optional
-            Measurement map passed to ``fit_parameters`` (e.g. a saturating sensor); default: the
-            outputs are the output states.
-        substeps : int
-            RK4 steps per sample in training (use the same to simulate the trained plant).
-        warm_start : NeuralFit, FitResult or mapping, optional
+        warm_start : NeuralFit, GreyBoxFit or mapping, optional
             Start values: a previous fit of this model, a physics fit (its parameter values and
             initial state), or ``{parameter: value}``. Default: the physics plant's nominal values
             and the initial weights.
-        fit_physics : bool or sequence of str
-            Fit physics parameters along with the weights: True for those ``warm_start`` fitted
-            (a ``FitResult``) or else all of them; a list to choose; False to keep them fixed.
-        bounds : mapping, optional
-            ``{parameter: (lower, upper)}`` of fitted physics parameters (others are ignored),
-            e.g. to keep one RK4 step stable.
         x0 : mapping, optional
             Guess of the initial state of ``data`` (it is fitted). Default: ``warm_start``'s,
             else the first measured outputs, the latent states' offsets, and the fit's default
             for unmeasured physics states (the steady state at the first input).
-        patience : int
-            IPOPT iterations without improvement of the held-out error before stopping.
-        solver_options : mapping, optional
-            IPOPT options, passed on (e.g. ``{"max_iter": 100}``).
+        cache : bool
+            Look the trained weights up in the fit cache (:mod:`mfpc_casadi.learning.cache`), keyed
+            by the data, the start values (the seed's weights, ``warm_start``), the normalization
+            and every setting; train and store them on a miss.
 
         Returns
         -------
@@ -642,10 +689,10 @@ class NeuralStateSpace:
         Raises
         ------
         NeuralError
-            A ``validation_fraction`` outside ``[0, 1)`` or leaving fewer than 2 samples in a
-            part, fewer fitted measurements (samples times outputs) than weights and fitted
-            physics parameters, a negative ``regularization``, ``warm_start`` or ``x0`` values of unknown names,
-            ``fit_physics`` naming parameters the physics plant does not have.
+            A ``validation_fraction`` leaving fewer than 2 samples in a part, fewer fitted
+            measurements (samples times outputs) than weights and fitted physics parameters,
+            ``warm_start`` or ``x0`` values of unknown names, ``fit_physics`` naming parameters the
+            physics plant does not have.
         DataError
             Data whose inputs and outputs do not match the model's names.
 
@@ -665,41 +712,41 @@ class NeuralStateSpace:
         >>> blank = mc.Dataset(u=u, y=np.zeros((160, 1)), sample_time=1.0, input_names=["u"], output_names=["y"])
         >>> data = mc.Dataset(u=u, y=free_run(true, blank, {"y": 0.5}, substeps=20), sample_time=1.0,
         ...                   input_names=["u"], output_names=["y"])
-        >>> model = NeuralStateSpace(1, 4, input_names=["u"], output_names=["y"])
-        >>> fit = model.fit(data, regularization=1e-4)        # noise-free data: a light regularization
-        >>> fit.n_weights, len(fit.estimation), len(fit.held_out), bool(fit.result.rmse["y"] < 0.01)
+        >>> model = NeuralStateSpace(1, 4, input_names=["u"], output_names=["y"],
+        ...                          regularization=1e-4)     # noise-free data: a light regularization
+        >>> fit = model.fit(data)
+        >>> fit.n_weights, len(fit.estimation), len(fit.held_out), bool(fit.rmse["y"] < 0.01)
         (17, 128, 32, True)
         >>> op = model.plant.steady_state(u={"u": 1.0}, guess={"y": 0.8})   # the trained plant, as any other
         >>> bool(abs(op["y"] - true.steady_state(u={"u": 1.0}, guess={"y": 0.8})["y"]) < 0.02)
         True
         """
-        from mfpc_casadi.learning.grey_box import FitWarning, fit_parameters
-
         started = time.perf_counter()
-        lam = regularization
-        if not (isinstance(lam, numbers.Real) and not isinstance(lam, bool) and math.isfinite(lam) and lam >= 0):
-            raise NeuralError(f"regularization must be a number >= 0 (the weight of sum(theta**2)), got {lam!r}")
-        est, held = self._split(data, validation_fraction, measurement)
+        est, held = self._split(data, self.validation_fraction, self.measurement)
         start = self._start_values(warm_start)
-        physics_params = self._physics_params(fit_physics, warm_start)
+        physics_params = self._physics_params(self.fit_physics, warm_start)
         self._check_enough_data(est, len(physics_params))
         guess = self._x0_guess(est, warm_start, x0)
         if self.normalization is None:
-            self.normalization = self._data_normalization(est, start, guess, substeps)
+            self.normalization = self._data_normalization(est, start, guess, self.substeps)
         plant = self._build_plant(start)
         params = [*physics_params, *self.weight_names]
+        lam = self.regularization
+        weights = GreyBoxModel(
+            plant, params, fit_x0=True, measurement=self.measurement,
+            bounds={k: v for k, v in dict(self.bounds or {}).items() if k in physics_params},
+            regularization={w: lam for w in self.weight_names}, prior={w: 0.0 for w in self.weight_names},
+            substeps=self.substeps, patience=self.patience, solver_options=dict(self.solver_options or {}))
+        set_up = time.perf_counter() - started
         with warnings.catch_warnings():  # a network's weights are not identifiable (unit permutations, signs)
             warnings.filterwarnings("ignore", message="standard errors", category=FitWarning)
-            result = fit_parameters(
-                plant, est, params, x0=guess, fit_x0=True, measurement=measurement,
-                bounds={k: v for k, v in dict(bounds or {}).items() if k in physics_params},
-                regularization={w: lam for w in self.weight_names}, prior={w: 0.0 for w in self.weight_names},
-                substeps=substeps, validation=held, patience=patience, solver_options=dict(solver_options or {}))
+            result = weights.fit(est, x0=guess, validation=held, cache=cache)
         self.plant = result.plant
-        self.last_fit = NeuralFit(plant=result.plant, result=result, normalization=self.normalization,
-                                  n_weights=self.n_weights, fitted_params=tuple(params), estimation=est,
-                                  held_out=held, time_s=time.perf_counter() - started, substeps=int(substeps),
-                                  weight_names=self.weight_names)
+        self.last_fit = NeuralFit(plant=result.plant, values=dict(result.values), rmse=dict(result.rmse),
+                                  n_samples=len(est), time_s=set_up + result.time_s, result=result,
+                                  normalization=self.normalization, n_weights=self.n_weights,
+                                  fitted_params=tuple(params), estimation=est, held_out=held,
+                                  substeps=self.substeps, weight_names=self.weight_names)
         return self.last_fit
 
     def _check_enough_data(self, est: Dataset, n_physics: int) -> None:
@@ -716,13 +763,10 @@ class NeuralStateSpace:
     def _split(self, data: Dataset, validation_fraction: float, measurement) -> tuple[Dataset, Dataset | None]:
         if not isinstance(data, Dataset):
             raise NeuralError(f"data must be a Dataset, got a {type(data).__name__}")
-        if measurement is None:  # else the measurement names the outputs (fit_parameters checks them)
+        if measurement is None:  # else the measurement names the outputs (the grey-box fit checks them)
             data.check_against(self.plant)
         elif sorted(data.input_names) != sorted(self.input_names):
             raise NeuralError(f"data inputs {list(data.input_names)} differ from the model's {list(self.input_names)}")
-        if not (isinstance(validation_fraction, numbers.Real) and 0.0 <= validation_fraction < 1.0):
-            raise NeuralError(f"validation_fraction must lie in [0, 1), got {validation_fraction!r}; "
-                              "0 fits on all the data without early stopping")
         if validation_fraction == 0.0:
             return data, None
         cut = len(data) - int(round(float(validation_fraction) * len(data)))
@@ -751,9 +795,9 @@ class NeuralStateSpace:
             return dict(warm_start.plant.params)
         if isinstance(warm_start, Mapping):
             return dict(warm_start)
-        if hasattr(warm_start, "values") and hasattr(warm_start, "plant"):  # a FitResult
+        if isinstance(warm_start, GreyBoxFit):
             return {**dict(warm_start.plant.params), **dict(warm_start.values)}
-        raise NeuralError(f"warm_start must be a NeuralFit, a FitResult or a {{parameter: value}} mapping, "
+        raise NeuralError(f"warm_start must be a NeuralFit, a GreyBoxFit or a {{parameter: value}} mapping, "
                           f"got a {type(warm_start).__name__}")
 
     def _physics_params(self, fit_physics, warm_start) -> list[str]:
@@ -763,7 +807,7 @@ class NeuralStateSpace:
         if fit_physics is True:
             if isinstance(warm_start, NeuralFit):
                 return [k for k in warm_start.fitted_params if k in names]
-            if warm_start is not None and not isinstance(warm_start, Mapping) and hasattr(warm_start, "values"):
+            if isinstance(warm_start, GreyBoxFit):
                 return [k for k in dict(warm_start.values) if k in names]
             return names
         chosen = [fit_physics] if isinstance(fit_physics, str) else list(fit_physics)

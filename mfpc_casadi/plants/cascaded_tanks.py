@@ -53,7 +53,7 @@ import casadi as ca
 from mfpc_casadi.core.plant import Plant
 from mfpc_casadi.learning.data import CASCADED_TANKS_SENSOR_MAX
 from mfpc_casadi.learning.dataset import Dataset
-from mfpc_casadi.learning.grey_box import FitResult, fit_parameters
+from mfpc_casadi.learning.grey_box import GreyBoxFit, GreyBoxModel
 
 #: The model's levels, from the simplest; each adds :data:`CASCADED_TANKS_LEVEL_PARAMS` of its own.
 CASCADED_TANKS_LEVELS = ("saturation", "overflow", "deadzone", "full")
@@ -108,7 +108,7 @@ def _cascaded_tanks_ode(x, u, p):
 def cascaded_tanks_measurement(x, p) -> dict:
     """The level sensor: ``y = h2 - softplus(h2 - 10, 0.05)``, a smooth ``min(h2, 10 V)``.
 
-    Use it as ``measurement=`` of :func:`mfpc_casadi.learning.grey_box.fit_parameters` (without
+    Use it as ``measurement=`` of :class:`mfpc_casadi.learning.grey_box.GreyBoxModel` (without
     it, a cold start converges to nonsense: saturated samples pull the level down).
 
     Parameters
@@ -169,7 +169,7 @@ def cascaded_tanks_model(level: str = "full", **params: float) -> Plant:
 
 
 def fit_cascaded_tanks_ladder(estimation: Dataset, levels: Sequence[str] = CASCADED_TANKS_LEVELS,
-                              solver_options: Mapping | None = None) -> dict[str, FitResult]:
+                              solver_options: Mapping | None = None, cache: bool = False) -> dict[str, GreyBoxFit]:
     """Fit the levels in turn on the estimation record, each warm-started from the previous fit.
 
     Only ``estimation`` is read (never the validation record). Each level fits all its
@@ -184,26 +184,28 @@ def fit_cascaded_tanks_ladder(estimation: Dataset, levels: Sequence[str] = CASCA
         The levels to climb, in order (default: all of :data:`CASCADED_TANKS_LEVELS`).
     solver_options : mapping, optional
         IPOPT options of every fit (default: ``max_iter`` = :data:`CASCADED_TANKS_MAX_ITER`).
+    cache : bool
+        Keep every level's fit in the fit cache (:mod:`mfpc_casadi.learning.cache`).
 
     Returns
     -------
     dict
-        Level -> :class:`~mfpc_casadi.learning.grey_box.FitResult`, in climbing order.
+        Level -> :class:`~mfpc_casadi.learning.grey_box.GreyBoxFit`, in climbing order.
     """
     options = {"max_iter": CASCADED_TANKS_MAX_ITER, **dict(solver_options or {})}
     fits, values, x0 = {}, {}, None
     for level in levels:
         names = cascaded_tanks_params(level)
-        fit = fit_parameters(
-            cascaded_tanks_model(level, **values), estimation, names, x0=x0,
-            bounds={k: CASCADED_TANKS_BOUNDS[k] for k in names}, measurement=cascaded_tanks_measurement,
-            solver_options=options)
+        model = GreyBoxModel(cascaded_tanks_model(level, **values), names,
+                             bounds={k: CASCADED_TANKS_BOUNDS[k] for k in names},
+                             measurement=cascaded_tanks_measurement, solver_options=options)
+        fit = model.fit(estimation, x0=x0, cache=cache)
         fits[level], values, x0 = fit, dict(fit.values), dict(fit.x0)
     return fits
 
 
 def fit_cascaded_tanks(estimation: Dataset, levels: Sequence[str] = CASCADED_TANKS_LEVELS,
-                       solver_options: Mapping | None = None) -> FitResult:
+                       solver_options: Mapping | None = None, cache: bool = False) -> GreyBoxFit:
     """The grey-box model fitted on the estimation record by climbing the ladder: the last fit.
 
     Parameters
@@ -214,13 +216,15 @@ def fit_cascaded_tanks(estimation: Dataset, levels: Sequence[str] = CASCADED_TAN
         The levels to climb (default: all; the last is returned).
     solver_options : mapping, optional
         IPOPT options of every fit.
+    cache : bool
+        Keep every level's fit in the fit cache (:mod:`mfpc_casadi.learning.cache`).
 
     Returns
     -------
-    FitResult
+    GreyBoxFit
         The last level's fit; ``result.validate(validation)`` scores it after a 50-sample warm-up.
     """
-    fits = fit_cascaded_tanks_ladder(estimation, levels, solver_options)
+    fits = fit_cascaded_tanks_ladder(estimation, levels, solver_options, cache)
     if not fits:
         raise ValueError("levels is empty: name at least one of " + ", ".join(CASCADED_TANKS_LEVELS))
     return fits[list(fits)[-1]]

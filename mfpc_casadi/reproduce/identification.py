@@ -6,7 +6,7 @@ benchmark (:func:`mfpc_casadi.learning.data.cascaded_tanks`) only:
 - ``ARX``: orders chosen by free-run error on the estimation record's last quarter
   (:func:`~mfpc_casadi.learning.arx.arx_order_search`), refitted on the whole record;
 - ``grey-box``: the tank equations with overflow and the saturating sensor, climbed level by
-  level (:func:`~mfpc_casadi.plants.cascaded_tanks.fit_cascaded_tanks`);
+  level (:func:`~mfpc_casadi.plants.cascaded_tanks.fit_cascaded_tanks_ladder`);
 - ``neural``: a neural state-space model, no physics (:class:`~mfpc_casadi.learning.neural.NeuralStateSpace`);
 - ``grey-box + neural``: the grey-box model plus a small tanh residual on the lower tank,
   warm-started from the grey-box fit.
@@ -15,6 +15,10 @@ Each is then simulated free-run on the validation input. The benchmark's protoco
 :data:`WARMUP` validation samples serve only to estimate the initial state (the ARX's past
 outputs); the RMSE is reported over the samples after them and over all. The validation record
 never enters a fit, an order or a stopping decision.
+
+The grey-box and neural fits go through the fit cache (:mod:`mfpc_casadi.learning.cache`): a
+second run with the same data, settings and code loads them instead of training again; the
+training times reported are those of the fits that made the entries.
 
 Files: ``NAME.json`` (per model: parameters, training time, validation RMSE), ``NAME.csv``
 (time, measured validation output, each model's simulated output) and ``NAME.png``.
@@ -106,9 +110,9 @@ def _arx(estimation: Dataset, validation: Dataset) -> ModelScore:
     started = time.perf_counter()
     orders = [(na, nb, nk) for na in range(1, 7) for nb in range(1, 7) for nk in range(1, 4)]
     search = arx_order_search(estimation, orders, holdout_fraction=0.25)
-    model = search.model
+    model = search.best_fit
     training_s = time.perf_counter() - started
-    y = model.simulate(validation.u[:, 0], y_init=validation.y[:WARMUP, 0])
+    y = model.free_run(validation.u[:, 0], y_init=validation.y[:WARMUP, 0])
     return _score("ARX", f"ARX(na={model.na}, nb={model.nb}, nk={model.nk}), orders from the estimation record",
                   model.na + model.nb, training_s, y, validation)
 
@@ -120,56 +124,60 @@ def _validated(plant, validation: Dataset, measurement) -> np.ndarray:
     return validate_model(plant, validation, warmup=WARMUP, measurement=measurement).y[:, 0]
 
 
-def _greybox(estimation: Dataset, validation: Dataset):
-    from mfpc_casadi.plants.cascaded_tanks import cascaded_tanks_measurement, fit_cascaded_tanks
+def _greybox(estimation: Dataset, validation: Dataset, cache: bool):
+    from mfpc_casadi.plants.cascaded_tanks import cascaded_tanks_measurement, fit_cascaded_tanks_ladder
 
-    started = time.perf_counter()
-    fit = fit_cascaded_tanks(estimation)
-    training_s = time.perf_counter() - started
+    ladder = fit_cascaded_tanks_ladder(estimation, cache=cache)
+    fit = ladder[list(ladder)[-1]]
+    training_s = sum(level.time_s for level in ladder.values())
     y = _validated(fit.plant, validation, cascaded_tanks_measurement)
     score = _score("grey-box", "tank equations with overflow, pump dead zone and the saturating sensor "
                    f"({len(fit.values)} parameters, ladder of 4 levels)", len(fit.values), training_s, y, validation)
     return score, fit
 
 
-def _neural(estimation: Dataset, validation: Dataset) -> ModelScore:
+def _neural(estimation: Dataset, validation: Dataset, cache: bool) -> ModelScore:
     from mfpc_casadi.learning.neural import NeuralStateSpace
     from mfpc_casadi.plants.cascaded_tanks import cascaded_tanks_measurement
 
     model = NeuralStateSpace(2, 5, linear=True, input_names=["u"], output_names=["h2"], name="cascaded_tanks_nn",
-                             seed=0)
-    started = time.perf_counter()
-    fit = model.fit(estimation, regularization=3e-2, measurement=cascaded_tanks_measurement)
-    training_s = time.perf_counter() - started
+                             seed=0, regularization=3e-2, measurement=cascaded_tanks_measurement)
+    fit = model.fit(estimation, cache=cache)
     y = _validated(fit.plant, validation, cascaded_tanks_measurement)
     return _score("neural", f"neural state-space model, 2 states, 5 tanh units and a linear bypass "
-                  f"({fit.n_weights} weights), saturating sensor", fit.n_weights, training_s, y, validation)
+                  f"({fit.n_weights} weights), saturating sensor", fit.n_weights, fit.time_s, y, validation)
 
 
-def _greybox_neural(estimation: Dataset, validation: Dataset, greybox) -> ModelScore:
+def _greybox_neural(estimation: Dataset, validation: Dataset, greybox, cache: bool) -> ModelScore:
     from mfpc_casadi.learning.neural import NeuralStateSpace
     from mfpc_casadi.plants.cascaded_tanks import (CASCADED_TANKS_BOUNDS, cascaded_tanks_measurement,
                                                    cascaded_tanks_model)
 
     model = NeuralStateSpace(None, 4, input_names=["u"], output_names=["h2"], residual_states=["h2"], seed=0,
-                             physics=cascaded_tanks_model("full", **greybox.values), name="cascaded_tanks_greybox_nn")
-    started = time.perf_counter()
-    fit = model.fit(estimation, regularization=1e-2, measurement=cascaded_tanks_measurement, warm_start=greybox,
-                    bounds=CASCADED_TANKS_BOUNDS)
-    training_s = time.perf_counter() - started
+                             physics=cascaded_tanks_model("full", **greybox.values), name="cascaded_tanks_greybox_nn",
+                             regularization=1e-2, measurement=cascaded_tanks_measurement, bounds=CASCADED_TANKS_BOUNDS)
+    fit = model.fit(estimation, warm_start=greybox, cache=cache)
     y = _validated(fit.plant, validation, cascaded_tanks_measurement)
     return _score("grey-box + neural", f"the grey-box model + a 4-unit tanh residual on the lower tank "
                   f"({fit.n_weights} weights and the {len(greybox.values)} physical parameters, refitted from "
-                  "the grey-box fit; training time includes that fit)", len(fit.fitted_params), training_s + greybox.time_s,
-                  y, validation)
+                  "the grey-box fit; training time includes that fit)", len(fit.fitted_params),
+                  fit.time_s + greybox.time_s, y, validation)
 
 
-def cascaded_tanks_identification() -> IdentificationReport:
-    """Fit the four models on the estimation record; score them on the validation record."""
+def cascaded_tanks_identification(cache: bool = True) -> IdentificationReport:
+    """Fit the four models on the estimation record; score them on the validation record.
+
+    Parameters
+    ----------
+    cache : bool
+        Load the grey-box and neural fits from the fit cache when they are there (keyed by the
+        estimation record, the settings and the code), and store them when they are not.
+    """
     estimation, validation = datasets.cascaded_tanks()
     arx = _arx(estimation, validation)
-    greybox, greybox_fit = _greybox(estimation, validation)
-    models = (arx, greybox, _neural(estimation, validation), _greybox_neural(estimation, validation, greybox_fit))
+    greybox, greybox_fit = _greybox(estimation, validation, cache)
+    models = (arx, greybox, _neural(estimation, validation, cache),
+              _greybox_neural(estimation, validation, greybox_fit, cache))
     return IdentificationReport(validation, models, WARMUP, notes={"published_rmse": PUBLISHED_RMSE,
                                                                      "citation": datasets.CASCADED_TANKS_CITATION})
 

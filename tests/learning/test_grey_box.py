@@ -11,8 +11,9 @@ import mfpc_casadi as mc
 from mfpc_casadi import plants
 from mfpc_casadi.learning import data as datasets
 from mfpc_casadi.learning.dataset import DataError, Dataset
-from mfpc_casadi.learning.grey_box import (FitError, FitResult, FitWarning, estimate_initial_state, fit_parameters,
+from mfpc_casadi.learning.grey_box import (FitError, FitWarning, GreyBoxFit, GreyBoxModel, estimate_initial_state,
                                            free_run, validate_model)
+from mfpc_casadi.learning.report import FitReport
 from mfpc_casadi.plants import cascaded_tanks as ct
 
 TANKS = {"k1": 0.6, "k2": 0.5}
@@ -48,8 +49,9 @@ def off_start():
 
 # ---------------------------------------------------------------------------------------------- recovery
 def test_two_tanks_recovers_k1_k2_from_30_percent_off():
-    fit = fit_parameters(off_start(), tank_data(), ["k1", "k2"], substeps=4)
-    assert isinstance(fit, FitResult) and fit.converged and fit.status == "Solve_Succeeded"
+    fit = GreyBoxModel(off_start(), ["k1", "k2"], substeps=4).fit(tank_data())
+    assert isinstance(fit, GreyBoxFit) and isinstance(fit, FitReport)
+    assert fit.converged and fit.status == "Solve_Succeeded"
     for name, true in TANKS.items():
         assert fit.values[name] == pytest.approx(true, rel=5e-3)
     assert fit.x0["h1"] == pytest.approx(1.5, rel=5e-3) and fit.x0["h2"] == pytest.approx(2.0, rel=5e-3)
@@ -65,7 +67,7 @@ def test_cstr_recovers_k0_and_heat_of_reaction_from_30_percent_off():
     y = cvodes_outputs(cstr, u, x0, 0.25)
     data = Dataset(u=u, y=y, sample_time=0.25, input_names=["Tc", "F"], output_names=["c", "T", "h"])
     start = cstr.with_params(k0=7.2e10 * 1.3, dH=-5.0e4 * 0.7)
-    fit = fit_parameters(start, data, ["k0", "dH"], substeps=4)
+    fit = GreyBoxModel(start, ["k0", "dH"], substeps=4).fit(data)
     assert fit.converged
     assert fit.values["k0"] == pytest.approx(7.2e10, rel=5e-3)
     assert fit.values["dH"] == pytest.approx(-5.0e4, rel=5e-3)
@@ -73,7 +75,7 @@ def test_cstr_recovers_k0_and_heat_of_reaction_from_30_percent_off():
 
 def test_several_datasets_share_the_parameters_and_keep_their_own_initial_states():
     first, second = tank_data(150, x0={"h1": 1.5, "h2": 2.0}), tank_data(150, x0={"h1": 4.0, "h2": 1.0})
-    fit = fit_parameters(off_start(), [first, second], ["k1", "k2"], substeps=4)
+    fit = GreyBoxModel(off_start(), ["k1", "k2"], substeps=4).fit([first, second])
     assert fit.values["k1"] == pytest.approx(0.6, rel=5e-3) and fit.values["k2"] == pytest.approx(0.5, rel=5e-3)
     assert fit.initial_states[1]["h1"] == pytest.approx(4.0, rel=5e-3) and fit.x0 == fit.initial_states[0]
     assert fit.n_samples == 300
@@ -81,24 +83,24 @@ def test_several_datasets_share_the_parameters_and_keep_their_own_initial_states
 
 def test_a_held_initial_state_and_a_partly_fitted_one():
     data = tank_data()
-    held = fit_parameters(off_start(), data, ["k1", "k2"], x0={"h1": 1.5, "h2": 2.0}, fit_x0=False, substeps=4)
+    held = GreyBoxModel(off_start(), ["k1", "k2"], fit_x0=False, substeps=4).fit(data, x0={"h1": 1.5, "h2": 2.0})
     assert held.x0 == {"h1": 1.5, "h2": 2.0} and held.values["k2"] == pytest.approx(0.5, rel=5e-3)
-    part = fit_parameters(off_start(), data, ["k1", "k2"], x0={"h1": 1.5}, fit_x0=["h2"], substeps=4)
+    part = GreyBoxModel(off_start(), ["k1", "k2"], fit_x0=["h2"], substeps=4).fit(data, x0={"h1": 1.5})
     assert part.x0["h1"] == 1.5 and part.x0["h2"] == pytest.approx(2.0, rel=5e-3)
 
 
 def test_regularization_pulls_towards_the_prior():
     data = tank_data(noise=0.02)
-    stiff = fit_parameters(off_start(), data, ["k1", "k2"], substeps=4, regularization={"k1": 1e6})
+    stiff = GreyBoxModel(off_start(), ["k1", "k2"], substeps=4, regularization={"k1": 1e6}).fit(data)
     assert stiff.values["k1"] == pytest.approx(0.78, rel=1e-4)            # held at its start
-    pulled = fit_parameters(off_start(), data, ["k1", "k2"], substeps=4, regularization=1e6,
-                            prior={"k1": 0.7, "k2": 0.45})
+    pulled = GreyBoxModel(off_start(), ["k1", "k2"], substeps=4, regularization=1e6,
+                          prior={"k1": 0.7, "k2": 0.45}).fit(data)
     assert pulled.values["k1"] == pytest.approx(0.7, rel=1e-4) and pulled.values["k2"] == pytest.approx(0.45, rel=1e-4)
 
 
 # ---------------------------------------------------------------------------------------------- statistics
 def test_true_values_lie_within_three_standard_errors_and_match_the_spread_over_seeds():
-    fits = [fit_parameters(off_start(), tank_data(seed=s, noise=0.05), ["k1", "k2"], substeps=4) for s in range(8)]
+    fits = [GreyBoxModel(off_start(), ["k1", "k2"], substeps=4).fit(tank_data(seed=s, noise=0.05)) for s in range(8)]
     for fit in fits:
         for name, true in TANKS.items():
             assert abs(fit.values[name] - true) < 3 * fit.std_errors[name]
@@ -110,7 +112,7 @@ def test_true_values_lie_within_three_standard_errors_and_match_the_spread_over_
 
 def test_standard_errors_match_a_finite_difference_jacobian():
     data = tank_data(seed=1, noise=0.05)
-    fit = fit_parameters(off_start(), data, ["k1", "k2"], substeps=4)
+    fit = GreyBoxModel(off_start(), ["k1", "k2"], substeps=4).fit(data)
     z0 = np.array([fit.values["k1"], fit.values["k2"], fit.x0["h1"], fit.x0["h2"]])
 
     def residuals(z):
@@ -134,7 +136,7 @@ def test_a_singular_jacobian_gives_nan_standard_errors_with_a_warning():
                    output_names=["x"])
     with pytest.warns(FitWarning, match=r"do not identify a, b: the Fisher information J\^T J is singular.*"
                                         r"along a direction of a and b"):
-        fit = fit_parameters(plant.with_params(a=1.2), data, ["a", "b"])
+        fit = GreyBoxModel(plant.with_params(a=1.2), ["a", "b"]).fit(data)
     assert np.isnan(fit.std_errors["a"]) and np.isnan(fit.std_errors["b"])
     assert fit.values["a"] * fit.values["b"] == pytest.approx(0.5, rel=1e-6)
     assert fit.converged and fit.status == "Solve_Succeeded; not identifiable: a, b"
@@ -157,18 +159,18 @@ def test_a_parameter_without_effect_is_named_unidentifiable():
     start = plant.with_params(k=1.2, c=0.7)
     # z held at 0: the column of c in the Jacobian is exactly zero
     with pytest.warns(FitWarning, match=r"do not identify c:.*along a direction of c alone"):
-        fit = fit_parameters(start, data, ["k", "c"], fit_x0=["x"], x0={"x": 0.0, "z": 0.0})
+        fit = GreyBoxModel(start, ["k", "c"], fit_x0=["x"]).fit(data, x0={"x": 0.0, "z": 0.0})
     assert fit.converged and fit.unidentified == ("c",) and fit.status == "Solve_Succeeded; not identifiable: c"
     assert fit.values["k"] == pytest.approx(1.0, abs=0.02)   # k itself is determined by the data
     # z(0) fitted too: only the product c z(0) reaches the output, the direction mixes both
     with pytest.warns(FitWarning, match=r"do not identify c, x0\[z\]:.*along a direction of c and x0\[z\]"):
-        both = fit_parameters(start, data, ["k", "c"], x0={"x": 0.0, "z": 0.0})
+        both = GreyBoxModel(start, ["k", "c"]).fit(data, x0={"x": 0.0, "z": 0.0})
     assert set(both.unidentified) == {"c", "x0[z]"}
     # the same fit with a ridge on c is determined (by the prior): a plain status; only the data's
     # standard errors (which leave the ridge out) are still undefined
     with pytest.warns(FitWarning, match="standard errors of") as caught:
-        ridge = fit_parameters(start, data, ["k", "c"], fit_x0=["x"], x0={"x": 0.0, "z": 0.0},
-                               regularization={"c": 1e-3})
+        ridge = GreyBoxModel(start, ["k", "c"], fit_x0=["x"], regularization={"c": 1e-3}).fit(
+            data, x0={"x": 0.0, "z": 0.0})
     assert not any("identify" in str(w.message) for w in caught)
     assert ridge.status == "Solve_Succeeded" and ridge.unidentified == ()
     assert ridge.values["c"] == pytest.approx(0.7, rel=1e-6)   # the prior, where the data are silent
@@ -178,14 +180,14 @@ def test_a_parameter_stopped_at_its_bound_is_said():
     plant, data = dead_parameter_data()
     # the data want k = 1.0; a lower bound of 1.1 holds it there
     with pytest.warns(FitWarning, match=r"k \(lower 1.1\) stopped at its bound: the data pull it further"):
-        fit = fit_parameters(plant.with_params(k=1.2), data, ["k"], bounds={"k": (1.1, 2.0)}, fit_x0=["x"],
-                             x0={"x": 0.0, "z": 0.0})
+        fit = GreyBoxModel(plant.with_params(k=1.2), ["k"], bounds={"k": (1.1, 2.0)}, fit_x0=["x"]).fit(
+            data, x0={"x": 0.0, "z": 0.0})
     assert fit.values["k"] == pytest.approx(1.1, abs=1e-9) and fit.at_bounds == ("k",)
     assert fit.status == "Solve_Succeeded; at a bound: k (lower 1.1)"
     with warnings.catch_warnings():   # a bound the estimate stays clear of says nothing
         warnings.simplefilter("error", FitWarning)
-        free = fit_parameters(plant.with_params(k=1.2), data, ["k"], bounds={"k": (0.5, 2.0)}, fit_x0=["x"],
-                              x0={"x": 0.0, "z": 0.0})
+        free = GreyBoxModel(plant.with_params(k=1.2), ["k"], bounds={"k": (0.5, 2.0)}, fit_x0=["x"]).fit(
+            data, x0={"x": 0.0, "z": 0.0})
     assert free.at_bounds == () and free.status == "Solve_Succeeded"
 
 
@@ -214,7 +216,7 @@ def test_estimate_initial_state_uses_only_its_window():
 def test_held_out_data_stop_the_fit_at_its_best_iterate():
     data = tank_data(400)
     est, held = data.window(0, 300), data.window(300)        # held directly follows est (t0 = 300)
-    fit = fit_parameters(off_start(), est, ["k1", "k2"], substeps=4, validation=held)
+    fit = GreyBoxModel(off_start(), ["k1", "k2"], substeps=4).fit(est, validation=held)
     assert fit.best_iteration is not None and fit.best_iteration <= fit.iterations
     assert fit.values["k1"] == pytest.approx(0.6, rel=5e-3)
     # held-out data of another plant: the start is their best, so the fit stops there
@@ -222,33 +224,33 @@ def test_held_out_data_stop_the_fit_at_its_best_iterate():
                     input_names=["u"], output_names=["h2"])
     with warnings.catch_warnings():
         warnings.simplefilter("error")        # an early stop is asked for: no warning
-        stopped = fit_parameters(off_start(), est, ["k1", "k2"], substeps=4, validation=other, patience=3,
-                                 x0={"h1": 1.5, "h2": 2.0}, fit_x0=False)
+        stopped = GreyBoxModel(off_start(), ["k1", "k2"], substeps=4, patience=3, fit_x0=False).fit(
+            est, validation=other, x0={"h1": 1.5, "h2": 2.0})
     assert stopped.stopped_early and stopped.best_iteration == 0 and not stopped.converged
     assert stopped.values["k1"] == pytest.approx(0.78) and stopped.iterations == 3
 
 
 def test_a_fit_that_does_not_converge_warns_and_says_so():
     with pytest.warns(FitWarning, match="did not converge.*Maximum_Iterations_Exceeded"):
-        fit = fit_parameters(off_start(), tank_data(), ["k1", "k2"], solver_options={"max_iter": 2})
+        fit = GreyBoxModel(off_start(), ["k1", "k2"], solver_options={"max_iter": 2}).fit(tank_data())
     assert not fit.converged and fit.status == "Maximum_Iterations_Exceeded" and fit.iterations == 2
 
 
 def test_a_measurement_map_may_name_outputs_that_are_not_states():
     data = tank_data(150)
     renamed = Dataset(u=data.u, y=2.0 * data.y, sample_time=1.0, input_names=["u"], output_names=["level"])
-    fit = fit_parameters(off_start(), renamed, ["k1", "k2"], substeps=4, measurement=lambda x, p: {"level": 2 * x.h2})
+    fit = GreyBoxModel(off_start(), ["k1", "k2"], substeps=4, measurement=lambda x, p: {"level": 2 * x.h2}).fit(renamed)
     assert fit.values["k2"] == pytest.approx(0.5, rel=5e-3)
     np.testing.assert_allclose(fit.simulate(renamed), renamed.y, atol=2e-3)
 
 
 def test_solver_options_take_ipopt_names_with_or_without_their_prefix(small):
     with pytest.warns(FitWarning, match="Maximum_Iterations_Exceeded"):
-        fit_parameters(off_start(), small, ["k1"], solver_options={"ipopt.max_iter": 1})
+        GreyBoxModel(off_start(), ["k1"], solver_options={"ipopt.max_iter": 1}).fit(small)
     with pytest.warns(FitWarning, match="Maximum_Iterations_Exceeded"):
-        fit_parameters(off_start(), small, ["k1"], solver_options={"ipopt": {"max_iter": 1}})
+        GreyBoxModel(off_start(), ["k1"], solver_options={"ipopt": {"max_iter": 1}}).fit(small)
     with pytest.raises(FitError, match="no_such_option"):
-        fit_parameters(off_start(), small, ["k1"], solver_options={"no_such_option": 1})
+        GreyBoxModel(off_start(), ["k1"], solver_options={"no_such_option": 1}).fit(small)
 
 
 # ---------------------------------------------------------------------------------------------- bad input
@@ -273,8 +275,10 @@ def small():
     (dict(params=["k1"], patience=0), "patience must be an integer >= 1"),
 ])
 def test_bad_settings_are_clear_errors(small, kwargs, match):
+    settings = dict(kwargs)
+    starts = {k: settings.pop(k) for k in ("x0",) if k in settings}   # the data's initial-state guess goes to fit
     with pytest.raises(FitError, match=match):
-        fit_parameters(plants.two_tanks(), small, **kwargs)
+        GreyBoxModel(plants.two_tanks(), **settings).fit(small, **starts)
 
 
 def test_bad_data_are_clear_errors(small):
@@ -282,9 +286,9 @@ def test_bad_data_are_clear_errors(small):
         Dataset(u=[1.0, np.nan], y=[0.0, 1.0], sample_time=1.0, input_names=["u"], output_names=["h2"])
     renamed = Dataset(u=small.u, y=small.y, sample_time=1.0, input_names=["u"], output_names=["level"])
     with pytest.raises(DataError, match="do not match plant 'two_tanks'"):
-        fit_parameters(plants.two_tanks(), renamed, ["k1"])
+        GreyBoxModel(plants.two_tanks(), ["k1"]).fit(renamed)
     with pytest.raises(FitError, match="Dataset"):
-        fit_parameters(plants.two_tanks(), small.u, ["k1"])
+        GreyBoxModel(plants.two_tanks(), ["k1"]).fit(small.u)
 
 
 # ---------------------------------------------------------------------------------------------- cascaded tanks

@@ -159,9 +159,9 @@ def simulated(plant: mc.Plant, u: np.ndarray, x0: dict, sample_time: float, outp
 @pytest.fixture(scope="module")
 def first_order_fit():
     est = simulated(FIRST_ORDER, random_steps(200, 1), {"y": 0.5}, 1.0, "y")
-    model = NeuralStateSpace(1, 4, input_names=["u"], output_names=["y"], seed=0)
     # noise-free data: a light regularization (the default 1e-2 is for noisy measurements)
-    return model, est, model.fit(est, regularization=1e-4)
+    model = NeuralStateSpace(1, 4, input_names=["u"], output_names=["y"], seed=0, regularization=1e-4)
+    return model, est, model.fit(est)
 
 
 def test_noise_free_first_order_plant_is_learned(first_order_fit):
@@ -175,11 +175,12 @@ def test_noise_free_first_order_plant_is_learned(first_order_fit):
 
 
 def test_early_stopping_uses_the_held_out_tail_and_returns_its_best_iterate(first_order_fit):
-    from mfpc_casadi.learning.grey_box import FitWarning, fit_parameters
+    from mfpc_casadi.learning.grey_box import FitWarning, GreyBoxModel
 
     _, est, _ = first_order_fit
-    model = NeuralStateSpace(1, 4, input_names=["u"], output_names=["y"], seed=0)
-    fit = model.fit(est, regularization=1e-3, patience=5)   # a short patience: it does stop early
+    model = NeuralStateSpace(1, 4, input_names=["u"], output_names=["y"], seed=0, regularization=1e-3,
+                             patience=5)   # a short patience: it does stop early
+    fit = model.fit(est)
     cut = len(est) - round(0.2 * len(est))
     assert fit.result.n_samples == cut == len(fit.estimation)
     np.testing.assert_array_equal(fit.estimation.y, est.y[:cut])
@@ -189,9 +190,9 @@ def test_early_stopping_uses_the_held_out_tail_and_returns_its_best_iterate(firs
     # the same NLP without early stopping, stopped at the best iteration, ends at the returned weights
     start = NeuralStateSpace(1, 4, input_names=["u"], output_names=["y"], seed=0, normalization=fit.normalization)
     with pytest.warns(FitWarning, match="did not converge"):   # stopped at max_iter on purpose
-        again = fit_parameters(start.plant, fit.estimation, list(start.weight_names), x0={"y": float(est.y[0, 0])},
-                               regularization=1e-3, prior={w: 0.0 for w in start.weight_names},
-                               solver_options={"max_iter": best})
+        again = GreyBoxModel(start.plant, list(start.weight_names), regularization=1e-3,
+                             prior={w: 0.0 for w in start.weight_names},
+                             solver_options={"max_iter": best}).fit(fit.estimation, x0={"y": float(est.y[0, 0])})
     assert again.iterations == best
     np.testing.assert_allclose([again.values[w] for w in start.weight_names],
                                [fit.weights[w] for w in start.weight_names], rtol=1e-6, atol=1e-9)
@@ -218,42 +219,50 @@ def test_trained_plant_runs_in_simulate_and_linearizes(first_order_fit):
 
 
 def test_bad_fit_settings_name_the_value():
-    model = NeuralStateSpace(1, 2, input_names=["u"], output_names=["y"])
+    def small(**settings):
+        return NeuralStateSpace(1, 2, input_names=["u"], output_names=["y"], **settings)
+
+    model = small()
     data = mc.Dataset(u=np.ones((20, 1)), y=np.ones((20, 1)), sample_time=1.0, input_names=["u"], output_names=["y"])
     with pytest.raises(NeuralError, match=re.escape("validation_fraction must lie in [0, 1), got 1.0")):
-        model.fit(data, validation_fraction=1.0)
+        small(validation_fraction=1.0)
     with pytest.raises(NeuralError, match=re.escape("leaves 19 to fit and 1 held out")):
-        model.fit(data, validation_fraction=0.05)
+        small(validation_fraction=0.05).fit(data)
     with pytest.raises(NeuralError, match=re.escape("regularization must be a number >= 0 (the weight of "
                                                     "sum(theta**2)), got -0.1")):
-        model.fit(data, regularization=-0.1)
+        small(regularization=-0.1)
+    with pytest.raises(NeuralError, match="patience must be a positive integer, got 0"):
+        small(patience=0)
     with pytest.raises(NeuralError, match=re.escape("warm_start gives value(s) for ['k9']")):
         model.fit(data, warm_start={"k9": 1.0})
     with pytest.raises(NeuralError, match=re.escape("x0 names ['h1']")):
         model.fit(data, x0={"h1": 1.0})
     with pytest.raises(mc.learning.DataError, match="plant outputs"):
         model.fit(mc.Dataset(u=data.u, y=data.y, sample_time=1.0, input_names=["u"], output_names=["h2"]))
-    grey = NeuralStateSpace(None, 2, input_names=["u"], output_names=["h2"], physics=plants.two_tanks())
+    grey = NeuralStateSpace(None, 2, input_names=["u"], output_names=["h2"], physics=plants.two_tanks(),
+                            fit_physics=["k3"])
     tanks_data = mc.Dataset(u=data.u, y=data.y, sample_time=1.0, input_names=["u"], output_names=["h2"])
     with pytest.raises(NeuralError, match=re.escape("fit_physics names ['k3']")):
-        grey.fit(tanks_data, fit_physics=["k3"])
+        grey.fit(tanks_data)
 
 
 def test_fewer_measurements_than_weights_is_refused():
     # the two-tank model of the experiments: 26 weights; 3 samples used to be fitted silently
     model = NeuralStateSpace(2, 4, input_names=["u"], output_names=["h2"], seed=0)
+    unsplit = NeuralStateSpace(2, 4, input_names=["u"], output_names=["h2"], seed=0, validation_fraction=0.0)
     assert model.n_weights == 26
     data = mc.Dataset(u=np.ones((3, 1)), y=np.ones((3, 1)), sample_time=1.0, input_names=["u"], output_names=["h2"])
     with pytest.raises(NeuralError, match=re.escape("3 samples of 1 output(s) to fit (3 measurements) for 26 "
                                                     "weights: a fit needs at least as many measurements as "
                                                     "unknowns (26)")):
-        model.fit(data, validation_fraction=0.0)
+        unsplit.fit(data)
     # the held-out tail does not count: 30 samples, 20 % held out, leave 24 < 26
     longer = mc.Dataset(u=np.ones((30, 1)), y=np.ones((30, 1)), sample_time=1.0, input_names=["u"],
                         output_names=["h2"])
     with pytest.raises(NeuralError, match=re.escape("24 samples of 1 output(s) to fit (24 measurements)")):
         model.fit(longer)
-    grey = NeuralStateSpace(None, 2, input_names=["u"], output_names=["h2"], physics=plants.two_tanks())
+    grey = NeuralStateSpace(None, 2, input_names=["u"], output_names=["h2"], physics=plants.two_tanks(),
+                            validation_fraction=0.0, fit_physics=True)
     few = mc.Dataset(u=np.ones((14, 1)), y=np.ones((14, 1)), sample_time=1.0, input_names=["u"], output_names=["h2"])
     with pytest.raises(NeuralError, match=re.escape(f"for {grey.n_weights} weights and 4 physics parameters")):
-        grey.fit(few, validation_fraction=0.0, fit_physics=True)
+        grey.fit(few)

@@ -10,7 +10,7 @@ import pytest
 
 import mfpc_casadi as mc
 from mfpc_casadi.cli import main
-from mfpc_casadi.learning import data
+from mfpc_casadi.learning import cache, data
 from mfpc_casadi.reproduce import experiments
 from mfpc_casadi.reproduce import identification as identification_studies
 from mfpc_casadi.reproduce import robustness
@@ -87,7 +87,15 @@ def test_list_names_the_identification_studies(capsys):
 
 # ------------------------------------------------------------------------- the real benchmark
 @pytest.fixture(scope="module")
-def cascaded_tanks_report():
+def fit_cache(tmp_path_factory):
+    """An empty fit cache for this module: the study trains once, a second run loads its fits."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(cache.CACHE_ENV, str(tmp_path_factory.mktemp("fits")))
+        yield
+
+
+@pytest.fixture(scope="module")
+def cascaded_tanks_report(fit_cache):
     return identification_studies.cascaded_tanks_identification()
 
 
@@ -110,6 +118,8 @@ def test_the_validation_record_after_the_warm_up_never_reaches_a_fit(cascaded_ta
     y[identification_studies.WARMUP:] = rng.uniform(0.0, 10.0, size=y[identification_studies.WARMUP:].shape)
     tampered = dataclasses.replace(validation, y=y)
     monkeypatch.setattr(identification_studies.datasets, "cascaded_tanks", lambda: (estimation, tampered))
-    again = identification_studies.cascaded_tanks_identification()
+    again = identification_studies.cascaded_tanks_identification()   # the same estimation record: fits loaded
     for a, b in zip(cascaded_tanks_report.models, again.models):
         np.testing.assert_array_equal(a.y, b.y, err_msg=a.name)
+        if a.name != "ARX":   # loaded from the cache, not trained again (a fit reads only the estimation record)
+            assert b.training_s == a.training_s, a.name

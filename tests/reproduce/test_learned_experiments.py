@@ -1,12 +1,21 @@
-"""NMPC on models learned from data of the true tanks (issue: the paper's ANN comparison)."""
+"""NMPC on models learned from data of the true tanks (the paper's ANN comparison)."""
 
 import numpy as np
 import pytest
 
 from mfpc_casadi import plants
+from mfpc_casadi.learning import cache
 from mfpc_casadi.learning.grey_box import validate_model
 from mfpc_casadi.reproduce import experiments
 from mfpc_casadi.reproduce.experiments import learned
+
+
+@pytest.fixture(scope="module", autouse=True)
+def fit_cache(tmp_path_factory):
+    """An empty fit cache: the learned models are trained here, not loaded from the user's cache."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(cache.CACHE_ENV, str(tmp_path_factory.mktemp("fits")))
+        yield
 
 
 @pytest.fixture(scope="module")

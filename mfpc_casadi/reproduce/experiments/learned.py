@@ -12,7 +12,7 @@ on input–output data of the same tanks. Here both routes start from the same r
    (a network fitted on them had a check RMSE of 1.7 m). A second record with other seeds
    (:func:`tanks_check_data`) is used only to report the learned model's free-run RMSE.
 2. **Models.** ``greybox``: the nominal tank equations with ``k1, k2`` fitted
-   (:func:`~mfpc_casadi.learning.grey_box.fit_parameters`); ``nn``: a neural state-space model
+   (:class:`~mfpc_casadi.learning.grey_box.GreyBoxModel`); ``nn``: a neural state-space model
    (:class:`~mfpc_casadi.learning.neural.NeuralStateSpace`, states ``h2`` and one latent state, 4 tanh
    units), trained on the simulation error, knowing nothing of the tanks.
 3. **Control.** The two-tank NMPC of :mod:`~mfpc_casadi.reproduce.experiments.nmpc` (same weights,
@@ -20,16 +20,17 @@ on input–output data of the same tanks. Here both routes start from the same r
    the learned model's (latent) states with the automatic disturbance model, so tracking is
    offset-free despite the model's error.
 
-Each model is trained once per process (cached) the first time an experiment needs it;
-:func:`learned_model` returns it with what it cost (samples, training time, parameters,
-check RMSE), which ``compare two_tanks`` adds to its table.
+Each model is trained the first time an experiment needs it and kept on disk (the fit cache,
+:mod:`mfpc_casadi.learning.cache`, keyed by the data, the settings and the code), so other
+processes and later runs load it instead of training again (and once per process in memory);
+:func:`learned_model` returns it with what it cost (samples, training time of the fit that made
+it, parameters, check RMSE), which ``compare two_tanks`` adds to its table.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import time
 from dataclasses import dataclass
 
 from mfpc_casadi import plants
@@ -37,7 +38,7 @@ from mfpc_casadi.controllers.nmpc import NMPC
 from mfpc_casadi.core.plant import Plant
 from mfpc_casadi.learning.dataset import Dataset
 from mfpc_casadi.learning.excitation import collect, random_steps
-from mfpc_casadi.learning.grey_box import fit_parameters, validate_model
+from mfpc_casadi.learning.grey_box import GreyBoxModel, validate_model
 from mfpc_casadi.learning.neural import NeuralStateSpace
 from mfpc_casadi.reproduce.experiments import Experiment, register
 from mfpc_casadi.reproduce.experiments.nmpc import TANKS_CONTROL_PERIOD, TANKS_NMPC
@@ -106,15 +107,16 @@ def tanks_check_data() -> Dataset:
     return _record(excitation_seed=12, noise_seed=102)
 
 
-def _fit_greybox(data: Dataset) -> tuple[Plant, int]:
-    fit = fit_parameters(plants.two_tanks(), data, ["k1", "k2"])
-    return fit.plant, len(fit.values)
+def _fit_greybox(data: Dataset) -> tuple[Plant, int, float]:
+    fit = GreyBoxModel(plants.two_tanks(), ["k1", "k2"]).fit(data, cache=True)
+    return fit.plant, len(fit.values), fit.time_s
 
 
-def _fit_nn(data: Dataset) -> tuple[Plant, int]:
-    model = NeuralStateSpace(2, 4, input_names=["u"], output_names=["h2"], name="two_tanks_nn", seed=0)
-    fit = model.fit(data, regularization=1e-2)
-    return fit.plant, fit.n_weights
+def _fit_nn(data: Dataset) -> tuple[Plant, int, float]:
+    model = NeuralStateSpace(2, 4, input_names=["u"], output_names=["h2"], name="two_tanks_nn", seed=0,
+                             regularization=1e-2)
+    fit = model.fit(data, cache=True)
+    return fit.plant, fit.n_weights, fit.time_s
 
 
 _FITTERS = {"greybox": _fit_greybox, "nn": _fit_nn}
@@ -124,15 +126,13 @@ _FITTERS = {"greybox": _fit_greybox, "nn": _fit_nn}
 def learned_model(kind: str) -> LearnedModel:
     """The tank model of ``kind`` (``"greybox"`` or ``"nn"``) learned from :func:`tanks_training_data`.
 
-    Trained once per process. Examples: ``learned_model("nn").plant`` is a :class:`Plant`
+    Trained once (then loaded from the fit cache, and kept in memory per process). Examples: ``learned_model("nn").plant`` is a :class:`Plant`
     with states ``h2, z1``.
     """
     if kind not in _FITTERS:
         raise ValueError(f"unknown learned model {kind!r}; known: {sorted(_FITTERS)}")
     data = tanks_training_data()
-    started = time.perf_counter()
-    plant, n_params = _FITTERS[kind](data)
-    training_s = time.perf_counter() - started
+    plant, n_params, training_s = _FITTERS[kind](data)
     check = validate_model(plant, tanks_check_data(), warmup=CHECK_WARMUP)
     return LearnedModel(kind, plant, len(data), training_s, n_params, float(check.rmse["h2"]))
 
