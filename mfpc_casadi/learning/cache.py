@@ -15,7 +15,10 @@ A hit rebuilds the fitted model from the stored parameter values and report, wit
 anything (identical parameters, so identical predictions). A miss fits, then stores the entry:
 one ``KEY.npz`` holding the parameter values (float64) and the report as JSON, written
 atomically (:mod:`mfpc_casadi.core.files`), so a concurrent process sees the whole entry or
-none. An entry that cannot be read, or whose stored key, names or kind disagree with the fit's,
+none. While one process fits, it holds a lock on ``KEY.lock`` (:func:`entry_lock`, POSIX
+``flock``; released when the process ends, however it ends): another process (a worker of
+``reproduce``, of pytest-xdist) that needs the same fit waits for it and loads it, instead of
+training it a second time. An entry that cannot be read, or whose stored key, names or kind disagree with the fit's,
 is removed and rebuilt, never trusted. A setting the key cannot describe by value (a callable
 that is not a CasADi expression) makes the fit run uncached.
 
@@ -42,8 +45,9 @@ import hashlib
 import io
 import json
 import os
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Mapping
+from typing import Iterator, Mapping
 
 import casadi as ca
 import numpy as np
@@ -52,7 +56,12 @@ from mfpc_casadi.core.files import atomic_write_bytes
 from mfpc_casadi.core.plant import Plant
 from mfpc_casadi.learning.dataset import Dataset
 
-__all__ = ["CACHE_ENV", "cache_folder", "fit_key", "load_entry", "store_entry", "Unkeyable"]
+try:  # POSIX; elsewhere concurrent processes may both fit (each entry is still written atomically)
+    import fcntl
+except ImportError:  # pragma: no cover - Windows
+    fcntl = None
+
+__all__ = ["CACHE_ENV", "cache_folder", "entry_lock", "fit_key", "load_entry", "store_entry", "Unkeyable"]
 
 #: The environment variable that relocates the cache (a folder) or turns it off (``0``/``off``).
 CACHE_ENV = "MFPC_CASADI_CACHE"
@@ -167,6 +176,33 @@ def fit_key(kind: str, parts: Mapping) -> str:
 
 def _entry_path(folder: Path, key: str) -> Path:
     return folder / f"{key}.npz"
+
+
+@contextmanager
+def entry_lock(key: str) -> Iterator[None]:
+    """Hold the lock of ``key``'s entry (other processes fitting the same key wait), when the cache is on.
+
+    Parameters
+    ----------
+    key : str
+        The fit's key (:func:`fit_key`).
+    """
+    folder = cache_folder()
+    if folder is None or fcntl is None:
+        yield
+        return
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        handle = open(folder / f"{key}.lock", "a")
+    except OSError:  # a read-only cache folder: fit without the lock
+        yield
+        return
+    with handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def load_entry(kind: str, key: str, names) -> tuple[np.ndarray, dict] | None:

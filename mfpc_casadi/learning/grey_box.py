@@ -65,7 +65,7 @@ import numpy as np
 
 from mfpc_casadi.core.interrupts import interrupt_guard
 from mfpc_casadi.core.plant import Plant, PlantError
-from mfpc_casadi.learning.cache import Unkeyable, fit_key, jsonable_floats, load_entry, store_entry
+from mfpc_casadi.learning.cache import Unkeyable, entry_lock, fit_key, jsonable_floats, load_entry, store_entry
 from mfpc_casadi.learning.dataset import DataError, Dataset
 from mfpc_casadi.learning.report import FitReport, Validation
 
@@ -1088,15 +1088,17 @@ class GreyBoxModel:
                            substeps=self.substeps)
         checked = _checked_validation(problem, validation, self.measurement)
         key = self._cache_key(problem, x0, checked) if cache else None
-        if key is not None:
+        if key is None:
+            return _result(problem, _solve(problem, checked, self.patience, self.solver_options), self.measurement,
+                           started, checked is not None)
+        with entry_lock(key):  # a process fitting the same key first: wait, then load its fit
             hit = load_entry("grey-box", key, self.params)
             if hit is not None:
                 values, record = hit
                 fitted = self.plant.with_params(**dict(zip(self.params, values.tolist())))
                 return GreyBoxFit.from_record(record, fitted, self.measurement)
-        sol = _solve(problem, checked, self.patience, self.solver_options)
-        result = _result(problem, sol, self.measurement, started, checked is not None)
-        if key is not None:
+            sol = _solve(problem, checked, self.patience, self.solver_options)
+            result = _result(problem, sol, self.measurement, started, checked is not None)
             store_entry("grey-box", key, self.params, [result.values[k] for k in self.params], result.record())
         return result
 

@@ -87,7 +87,6 @@ from __future__ import annotations
 
 import math
 import numbers
-import time
 import warnings
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
@@ -329,8 +328,8 @@ class NeuralFit(FitReport):
     n_samples : int
         Samples fitted (the estimation part).
     time_s : float
-        Wall time of the whole fit (normalization and building the problem included; for a fit
-        loaded from the cache, the stored fit's solve time plus this call's set-up).
+        Wall time of the training (the grey-box fit of the weights, building its problem
+        included; for a fit loaded from the cache, of the fit that made the entry).
     result : GreyBoxFit
         The grey-box fit of the weights (values, initial state, RMSE, solver status, iterations,
         early stopping).
@@ -721,7 +720,6 @@ class NeuralStateSpace:
         >>> bool(abs(op["y"] - true.steady_state(u={"u": 1.0}, guess={"y": 0.8})["y"]) < 0.02)
         True
         """
-        started = time.perf_counter()
         est, held = self._split(data, self.validation_fraction, self.measurement)
         start = self._start_values(warm_start)
         physics_params = self._physics_params(self.fit_physics, warm_start)
@@ -737,13 +735,12 @@ class NeuralStateSpace:
             bounds={k: v for k, v in dict(self.bounds or {}).items() if k in physics_params},
             regularization={w: lam for w in self.weight_names}, prior={w: 0.0 for w in self.weight_names},
             substeps=self.substeps, patience=self.patience, solver_options=dict(self.solver_options or {}))
-        set_up = time.perf_counter() - started
         with warnings.catch_warnings():  # a network's weights are not identifiable (unit permutations, signs)
             warnings.filterwarnings("ignore", message="standard errors", category=FitWarning)
             result = weights.fit(est, x0=guess, validation=held, cache=cache)
         self.plant = result.plant
         self.last_fit = NeuralFit(plant=result.plant, values=dict(result.values), rmse=dict(result.rmse),
-                                  n_samples=len(est), time_s=set_up + result.time_s, result=result,
+                                  n_samples=len(est), time_s=result.time_s, result=result,
                                   normalization=self.normalization, n_weights=self.n_weights,
                                   fitted_params=tuple(params), estimation=est, held_out=held,
                                   substeps=self.substeps, weight_names=self.weight_names)

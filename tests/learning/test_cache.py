@@ -2,6 +2,8 @@
 models: a second fit with the same key loads (identical predictions, nothing solved), a changed
 setting or datum retrains, a corrupt or stale entry is rebuilt, the folder follows the environment."""
 
+import threading
+
 import numpy as np
 import pytest
 from scipy.signal import lfilter
@@ -129,6 +131,18 @@ def test_a_corrupt_or_stale_entry_is_rebuilt_not_trusted(folder, solves):
     assert len(solves) == 4 and again.values == first.values and other.values != {}
     tanks_model().fit(data, cache=True)
     assert len(solves) == 4                                            # the rebuilt entry is good
+
+
+def test_concurrent_fits_of_one_key_train_once(folder, solves):
+    """The second fitter waits on the entry's lock, then loads (processes alike: flock)."""
+    data, reports = tank_data(), []
+    workers = [threading.Thread(target=lambda: reports.append(tanks_model().fit(data, cache=True))) for _ in range(2)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    assert len(solves) == 1 and reports[0].values == reports[1].values
+    assert reports[0].time_s == reports[1].time_s                       # the second is the first, loaded
 
 
 def test_the_cache_folder_follows_the_environment(tmp_path, monkeypatch):

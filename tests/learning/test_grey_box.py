@@ -15,6 +15,7 @@ from mfpc_casadi.learning.grey_box import (FitError, FitWarning, GreyBoxFit, Gre
                                            free_run, validate_model)
 from mfpc_casadi.learning.report import FitReport
 from mfpc_casadi.plants import cascaded_tanks as ct
+from tests.learning.fit_cache import session_fit_cache
 
 TANKS = {"k1": 0.6, "k2": 0.5}
 
@@ -293,7 +294,13 @@ def test_bad_data_are_clear_errors(small):
 
 # ---------------------------------------------------------------------------------------------- cascaded tanks
 @pytest.fixture(scope="module")
-def cascaded():
+def fit_cache(tmp_path_factory):
+    """The session's fit cache: the identification study's ladder is the same fits (trained once)."""
+    yield from session_fit_cache(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def cascaded(fit_cache):
     """The ladder fitted on the estimation record, with every way to the validation record blocked."""
     est, val = datasets.cascaded_tanks()
 
@@ -303,7 +310,7 @@ def cascaded():
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(datasets, "cascaded_tanks", blocked)
         mp.setattr("pandas.read_csv", blocked)
-        fits = ct.fit_cascaded_tanks_ladder(est)
+        fits = ct.fit_cascaded_tanks_ladder(est, cache=True)
     return est, val, fits
 
 

@@ -10,11 +10,12 @@ import pytest
 
 import mfpc_casadi as mc
 from mfpc_casadi.cli import main
-from mfpc_casadi.learning import cache, data
+from mfpc_casadi.learning import data
 from mfpc_casadi.reproduce import experiments
 from mfpc_casadi.reproduce import identification as identification_studies
 from mfpc_casadi.reproduce import robustness
 from mfpc_casadi.reproduce.identification import IdentificationReport, _score
+from tests.learning.fit_cache import session_fit_cache
 
 
 def _validation(n=80):
@@ -88,10 +89,9 @@ def test_list_names_the_identification_studies(capsys):
 # ------------------------------------------------------------------------- the real benchmark
 @pytest.fixture(scope="module")
 def fit_cache(tmp_path_factory):
-    """An empty fit cache for this module: the study trains once, a second run loads its fits."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv(cache.CACHE_ENV, str(tmp_path_factory.mktemp("fits")))
-        yield
+    """The session's fit cache (empty at its start, shared by the xdist workers): the models are
+    trained once in the session, by whichever worker needs them first, and loaded by the others."""
+    yield from session_fit_cache(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")

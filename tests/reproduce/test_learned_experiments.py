@@ -4,18 +4,17 @@ import numpy as np
 import pytest
 
 from mfpc_casadi import plants
-from mfpc_casadi.learning import cache
 from mfpc_casadi.learning.grey_box import validate_model
 from mfpc_casadi.reproduce import experiments
 from mfpc_casadi.reproduce.experiments import learned
+from tests.learning.fit_cache import session_fit_cache
 
 
 @pytest.fixture(scope="module", autouse=True)
 def fit_cache(tmp_path_factory):
-    """An empty fit cache: the learned models are trained here, not loaded from the user's cache."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv(cache.CACHE_ENV, str(tmp_path_factory.mktemp("fits")))
-        yield
+    """The session's fit cache (empty at its start, shared by the xdist workers): the models are
+    trained once in the session, by whichever worker needs them first, and loaded by the others."""
+    yield from session_fit_cache(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
