@@ -61,7 +61,7 @@ try:  # POSIX; elsewhere concurrent processes may both fit (each entry is still 
 except ImportError:  # pragma: no cover - Windows
     fcntl = None
 
-__all__ = ["CACHE_ENV", "cache_folder", "entry_lock", "fit_key", "load_entry", "store_entry", "Unkeyable"]
+__all__ = ["CACHE_ENV", "cache_folder", "entry_lock", "fit_key", "load_entry", "store_entry", "CacheKeyError"]
 
 #: The environment variable that relocates the cache (a folder) or turns it off (``0``/``off``).
 CACHE_ENV = "MFPC_CASADI_CACHE"
@@ -77,7 +77,7 @@ _FITTING_MODULES = ("mfpc_casadi.learning.cache", "mfpc_casadi.learning.grey_box
                     "mfpc_casadi.learning.report", "mfpc_casadi.learning.dataset", "mfpc_casadi.core.plant")
 
 
-class Unkeyable(TypeError):
+class CacheKeyError(TypeError):
     """A fit setting the cache key cannot describe by value: the fit runs without the cache."""
 
 
@@ -107,7 +107,7 @@ def _code_fingerprint() -> str:
 
 
 def _canonical(value):
-    """``value`` as JSON-able data, exactly (floats by repr); :class:`Unkeyable` for what is not data."""
+    """``value`` as JSON-able data, exactly (floats by repr); :class:`CacheKeyError` for what is not data."""
     if isinstance(value, Dataset):
         return {"dataset": [_array(value.u), _array(value.y), repr(float(value.sample_time)), repr(value.t0),
                             list(value.input_names), list(value.output_names)]}
@@ -127,7 +127,7 @@ def _canonical(value):
         return {str(k): _canonical(v) for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))}
     if isinstance(value, (list, tuple)):
         return [_canonical(v) for v in value]
-    raise Unkeyable(f"a fit setting of type {type(value).__name__} ({value!r:.60}) has no value the cache key can "
+    raise CacheKeyError(f"a fit setting of type {type(value).__name__} ({value!r:.60}) has no value the cache key can "
                     "hold")
 
 
@@ -167,7 +167,7 @@ def fit_key(kind: str, parts: Mapping) -> str:
 
     Raises
     ------
-    Unkeyable
+    CacheKeyError
         A part that is none of these (e.g. a Python callable).
     """
     text = json.dumps({"kind": kind, "parts": _canonical(parts), "code": _code_fingerprint()}, sort_keys=True)

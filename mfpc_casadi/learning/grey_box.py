@@ -65,7 +65,7 @@ import numpy as np
 
 from mfpc_casadi.core.interrupts import interrupt_guard
 from mfpc_casadi.core.plant import Plant, PlantError
-from mfpc_casadi.learning.cache import Unkeyable, entry_lock, fit_key, jsonable_floats, load_entry, store_entry
+from mfpc_casadi.learning.cache import CacheKeyError, entry_lock, fit_key, jsonable_floats, load_entry, store_entry
 from mfpc_casadi.learning.dataset import DataError, Dataset
 from mfpc_casadi.learning.report import FitReport, Validation
 
@@ -1110,7 +1110,7 @@ class GreyBoxModel:
                 "measurement": problem.h, "regularization": self.regularization, "prior": self.prior,
                 "substeps": self.substeps, "patience": self.patience, "solver_options": self.solver_options,
                 "data": list(problem.datasets), "x0": x0, "validation": validation})
-        except Unkeyable:
+        except CacheKeyError:
             return None
 
 

@@ -174,7 +174,7 @@ def test_a_part_the_key_cannot_hold_is_refused_by_name():
     class Opaque:
         pass
 
-    with pytest.raises(cache.Unkeyable, match="Opaque"):
+    with pytest.raises(cache.CacheKeyError, match="Opaque"):
         cache.fit_key("grey-box", {"x": [1.0, Opaque()]})
     key = cache.fit_key("grey-box", {"x": [1.0, 2.0]})
     assert key == cache.fit_key("grey-box", {"x": (1.0, 2.0)}) != cache.fit_key("grey-box", {"x": [1.0, 2.0000001]})
