@@ -1,6 +1,6 @@
 """Cost of flatness and HEOL: deriving a FlatSystem, one HEOL update, the flat maps in batch.
 
-Run: ``python benchmarks/bench_heol.py``. Targets (issue 4): deriving the CSTR's FlatSystem in
+Run: ``python benchmarks/bench_heol.py``. Targets: deriving the CSTR's FlatSystem in
 under 2 s; one HEOL update in under 50 us per loop. The update's hot path is array lookups:
 ``y*``, ``u*`` and ``alpha`` are computed in batches of samples (one mapped CasADi call of the
 flat maps), so the per-sample cost is the estimators' FIR dot products and a few numpy ops.

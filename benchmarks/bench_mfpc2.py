@@ -1,4 +1,4 @@
-"""Cost of one order-2 MFPC update and of one constrained MFPC update (issue 12), beside order 1.
+"""Cost of one order-2 MFPC update and of one constrained MFPC update, beside order 1.
 
 Run: ``python benchmarks/bench_mfpc2.py``. Prints medians in microseconds, measured in this run,
 for the tanks' loops (0.1-s sampling; order 1: alpha 5, H 5 s, window 3 s; order 2: alpha 0.25,
@@ -12,7 +12,7 @@ H 5 s, window 6 s):
 - constrained: ``MFPC.step`` of a loop with ``constrained=True`` when the closed form respects the
   bounds (it is checked on the horizon's pieces) and when it does not (the QP is solved).
 
-Targets (issue 12): an order-2 MFPC update <= 20 us, a constrained update <= 200 us.
+Targets: an order-2 MFPC update <= 20 us, a constrained update <= 200 us.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Issue 12's tank claims over noise seeds: order-1 vs order-2 MFPC, constrained, tuned.
+"""The order-2 tank claims over noise seeds: order-1 vs order-2 MFPC, constrained, tuned.
 
 Run: ``python benchmarks/mfpc2_seeds.py [--seeds 5]``. Prints, per experiment of
 :mod:`mfpc_casadi.reproduce.experiments.mfpc_order2` (and the paper's ``two_tanks-mfpc``), the h2 IAE per seed,
@@ -24,7 +24,7 @@ def seed_runs(name: str, seeds: list[int]) -> list:
     """The experiment's runs (batched where its controller can be)."""
     exp = experiments.get(name)
     model, controller, scenario = exp.build()
-    if mc.batch.supports_batch(controller):
+    if mc.engine.batch.supports_batch(controller):
         return mc.simulate_batch(model, lambda: exp.build()[1], [scenario] * len(seeds), seeds=seeds)
     return [mc.simulate(model, exp.build()[1], scenario, seed=s) for s in seeds]
 

@@ -19,19 +19,19 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from mfpc_casadi.core.files import atomic_write_text
-from mfpc_casadi.reproduce import robustness as studies
+from mfpc_casadi.reproduce import robustness, studies
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", default=studies.names())
     parser.add_argument("--seeds", type=int, default=2)
-    parser.add_argument("--budget", type=int, default=studies.FULL.budget)
+    parser.add_argument("--budget", type=int, default=robustness.FULL.budget)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--store", default="robustness-runs")
     parser.add_argument("--out", default="robustness-tables")
     args = parser.parse_args()
-    size = dataclasses.replace(studies.FULL, seeds=args.seeds, budget=args.budget)
+    size = dataclasses.replace(robustness.FULL, seeds=args.seeds, budget=args.budget)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(args.workers) as executor:

@@ -11,16 +11,16 @@ from __future__ import annotations
 import argparse
 
 from mfpc_casadi import plants
-from mfpc_casadi.reproduce import robustness as studies
+from mfpc_casadi.reproduce import robustness
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
     args = parser.parse_args()
-    grid, axes = studies.tanks_grid(studies.FULL.nabla, studies.FULL.noise)
-    controllers = {"NMPC": studies.tanks_controllers()["NMPC"]}
-    cmp = studies._run_grid(plants.two_tanks(), controllers, grid, axes, list(range(args.seeds)),
+    grid, axes = robustness.tanks_grid(robustness.FULL.nabla, robustness.FULL.noise)
+    controllers = {"NMPC": robustness.tanks_controllers()["NMPC"]}
+    cmp = robustness.run_grid(plants.two_tanks(), controllers, grid, axes, list(range(args.seeds)),
                             lambda sc: sc.noise_std, progress=True)
     t = cmp.table
     medians = t.groupby("nabla")["h2.iae"].median()

@@ -74,7 +74,7 @@ from mfpc_casadi.comparison.tables import compact_rows, compact_summary, markdow
 from mfpc_casadi.core.files import atomic_path, atomic_write_text, remove_stale_temporaries
 from mfpc_casadi.reproduce import experiments
 from mfpc_casadi.reproduce import identification as identification_studies
-from mfpc_casadi.reproduce import robustness as studies
+from mfpc_casadi.reproduce import robustness, studies
 
 MANIFEST = "manifest.json"
 
@@ -508,8 +508,8 @@ def _upload_study_file(client, target: _StudyTarget) -> None:
 
 def _compare_study(args: argparse.Namespace, target: _StudyTarget) -> int:
     """``compare path/to/study.py[:function]`` / ``package.module[:function]``: mc.compare and save."""
-    from mfpc_casadi.comparison.compare import StudyError, compare
-    from mfpc_casadi.design.interaction import CouplingWarning
+    from mfpc_casadi.comparison.runner import StudyError, compare
+    from mfpc_casadi.design.loop_interaction import CouplingWarning
 
     _need_distributed(args)
     out = _writable_out(args.out or Path("results") / target.name)
@@ -722,7 +722,7 @@ def _save_study(study, cmp, out: Path, heading: str) -> None:
 def _run_studies(manifest: _Manifest, args: argparse.Namespace) -> list[str]:
     """Run every robustness study of the manifest; returns the names that failed."""
     failed = []
-    size = studies.FULL if args.full else studies.REDUCED
+    size = robustness.FULL if args.full else robustness.REDUCED
     seeds = manifest.data["study_seeds"]
     with _executor(args) as executor:
         for index, entry in enumerate(manifest.data["studies"]):
@@ -792,7 +792,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         _remove_written(out, name)
     remove_stale_temporaries(out)  # a killed run (SIGKILL) could not remove its hidden temporary files
     size = "full" if args.full else "reduced"
-    n_seeds = args.seeds or (studies.FULL if args.full else studies.REDUCED).seeds
+    n_seeds = args.seeds or (robustness.FULL if args.full else robustness.REDUCED).seeds
     manifest = _Manifest(out, names, args.seed, study_names, size, list(range(args.seed, args.seed + n_seeds)),
                          identification_studies.names())
     try:

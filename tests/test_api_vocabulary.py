@@ -25,7 +25,7 @@ from tests.public_api import public_names
 #: Parameters allowed to keep a retired name, with the reason.
 ALLOWED = {
     # (callable, parameter): why it keeps a retired name
-    ("Oscillation", "period"): "an oscillation's period, not the control period",
+    ("engine.Oscillation", "period"): "an oscillation's period, not the control period",
 }
 
 
@@ -112,6 +112,9 @@ def test_the_glossary_names_are_used():
 KWARGS_CHECKS = {
     "NMPC": lambda: mc.NMPC(no_such_setting=1),
     "LinearMPC": lambda: mc.LinearMPC(plants.cstr_operating_point(), no_such_setting=1),
+    "plants.two_tanks": lambda: plants.two_tanks(no_such_setting=1),
+    "plants.van_der_pol": lambda: plants.van_der_pol(no_such_setting=1),
+    "plants.cascaded_tanks_model": lambda: plants.cascaded_tanks_model(no_such_setting=1),
 }
 
 

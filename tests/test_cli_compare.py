@@ -90,7 +90,7 @@ def test_the_same_table_with_worker_processes(tiny, tmp_path, capsys):
 
 
 def test_a_store_resumes_and_runs_nothing_again(tiny, tmp_path, monkeypatch, capsys):
-    import mfpc_casadi.comparison.compare as study
+    import mfpc_casadi.comparison.runner as study
 
     store = tmp_path / "store"
     assert main(["compare", str(tiny), "--store", str(store), "--out", str(tmp_path / "a")]) == 0

@@ -1,5 +1,5 @@
 """What the command line writes: a checked --out, atomic files, the reproduce manifest, Ctrl-C,
-closed pipes and bad seeds (issue 8, items 11, 18, 19)."""
+closed pipes and bad seeds."""
 
 import copy
 import errno
@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 import mfpc_casadi
 from mfpc_casadi.cli import main
 from mfpc_casadi.core.files import atomic_path, atomic_write_bytes, atomic_write_text
-from mfpc_casadi.reproduce import experiments, identification, robustness
+from mfpc_casadi.reproduce import experiments, identification, studies
 from tests.cli_helpers import one_error_line as _one_error_line
 from tests.cli_helpers import run_cli as _code
 
@@ -104,7 +104,7 @@ def registry(monkeypatch, base_results):
             raise experiments.UnknownExperimentError(f"no experiments for plant {plant!r}")
         return found
 
-    monkeypatch.setattr(robustness, "names", lambda: [])  # the robustness studies: tests/test_studies.py
+    monkeypatch.setattr(studies, "names", lambda: [])  # the robustness studies: tests/test_studies.py
     monkeypatch.setattr(identification, "names", lambda: [])  # tests/test_identification_studies.py
     monkeypatch.setattr(experiments, "names", lambda: sorted(reg))
     monkeypatch.setattr(experiments, "get", get)

@@ -1,5 +1,5 @@
 """Extreme values in the estimator and the closed-form MFPC are clear errors naming the value,
-not ZeroDivisionError, OverflowError or inf/NaN results (issue 8, item 16); normal values are
+not ZeroDivisionError, OverflowError or inf/NaN results; normal values are
 unchanged, to the last bit."""
 
 import math

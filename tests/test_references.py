@@ -1,4 +1,4 @@
-"""One Reference protocol: ``setpoint_reference`` drives iP, MFPC and HEOL alike (issue 9)."""
+"""One Reference protocol: ``setpoint_reference`` drives iP, MFPC and HEOL alike."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Results that cannot flatter a bad run, faults survived, scenarios that fail loud (issue 8).
+"""Results that cannot flatter a bad run, faults survived, scenarios that fail loud.
 
 One test (or a few) per numbered item of the issue; each failed on the code before it.
 """
@@ -87,7 +87,7 @@ def test_requested_input_is_logged_and_its_saturation_counted():
 ])
 def test_both_mpcs_record_the_same_solver_signals_and_metrics(make):
     res = mc.simulate(plants.cstr(), make(), plants.cstr_scenario(duration=3.0))
-    for name in mc.signals.SOLVER_HEALTH:
+    for name in mc.core.signals.SOLVER_HEALTH:
         v = res.signals[name]
         assert np.all(np.isfinite(v[:-1:10])) and np.all(np.isnan(v[1:-1][np.arange(1, 30) % 10 != 0]))
     assert res.metrics().to_dict()["solver"] == {"solves": 3, "failures": 0, "fallbacks": 0, "target_failures": 0}

@@ -2,7 +2,7 @@
 grids, tables, figures, the store's fingerprints and equal-budget tuning (:func:`tune_controller`).
 """
 
-from mfpc_casadi.comparison.compare import Comparison, StudyError, compare
+from mfpc_casadi.comparison.runner import Comparison, StudyError, compare
 from mfpc_casadi.comparison.controller_tuning import ControllerTuning, tune_controller
 from mfpc_casadi.comparison.fingerprints import StoreWarning
 from mfpc_casadi.comparison.grids import (Axis, disturbance_axis, noise_axis, nominal_scenario, param_axis,

@@ -2,7 +2,7 @@
 
 :func:`tune_controller` searches a controller's settings with optuna's TPE sampler (seeded: the same
 ``sampler_seed`` gives the same trials). Every trial builds the controller with ``make(**params)``
-and runs it once on every scenario and seed with :func:`~mfpc_casadi.comparison.compare.compare` (so a process
+and runs it once on every scenario and seed with :func:`~mfpc_casadi.comparison.runner.compare` (so a process
 pool or a dask cluster runs the trial's runs, and a ``store`` lets a rerun reuse them); its score is
 the ``objective`` of that comparison. ``budget`` trials are run; :class:`ControllerTuning` holds the
 best settings, their score, every trial as a table and the convergence figure.
@@ -30,7 +30,7 @@ plant's time unit. ``s_y``, fixed before the search, makes outputs of different 
 ``error_scales[y]`` when given, else the largest span of ``y``'s set-point and initial value over
 the scenarios (the size of the steps the loop must follow), else the largest magnitude of these
 values (a regulation scenario), else 1. ``"ise"`` is the same with ``ISE_y / s_y**2``. A callable
-``objective(comparison) -> float`` scores the trial's :class:`~mfpc_casadi.comparison.compare.Comparison`
+``objective(comparison) -> float`` scores the trial's :class:`~mfpc_casadi.comparison.runner.Comparison`
 itself (lower is better).
 
 A trial with a run that did not complete (status diverged or failed; also a ``make`` that raised,
@@ -40,8 +40,8 @@ larger than any score a completed run can have: TPE ranks such trials last (amon
 fewer bad runs first) and keeps learning from them, which it would not from a failed trial state.
 A completed run with solver trouble (status ``ok with solver trouble``) keeps its score; the table
 counts it in ``troubled``, and the runs ending in a sustained oscillation or with a chattering input in
-``oscillating`` and ``chattering`` (instead of :func:`~mfpc_casadi.comparison.compare.compare`'s warning per trial).
-A :class:`~mfpc_casadi.design.interaction.CouplingWarning` or :class:`~mfpc_casadi.comparison.fingerprints.StoreWarning`
+``oscillating`` and ``chattering`` (instead of :func:`~mfpc_casadi.comparison.runner.compare`'s warning per trial).
+A :class:`~mfpc_casadi.design.loop_interaction.CouplingWarning` or :class:`~mfpc_casadi.comparison.fingerprints.StoreWarning`
 comes once, from the first trial (the loops' pairing and whether the settings can be described do not
 change with the values tried).
 
@@ -84,7 +84,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from mfpc_casadi.comparison.compare import Comparison, _progress_bar, compare
+from mfpc_casadi.comparison.runner import Comparison, check_scenarios, check_seeds, compare, progress_bar
 from mfpc_casadi.core.plant import Plant
 from mfpc_casadi.core.scenario import Scenario, Schedule
 from mfpc_casadi.design.tuning import TuningError
@@ -240,9 +240,8 @@ def output_scales(plant: Plant, scenarios, error_scales: Mapping[str, float] | N
     >>> output_scales(plants.two_tanks(), sc)
     {'h2': 1.5}
     """
-    from mfpc_casadi.comparison.compare import _check_scenarios
 
-    scenarios = _check_scenarios(plant, scenarios)
+    scenarios = check_scenarios(plant, scenarios)
     given = dict(error_scales or {})
     for y, s in given.items():
         if y not in plant.output_names:
@@ -338,7 +337,7 @@ def _run_trial(make: Callable, params: dict, plant: Plant, scenarios: dict, seed
     import warnings
 
     from mfpc_casadi.comparison.fingerprints import StoreWarning
-    from mfpc_casadi.design.interaction import CouplingWarning
+    from mfpc_casadi.design.loop_interaction import CouplingWarning
     from mfpc_casadi.engine.chattering import ChatteringWarning
     from mfpc_casadi.engine.oscillation import OscillationWarning
 
@@ -432,7 +431,7 @@ class ControllerTuning:
     interrupted: bool = False
 
     def factory(self) -> Callable:
-        """``functools.partial(make, **params)``: the tuned controller's factory, for :func:`~mfpc_casadi.comparison.compare.compare`."""
+        """``functools.partial(make, **params)``: the tuned controller's factory, for :func:`~mfpc_casadi.comparison.runner.compare`."""
         if self.params is None:
             raise TuningError("no trial completed its runs, so there is no tuned controller; run more trials")
         return functools.partial(self.make, **self.params)
@@ -625,20 +624,19 @@ def tune_controller(make: Callable, space: Mapping, plant: Plant, scenarios, *, 
     >>> len(tuning.trials), sorted(tuning.params), bool(tuning.value == tuning.trials["value"].min())
     (4, ['kp', 'ti'], True)
     """
-    from mfpc_casadi.comparison.compare import _check_scenarios, _check_seeds
     from mfpc_casadi.core.interrupts import interrupt_guard
 
     optuna = _optuna()
     dims = _check_call(make, plant, budget, space)
     start = check_initial(initial, dims)
-    scenarios = _check_scenarios(plant, scenarios)
-    _check_seeds(seeds)
+    scenarios = check_scenarios(plant, scenarios)
+    check_seeds(seeds)
     scales = output_scales(plant, scenarios, error_scales)
     score = _scorer(objective, scales, scenarios)
     distributions = {d.name: d.distribution(optuna) for d in dims}
     trials: list[_Trial] = []
     finish = functools.partial(_result, trials, dims, budget, objective, sampler_seed, scales, make)
-    bar = _progress_bar(int(budget), progress, desc="trials", unit="trial")
+    bar = progress_bar(int(budget), progress, desc="trials", unit="trial")
     try:
         with interrupt_guard(), _QuietOptuna(optuna):
             study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=sampler_seed))

@@ -1,4 +1,4 @@
-"""Figures of a :class:`~mfpc_casadi.comparison.compare.Comparison`: runs overlaid, and distributions.
+"""Figures of a :class:`~mfpc_casadi.comparison.runner.Comparison`: runs overlaid, and distributions.
 
 Every figure draws a controller with the same colour, marker and line style
 (:func:`controller_styles`), so that MFPC and its order-2 variant, or iP and MFPC (often the same

@@ -9,7 +9,7 @@ Python functions (their code, constants, defaults and closure) — and hashes it
 give the same hash in any process; any changed setting gives another.
 
 What cannot be described (an object with neither fields nor a ``__dict__``, e.g. a handle to a
-C library) makes the hash ``None``: :func:`~mfpc_casadi.comparison.compare.compare` then never reuses that
+C library) makes the hash ``None``: :func:`~mfpc_casadi.comparison.runner.compare` then never reuses that
 controller's stored runs (it runs them again and warns once, :class:`StoreWarning`), since a
 result it cannot tie to the controller's settings might be stale. A function's *global* names are
 not followed (a factory's globals are, through the controller it builds).
@@ -44,7 +44,7 @@ class StoreWarning(UserWarning):
     """A study's store cannot tell whether a controller's stored runs are its own: they are run again."""
 
 
-class Undescribable(TypeError):
+class UndescribableError(TypeError):
     """Raised inside :func:`describe` for a value it cannot describe stably; names where it is."""
 
 
@@ -64,7 +64,7 @@ def controller_hash(controller) -> str | None:
     """
     try:
         text = json.dumps(describe(controller), sort_keys=True, separators=(",", ":"))
-    except Undescribable:
+    except UndescribableError:
         return None
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -85,7 +85,7 @@ def why_undescribable(controller) -> str | None:
     """
     try:
         describe(controller)
-    except Undescribable as err:
+    except UndescribableError as err:
         return str(err)
     return None
 
@@ -102,7 +102,7 @@ def describe(value, path: str = "controller", _seen: tuple = ()):
 
     Raises
     ------
-    Undescribable
+    UndescribableError
         For a value it cannot describe, naming ``path`` and the value's type.
 
     Examples
@@ -123,7 +123,7 @@ def describe(value, path: str = "controller", _seen: tuple = ()):
     if isinstance(value, type):
         return ["class", _qualified(value)]
     if len(_seen) > MAX_DEPTH:
-        raise Undescribable(f"{path} nests more than {MAX_DEPTH} levels deep")
+        raise UndescribableError(f"{path} nests more than {MAX_DEPTH} levels deep")
     if any(value is s for s in _seen):
         return ["cycle"]
     return _describe_container(value, path, (*_seen, value))
@@ -191,7 +191,7 @@ def _describe_object(value, path: str, sub):
                                     for f in dataclasses.fields(value)}]
     state = getattr(value, "__dict__", None)
     if state is None:
-        raise Undescribable(f"{path} is a {name}, which has neither dataclass fields nor attributes to describe")
+        raise UndescribableError(f"{path} is a {name}, which has neither dataclass fields nor attributes to describe")
     return ["object", name, {k: sub(v, f"{path}.{k}") for k, v in sorted(state.items())}]
 
 
@@ -200,7 +200,7 @@ def _serialized(fn: ca.Function, path: str) -> str:
     try:
         text = fn.serialize()
     except RuntimeError as err:  # e.g. a function of a plugin that cannot be serialized
-        raise Undescribable(f"{path} is a CasADi function that cannot be serialized ({err})") from None
+        raise UndescribableError(f"{path} is a CasADi function that cannot be serialized ({err})") from None
     return hashlib.sha256(text.encode()).hexdigest()
 
 

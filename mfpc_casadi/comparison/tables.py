@@ -103,12 +103,12 @@ def compact_summary(table, by: Sequence[str] = ("controller", "scenario"), extra
     """Per group of runs: their number, how many diverged or failed, then
     :func:`compact_columns`: the count of runs flagged True for a flag column (chattering), the
     median for a number (IAE, total variation, step time; a diverged run's ``inf`` errors count
-    in the median, as in :meth:`~mfpc_casadi.comparison.compare.Comparison.summary`).
+    in the median, as in :meth:`~mfpc_casadi.comparison.runner.Comparison.summary`).
 
     Parameters
     ----------
     table : pandas.DataFrame
-        One row per run (:attr:`~mfpc_casadi.comparison.compare.Comparison.table`).
+        One row per run (:attr:`~mfpc_casadi.comparison.runner.Comparison.table`).
     by : sequence of str
         Grouping columns.
     extra : sequence of str

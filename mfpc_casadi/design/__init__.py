@@ -3,7 +3,7 @@ the coupled check of all loops together, and automatic tuning with a gain margin
 controllers' loops, so it sits above :mod:`mfpc_casadi.controllers`.
 """
 
-from mfpc_casadi.design.interaction import CouplingWarning, Interaction, InteractionError, interaction
+from mfpc_casadi.design.loop_interaction import CouplingWarning, Interaction, InteractionError, interaction
 from mfpc_casadi.design.tuning import LoopTuning, ModelFreeTuning, NoiseAssumptionWarning, TuningError, tune_model_free
 
 __all__ = ["interaction", "Interaction", "InteractionError", "CouplingWarning", "tune_model_free",

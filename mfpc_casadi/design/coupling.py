@@ -28,10 +28,10 @@ at every corner ``c in {1/m, m}^L`` of the box of gain errors: ``2^L`` eigenvalu
 ``m`` (the interior of the box is not checked; 4 for two loops, 64 for six). ``0`` when the
 loops together are unstable at the nominal gains.
 
-:class:`~mfpc_casadi.design.interaction.CouplingWarning` is raised (an error with ``strict``) when the
+:class:`~mfpc_casadi.design.loop_interaction.CouplingWarning` is raised (an error with ``strict``) when the
 loops are stable one by one but not together at the requested margin, or the pairing has a
 relative gain ``lambda <= 0`` or a negative Niederlinski index
-(:mod:`mfpc_casadi.design.interaction`): with the integral action of ``F``'s estimate in every loop,
+(:mod:`mfpc_casadi.design.loop_interaction`): with the integral action of ``F``'s estimate in every loop,
 such a pairing fails whatever the gains.
 
 Examples
@@ -57,7 +57,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import expm
 
-from mfpc_casadi.design.interaction import CouplingWarning, InteractionError, format_complex, interaction
+from mfpc_casadi.design.loop_interaction import CouplingWarning, InteractionError, format_complex, interaction
 from mfpc_casadi.model_free.estimation import estimator_weights
 
 
@@ -216,7 +216,7 @@ def coupled_margin(plant: CoupledPlant, loops, m: int, ts: float, cap: float, rt
 
 
 def coupling_message(tuning) -> str | None:
-    """The :class:`~mfpc_casadi.design.interaction.CouplingWarning` text for a tuning of several loops,
+    """The :class:`~mfpc_casadi.design.loop_interaction.CouplingWarning` text for a tuning of several loops,
     None when the loops pass together and the pairing is sound."""
     found = tuning.interaction
     problems = list(found.problems) if found is not None else []

@@ -94,7 +94,7 @@ nominal radius, settling time and margin on the linearization.
 The loops' coupling: each loop is tuned on its channel alone (the other inputs held); with
 several loops, all of them are then checked together on the linearization (the coupled radius and
 margin, and the pairing's relative gains: :mod:`mfpc_casadi.design.coupling`), a
-:class:`~mfpc_casadi.design.interaction.CouplingWarning` when they fail together. What is not checked:
+:class:`~mfpc_casadi.design.loop_interaction.CouplingWarning` when they fail together. What is not checked:
 the plant's nonlinearity away from the point, saturation (the set-point-step rule only keeps one
 step linear). A disturbance that moves the plant moves ``alpha`` with it: the CSTR's +10 %
 inlet-flow step raises the concentration loop's by 9 % at the new steady state (24 % in the
@@ -176,7 +176,7 @@ from mfpc_casadi.model_free.estimation import estimator_weights
 from mfpc_casadi.model_free.stability import settling_time
 
 if TYPE_CHECKING:
-    from mfpc_casadi.design.interaction import Interaction
+    from mfpc_casadi.design.loop_interaction import Interaction
 
 #: Rates ``mu`` scanned, relative to ``1 / control_period`` (a geometric grid, ratio 1.155).
 RATE_GRID = np.geomspace(1e-3, 1.0, 49)
@@ -450,7 +450,7 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
         With several loops it also checks all of them together on the linearization
         (:mod:`mfpc_casadi.design.coupling`: the coupled radius and margin).
     strict : bool
-        Raise a :class:`TuningError` instead of the :class:`~mfpc_casadi.design.interaction.CouplingWarning`.
+        Raise a :class:`TuningError` instead of the :class:`~mfpc_casadi.design.loop_interaction.CouplingWarning`.
         Default: False.
 
     Returns
@@ -470,7 +470,7 @@ def tune_model_free(plant, operating_point, loops, sample_time: float, control_p
     CouplingWarning
         Several loops that are stable one by one but not together on the linearization, or a
         pairing with a relative gain ``lambda <= 0`` or a negative Niederlinski index
-        (:func:`~mfpc_casadi.design.interaction.interaction`): the pairs, the figures and the remedies.
+        (:func:`~mfpc_casadi.design.loop_interaction.interaction`): the pairs, the figures and the remedies.
     NotSteadyStateWarning
         At an operating point that is not a steady state (as :meth:`Plant.linearize`).
 

@@ -69,7 +69,7 @@ the window's middle (the cubic part of ``y`` is odd about the middle, orthogonal
 180 N / ((N - 1) (N + 1) (N + 2) (N + 3)))``, about ``sigma sqrt(192 Ts / T^3)``. Second differences
 ``(y_{j+1} - 2 y_j + y_{j-1}) / Ts^2``, even averaged over the window, telescope to
 ``(y_N - y_{N-1} - y_1 + y_0) / ((N - 1) Ts^2)``: a noise ``2 sigma / ((N - 1) Ts^2)``, about
-``N^1.5 / 13`` times the least-squares one (77 times at ``N = 100``) -- why issue 12 found them
+``N^1.5 / 13`` times the least-squares one (77 times at ``N = 100``) -- why they are
 useless at the tanks' noise and the fit over the window works.
 """
 

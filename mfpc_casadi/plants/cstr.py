@@ -80,7 +80,19 @@ def cstr(paper_printed_values: bool = False) -> Plant:
 
 
 def cstr_operating_point(plant: Plant | None = None) -> dict[str, float]:
-    """The exact steady state at ``Tc = 300 K``, ``F = 0.1``, ``h = 0.659`` (states and inputs)."""
+    """The exact steady state at ``Tc = 300 K``, ``F = 0.1``, ``h = 0.659`` (states and inputs).
+
+    Parameters
+    ----------
+    plant : Plant, optional
+        The CSTR whose steady state it is (default :func:`cstr`, the paper's parameters).
+
+    Examples
+    --------
+    >>> op = cstr_operating_point()
+    >>> round(op["c"], 4), op["Tc"], op["F"]
+    (0.8778, 300.0, 0.1)
+    """
     plant = plant or cstr()
     return plant.steady_state(u=CSTR_INPUTS, fix={"h": CSTR_LEVEL}, guess={"c": 0.88, "T": 324.5})
 
@@ -90,6 +102,15 @@ def cstr_scenario(duration: float = 50.0, disturbance_time: float = 10.0, inlet_
 
     50 min, measurements every 0.1 min, control updates every 1 min, the inlet flow ``F0``
     steps by ``inlet_flow_step`` (relative, +10 %) at ``disturbance_time``.
+
+    Parameters
+    ----------
+    duration : float
+        Length of the run, min.
+    disturbance_time : float
+        When ``F0`` steps, min.
+    inlet_flow_step : float
+        The step, relative to the nominal ``F0`` (0.10 is +10 %).
     """
     op = cstr_operating_point()
     x0 = {k: op[k] for k in ("c", "T", "h")}

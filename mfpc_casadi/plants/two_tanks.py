@@ -82,6 +82,19 @@ def two_tanks_scenario(
     The run starts at the *nominal* steady state of the first set-point, so with ``nabla != 0``
     the true plant starts off its equilibrium. ``control_period`` (a multiple of the 0.1-s
     sampling; the NMPC experiment uses 1 s) is the time between control moves.
+
+    Parameters
+    ----------
+    nabla : float
+        The true plant's perturbation (:func:`two_tanks`): ``k1 (1 + nabla)``, ``k2 (1 - nabla)``.
+    noise_std : float
+        Standard deviation of the noise on the measured ``h2``, m.
+    schedule : sequence of (time, set-point)
+        The ``h2`` set-points (default the paper's, :data:`TWO_TANKS_SCHEDULE`).
+    duration : float
+        Length of the run, s.
+    control_period : float
+        Time between control moves, s.
     """
     nominal = two_tanks()
     first = float(schedule[0][1])

@@ -27,8 +27,8 @@ scenario like the CSTR's), summed over the outputs; a diverged or failed run ran
 Examples
 --------
 >>> from mfpc_casadi.reproduce import equal_budget
->>> from mfpc_casadi.reproduce import robustness as studies
->>> tiny = studies.Size(nabla=(0.0, 0.2), noise=(0.0,), seeds=1, f0_step=(0.1,), mismatch=(0.0,), budget=2)
+>>> from mfpc_casadi.reproduce import robustness
+>>> tiny = robustness.Size(nabla=(0.0, 0.2), noise=(0.0,), seeds=1, f0_step=(0.1,), mismatch=(0.0,), budget=2)
 >>> cmp = equal_budget.run_cstr_tuned(tiny, progress=False)              # doctest: +SKIP
 >>> sorted(cmp.tunings)                                                  # doctest: +SKIP
 ['HEOL', 'LinearMPC', 'MFPC', 'NMPC', 'PI', 'iP']
@@ -41,10 +41,11 @@ from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
 from mfpc_casadi import plants
-from mfpc_casadi.comparison.compare import Comparison
+from mfpc_casadi.comparison.runner import Comparison
 from mfpc_casadi.comparison.controller_tuning import ControllerTuning, tune_controller
 from mfpc_casadi.core.plant import Plant
 from mfpc_casadi.reproduce.families import families
+from mfpc_casadi.reproduce.robustness import cstr_grid, cstr_medians, run_grid, tanks_grid, tanks_medians
 
 #: The first noise seed of the tunings (the evaluations use 0, 1, ...: held out).
 TUNING_SEED = 1000
@@ -52,7 +53,7 @@ TUNING_SEED = 1000
 
 @dataclass
 class TunedComparison(Comparison):
-    """A :class:`~mfpc_casadi.comparison.compare.Comparison` of tuned controllers, with their tunings.
+    """A :class:`~mfpc_casadi.comparison.runner.Comparison` of tuned controllers, with their tunings.
 
     Attributes
     ----------
@@ -111,26 +112,24 @@ def run_two_tanks_tuned(size, seeds: Sequence[int] | None = None, **compare_kwar
 
     ``compare_kwargs`` go to the tunings and to the evaluation (``executor``, ``progress``, ``store``).
     """
-    from mfpc_casadi.reproduce.robustness import _run_grid, tanks_grid
 
     grid, axes = tanks_grid(size.nabla, size.noise)
     seeds = list(range(size.seeds)) if seeds is None else list(seeds)
     nominal = {k: sc for k, sc in grid.items() if axes[k]["nabla"] == 0}
     tunings = tune_families(plants.two_tanks(), nominal, budget=size.budget,
                             seeds=[TUNING_SEED + i for i in range(len(seeds))], **compare_kwargs)
-    cmp = _run_grid(plants.two_tanks(), _winners(tunings), grid, axes, seeds, _noise_of, **compare_kwargs)
+    cmp = run_grid(plants.two_tanks(), _winners(tunings), grid, axes, seeds, _noise_of, **compare_kwargs)
     return _with_tunings(cmp, tunings)
 
 
 def run_cstr_tuned(size, seeds: Sequence[int] | None = None, **compare_kwargs) -> TunedComparison:
     """``cstr-tuned`` at ``size`` (its ``budget``); noise-free, so one seed."""
-    from mfpc_casadi.reproduce.robustness import _run_grid, cstr_grid
 
     grid, axes = cstr_grid(size.f0_step, size.mismatch)
     seeds = [0] if seeds is None else list(seeds)
     nominal = {k: sc for k, sc in grid.items() if axes[k]["k0_error"] == 0 and axes[k]["dH_error"] == 0}
     tunings = tune_families(plants.cstr(), nominal, budget=size.budget, seeds=[TUNING_SEED], **compare_kwargs)
-    cmp = _run_grid(plants.cstr(), _winners(tunings), grid, axes, seeds, _noise_of, **compare_kwargs)
+    cmp = run_grid(plants.cstr(), _winners(tunings), grid, axes, seeds, _noise_of, **compare_kwargs)
     return _with_tunings(cmp, tunings)
 
 
@@ -149,13 +148,11 @@ def tunings_markdown(cmp: TunedComparison) -> str:
 
 def tanks_tuned_medians(cmp: TunedComparison) -> str:
     """The two-tank median table of the tuned controllers, then their tunings."""
-    from mfpc_casadi.reproduce.robustness import tanks_medians
 
     return f"{tanks_medians(cmp)}\n### the tunings (on nabla = 0, seeds {TUNING_SEED}..)\n\n{tunings_markdown(cmp)}"
 
 
 def cstr_tuned_medians(cmp: TunedComparison) -> str:
     """The CSTR median table of the tuned controllers, then their tunings."""
-    from mfpc_casadi.reproduce.robustness import cstr_medians
 
     return f"{cstr_medians(cmp)}\n### the tunings (on the exact model, every F0 step)\n\n{tunings_markdown(cmp)}"

@@ -47,14 +47,13 @@ from typing import Callable, Sequence
 import numpy as np
 
 from mfpc_casadi import plants
-from mfpc_casadi.comparison.compare import Comparison, compare
+from mfpc_casadi.comparison.runner import Comparison, compare
 from mfpc_casadi.comparison.figures import comparison_units, controller_styles, metric_label
 from mfpc_casadi.comparison.grids import Axis, noise_axis, scenario_grid, true_plant_axis
 from mfpc_casadi.controllers.base import Controller
 from mfpc_casadi.controllers.control_period import ControlPeriod
 from mfpc_casadi.controllers.nmpc import NMPC
 from mfpc_casadi.core.scenario import ParameterStep
-from mfpc_casadi.reproduce import equal_budget
 from mfpc_casadi.reproduce.experiments import heol as _heol
 from mfpc_casadi.reproduce.experiments import lmpc as _lmpc
 from mfpc_casadi.reproduce.experiments import mfpc as _mfpc
@@ -218,7 +217,7 @@ def cstr_robustness():
 
 # ------------------------------------------------------------------------------------- runs
 
-def _run_grid(plant, controllers, grid, axes: dict, seeds: Sequence[int], noise_of, **compare_kwargs) -> Comparison:
+def run_grid(plant, controllers, grid, axes: dict, seeds: Sequence[int], noise_of, **compare_kwargs) -> Comparison:
     """``compare`` on the grid, noise-free scenarios for the first seed only; the axes as columns."""
     quiet = {k: v for k, v in grid.items() if noise_of(v) == 0}
     noisy = {k: v for k, v in grid.items() if noise_of(v) != 0}
@@ -242,10 +241,10 @@ def _run_grid(plant, controllers, grid, axes: dict, seeds: Sequence[int], noise_
 
 def run_two_tanks(size: Size = REDUCED, seeds: Sequence[int] | None = None, **compare_kwargs) -> Comparison:
     """The two-tank study at ``size`` (``seeds`` default ``0 .. size.seeds - 1``); ``compare_kwargs``
-    go to :func:`~mfpc_casadi.comparison.compare.compare` (``executor``, ``progress``, ``store``)."""
+    go to :func:`~mfpc_casadi.comparison.runner.compare` (``executor``, ``progress``, ``store``)."""
     grid, axes = tanks_grid(size.nabla, size.noise)
     seeds = list(range(size.seeds)) if seeds is None else list(seeds)
-    return _run_grid(plants.two_tanks(), tanks_controllers(), grid, axes, seeds, lambda sc: sc.noise_std,
+    return run_grid(plants.two_tanks(), tanks_controllers(), grid, axes, seeds, lambda sc: sc.noise_std,
                      **compare_kwargs)
 
 
@@ -253,7 +252,7 @@ def run_cstr(size: Size = REDUCED, seeds: Sequence[int] | None = None, **compare
     """The CSTR study at ``size``; its scenarios are noise-free, so only the first seed runs."""
     grid, axes = cstr_grid(size.f0_step, size.mismatch)
     seeds = [0] if seeds is None else list(seeds)
-    return _run_grid(plants.cstr(), cstr_controllers(), grid, axes, seeds, lambda sc: sc.noise_std, **compare_kwargs)
+    return run_grid(plants.cstr(), cstr_controllers(), grid, axes, seeds, lambda sc: sc.noise_std, **compare_kwargs)
 
 
 # ---------------------------------------------------------------------------------- figures
@@ -488,87 +487,3 @@ def cstr_medians(cmp: Comparison) -> str:
         cells = [_median_cell(case.loc[case["controller"] == c, "c.iae"]) for c in controllers]
         lines.append(f"| {_case_label(k0, dh)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
-
-
-# ---------------------------------------------------------------------------------- registry
-
-@dataclass(frozen=True)
-class Study:
-    """A named robustness study that ``mfpc-casadi reproduce`` runs.
-
-    Attributes
-    ----------
-    name : str
-        ``<plant>-robustness``.
-    plant_key : str
-        The plant's name.
-    description : str
-        One line for ``mfpc-casadi list``.
-    run : callable
-        ``run(size, seeds=None, **compare_kwargs) -> Comparison``.
-    figure : callable
-        ``figure(comparison) -> matplotlib Figure``.
-    by : tuple of tuple of str
-        The groupings of its summary (one table each), e.g. ``(("controller", "nabla"),)``.
-    columns : tuple of str
-        The metric columns of its summary.
-    medians : callable, optional
-        ``medians(comparison) -> str``: the Markdown table the README quotes (written first in
-        ``NAME.md``, with the grid it comes from).
-    full_only : bool
-        Run by ``reproduce --full`` only (too long for the reduced size's few minutes).
-    """
-
-    name: str
-    plant_key: str
-    description: str
-    run: Callable[..., Comparison]
-    figure: Callable[[Comparison], object]
-    by: tuple[tuple[str, ...], ...]
-    columns: tuple[str, ...]
-    medians: Callable[[Comparison], str] | None = None
-    full_only: bool = False
-
-    @property
-    def files(self) -> list[str]:
-        """The files it writes in the output folder."""
-        return [f"{self.name}.csv", f"{self.name}.md", f"{self.name}.png"]
-
-    def summary_markdown(self, cmp: Comparison) -> str:
-        """The medians table (:attr:`medians`, as in the README), then one table per grouping: runs,
-        diverged, failed; mean, std, median, worst of each column."""
-        head = f"## medians (the README's table)\n\n{self.medians(cmp)}\n" if self.medians is not None else ""
-        return head + "\n".join(f"## by {', '.join(by)}\n\n{cmp.to_markdown(by=by, columns=self.columns)}"
-                                 for by in self.by)
-
-
-_STUDIES = {s.name: s for s in (
-    Study("two_tanks-robustness", "two_tanks",
-          "two tanks, nabla -0.4..+0.4 x noise std 0..0.2 x seeds; MFPC, iP, HEOL, NMPC, LinearMPC, PI",
-          run_two_tanks, tanks_figure, by=(("controller", "nabla"), ("controller", "noise")),
-          columns=("h2.iae", "h2.final_abs_error"), medians=tanks_medians),
-    Study("cstr-robustness", "cstr",
-          "CSTR, F0 step -30..+30 % x true k0 and dH off by -20/0/+20 %; MFPC, iP, HEOL, NMPC, LinearMPC, PI",
-          run_cstr, cstr_figure, by=(("controller", "F0_step"), ("controller", "k0_error", "dH_error")),
-          columns=("c.iae", "h.iae", "c.max_abs_error", "h.max_abs_error", "c.final_abs_error", "h.final_abs_error"),
-          medians=cstr_medians),
-    Study("two_tanks-tuned", "two_tanks",
-          "two_tanks-robustness's grid, every family tuned with the same budget on nabla = 0 (other seeds)",
-          equal_budget.run_two_tanks_tuned, tanks_figure, by=(("controller", "nabla"), ("controller", "noise")),
-          columns=("h2.iae", "h2.final_abs_error"), medians=equal_budget.tanks_tuned_medians, full_only=True),
-    Study("cstr-tuned", "cstr",
-          "cstr-robustness's grid, every family tuned with the same budget on the exact model",
-          equal_budget.run_cstr_tuned, cstr_figure, by=(("controller", "F0_step"), ("controller", "k0_error", "dH_error")),
-          columns=("c.iae", "h.iae", "c.max_abs_error", "h.max_abs_error", "c.final_abs_error", "h.final_abs_error"),
-          medians=equal_budget.cstr_tuned_medians),
-)}
-
-
-def names() -> list[str]:
-    """The registered study names."""
-    return list(_STUDIES)
-
-
-def get(name: str) -> Study:
-    """The study called ``name``."""
-    return _STUDIES[name]

@@ -11,7 +11,7 @@ import pytest
 import mfpc_casadi as mc
 from mfpc_casadi.codegen.compiled import CompiledController
 from mfpc_casadi.codegen.model_free import generate_c, scenario_setup
-from mfpc_casadi.reproduce import experiments, robustness
+from mfpc_casadi.reproduce import experiments, studies
 from tests.cli_helpers import one_error_line, run_cli
 
 needs_cc = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler 'cc' on PATH; install gcc")
@@ -79,7 +79,7 @@ def test_codegen_without_a_compiler_still_writes_and_says_the_size_is_not_measur
     (["codegen", "two_tanks-mfpc", "--name", "int"], "is a C keyword"),
     (["codegen", "two_tanks-mfpc", "--precision", "half"], "invalid choice: 'half'"),
     (["codegen", "no-such-experiment"], "unknown experiment 'no-such-experiment'"),
-    (["codegen", robustness.names()[0]], "is a study, not an experiment"),
+    (["codegen", studies.names()[0]], "is a study, not an experiment"),
 ])
 def test_codegen_refusals_are_one_line_exit_2_and_write_nothing(tmp_path, capsys, argv, says):
     out = tmp_path / "c"

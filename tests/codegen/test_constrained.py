@@ -26,7 +26,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from test_codegen import CC, STRICT, needs_cc
+from tests.codegen.test_model_free import CC, STRICT, needs_cc
 
 import mfpc_casadi as mc
 from mfpc_casadi.codegen.compiled import CompiledController

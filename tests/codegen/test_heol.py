@@ -9,7 +9,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from test_codegen import CC, RTOL, STRICT, lockstep, max_relative, needs_cc
+from tests.codegen.test_model_free import CC, RTOL, STRICT, lockstep, max_relative, needs_cc
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants

@@ -274,7 +274,7 @@ def test_compiled_controller_logs_the_estimates_of_F(experiment):
     res = mc.simulate(model, CompiledController(ctrl, name="sig", duration=duration), sc)
     outputs = ctrl.flat.outputs if isinstance(ctrl, mc.HEOL) else [lp.output for lp in ctrl.loops]
     for o in outputs:
-        F_py, F_c = ref.signals[mc.signals.F_estimate(o)], res.signals[mc.signals.F_estimate(o)]
+        F_py, F_c = ref.signals[mc.core.signals.F_estimate(o)], res.signals[mc.core.signals.F_estimate(o)]
         assert np.array_equal(np.isnan(F_py), np.isnan(F_c)) and np.isfinite(F_py).sum() > len(F_py) // 2
         finite = np.isfinite(F_py)
         assert np.max(np.abs(F_c[finite] - F_py[finite])) <= RTOL * np.max(np.abs(F_py[finite]))

@@ -80,8 +80,8 @@ def test_a_second_call_with_the_same_store_runs_nothing(tmp_path, monkeypatch):
     def no_runs(*args, **kwargs):
         raise AssertionError("a stored run was computed again")
 
-    monkeypatch.setattr("mfpc_casadi.comparison.compare.run_job", no_runs)
-    monkeypatch.setattr("mfpc_casadi.comparison.compare.run_batch", no_runs)
+    monkeypatch.setattr("mfpc_casadi.comparison.runner.run_job", no_runs)
+    monkeypatch.setattr("mfpc_casadi.comparison.runner.run_batch", no_runs)
     again = mc.compare(plant, controllers, grid, seeds=2, store=tmp_path, progress=False)
     same_table(first, again)
     assert again.table[TIMING].equals(first.table[TIMING])  # stored rows come back as they were
@@ -90,7 +90,7 @@ def test_a_second_call_with_the_same_store_runs_nothing(tmp_path, monkeypatch):
 def test_an_interrupted_study_resumes_to_the_complete_table(tmp_path, monkeypatch):
     plant, controllers, grid = study_parts()
     complete = mc.compare(plant, controllers, grid, progress=False)
-    import mfpc_casadi.comparison.compare as study
+    import mfpc_casadi.comparison.runner as study
 
     real = study.run_batch
     calls = {"n": 0}
@@ -129,7 +129,7 @@ class Explodes(mc.Controller):
 
 def test_model_free_runs_go_in_batches_and_equal_the_per_run_engine(monkeypatch):
     plant, controllers, grid = study_parts()
-    import mfpc_casadi.comparison.compare as study
+    import mfpc_casadi.comparison.runner as study
 
     batched = mc.compare(plant, controllers, grid, seeds=2, progress=False)
     monkeypatch.setattr(study, "supports_batch", lambda controller: False)
@@ -201,7 +201,7 @@ def small_parts():
 
 def runs_of(monkeypatch):
     """Record which controllers' runs are computed (both engines)."""
-    import mfpc_casadi.comparison.compare as study
+    import mfpc_casadi.comparison.runner as study
 
     computed = []
     real_job, real_batch = study.run_job, study.run_batch

@@ -1,6 +1,6 @@
 """iP and MFPC controllers, and the shared model-free loop machinery.
 
-Order 2 (``d2y/dt2 = F + alpha u``): Order-2 model-free loops (issue 12): the iPD, the order-2 MFPC, constrained MFPC.
+Order 2: the iPD, the order-2 MFPC and the constrained MFPC.
 
 The plant of most tests is the order-2 ultra-local model itself, ``y'' = F + alpha_true u`` with
 ``F`` a constant: there the estimator is exact (zero-order-hold input) and each move can be
@@ -314,11 +314,11 @@ def test_mfpc_order2_hold_moves_are_the_closed_form_first_moves():
     F_est, rate, u = res.series("y_F_est"), res.series("y_ydot_est"), res.series("u")
     checked = 0
     for k in range(15, 250, 5):  # control instants (every 5 samples), windows full
-        ref = mc.optimal.mfpc_closed_form(y_meas[k], sp[k], F_est[k], 0.5, 4.0, 1.0, 1.0, order=2, ydot0=rate[k])
+        ref = mc.model_free.optimal.mfpc_closed_form(y_meas[k], sp[k], F_est[k], 0.5, 4.0, 1.0, 1.0, order=2, ydot0=rate[k])
         assert u[k] == pytest.approx(ref.u0, rel=1e-12, abs=1e-12)
         checked += 1
     assert checked > 40
-    kp, kd = mc.optimal.mfpc_pd_gains(0.5, 4.0, 1.0, 1.0)
+    kp, kd = mc.model_free.optimal.mfpc_pd_gains(0.5, 4.0, 1.0, 1.0)
     assert loop.gain == kp and loop.derivative_gain == kd
 
 
@@ -404,7 +404,7 @@ def test_constrained_moves_respect_bounds_and_rate_limits():
 
 def test_constrained_loops_run_one_by_one():
     loop = mc.MFPCLoop("y", "u", 0.5, 1.0, order=2, horizon=4.0, constrained=True)
-    assert not mc.batch.supports_batch(mc.MFPC([loop]))
+    assert not mc.engine.batch.supports_batch(mc.MFPC([loop]))
     with pytest.raises(mc.controllers.BatchError, match="constrained loops"):
         mc.simulate_batch(double_integrator(u_bounds=(-1.0, 1.0)), lambda: mc.MFPC([loop]), order2_scenario(duration=2.0))
 

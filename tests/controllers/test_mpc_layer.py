@@ -2,11 +2,7 @@
 disturbance model, detectability check, fallback and signals; the rate weight of the condensed
 QP against an independent least-squares solution; the EKF against a hand-written Kalman filter."""
 
-import ast
 import dataclasses
-import pathlib
-import subprocess
-import sys
 
 import casadi as ca
 import numpy as np
@@ -315,21 +311,6 @@ def test_nmpc_uses_the_observer_module():
     res = mc.simulate(plants.cstr(), nmpc, plants.cstr_scenario(duration=1.0))
     assert isinstance(nmpc.observer, mc.optimal_control.ExtendedKalmanFilter)
     np.testing.assert_array_equal(res.signals["c_hat"][-2], nmpc.observer.z[0])
-
-
-# ---------------------------------------------------------------- layering
-def test_collocation_and_observers_do_not_import_controllers():
-    root = pathlib.Path(mc.__file__).parent
-    for name in ("collocation.py", "observers.py", "checks.py"):
-        tree = ast.parse((root / name).read_text())
-        for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom):
-                assert "controllers" not in (node.module or ""), (name, node.module)
-            elif isinstance(node, ast.Import):
-                assert not any("controllers" in a.name for a in node.names), name
-    code = "import mfpc_casadi.optimal_control.collocation, mfpc_casadi.optimal_control.observers; print('ok')"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "ok"
 
 
 def test_collocation_ocp_from_a_problem_and_a_transcription():

@@ -1,4 +1,4 @@
-"""Plant inputs that fail loud (issue 8, items 12 and 13): a clear error naming the bad value."""
+"""Plant inputs that fail loud: a clear error naming the bad value."""
 
 import math
 import warnings

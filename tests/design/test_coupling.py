@@ -212,8 +212,8 @@ def test_compare_warns_before_any_run_and_the_runs_fail_as_predicted():
 def test_the_cli_prints_the_interaction_once(tmp_path, capsys):
     from mfpc_casadi.cli import main
 
-    path = tmp_path / "quad_study.py"  # a user's study file (pytest has tests/ on the path)
-    path.write_text("from test_coupling import study as _study\n\n\ndef study():\n"
+    path = tmp_path / "quad_study.py"  # a user's study file (the checkout is on the path)
+    path.write_text("from tests.design.test_coupling import study as _study\n\n\ndef study():\n"
                     "    return _study('non_minimum_phase', duration=100.0)\n")
     with pytest.warns(mc.design.CouplingWarning):
         assert main(["compare", str(path), "--out", str(tmp_path / "out")]) == 0

@@ -1,4 +1,4 @@
-"""Automatic tuning of model-free loops (issue 12): ``mc.tune_model_free``.
+"""Automatic tuning of model-free loops: ``mc.tune_model_free``.
 
 The tunings are made from nothing but a plant, an operating point, the loop names, the sample
 time and the control period (and the scenario's noise level), then simulated on the plants:

@@ -1,4 +1,4 @@
-"""The batched engine (issue 10, item 3): ``simulate_batch`` gives what ``simulate`` gives, run by run.
+"""The batched engine: ``simulate_batch`` gives what ``simulate`` gives, run by run.
 
 Every comparison runs the same controllers and scenarios through ``simulate`` (one run at a time)
 and ``simulate_batch`` (all at once) and requires the same states and inputs to 1e-9, the same
@@ -155,7 +155,7 @@ VARIANTS = {
         mc.HEOL, TANKS_FLAT, gain=0.1, window=5.0, alpha="initial", update="hold",
         references={"h2": mc.flatness.setpoint_reference([(0.0, 3.0), (5.0, 3.5)], transition=15.0, smoothness=2)}),
     "Constant": functools.partial(mc.ConstantInput, {"u": 0.8}),
-    # order 2 (issue 12): the iPD and the order-2 MFPC, their dy/dt estimates and references
+    # order 2: the iPD and the order-2 MFPC, their dy/dt estimates and references
     "iPD": functools.partial(mc.IntelligentP, [mc.IPLoop("h2", "u", 0.25, 6.0, order=2, gain=0.25,
                                                          derivative_gain=0.7)]),
     "iPD-steady-reference": functools.partial(

@@ -14,10 +14,10 @@ from matplotlib.colors import to_rgba
 import mfpc_casadi as mc
 from mfpc_casadi import plants
 from mfpc_casadi.cli import main
-from mfpc_casadi.comparison.compare import Comparison
+from mfpc_casadi.comparison.runner import Comparison
 from mfpc_casadi.comparison.figures import controller_styles, distribution_figure, metric_label
 from mfpc_casadi.comparison.tables import compact_rows, compact_summary
-from mfpc_casadi.reproduce import robustness as studies
+from mfpc_casadi.reproduce import robustness, studies
 from tests.cli_helpers import run_cli
 
 matplotlib.use("Agg")
@@ -96,7 +96,7 @@ def test_robustness_figures_draw_each_controller_apart(name, make):
 
 
 def test_the_tanks_figure_has_one_panel_per_noise_level_with_names_units_and_seed_counts():
-    fig = studies.tanks_figure(_tanks(seeds=(0, 1, 2)))
+    fig = robustness.tanks_figure(_tanks(seeds=(0, 1, 2)))
     titles = [ax.get_title() for ax in fig.axes]
     assert len(fig.axes) == 4  # IAE and final error, for noise 0 and 0.2: no panel mixing levels
     assert titles[0].startswith("h2 IAE (m·s), noise std 0 m") and "one run per point" in titles[0]
@@ -108,7 +108,7 @@ def test_the_tanks_figure_has_one_panel_per_noise_level_with_names_units_and_see
 
 
 def test_no_line_joins_the_categories_of_the_cstr_mismatch_axis():
-    fig = studies.cstr_figure(_cstr())
+    fig = robustness.cstr_figure(_cstr())
     top, bottom = fig.axes[0], fig.axes[2]
     assert [t.get_text() for t in bottom.get_xticklabels()][0] == "k0 -20%\ndH +0%"
     for line in _curves(bottom).values():
@@ -248,15 +248,15 @@ def test_the_median_tables_of_the_readme_come_from_the_runs_and_say_their_grid()
     partly = cmp.table.copy()
     rows = (partly["controller"] == "PI") & (partly["nabla"] == 0.0)
     partly.loc[rows & (partly["seed"] == 0), "h2.iae"] = math.inf  # 2 of 4 runs (1 noise-free, 1 noisy)
-    cell = studies.tanks_medians(Comparison(table=partly)).splitlines()[-1].split(" | ")[2]
+    cell = robustness.tanks_medians(Comparison(table=partly)).splitlines()[-1].split(" | ")[2]
     assert cell == "2 of 4 div"  # the median of 2 finite and 2 infinite errors is not a number
     partly.loc[rows, "h2.iae"] = [1.0, math.inf, 2.0, 4.0]  # noise-free, then noisy seeds 0, 1, 2: 1 of 4
-    cell = studies.tanks_medians(Comparison(table=partly)).splitlines()[-1].split(" | ")[2]
+    cell = robustness.tanks_medians(Comparison(table=partly)).splitlines()[-1].split(" | ")[2]
     assert cell == "3 (1 of 4 div)"  # the median of 1, 2, 4, inf
 
 
 def test_the_cstr_median_table_has_one_row_per_mismatch_and_one_column_per_controller():
-    md = studies.cstr_medians(_cstr())
+    md = robustness.cstr_medians(_cstr())
     lines = md.splitlines()
     assert lines[2] == "| c IAE ((kmol/m^3)·min) | " + " | ".join(CONTROLLERS) + " |"
     assert [line.split(" | ")[0] for line in lines[4:]] == ["| exact model", "| k0 -20%", "| dH +20%",

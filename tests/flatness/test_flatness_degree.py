@@ -1,6 +1,6 @@
 """FlatSystem decides relative degrees from whether d y^(k)/d u is identically zero, not from the
 expression graph mentioning u, and rejects a decoupling matrix singular at every generic point
-at construction (issue 8, item 15)."""
+at construction."""
 
 import casadi as ca
 import numpy as np

@@ -1,4 +1,4 @@
-"""NMPC and LinearMPC on a model of their own (the ``model`` setting, GitHub issue 11 item 4).
+"""NMPC and LinearMPC on a model of their own (the ``model`` setting).
 
 A learned or identified model has other states than the true plant (a hidden actuator lag, the
 upper tank under another name), the same inputs and the measured outputs by name, and wrong

@@ -1,8 +1,6 @@
-"""The algebraic estimator against synthetic signals with a known F.
+"""The algebraic estimators, orders 1 and 2, against synthetic signals with a known F.
 
-Order 2 (``d2y/dt2 = F + alpha u``): The order-2 algebraic estimator (d2y/dt2 = F + alpha u) against exact sampled solutions.
-
-The data come from the exact zero-order-hold solution of the ODE, integrated interval by interval
+The order-2 data come from the exact zero-order-hold solution of the ODE, integrated interval by interval
 in closed form: nothing here uses the estimator's weights to make its own test data.
 """
 

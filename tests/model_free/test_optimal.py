@@ -1,8 +1,6 @@
-"""The closed-form MFPC optimum against an independent numerical solution, and euler_lagrange.
+"""The closed-form MFPC optimum against independent solutions, and euler_lagrange, orders 1 and 2.
 
-Order 2 (``d2y/dt2 = F + alpha u``): The order-2 ultra-local OCP: closed form, iPD gains, second-order Euler–Lagrange, collocation.
-
-``d2y/dt2 = a + alpha u``, ``J = int_0^H q e^2 + r u^2``, ``e(0) = e0``, ``e'(0) = v0``,
+Order 2: ``d2y/dt2 = a + alpha u``, ``J = int_0^H q e^2 + r u^2``, ``e(0) = e0``, ``e'(0) = v0``,
 ``e(H) = e'(H) = 0``. References independent of the closed form's route: the gains' closed
 formulas (in double where they are accurate, in mpmath everywhere), finite differences, the
 optimality of the cost against feasible perturbations, direct collocation (IPOPT), and a

@@ -1,6 +1,5 @@
-"""The sampled-data stability check against closed-loop simulations of the controllers.
-
-Order 2 (``d2y/dt2 = F + alpha u``): Sampled-data stability of order-2 (iPD) loops against step-by-step simulations and closed forms.
+"""The sampled-data stability check against closed-loop simulations of the controllers, and for
+order-2 (iPD) loops against step-by-step simulations and closed forms.
 """
 
 import math

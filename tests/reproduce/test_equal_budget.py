@@ -7,7 +7,7 @@ import pytest
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants
-from mfpc_casadi.reproduce import equal_budget, families, robustness
+from mfpc_casadi.reproduce import equal_budget, families, robustness, studies
 
 TINY = robustness.Size(nabla=(0.0, 0.2), noise=(0.0, 0.1), seeds=2, f0_step=(0.1,), mismatch=(0.0, 0.2), budget=2)
 
@@ -53,7 +53,7 @@ def test_the_winners_run_on_the_whole_grid_including_the_held_out_mismatch(cstr_
 
 
 def test_the_study_writes_its_tunings_under_the_medians(cstr_tuned):
-    md = robustness.get("cstr-tuned").summary_markdown(cstr_tuned)
+    md = studies.get("cstr-tuned").summary_markdown(cstr_tuned)
     assert "| family | hand-tuned score | tuned score |" in md
     assert md.count("of 2 |") == 6  # one row per family
 

@@ -13,7 +13,7 @@ from mfpc_casadi.cli import main
 from mfpc_casadi.learning import data
 from mfpc_casadi.reproduce import experiments
 from mfpc_casadi.reproduce import identification as identification_studies
-from mfpc_casadi.reproduce import robustness
+from mfpc_casadi.reproduce import studies
 from mfpc_casadi.reproduce.identification import IdentificationReport, _score
 
 
@@ -43,7 +43,7 @@ def tiny_identification(monkeypatch):
     real = identification_studies.get("cascaded_tanks-identification")
     stand_in = dataclasses.replace(real, run=run)
     monkeypatch.setattr(experiments, "names", lambda: [])
-    monkeypatch.setattr(robustness, "names", lambda: [])
+    monkeypatch.setattr(studies, "names", lambda: [])
     monkeypatch.setattr(identification_studies, "get", lambda name: stand_in)
     return stand_in
 

@@ -1,4 +1,4 @@
-"""Issue 12's experiments: the order-2 MFPC on the paper's tanks, constrained MFPC, the Van der Pol
+"""The experiments of model-free control beyond the paper: the order-2 MFPC on the paper's tanks, constrained MFPC, the Van der Pol
 limit cycle and its fix. Five noise seeds per claim, run in one batch where the controller allows."""
 
 import numpy as np
@@ -15,7 +15,7 @@ def runs(name, seeds=SEEDS):
     """The experiment's runs for ``seeds`` (batched when its controller can be)."""
     exp = experiments.get(name)
     model, controller, scenario = exp.build()
-    if mc.batch.supports_batch(controller):
+    if mc.engine.batch.supports_batch(controller):
         return mc.simulate_batch(model, lambda: exp.build()[1], [scenario] * len(seeds), seeds=seeds)
     return [mc.simulate(model, exp.build()[1], scenario, seed=s) for s in seeds]
 

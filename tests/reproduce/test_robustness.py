@@ -15,9 +15,9 @@ from matplotlib.figure import Figure
 import mfpc_casadi as mc
 from mfpc_casadi import cli, plants
 from mfpc_casadi.cli import main
-from mfpc_casadi.comparison.compare import Comparison
+from mfpc_casadi.comparison.runner import Comparison
 from mfpc_casadi.reproduce import experiments, identification
-from mfpc_casadi.reproduce import robustness as studies
+from mfpc_casadi.reproduce import robustness, studies
 from mfpc_casadi.reproduce.experiments.mfpc import TANKS_MFPC_LOOPS
 from mfpc_casadi.reproduce.experiments.nmpc import TANKS_CONTROL_PERIOD, TANKS_NMPC
 
@@ -26,7 +26,7 @@ def test_control_period_gives_the_nmpc_run_of_a_1_s_scenario_input_for_input():
     slow = plants.two_tanks_scenario(control_period=TANKS_CONTROL_PERIOD, duration=40.0)
     fast = plants.two_tanks_scenario(duration=40.0)
     alone = mc.simulate(plants.two_tanks(), mc.NMPC(TANKS_NMPC), slow, seed=3)
-    wrapped = mc.simulate(plants.two_tanks(), studies.ControlPeriod(mc.NMPC(TANKS_NMPC), 1.0), fast, seed=3)
+    wrapped = mc.simulate(plants.two_tanks(), robustness.ControlPeriod(mc.NMPC(TANKS_NMPC), 1.0), fast, seed=3)
     assert np.array_equal(alone.u, wrapped.u) and np.array_equal(alone.x, wrapped.x)
     assert wrapped.metrics().solver.solves == 40 and wrapped.controller_name == "NMPC"
     assert wrapped.knowledge == alone.knowledge
@@ -35,17 +35,17 @@ def test_control_period_gives_the_nmpc_run_of_a_1_s_scenario_input_for_input():
 @pytest.mark.parametrize("period", [0.15, -1.0, float("nan")])
 def test_control_period_must_be_a_whole_multiple(period):
     with pytest.raises(mc.ControllerError):
-        controller = studies.ControlPeriod(mc.PI([mc.PILoop("h2", "u", kp=0.3, ti=15.0)]), period)
+        controller = robustness.ControlPeriod(mc.PI([mc.PILoop("h2", "u", kp=0.3, ti=15.0)]), period)
         mc.simulate(plants.two_tanks(), controller, plants.two_tanks_scenario(duration=1.0))
 
 
 def test_the_studies_use_the_experiments_controllers_and_pickle():
-    tanks, cstr = studies.tanks_controllers(), studies.cstr_controllers()
+    tanks, cstr = robustness.tanks_controllers(), robustness.cstr_controllers()
     assert list(tanks) == list(cstr) == ["MFPC", "MFPC2", "iP", "HEOL", "NMPC", "NMPC-RTI", "NMPC-multistage",
                                          "LinearMPC", "PI"]
     assert tanks["MFPC"]().loops == mc.MFPC(TANKS_MFPC_LOOPS).loops
     nmpc = tanks["NMPC"]()
-    assert isinstance(nmpc, studies.ControlPeriod) and nmpc.control_period == 1.0
+    assert isinstance(nmpc, robustness.ControlPeriod) and nmpc.control_period == 1.0
     assert dataclasses.replace(nmpc.inner.settings, solver_options={}) == TANKS_NMPC  # only quieter
     assert isinstance(cstr["NMPC"](), mc.NMPC) and isinstance(cstr["HEOL"](), mc.HEOL)
     # the RTI NMPC is the experiment's; the multi-stage one the experiment's NMPC with a tree on the
@@ -55,33 +55,33 @@ def test_the_studies_use_the_experiments_controllers_and_pickle():
     assert tree.settings.uncertainty["dH"] == pytest.approx([-5e4 * f for f in (0.8, 1.0, 1.2)])
     assert set(tree.settings.uncertainty) == {"k0", "dH"} and tree.knowledge == "full model + ranges of k0, dH"
     assert tanks["NMPC-multistage"]().inner.settings.uncertainty["k2"] == pytest.approx([0.4, 0.5, 0.6])
-    grid, _ = studies.tanks_grid([0.2], [0.1])
+    grid, _ = robustness.tanks_grid([0.2], [0.1])
     pickle.loads(pickle.dumps((tanks, cstr, grid)))  # for process pools
 
 
 def test_the_full_grids_and_their_axes():
-    grid, axes = studies.tanks_grid()
+    grid, axes = robustness.tanks_grid()
     assert len(grid) == 9 * 3 and axes["nabla=-0.40,noise=0.20"] == {"nabla": -0.4, "noise": 0.2}
     sc = grid["nabla=+0.30,noise=0.10"]
     assert sc.true_plant.params["k1"] == pytest.approx(0.6 * 1.3) and sc.noise_std == 0.1
-    grid, axes = studies.cstr_grid()
+    grid, axes = robustness.cstr_grid()
     assert len(grid) == 7 * 3 * 3
     name = "F0_step=-30%,k0=+20%,dH=-20%"
     assert axes[name] == {"F0_step": -0.3, "k0_error": 0.2, "dH_error": -0.2}
     true = grid[name].true_plant.params
     assert true["k0"] == pytest.approx(7.2e10 * 1.2) and true["dH"] == pytest.approx(-5e4 * 0.8)
     assert [d.value for d in grid[name].disturbances] == [pytest.approx(0.07)]
-    plant, controllers, scenarios = studies.cstr_robustness()  # the form `mfpc-casadi compare` takes
+    plant, controllers, scenarios = robustness.cstr_robustness()  # the form `mfpc-casadi compare` takes
     assert plant.name == "cstr" and len(scenarios) == 63 and len(controllers) == 9
 
 
 def test_a_grid_runs_noise_free_scenarios_once_and_keeps_the_axes(monkeypatch):
     monkeypatch.setattr(studies, "tanks_controllers",
-                        lambda: {"PI": studies._factory(experiments.pi.build_tanks_pi)})
-    size = studies.Size(nabla=(0.0, 0.2), noise=(0.0, 0.1), seeds=2, f0_step=(), mismatch=())
+                        lambda: {"PI": robustness._factory(experiments.pi.build_tanks_pi)})
+    size = robustness.Size(nabla=(0.0, 0.2), noise=(0.0, 0.1), seeds=2, f0_step=(), mismatch=())
     base = plants.two_tanks_scenario
     monkeypatch.setattr(plants, "two_tanks_scenario", lambda **kw: base(duration=30.0, **kw))
-    cmp = studies.run_two_tanks(size, progress=False)
+    cmp = robustness.run_two_tanks(size, progress=False)
     t = cmp.table
     assert list(t.columns[:5]) == ["controller", "scenario", "seed", "nabla", "noise"]
     assert t[["scenario", "seed"]].values.tolist() == [
@@ -184,7 +184,7 @@ def test_reproduce_runs_the_studies_writes_their_files_and_lists_them(tiny_repro
     assert tanks["files"] == ["two_tanks-robustness.csv", "two_tanks-robustness.md", "two_tanks-robustness.png"]
     assert cstr["status"] == "failed" and cstr["error"] == "RuntimeError: solver exploded" and cstr["files"] == []
     (size, seeds, kwargs), = tiny_reproduce
-    assert size is studies.REDUCED and seeds == [4, 5, 6] and list(kwargs) == ["executor"]
+    assert size is robustness.REDUCED and seeds == [4, 5, 6] and list(kwargs) == ["executor"]
     # without --workers the studies use the machine's cores, at most 2
     assert isinstance(kwargs["executor"], ProcessPoolExecutor) == (cli._default_workers() is not None)
     assert len(pd.read_csv(tmp_path / "two_tanks-robustness.csv")) == 2
@@ -199,7 +199,7 @@ def test_reproduce_runs_the_studies_writes_their_files_and_lists_them(tiny_repro
 def test_reproduce_full_and_a_second_reproduce_removes_the_study_files(tiny_reproduce, tmp_path, monkeypatch,
                                                                       capsys):
     assert main(["reproduce", "--full", "--out", str(tmp_path)]) == 1
-    assert tiny_reproduce[0][0] is studies.FULL and tiny_reproduce[0][1] == list(range(20))
+    assert tiny_reproduce[0][0] is robustness.FULL and tiny_reproduce[0][1] == list(range(20))
     assert json.loads((tmp_path / "manifest.json").read_text())["study_size"] == "full"
     monkeypatch.setattr(studies, "names", lambda: [])  # the next reproduce has no studies: their files must go
     assert main(["reproduce", "--out", str(tmp_path)]) == 0

@@ -1,4 +1,4 @@
-"""Model-free control beyond the paper (issue 12): order 2, constraints inside the MFPC, tuning.
+"""Model-free control beyond the paper: order 2, constraints inside the MFPC, tuning.
 
 Two tanks, the paper's scenario (nabla = 0.2, noise std 0.1, 0.1-s sampling and control). ``h2``
 has relative degree 2 in ``u``: the paper's order-1 model lumps tank 1's lag into ``F``, which

@@ -40,7 +40,7 @@ from mfpc_casadi.controllers.base import Controller
 from mfpc_casadi.core.files import atomic_write_text
 from mfpc_casadi.core.plant import Plant
 from mfpc_casadi.core.scenario import Scenario
-from mfpc_casadi.design.interaction import CouplingWarning, study_interaction
+from mfpc_casadi.design.loop_interaction import CouplingWarning, study_interaction
 from mfpc_casadi.engine.batch import simulate_batch, supports_batch
 from mfpc_casadi.engine.chattering import ChatteringWarning
 from mfpc_casadi.engine.oscillation import OscillationWarning
@@ -111,7 +111,17 @@ def _check_controllers(controllers) -> tuple[dict[str, Callable[[], Controller]]
     return dict(items), built
 
 
-def _check_scenarios(plant: Plant, scenarios) -> dict[str, Scenario]:
+def check_scenarios(plant: Plant, scenarios) -> dict[str, Scenario]:
+    """``{name: Scenario}`` from a Scenario or a mapping, each validated against ``plant``
+    (:class:`StudyError` naming the bad one).
+
+    Parameters
+    ----------
+    plant : Plant
+        The controllers' model.
+    scenarios : Scenario or mapping of str to Scenario
+        What a comparison runs.
+    """
     if isinstance(scenarios, Scenario):
         scenarios = {scenarios.name or "scenario": scenarios}
     items = _named_items(scenarios, "scenario", "be a Scenario or map a name to a Scenario (see mc.scenario_grid)")
@@ -125,7 +135,14 @@ def _check_scenarios(plant: Plant, scenarios) -> dict[str, Scenario]:
     return dict(items)
 
 
-def _check_seeds(seeds) -> list[int]:
+def check_seeds(seeds) -> list[int]:
+    """The list of seeds of a comparison: ``None`` is ``[0]``, a count ``n`` is ``range(n)``.
+
+    Parameters
+    ----------
+    seeds : int, sequence of int or None
+        A count or the seeds themselves (non-negative integers).
+    """
     if seeds is None:
         return [0]
     if isinstance(seeds, bool):
@@ -303,7 +320,18 @@ def _json_default(value):
     return str(value)
 
 
-def _progress_bar(total: int, progress, desc: str = "runs", unit: str = "run"):
+def progress_bar(total: int, progress, desc: str = "runs", unit: str = "run"):
+    """A tqdm bar of ``total`` steps, or None (``progress=None``: only on a terminal, not under CI).
+
+    Parameters
+    ----------
+    total : int
+        The number of steps.
+    progress : bool or None
+        Show it; None decides from the terminal.
+    desc, unit : str
+        The bar's label and unit.
+    """
     if progress is None:
         progress = sys.stderr.isatty() and not os.environ.get("CI")
     if not progress or total == 0:
@@ -363,7 +391,7 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
     CouplingWarning
         Once, before any run, when a model-free or PI controller of several loops pairs outputs and
         inputs with a relative gain ``lambda <= 0`` or a negative Niederlinski index at the
-        first scenario that starts at a steady state (:func:`~mfpc_casadi.design.interaction.interaction`);
+        first scenario that starts at a steady state (:func:`~mfpc_casadi.design.loop_interaction.interaction`);
         ``Comparison.interaction`` has the summary either way.
     StoreWarning
         With ``store``, when a controller's settings cannot be described (its runs are then run
@@ -377,8 +405,8 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
     if not isinstance(plant, Plant):
         raise StudyError(f"compare needs a Plant, got {type(plant).__name__}")
     controllers, built = _check_controllers(controllers)
-    scenarios = _check_scenarios(plant, scenarios)
-    seeds = _check_seeds(seeds)
+    scenarios = check_scenarios(plant, scenarios)
+    seeds = check_seeds(seeds)
     interaction, coupling = study_interaction(plant, built, scenarios)
     if coupling is not None:
         warnings.warn(coupling, CouplingWarning, stacklevel=2)
@@ -396,7 +424,7 @@ def compare(plant: Plant, controllers, scenarios, *, seeds=None, executor: Execu
             rows[job] = found
         else:
             todo.append(job)
-    bar = _progress_bar(len(todo), progress)
+    bar = progress_bar(len(todo), progress)
     try:
         for job, (row, result) in _execute(plant, controllers, built, scenarios, todo, executor, keep):
             rows[job] = row
@@ -518,7 +546,7 @@ class Comparison:
         The plant's name.
     interaction : str
         The relative gains, Niederlinski index and zeros of the model-free and PI controllers of
-        several loops (:func:`~mfpc_casadi.design.interaction.study_interaction`); empty when there are none.
+        several loops (:func:`~mfpc_casadi.design.loop_interaction.study_interaction`); empty when there are none.
     reused_runs : int
         How many of the table's runs came from the ``store`` instead of being run (0 without one).
     """

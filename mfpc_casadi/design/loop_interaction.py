@@ -338,7 +338,7 @@ def study_interaction(plant, controllers, scenarios) -> tuple[str, str | None]:
     plant : Plant
         The controllers' model.
     controllers : mapping of str to Controller
-        Name -> one controller its factory built (:func:`~mfpc_casadi.comparison.compare.compare` builds one
+        Name -> one controller its factory built (:func:`~mfpc_casadi.comparison.runner.compare` builds one
         per name before any run; a factory is not called again here).
     scenarios : mapping of str to Scenario
         The study's scenarios.
