@@ -5,6 +5,12 @@
 ``tests/test_api_vocabulary.py`` walks every public callable of :mod:`mfpc_casadi` and fails on
 a retired name, so the vocabulary stays one. The README's Glossary section is this table.
 
+Names of types follow one pattern each (``tests/test_architecture.py`` checks the first two):
+an exception is a ``<Thing>Error``, a warning a ``<Thing>Warning``; settings are frozen
+dataclasses named for what they set (``PILoop``, ``MFPCLoop``, ``NMPCSettings``); results are
+frozen dataclasses named for what they hold (``Result`` of a run, ``Comparison`` of many,
+``ControllerTuning``, ``Interaction``, ``Oscillation``), never ``*Result``.
+
 Examples
 --------
 >>> GLOSSARY["control_period"].unit
