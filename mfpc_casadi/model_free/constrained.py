@@ -593,7 +593,30 @@ class _Condensed:
         return 0.5 * (H + H.T), 2.0 * q * Su.T @ Sp
 
 
-def _condensed(design: ConstrainedDesign) -> _Condensed:
+def condensed_maps(design: ConstrainedDesign) -> _Condensed:
+    """The linear maps ``E``, ``V``, ``T``, ``S`` of ``design``'s condensed QP (on ``x = (u, p)``).
+
+    The QP of :class:`ConstrainedUltraLocalQP` is built from them, and so is the C code of the
+    constrained loops (:mod:`mfpc_casadi.codegen.constrained`), so the two cannot disagree.
+
+    Parameters
+    ----------
+    design : ConstrainedDesign
+        The plan's design (order, ``alpha``, the pieces).
+
+    Returns
+    -------
+    _Condensed
+        ``errors = E x``, ``error_rates = V x`` (zero for order 1), the terminal rows ``T x``
+        and the cost's square root ``S``; ``x`` stacks the ``n`` inputs, then ``e0, v0, a``.
+
+    Examples
+    --------
+    >>> d = ConstrainedDesign(order=1, alpha=2.0, horizon=1.0, q=1.0, r=0.1, piece_time=0.25)
+    >>> maps = condensed_maps(d)
+    >>> maps.E.shape, maps.T.shape    # n + 1 error samples and one terminal row, over n + 3 columns
+    ((5, 7), (1, 7))
+    """
     d, n = design, design.n_pieces
     h = d.piece_time if d.uniform else d.piece_times  # a float keeps the uniform arithmetic
     columns = np.eye(n + 3)  # unit inputs u_j, then unit e0, v0, a
@@ -626,8 +649,23 @@ def _gram_root(order: int, h: float) -> np.ndarray:
     return math.sqrt(h) * D @ np.linalg.cholesky(piece_gram(order, 1.0))
 
 
-def _slack_weight(design: ConstrainedDesign) -> float:
-    """``c`` of the slacks' ``c s^2``: the cost per ``e^2`` of the problem's natural scales."""
+def slack_weight(design: ConstrainedDesign) -> float:
+    """``c`` of the slacks' ``c s^2``: the cost per ``e^2`` of the problem's natural scales.
+
+    ``q H + r / (alpha^2 H^(2 order - 1))``: the tracking and the input cost of an error ``e``
+    held over the horizon ``H`` (the constrained QP and its generated C both weigh the slacks so).
+
+    Parameters
+    ----------
+    design : ConstrainedDesign
+        The plan's design.
+
+    Examples
+    --------
+    >>> d = ConstrainedDesign(order=1, alpha=2.0, horizon=1.0, q=1.0, r=0.1, piece_time=0.25)
+    >>> slack_weight(d)               # 1 * 1 + 0.1 / (4 * 1)
+    1.025
+    """
     d = design
     return d.q * d.horizon + d.r / (d.alpha**2 * d.horizon ** (2 * d.order - 1))
 
@@ -815,7 +853,7 @@ class ConstrainedUltraLocalQP:
         # as Python floats: numpy scalars in the per-solve arithmetic cost more than the solver
         self._h0, self._h_min = float(self._h[0]), float(self._h.min())
         self._piece_time = design.piece_time if design.uniform else None  # the plans' piece_time
-        maps = _condensed(design)
+        maps = condensed_maps(design)
         qp = self._conic(maps, solver, solver_options)
         self._plan = self._plan_function(qp, maps)
         with silenced_stdout(True):  # the first call allocates the solver's memory (and prints)
@@ -840,7 +878,7 @@ class ConstrainedUltraLocalQP:
         H, G = maps.hessian_and_linear(d.q, d.r, self._h)
         Hfull = np.zeros((n + no, n + no))
         Hfull[:n, :n] = H
-        Hfull[n:, n:] = 2.0 * _slack_weight(d) * np.eye(no)
+        Hfull[n:, n:] = 2.0 * slack_weight(d) * np.eye(no)
         A = self._constraint_matrix(maps)
         self._H, self._G, self._A = Hfull, G, A
         opts = {**_OPTIONS[solver], "error_on_fail": False}
@@ -943,7 +981,7 @@ class ConstrainedUltraLocalQP:
             e_v = e_ref + (abs(a) + al * u_v) * H**2
             far = d.terminal_penalty * (2.0 * d.r * u_v / (al * h) + 2.0 * d.q * H**2 * e_v / h)
         # all data zero: the plan is u = 0 at any rho > 0; keep it positive and of the problem's scale
-        floor = d.terminal_penalty * _slack_weight(d)
+        floor = d.terminal_penalty * slack_weight(d)
         return (rho if rho > 0 else floor), (far if far > 0 else floor)
 
     def solve(self, e0: float, a: float, u_prev: float, v0: float = 0.0) -> ConstrainedPlan:
