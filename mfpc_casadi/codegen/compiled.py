@@ -13,7 +13,7 @@ Design
   ``reset(setup)``; it is generated and compiled there, once per distinct source (the library is
   cached under the source's SHA-256, so the runs of a study compile once).
 - *From a directory* (``CompiledController("out/", name="tanks_mfpc")``, the files of
-  :func:`~mfpc_casadi.codegen.model_free.generate_c`): the baked-in setup is read back from ``name.json`` and
+  :func:`~mfpc_casadi.codegen.generate.generate_c`): the baked-in setup is read back from ``name.json`` and
   ``reset`` refuses a run whose setup differs (regenerate for it).
 - It logs each loop's estimate of ``F`` (``<y>_F_est``, read by ``name_estimates`` after each
   step; NaN before the first), as the Python controllers do, and a constrained MFPC's solver
@@ -37,7 +37,9 @@ from typing import Sequence
 
 import numpy as np
 
-from mfpc_casadi.codegen.model_free import CodegenError, GeneratedC, check_generatable, generate_c
+from mfpc_casadi.codegen.generate import check_generatable, generate_c
+from mfpc_casadi.codegen.heol import setpoint_digest
+from mfpc_casadi.codegen.writer import CodegenError, GeneratedC
 from mfpc_casadi.controllers.base import Controller, ControllerError, ControlSetup, Observation
 from mfpc_casadi.core import signals
 from mfpc_casadi.core.compiler import DEFAULT_FLAGS, cached_library, check_flags, find_compiler
@@ -49,7 +51,7 @@ def build_library(generated: GeneratedC, compiler: str | None = None, flags: Seq
     Parameters
     ----------
     generated : GeneratedC
-        What :func:`~mfpc_casadi.codegen.model_free.generate_c` wrote.
+        What :func:`~mfpc_casadi.codegen.generate.generate_c` wrote.
     compiler : str, optional
         See :func:`find_compiler`.
     flags : sequence of str
@@ -63,7 +65,7 @@ def build_library(generated: GeneratedC, compiler: str | None = None, flags: Seq
 
 
 def read_manifest(directory: str, name: str) -> dict:
-    """The settings :func:`~mfpc_casadi.codegen.model_free.generate_c` recorded in ``directory/name.json``.
+    """The settings :func:`~mfpc_casadi.codegen.generate.generate_c` recorded in ``directory/name.json``.
 
     Parameters
     ----------
@@ -88,7 +90,7 @@ class CompiledController(Controller):
     ----------
     controller : IntelligentP, MFPC, HEOL or str
         The Python controller (generated at each ``reset`` for the run's setup), or the directory
-        of files written by :func:`~mfpc_casadi.codegen.model_free.generate_c`.
+        of files written by :func:`~mfpc_casadi.codegen.generate.generate_c`.
     setup : ControlSetup, optional
         With a controller: generate and compile now, for this setup (``reset`` then checks the
         run's setup is the same).
@@ -112,7 +114,7 @@ class CompiledController(Controller):
         What was generated (from a controller, after ``reset`` or with ``setup``; its files are kept
         beside the cached library). From a directory: None, the settings are in ``manifest``.
     manifest : dict
-        The baked-in settings (:meth:`~mfpc_casadi.codegen.model_free.GeneratedC.to_json`).
+        The baked-in settings (:meth:`~mfpc_casadi.codegen.writer.GeneratedC.to_json`).
     state_size : int
         ``sizeof(name_state)`` in bytes (after loading).
 
@@ -235,8 +237,6 @@ class CompiledController(Controller):
                 raise ControllerError(f"{self.name}: the generated code was made for {key} = {m[key]}, this run has "
                                       f"{value}; regenerate it with mc.generate_c(controller, setup, ...)")
         if m.get("setpoint_digest") is not None:  # HEOL: the table holds one set-point schedule
-            from mfpc_casadi.codegen.heol import setpoint_digest
-
             taken = [lp["output_index"] for lp in m["loops"]]
             if setpoint_digest(setup, taken, int(m["nominal_samples"])) != m["setpoint_digest"]:
                 raise ControllerError(f"{self.name}: the generated HEOL tabulates its nominal trajectory for another "

@@ -1,4 +1,4 @@
-"""Generated C for HEOL (issue 13): the nominal trajectory tabulated, the homeostat loops in C.
+"""The C writer of HEOL: the nominal trajectory tabulated, the homeostat loops in C.
 
 :class:`~mfpc_casadi.controllers.heol.HEOL` applies ``u = u*(t) + du``: the nominal input ``u*``
 comes from the model's flat maps along a smooth reference ``y*(t)`` (Newton solves where the map
@@ -21,7 +21,8 @@ paper's experiments are): ``setpoint[]`` must be that schedule, and ``name_step`
 sample whose set-point differs (NaN equals NaN). With ``references=`` the set-points are not
 used (as in Python) and not checked. After the last tabulated sample the last row holds.
 The estimators, the start-up, the missing samples, the screening and the input clipping are the
-iP's C code (:mod:`mfpc_casadi.codegen.model_free`), run with ``alpha = 1`` on ``alpha(t) du``.
+shared C code of every writer (:class:`~mfpc_casadi.codegen.writer.Writer`), run with
+``alpha = 1`` on ``alpha(t) du``; :class:`HEOLWriter` adds the table and the homeostat loops.
 
 Examples
 --------
@@ -43,9 +44,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mfpc_casadi.codegen.model_free import (CodegenError, GeneratedC, GeneratedLoop, _lit, generated_spec,
-                                            plausible_outputs)
+from mfpc_casadi.codegen.writer import (CodegenError, GeneratedC, GeneratedLoop, Writer, fill, generated_spec,
+                                        literal, plausible_outputs, register_writer)
 from mfpc_casadi.controllers.base import ControlSetup
+from mfpc_casadi.controllers.heol import HEOL
 
 
 @dataclass(frozen=True)
@@ -164,127 +166,95 @@ def nominal_table(controller, setup: ControlSetup, duration) -> tuple[NominalTab
     return table, clone
 
 
-def describe_heol(controller, setup: ControlSetup, name: str, precision: str, directory, duration) -> GeneratedC:
-    """:func:`~mfpc_casadi.codegen.model_free.describe` for HEOL: the loops' constants and the nominal table."""
-    table, clone = nominal_table(controller, setup, duration)
-    mf = clone.loops
-    plo, phi = plausible_outputs(setup)
-    loops = []
-    for o, est, i, j in zip(clone.flat.outputs, mf.estimators, mf.output_indices, mf.input_indices):
-        w = est.weights()
-        loops.append(GeneratedLoop(
-            output=o, input=setup.model.input_names[j], output_index=int(i), input_index=int(j),
-            alpha=float(est.alpha), gain=float(clone.gains[o]), n_intervals=int(est.n_intervals),
-            steady=clone.startup == "steady", y_weights=tuple(float(v) for v in w.y_weights),
-            u_weights=tuple(float(v) for v in w.u_weights), plausible=(float(plo[i]), float(phi[i]))))
-    return generated_spec(setup, name, directory, precision, "HEOL", clone.update, loops, nominal=table)
-
-
-# ------------------------------------------------------------------------------------ C text
-def header_note(g: GeneratedC) -> str:
-    """The header's paragraph on the table."""
-    t = g.nominal
-    rows = f"{len(t.row_start)} row" + ("" if len(t.row_start) == 1 else "s")
-    which = (" * setpoint[] must be the schedule it was generated for: name_step returns -1 at a sample\n"
-             " * where it differs (NaN equals NaN)." if t.setpoints is not None else
-             " * The references are tabulated: setpoint[] is not used.")
-    return (f"\n * HEOL: u = u*(t) + du, du = -(F + K dy) / alpha(t) per homeostat loop. The nominal\n"
-            f" * trajectory (y*, u*, alpha from the flat maps) is tabulated for samples 0..{t.n_samples}\n"
-            f" * ({rows}, {t.constant_bytes(g.precision)} bytes of constants); after the last one the last row holds.\n"
-            f"{which}\n *")
-
-
-def state_fields(g: GeneratedC) -> str:
-    """HEOL's fields of ``name_state`` (after the estimators and ``phase``)."""
-    n, N = g.name, g.name.upper()
-    return (f"    unsigned long k;            /* samples since reset */\n"
-            f"    int row;                    /* the row of the nominal table in force */\n"
-            f"    int has_prev;               /* u*, alpha of the previous sample known */\n"
-            f"    {n}_real du[{N}_N_LOOPS];       /* the homeostat corrections (held between control instants) */\n"
-            f"    {n}_real ustar_prev[{N}_N_LOOPS];  /* u* of each loop's input at the previous sample */\n"
-            f"    {n}_real alpha_prev[{N}_N_LOOPS];  /* alpha at the previous sample */\n")
-
-
 def _rows(values, precision: str) -> str:
     """A 2-D C initializer (NaN written as ``NAN``)."""
-    return ("{\n    " + ",\n    ".join("{" + ", ".join(_lit(v, precision, nan=True) for v in row) + "}" for row in values)
-            + "\n}")
+    return ("{\n    " + ",\n    ".join("{" + ", ".join(literal(v, precision, nan=True) for v in row) + "}"
+                                     for row in values) + "\n}")
 
 
-def tables(g: GeneratedC) -> str:
-    """The nominal table and the gains, as constants."""
-    t, p, N, R = g.nominal, g.precision, g.name.upper(), f"{g.name}_real"
-    starts = ", ".join(f"{k}UL" for k in t.row_start)
-    out = [f"#define NROWS {len(t.row_start)}",
-           f"static const unsigned long ROW_START[NROWS] = {{{starts}}};",
-           f"static const {R} YSTAR[NROWS][{N}_N_LOOPS] = {_rows(t.ystar, p)};",
-           f"static const {R} USTAR[NROWS][{N}_N_INPUTS] = {_rows(t.ustar, p)};",
-           f"static const {R} ALPHA[NROWS][{N}_N_LOOPS] = {_rows(t.alpha, p)};",
-           f"static const {R} GAIN[{N}_N_LOOPS] = {{{', '.join(_lit(lp.gain, p) for lp in g.loops)}}};",
-           f"static const int IN[{N}_N_LOOPS] = {{{', '.join(str(lp.input_index) for lp in g.loops)}}};"]
-    if t.setpoints is not None:
-        out.append(f"static const {R} SETPOINT[NROWS][{N}_N_LOOPS] = {_rows(t.setpoints, p)};")
-    return "\n".join(out)
+class HEOLWriter(Writer):
+    """The C of :class:`~mfpc_casadi.controllers.heol.HEOL`: the tabulated nominal trajectory, an iP per
+    homeostat loop, ``u = u* + du``."""
+
+    kind = "HEOL"
+
+    def check(self, controller) -> str:
+        return controller.update  # every HEOL can be generated; its schedule is checked by describe
+
+    def describe(self, controller, setup: ControlSetup, name: str, precision: str, directory,
+                 duration) -> GeneratedC:
+        """The loops' constants and the nominal table."""
+        table, clone = nominal_table(controller, setup, duration)
+        mf = clone.loops
+        plo, phi = plausible_outputs(setup)
+        loops = []
+        for o, est, i, j in zip(clone.flat.outputs, mf.estimators, mf.output_indices, mf.input_indices):
+            w = est.weights()
+            loops.append(GeneratedLoop(
+                output=o, input=setup.model.input_names[j], output_index=int(i), input_index=int(j),
+                alpha=float(est.alpha), gain=float(clone.gains[o]), n_intervals=int(est.n_intervals),
+                steady=clone.startup == "steady", y_weights=tuple(float(v) for v in w.y_weights),
+                u_weights=tuple(float(v) for v in w.u_weights), plausible=(float(plo[i]), float(phi[i]))))
+        return generated_spec(setup, name, directory, precision, self.kind, clone.update, loops, nominal=table)
+
+    # ------------------------------------------------------------------ C text
+    def header_note(self, g: GeneratedC) -> str:
+        """The header's paragraph on the table."""
+        t = g.nominal
+        which = (" * setpoint[] must be the schedule it was generated for: name_step returns -1 at a sample\n"
+                 " * where it differs (NaN equals NaN)." if t.setpoints is not None else
+                 " * The references are tabulated: setpoint[] is not used.")
+        rows = f"{len(t.row_start)} row" + ("" if len(t.row_start) == 1 else "s")
+        return fill("heol_note.h", n_samples=t.n_samples, rows=rows, bytes=t.constant_bytes(g.precision),
+                    which=which)
+
+    def state_fields(self, g: GeneratedC) -> str:
+        n, N = g.name, g.name.upper()
+        return (f"    unsigned long k;            /* samples since reset */\n"
+                f"    int row;                    /* the row of the nominal table in force */\n"
+                f"    int has_prev;               /* u*, alpha of the previous sample known */\n"
+                f"    {n}_real du[{N}_N_LOOPS];       /* the homeostat corrections (held between control instants) */\n"
+                f"    {n}_real ustar_prev[{N}_N_LOOPS];  /* u* of each loop's input at the previous sample */\n"
+                f"    {n}_real alpha_prev[{N}_N_LOOPS];  /* alpha at the previous sample */\n")
+
+    def constants(self, g: GeneratedC) -> str:
+        """The nominal table and the gains."""
+        t, p, N, R = g.nominal, g.precision, g.name.upper(), f"{g.name}_real"
+        starts = ", ".join(f"{k}UL" for k in t.row_start)
+        out = [f"#define NROWS {len(t.row_start)}",
+               f"static const unsigned long ROW_START[NROWS] = {{{starts}}};",
+               f"static const {R} YSTAR[NROWS][{N}_N_LOOPS] = {_rows(t.ystar, p)};",
+               f"static const {R} USTAR[NROWS][{N}_N_INPUTS] = {_rows(t.ustar, p)};",
+               f"static const {R} ALPHA[NROWS][{N}_N_LOOPS] = {_rows(t.alpha, p)};",
+               f"static const {R} GAIN[{N}_N_LOOPS] = {{{', '.join(literal(lp.gain, p) for lp in g.loops)}}};",
+               f"static const int IN[{N}_N_LOOPS] = {{{', '.join(str(lp.input_index) for lp in g.loops)}}};"]
+        if t.setpoints is not None:
+            out.append(f"static const {R} SETPOINT[NROWS][{N}_N_LOOPS] = {_rows(t.setpoints, p)};")
+        return "\n".join(out)
+
+    def step_locals(self, g: GeneratedC) -> str:
+        return f"    {g.name}_real dy[{g.name.upper()}_N_LOOPS];\n    int r;\n"
+
+    def estimator_calls(self, g: GeneratedC) -> str:
+        """The row in force, ``dy = y - y*`` and each loop's estimator fed ``alpha_prev (u - u*_prev)``
+        (``HEOL.step`` up to the estimates)."""
+        N, R = g.name.upper(), f"{g.name}_real"
+        check = (fill("heol_setpoint_check.c", NAME=N) if g.nominal.setpoints is not None
+                 else "    (void)setpoint;  /* references tabulated */")
+        calls = "\n".join(
+            f"    if (update_estimator(&s->est[{k}], s->ybuf{k}, s->ubuf{k}, {lp.n_intervals}, WY{k}, WU{k}, 0, 0, "
+            f"({R})1, {int(lp.steady)}, dy[{k}], s->alpha_prev[{k}] * (s->u[{lp.input_index}] - s->ustar_prev[{k}])) "
+            f"!= 0) fault = 1;" for k, lp in enumerate(g.loops))
+        return fill("heol_estimators.c", NAME=N, check=check, calls=calls)
+
+    def step_body(self, g: GeneratedC) -> str:
+        """``HEOL.step`` after the estimates: the iP on each homeostat, then ``u = u* + du``."""
+        return fill("heol_step.c", NAME=g.name.upper(), when="control_instant" if g.update == "hold" else "1")
+
+    def reset_fields(self, g: GeneratedC) -> str:
+        N = g.name.upper()
+        return (f"    s->k = 0;\n    s->row = 0;\n    s->has_prev = 0;\n"
+                f"    for (j = 0; j < {N}_N_LOOPS; ++j) s->du[j] = s->ustar_prev[j] = s->alpha_prev[j] = 0;")
 
 
-def step_locals(g: GeneratedC) -> str:
-    """Locals of ``name_step``."""
-    return f"    {g.name}_real dy[{g.name.upper()}_N_LOOPS];\n    int r;\n"
-
-
-def estimator_calls(g: GeneratedC) -> str:
-    """The row in force, ``dy = y - y*`` and each loop's estimator fed ``alpha_prev (u - u*_prev)``
-    (``HEOL.step`` up to the estimates)."""
-    N, R = g.name.upper(), f"{g.name}_real"
-    check = ("    for (j = 0; j < {N}_N_LOOPS; ++j)  /* the set-point must be the tabulated one */\n"
-             "        if (!(setpoint[j] == SETPOINT[r][j] || (isnan(setpoint[j]) && isnan(SETPOINT[r][j])))) fault = 1;\n"
-             ).format(N=N) if g.nominal.setpoints is not None else "    (void)setpoint;  /* references tabulated */\n"
-    calls = "\n".join(
-        f"    if (update_estimator(&s->est[{k}], s->ybuf{k}, s->ubuf{k}, {lp.n_intervals}, WY{k}, WU{k}, 0, 0, "
-        f"({R})1, {int(lp.steady)}, dy[{k}], s->alpha_prev[{k}] * (s->u[{lp.input_index}] - s->ustar_prev[{k}])) != 0) "
-        f"fault = 1;" for k, lp in enumerate(g.loops))
-    return f"""    while (s->row + 1 < NROWS && s->k >= ROW_START[s->row + 1]) s->row += 1;
-    r = s->row;
-{check}    for (j = 0; j < {N}_N_LOOPS; ++j) dy[j] = ym[j] - YSTAR[r][j];
-    if (!s->has_prev) {{  /* k = 0: the input held before the run, relative to u*(0) */
-        for (j = 0; j < {N}_N_LOOPS; ++j) {{
-            s->ustar_prev[j] = USTAR[r][IN[j]];
-            s->alpha_prev[j] = ALPHA[r][j];
-        }}
-        s->has_prev = 1;
-    }}
-{calls}
-    for (j = 0; j < {N}_N_LOOPS; ++j) {{
-        s->ustar_prev[j] = USTAR[r][IN[j]];
-        s->alpha_prev[j] = ALPHA[r][j];
-    }}"""
-
-
-def step_body(g: GeneratedC) -> str:
-    """``HEOL.step`` after the estimates: the iP on each homeostat, then ``u = u* + du``."""
-    N = g.name.upper()
-    when = "control_instant" if g.update == "hold" else "1"
-    return f"""    {{
-        int finite = 1;
-        for (j = 0; j < {N}_N_LOOPS; ++j) finite = finite && isfinite(dy[j]);
-        if (control_instant) {{
-            if (ready && finite)  /* ip_law on the homeostat */
-                for (j = 0; j < {N}_N_LOOPS; ++j) s->du[j] = -(F[j] + GAIN[j] * dy[j]) / ALPHA[r][j];
-            else if (finite)  /* no estimate yet: the nominal input alone */
-                for (j = 0; j < {N}_N_LOOPS; ++j) s->du[j] = 0;
-            /* else a missing measurement: keep the last correction */
-        }}
-        if ({when}) {{  /* "play": u*(t) + du at every sample; "hold": at control instants */
-            for (j = 0; j < {N}_N_INPUTS; ++j) s->u[j] = USTAR[r][j];
-            for (j = 0; j < {N}_N_LOOPS; ++j) s->u[IN[j]] += s->du[j];
-            moved = 1;
-        }}
-    }}
-    s->k += 1;"""
-
-
-def reset_fields(g: GeneratedC) -> str:
-    """Reset of HEOL's fields."""
-    N = g.name.upper()
-    return (f"    s->k = 0;\n    s->row = 0;\n    s->has_prev = 0;\n"
-            f"    for (j = 0; j < {N}_N_LOOPS; ++j) s->du[j] = s->ustar_prev[j] = s->alpha_prev[j] = 0;")
+register_writer(HEOL, HEOLWriter())

@@ -10,7 +10,7 @@ import pytest
 
 import mfpc_casadi as mc
 from mfpc_casadi.codegen.compiled import CompiledController
-from mfpc_casadi.codegen.model_free import generate_c, scenario_setup
+from mfpc_casadi.codegen.generate import generate_c, scenario_setup
 from mfpc_casadi.reproduce import experiments, robustness
 from tests.cli_helpers import one_error_line, run_cli
 

@@ -8,7 +8,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
-from test_codegen import needs_cc
+from tests.codegen.test_model_free import needs_cc
 
 import mfpc_casadi as mc
 from mfpc_casadi.codegen.compiled import CompiledController

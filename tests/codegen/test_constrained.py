@@ -26,12 +26,13 @@ import subprocess
 
 import numpy as np
 import pytest
-from test_codegen import CC, STRICT, needs_cc
+from tests.codegen.test_model_free import CC, STRICT, needs_cc
 
 import mfpc_casadi as mc
 from mfpc_casadi.codegen.compiled import CompiledController
 from mfpc_casadi.codegen.constrained import constrained_tables
-from mfpc_casadi.codegen.model_free import CodegenError, generate_c, scenario_setup
+from mfpc_casadi.codegen.generate import generate_c, scenario_setup
+from mfpc_casadi.codegen.writer import CodegenError
 from mfpc_casadi.model_free.constrained import ConstrainedUltraLocalQP, piecewise_response
 from mfpc_casadi.reproduce import experiments
 

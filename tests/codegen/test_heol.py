@@ -9,12 +9,13 @@ import subprocess
 
 import numpy as np
 import pytest
-from test_codegen import CC, RTOL, STRICT, lockstep, max_relative, needs_cc
+from tests.codegen.test_model_free import CC, RTOL, STRICT, lockstep, max_relative, needs_cc
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants
 from mfpc_casadi.codegen.compiled import CompiledController
-from mfpc_casadi.codegen.model_free import CodegenError, generate_c, scenario_setup
+from mfpc_casadi.codegen.generate import generate_c, scenario_setup
+from mfpc_casadi.codegen.writer import CodegenError
 from mfpc_casadi.core import signals
 from mfpc_casadi.reproduce import experiments
 

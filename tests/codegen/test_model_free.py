@@ -14,7 +14,9 @@ import pytest
 import mfpc_casadi as mc
 from mfpc_casadi import plants
 from mfpc_casadi.codegen.compiled import CompiledController
-from mfpc_casadi.codegen.model_free import CodegenError, check_c_name, generate_c, scenario_setup
+from mfpc_casadi.codegen.generate import generate_c, scenario_setup
+from mfpc_casadi.codegen.writer import CodegenError, check_c_name
+from mfpc_casadi.core import signals
 from mfpc_casadi.core.compiler import CompilerError, find_compiler
 from mfpc_casadi.reproduce import experiments
 
@@ -274,7 +276,7 @@ def test_compiled_controller_logs_the_estimates_of_F(experiment):
     res = mc.simulate(model, CompiledController(ctrl, name="sig", duration=duration), sc)
     outputs = ctrl.flat.outputs if isinstance(ctrl, mc.HEOL) else [lp.output for lp in ctrl.loops]
     for o in outputs:
-        F_py, F_c = ref.signals[mc.signals.F_estimate(o)], res.signals[mc.signals.F_estimate(o)]
+        F_py, F_c = ref.signals[signals.F_estimate(o)], res.signals[signals.F_estimate(o)]
         assert np.array_equal(np.isnan(F_py), np.isnan(F_c)) and np.isfinite(F_py).sum() > len(F_py) // 2
         finite = np.isfinite(F_py)
         assert np.max(np.abs(F_c[finite] - F_py[finite])) <= RTOL * np.max(np.abs(F_py[finite]))

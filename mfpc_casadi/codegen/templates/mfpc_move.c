@@ -1,0 +1,8 @@
+${freeze}
+    if (${when}) {
+${error_check}
+        if (finite) {
+${moves}
+            moved = 1;
+        }
+    }
