@@ -36,7 +36,7 @@ import time
 import numpy as np
 
 import mfpc_casadi as mc
-from mfpc_casadi.codegen.model_free import CodegenError, scenario_setup
+from mfpc_casadi.codegen import CodegenError, scenario_setup
 from mfpc_casadi.core.compiler import CompilerError, find_compiler
 from mfpc_casadi.reproduce import experiments
 

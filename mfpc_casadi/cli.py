@@ -844,7 +844,8 @@ def _state_size(generated) -> str:
 
 
 def _codegen(args: argparse.Namespace) -> int:
-    from mfpc_casadi.codegen.model_free import CodegenError, describe, generate_c, scenario_setup
+    from mfpc_casadi.codegen import CodegenError, generate_c, scenario_setup
+    from mfpc_casadi.codegen.generate import describe
     from mfpc_casadi.controllers.heol import HEOL
 
     if args.experiment in studies.names() or args.experiment in identification_studies.names():
