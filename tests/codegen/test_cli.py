@@ -1,4 +1,4 @@
-"""``mfpc-casadi codegen EXPERIMENT --out DIR`` (issue 13): the experiment's controller as C, the
+"""``mfpc-casadi codegen EXPERIMENT --out DIR``: the experiment's controller as C, the
 files and the state struct's size printed; a one-line error and exit 2 for what cannot be generated."""
 
 import dataclasses

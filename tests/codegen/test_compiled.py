@@ -1,4 +1,4 @@
-"""The generated C in ``mc.compare`` (issue 13: "simulate and compare run the C code in the loop"):
+"""The generated C in ``mc.compare`` ("simulate and compare run the C code in the loop"):
 a CompiledController is one more controller of a study, sequential or in worker processes, and
 its rows equal the Python controller's."""
 

@@ -1,4 +1,4 @@
-"""Generated C for the constrained MFPC loops (issue 13, :mod:`mfpc_casadi.codegen.constrained`):
+"""Generated C for the constrained MFPC loops (:mod:`mfpc_casadi.codegen.constrained`):
 the per-move QP solved in C (dense Goldfarb-Idnani) against the Python controller (daqp).
 
 Two QP algorithms agree only to their tolerances, so the 1e-12 of the unconstrained loops does

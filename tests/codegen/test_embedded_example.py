@@ -1,4 +1,4 @@
-"""The firmware-style example (``examples/embedded``, issue 13): built with its Makefile around the
+"""The firmware-style example (``examples/embedded``): built with its Makefile around the
 generated two-tank MFPC, fed a recorded run's noisy measurements and set-points on stdin, it writes
 the Python controller's inputs to 1e-12 relative."""
 
@@ -14,7 +14,7 @@ from mfpc_casadi.reproduce import experiments
 
 EXAMPLE = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "examples", "embedded")
 
-#: Double precision: the same inputs to this relative tolerance over the whole run (issue 13).
+#: Double precision: the same inputs to this relative tolerance over the whole run.
 RTOL = 1e-12
 
 _missing = [tool for tool in ("cc", "make") if shutil.which(tool) is None]

@@ -1,4 +1,4 @@
-"""Generated C for HEOL (issue 13, :mod:`mfpc_casadi.codegen.heol`): the nominal trajectory
+"""Generated C for HEOL (:mod:`mfpc_casadi.codegen.heol`): the nominal trajectory
 tabulated from the Python controller's own flat maps, the homeostat loops in C. In the loop the
 C code gives the Python inputs to 1e-12 relative (``cstr-heol``, ``two_tanks-heol``), its table is
 what the Python run used (bit for bit), and it refuses (or reports) a run it was not made for."""

@@ -1,4 +1,4 @@
-"""Generated C for the model-free controllers (issue 13): the C code in the loop computes the
+"""Generated C for the model-free controllers: the C code in the loop computes the
 Python controller's inputs to 1e-12 relative over whole runs, compiles warning-free as strict C99,
 and refuses what it cannot generate."""
 
@@ -28,7 +28,7 @@ except CompilerError as err:  # pragma: no cover - CI has cc
 
 needs_cc = pytest.mark.skipif(CC is None, reason=NO_CC or "no C compiler")
 
-#: Double precision: the same inputs to this relative tolerance over a whole run (issue 13).
+#: Double precision: the same inputs to this relative tolerance over a whole run.
 RTOL = 1e-12
 
 #: (experiment, MFPC update or None to keep the experiment's controller).
