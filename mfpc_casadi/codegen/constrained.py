@@ -285,10 +285,7 @@ class ConstrainedMFPCWriter(MFPCWriter):
 
     # ------------------------------------------------------------------ C text
     def state_fields(self, g: GeneratedC) -> str:
-        return (super().state_fields(g)
-                + "    unsigned long qp_moves;     /* constrained moves that solved the QP (a bound or rate active) */\n"
-                  "    unsigned long qp_solves;    /* QP solves (1 to 3 per such move) */\n"
-                  "    unsigned long qp_failures;  /* moves whose QP failed: the clipped unconstrained move applied */\n")
+        return super().state_fields(g) + fill("constrained_state.h") + "\n"
 
     def reset_fields(self, g: GeneratedC) -> str:
         return super().reset_fields(g) + "\n    s->qp_moves = 0;\n    s->qp_solves = 0;\n    s->qp_failures = 0;"

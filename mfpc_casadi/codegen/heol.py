@@ -209,13 +209,7 @@ class HEOLWriter(Writer):
                     which=which)
 
     def state_fields(self, g: GeneratedC) -> str:
-        n, N = g.name, g.name.upper()
-        return (f"    unsigned long k;            /* samples since reset */\n"
-                f"    int row;                    /* the row of the nominal table in force */\n"
-                f"    int has_prev;               /* u*, alpha of the previous sample known */\n"
-                f"    {n}_real du[{N}_N_LOOPS];       /* the homeostat corrections (held between control instants) */\n"
-                f"    {n}_real ustar_prev[{N}_N_LOOPS];  /* u* of each loop's input at the previous sample */\n"
-                f"    {n}_real alpha_prev[{N}_N_LOOPS];  /* alpha at the previous sample */\n")
+        return fill("heol_state.h", name=g.name, NAME=g.name.upper()) + "\n"
 
     def constants(self, g: GeneratedC) -> str:
         """The nominal table and the gains."""

@@ -99,14 +99,10 @@ class IPWriter(Writer):
 
     # ------------------------------------------------------------------ C text
     def state_fields(self, g: GeneratedC) -> str:
-        n, N = g.name, g.name.upper()
-        play = (f"    unsigned long k;            /* samples since reset (play: time since the plan; wraps) */\n"
-                f"    unsigned long k_plan;       /* sample of the last plan */\n"
-                f"    int has_plan;\n"
-                f"    {n}_real plan_sp[{N}_N_LOOPS];   /* the plans' set-points */\n"
-                f"    {n}_real plan_e0[{N}_N_LOOPS];   /* the plans' initial errors */\n") if g.update == "play" else ""
-        return (f"    int has_a;                  /* F frozen at a control instant (MFPC) */\n"
-                f"    {n}_real a[{N}_N_LOOPS];        /* F frozen at the last control instant (MFPC) */\n{play}")
+        fields = fill("model_free_state.h", name=g.name, NAME=g.name.upper()) + "\n"
+        if g.update == "play":
+            fields += fill("play_state.h", name=g.name, NAME=g.name.upper()) + "\n"
+        return fields
 
     def reset_fields(self, g: GeneratedC) -> str:
         N = g.name.upper()

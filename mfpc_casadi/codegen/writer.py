@@ -468,12 +468,12 @@ class Writer:
     @staticmethod
     def _clip(g: GeneratedC) -> str:
         """``np.clip(command, lower, upper)``: only the finite bounds act."""
-        out = []
+        out, p = [], g.precision
         for j, (lo, hi) in enumerate(zip(g.input_lower, g.input_upper)):
             if math.isfinite(lo):
-                out.append(f"        if (s->u[{j}] < {literal(lo, g.precision)}) s->u[{j}] = {literal(lo, g.precision)};")
+                out.append(f"        if (s->u[{j}] < {literal(lo, p)}) s->u[{j}] = {literal(lo, p)};")
             if math.isfinite(hi):
-                out.append(f"        if (s->u[{j}] > {literal(hi, g.precision)}) s->u[{j}] = {literal(hi, g.precision)};")
+                out.append(f"        if (s->u[{j}] > {literal(hi, p)}) s->u[{j}] = {literal(hi, p)};")
         return "\n".join(out) or "        /* no finite input bounds */"
 
 
