@@ -1,9 +1,9 @@
 """The writers' registry and the C templates (:mod:`mfpc_casadi.codegen.writer`): the controller's
 exact type picks its writer, every template ships with the package and is filled completely."""
 
+import ast
 import fnmatch
 import re
-import tomllib
 from importlib import resources
 from pathlib import Path
 
@@ -69,8 +69,9 @@ def test_every_template_ships_with_the_package_and_is_used():
     folder = resources.files("mfpc_casadi.codegen").joinpath("templates")
     names = sorted(p.name for p in folder.iterdir() if p.is_file())
     assert len(names) >= 10
-    patterns = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"][
-        "mfpc_casadi.codegen"]
+    # the package-data line (read as text: tomllib is Python 3.11+, the package supports 3.10)
+    line = re.search(r'^"mfpc_casadi\.codegen" = (\[.*\])$', (ROOT / "pyproject.toml").read_text(), re.M)
+    patterns = ast.literal_eval(line.group(1))
     for name in names:
         assert any(fnmatch.fnmatch(f"templates/{name}", p) for p in patterns), f"{name} is not package data"
     sources = "".join(p.read_text() for p in (ROOT / "mfpc_casadi" / "codegen").glob("*.py"))
