@@ -1,4 +1,4 @@
-"""``mfpc-casadi codegen EXPERIMENT --out DIR`` (issue 13): the experiment's controller as C, the
+"""``mfpc-casadi codegen EXPERIMENT --out DIR``: the experiment's controller as C, the
 files and the state struct's size printed; a one-line error and exit 2 for what cannot be generated."""
 
 import dataclasses
@@ -10,7 +10,7 @@ import pytest
 
 import mfpc_casadi as mc
 from mfpc_casadi.codegen.compiled import CompiledController
-from mfpc_casadi.codegen.model_free import generate_c, scenario_setup
+from mfpc_casadi.codegen.generate import generate_c, scenario_setup
 from mfpc_casadi.reproduce import experiments, studies
 from tests.cli_helpers import one_error_line, run_cli
 
