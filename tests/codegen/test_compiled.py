@@ -1,4 +1,4 @@
-"""The generated C in ``mc.compare`` (issue 13: "simulate and compare run the C code in the loop"):
+"""The generated C in ``mc.compare`` ("simulate and compare run the C code in the loop"):
 a CompiledController is one more controller of a study, sequential or in worker processes, and
 its rows equal the Python controller's."""
 
@@ -8,7 +8,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
-from test_codegen import needs_cc
+from tests.codegen.test_model_free import needs_cc
 
 import mfpc_casadi as mc
 from mfpc_casadi.codegen.compiled import CompiledController

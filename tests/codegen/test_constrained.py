@@ -1,4 +1,4 @@
-"""Generated C for the constrained MFPC loops (issue 13, :mod:`mfpc_casadi.codegen.constrained`):
+"""Generated C for the constrained MFPC loops (:mod:`mfpc_casadi.codegen.constrained`):
 the per-move QP solved in C (dense Goldfarb-Idnani) against the Python controller (daqp).
 
 Two QP algorithms agree only to their tolerances, so the 1e-12 of the unconstrained loops does
@@ -26,12 +26,13 @@ import subprocess
 
 import numpy as np
 import pytest
-from test_codegen import CC, STRICT, needs_cc
+from tests.codegen.test_model_free import CC, STRICT, needs_cc
 
 import mfpc_casadi as mc
 from mfpc_casadi.codegen.compiled import CompiledController
 from mfpc_casadi.codegen.constrained import constrained_tables
-from mfpc_casadi.codegen.model_free import CodegenError, generate_c, scenario_setup
+from mfpc_casadi.codegen.generate import generate_c, scenario_setup
+from mfpc_casadi.codegen.writer import CodegenError
 from mfpc_casadi.model_free.constrained import ConstrainedUltraLocalQP, piecewise_response
 from mfpc_casadi.reproduce import experiments
 

@@ -1,4 +1,4 @@
-"""Generated C for HEOL (issue 13, :mod:`mfpc_casadi.codegen.heol`): the nominal trajectory
+"""Generated C for HEOL (:mod:`mfpc_casadi.codegen.heol`): the nominal trajectory
 tabulated from the Python controller's own flat maps, the homeostat loops in C. In the loop the
 C code gives the Python inputs to 1e-12 relative (``cstr-heol``, ``two_tanks-heol``), its table is
 what the Python run used (bit for bit), and it refuses (or reports) a run it was not made for."""
@@ -9,12 +9,13 @@ import subprocess
 
 import numpy as np
 import pytest
-from test_codegen import CC, RTOL, STRICT, lockstep, max_relative, needs_cc
+from tests.codegen.test_model_free import CC, RTOL, STRICT, lockstep, max_relative, needs_cc
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants
 from mfpc_casadi.codegen.compiled import CompiledController
-from mfpc_casadi.codegen.model_free import CodegenError, generate_c, scenario_setup
+from mfpc_casadi.codegen.generate import generate_c, scenario_setup
+from mfpc_casadi.codegen.writer import CodegenError
 from mfpc_casadi.core import signals
 from mfpc_casadi.reproduce import experiments
 
