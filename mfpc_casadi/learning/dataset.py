@@ -2,9 +2,9 @@
 
 A dataset is ``n`` samples at a uniform ``sample_time``: inputs ``u[k]`` (held over
 ``[t_k, t_k + sample_time)``, zero-order hold, as the closed-loop engine applies them) and
-measured outputs ``y[k]`` at ``t_k``. Everything that fits a model (:func:`mfpc_casadi.fit_parameters`,
-:class:`mfpc_casadi.NeuralStateSpace`) takes one, and checks its names against the plant's, so a
-column can never be fitted to the wrong variable.
+measured outputs ``y[k]`` at ``t_k``. Every model's ``fit`` (:class:`mfpc_casadi.GreyBoxModel`,
+:class:`mfpc_casadi.ArxModel`, :class:`mfpc_casadi.NeuralStateSpace`) takes one, and checks its names
+against the plant's, so a column can never be fitted to the wrong variable.
 
 Examples
 --------
