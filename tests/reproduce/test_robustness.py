@@ -76,7 +76,7 @@ def test_the_full_grids_and_their_axes():
 
 
 def test_a_grid_runs_noise_free_scenarios_once_and_keeps_the_axes(monkeypatch):
-    monkeypatch.setattr(studies, "tanks_controllers",
+    monkeypatch.setattr(robustness, "tanks_controllers",
                         lambda: {"PI": robustness._factory(experiments.pi.build_tanks_pi)})
     size = robustness.Size(nabla=(0.0, 0.2), noise=(0.0, 0.1), seeds=2, f0_step=(), mismatch=())
     base = plants.two_tanks_scenario
