@@ -11,7 +11,7 @@ import functools
 import mfpc_casadi as mc
 
 
-def chemostat_ode(x, u, p):  # module-level, so the plant can be sent to worker processes
+def chemostat_ode(x, u, p):
     mu = p.mu_max * x.S / (p.Ks + x.S)
     return {"X": (mu - u.D) * x.X, "S": u.D * (p.S_in - x.S) - mu * x.X / p.Y}
 

@@ -435,7 +435,7 @@ def _check_picklable(plant, controllers, scenarios, dumps, where: str) -> None:
             dumps(item)
         except Exception as err:  # noqa: BLE001 - pickle raises several kinds
             raise UsageError(f"{where}: {label} cannot be sent to the workers ({_one_line(err, 200)}); make "
-                             "controller factories and the plant's ODE module-level functions "
+                             "controller factories (and set-point functions) module-level functions "
                              "(or functools.partial of them), not lambdas or local functions") from None
 
 

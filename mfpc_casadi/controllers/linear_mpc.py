@@ -189,6 +189,24 @@ class LinearMPCDesign:
 
     least_squares: LeastSquaresTarget | None = None
 
+    def __getstate__(self) -> dict:
+        # python-control's StateSpace holds local functions, which do not pickle: its definition does
+        state = dict(self.__dict__)
+        sysd = state.pop("sysd")
+        state["sysd_definition"] = dict(A=sysd.A, B=sysd.B, C=sysd.C, D=sysd.D, dt=sysd.dt, states=sysd.state_labels,
+                                        inputs=sysd.input_labels, outputs=sysd.output_labels, name=sysd.name)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        import control
+
+        state = dict(state)
+        definition = state.pop("sysd_definition")
+        self.__dict__.update(state)
+        object.__setattr__(self, "sysd", control.ss(
+            definition.pop("A"), definition.pop("B"), definition.pop("C"), definition.pop("D"), definition.pop("dt"),
+            **definition))
+
     def target(self, r_dev: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Steady-state target ``(xs, us)`` (deviations) for controlled-output set-points ``r_dev``.
 
@@ -467,6 +485,20 @@ class CondensedQP:
             # makes the first control step as fast as the others.
             self._plan(np.zeros(nx), np.zeros(nx), np.zeros(N * nx), np.zeros(N * nu), np.zeros(nu), self._z_warm)
         self.last_slack = np.zeros(n_slack)
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["solver"], state["_plan"] = self.solver.serialize(), self._plan.serialize()
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        # The CasADi functions come back through their serialization, with a fresh solver memory,
+        # and make their first call again, as at construction (silenced: qpOASES prints its banner).
+        self.__dict__.update(state)
+        with silenced_stdout(True):
+            self.solver, self._plan = ca.Function.deserialize(state["solver"]), ca.Function.deserialize(state["_plan"])
+            self._plan(np.zeros(self.nx), np.zeros(self.nx), np.zeros(self.N * self.nx), np.zeros(self.N * self.nu),
+                       np.zeros(self.nu), np.zeros_like(self._z_warm))
 
     @staticmethod
     def _cost(Phi, Gamma, Psi, Q, R, P, S, N):

@@ -629,6 +629,23 @@ class NMPC(Controller):
         return sol, {"status": sol.status, "iterations": sol.iterations, "success": sol.success, "warm": sol.warm,
                      "solve_time": sol.solve_time, "status_code": sol.status_code}
 
+    # ---------------------------------------------------------------- pickling
+    #: What a run builds at ``reset`` (the OCP and its solver, the targets, the EKF, the RTI's
+    #: compiled functions, the plan and the solver log), which a pickle leaves out.
+    _RUN_STATE = ("setup", "signals", "_plausible_y", "dropouts", "view_", "design_", "observer", "rti_", "fallback",
+                  "solver_log", "_target_guess", "_target_monitor")
+
+    def __getstate__(self) -> dict:
+        # A run's CasADi symbols, solvers and call buffers do not pickle, and the next reset builds
+        # them again from the settings: a pickle is the controller before its run.
+        return {k: v for k, v in self.__dict__.items() if k not in self._RUN_STATE}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.setup, self.signals = None, {}
+        self.view_ = self.design_ = self.observer = self.rti_ = None
+        self.fallback, self.solver_log = Fallback(), []
+
     def __repr__(self) -> str:
         s = self.settings
         if s.method == "rti":  # multiple shooting: the collocation scheme does not apply

@@ -7,8 +7,8 @@ from mfpc_casadi.core.compiler import CompilerError
 from mfpc_casadi.core.plant import (Bounds, IntegrationWarning, NonUniqueSteadyStateWarning, NotSteadyStateWarning,
                                     Plant, PlantError, Symbols)
 from mfpc_casadi.core.scenario import (InputBias, ParameterStep, Scenario, ScenarioError, Schedule,
-                                       UnusedDisturbanceWarning, piecewise_constant)
+                                       SetpointPreview, UnusedDisturbanceWarning, piecewise_constant)
 
 __all__ = ["CompilerError", "Bounds", "Plant", "PlantError", "Symbols", "NotSteadyStateWarning",
            "NonUniqueSteadyStateWarning", "IntegrationWarning", "Scenario", "ScenarioError", "Schedule",
-           "piecewise_constant", "ParameterStep", "InputBias", "UnusedDisturbanceWarning"]
+           "piecewise_constant", "ParameterStep", "InputBias", "UnusedDisturbanceWarning", "SetpointPreview"]

@@ -494,6 +494,10 @@ class Plant:
         self.u = Symbols(self.input_names, self.u_sym)
         self.p = Symbols(self.param_names, self.p_sym)
         self.xdot_sym = self._build_ode()
+        self._derive_functions()
+
+    def _derive_functions(self) -> None:
+        """The ODE and Jacobian functions of ``xdot_sym``, and an empty cache of steppers."""
         self.ode_function = ca.Function(
             f"{self.name}_ode", [self.x_sym, self.u_sym, self.p_sym], [self.xdot_sym],
             ["x", "u", "p"], ["xdot"],
@@ -1152,19 +1156,109 @@ class Plant:
             NonUniqueSteadyStateWarning, stacklevel=3,
         )
 
-    def __reduce__(self):
-        # Rebuild from the definition (CasADi objects are re-derived), so plants whose ODE is a
-        # module-level function can be sent to worker processes (simulate_many).
-        return (Plant, (
-            self.name, self.state_names, self.input_names, self.params, self._ode, self.output_names,
-            self.units, {k: (b.lower, b.upper) for k, b in self.bounds.items()}, self.description,
-        ))
+    # ------------------------------------------------------------------ pickling
+    def serialize_expressions(self, expressions: Sequence[ca.SX]) -> str:
+        """``expressions`` of this plant's symbols (and of any others) as CasADi serialized text.
+
+        The text keeps the expressions' graphs node for node, shared subexpressions and the
+        plant's symbols included: :meth:`deserialize_expressions` of a copy of this plant (an
+        unpickled one) gives them back in terms of that copy's symbols. Objects that hold
+        expressions of a plant (a flat system) pickle them this way.
+
+        Parameters
+        ----------
+        expressions : sequence of casadi.SX
+            Expressions of ``x_sym``, ``u_sym``, ``p_sym`` (other symbols travel with them).
+
+        Examples
+        --------
+        >>> import pickle
+        >>> from mfpc_casadi import plants
+        >>> tanks = plants.two_tanks()
+        >>> text = tanks.serialize_expressions([tanks.x.h1 * tanks.p.k1])
+        >>> copy = pickle.loads(pickle.dumps(tanks))
+        >>> [e] = copy.deserialize_expressions(text)
+        >>> e, bool(ca.depends_on(e, copy.x_sym)), bool(ca.depends_on(e, tanks.x_sym))
+        (SX((x_0*p_2)), True, False)
+        """
+        serializer = ca.StringSerializer()
+        serializer.pack([self.x_sym, self.u_sym, self.p_sym, *[ca.SX(e) for e in expressions]])
+        return serializer.encode()
+
+    def deserialize_expressions(self, text: str) -> list[ca.SX]:
+        """The expressions of :meth:`serialize_expressions` (of this plant or of a copy of it),
+        in terms of this plant's ``x_sym``, ``u_sym``, ``p_sym``.
+
+        Parameters
+        ----------
+        text : str
+            What :meth:`serialize_expressions` returned.
+        """
+        x, u, p, *expressions = ca.StringDeserializer(text).unpack()
+        if x.shape != self.x_sym.shape or u.shape != self.u_sym.shape or p.shape != self.p_sym.shape:
+            raise PlantError(f"these expressions are of a plant with {x.numel()} states, {u.numel()} inputs and "
+                             f"{p.numel()} parameters, not of plant {self.name!r}: deserialize them with their own plant")
+        if not expressions:
+            return []
+        # the same operations on this plant's symbols (a substitution re-applies them, node for node)
+        return list(ca.substitute(expressions, [x, u, p], [self.x_sym, self.u_sym, self.p_sym]))
+
+    #: What a pickle of a plant leaves out: the CasADi objects (the expressions travel as CasADi's
+    #: serialization, and the functions are derived from them again) and the cache of steppers.
+    _REBUILT_ON_UNPICKLING = ("x_sym", "u_sym", "p_sym", "x", "u", "p", "xdot_sym", "ode_function", "_jacobians",
+                              "_steppers", "_ode")
+
+    def __getstate__(self) -> dict:
+        # The ODE's expressions, not its Python function: a lambda or a local function does not
+        # pickle, and the worker needs no import of the module that defined it.
+        state = {k: v for k, v in self.__dict__.items() if k not in self._REBUILT_ON_UNPICKLING}
+        serializer = ca.StringSerializer()
+        serializer.pack([self.x_sym, self.u_sym, self.p_sym, self.xdot_sym])
+        state["expressions"] = serializer.encode()
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        x, u, p, xdot = ca.StringDeserializer(state.pop("expressions")).unpack()
+        self.__dict__.update(state)
+        self.x_sym, self.u_sym, self.p_sym, self.xdot_sym = x, u, p, xdot
+        self.x = Symbols(self.state_names, x)
+        self.u = Symbols(self.input_names, u)
+        self.p = Symbols(self.param_names, p)
+        self._ode = _ExpressionODE(ca.Function("ode", [x, u, p], [xdot]))  # for with_params, with_bounds
+        self._derive_functions()
 
     def __repr__(self) -> str:
         return (
             f"Plant({self.name!r}, states={list(self.state_names)}, inputs={list(self.input_names)}, "
             f"outputs={list(self.output_names)})"
         )
+
+
+class _ExpressionODE:
+    """``ode(x, u, p)`` of an unpickled plant: its ODE's expression graph applied to the symbols
+    (a plant's ``with_params`` and ``with_bounds`` rebuild from it); it pickles as CasADi's
+    serialization of the graph.
+
+    Parameters
+    ----------
+    function : casadi.Function
+        ``xdot = function(x, u, p)`` of column vectors.
+
+    Examples
+    --------
+    >>> import pickle
+    >>> stiff = Plant("stiff", ["x"], ["u"], {"a": 25.0}, ode=lambda x, u, p: {"x": -p.a * x.x + u.u})
+    >>> copy = pickle.loads(pickle.dumps(stiff)).with_params(a=5.0)
+    >>> copy.rhs([1.0], [0.0]).tolist()
+    [-5.0]
+    """
+
+    def __init__(self, function: ca.Function):
+        self.function = function
+
+    def __call__(self, x: Symbols, u: Symbols, p: Symbols) -> ca.SX:
+        return self.function(x._vector, u._vector, p._vector)
 
 
 def _state_text(plant: Plant, x) -> str:

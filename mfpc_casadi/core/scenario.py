@@ -58,8 +58,7 @@ class Schedule:
         if isinstance(value, (str, bytes)):
             raise ScenarioError(f"set-point {value!r} is a string; give a number, [(time, value), ...] or a callable of time")
         if callable(value):
-            vec = np.vectorize(lambda s: float(value(float(s))), otypes=[float])
-            return cls(vec)
+            return cls(_Pointwise(value))
         if isinstance(value, (int, float, np.floating, np.integer)):
             if not math.isfinite(float(value)):
                 raise ScenarioError(f"set-point {value} is not finite")
@@ -105,6 +104,20 @@ def piecewise_constant(changes: Sequence[tuple[float, float]]) -> Schedule:
         raise ScenarioError("schedule values must be finite")
 
     return Schedule(_Steps(times, values), change_times=times[1:])
+
+
+class _Pointwise:
+    """A callable of one time applied to each time of an array (a class, not a closure, so that a
+    scenario with a module-level set-point function pickles to worker processes)."""
+
+    def __init__(self, func: Callable[[float], float]):
+        self.func = func
+
+    def _one(self, t) -> float:
+        return float(self.func(float(t)))
+
+    def __call__(self, t):
+        return np.vectorize(self._one, otypes=[float])(t)
 
 
 class _Steps:
@@ -352,6 +365,21 @@ class Scenario:
                                         f"(got {out[bad, j][0]}); a set-point callable must return finite numbers")
         return out[0] if np.ndim(t) == 0 else out
 
+    def setpoint_preview(self, plant: Plant) -> "SetpointPreview":
+        """``preview(times) -> array (len(times), n_outputs)``: the set-points of ``plant``'s
+        measured outputs at ``times`` (:meth:`setpoint_vector`), as a callable that pickles
+        (a run's ``ControlSetup.setpoint_preview``, which a controller keeps).
+
+        Examples
+        --------
+        >>> from mfpc_casadi import plants
+        >>> tanks = plants.two_tanks()
+        >>> preview = plants.two_tanks_scenario().setpoint_preview(tanks)
+        >>> preview([0.0, 150.0]).tolist()   # h2, the measured output
+        [[3.0], [5.0]]
+        """
+        return SetpointPreview(self, plant)
+
     def validate(self, plant: Plant) -> None:
         """Check the scenario against the controller's model ``plant`` and the true plant."""
         true = self.true_plant or plant
@@ -368,3 +396,22 @@ class Scenario:
                 raise ScenarioError(f"disturbance on unknown parameter {d.name!r}; parameters: {list(true.params)}")
             if isinstance(d, InputBias) and d.name not in true.input_names:
                 raise ScenarioError(f"input bias on unknown input {d.name!r}; inputs: {true.input_names}")
+
+
+class SetpointPreview:
+    """The set-points of a scenario's run at given times (:meth:`Scenario.setpoint_preview`):
+    a class, not a closure, so that a controller holding it pickles to worker processes.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The run's scenario.
+    plant : Plant
+        The controller's model (its measured outputs give the columns).
+    """
+
+    def __init__(self, scenario: Scenario, plant: Plant):
+        self.scenario, self.plant = scenario, plant
+
+    def __call__(self, t) -> np.ndarray:
+        return self.scenario.setpoint_vector(self.plant, np.atleast_1d(t))

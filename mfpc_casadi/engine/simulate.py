@@ -161,7 +161,7 @@ def _control_setup(run: _Run) -> ControlSetup:
     return ControlSetup(
         model=plant, sample_time=scenario.sample_time, control_period=scenario.control_period,
         x0=run.x0.copy(), u0=run.u0.copy(), input_lower=run.u_bounds[0], input_upper=run.u_bounds[1],
-        setpoint_preview=lambda t: scenario.setpoint_vector(plant, np.atleast_1d(t)),
+        setpoint_preview=scenario.setpoint_preview(plant),
     )
 
 

@@ -776,6 +776,34 @@ class FlatSystem:
             raise FlatnessError(f"a guess array needs one column per state {list(self.plant.state_names)}")
         return np.broadcast_to(arr, (N, arr.shape[1])).copy(), ug
 
+    # ------------------------------------------------------------------ pickling
+    #: Attributes holding CasADi expressions: they pickle as one serialization with the plant's
+    #: symbols (:meth:`Plant.serialize_expressions`), and come back as expressions of the
+    #: unpickled plant's symbols. The CasADi functions pickle as their own serialization.
+    _EXPRESSIONS = ("_x", "_u", "_psym", "_exprs", "_derivs", "_top", "_D", "_D_scale", "_Z", "_zsyms")
+
+    def __getstate__(self) -> dict:
+        state = {k: v for k, v in self.__dict__.items() if k not in self._EXPRESSIONS}
+        chains = [list(chain) for chain in self._derivs]
+        zsyms = [list(self._zsyms[o]) for o in self.outputs]
+        exprs = [*self._exprs, *[e for c in chains for e in c], *[z for c in zsyms for z in c],
+                 self._top, self._D, self._D_scale, self._Z]
+        state["expressions"] = self.plant.serialize_expressions(exprs)
+        state["chain_lengths"] = ([len(c) for c in chains], [len(c) for c in zsyms])
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        text, (chain_lengths, zsym_lengths) = state.pop("expressions"), state.pop("chain_lengths")
+        self.__dict__.update(state)
+        plant = self.plant
+        exprs = iter(plant.deserialize_expressions(text))
+        self._x, self._u, self._psym = plant.x_sym, plant.u_sym, plant.p_sym
+        self._exprs = [next(exprs) for _ in self.outputs]
+        self._derivs = [[next(exprs) for _ in range(n)] for n in chain_lengths]
+        self._zsyms = {o: [next(exprs) for _ in range(n)] for o, n in zip(self.outputs, zsym_lengths)}
+        self._top, self._D, self._D_scale, self._Z = (next(exprs) for _ in range(4))
+
     def __repr__(self) -> str:
         return (f"FlatSystem({self.plant.name!r}, outputs={list(self.outputs)}, inputs={list(self.inputs)}, "
                 f"relative_degrees={self.relative_degrees})")
