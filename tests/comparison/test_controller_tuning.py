@@ -17,13 +17,9 @@ import mfpc_casadi as mc
 SPACE = {"kp": (0.1, 100.0, "log"), "ti": (0.5, 20.0, "log")}  # kp = 100 diverges (checked below)
 
 
-def lags_ode(x, u, p):  # module-level: a process pool pickles the plant
-    return {"x1": (u.u - x.x1) / p.tau1, "y": (x.x1 - x.y) / p.tau2}
-
-
 def lag_plant() -> mc.Plant:
     return mc.Plant("two_lags", states=["x1", "y"], inputs=["u"], params={"tau1": 1.0, "tau2": 2.0}, outputs=["y"],
-                    ode=lags_ode)
+                    ode=lambda x, u, p: {"x1": (u.u - x.x1) / p.tau1, "y": (x.x1 - x.y) / p.tau2})
 
 
 def scenario(duration: float = 30.0) -> mc.Scenario:
