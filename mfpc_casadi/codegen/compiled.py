@@ -218,6 +218,24 @@ class CompiledController(Controller):
             self._qp_count.restype, self._qp_count.argtypes = ctypes.c_ulong, [ctypes.c_void_p, ctypes.c_int]
         self._lib = lib
 
+    # ------------------------------------------------------------------ pickling
+    #: The loaded library and its ctypes buffers, which a pickle leaves out.
+    _LOADED = ("_lib", "_init", "_step", "_estimates", "_state", "_y", "_sp", "_u", "_F", "_qp_count", "_y_take",
+               "_F_names", "state_size")
+
+    def __getstate__(self) -> dict:
+        # ctypes handles do not pickle: the copy loads its library again (the C state of a run is
+        # not kept: the next reset starts one)
+        return {k: v for k, v in self.__dict__.items() if k not in self._LOADED}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lib = None
+        if self._source_controller is None:
+            self._load_directory()  # the files generate_c wrote, where they were
+        else:
+            self._built_for = None  # generated and compiled again at the next reset (or loaded from the cache)
+
     def _ctype(self):
         return ctypes.c_float if self._precision == "float" else ctypes.c_double
 

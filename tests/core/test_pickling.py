@@ -21,7 +21,10 @@ import pytest
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants
+from mfpc_casadi.codegen import CompiledController, generate_c
+from mfpc_casadi.engine.simulate import control_setup
 from mfpc_casadi.reproduce import experiments
+from tests.codegen.test_model_free import needs_cc
 from tests.learning.test_learned_model_mpc import OWN_STATES, assert_same_run, learned_tanks
 
 
@@ -276,3 +279,39 @@ def test_a_flat_system_pickles_with_its_plant_and_keeps_its_expressions():
         for da, db in zip(again.symbolic_derivatives[o], flat.symbolic_derivatives[o]):
             assert ca.Function("d", args_a, [da]).serialize() == ca.Function("d", args_b, [db]).serialize()
     assert repr(copy_of(again)) == repr(flat)
+
+
+
+@needs_cc
+def test_a_compiled_controller_pickles_and_loads_its_library_again(tmp_path):
+    model, ctrl, scenario = experiments.get("two_tanks-ip").build()
+    scenario = short(scenario)
+    compiled = CompiledController(ctrl, name="pickled_ip")
+    a = mc.simulate(model, compiled, scenario)
+    used = copy_of(compiled)
+    assert used._lib is None  # generated (or found in the cache) and loaded again at reset
+    assert a.status == "ok"
+    assert_same_run(a, mc.simulate(model, used, scenario))
+    generate_c(ctrl, control_setup(model, scenario), str(tmp_path), "pickled_ip_files")
+    from_files = CompiledController(str(tmp_path))
+    again = copy_of(from_files)
+    assert again._lib is not None  # loaded from the files at once, as the original was
+    assert_same_run(mc.simulate(model, from_files, scenario), mc.simulate(model, again, scenario))
+
+
+def test_the_wrapping_controllers_pickle_with_what_they_wrap():
+    from mfpc_casadi.controllers.control_period import ControlPeriod
+    from mfpc_casadi.learning.excitation import Dithered, PlayedInput, prbs
+
+    tanks, scenario = plants.two_tanks(), plants.two_tanks_scenario(duration=20.0)
+    dither = prbs(20.0, 0.1, -0.05, 0.05, dwell=0.5, seed=2)
+    played = prbs(20.0, 0.1, 0.5, 1.0, dwell=0.5, seed=3)
+    for make in (lambda: Dithered(tanks_pi(), dither), lambda: PlayedInput(played),
+                 lambda: ControlPeriod(mc.NMPC(OWN_STATES, model=learned_tanks(), n_horizon=5), 1.0)):
+        controller = make()
+        fresh = copy_of(controller)
+        a = mc.simulate(tanks, controller, scenario, chattering_warning=False)  # a PRBS "chatters"
+        used = copy_of(controller)
+        assert a.outcome.completed
+        assert_same_run(a, mc.simulate(tanks, fresh, scenario, chattering_warning=False))
+        assert_same_run(a, mc.simulate(tanks, used, scenario, chattering_warning=False))
