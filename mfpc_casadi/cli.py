@@ -499,7 +499,7 @@ def _executor(args: argparse.Namespace, check=None, target: _StudyTarget | None 
 
 def _upload_study_file(client, target: _StudyTarget) -> None:
     """Send a study file to the dask workers under the module name it has here, so that what
-    pickles by reference to it (factories, the plant's ODE) unpickles there."""
+    pickles by reference to it (factories, set-point functions) unpickles there."""
     with tempfile.TemporaryDirectory(prefix="mfpc-casadi-study-") as folder:
         copy = Path(folder) / f"{target.module_name}.py"
         copy.write_text(target.path.read_text(encoding="utf-8"), encoding="utf-8")
