@@ -104,8 +104,8 @@ def registry(monkeypatch, base_results):
             raise experiments.UnknownExperimentError(f"no experiments for plant {plant!r}")
         return found
 
-    monkeypatch.setattr(studies, "names", lambda: [])  # the robustness studies: tests/test_studies.py
-    monkeypatch.setattr(identification, "names", lambda: [])  # tests/test_identification_studies.py
+    monkeypatch.setattr(studies, "names", lambda: [])  # the robustness studies: tests/reproduce/test_robustness.py
+    monkeypatch.setattr(identification, "names", lambda: [])  # tests/reproduce/test_identification.py
     monkeypatch.setattr(experiments, "names", lambda: sorted(reg))
     monkeypatch.setattr(experiments, "get", get)
     monkeypatch.setattr(experiments, "for_plant", for_plant)

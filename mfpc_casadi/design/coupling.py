@@ -20,7 +20,7 @@ linear functions of it (the sampled plant integrated forwards), each loop's law
 ``w_j = -(F_est + K e + ...)`` is then a row, and one control period maps ``s`` linearly
 (:func:`coupled_map`). A true input gain ``c_j alpha_j`` scales column ``j`` of ``B``. For one
 loop this is the single-loop map on the plant's linearization (the same spectral radius,
-tests/test_coupling.py: to 1e-9); a brute-force simulation of the sampled loop follows it.
+tests/design/test_coupling.py: to 1e-9); a brute-force simulation of the sampled loop follows it.
 
 The coupled **margin** is the largest ``m`` (a bisection to 0.1 %, at most
 :data:`~mfpc_casadi.design.tuning.MARGIN_CAP`) for which the loop is stable at the nominal gains and

@@ -43,7 +43,7 @@ For Johansson's quadruple tank (IEEE TCST 2000), with ``g_11 = gamma_1 c_1``,
 ``g_12 = (1 - gamma_2) c_1``, ``g_21 = (1 - gamma_1) c_2``, ``g_22 = gamma_2 c_2``:
 ``lambda_11 = gamma_1 gamma_2 / (gamma_1 + gamma_2 - 1)``; in its non-minimum-phase setting
 (``gamma = 0.43, 0.34``) ``lambda_11 = -0.64`` and ``NI = -1.57``, with one zero in the right
-half-plane; the crossed pairing has ``lambda = 1.64``, ``NI = 0.61`` (tests/test_interaction.py).
+half-plane; the crossed pairing has ``lambda = 1.64``, ``NI = 0.61`` (tests/design/test_interaction.py).
 
 Examples
 --------

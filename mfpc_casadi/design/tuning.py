@@ -27,7 +27,7 @@ Both are the controller's: its held law and its FIR estimator over the last ``N`
    function of it (the ZOH plant integrated backwards), so one period maps ``s`` linearly
    (:func:`period_map`). The stability module's map acts on the ``2 N + 1`` (``2 N + 2``) raw
    window samples; its other eigenvalues are 0 (a window the dynamics did not generate is
-   flushed after ``P + 1`` periods): the same spectral radius (tests/test_tuning.py: to 1e-9)
+   flushed after ``P + 1`` periods): the same spectral radius (tests/design/test_tuning.py: to 1e-9)
    from a matrix of ``r + P`` rows instead of ``2 N + r``.
 2. On the **plant's linearization** at the operating point (``check_linearization``, default):
    the ``input -> output`` channel in a minimal realization (only the modes the input reaches and
@@ -71,7 +71,7 @@ weights on them, the input is ``w_c = law s_c + g V_c`` and one period maps ``[s
 (the channel map's ``s`` fed by ``g V`` through the held input, ``V`` shifted by ``M`` samples,
 ``M`` new white ones); the stationary covariance of that system, from a discrete Lyapunov
 equation, gives the held input's standard deviation exactly for the linear loop (a Monte Carlo
-of the raw sampled loop, 4000 runs, agrees to 2 %, tests/test_tuning.py). The plants: the tanks (noise
+of the raw sampled loop, 4000 runs, agrees to 2 %, tests/design/test_tuning.py). The plants: the tanks (noise
 0.1 m) 0.119 predicted, 0.97 to 1.04 of it simulated at rest over 3 seeds; the Van der Pol
 oscillator (noise 0.002) 0.121 predicted, 0.115 simulated. Without ``check_linearization`` it is
 the open-loop figure ``noise_std ||g|| / |alpha|`` (the feedback through the inputs' weights
@@ -101,7 +101,7 @@ inlet-flow step raises the concentration loop's by 9 % at the new steady state (
 transient, the reactor hotter), so 2x the coolant gain is 2.18x to 2.5x there, beyond the margin
 of 2.04, and the loop's period-2 mode grows by 1.066 per period in simulation (1.057 on the
 linearization at the new steady state); with a step too small to move the point it decays by
-0.987, as the check says (tests/test_tuning.py). At the margin's ends the loop may be lightly damped: the tuned tanks loop at 2x has
+0.987, as the check says (tests/design/test_tuning.py). At the margin's ends the loop may be lightly damped: the tuned tanks loop at 2x has
 a damping ratio of 0.06 on the linearization (period 5.0 s), which the 0.1-m noise keeps ringing
 (period 5.1 s in simulation).
 

@@ -21,7 +21,7 @@ run), with ``r = e - mean(e)`` and ``A0 = (P95(r) - P5(r)) / 2`` its robust half
    periods, not half-periods: a bang-bang cycle spends different times above and below its mean.
 3. **sustained** when all of: at least ``min_cycles`` disjoint cycles; regular periods (coefficient
    of variation ``std/mean <= max_period_cv = 0.15``: a limit cycle repeats, CV below 0.02 for
-   those of tests/test_oscillation.py, while noise gives crossings at random intervals, CV 0.18 to
+   those of tests/engine/test_oscillation.py, while noise gives crossings at random intervals, CV 0.18 to
    0.6 measured for white noise and for noise through loops of damping ratio 0.05 to 0.3: the
    band drops the crossings of the cycles that noise makes small); an amplitude that does not
    decay (mean amplitude of the last third of

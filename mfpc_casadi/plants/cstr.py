@@ -31,7 +31,7 @@ CSTR_PARAMS = {
 }
 
 #: The paper's Appendix A prints r = Cp = 0.2149: typos. With them (c, T, h) = (0.878, 324.5,
-#: 0.659) is *not* a steady state at Tc = 300 K, F = 0.1 (see tests/test_plants.py).
+#: 0.659) is *not* a steady state at Tc = 300 K, F = 0.1 (see tests/core/test_plant.py).
 CSTR_PAPER_PRINTED_PARAMS = {**CSTR_PARAMS, "r": 0.2149, "Cp": 0.2149}
 
 #: The operating point of the paper's experiments.

@@ -86,7 +86,7 @@ def test_float_variant_error_is_reported_and_small(experiment, update):
 def test_compiled_controller_refuses_fast_math_flags(flag):
     """A library built with -ffast-math switches the whole process to flush-to-zero when loaded (and
     drops the NaN test of a missing sample): refused before anything is compiled. Fast-math builds
-    are measured on the stand-alone example instead (tests/test_embedded_example.py)."""
+    are measured on the stand-alone example instead (tests/codegen/test_embedded_example.py)."""
     _, ctrl, _ = build("two_tanks-ip", None)
     with pytest.raises(CompilerError, match=r"refused.*flush-to-zero"):
         CompiledController(ctrl, flags=("-std=c99", "-O2", flag))

@@ -186,7 +186,7 @@ def test_compare_warns_once_and_counts_the_chattering_runs():
 # ------------------------------------------------------------------------- shipped experiments
 
 #: Shipped experiments whose own tests assert a status of "ok" (which a chattering input would
-#: change) or ``inputs[u].chattering is False``: tests/test_mfpc_experiments.py,
+#: change) or ``inputs[u].chattering is False``: tests/reproduce/test_mfpc_experiments.py,
 #: test_mfpc2_experiments.py, test_heol.py, test_nmpc.py, test_linear_mpc.py,
 #: test_learned_experiments.py, test_multistage.py. The paper-literal CSTR diverges (no verdict).
 #: Every other experiment, including any added later, is run here.

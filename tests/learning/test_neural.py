@@ -215,7 +215,7 @@ def test_trained_plant_runs_in_simulate_and_linearizes(first_order_fit):
 
 
 # The Cascaded Tanks fits (pure neural, grey-box + neural residual) are checked where the
-# benchmark runs them: tests/test_identification_studies.py.
+# benchmark runs them: tests/reproduce/test_identification.py.
 
 
 def test_bad_fit_settings_name_the_value():
