@@ -5,7 +5,7 @@ Run: ``python benchmarks/bench_scale.py [--runs 1000] [--subset 20] [--nmpc-runs
 
 - ``simulate_many`` (sequential, one run at a time) on ``--subset`` runs: seconds per run;
 - ``simulate_batch`` on ``--runs`` runs, the first call of the process (it compiles the plant's
-  vectorized step, :func:`mfpc_casadi.core.plant.batch_kernel`) and a second call (compiled): total
+  vectorized step, :func:`mfpc_casadi.engine.kernels.batch_kernel`) and a second call (compiled): total
   seconds, seconds per run, the ratio to ``simulate_many``, and where the time goes (set-up,
   the loop's plant steps and controller updates, the rest of the loop, assembly);
 - the plant step alone for ``--runs`` runs (one CasADi call per sample): mapped, the JIT-compiled
@@ -37,8 +37,8 @@ import numpy as np
 
 import mfpc_casadi as mc
 from mfpc_casadi import plants
-from mfpc_casadi.core.plant import jit_compiled
-from mfpc_casadi.engine import batch as batch_module
+from mfpc_casadi.engine.kernels import compiled_stepper, jit_compiled
+from mfpc_casadi.engine.run import BufferedStep
 from mfpc_casadi.reproduce.experiments.mfpc import TANKS_MFPC_LOOPS
 from mfpc_casadi.reproduce.experiments.nmpc import TANKS_CONTROL_PERIOD, TANKS_NMPC
 
@@ -48,7 +48,7 @@ class _Clock:
 
     def __init__(self):
         self.plant = 0.0
-        self._call = batch_module._MappedStep.__call__
+        self._call = BufferedStep.__call__
 
     def __enter__(self):
         clock = self
@@ -59,11 +59,11 @@ class _Clock:
             clock.plant += time.perf_counter() - start
             return out
 
-        batch_module._MappedStep.__call__ = timed
+        BufferedStep.__call__ = timed
         return self
 
     def __exit__(self, *exc):
-        batch_module._MappedStep.__call__ = self._call
+        BufferedStep.__call__ = self._call
 
 
 def timed_batch(make, plant, scenario, n_runs):
@@ -84,7 +84,7 @@ def step_cost(plant, scenario, n_runs, repeat=200):
     p = np.tile(true.param_vector(), (n_runs, 1))
     step = true.stepper(scenario.sample_time, "rk4", 10)
     variants = {"mapped (CasADi VM)": step.map(n_runs), "JIT step, mapped": jit_compiled(step).map(n_runs),
-                "vectorized kernel": true.stepper(scenario.sample_time, "rk4", 10, batch=n_runs, jit=True)}
+                "vectorized kernel": compiled_stepper(true, scenario.sample_time, "rk4", 10, n_runs)}
     out = {}
     for name, function in variants.items():
         buf, call = function.buffer()

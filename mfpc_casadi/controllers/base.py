@@ -129,6 +129,7 @@ class Controller:
         lo, hi = setup.model.bounds_array("state")
         idx = setup.model.output_indices
         self._plausible_y = plausible_range(lo[idx], hi[idx])
+        self._plausible_lists = (self._plausible_y[0].tolist(), self._plausible_y[1].tolist())
         self.dropouts = np.zeros(len(idx), dtype=int)
         self._reset(setup)
 
@@ -141,11 +142,9 @@ class Controller:
         measurements per output so far (faults and missing samples); see
         :func:`~mfpc_casadi.core.limits.screen_measurements`.
         """
-        lo, hi = self._plausible_y
-        y = obs.y
-        if ((y >= lo) & (y <= hi)).all():  # the usual case: nothing to count or replace (NaN fails it)
+        if within(obs.y.tolist(), *self._plausible_lists):  # the usual case: nothing to count or replace
             return obs
-        y, rejected = screen_measurements(y, lo, hi)
+        y, rejected = screen_measurements(obs.y, *self._plausible_y)
         self.dropouts += np.isnan(y)
         return replace(obs, y=y) if rejected.any() else obs
 
@@ -332,6 +331,29 @@ class BatchController:
                 setattr(self, name, value[rows])
         for name in self._parts:
             getattr(self, name).keep(rows)
+
+
+def within(values: list, lower: list, upper: list) -> bool:
+    """Whether every ``lower[i] <= values[i] <= upper[i]`` (False for a NaN), on Python floats:
+    for a few values, several times faster than numpy's comparisons and ``all`` (the per-sample
+    checks of the engine and of :meth:`Controller.screen`).
+
+    Parameters
+    ----------
+    values : list of float
+        The values (e.g. ``x.tolist()``).
+    lower, upper : list of float
+        Their ranges.
+
+    Examples
+    --------
+    >>> within([1.0, 2.0], [0.0, 0.0], [3.0, 3.0]), within([1.0, float("nan")], [0.0, 0.0], [3.0, 3.0])
+    (True, False)
+    """
+    for v, lo, hi in zip(values, lower, upper):
+        if not lo <= v <= hi:
+            return False
+    return True
 
 
 def output_index(model: Plant, name: str) -> int:

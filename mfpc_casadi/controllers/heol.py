@@ -29,9 +29,8 @@ import numpy as np
 
 from mfpc_casadi.controllers.base import (BatchController, BatchObservation, Controller, ControllerError, ControlSetup,
                                           Observation)
-from mfpc_casadi.controllers.ip import ip_law
 from mfpc_casadi.controllers.model_free import (STARTUP_POLICIES, BatchLoopEstimators, LoopEstimators, UltraLocalLoop,
-                                                same_across_runs)
+                                                ip_law, same_across_runs)
 from mfpc_casadi.core import signals
 from mfpc_casadi.core.checks import check_alpha, per_name
 from mfpc_casadi.flatness.flat_system import FlatSystem

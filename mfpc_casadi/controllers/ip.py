@@ -20,47 +20,9 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from mfpc_casadi.controllers.base import BatchObservation, ControllerError, ControlSetup, Observation
-from mfpc_casadi.controllers.model_free import BatchModelFreeController, ModelFreeController, UltraLocalLoop
+from mfpc_casadi.controllers.model_free import (BatchModelFreeController, ModelFreeController, UltraLocalLoop,
+                                                ip_law)
 from mfpc_casadi.core.checks import positive
-
-
-def ip_law(F, gain, error, alpha, slope=None, derivative_gain=None, error_rate=None):
-    """The iP move ``u = -(F - dy*/dt + K e) / alpha`` (``slope`` is ``dy*/dt``; None: 0), and the
-    iPD move ``u = -(F - d2y*/dt2 + K_P e + K_D de/dt) / alpha`` with ``derivative_gain``.
-
-    The one formula of the model-free moves: the iP's and iPD's, the MFPC's first optimal move
-    (``F`` frozen at its estimate) and HEOL's correction (on the homeostat). Scalars, per-loop
-    arrays or arrays with a leading batch axis.
-
-    Parameters
-    ----------
-    F : float or numpy.ndarray
-        The estimate of ``F`` in ``dy/dt = F + alpha u``.
-    gain : float or numpy.ndarray
-        ``K``, the closed-loop rate.
-    error : float or numpy.ndarray
-        ``e = y - y*``.
-    alpha : float or numpy.ndarray
-        The ultra-local model's ``alpha``.
-    slope : float or numpy.ndarray, optional
-        The reference's derivative of the model's order, fed forward: ``dy*/dt`` (order 1),
-        ``d2y*/dt2`` (order 2).
-    derivative_gain : float or numpy.ndarray, optional
-        ``K_D`` of an order-2 loop (0 for the order-1 loops of a mixed array); None: an iP.
-    error_rate : float or numpy.ndarray, optional
-        ``de/dt = dy_est/dt - dy*/dt`` (with ``derivative_gain``).
-
-    Examples
-    --------
-    >>> ip_law(0.5, 2.0, 0.25, 5.0)          # -(0.5 + 2 * 0.25) / 5
-    -0.2
-    >>> ip_law(0.5, 2.0, 0.25, 5.0, derivative_gain=4.0, error_rate=0.5)   # -(0.5 + 0.5 + 4 * 0.5) / 5
-    -0.6
-    """
-    a = F if slope is None else F - slope
-    if derivative_gain is None:
-        return -(a + gain * error) / alpha
-    return -(a + gain * error + derivative_gain * error_rate) / alpha
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -161,6 +123,8 @@ class IntelligentP(ModelFreeController):
         self.signals = self._mf.signals()
         if not (obs.control_instant and self._mf.ready):
             return None  # between control instants, or start-up: hold
+        if self._plain:  # order-1 loops on set-points (dy*/dt = 0): the law on Python floats
+            return self._first_order_moves(obs, F, self._gain_list, 0.0)
         ref, dref = self._targets(obs)
         e = obs.y[self._y_idx] - ref
         if not np.all(np.isfinite(e)):

@@ -58,9 +58,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from mfpc_casadi.controllers.base import BatchObservation, ControllerError, ControlSetup, Observation
-from mfpc_casadi.controllers.ip import ip_law
 from mfpc_casadi.controllers.model_free import (BatchModelFreeController, ModelFreeController, UltraLocalLoop,
-                                                order_options, same_across_runs)
+                                                ip_law, order_options, same_across_runs)
 from mfpc_casadi.core import signals
 from mfpc_casadi.model_free import optimal
 from mfpc_casadi.model_free.constrained import (ConstrainedDesign, ConstrainedProblemError, ConstrainedUltraLocalQP,
@@ -255,7 +254,7 @@ class ConstrainedMove:
         v0 : float
             ``de/dt`` (order 2; ignored for order 1).
         u_free : float
-            The unconstrained first move (:func:`~mfpc_casadi.controllers.ip.ip_law`).
+            The unconstrained first move (:func:`~mfpc_casadi.controllers.model_free.ip_law`).
         """
         c = self.constraints
         u = (e0 * self._c + v0 * self._d - a) / self.loop.alpha
@@ -370,6 +369,7 @@ class MFPC(ModelFreeController):
         self._plan_names = [signals.plan(lp.output) for lp in self.loops]
         self._constrained = [(n, ConstrainedMove(lp, setup.input_lower[j], setup.input_upper[j], setup.control_period))
                              for n, (lp, j) in enumerate(zip(self.loops, self._u_idx)) if lp.constrained]
+        self._plain_moves = self._plain and self.horizon_mode == "receding" and not self._constrained
 
     def horizons(self, t: float) -> np.ndarray:
         """The horizon of each loop at time ``t``.
@@ -412,6 +412,8 @@ class MFPC(ModelFreeController):
             return self._play(obs)
         if self.update == "hold" and not obs.control_instant:
             return None
+        if self._plain_moves:  # order-1 loops on set-points, fixed gains: the law on Python floats
+            return self._first_order_moves(obs, F if obs.control_instant else self._a.tolist(), self._gain_list, None)
         sp, slope = self._setpoints(obs)
         e = obs.y[self._y_idx] - sp
         if not np.all(np.isfinite(e)):
@@ -492,7 +494,7 @@ class MFPC(ModelFreeController):
 class BatchMFPC(BatchModelFreeController):
     """:class:`MFPC` over the rows of a batch: ``step`` is its ``step`` on every row.
 
-    The moves are :func:`~mfpc_casadi.controllers.ip.ip_law` (``"hold"``, ``"feedback"``) and
+    The moves are :func:`~mfpc_casadi.controllers.model_free.ip_law` (``"hold"``, ``"feedback"``) and
     :func:`played_input` on the plans' ``y*(t) = y_sp + e0 s(t)`` (``"play"``, ``s`` from
     :func:`~mfpc_casadi.model_free.optimal.decay_shape`, the shape of
     :func:`~mfpc_casadi.model_free.optimal.mfpc_closed_form`), per group of rows with the same loop settings.

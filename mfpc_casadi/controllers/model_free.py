@@ -118,6 +118,45 @@ def check_loop_settings(loop) -> None:
     check_order(getattr(loop, "order", 1), name, ControllerError)
 
 
+def ip_law(F, gain, error, alpha, slope=None, derivative_gain=None, error_rate=None):
+    """The iP move ``u = -(F - dy*/dt + K e) / alpha`` (``slope`` is ``dy*/dt``; None: 0), and the
+    iPD move ``u = -(F - d2y*/dt2 + K_P e + K_D de/dt) / alpha`` with ``derivative_gain``.
+
+    The one formula of the model-free moves: the iP's and iPD's, the MFPC's first optimal move
+    (``F`` frozen at its estimate) and HEOL's correction (on the homeostat). Scalars, per-loop
+    arrays or arrays with a leading batch axis.
+
+    Parameters
+    ----------
+    F : float or numpy.ndarray
+        The estimate of ``F`` in ``dy/dt = F + alpha u``.
+    gain : float or numpy.ndarray
+        ``K``, the closed-loop rate.
+    error : float or numpy.ndarray
+        ``e = y - y*``.
+    alpha : float or numpy.ndarray
+        The ultra-local model's ``alpha``.
+    slope : float or numpy.ndarray, optional
+        The reference's derivative of the model's order, fed forward: ``dy*/dt`` (order 1),
+        ``d2y*/dt2`` (order 2).
+    derivative_gain : float or numpy.ndarray, optional
+        ``K_D`` of an order-2 loop (0 for the order-1 loops of a mixed array); None: an iP.
+    error_rate : float or numpy.ndarray, optional
+        ``de/dt = dy_est/dt - dy*/dt`` (with ``derivative_gain``).
+
+    Examples
+    --------
+    >>> ip_law(0.5, 2.0, 0.25, 5.0)          # -(0.5 + 2 * 0.25) / 5
+    -0.2
+    >>> ip_law(0.5, 2.0, 0.25, 5.0, derivative_gain=4.0, error_rate=0.5)   # -(0.5 + 0.5 + 4 * 0.5) / 5
+    -0.6
+    """
+    a = F if slope is None else F - slope
+    if derivative_gain is None:
+        return -(a + gain * error) / alpha
+    return -(a + gain * error + derivative_gain * error_rate) / alpha
+
+
 @functools.lru_cache(maxsize=1024)
 def _cached_verdict(loop: str, alpha, gain, window, sample_time, control_period, alpha_true, options: tuple):
     return check_loop(loop, alpha, gain, window, sample_time, control_period, alpha_true, **dict(options))
@@ -204,6 +243,11 @@ class LoopEstimators:
         self.rates: tuple[float | None, ...] = (None,) * len(self.loops)
         self._second_order = any(est.order == 2 for est in ests)
         self._k: int | None = None
+        # the signals' names, once (a run logs them at every sample)
+        self._f_names = [signals.F_estimate(lp.output) for lp in self.loops]
+        self._missing_names = [signals.missing(lp.output) for lp in self.loops]
+        self._rate_names = [(n, signals.estimate_rate(lp.output)) for n, (lp, est) in enumerate(zip(self.loops, ests))
+                            if est.order == 2]
 
     def update(self, k: int, y_values, u_values) -> tuple[float | None, ...]:
         """Feed sample ``k`` of every loop; the latest estimates.
@@ -221,18 +265,22 @@ class LoopEstimators:
         """
         if self.sample_time is None:
             raise ControllerError("LoopEstimators.update called before reset(setup)")
+        y_values = np.asarray(y_values, dtype=float).reshape(-1)
+        u_values = np.asarray(u_values, dtype=float).reshape(-1)
+        if y_values.size != len(self.loops) or u_values.size != len(self.loops):
+            raise ControllerError(f"update needs one y and one u per loop ({len(self.loops)}), "
+                                  f"got {y_values.size} and {u_values.size}")
+        return self._feed(k, y_values.tolist(), u_values.tolist())
+
+    def _feed(self, k: int, y_values: list, u_values: list) -> tuple[float | None, ...]:
+        """:meth:`update` with one Python float per loop (checked by the caller)."""
         if self._k is None:
             if k != 0:
                 raise ControllerError(f"the first update must be at sample 0, got k = {k}")
         elif k != self._k + 1:
             raise ControllerError(f"update at every sample: got k = {k} after k = {self._k}")
         self._k = k
-        y_values = np.asarray(y_values, dtype=float).reshape(-1)
-        u_values = np.asarray(u_values, dtype=float).reshape(-1)
-        if y_values.size != len(self.loops) or u_values.size != len(self.loops):
-            raise ControllerError(f"update needs one y and one u per loop ({len(self.loops)}), "
-                                  f"got {y_values.size} and {u_values.size}")
-        self.estimates = tuple(est.update(y, u) for est, y, u in zip(self.estimators, y_values, u_values))
+        self.estimates = tuple([est.update(y, u) for est, y, u in zip(self.estimators, y_values, u_values)])
         if self._second_order:
             self.rates = tuple(est.last_ydot for est in self.estimators)
         return self.estimates
@@ -245,12 +293,15 @@ class LoopEstimators:
         obs : Observation
             The sample (after :meth:`~mfpc_casadi.controllers.base.Controller.screen`).
         """
-        return self.update(obs.k, obs.y[self._y_take], obs.u_applied[self._u_take])
+        if self.sample_time is None:
+            raise ControllerError("LoopEstimators.update_from called before reset(setup)")
+        y, u = obs.y.tolist(), obs.u_applied.tolist()
+        return self._feed(obs.k, [y[i] for i in self._y_take], [u[j] for j in self._u_take])
 
     @property
     def ready(self) -> bool:
         """Whether every loop has an estimate."""
-        return all(e is not None for e in self.estimates)
+        return None not in self.estimates
 
     @property
     def missing_samples(self) -> tuple[int, ...]:
@@ -262,13 +313,12 @@ class LoopEstimators:
         (:func:`~mfpc_casadi.core.signals.F_estimate`, :func:`~mfpc_casadi.core.signals.missing`), and
         ``"<output>_ydot_est"`` for order-2 loops (:func:`~mfpc_casadi.core.signals.estimate_rate`), for
         a controller's ``signals`` (so a run's result counts the skipped measurements)."""
-        out = {signals.F_estimate(lp.output): (np.nan if e is None else e) for lp, e in zip(self.loops, self.estimates)}
-        for lp, est in zip(self.loops, self.estimators):
-            out[signals.missing(lp.output)] = float(est.missing_samples)
-        if self._second_order:
-            for lp, est, v in zip(self.loops, self.estimators, self.rates):
-                if est.order == 2:
-                    out[signals.estimate_rate(lp.output)] = np.nan if v is None else v
+        out = {name: (np.nan if e is None else e) for name, e in zip(self._f_names, self.estimates)}
+        for name, est in zip(self._missing_names, self.estimators):
+            out[name] = float(est.missing_samples)
+        for n, name in self._rate_names:
+            v = self.rates[n]
+            out[name] = np.nan if v is None else v
         return out
 
 
@@ -336,7 +386,7 @@ class ModelFreeController(Controller):
                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per loop, the law's reference feedforward ``y*^(order)``, derivative gain and rate
         error: ``(d2y*/dt2, K_D, dy_est/dt - dy*/dt)`` on order-2 loops, ``(dy*/dt, 0, 0)`` on
-        order-1 ones (whose law is then the iP's, :func:`~mfpc_casadi.controllers.ip.ip_law`)."""
+        order-1 ones (whose law is then the iP's, :func:`~mfpc_casadi.controllers.model_free.ip_law`)."""
         feedforward = dref.copy()
         rate_error = np.zeros(len(self.loops))
         rates = self._mf.rates
@@ -346,6 +396,36 @@ class ModelFreeController(Controller):
         for n in np.flatnonzero(self._order2):  # a set-point's dy*/dt is 0, so is its d2y*/dt2
             rate_error[n] = rates[n] - dref[n]
         return feedforward, self._derivative_gain, rate_error
+
+    def _first_order_moves(self, obs: Observation, F: Sequence[float], gains: Sequence[float], slope: float | None):
+        """The input after :func:`~mfpc_casadi.controllers.model_free.ip_law` on every loop, all of order 1
+        and tracking the scenario's set-point, with Python floats (the same arithmetic as the law on
+        arrays); ``<y>_ref`` logged. None for a missing measurement (hold rather than act on NaN).
+
+        Parameters
+        ----------
+        obs : Observation
+            The (screened) sample.
+        F : sequence of float
+            Per loop, the ``F`` the move uses (an estimate, or the MFPC's frozen one).
+        gains : sequence of float
+            Per loop, ``K``.
+        slope : float or None
+            The set-point's derivative fed forward (``0.0``, or None for none: the same move).
+        """
+        y, setpoint = obs.y.tolist(), obs.setpoint.tolist()
+        u = obs.u_applied.copy()
+        refs = []
+        for n, i, j, alpha in self._moves:
+            sp = setpoint[i]
+            e = y[i] - sp
+            if not math.isfinite(e):
+                return None
+            u[j] = ip_law(F[n], gains[n], e, alpha, slope)
+            refs.append(sp)
+        for name, value in zip(self._ref_names, refs):
+            self.signals[name] = value
+        return u
 
     def _stability_options(self, loop) -> dict:
         """Keyword arguments of :func:`~mfpc_casadi.model_free.stability.check_loop` for one loop."""
@@ -378,6 +458,11 @@ class ModelFreeController(Controller):
         self._gain = np.array([lp.gain for lp in self.loops], dtype=float)
         self._derivative_gain = np.array([getattr(lp, "derivative_gain", None) or 0.0 for lp in self.loops],
                                          dtype=float)
+        # the per-loop settings of the first-order moves as Python floats: the same IEEE arithmetic
+        # as numpy's on these tiny arrays, without its overhead (:meth:`_first_order_moves`)
+        self._moves = list(zip(range(len(self.loops)), self._y_idx, self._u_idx, self._alpha.tolist()))
+        self._gain_list = self._gain.tolist()
+        self._plain = not self._tracked and not self._second_order  # the moves of _first_order_moves
         sp0 = np.asarray(setup.setpoint_preview(np.array([0.0])), dtype=float).reshape(-1)
         for lp, i in zip(self.loops, self._y_idx):
             if lp.output not in self.references and math.isnan(sp0[i]):

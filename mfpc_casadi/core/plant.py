@@ -124,217 +124,6 @@ def _rank(M: np.ndarray) -> int:
     return int(np.sum(s > _RANK_RTOL * s[0])) if s[0] > 0 else 0
 
 
-#: Flags of the JIT-compiled steps: optimized, and no fused multiply-add (the results stay those of
-#: CasADi's virtual machine, operation for operation; sqrt is exact in any case).
-JIT_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno")
-
-#: Runs one call of a vectorized batch kernel steps (:func:`batch_kernel`); a batch is padded to a multiple.
-KERNEL_WIDTH = 32
-
-_JIT_CACHE: dict[str, ca.Function | None] = {}
-_KERNEL_CACHE: dict[str, ca.Function | None] = {}
-
-# C of the SX operations a batch kernel knows; any other operation: no kernel (the JIT step is mapped).
-# They are the operations of CasADi's virtual machine (the same libm calls), so the kernel's results
-# are those of the step; fmin/fmax as glibc defines them (NaN-ignoring).
-_C_UNARY = {
-    ca.OP_ASSIGN: "{a}", ca.OP_NEG: "(-{a})", ca.OP_SQ: "({a}*{a})", ca.OP_TWICE: "(2.*{a})", ca.OP_INV: "(1./{a})",
-    ca.OP_SQRT: "sqrt({a})", ca.OP_EXP: "exp({a})", ca.OP_LOG: "log({a})", ca.OP_FABS: "fabs({a})",
-    ca.OP_SIN: "sin({a})", ca.OP_COS: "cos({a})", ca.OP_TAN: "tan({a})", ca.OP_ASIN: "asin({a})",
-    ca.OP_ACOS: "acos({a})", ca.OP_ATAN: "atan({a})", ca.OP_SINH: "sinh({a})", ca.OP_COSH: "cosh({a})",
-    ca.OP_TANH: "tanh({a})", ca.OP_ASINH: "asinh({a})", ca.OP_ACOSH: "acosh({a})", ca.OP_ATANH: "atanh({a})",
-    ca.OP_FLOOR: "floor({a})", ca.OP_CEIL: "ceil({a})", ca.OP_ERF: "erf({a})", ca.OP_LOG1P: "log1p({a})",
-    ca.OP_EXPM1: "expm1({a})", ca.OP_NOT: "(!{a})",
-    ca.OP_SIGN: "(({a})<0 ? -1. : ({a})>0 ? 1. : ({a}))",
-}
-_C_BINARY = {
-    ca.OP_ADD: "({a}+{b})", ca.OP_SUB: "({a}-{b})", ca.OP_MUL: "({a}*{b})", ca.OP_DIV: "({a}/{b})",
-    ca.OP_POW: "pow({a},{b})", ca.OP_CONSTPOW: "pow({a},{b})", ca.OP_ATAN2: "atan2({a},{b})",
-    ca.OP_FMOD: "fmod({a},{b})", ca.OP_HYPOT: "hypot({a},{b})", ca.OP_COPYSIGN: "copysign({a},{b})",
-    ca.OP_FMAX: "(({a})>=({b}) || ({b})!=({b}) ? ({a}) : ({b}))",
-    ca.OP_FMIN: "(({a})<=({b}) || ({b})!=({b}) ? ({a}) : ({b}))",
-    ca.OP_LT: "(({a})<({b}))", ca.OP_LE: "(({a})<=({b}))", ca.OP_EQ: "(({a})==({b}))", ca.OP_NE: "(({a})!=({b}))",
-    ca.OP_AND: "(({a}) && ({b}))", ca.OP_OR: "(({a}) || ({b}))", ca.OP_IF_ELSE_ZERO: "(({a}) ? ({b}) : 0.)",
-}
-
-
-def _kernel_source(step: ca.Function, name: str, width: int) -> str | None:
-    """C of a CasADi external stepping ``width`` runs (columns) with one loop the compiler vectorizes:
-    the step's SX instructions, one scalar statement each, inside a loop over the runs. None when
-    the step uses an operation the kernel does not know."""
-    body = []
-    for k in range(step.n_instructions()):
-        op, i, o = step.instruction_id(k), step.instruction_input(k), step.instruction_output(k)
-        if op == ca.OP_INPUT:
-            body.append(f"w{o[0]} = arg[{i[0]}][j*{step.nnz_in(i[0])}+{i[1]}];")
-        elif op == ca.OP_OUTPUT:
-            body.append(f"res[{o[0]}][j*{step.nnz_out(o[0])}+{o[1]}] = w{i[0]};")
-        elif op == ca.OP_CONST:
-            c = float(step.instruction_constant(k))
-            if not math.isfinite(c):
-                return None
-            body.append(f"w{o[0]} = {c!r};")
-        elif op in _C_UNARY:
-            body.append(f"w{o[0]} = " + _C_UNARY[op].format(a=f"w{i[0]}") + ";")
-        elif op in _C_BINARY:
-            body.append(f"w{o[0]} = " + _C_BINARY[op].format(a=f"w{i[0]}", b=f"w{i[1]}") + ";")
-        else:
-            return None
-    if any(step.sparsity_in(i).nnz() != step.sparsity_in(i).numel() for i in range(step.n_in())) or any(
-            step.sparsity_out(i).nnz() != step.sparsity_out(i).numel() for i in range(step.n_out())):
-        return None
-
-    def dense(rows: int) -> str:  # a dense rows x width pattern, compressed column storage
-        colind = ", ".join(str(rows * c) for c in range(width + 1))
-        return f"{{{rows}, {width}, {colind}, {', '.join(str(r) for _ in range(width) for r in range(rows))}}}"
-
-    sp_in = "\n".join(f"static const casadi_int sp_in{q}[] = {dense(step.nnz_in(q))};" for q in range(step.n_in()))
-    sp_out = "\n".join(f"static const casadi_int sp_out{q}[] = {dense(step.nnz_out(q))};" for q in range(step.n_out()))
-    work = ", ".join(f"w{q}" for q in range(step.sz_w())) or "w_unused"
-    cases_in = " ".join(f"if (i == {q}) return sp_in{q};" for q in range(step.n_in()))
-    cases_out = " ".join(f"if (i == {q}) return sp_out{q};" for q in range(step.n_out()))
-    statements = "\n    ".join(body)
-    return f"""#include <math.h>
-#define casadi_real double
-#define casadi_int long long int
-{sp_in}
-{sp_out}
-int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
-  int j;
-  for (j = 0; j < {width}; ++j) {{
-    casadi_real {work};
-    {statements}
-  }}
-  return 0;
-}}
-casadi_int {name}_n_in(void) {{ return {step.n_in()}; }}
-casadi_int {name}_n_out(void) {{ return {step.n_out()}; }}
-const casadi_int* {name}_sparsity_in(casadi_int i) {{ {cases_in} return 0; }}
-const casadi_int* {name}_sparsity_out(casadi_int i) {{ {cases_out} return 0; }}
-"""
-
-
-def batch_kernel(step: ca.Function, width: int = KERNEL_WIDTH) -> ca.Function | None:
-    """``step`` over ``width`` runs as one compiled C loop across the runs (SIMD), or None.
-
-    The step's SX instructions become the body of a loop over the runs, which the C compiler
-    vectorizes (several runs per instruction); compiled with CasADi's ``Importer`` (``"shell"``,
-    the system's C compiler, :data:`JIT_FLAGS`) and loaded as a CasADi ``external``
-    ``(x[n_states x width], u, p) -> xf``, column ``b`` one run. Checked against ``step`` on
-    random points at build; None without a compiler, for an operation it does not know, or if
-    the check fails (callers then map ``step`` itself).
-
-    Parameters
-    ----------
-    step : casadi.Function
-        A one-step map ``x_next = step(x, u, p)`` of dense vectors (an SX function).
-    width : int
-        Runs per call (map the kernel over blocks for more).
-    """
-    if not step.is_a("SXFunction"):
-        return None
-    key = f"{width}:{step.serialize()}"
-    if key in _KERNEL_CACHE:
-        return _KERNEL_CACHE[key]
-    _KERNEL_CACHE[key] = None
-    name = f"batch_kernel_{len(_KERNEL_CACHE)}"
-    source = _kernel_source(step, name, width)
-    if source is None:
-        return None
-    with _build_directory() as tmp:
-        path = f"{tmp}/{name}.c"
-        with open(path, "w") as fh:
-            fh.write(source)
-        for options in _compiler_options(tmp):
-            try:
-                kernel = ca.external(name, ca.Importer(path, "shell", options))
-                break
-            except RuntimeError:  # no (working) compiler, or flags it does not take
-                continue
-        else:
-            return None
-    # the kernel must give the step's results, run by run (here on random points)
-    rng = np.random.default_rng(0)
-    args = [rng.uniform(0.1, 2.0, (step.nnz_in(i), width)) for i in range(step.n_in())]
-    try:
-        with np.errstate(all="ignore"):
-            got = np.asarray(kernel(*args)[0] if step.n_out() > 1 else kernel(*args), dtype=float)
-            want = np.asarray(step.map(width)(*args)[0] if step.n_out() > 1 else step.map(width)(*args), dtype=float)
-    except RuntimeError:
-        return None
-    if not np.allclose(got, want, rtol=1e-13, atol=0.0, equal_nan=True):
-        return None
-    _KERNEL_CACHE[key] = kernel
-    return kernel
-
-
-def _kernel_map(kernel: ca.Function, step: ca.Function, batch: int, width: int) -> ca.Function:
-    """``step.map(batch)`` computed by ``kernel`` over blocks of ``width`` runs (the last padded)."""
-    blocks = -(-batch // width)
-    pad = blocks * width - batch
-    args = [ca.MX.sym(step.name_in(i), step.nnz_in(i), batch) for i in range(step.n_in())]
-    padded = [a if pad == 0 else ca.horzcat(a, ca.repmat(a[:, batch - 1], 1, pad)) for a in args]
-    out = kernel.map(blocks)(*padded)
-    out = [out] if step.n_out() == 1 else list(out)
-    return ca.Function(f"map{batch}_{step.name()}_kernel", args, [o[:, :batch] for o in out],
-                       step.name_in(), step.name_out())
-
-
-def jit_compiled(step: ca.Function) -> ca.Function:
-    """``step`` compiled to C by CasADi's JIT (``compiler="shell"``: the system's C compiler), once
-    per process and expression graph; ``step`` itself where that is not possible (no compiler,
-    or not an SX function, e.g. a CVODES step).
-
-    Parameters
-    ----------
-    step : casadi.Function
-        A one-step map ``x_next = step(x, u, p)`` (:meth:`Plant.stepper`).
-
-    Examples
-    --------
-    >>> from mfpc_casadi import plants
-    >>> step = plants.two_tanks().stepper(0.1)
-    >>> fast = jit_compiled(step)        # fast is step when no C compiler is found
-    >>> args = ([3.0, 3.0], [0.9], [1.0, 1.0, 0.6, 0.5])
-    >>> bool(np.array_equal(np.asarray(fast(*args)), np.asarray(step(*args))))
-    True
-    """
-    if not step.is_a("SXFunction"):
-        return step
-    key = step.serialize()
-    if key not in _JIT_CACHE:
-        _JIT_CACHE[key] = None
-        args = [ca.SX.sym(step.name_in(i), step.sparsity_in(i)) for i in range(step.n_in())]
-        with _build_directory() as tmp:
-            for options in _compiler_options(tmp):
-                try:
-                    compiled = ca.Function(
-                        f"{step.name()}_jit", args, step.call(args), step.name_in(), step.name_out(),
-                        {"jit": True, "compiler": "shell", "jit_name": f"{step.name()}_jit", "jit_cleanup": False,
-                         "jit_options": options})
-                except RuntimeError:  # no (working) compiler: the next one, plainer flags, then give up
-                    continue
-                _JIT_CACHE[key] = compiled
-                break
-    return _JIT_CACHE[key] or step
-
-
-def _build_directory():
-    """A private temporary directory for the C compiler's files (removed once the library is
-    loaded: the compiled code stays mapped), so that nothing is written to the working directory."""
-    import tempfile
-
-    return tempfile.TemporaryDirectory(prefix="mfpc_casadi_jit_")
-
-
-def _compiler_options(directory: str):
-    """Options of CasADi's shell compiler to try in turn: the default compiler, then ``cc``; with
-    :data:`JIT_FLAGS`, then plain ``-O2``."""
-    for flags in (list(JIT_FLAGS), ["-O2"]):
-        for compiler in ({}, {"compiler": "cc", "linker": "cc"}):
-            yield {**compiler, "flags": list(flags), "directory": directory + "/", "cleanup": False}
-
-
 class Symbols:
     """Namespace of named CasADi symbols: ``x.c`` and ``x["c"]`` are the same symbol.
 
@@ -710,8 +499,7 @@ class Plant:
         out = self.ode_function(self.state_vector(x), self.input_vector(u), self.param_vector(p))
         return np.asarray(out, dtype=float).reshape(-1)
 
-    def stepper(self, dt: float, method: str = "rk4", substeps: int = 10, batch: int | None = None,
-                jit: bool = False) -> ca.Function:
+    def stepper(self, dt: float, method: str = "rk4", substeps: int = 10, batch: int | None = None) -> ca.Function:
         """A compiled one-step map ``x_next = step(x, u, p)`` for a zero-order-hold input.
 
         Parameters
@@ -727,29 +515,17 @@ class Plant:
         batch : int, optional
             Step ``batch`` runs in one call: the step mapped over columns (``Function.map``), ``x``
             ``(n_states, batch)``, ``u`` ``(n_inputs, batch)``, ``p`` ``(n_params, batch)``; column
-            ``b`` is exactly the one-run step of column ``b``.
-        jit : bool
-            Compile the RK4 step to C first, with the system's C compiler through CasADi
-            (``compiler="shell"``; no floating-point contraction, so the results are those of the
-            uncompiled step). With ``batch``: a kernel vectorized across the runs
-            (:func:`batch_kernel`), else the JIT-compiled step mapped (:func:`jit_compiled`).
-            Where no compiler works, or for CVODES/IDAS, the uncompiled step is used.
+            ``b`` is exactly the one-run step of column ``b``. (The batched engine's compiled
+            steps: :func:`mfpc_casadi.engine.kernels.compiled_stepper`.)
         """
         _check_step_length(dt)
         substeps = _check_substeps(substeps)
-        if batch is not None or jit:
-            if batch is not None and (isinstance(batch, (bool, np.bool_)) or not isinstance(batch, numbers.Integral)
-                                      or batch < 1):
+        if batch is not None:
+            if isinstance(batch, (bool, np.bool_)) or not isinstance(batch, numbers.Integral) or batch < 1:
                 raise PlantError(f"batch must be a positive integer (the number of runs), got {_short(batch)}")
-            key = (float(dt), method, substeps, None if batch is None else int(batch), bool(jit))
+            key = (float(dt), method, substeps, int(batch))
             if key not in self._steppers:
-                step = self.stepper(dt, method, substeps)
-                kernel = batch_kernel(step) if jit and batch is not None else None
-                if kernel is not None:
-                    self._steppers[key] = _kernel_map(kernel, step, int(batch), KERNEL_WIDTH)
-                else:
-                    step = jit_compiled(step) if jit else step
-                    self._steppers[key] = step if batch is None else step.map(int(batch))
+                self._steppers[key] = self.stepper(dt, method, substeps).map(int(batch))
             return self._steppers[key]
         key = (float(dt), method, substeps)
         if key in self._steppers:

@@ -8,9 +8,9 @@ JIT-compiled for long batches), and the controllers of all runs are updated by n
 axis (:meth:`~mfpc_casadi.controllers.base.Controller.batched`, which shares each controller's
 maths with its per-run code).
 
-It mirrors :mod:`mfpc_casadi.engine.simulate`: a set-up (the per-run ``_set_up``, ``_control_setup`` and
+It mirrors :mod:`mfpc_casadi.engine.simulate`: a set-up (the per-run ``set_up_run``, ``run_control_setup`` and
 each controller's own ``reset``), a loop (:func:`_loop`: measure, control, integrate, check) and
-an assembly (the per-run ``_assemble``, from each run's slice of the batch's arrays). Per run, it
+an assembly (the per-run ``assemble_result``, from each run's slice of the batch's arrays). Per run, it
 ends as ``simulate`` would: a run that diverges, whose integrator fails or whose controller
 raises (or returns a non-finite input) stops there, with the same outcome, while the others go on.
 
@@ -39,14 +39,15 @@ import numpy as np
 
 from mfpc_casadi.controllers.base import BatchError, BatchObservation, Controller, batch_class
 from mfpc_casadi.core.interrupts import interrupt_guard, raise_if_interrupted
-from mfpc_casadi.core.plant import _JIT_CACHE, _KERNEL_CACHE, KERNEL_WIDTH, Plant
+from mfpc_casadi.core.plant import Plant
 from mfpc_casadi.core.scenario import Scenario
 from mfpc_casadi.engine.chattering import warn_if_chattering
+from mfpc_casadi.engine.kernels import compiled_stepper, is_compiled
 from mfpc_casadi.engine.oscillation import warn_if_oscillating
 from mfpc_casadi.engine.result import Outcome, Result
-from mfpc_casadi.engine.simulate import (ON_ERROR, SimulationError, _assemble, _check_seed, _check_state, _command,
-                                         _control_setup, _controller_failure, _integration_failure, _Log, _noise, _Run,
-                                         _set_up)
+from mfpc_casadi.engine.run import (ON_ERROR, BufferedStep, Run, RunLog, SimulationError, assemble_result,
+                                    check_seed, check_state, command_vector, controller_failure, integration_failure,
+                                    run_control_setup, run_noise, set_up_run)
 
 __all__ = ["BatchError", "simulate_batch", "supports_batch"]
 
@@ -108,7 +109,7 @@ def simulate_batch(plant: Plant, make_controller: Callable[[], Controller], scen
         ``err.result``; ``"record"`` ends that run as failed and goes on with the others.
     jit : bool, optional
         Compile the mapped RK4 step to C: a kernel vectorized across the runs
-        (:func:`~mfpc_casadi.core.plant.batch_kernel`, else :func:`~mfpc_casadi.core.plant.jit_compiled`); default: when
+        (:func:`~mfpc_casadi.engine.kernels.batch_kernel`, else :func:`~mfpc_casadi.engine.kernels.jit_compiled`); default: when
         the batch is long enough to pay for the compilation (``runs x samples`` >=
         :data:`JIT_MIN_WORK`, for a step of at most :data:`JIT_MAX_INSTRUCTIONS`) or the step is
         already compiled. Without a C compiler the step runs uncompiled; the results are the same
@@ -159,7 +160,7 @@ def simulate_batch(plant: Plant, make_controller: Callable[[], Controller], scen
     providers = [batch_class(c) for c in controllers]  # a BatchError names a controller that cannot
     runs = _set_up_runs(plant, scenarios, seeds)
     for run, controller in zip(runs, controllers):
-        controller.reset(_control_setup(run))
+        controller.reset(run_control_setup(run))
     results: list[Result | None] = [None] * len(runs)
     for rows in _groups(plant, runs, providers):
         done = _run_group([runs[i] for i in rows], [controllers[i] for i in rows], providers[rows[0]], on_error, jit)
@@ -173,23 +174,23 @@ def simulate_batch(plant: Plant, make_controller: Callable[[], Controller], scen
     return results
 
 
-def _set_up_runs(plant: Plant, scenarios: list[Scenario], seeds: list) -> list[_Run]:
-    """Each run's :func:`~mfpc_casadi.engine.simulate._set_up`, done once per scenario object (its runs
+def _set_up_runs(plant: Plant, scenarios: list[Scenario], seeds: list) -> list[Run]:
+    """Each run's :func:`~mfpc_casadi.engine.run.set_up_run`, done once per scenario object (its runs
     differ only in their seed and noise)."""
-    first: dict[int, _Run] = {}
+    first: dict[int, Run] = {}
     runs = []
     for sc, seed in zip(scenarios, seeds):
         base = first.get(id(sc))
         if base is None:
-            run = first[id(sc)] = _set_up(plant, sc, seed, build_step=False)
+            run = first[id(sc)] = set_up_run(plant, sc, seed, build_step=False)
         else:
-            seed = _check_seed(seed)
-            run = replace(base, seed=seed, noise=_noise(plant, sc, seed))
+            seed = check_seed(seed)
+            run = replace(base, seed=seed, noise=run_noise(plant, sc, seed))
         runs.append(run)
     return runs
 
 
-def _groups(plant: Plant, runs: list[_Run], providers: list[type]) -> list[list[int]]:
+def _groups(plant: Plant, runs: list[Run], providers: list[type]) -> list[list[int]]:
     """Run indices grouped by what one pass needs in common: the time grid, the true plant's
     structure (its ODE as a serialized CasADi function) and integration, the controller class."""
     structure: dict[int, str] = {}
@@ -269,14 +270,14 @@ class _BatchLog:
             self._first[name] = first
         self._finished = True
 
-    def run_log(self, b: int, steps: int) -> _Log:
-        """Run ``b``'s :class:`~mfpc_casadi.engine.simulate._Log` (``steps``: its successful controller calls);
+    def run_log(self, b: int, steps: int) -> RunLog:
+        """Run ``b``'s :class:`~mfpc_casadi.engine.run.RunLog` (``steps``: its successful controller calls);
         after :meth:`finish` its arrays are views of the batch's."""
         if getattr(self, "_finished", False):
             order = sorted((int(self._first[name][b]), rank, name) for rank, name in enumerate(self.signals)
                            if self._first[name][b] < steps)  # the order in which the run first recorded them
             signals = {name: self.signals[name][b] for _, _, name in order}
-            return _Log.of(self.x[b], self.u[b], self.u_requested[b], self.y_meas[b], signals,
+            return RunLog.of(self.x[b], self.u[b], self.u_requested[b], self.y_meas[b], signals,
                            self.cost[self.moved[b]])
         order = []
         for rank, (name, values) in enumerate(self.signals.items()):
@@ -286,11 +287,11 @@ class _BatchLog:
             if seen.any():
                 order.append((int(np.argmax(seen)), rank, name))
         signals = {name: self.signals[name][:, b].copy() for _, _, name in sorted(order)}
-        return _Log.of(self.x[:, b].copy(), self.u[:, b].copy(), self.u_requested[:, b].copy(),
+        return RunLog.of(self.x[:, b].copy(), self.u[:, b].copy(), self.u_requested[:, b].copy(),
                        self.y_meas[:, b].copy(), signals, self.cost[self.moved[:, b]])
 
 
-def _event_changes(runs: list[_Run]) -> dict[int, list[int]]:
+def _event_changes(runs: list[Run]) -> dict[int, list[int]]:
     """Samples ``k > 0`` at which a run's parameters or input bias change: ``{k: [runs]}``."""
     changes: dict[int, list[int]] = {}
     known: dict[tuple[int, int], np.ndarray] = {}  # runs of one scenario share their event tables
@@ -304,41 +305,26 @@ def _event_changes(runs: list[_Run]) -> dict[int, list[int]]:
     return changes
 
 
-class _MappedStep:
+def _mapped_step(true: Plant, run: Run, size: int, jit: bool) -> BufferedStep:
     """The true plant's step mapped over ``size`` runs (:meth:`~mfpc_casadi.core.plant.Plant.stepper`
-    with ``batch``), called through CasADi's zero-copy buffers: rows of ``(size, n)`` arrays are
-    the columns of CasADi's column-major ``(n, size)`` matrices."""
-
-    def __init__(self, true: Plant, run: _Run, size: int, jit: bool):
-        self.function = true.stepper(run.scenario.sample_time, method=run.method, substeps=run.substeps,
-                                     batch=size, jit=jit)
-        nx, nu, n_p = len(true.state_names), len(true.input_names), len(true.param_names)
-        self._in = [np.zeros((size, nx)), np.zeros((size, nu)), np.zeros((size, n_p))]
-        self._out = np.zeros((size, nx))
-        self._buffer, self._call = self.function.buffer()
-        for i, array in enumerate(self._in):
-            self._buffer.set_arg(i, memoryview(array))
-        self._buffer.set_res(0, memoryview(self._out))
-
-    def __call__(self, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
-        self._in[0][...], self._in[1][...], self._in[2][...] = x, u, p
-        self._call()
-        return self._out.copy()
+    with ``batch``), called through CasADi's zero-copy buffers (rows of ``(size, n)`` arrays)."""
+    args = (run.scenario.sample_time, run.method, run.substeps)
+    function = compiled_stepper(true, *args, batch=size) if jit else true.stepper(*args, batch=size)
+    return BufferedStep(function, len(true.state_names), len(true.input_names), len(true.param_names), size=size)
 
 
-def _use_jit(true: Plant, run: _Run, B: int, jit: bool | None) -> bool:
+def _use_jit(true: Plant, run: Run, B: int, jit: bool | None) -> bool:
     """Whether to compile the mapped step: as asked, else when it pays (long batches of a step
     small enough to compile in about a second) or is compiled already."""
     if jit is not None or run.method != "rk4":
         return bool(jit) and run.method == "rk4"
     step = true.stepper(run.scenario.sample_time, method=run.method, substeps=run.substeps)
-    key = step.serialize()
-    if _KERNEL_CACHE.get(f"{KERNEL_WIDTH}:{key}") is not None or _JIT_CACHE.get(key) is not None:
+    if is_compiled(step):
         return True  # compiled already: free
     return B * run.scenario.n_samples >= JIT_MIN_WORK and step.n_instructions() <= JIT_MAX_INSTRUCTIONS
 
 
-def _run_group(runs: list[_Run], controllers: list[Controller], provider: type, on_error: str,
+def _run_group(runs: list[Run], controllers: list[Controller], provider: type, on_error: str,
                jit: bool | None) -> list[Result]:
     """One pass over the runs of a group (same grid, plant structure, controller class)."""
     batch = provider.batched(controllers)
@@ -365,10 +351,10 @@ def _assemble_run(runs, controllers, log: _BatchLog, ends: _Ends, b: int) -> Res
     k, ua, ur, outcome, _, steps = ends.by_run[b]
     run_log = log.run_log(b, steps)
     run_log.close(k, ua, ur)
-    return _assemble(runs[b], controllers[b], run_log, outcome)
+    return assemble_result(runs[b], controllers[b], run_log, outcome)
 
 
-def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog, ends: _Ends, on_error: str,
+def _loop(runs: list[Run], controllers: list[Controller], batch, log: _BatchLog, ends: _Ends, on_error: str,
           jit: bool | None) -> None:
     """The samples of a pass (``simulate._loop`` on every run): measure, control, integrate, check."""
     run0 = runs[0]
@@ -385,15 +371,15 @@ def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog
     changes = _event_changes(runs)
     params = np.array([r.params[0] for r in runs])
     bias = np.array([r.bias[0] for r in runs])
-    lo = np.array([r.watch[0] for r in runs])  # inside: no bound left, no divergence (simulate._check_state)
+    lo = np.array([r.watch[0] for r in runs])  # inside: no bound left, no divergence (run.check_state)
     hi = np.array([r.watch[1] for r in runs])
-    first_exits: dict = {}  # per run, its first bound exit (simulate.BoundExit)
+    first_exits: dict = {}  # per run, its first bound exit (run.BoundExit)
     x = np.array([r.x0 for r in runs])
     u_applied = np.array([r.u0 for r in runs])
     u_requested = u_applied.copy()
     active = np.arange(B)  # the runs still going, by row
     rows = slice(None)  # active, as an index of the log (a slice while every run goes on)
-    step = _MappedStep(true, run0, B, use_jit)
+    step = _mapped_step(true, run0, B, use_jit)
 
     def stop(keep: np.ndarray) -> None:
         nonlocal x, u_applied, u_requested, params, bias, lo, hi, active, rows, step
@@ -402,7 +388,7 @@ def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog
         rows = active
         batch.keep(keep)
         if active.size:
-            step = _MappedStep(true, run0, active.size, use_jit)
+            step = _mapped_step(true, run0, active.size, use_jit)
 
     for k in range(n + 1):
         t = float(times[k])
@@ -420,10 +406,10 @@ def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog
         start = time.perf_counter()
         try:
             command, moved = batch.step(obs)
-            failures = {pos: (_controller_failure(batch, err, t), err) for pos, err in batch.failures.items()}
+            failures = {pos: (controller_failure(batch, err, t), err) for pos, err in batch.failures.items()}
         except Exception as err:  # noqa: BLE001 - every run's controller would have raised it
             command = moved = None
-            failures = {pos: (_controller_failure(batch, err, t), err) for pos in range(active.size)}
+            failures = {pos: (controller_failure(batch, err, t), err) for pos in range(active.size)}
         batch.failures = {}
         elapsed = time.perf_counter() - start
         raise_if_interrupted()
@@ -442,7 +428,7 @@ def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog
                 if not usable.all():
                     unusable = moved & ~usable
                     for pos in np.flatnonzero(unusable):
-                        _, why = _command(batch, command[pos], plant.input_names, t)
+                        _, why = command_vector(batch, command[pos], plant.input_names, t)
                         failures[int(pos)] = (Outcome(failed_at=t, reason=why, end_time=t), SimulationError(why))
                     if unusable.any():
                         failed = unusable if failed is None else failed | unusable
@@ -478,7 +464,7 @@ def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog
             for pos, err in gave_up.items():
                 b = int(active[pos])
                 ends.end(b, k, u_applied[pos], u_requested[pos],
-                         _integration_failure(runs[b], t, float(times[k + 1]), err, x[pos],
+                         integration_failure(runs[b], t, float(times[k + 1]), err, x[pos],
                                               u_applied[pos] + bias[pos], params[pos]), steps=k + 1)
                 ended[pos] = True
         inside = (x_next >= lo) & (x_next <= hi)  # NaN is outside
@@ -491,7 +477,7 @@ def _loop(runs: list[_Run], controllers: list[Controller], batch, log: _BatchLog
             for pos in np.flatnonzero(outside):
                 b = int(active[pos])
                 start = (x[pos], u_applied[pos] + bias[pos], params[pos], t)
-                first_exits[b], why = _check_state(runs[b], x_next[pos], t_next, first_exits.get(b), start)
+                first_exits[b], why = check_state(runs[b], x_next[pos], t_next, first_exits.get(b), start)
                 if first_exits[b] is not None:  # recorded: from now on only a divergence needs a look
                     lo[pos], hi[pos] = runs[b].plausible
                 if why is not None:

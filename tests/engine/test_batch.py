@@ -21,7 +21,7 @@ from mfpc_casadi.reproduce.experiments.lmpc import tanks_lmpc
 from mfpc_casadi.reproduce.experiments.mfpc import CSTR_MFPC_LOOPS, TANKS_MFPC_LOOPS
 from mfpc_casadi.reproduce.experiments.nmpc import TANKS_NMPC
 
-simulate_module = importlib.import_module("mfpc_casadi.engine.simulate")  # the module (mc.simulate is the function)
+from mfpc_casadi.engine import run as run_module
 
 TOL = 1e-9
 TANKS = plants.two_tanks()
@@ -198,7 +198,7 @@ def test_a_run_that_diverges_stops_alone_and_matches_its_own_run():
 
 def faulty_noise(plant, scenario, seed):
     """The run's noise, plus missing samples (NaN) and sensor faults (1e6) at a few seed-dependent samples."""
-    noise = simulate_module._noise.__wrapped__(plant, scenario, seed)
+    noise = run_module.run_noise.__wrapped__(plant, scenario, seed)
     noise[[30 + seed, 31 + seed, 90]] = np.nan
     noise[60 + 2 * seed] = 1e6
     if seed == 1:
@@ -208,11 +208,11 @@ def faulty_noise(plant, scenario, seed):
 
 @pytest.fixture
 def faulty_sensors(monkeypatch):
-    original = simulate_module._noise
+    original = run_module.run_noise
     wrapped = functools.wraps(original)(faulty_noise)
     wrapped.__wrapped__ = original
-    monkeypatch.setattr(simulate_module, "_noise", wrapped)
-    monkeypatch.setattr(batch_module, "_noise", wrapped)
+    monkeypatch.setattr(run_module, "run_noise", wrapped)
+    monkeypatch.setattr(batch_module, "run_noise", wrapped)
 
 
 @pytest.mark.parametrize("name", list(TANKS_CONTROLLERS))
@@ -350,6 +350,8 @@ def test_the_batch_is_faster_per_run():
     mc.simulate(TANKS, make(), sc)
     one = time.perf_counter() - start
     start = time.perf_counter()
-    mc.simulate_batch(TANKS, make, sc, seeds=range(40), jit=False)
-    many = (time.perf_counter() - start) / 40
+    # 200 runs: the per-run engine is fast enough (about 30 us a sample) that the batch's own
+    # overhead per sample needs a few hundred runs to fall well below it
+    mc.simulate_batch(TANKS, make, sc, seeds=range(200), jit=False)
+    many = (time.perf_counter() - start) / 200
     assert many < one / 4 and math.isfinite(many)
