@@ -14,14 +14,16 @@ Batches. :func:`~mfpc_casadi.engine.batch.simulate_batch` runs ``B`` closed loop
 controller class that can take part implements the classmethod ``batched(controllers)``, next to
 its per-run code and sharing its maths: it takes the ``B`` per-run controllers (each reset for its
 own run, so every check and warning of a run happens as in ``simulate``) and returns a
-:class:`BatchController`, whose ``step`` takes a :class:`BatchObservation` (arrays with a leading
-batch axis) and updates all runs with numpy. :func:`batch_class` says whether a controller can
-(a subclass that overrides the per-run behaviour cannot: its batched version would not run the
+:class:`BatchController`, whose ``step`` takes an :class:`Observation` of the ``B`` runs (arrays
+with a leading run axis) and updates all runs with numpy. A law written once over a leading run
+axis (PI, ConstantInput) needs no second class: :class:`RowsController` stacks the runs' rows into
+one instance of the controller's own class. :func:`batch_class` says whether a controller can (a subclass that overrides the per-run behaviour cannot: its batched version would not run the
 override).
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, replace
 from typing import Callable, Mapping, Sequence
 
@@ -80,19 +82,20 @@ class ControlSetup:
 
 @dataclass(frozen=True)
 class Observation:
-    """What a controller sees at sample ``k``.
+    """What a controller sees at sample ``k``: of one run, or of the ``B`` runs of a batch (a
+    :class:`BatchController`'s ``step``), whose arrays then have a leading run axis (row ``b``: run ``b``).
 
     Attributes
     ----------
     k : int
-        Sample index; ``t = k * sample_time``.
+        Sample index; ``t = k * sample_time`` (the same for every run of a batch).
     t : float
         Time of the measurement.
-    y : numpy.ndarray
+    y : numpy.ndarray, shape (n_outputs,) or (B, n_outputs)
         Measured (noisy) outputs in ``model.output_names`` order; NaN for a missing sample.
-    u_applied : numpy.ndarray
+    u_applied : numpy.ndarray, shape (n_inputs,) or (B, n_inputs)
         The input applied on ``[t - Ts, t)`` after saturation (``u0`` at ``k = 0``).
-    setpoint : numpy.ndarray
+    setpoint : numpy.ndarray, shape (n_outputs,) or (B, n_outputs)
         Current set-points (NaN for outputs without one).
     control_instant : bool
         True at multiples of the control period (when a periodic controller updates).
@@ -225,34 +228,6 @@ def batch_class(controller) -> type:
     return provider
 
 
-@dataclass(frozen=True)
-class BatchObservation:
-    """What the controllers of ``B`` runs see at sample ``k``: an :class:`Observation` per row.
-
-    Attributes
-    ----------
-    k : int
-        Sample index (the same for every run of a batch).
-    t : float
-        Time of the measurement.
-    y : numpy.ndarray, shape (B, n_outputs)
-        Measured (noisy) outputs; NaN for a missing sample.
-    u_applied : numpy.ndarray, shape (B, n_inputs)
-        The inputs applied on ``[t - Ts, t)`` after saturation.
-    setpoint : numpy.ndarray, shape (B, n_outputs)
-        Current set-points (NaN for outputs without one).
-    control_instant : bool
-        True at multiples of the control period.
-    """
-
-    k: int
-    t: float
-    y: np.ndarray
-    u_applied: np.ndarray
-    setpoint: np.ndarray
-    control_instant: bool
-
-
 class BatchController:
     """The controllers of ``B`` runs, stepped together (what ``Controller.batched`` returns).
 
@@ -294,24 +269,24 @@ class BatchController:
         """The number of runs (rows)."""
         return len(self.controllers)
 
-    def screen(self, obs: BatchObservation) -> BatchObservation:
+    def screen(self, obs: Observation) -> Observation:
         """``obs`` with implausible measurements replaced by NaN (as :meth:`Controller.screen`).
 
         Parameters
         ----------
-        obs : BatchObservation
+        obs : Observation
             The sample.
         """
         y, rejected = screen_measurements(obs.y, *self._plausible_y)
         return replace(obs, y=y) if rejected.any() else obs
 
-    def step(self, obs: BatchObservation) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def step(self, obs: Observation) -> tuple[np.ndarray | None, np.ndarray | None]:
         """``(u, moved)``: the inputs ``(B, n_inputs)`` of the rows ``moved`` (boolean mask) that
         return one; the others hold theirs. ``(None, None)`` when no row moves.
 
         Parameters
         ----------
-        obs : BatchObservation
+        obs : Observation
             The sample.
         """
         raise NotImplementedError
@@ -331,6 +306,57 @@ class BatchController:
                 setattr(self, name, value[rows])
         for name in self._parts:
             getattr(self, name).keep(rows)
+
+
+class RowsController(BatchController):
+    """The runs of a controller whose law is written once over a leading run axis (PI,
+    ConstantInput): one instance of its class holds every run's rows and steps them all.
+
+    The class keeps its per-run state in arrays of one row (the per-run engine is the case
+    ``B = 1``), names them in ``_rows`` and implements ``step_rows(obs) -> (u, moved)`` on an
+    :class:`Observation` of ``B`` runs; its ``step`` is ``step_rows`` on one row. Here the rows of
+    the runs' controllers are stacked into one of them, so that the batch runs the same code.
+
+    Parameters
+    ----------
+    controllers : sequence of Controller
+        One per run, of one class, each reset for its run; ``same(c)`` equal for all.
+    same : callable, optional
+        ``same(controller)`` -> what the runs must share (e.g. their loop pairing), named in the
+        :class:`BatchError` when they do not.
+    """
+
+    def __init__(self, controllers: Sequence[Controller], same: Callable | None = None):
+        super().__init__(controllers)
+        first = self.controllers[0]
+        if same is not None:
+            for c in self.controllers[1:]:
+                if same(c) != same(first):
+                    raise BatchError(f"the runs of a {first.name} batch must share {same(first)!r} (got "
+                                     f"{same(c)!r}); run such runs in separate simulate_batch calls")
+        self.rows = copy.copy(first)  # shares the settings; the row arrays are its own, stacked
+        for name in first._rows:
+            setattr(self.rows, name, np.concatenate([getattr(c, name) for c in self.controllers]))
+
+    def step(self, obs: Observation) -> tuple[np.ndarray | None, np.ndarray | None]:
+        return self.rows.step_rows(obs)
+
+    def keep(self, rows: np.ndarray) -> None:
+        super().keep(rows)
+        for name in self.rows._rows:
+            setattr(self.rows, name, getattr(self.rows, name)[rows])
+
+
+def one_row(obs: Observation) -> Observation:
+    """``obs`` of one run as an observation of a batch of one (a leading run axis of length 1).
+
+    Parameters
+    ----------
+    obs : Observation
+        One run's sample.
+    """
+    return Observation(k=obs.k, t=obs.t, y=obs.y[None], u_applied=obs.u_applied[None], setpoint=obs.setpoint[None],
+                       control_instant=obs.control_instant)
 
 
 def within(values: list, lower: list, upper: list) -> bool:

@@ -27,7 +27,7 @@ from typing import Mapping
 
 import numpy as np
 
-from mfpc_casadi.controllers.base import (BatchController, BatchObservation, Controller, ControllerError, ControlSetup,
+from mfpc_casadi.controllers.base import (BatchController, Controller, ControllerError, ControlSetup,
                                           Observation)
 from mfpc_casadi.controllers.model_free import (STARTUP_POLICIES, BatchLoopEstimators, LoopEstimators, UltraLocalLoop,
                                                 ip_law, same_across_runs)
@@ -349,7 +349,7 @@ class BatchHEOL(BatchController):
                 self._group[part] = len(self._trackers)
                 self._trackers.append(clone)
 
-    def _nominals(self, obs: BatchObservation):
+    def _nominals(self, obs: Observation):
         """Per row ``y*``, ``u*``, ``alpha``; a group whose nominal trajectory fails fails its rows."""
         sp = obs.setpoint[:, self._out_idx]
         if len(self._group) > 1:
@@ -378,7 +378,7 @@ class BatchHEOL(BatchController):
                 arr[rows] = v
         return out
 
-    def step(self, obs: BatchObservation):
+    def step(self, obs: Observation):
         obs = self.screen(obs)  # an implausible measurement is a dropout
         self.failures = {}
         nominal = self._nominals(obs)

@@ -19,7 +19,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from mfpc_casadi.controllers.base import BatchObservation, ControllerError, ControlSetup, Observation
+from mfpc_casadi.controllers.base import ControllerError, ControlSetup, Observation
 from mfpc_casadi.controllers.model_free import (BatchModelFreeController, ModelFreeController, UltraLocalLoop,
                                                 ip_law)
 from mfpc_casadi.core.checks import positive
@@ -160,7 +160,7 @@ class BatchIntelligentP(BatchModelFreeController):
         The per-run controllers, reset.
     """
 
-    def step(self, obs: BatchObservation):
+    def step(self, obs: Observation):
         obs = self.screen(obs)  # an implausible measurement is a dropout
         F = self._mf.update_from(obs)
         self.failures, self._mf.failures = self._mf.failures, {}

@@ -57,7 +57,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from mfpc_casadi.controllers.base import BatchObservation, ControllerError, ControlSetup, Observation
+from mfpc_casadi.controllers.base import ControllerError, ControlSetup, Observation
 from mfpc_casadi.controllers.model_free import (BatchModelFreeController, ModelFreeController, UltraLocalLoop,
                                                 ip_law, order_options, same_across_runs)
 from mfpc_casadi.core import signals
@@ -551,12 +551,12 @@ class BatchMFPC(BatchModelFreeController):
             gains[rows], derivative_gains[rows] = rep._gains(t)
         return gains, derivative_gains
 
-    def _setpoints(self, obs: BatchObservation):
+    def _setpoints(self, obs: Observation):
         if not self._tracked:
             return obs.setpoint[:, self._y_idx], None
         return self._targets(obs)
 
-    def step(self, obs: BatchObservation):
+    def step(self, obs: Observation):
         obs = self.screen(obs)  # an implausible measurement is a dropout
         F = self._mf.update_from(obs)
         self.failures, self._mf.failures = self._mf.failures, {}
@@ -586,7 +586,7 @@ class BatchMFPC(BatchModelFreeController):
         self._log_references(sp, moved)
         return u, moved
 
-    def _play(self, obs: BatchObservation, moved: np.ndarray):
+    def _play(self, obs: Observation, moved: np.ndarray):
         """``update="play"`` (:meth:`MFPC._play` on every row)."""
         if obs.control_instant:
             y = obs.y[:, self._y_idx]

@@ -49,7 +49,7 @@ from typing import Sequence
 
 import numpy as np
 
-from mfpc_casadi.controllers.base import (BatchController, BatchError, BatchObservation, Controller, ControllerError,
+from mfpc_casadi.controllers.base import (BatchController, BatchError, Controller, ControllerError,
                                           ControlSetup, Observation, loop_indices)
 from mfpc_casadi.core import signals
 from mfpc_casadi.core.checks import check_alpha, check_order, positive
@@ -601,12 +601,12 @@ class BatchLoopEstimators:
             self.rates = self._rates()
         return self.estimates
 
-    def update_from(self, obs: BatchObservation) -> np.ndarray:
+    def update_from(self, obs: Observation) -> np.ndarray:
         """Feed the measured outputs and the *applied* inputs of ``obs`` (iP, MFPC).
 
         Parameters
         ----------
-        obs : BatchObservation
+        obs : Observation
             The sample (screened).
         """
         return self.update(obs.y[:, self._y_take], obs.u_applied[:, self._u_take])
@@ -724,7 +724,7 @@ class BatchModelFreeController(BatchController):
             setattr(self, f"_ref{n}", refs)
         self._n_loops = len(first.loops)
 
-    def _targets(self, obs: BatchObservation) -> tuple[np.ndarray, np.ndarray]:
+    def _targets(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
         """Per row and loop, ``y*`` and ``dy*/dt`` (:meth:`ModelFreeController._targets`)."""
         ref = obs.setpoint[:, self._y_idx].astype(float)
         dref = np.zeros((ref.shape[0], self._n_loops))
@@ -732,7 +732,7 @@ class BatchModelFreeController(BatchController):
             ref[:, n], dref[:, n] = refs.at(obs.k)[:2]
         return ref, dref
 
-    def _second_order_terms(self, obs: BatchObservation, ref: np.ndarray, dref: np.ndarray):
+    def _second_order_terms(self, obs: Observation, ref: np.ndarray, dref: np.ndarray):
         """Per row and loop, :meth:`ModelFreeController._second_order_terms`: the feedforward
         ``y*^(order)``, ``K_D`` and ``dy_est/dt - dy*/dt`` (0 on order-1 loops)."""
         feedforward = dref.copy()

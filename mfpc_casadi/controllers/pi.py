@@ -8,8 +8,8 @@ from typing import Mapping
 
 import numpy as np
 
-from mfpc_casadi.controllers.base import (BatchController, BatchError, BatchObservation, Controller, ControllerError,
-                                          ControlSetup, Observation, input_index, loop_indices)
+from mfpc_casadi.controllers.base import (BatchController, Controller, ControllerError, ControlSetup, Observation,
+                                          RowsController, input_index, loop_indices, one_row)
 
 
 def pi_increment(error, previous_error, kp, ti, control_period: float):
@@ -59,39 +59,42 @@ class ConstantInput(Controller):
         super().__init__()
         self.u = dict(u) if u is not None else None
 
+    #: The per-run state, one row per run (:class:`~mfpc_casadi.controllers.base.RowsController`).
+    _rows = ("_value",)
+
     def _reset(self, setup: ControlSetup) -> None:
-        self._value = setup.u0.copy()
-        for name, value in (self.u or {}).items():
-            self._value[input_index(setup.model, name)] = float(value)
+        value = setup.u0.copy()
+        for name, v in (self.u or {}).items():
+            value[input_index(setup.model, name)] = float(v)
+        self._value = value[None]
 
     def step(self, obs: Observation) -> np.ndarray | None:
-        return self._value.copy() if obs.k == 0 else None
+        u, moved = self.step_rows(one_row(obs))
+        return None if u is None else u[0]
+
+    def step_rows(self, obs: Observation) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """``(u, moved)`` of the ``B`` runs of ``obs`` (arrays with a leading run axis): the
+        constant inputs at the first sample, ``(None, None)`` (hold) after.
+
+        Parameters
+        ----------
+        obs : Observation
+            The sample of every run.
+        """
+        if obs.k != 0:
+            return None, None
+        return self._value.copy(), np.ones(len(self._value), dtype=bool)
 
     @classmethod
     def batched(cls, controllers) -> "BatchController":
-        """The runs of ``controllers`` (each reset for its run) as one batch.
+        """The runs of ``controllers`` (each reset for its run) as one batch: their rows stacked.
 
         Parameters
         ----------
         controllers : sequence of ConstantInput
             One per run.
         """
-        return _BatchConstantInput(controllers)
-
-
-class _BatchConstantInput(BatchController):
-    """:class:`ConstantInput` over the rows of a batch."""
-
-    _rows = ("_value",)
-
-    def __init__(self, controllers):
-        super().__init__(controllers)
-        self._value = np.array([c._value for c in controllers], dtype=float)
-
-    def step(self, obs: BatchObservation):
-        if obs.k != 0:
-            return None, None
-        return self._value.copy(), np.ones(len(self._value), dtype=bool)
+        return RowsController(controllers)
 
 
 @dataclass(frozen=True)
@@ -149,63 +152,32 @@ class PI(Controller):
         if not self.loops:
             raise ControllerError("PI needs at least one loop")
 
+    #: The per-run state, one row per run (:class:`~mfpc_casadi.controllers.base.RowsController`).
+    _rows = ("_kp", "_ti", "_previous", "_has_previous")
+
     def _reset(self, setup: ControlSetup) -> None:
         self._pairs = loop_indices(setup.model, [(lp.output, lp.input) for lp in self.loops])
-        self._previous_error = None
+        self._y_take = [i for i, _ in self._pairs]
+        self._u_take = [j for _, j in self._pairs]
+        self._kp = np.array([[lp.kp for lp in self.loops]], dtype=float)
+        self._ti = np.array([[lp.ti for lp in self.loops]], dtype=float)
+        self._previous = np.zeros_like(self._kp)  # e_{k-1} per run and loop
+        self._has_previous = np.zeros(1, dtype=bool)
 
     def step(self, obs: Observation) -> np.ndarray | None:
-        if not obs.control_instant:
-            return None
-        h = self.setup.control_period
-        u = obs.u_applied.copy()
-        errors = np.array([obs.setpoint[i] - obs.y[i] for i, _ in self._pairs])
-        if np.any(np.isnan(errors)):
-            # A missing measurement or set-point: hold the input rather than act on NaN.
-            return None
-        previous = self._previous_error if self._previous_error is not None else errors
-        for n, (loop, (_, j)) in enumerate(zip(self.loops, self._pairs)):
-            u[j] += pi_increment(errors[n], previous[n], loop.kp, loop.ti, h)
-        self._previous_error = errors
-        return u
+        u, moved = self.step_rows(one_row(obs))
+        return u[0] if moved is not None and moved[0] else None
 
-    @classmethod
-    def batched(cls, controllers) -> "BatchPI":
-        """The runs of ``controllers`` (each reset for its run) as one batch (:func:`pi_increment` over rows).
+    def step_rows(self, obs: Observation) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """``(u, moved)`` of the ``B`` runs of ``obs`` (arrays with a leading run axis):
+        :func:`pi_increment` on every row at a control instant; a row with a missing measurement
+        or set-point holds (``moved`` False). ``(None, None)`` between control instants.
 
         Parameters
         ----------
-        controllers : sequence of PI
-            One per run, with the same output/input pairs (gains may differ).
+        obs : Observation
+            The sample of every run.
         """
-        return BatchPI(controllers)
-
-
-class BatchPI(BatchController):
-    """:class:`PI` over the rows of a batch: ``step`` is its ``step`` on every row.
-
-    Parameters
-    ----------
-    controllers : sequence of PI
-        The per-run controllers, reset.
-    """
-
-    _rows = ("_kp", "_ti", "_previous", "_has_previous")
-
-    def __init__(self, controllers):
-        super().__init__(controllers)
-        pairs = controllers[0]._pairs
-        for c in controllers[1:]:
-            if c._pairs != pairs:
-                raise BatchError(f"the runs of a PI batch must share their output/input pairs ({pairs} and {c._pairs})")
-        self._y_take = [i for i, _ in pairs]
-        self._u_take = [j for _, j in pairs]
-        self._h = controllers[0].setup.control_period
-        self._kp = np.array([[lp.kp for lp in c.loops] for c in controllers], dtype=float)
-        self._ti = np.array([[lp.ti for lp in c.loops] for c in controllers], dtype=float)
-        self._previous = np.zeros_like(self._kp)
-        self._has_previous = np.array([c._previous_error is not None for c in controllers])
-
-    def step(self, obs: BatchObservation):
         if not obs.control_instant:
             return None, None
         errors = obs.setpoint[:, self._y_take] - obs.y[:, self._y_take]
@@ -213,7 +185,18 @@ class BatchPI(BatchController):
         moved = ~np.isnan(errors).any(axis=1)
         previous = np.where(self._has_previous[:, None], self._previous, errors)
         u = obs.u_applied.copy()
-        u[:, self._u_take] += pi_increment(errors, previous, self._kp, self._ti, self._h)
+        u[:, self._u_take] += pi_increment(errors, previous, self._kp, self._ti, self.setup.control_period)
         self._previous = np.where(moved[:, None], errors, self._previous)
         self._has_previous = self._has_previous | moved
         return u, moved
+
+    @classmethod
+    def batched(cls, controllers) -> "BatchController":
+        """The runs of ``controllers`` (each reset for its run) as one batch: their rows stacked.
+
+        Parameters
+        ----------
+        controllers : sequence of PI
+            One per run, with the same output/input pairs (gains may differ).
+        """
+        return RowsController(controllers, same=lambda c: c._pairs)

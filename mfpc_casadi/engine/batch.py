@@ -37,7 +37,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from mfpc_casadi.controllers.base import BatchError, BatchObservation, Controller, batch_class
+from mfpc_casadi.controllers.base import BatchError, Controller, Observation, batch_class
 from mfpc_casadi.core.interrupts import interrupt_guard, raise_if_interrupted
 from mfpc_casadi.core.plant import Plant
 from mfpc_casadi.core.scenario import Scenario
@@ -401,7 +401,7 @@ def _loop(runs: list[Run], controllers: list[Controller], batch, log: _BatchLog,
             where = np.searchsorted(active, b)
             if where < active.size and active[where] == b:
                 params[where], bias[where] = runs[b].params[k], runs[b].bias[k]
-        obs = BatchObservation(k=k, t=t, y=y_meas, u_applied=u_applied.copy(), setpoint=setpoints[k, rows],
+        obs = Observation(k=k, t=t, y=y_meas, u_applied=u_applied.copy(), setpoint=setpoints[k, rows],
                                control_instant=(k % per_period == 0))
         start = time.perf_counter()
         try:

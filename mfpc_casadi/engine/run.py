@@ -22,9 +22,16 @@ import numpy as np
 from mfpc_casadi.controllers.base import Controller, ControlSetup
 from mfpc_casadi.core import signals as sig
 from mfpc_casadi.core.limits import magnitude_limits, plausible_range
-from mfpc_casadi.core.plant import (MAX_RK4_SUBSTEPS, Plant, _short, describe_integrator_error, rk4_substeps)
+from mfpc_casadi.core.plant import MAX_RK4_SUBSTEPS, Plant, describe_integrator_error, rk4_substeps
 from mfpc_casadi.core.scenario import InputBias, ParameterStep, Scenario, ScenarioError
 from mfpc_casadi.engine.result import Outcome, Result
+
+
+def _short(value) -> str:
+    """``repr(value)``, cut to 60 characters (a controller's unusable output, in a message)."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
 
 #: What ``simulate`` does when the controller raises or returns an unusable input.
 ON_ERROR = ("raise", "record")
