@@ -32,12 +32,14 @@ HERE = Path(__file__).resolve().parent.parent
 
 
 def _experiments():
-    """The experiment registry of either layout (0.2: ``mfpc_casadi.experiments``)."""
-    try:
-        from mfpc_casadi.reproduce import experiments
-    except ImportError:
-        from mfpc_casadi import experiments
-    return experiments
+    """The experiment registry of either layout (0.2: ``mfpc_casadi.experiments``), from the
+    checkout imported (not from an installed copy of the other layout)."""
+    import importlib
+
+    import mfpc_casadi
+
+    old = (Path(mfpc_casadi.__file__).parent / "experiments").is_dir()
+    return importlib.import_module("mfpc_casadi.experiments" if old else "mfpc_casadi.reproduce.experiments")
 
 
 def measure(runs: int, repeat: int) -> dict:

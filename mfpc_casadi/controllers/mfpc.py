@@ -402,10 +402,10 @@ class MFPC(ModelFreeController):
         obs = self.screen(obs)  # an implausible measurement is a dropout
         F = self._mf.update_from(obs)
         self.signals = self._mf.signals()
-        if not self._mf.ready:
+        if None in F:
             return None  # start-up: hold u0 until every window is full
-        if obs.control_instant:
-            self._a = np.array(F, dtype=float)
+        if obs.control_instant:  # the Python floats themselves for the moves on floats
+            self._a = F if self._plain_moves else np.array(F, dtype=float)
         if self._a is None:
             return None  # ready between two control instants: wait for the next one
         if self.update == "play":
@@ -413,7 +413,7 @@ class MFPC(ModelFreeController):
         if self.update == "hold" and not obs.control_instant:
             return None
         if self._plain_moves:  # order-1 loops on set-points, fixed gains: the law on Python floats
-            return self._first_order_moves(obs, F if obs.control_instant else self._a.tolist(), self._gain_list, None)
+            return self._first_order_moves(obs, self._a, self._gain_list, None)
         sp, slope = self._setpoints(obs)
         e = obs.y[self._y_idx] - sp
         if not np.all(np.isfinite(e)):
