@@ -97,6 +97,14 @@ class ConstantInput(Controller):
         return RowsController(controllers)
 
 
+def _columns(indices: list[int]):
+    """``indices`` as the cheapest index of the same columns: a slice for a run of consecutive
+    ones (basic indexing, a few times faster than a fancy index on small arrays), else an array."""
+    if indices == list(range(indices[0], indices[0] + len(indices))):
+        return slice(indices[0], indices[0] + len(indices))
+    return np.array(indices, dtype=np.intp)
+
+
 @dataclass(frozen=True)
 class PILoop:
     """One PI loop: ``output`` is driven by ``input``.
@@ -157,8 +165,8 @@ class PI(Controller):
 
     def _reset(self, setup: ControlSetup) -> None:
         self._pairs = loop_indices(setup.model, [(lp.output, lp.input) for lp in self.loops])
-        self._y_take = [i for i, _ in self._pairs]
-        self._u_take = [j for _, j in self._pairs]
+        self._y_take = _columns([i for i, _ in self._pairs])
+        self._u_take = _columns([j for _, j in self._pairs])
         self._kp = np.array([[lp.kp for lp in self.loops]], dtype=float)
         self._ti = np.array([[lp.ti for lp in self.loops]], dtype=float)
         self._previous = np.zeros_like(self._kp)  # e_{k-1} per run and loop
