@@ -519,6 +519,7 @@ def saturate(u: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     >>> saturate(np.array([-1.0, 0.5, 2.0]), np.zeros(3), np.ones(3))
     array([0. , 0.5, 1. ])
     """
-    # np.maximum(a, b) returns a on a tie (and a NaN a): the bounds first, as np.clip's ties give them
-    return np.minimum(upper, np.maximum(lower, u))
+    # on a tie (0.0 and -0.0) np.maximum/np.minimum return their second argument, as np.clip
+    # returns the bound: the bounds second (tests/engine/test_simulate.py checks the signed zeros)
+    return np.minimum(np.maximum(u, lower), upper)
 

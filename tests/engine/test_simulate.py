@@ -197,3 +197,43 @@ def test_rk4_engine_agrees_with_cvodes_engine():
     a = mc.simulate(plants.cstr(), pi(), sc_rk4)
     b = mc.simulate(plants.cstr(), pi(), sc_cv)
     np.testing.assert_allclose(a.x, b.x, atol=1e-7)
+
+
+def test_saturate_is_np_clip_bit_for_bit_with_ties_signed_zeros_and_nan():
+    from mfpc_casadi.engine.run import saturate
+
+    rng = np.random.default_rng(3)
+    lo, hi = np.array([0.0, -1.0, -np.inf]), np.array([1.0, 0.0, np.inf])
+    cases = [rng.uniform(-2, 2, 3) for _ in range(200)]
+    cases += [np.array([0.0, 0.0, 5.0]), np.array([-0.0, -0.0, -0.0]), np.array([1.0, -1.0, np.nan])]
+    for u in cases:
+        got, want = saturate(u, lo, hi), np.clip(u, lo, hi)
+        assert np.array_equal(got, want, equal_nan=True)
+        assert np.array_equal(np.signbit(got), np.signbit(want))  # a tie gives the bound, as np.clip
+    for n in (1, 4, 8, 33):  # numpy's vectorized loops too
+        for u, lower, upper in ((np.full(n, -0.0), np.zeros(n), np.ones(n)), (np.zeros(n), -np.ones(n), np.full(n, -0.0))):
+            assert np.array_equal(np.signbit(saturate(u, lower, upper)), np.signbit(np.clip(u, lower, upper)))
+
+
+def test_buffered_step_is_the_plain_casadi_call_bit_for_bit():
+    from mfpc_casadi.engine.run import BufferedStep
+
+    tanks = plants.two_tanks()
+    f = tanks.stepper(0.1, "rk4", 10)
+    step = BufferedStep(f, 2, 1, len(tanks.param_names))
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        x, u, p = rng.uniform(0, 8, 2), rng.uniform(0, 2, 1), tanks.param_vector() * rng.uniform(0.5, 1.5)
+        assert np.array_equal(step(x, u, p), np.asarray(f(x, u, p)).reshape(-1))
+    out = step(np.array([3.0, 3.0]), np.array([0.9]), tanks.param_vector())
+    again = step(np.array([1.0, 1.0]), np.array([0.1]), tanks.param_vector())
+    assert not np.array_equal(out, again)  # each call returns its own array, not the buffer
+
+
+def test_only_finite_float_vectors_of_the_right_size_skip_the_command_checks():
+    from mfpc_casadi.engine.run import usable_command
+
+    assert usable_command(np.array([0.5, 1e308]), 2)
+    for bad in (np.array([0.5, np.inf]), np.array([np.nan, 0.0]), np.array([1, 2]), np.array([[0.5, 1.0]]),
+                np.array([0.5]), [0.5, 1.0], np.array([0.5, 1.0], dtype=np.float32)):
+        assert not usable_command(bad, 2)
