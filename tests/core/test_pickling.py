@@ -22,6 +22,7 @@ import pytest
 import mfpc_casadi as mc
 from mfpc_casadi import plants
 from mfpc_casadi.codegen import CompiledController, generate_c
+from mfpc_casadi.engine.kernels import compiled_stepper
 from mfpc_casadi.engine.simulate import control_setup
 from mfpc_casadi.reproduce import experiments
 from tests.codegen.test_model_free import needs_cc
@@ -104,8 +105,9 @@ def test_the_copy_gives_the_same_numbers_bit_for_bit():
         step_a, step_b = again.stepper(0.05, method), original.stepper(0.05, method)
         np.testing.assert_array_equal(np.asarray(step_a(xs[:, 0], us[:, 0], ps[:, 0])),
                                       np.asarray(step_b(xs[:, 0], us[:, 0], ps[:, 0])))
-    for jit in (False, True):  # mapped over runs, compiled where a C compiler works
-        batch_a, batch_b = again.stepper(0.05, batch=3, jit=jit), original.stepper(0.05, batch=3, jit=jit)
+    mapped = (lambda p: p.stepper(0.05, batch=3), lambda p: compiled_stepper(p, 0.05, "rk4", 10, 3))
+    for make in mapped:  # mapped over runs, compiled where a C compiler works
+        batch_a, batch_b = make(again), make(original)
         np.testing.assert_array_equal(np.asarray(batch_a(xs, us, ps)), np.asarray(batch_b(xs, us, ps)))
     np.testing.assert_array_equal(again.integrate(x, u, 0.3), original.integrate(x, u, 0.3))
     assert again.input_gain("w", "v", x, u) == original.input_gain("w", "v", x, u)
