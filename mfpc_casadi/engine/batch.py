@@ -358,13 +358,15 @@ def _loop(runs: list[Run], controllers: list[Controller], batch, log: _BatchLog,
           jit: bool | None) -> None:
     """The samples of a pass (``simulate._loop`` on every run): measure, control, integrate, check.
 
-    One function on purpose: the hot loop keeps the pass's arrays in local names (the rare paths,
-    failures, bound exits and integrator give-ups, are the helpers below)."""
+    One function on purpose: the hot loop keeps the pass's arrays in local names (splitting its rare
+    paths into helpers measured 7-25 % slower in ``benchmarks/bench_engine.py``, within the noise
+    of this machine but never faster, so it stays whole)."""
     run0 = runs[0]
     sc, plant = run0.scenario, run0.plant
     times, n = sc.times, sc.n_samples
     out_idx = np.array(plant.output_indices)
     per_period = sc.samples_per_period
+    u_lo, u_hi = run0.u_bounds
     true = sc.true_plant or plant
     B = len(runs)
     use_jit = _use_jit(true, run0, B, jit)
@@ -406,7 +408,13 @@ def _loop(runs: list[Run], controllers: list[Controller], batch, log: _BatchLog,
         obs = Observation(k=k, t=t, y=y_meas, u_applied=u_applied.copy(), setpoint=setpoints[k, rows],
                                control_instant=(k % per_period == 0))
         start = time.perf_counter()
-        command, moved, failures = _batch_step(batch, obs, active.size)
+        try:
+            command, moved = batch.step(obs)
+            failures = {pos: (controller_failure(batch, err, t), err) for pos, err in batch.failures.items()}
+        except Exception as err:  # noqa: BLE001 - every run's controller would have raised it
+            command = moved = None
+            failures = {pos: (controller_failure(batch, err, t), err) for pos in range(active.size)}
+        batch.failures = {}
         elapsed = time.perf_counter() - start
         raise_if_interrupted()
         failed = None
@@ -420,12 +428,21 @@ def _loop(runs: list[Run], controllers: list[Controller], batch, log: _BatchLog,
             if everyone or moved.any():
                 log.moved[k, rows if everyone else active[moved]] = True
                 log.cost[k] = elapsed / active.size
-                unusable = _unusable_commands(batch, command, moved, plant.input_names, t, failures)
-                if unusable is not None:
-                    failed = unusable if failed is None else failed | unusable
-                    moved, everyone = moved & ~unusable, False
-                u_requested, u_applied = _applied(command, None if everyone else moved, u_requested, u_applied,
-                                                  run0.u_bounds)
+                usable = np.isfinite(command).all(axis=1)
+                if not usable.all():
+                    unusable = moved & ~usable
+                    for pos in np.flatnonzero(unusable):
+                        _, why = command_vector(batch, command[pos], plant.input_names, t)
+                        failures[int(pos)] = (Outcome(failed_at=t, reason=why, end_time=t), SimulationError(why))
+                    if unusable.any():
+                        failed = unusable if failed is None else failed | unusable
+                        moved, everyone = moved & ~unusable, False
+                if everyone:
+                    u_requested = command
+                    u_applied = np.clip(command, u_lo, u_hi)
+                else:
+                    u_requested[moved] = command[moved]
+                    u_applied[moved] = np.clip(command[moved], u_lo, u_hi)
         log.u[k, rows], log.u_requested[k, rows] = u_applied, u_requested
         log.record_signals(k, active if failed is not None or isinstance(rows, np.ndarray) else rows,
                            batch.signals, batch.signal_rows, None if failed is None else ~failed)
@@ -445,15 +462,33 @@ def _loop(runs: list[Run], controllers: list[Controller], batch, log: _BatchLog,
         except RuntimeError:  # CVODES/IDAS gave up on a run: step them one by one to find which
             x_next, gave_up = _step_one_by_one(runs, active, x, u_applied + bias, params)
         raise_if_interrupted()
-        ended = _gave_up(runs, active, gave_up, k, times, x, (u_applied, u_requested, bias, params), ends) \
-            if gave_up else None
+        ended = None
+        if gave_up:
+            ended = np.zeros(active.size, dtype=bool)
+            for pos, err in gave_up.items():
+                b = int(active[pos])
+                ends.end(b, k, u_applied[pos], u_requested[pos],
+                         integration_failure(runs[b], t, float(times[k + 1]), err, x[pos],
+                                              u_applied[pos] + bias[pos], params[pos]), steps=k + 1)
+                ended[pos] = True
         inside = (x_next >= lo) & (x_next <= hi)  # NaN is outside
         if not inside.all():  # rare: a bound left (recorded) or a divergence (the run ends)
             outside = ~inside.all(axis=1)
             if ended is not None:
                 outside[ended] = False
-            diverged = _bound_exits(runs, active, np.flatnonzero(outside), k, times, x, x_next,
-                                    (u_applied, u_requested, bias, params), (lo, hi), first_exits, log, ends)
+            t_next = float(times[k + 1])
+            diverged = np.zeros(active.size, dtype=bool)
+            for pos in np.flatnonzero(outside):
+                b = int(active[pos])
+                start = (x[pos], u_applied[pos] + bias[pos], params[pos], t)
+                first_exits[b], why = check_state(runs[b], x_next[pos], t_next, first_exits.get(b), start)
+                if first_exits[b] is not None:  # recorded: from now on only a divergence needs a look
+                    lo[pos], hi[pos] = runs[b].plausible
+                if why is not None:
+                    log.x[k + 1, b] = x_next[pos]
+                    ends.end(b, k + 1, u_applied[pos], u_requested[pos],
+                             Outcome(diverged_at=t_next, reason=why, end_time=t_next))
+                    diverged[pos] = True
             if diverged.any():
                 ended = diverged if ended is None else ended | diverged
         x = x_next
@@ -463,79 +498,6 @@ def _loop(runs: list[Run], controllers: list[Controller], batch, log: _BatchLog,
                 return
     for pos, b in enumerate(active):
         ends.end(int(b), n, u_applied[pos], u_requested[pos], Outcome(end_time=float(times[n])))
-
-
-def _batch_step(batch, obs: Observation, n_active: int):
-    """The batch's ``(command, moved)`` and ``{row: (outcome, error)}`` of the runs whose controller
-    failed (all of them if the batch raised: every run's controller would have)."""
-    try:
-        command, moved = batch.step(obs)
-        failures = {pos: (controller_failure(batch, err, obs.t), err) for pos, err in batch.failures.items()}
-    except Exception as err:  # noqa: BLE001 - every run's controller would have raised it
-        command = moved = None
-        failures = {pos: (controller_failure(batch, err, obs.t), err) for pos in range(n_active)}
-    batch.failures = {}
-    return command, moved, failures
-
-
-def _unusable_commands(batch, command: np.ndarray, moved: np.ndarray, inputs, t: float, failures: dict):
-    """The rows whose command moved but is not finite (a failure each, added to ``failures``, as
-    the per-run engine words it), or None when every command is usable."""
-    usable = np.isfinite(command).all(axis=1)
-    if usable.all():
-        return None
-    unusable = moved & ~usable
-    for pos in np.flatnonzero(unusable):
-        _, why = command_vector(batch, command[pos], inputs, t)
-        failures[int(pos)] = (Outcome(failed_at=t, reason=why, end_time=t), SimulationError(why))
-    return unusable if unusable.any() else None
-
-
-def _bound_exits(runs, active, rows, k: int, times, x, x_next, inputs: tuple, watch: tuple, first_exits: dict,
-                 log: _BatchLog, ends: _Ends) -> np.ndarray:
-    """The runs (``rows``) whose next state left their watch range: each bound exit recorded (its
-    run then watched for divergence only, ``watch`` updated in place), each divergence ended.
-    Returns the rows that diverged."""
-    u_applied, u_requested, bias, params = inputs
-    lo, hi = watch
-    t, t_next = float(times[k]), float(times[k + 1])
-    diverged = np.zeros(active.size, dtype=bool)
-    for pos in rows:
-        b = int(active[pos])
-        start = (x[pos], u_applied[pos] + bias[pos], params[pos], t)
-        first_exits[b], why = check_state(runs[b], x_next[pos], t_next, first_exits.get(b), start)
-        if first_exits[b] is not None:  # recorded: from now on only a divergence needs a look
-            lo[pos], hi[pos] = runs[b].plausible
-        if why is not None:
-            log.x[k + 1, b] = x_next[pos]
-            ends.end(b, k + 1, u_applied[pos], u_requested[pos],
-                     Outcome(diverged_at=t_next, reason=why, end_time=t_next))
-            diverged[pos] = True
-    return diverged
-
-
-def _applied(command: np.ndarray, moved, u_requested: np.ndarray, u_applied: np.ndarray, u_bounds: tuple):
-    """The requested and applied inputs after the moves: every run's (``moved`` None) or the rows of
-    ``moved`` only, the applied ones clipped to the input bounds."""
-    u_lo, u_hi = u_bounds
-    if moved is None:
-        return command, np.clip(command, u_lo, u_hi)
-    u_requested[moved] = command[moved]
-    u_applied[moved] = np.clip(command[moved], u_lo, u_hi)
-    return u_requested, u_applied
-
-
-def _gave_up(runs, active, gave_up: dict, k: int, times, x, inputs: tuple, ends: _Ends) -> np.ndarray:
-    """End the runs the integrator gave up on (``{row: error}``); returns them as a row mask."""
-    u_applied, u_requested, bias, params = inputs
-    ended = np.zeros(active.size, dtype=bool)
-    for pos, err in gave_up.items():
-        b = int(active[pos])
-        ends.end(b, k, u_applied[pos], u_requested[pos],
-                 integration_failure(runs[b], float(times[k]), float(times[k + 1]), err, x[pos],
-                                     u_applied[pos] + bias[pos], params[pos]), steps=k + 1)
-        ended[pos] = True
-    return ended
 
 
 def _step_one_by_one(runs, active, x, u, params) -> tuple[np.ndarray, dict]:
