@@ -21,6 +21,18 @@ from typing import Mapping, Sequence
 import numpy as np
 
 
+
+def short_repr(value) -> str:
+    """``repr(value)`` cut to 60 characters: a bad value as an error message quotes it.
+
+    Examples
+    --------
+    >>> len(short_repr([0.5] * 40)), short_repr([0.5] * 40)[-3:]
+    (60, '...')
+    """
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
 def check_alpha(alpha, owner: str = "", error: type[ValueError] = ValueError) -> float:
     """``alpha`` of an ultra-local model as a float: finite and non-zero (its sign is the loop's).
 

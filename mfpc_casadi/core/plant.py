@@ -17,6 +17,8 @@ from typing import Callable, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from mfpc_casadi.core.checks import short_repr
+
 ArrayLike = "Mapping[str, float] | Sequence[float] | np.ndarray"
 
 
@@ -78,11 +80,6 @@ def _is_real(value) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
 
 
-def _short(value) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
 def _fmt_bounds(b: "Bounds") -> str:
     return f"[{b.lower:g}, {b.upper:g}]"
 
@@ -92,11 +89,11 @@ def _bounds(var: str, pair) -> "Bounds":
     try:
         lower, upper = pair
     except (TypeError, ValueError):
-        raise PlantError(f"bounds of {var!r} must be a (lower, upper) pair, got {_short(pair)}") from None
+        raise PlantError(f"bounds of {var!r} must be a (lower, upper) pair, got {short_repr(pair)}") from None
     for side, v in (("lower", lower), ("upper", upper)):
         if not _is_real(v) or math.isnan(v):
             raise PlantError(
-                f"{side} bound of {var!r} must be a number (-inf/inf when unbounded), got {_short(v)}"
+                f"{side} bound of {var!r} must be a number (-inf/inf when unbounded), got {short_repr(v)}"
             )
     if lower > upper:
         raise PlantError(f"bounds of {var!r}: lower bound {lower} exceeds upper bound {upper}")
@@ -105,12 +102,12 @@ def _bounds(var: str, pair) -> "Bounds":
 
 def _check_step_length(dt) -> None:
     if not (_is_real(dt) and dt > 0 and math.isfinite(dt)):
-        raise PlantError(f"step length must be positive and finite, got {_short(dt)}")
+        raise PlantError(f"step length must be positive and finite, got {short_repr(dt)}")
 
 
 def _check_substeps(substeps) -> int:
     if not isinstance(substeps, numbers.Integral) or isinstance(substeps, (bool, np.bool_)):
-        raise PlantError(f"substeps must be a positive integer, got {_short(substeps)}")
+        raise PlantError(f"substeps must be a positive integer, got {short_repr(substeps)}")
     if substeps < 1:
         raise PlantError(f"substeps must be at least 1 (a positive integer), got {substeps!r}")
     return int(substeps)
@@ -253,7 +250,7 @@ class Plant:
             raise PlantError(f"names used twice across states, inputs and params: {sorted(clash)}")
         for k, v in params.items():
             if not _is_real(v):
-                raise PlantError(f"parameter {k!r} must be a real number, got {_short(v)} ({type(v).__name__})")
+                raise PlantError(f"parameter {k!r} must be a real number, got {short_repr(v)} ({type(v).__name__})")
         self.params = {k: float(v) for k, v in params.items()}
         for k, v in self.params.items():
             if not math.isfinite(v):
@@ -267,7 +264,7 @@ class Plant:
         self.description = description
         if not callable(ode):
             raise PlantError(
-                f"plant {self.name!r}: ode must be callable as ode(x, u, p), got a {type(ode).__name__} {_short(ode)}"
+                f"plant {self.name!r}: ode must be callable as ode(x, u, p), got a {type(ode).__name__} {short_repr(ode)}"
             )
         self._ode = ode
         self.bounds: dict[str, Bounds] = {}
@@ -351,7 +348,7 @@ class Plant:
         except TypeError:
             raise PlantError(
                 f"plant {self.name!r}: the ODE returned "
-                f"{'None' if rhs is None else f'a {type(rhs).__name__} {_short(rhs)}'}; "
+                f"{'None' if rhs is None else f'a {type(rhs).__name__} {short_repr(rhs)}'}; "
                 "return {state: expression} or a sequence in state order"
             ) from None
         if len(rhs) != n:
@@ -363,7 +360,7 @@ class Plant:
         if isinstance(e, np.ndarray) and e.ndim == 0 and e.dtype.kind in "iuf":
             e = e.item()
         if not isinstance(e, (ca.SX, ca.DM)) and not _is_real(e):
-            kind = "None" if e is None else f"a {type(e).__name__} {_short(e)}"
+            kind = "None" if e is None else f"a {type(e).__name__} {short_repr(e)}"
             raise PlantError(f"{what} is {kind}, not a CasADi expression or a number")
         e = ca.SX(e)
         if e.shape != (1, 1):
@@ -391,7 +388,7 @@ class Plant:
                     for k in range(f.n_instructions())
                 )
             if has_nan:
-                raise PlantError(f"{what} contains NaN ({_short(e)}); {_MATH_HINT}")
+                raise PlantError(f"{what} contains NaN ({short_repr(e)}); {_MATH_HINT}")
 
     def with_params(self, **changes: float) -> "Plant":
         """A copy of this plant with some nominal parameter values changed.
@@ -522,7 +519,7 @@ class Plant:
         substeps = _check_substeps(substeps)
         if batch is not None:
             if isinstance(batch, (bool, np.bool_)) or not isinstance(batch, numbers.Integral) or batch < 1:
-                raise PlantError(f"batch must be a positive integer (the number of runs), got {_short(batch)}")
+                raise PlantError(f"batch must be a positive integer (the number of runs), got {short_repr(batch)}")
             key = (float(dt), method, substeps, int(batch))
             if key not in self._steppers:
                 self._steppers[key] = self.stepper(dt, method, substeps).map(int(batch))
@@ -730,7 +727,7 @@ class Plant:
         import control
 
         if not (_is_real(drift_tol) and drift_tol > 0):
-            raise PlantError(f"drift_tol must be a positive number, got {_short(drift_tol)}")
+            raise PlantError(f"drift_tol must be a positive number, got {short_repr(drift_tol)}")
         A, B = self.jacobians(x, u, p)
         self._check_finite_jacobians(A, B)
         if not allow_drift:
@@ -860,7 +857,7 @@ class Plant:
         out = {}
         for k, v in values.items():
             if not _is_real(v) or not math.isfinite(v):
-                raise PlantError(f"{label} value {k!r} = {_short(v)} is not a finite number")
+                raise PlantError(f"{label} value {k!r} = {short_repr(v)} is not a finite number")
             b = self.bounds.get(k, Bounds())
             if not b.lower <= v <= b.upper:
                 raise PlantError(

@@ -21,17 +21,11 @@ import numpy as np
 
 from mfpc_casadi.controllers.base import Controller, ControlSetup
 from mfpc_casadi.core import signals as sig
+from mfpc_casadi.core.checks import short_repr
 from mfpc_casadi.core.limits import magnitude_limits, plausible_range
 from mfpc_casadi.core.plant import MAX_RK4_SUBSTEPS, Plant, describe_integrator_error, rk4_substeps
 from mfpc_casadi.core.scenario import InputBias, ParameterStep, Scenario, ScenarioError
 from mfpc_casadi.engine.result import Outcome, Result
-
-
-def _short(value) -> str:
-    """``repr(value)``, cut to 60 characters (a controller's unusable output, in a message)."""
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
 
 #: What ``simulate`` does when the controller raises or returns an unusable input.
 ON_ERROR = ("raise", "record")
@@ -380,24 +374,24 @@ def _unusable(controller: Controller, command, inputs: Sequence[str]) -> str:
     """Why a command that is not an array of numbers cannot be applied (off the fast path)."""
     expected = f"step() must return an array of the {len(inputs)} inputs {list(inputs)} (in that order), or None to hold"
     if isinstance(command, Mapping):
-        return f"{controller.name} returned a dict {_short(command)}; {expected}"
+        return f"{controller.name} returned a dict {short_repr(command)}; {expected}"
     if isinstance(command, (str, bytes)):
-        return f"{controller.name} returned {_short(command)} ({type(command).__name__}); {expected}"
-    return f"{controller.name} returned {_short(command)}, not numbers; {expected}"
+        return f"{controller.name} returned {short_repr(command)} ({type(command).__name__}); {expected}"
+    return f"{controller.name} returned {short_repr(command)}, not numbers; {expected}"
 
 
 def signal_problem(controller: Controller, values) -> str:
     """Why the controller's ``signals`` cannot be logged (each must be one number), or ""."""
     if not isinstance(values, Mapping):
-        return f"{controller.name}.signals is {_short(values)}; it must be a dict of signal name -> number"
+        return f"{controller.name}.signals is {short_repr(values)}; it must be a dict of signal name -> number"
     for name, value in values.items():
         if isinstance(value, (str, bytes)) or np.ndim(value) != 0:
-            return (f"{controller.name} logged signal {name!r} = {_short(value)}; a signal is one number per "
+            return (f"{controller.name} logged signal {name!r} = {short_repr(value)}; a signal is one number per "
                     "sample (log the components of a vector as separate signals, e.g. 'name[0]')")
         try:
             float(value)
         except (TypeError, ValueError):
-            return f"{controller.name} logged signal {name!r} = {_short(value)}, not a number"
+            return f"{controller.name} logged signal {name!r} = {short_repr(value)}, not a number"
     return ""
 
 

@@ -63,6 +63,7 @@ from typing import Callable, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from mfpc_casadi.core.checks import short_repr
 from mfpc_casadi.core.interrupts import interrupt_guard
 from mfpc_casadi.core.plant import Plant, PlantError
 from mfpc_casadi.learning.cache import CacheKeyError, entry_lock, fit_key, jsonable_floats, load_entry, store_entry
@@ -242,13 +243,8 @@ class GreyBoxFit(FitReport):
 def _datasets(data) -> tuple[Dataset, ...]:
     items = (data,) if isinstance(data, Dataset) else tuple(data) if isinstance(data, Sequence) else None
     if not items or not all(isinstance(d, Dataset) for d in items):
-        raise FitError(f"data must be a Dataset or a non-empty sequence of Datasets, got {_short(data)}")
+        raise FitError(f"data must be a Dataset or a non-empty sequence of Datasets, got {short_repr(data)}")
     return items
-
-
-def _short(value) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _check_inputs(plant: Plant, data: Dataset) -> np.ndarray:
@@ -266,10 +262,10 @@ def _measurement_function(plant: Plant, measurement: Callable | None, outputs: t
         exprs = [plant.x[y] for y in outputs]
     else:
         if not callable(measurement):
-            raise FitError(f"measurement must be callable as measurement(x, p), got {_short(measurement)}")
+            raise FitError(f"measurement must be callable as measurement(x, p), got {short_repr(measurement)}")
         got = measurement(plant.x, plant.p)
         if not isinstance(got, Mapping):
-            raise FitError(f"measurement(x, p) must return {{output: expression}}, got {_short(got)}")
+            raise FitError(f"measurement(x, p) must return {{output: expression}}, got {short_repr(got)}")
         extra, missing = [k for k in got if k not in outputs], [y for y in outputs if y not in got]
         if extra or missing:
             raise FitError(
@@ -281,7 +277,7 @@ def _measurement_function(plant: Plant, measurement: Callable | None, outputs: t
         for y in outputs:
             e = ca.SX(got[y]) if isinstance(got[y], (ca.SX, ca.DM, numbers.Real)) else None
             if e is None or e.shape != (1, 1):
-                raise FitError(f"measurement output {y!r} must be a scalar CasADi SX expression, got {_short(got[y])}")
+                raise FitError(f"measurement output {y!r} must be a scalar CasADi SX expression, got {short_repr(got[y])}")
             exprs.append(e)
     return ca.Function("measurement", [plant.x_sym, plant.p_sym], [ca.vertcat(*exprs)], ["x", "p"], ["y"])
 
@@ -305,7 +301,7 @@ def _checked_data(plant: Plant, datasets: tuple[Dataset, ...], measurement,
 def _checked_params(plant: Plant, params) -> tuple[str, ...]:
     names = (params,) if isinstance(params, str) else tuple(params) if isinstance(params, Sequence) else None
     if names is None:
-        raise FitError(f"params must be a sequence of parameter names, got {_short(params)}")
+        raise FitError(f"params must be a sequence of parameter names, got {short_repr(params)}")
     if not names:
         raise FitError(f"params is empty: name the parameters to fit, among {list(plant.param_names)} "
                        "(use estimate_initial_state to fit the initial state only)")
@@ -331,7 +327,7 @@ def _checked_bounds(plant: Plant, params: tuple[str, ...], bounds) -> tuple[np.n
             lo[i], hi[i] = (float(v) for v in bounds[name])
         except (TypeError, ValueError):
             raise FitError(f"bounds of {name!r} must be a (lower, upper) pair of numbers, got "
-                           f"{_short(bounds[name])}") from None
+                           f"{short_repr(bounds[name])}") from None
         if math.isnan(lo[i]) or math.isnan(hi[i]) or lo[i] > hi[i]:
             raise FitError(f"bounds of {name!r} must satisfy lower <= upper (no NaN), got {bounds[name]}")
         v = plant.params[name]
@@ -351,9 +347,9 @@ def _checked_weights(plant: Plant, params, regularization, prior) -> tuple[np.nd
     elif isinstance(regularization, numbers.Real) and not isinstance(regularization, bool):
         lam = np.full(len(params), float(regularization))
     else:
-        raise FitError(f"regularization must be a number >= 0 or {{param: weight}}, got {_short(regularization)}")
+        raise FitError(f"regularization must be a number >= 0 or {{param: weight}}, got {short_repr(regularization)}")
     if not np.all(np.isfinite(lam)) or np.any(lam < 0):
-        raise FitError(f"regularization weights must be finite and >= 0, got {_short(regularization)}")
+        raise FitError(f"regularization weights must be finite and >= 0, got {short_repr(regularization)}")
     prior = dict(prior or {})
     stray = [k for k in prior if k not in params]
     if stray:
@@ -366,7 +362,7 @@ def _checked_weights(plant: Plant, params, regularization, prior) -> tuple[np.nd
 
 def _checked_int(name: str, value, low: int) -> int:
     if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < low:
-        raise FitError(f"{name} must be an integer >= {low}, got {_short(value)}")
+        raise FitError(f"{name} must be an integer >= {low}, got {short_repr(value)}")
     return int(value)
 
 
@@ -376,7 +372,7 @@ def _free_states(plant: Plant, fit_x0) -> np.ndarray:
         return np.full(len(plant.state_names), bool(fit_x0))
     names = (fit_x0,) if isinstance(fit_x0, str) else tuple(fit_x0) if isinstance(fit_x0, Sequence) else None
     if names is None:
-        raise FitError(f"fit_x0 must be True, False or a sequence of state names, got {_short(fit_x0)}")
+        raise FitError(f"fit_x0 must be True, False or a sequence of state names, got {short_repr(fit_x0)}")
     unknown = [n for n in names if n not in plant.state_names]
     if unknown:
         raise FitError(f"fit_x0 names {unknown}, which are not states of plant {plant.name!r}: "
@@ -456,7 +452,7 @@ def free_run(plant: Plant, data: Dataset, x0: Mapping[str, float] | Sequence[flo
     """
     substeps = _checked_int("substeps", substeps, 1)
     if not isinstance(data, Dataset):
-        raise FitError(f"data must be a Dataset, got {_short(data)}")
+        raise FitError(f"data must be a Dataset, got {short_repr(data)}")
     outputs, (u,) = _checked_data(plant, (data,), measurement, min_samples=1)
     h = _measurement_function(plant, measurement, outputs)
     p = plant.param_vector()
@@ -534,7 +530,7 @@ def _x0_guesses(plant: Plant, datasets, inputs, x0, measurement) -> tuple[np.nda
         given = list(x0)
     else:
         raise FitError(f"x0 must be a mapping state -> value, or one mapping per dataset ({len(datasets)}), "
-                       f"got {_short(x0)}")
+                       f"got {short_repr(x0)}")
     out = []
     for d, u, g in zip(datasets, inputs, given):
         base = _default_x0(plant, d, u[0], measurement)
@@ -908,7 +904,7 @@ def _rmse(problem: _Problem, plant: Plant, x0s) -> dict[str, float]:
 # ---------------------------------------------------------------------------------------------- public API
 def _problem(plant, data, params, *, x0, fit_x0, bounds, measurement, regularization, prior, substeps) -> _Problem:
     if not isinstance(plant, Plant):
-        raise FitError(f"plant must be a Plant, got {_short(plant)}")
+        raise FitError(f"plant must be a Plant, got {short_repr(plant)}")
     datasets = _datasets(data)
     substeps = _checked_int("substeps", substeps, 1)
     outputs, inputs = _checked_data(plant, datasets, measurement)
@@ -928,7 +924,7 @@ def _checked_validation(problem: _Problem, validation, measurement) -> Dataset |
     if validation is None:
         return None
     if not isinstance(validation, Dataset):
-        raise FitError(f"validation must be a Dataset, got {_short(validation)}")
+        raise FitError(f"validation must be a Dataset, got {short_repr(validation)}")
     _checked_data(problem.plant, (validation,), measurement, min_samples=2)
     if validation.output_names != problem.outputs:
         raise FitError(f"validation outputs {list(validation.output_names)} differ from the fitting data's "
@@ -1034,7 +1030,7 @@ class GreyBoxModel:
 
     def __post_init__(self):
         if not isinstance(self.plant, Plant):
-            raise FitError(f"plant must be a Plant, got {_short(self.plant)}")
+            raise FitError(f"plant must be a Plant, got {short_repr(self.plant)}")
         names = _checked_params(self.plant, self.params)
         object.__setattr__(self, "params", names)
         _checked_bounds(self.plant, names, self.bounds)
@@ -1162,7 +1158,7 @@ def estimate_initial_state(plant: Plant, data: Dataset, *, measurement: Callable
     """
     started = time.perf_counter()
     if not isinstance(data, Dataset):
-        raise FitError(f"data must be a Dataset, got {_short(data)}")
+        raise FitError(f"data must be a Dataset, got {short_repr(data)}")
     problem = _problem(plant, data, (), x0=x0, fit_x0=True, bounds=None, measurement=measurement,
                        regularization=0.0, prior=None, substeps=substeps)
     sol = _solve(problem, None, 1, solver_options)
@@ -1198,7 +1194,7 @@ def validate_model(plant: Plant, data: Dataset, *, warmup: int = 50, measurement
     """
     warmup = _checked_int("warmup", warmup, 2)
     if not isinstance(data, Dataset) or len(data) <= warmup:
-        raise FitError(f"validate_model needs a Dataset longer than warmup = {warmup} samples, got {_short(data)}")
+        raise FitError(f"validate_model needs a Dataset longer than warmup = {warmup} samples, got {short_repr(data)}")
     x0 = estimate_initial_state(plant, data.window(0, warmup), measurement=measurement, substeps=substeps)
     y = free_run(plant, data, x0, measurement=measurement, substeps=substeps)
     err = y - data.y
