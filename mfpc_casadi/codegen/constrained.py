@@ -116,7 +116,7 @@ class ConstrainedTables:
     @property
     def n_rows(self) -> int:
         """Rows of the constraint matrix (rate rows, then the two sets of terminal rows)."""
-        return int(self.qp._A.shape[0])
+        return int(self.qp.constraint_matrix.shape[0])
 
 
 def constrained_tables(controller, setup: ControlSetup, precision: str) -> tuple:
@@ -163,7 +163,7 @@ def constrained_tables(controller, setup: ControlSetup, precision: str) -> tuple
             margins = "infinite"
         else:
             margins = "knapsack"
-        L = np.linalg.cholesky(qp._H)
+        L = np.linalg.cholesky(qp.hessian)
         jinv = np.linalg.inv(L).T  # L^-T, upper triangular
         jinv = np.triu(jinv)
         out.append(ConstrainedTables(loop=k, input_index=j, move=move, margins=margins, jinv=jinv))
@@ -214,8 +214,8 @@ def _loop_constants(t: ConstrainedTables, R: str) -> tuple[list, tuple]:
            _carray(f"CJ{k}", t.jinv, R), _carray(f"CROWS{k}", qp._A, R),
            _carray(f"CG{k}", qp._G, R), _carray(f"CE{k}", maps.E, R),
            _carray(f"CV{k}", maps.V if no == 2 else [0.0], R), _carray(f"CTP{k}", maps.T[:, n:], R),
-           _carray(f"CC{k}", t.move._c, R), _carray(f"CD{k}", t.move._d, R),
-           _carray(f"CSTEP{k}", t.move._steps, R)]
+           _carray(f"CC{k}", t.move.e0_coefficients, R), _carray(f"CD{k}", t.move.v0_coefficients, R),
+           _carray(f"CSTEP{k}", t.move.steps, R)]
     arrays, knapsack = _reach_tables(t, maps.T[:, :n])
     out += [_carray(f"{name}{k}", values, R) for name, values in arrays.items()]
     return out, knapsack
@@ -230,14 +230,14 @@ def _loop_design(t: ConstrainedTables, R: str, knapsack: tuple) -> list:
     out = [f"static {R} QJ{k}[{nv * nv}], QR{k}[{nv * nv}], QV{k}[{9 * nv}], QU{k}[{2 * (nv + 2)}], "
            f"QS{k}[{m}], QL{k}[{2 * nr}], PL{k}[{4 * n + 2}];",
            f"static int QI{k}[{2 * (nv + 2) + 2 * m}];"]
-    c1c2 = float(np.trace(qp._H) * np.trace(t.jinv))
+    c1c2 = float(np.trace(qp.hessian) * np.trace(t.jinv))
     out.append(f"static qp_work QW{k} = {{{nv}, {nr}, CJ{k}, CROWS{k}, {_num(c1c2)}, QJ{k}, QR{k}, "
                + ", ".join(f"QV{k} + {i * nv}" for i in range(9))
                + f", QU{k}, QU{k} + {nv + 2}, QI{k}, QI{k} + {nv + 2}, QS{k}, QI{k} + {2 * (nv + 2)}, "
                f"QI{k} + {2 * (nv + 2) + m}, QL{k}, QL{k} + {nr}}};")
     uniform_ramp = n * c.rate_limit * d.piece_time if d.uniform else c.rate_limit * H
     scalars = [no, _MARGINS[t.margins], int(c.rate_limited)]
-    reals = [d.alpha, H, c.lower, c.upper, float(t.move._steps[0]),
+    reals = [d.alpha, H, c.lower, c.upper, float(t.move.steps[0]),
              uniform_ramp, al, d.terminal_penalty, d.terminal_penalty * slack_weight(d), h_min,
              2.0 * d.r, 2.0 * d.q * H, 2.0 * d.q * H**2, H**no, al * H ** (no - 1), al * H**no, al * h_min, H**2,
              *knapsack]

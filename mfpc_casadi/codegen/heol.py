@@ -152,17 +152,17 @@ def nominal_table(controller, setup: ControlSetup, duration) -> tuple[NominalTab
     rows = []
     for k in range(n + 1):
         try:
-            ystar, ustar, alpha = clone._nominal(k, float(times[k]), sp[k])
+            ystar, ustar, alpha = clone.nominal(k, float(times[k]), sp[k])
         except ValueError as err:  # FlatnessError, TrajectoryError, ControllerError
             raise CodegenError(f"HEOL: the nominal trajectory fails at t = {times[k]:g}: {err}") from err
-        rows.append((sp[k, out_idx] if clone._online else np.zeros(0), np.array(ystar, dtype=float),
+        rows.append((sp[k, out_idx] if clone.online_reference else np.zeros(0), np.array(ystar, dtype=float),
                      np.array(ustar, dtype=float), np.array(alpha, dtype=float)))
     starts = _run_length(rows)
     as_rows = lambda j: tuple(tuple(float(v) for v in rows[k][j]) for k in starts)  # noqa: E731
     table = NominalTable(
         row_start=tuple(starts), ystar=as_rows(1), ustar=as_rows(2), alpha=as_rows(3),
-        setpoints=as_rows(0) if clone._online else None, n_samples=n,
-        setpoint_digest=setpoint_digest(setup, out_idx, n) if clone._online else None)
+        setpoints=as_rows(0) if clone.online_reference else None, n_samples=n,
+        setpoint_digest=setpoint_digest(setup, out_idx, n) if clone.online_reference else None)
     return table, clone
 
 

@@ -167,8 +167,8 @@ class HEOL(Controller):
         else:
             self._transition = {o: float(d) for o, d in self.transition.items()}
         self._guess = self.guess or {**dict(zip(model.state_names, setup.x0)), **dict(zip(model.input_names, setup.u0))}
-        self._online = self.references is None
-        self._refs = None if self._online else dict(self.references)
+        self.online_reference = self.references is None
+        self._refs = None if self.online_reference else dict(self.references)
         self._last_sp = None
         self._cache_k0, self._cache_len = 0, 0
         self._du = np.zeros(len(flat.outputs))
@@ -219,9 +219,20 @@ class HEOL(Controller):
             self._cache_len = 0  # the nominal trajectory changes from now on
 
     # ------------------------------------------------------------------ the loop
-    def _nominal(self, k: int, t: float, setpoint: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``y*``, ``u*`` and ``alpha`` at sample ``k`` (references built online from the set-points)."""
-        if self._online:
+    def nominal(self, k: int, t: float, setpoint: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``y*``, ``u*`` and ``alpha`` at sample ``k`` (after ``reset``; the references are built online
+        from the set-points when none were given: ``online_reference``). Calls must come in sample order.
+
+        Parameters
+        ----------
+        k : int
+            Sample index.
+        t : float
+            Its time.
+        setpoint : numpy.ndarray
+            The scenario's set-points at ``t`` (all outputs).
+        """
+        if self.online_reference:
             self._track_setpoints(t, setpoint)
         i = k - self._cache_k0
         if not 0 <= i < self._cache_len:
@@ -232,7 +243,7 @@ class HEOL(Controller):
     def step(self, obs: Observation) -> np.ndarray | None:
         obs = self.screen(obs)  # an implausible measurement is a dropout
         k = obs.k
-        ystar, ustar, alpha = self._nominal(k, obs.t, obs.setpoint)
+        ystar, ustar, alpha = self.nominal(k, obs.t, obs.setpoint)
         u_star_loops = ustar[self._in_idx]
         dy = obs.y[self._out_idx] - ystar
         if self._ustar_prev is None:  # k = 0: the input held before the run, relative to u*(0)
@@ -359,7 +370,7 @@ class BatchHEOL(BatchController):
         for g in present:
             row = int(np.flatnonzero(self._group == g)[0])
             try:
-                values[g] = self._trackers[g]._nominal(obs.k, obs.t, obs.setpoint[row])
+                values[g] = self._trackers[g].nominal(obs.k, obs.t, obs.setpoint[row])
             except Exception as err:  # noqa: BLE001 - each run of the group would raise it
                 for b in np.flatnonzero(self._group == g):
                     self.failures.setdefault(int(b), err)

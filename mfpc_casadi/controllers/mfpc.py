@@ -210,6 +210,16 @@ class ConstrainedMove:
     control_period : float
         The first piece of the plan (what is applied before the next move); the others grow
         geometrically to fill the horizon (:func:`~mfpc_casadi.model_free.constrained.graded_pieces`).
+
+    Attributes
+    ----------
+    qp : ConstrainedUltraLocalQP
+        The loop's QP, built once.
+    steps : numpy.ndarray
+        The largest move into each piece (``rate_limit`` times the piece's length).
+    e0_coefficients, v0_coefficients : numpy.ndarray
+        The unconstrained plan's input at the pieces' starts is
+        ``u_k = (e0 c_k + v0 d_k - a) / alpha``: ``c`` and ``d`` (``d = 0`` for order 1).
     """
 
     def __init__(self, loop: MFPCLoop, lower: float, upper: float, control_period: float):
@@ -224,16 +234,16 @@ class ConstrainedMove:
             raise ControllerError(f"MFPC loop {loop.output}<-{loop.input}: {err}") from err
         self.constraints = constraints
         n = self.qp.n_pieces
-        self._steps = loop.rate_limit * np.asarray(design.piece_times)  # the move into each piece
+        self.steps = loop.rate_limit * np.asarray(design.piece_times)  # the move into each piece
         # the unconstrained plan's input at the pieces' starts is linear in (e0, v0, a):
         # u_k = (e0 c_k + v0 d_k - a) / alpha (order 1: c_k = s'(t_k), d_k = 0), computed once
         times = np.asarray(design.piece_starts)
         if loop.order == 1:
             ds = decay_shape(abs(loop.alpha) * math.sqrt(loop.q / loop.r), loop.horizon)[1]
-            self._c, self._d = ds(times), np.zeros(n)
+            self.e0_coefficients, self.v0_coefficients = ds(times), np.zeros(n)
         else:
             p, v = optimal.pd_decay_shapes(optimal.pd_decay_rate(loop.alpha, loop.q, loop.r), loop.horizon)
-            self._c, self._d = p(times)[2], v(times)[2]
+            self.e0_coefficients, self.v0_coefficients = p(times)[2], v(times)[2]
         self.active = False
         self.failed = False  # the last QP solve failed (the clipped unconstrained move was applied)
 
@@ -257,10 +267,10 @@ class ConstrainedMove:
             The unconstrained first move (:func:`~mfpc_casadi.controllers.model_free.ip_law`).
         """
         c = self.constraints
-        u = (e0 * self._c + v0 * self._d - a) / self.loop.alpha
+        u = (e0 * self.e0_coefficients + v0 * self.v0_coefficients - a) / self.loop.alpha
         inside = c.lower <= u.min() and u.max() <= c.upper
         if inside and math.isfinite(self.loop.rate_limit):
-            inside = bool(np.all(np.abs(np.diff(u, prepend=u_prev)) <= self._steps))
+            inside = bool(np.all(np.abs(np.diff(u, prepend=u_prev)) <= self.steps))
         self.active = not inside
         self.failed = False
         if inside:  # the unconstrained optimum respects the bounds: it is the constrained one
@@ -269,7 +279,7 @@ class ConstrainedMove:
         self.failed = not (plan.success and math.isfinite(plan.u0))
         if self.failed:  # the QP failed (logged as a fallback): the unconstrained move clipped into
             # u_0's feasible interval, the bounds and the rate limit's step from u_prev (as in the QP)
-            step = self._steps[0]
+            step = self.steps[0]
             lo = min(max(c.lower, u_prev - step), c.upper)
             hi = max(min(c.upper, u_prev + step), c.lower)
             return float(min(max(u_free, lo), hi))

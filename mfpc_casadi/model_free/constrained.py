@@ -859,6 +859,16 @@ class ConstrainedUltraLocalQP:
         with silenced_stdout(True):  # the first call allocates the solver's memory (and prints)
             self._plan([0.0, 0.0, 0.0, 0.0, 1.0, 1.0, math.inf])
 
+    @property
+    def hessian(self) -> np.ndarray:
+        """The QP's Hessian over ``(pieces, slacks)`` (what the generated C factorizes)."""
+        return self._H
+
+    @property
+    def constraint_matrix(self) -> np.ndarray:
+        """The QP's constraint matrix ``A`` (its rows: the rate limits, then the terminal conditions)."""
+        return self._A
+
     def _constraint_matrix(self, maps: _Condensed) -> np.ndarray:
         """Rate rows ``u_k - u_(k-1)`` (k >= 1), then the soft terminal rows ``T u + s``, ``T u - s``."""
         d, n, no = self.design, self.n_pieces, self.design.order
