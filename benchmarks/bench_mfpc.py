@@ -10,7 +10,9 @@ Run: ``python benchmarks/bench_mfpc.py``. Prints medians in microseconds, measur
 - ``IPOPT``: :func:`mfpc_casadi.optimal_control.collocation.solve_ultra_local_ocp` of the same problem, the first
   call (transcription + solve) and the median of cached solves; the ratios use the cached solve.
 
-Target: <= 20 us per loop update in pure Python/numpy.
+Target: <= 20 us per loop update (estimator + closed form) in pure Python/numpy. The controller's
+whole update at a control instant (``MFPC.step``) has its own target, <= 10 us per loop, measured
+inside a run by ``bench_engine.py``.
 """
 
 from __future__ import annotations

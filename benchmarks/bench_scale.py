@@ -22,7 +22,9 @@ Run: ``python benchmarks/bench_scale.py [--runs 1000] [--subset 20] [--nmpc-runs
 The runs: the ``two_tanks-mfpc`` experiment's controller (``TANKS_MFPC_LOOPS``) on
 ``plants.two_tanks_scenario()`` (400 s, 4,000 samples, noise 0.1, nabla = 0.2), seeds 0, 1, ...
 Targets: 1,000 runs in under 5 s, >= 50x faster per run than ``simulate_many``; NMPC on 2
-workers >= 1.6x faster than sequential; under 5 kB per stored run.
+workers >= 1.6x faster than sequential; under 5 kB per stored run. The 50x was set against the
+0.2 per-run engine; the per-run engine of 0.3 is about 5x faster (``bench_engine.py``), so the
+ratio printed is smaller while the batch itself runs at 0.2's speed.
 """
 
 from __future__ import annotations
