@@ -14,7 +14,10 @@ figure is a lower bound of a complete implementation):
   twice, one matrix product per window): the fastest a numpy implementation over rows can be;
 - ``CasADi Function``: the same common path as one SX function (window as a shift register),
   called through its zero-copy buffers at one row, and mapped over ``B`` rows, evaluated by
-  CasADi's virtual machine and JIT-compiled (``cc -O2``).
+  CasADi's virtual machine and JIT-compiled (``cc -O2``);
+- ``CasADi ring``: the samples written into numpy ring buffers (one write per row), the estimate
+  one SX function of the buffers and of the weights rotated to the newest sample's position (no
+  copies), the whole map JIT-compiled (one C loop over the rows).
 
 The controller level: :meth:`MFPC.step` at a control instant against the batch controller's
 ``step`` with one row.
@@ -115,6 +118,41 @@ def casadi_rows(function: ca.Function, rows: int):
     return update
 
 
+def casadi_ring(n: int, n_rows: int):
+    """The estimate as an SX function of ring buffers and rotated weights, mapped over ``n_rows`` rows
+    and JIT-compiled as a whole (the VM for one row): an update ``(y, u) -> F``."""
+    w, L = estimator_weights(n, TS), n + 1
+    y_rot, u_rot = np.zeros((L, L)), np.zeros((n, n))  # row p: the weights when the newest sample is at p
+    for p in range(L):
+        y_rot[p, (p + 1 + np.arange(L)) % L] = w.y_weights
+    for p in range(n):
+        u_rot[p, (p + 1 + np.arange(n)) % n] = w.u_weights
+    Y, U, wy, wu, alpha = ca.SX.sym("Y", L), ca.SX.sym("U", n), ca.SX.sym("wy", L), ca.SX.sym("wu", n), ca.SX.sym("a")
+    function = ca.Function("ring_estimate", [Y, U, wy, wu, alpha], [ca.dot(Y, wy) + alpha * ca.dot(U, wu)])
+    if n_rows > 1:
+        mapped = function.map("rows", "serial", n_rows, [2, 3], [])  # the weights are shared by the rows
+        function = ca.Function("ring_estimate_rows", mapped.mx_in(), mapped.call(mapped.mx_in()),
+                               {"jit": True, "compiler": "shell",
+                                "jit_options": {"flags": ["-O2", "-ffp-contract=off"], "verbose": False}})
+    ins = [np.zeros((n_rows, L)), np.zeros((n_rows, n)), np.zeros(L), np.zeros(n), np.full(n_rows, ALPHA)]
+    out = np.zeros(n_rows)
+    buf, call = function.buffer()
+    for i, a in enumerate(ins):
+        buf.set_arg(i, memoryview(a))
+    buf.set_res(0, memoryview(out))
+    position = [L - 1, n - 1]
+
+    def update(y, u):
+        position[1] = pu = (position[1] + 1) % n
+        position[0] = py = (position[0] + 1) % L
+        ins[1][:, pu], ins[0][:, py] = u, y
+        ins[2][:], ins[3][:] = y_rot[py], u_rot[pu]
+        call()
+        return out
+    update.buffer = buf
+    return update
+
+
 def estimator_rows(n_rows: int, window: float, reps: int) -> dict:
     """Median microseconds per update of every design, at ``n_rows`` rows; checks they agree."""
     n = int(round(window / TS))
@@ -137,6 +175,8 @@ def estimator_rows(n_rows: int, window: float, reps: int) -> dict:
                "CasADi Function (VM)": lambda: vm(y, u)}
     if jit is not None:
         designs["CasADi Function (JIT)"] = lambda: jit(y, u)
+    ring = casadi_ring(n, n_rows)
+    designs["CasADi ring (JIT)" if n_rows > 1 else "CasADi ring (VM)"] = lambda: ring(y, u)
     results = {}
     for name, update in designs.items():
         for _ in range(n + 2):  # fill the windows
@@ -186,16 +226,18 @@ def main() -> None:
     one = estimator_rows(1, args.window, 20000)
     many = estimator_rows(args.rows, args.window, 200)
     print(f"{'estimator update (us)':32s} {'1 row':>10s} {f'{args.rows} rows':>12s}")
+    one["CasADi ring (JIT)"] = one.pop("CasADi ring (VM)")  # one row: the VM's buffer call
+    one["CasADi Function (JIT)"] = one["CasADi Function (VM)"]
     for name in many:
-        print(f"{name:32s} {one.get(name, float('nan')):10.2f} {many[name]:12.1f}")
+        print(f"{name:32s} {one[name]:10.2f} {many[name]:12.1f}")
     step, row = mfpc_steps(20000)
     print(f"\n{'MFPC at a control instant (us)':32s} {'1 row':>10s}")
     print(f"{'MFPC.step (float law)':32s} {step:10.2f}")
     print(f"{'batch step with one row':32s} {row:10.2f}")
     batch_ref = many["rows law (shipped)"]
     print("\none implementation for both engines (estimator alone; the MFPC update adds the move and the glue):")
-    for name in ("rows law (numpy, minimal)", "CasADi Function (VM)", "CasADi Function (JIT)"):
-        single = one.get(name, one["CasADi Function (VM)"])  # the JIT's one-row call is the VM's buffer call
+    for name in ("rows law (numpy, minimal)", "CasADi Function (VM)", "CasADi Function (JIT)", "CasADi ring (JIT)"):
+        single = one[name]
         print(f"  {name:30s} one row {single:6.2f} us ({single / one['float law']:4.1f}x the float law); "
               f"{args.rows} rows {many[name]:8.1f} us ({many[name] / batch_ref:4.1f}x the shipped rows law)")
 
