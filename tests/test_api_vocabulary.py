@@ -112,6 +112,9 @@ def test_the_glossary_names_are_used():
 KWARGS_CHECKS = {
     "NMPC": lambda: mc.NMPC(no_such_setting=1),
     "LinearMPC": lambda: mc.LinearMPC(plants.cstr_operating_point(), no_such_setting=1),
+    "IntelligentP": lambda: mc.IntelligentP([mc.IPLoop("h2", "u", alpha=5.0, gain=0.2, window=3.0)], no_such_setting=1),
+    "MFPC": lambda: mc.MFPC([mc.MFPCLoop("h2", "u", alpha=5.0, horizon=5.0, window=3.0)], no_such_setting=1),
+    "HEOL": lambda: mc.HEOL(mc.FlatSystem(plants.two_tanks(), ["h2"]), no_such_setting=1),
     "plants.two_tanks": lambda: plants.two_tanks(no_such_setting=1),
     "plants.van_der_pol": lambda: plants.van_der_pol(no_such_setting=1),
     "plants.cascaded_tanks_model": lambda: plants.cascaded_tanks_model(no_such_setting=1),

@@ -5,10 +5,10 @@
 
 from mfpc_casadi.controllers.base import BatchError, Controller, ControllerError, ControlSetup, Observation
 from mfpc_casadi.controllers.control_period import ControlPeriod
-from mfpc_casadi.controllers.heol import HEOL
-from mfpc_casadi.controllers.ip import IntelligentP, IPLoop
+from mfpc_casadi.controllers.heol import HEOL, HEOLSettings
+from mfpc_casadi.controllers.ip import IntelligentP, IPLoop, IPSettings
 from mfpc_casadi.controllers.linear_mpc import LinearMPC, LinearMPCError, LinearMPCSettings
-from mfpc_casadi.controllers.mfpc import MFPC, MFPCLoop
+from mfpc_casadi.controllers.mfpc import MFPC, MFPCLoop, MFPCSettings
 from mfpc_casadi.controllers.model_free import LoopEstimators, UltraLocalLoop
 from mfpc_casadi.controllers.mpc_common import DisturbanceModel, InfeasibleTargetWarning, MPCError
 from mfpc_casadi.controllers.mpc_settings import MPCSettings
@@ -18,7 +18,8 @@ from mfpc_casadi.controllers.pi import PI, ConstantInput, PILoop
 from mfpc_casadi.controllers.rti import CompilationWarning
 
 __all__ = ["ControlSetup", "Controller", "ControllerError", "Observation", "PI", "ConstantInput", "PILoop",
-           "IntelligentP", "IPLoop", "MFPC", "MFPCLoop", "UltraLocalLoop", "LoopEstimators", "HEOL", "ControlPeriod",
+           "IntelligentP", "IPLoop", "IPSettings", "MFPC", "MFPCLoop", "MFPCSettings", "UltraLocalLoop",
+           "LoopEstimators", "HEOL", "HEOLSettings", "ControlPeriod",
            "MPCSettings", "MPCError", "DisturbanceModel", "LinearMPC", "LinearMPCSettings", "LinearMPCError",
            "NMPC", "NMPCSettings", "NMPCError", "MultiStageOCP", "MultiStageSolution", "ScenarioTree",
            "scenario_tree", "CompilationWarning", "InfeasibleTargetWarning", "BatchError"]

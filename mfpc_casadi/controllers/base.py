@@ -24,11 +24,13 @@ override).
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass, replace
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from mfpc_casadi.core.glossary import RETIRED
 from mfpc_casadi.core.limits import plausible_range, screen_measurements
 from mfpc_casadi.core.plant import Plant
 
@@ -404,3 +406,84 @@ def loop_indices(model: Plant, pairs: Mapping[str, str] | Sequence[tuple[str, st
     if len(set(inputs)) != len(inputs):
         raise ControllerError(f"each input may close one loop only; pairs: {items}")
     return out
+
+
+# ------------------------------------------------------------------------------ construction
+def settings_from(cls: type, settings, fields: Mapping, owner: str):
+    """``settings`` (default ``cls()``) with ``fields`` replaced: how every controller family
+    with a settings class is built (``Controller(..., settings=None, **fields)``).
+
+    A wrong ``settings`` type and an unknown field raise ``cls._error`` naming them (an unknown
+    field with the valid ones, and the new name of a renamed one).
+
+    Parameters
+    ----------
+    cls : type
+        The family's settings class: a frozen dataclass with the class attributes ``_error``
+        (the ``ValueError`` subclass raised for a bad setting), ``_example`` (a keyword for the
+        messages, e.g. ``"n_horizon=10"``) and ``_renamed`` (``{old name: its new name and why}``;
+        the glossary's retired names, :data:`~mfpc_casadi.core.glossary.RETIRED`, are named too).
+    settings : object or None
+        An instance of ``cls`` to start from (None: ``cls()``).
+    fields : mapping
+        Fields to replace (the controller's keyword arguments).
+    owner : str
+        The controller's name, for the messages.
+
+    Examples
+    --------
+    >>> from mfpc_casadi.controllers.mfpc import MFPCSettings
+    >>> settings_from(MFPCSettings, None, {"update": "play"}, "MFPC").update
+    'play'
+    >>> settings_from(MFPCSettings, None, {"updte": "play"}, "MFPC")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    mfpc_casadi.controllers.base.ControllerError: unknown MFPC setting(s) ['updte']; valid settings: update, ...
+    """
+    error = cls._error
+    if settings is None:
+        settings = cls()
+    elif not isinstance(settings, cls):
+        raise error(f"{owner} settings must be a {cls.__name__}, got {type(settings).__name__} {settings!r} "
+                    f"(give the other settings by keyword, e.g. {owner}({cls._example}))")
+    valid = [f.name for f in dataclasses.fields(cls)]
+    unknown = [k for k in fields if k not in valid]
+    if unknown:
+        hints = []
+        for k in unknown:
+            if k in cls._renamed:
+                hints.append(f"{k} -> {cls._renamed[k]}")
+            elif k in RETIRED and RETIRED[k] in valid:
+                hints.append(f"{k} -> {RETIRED[k]}")
+        renamed = f" (renamed: {'; '.join(hints)})" if hints else ""
+        raise error(f"unknown {owner} setting(s) {unknown}{renamed}; valid settings: {', '.join(valid)}")
+    return dataclasses.replace(settings, **fields) if fields else settings
+
+
+def changed_settings(settings) -> str:
+    """The fields of a settings dataclass that differ from their defaults, as ``name=value``
+    keywords (a controller's ``repr``: the keywords that build it).
+
+    Parameters
+    ----------
+    settings : dataclass instance
+        Frozen settings whose every field has a default.
+
+    Examples
+    --------
+    >>> from mfpc_casadi.controllers.mfpc import MFPCSettings
+    >>> changed_settings(MFPCSettings(update="play", check_stability=False))
+    "update='play', check_stability=False"
+    """
+    default = type(settings)()
+    changed = [f.name for f in dataclasses.fields(settings)
+               if not _same_setting(getattr(settings, f.name), getattr(default, f.name))]
+    return ", ".join(f"{name}={getattr(settings, name)!r}" for name in changed)
+
+
+def _same_setting(a, b) -> bool:
+    """Whether two setting values are equal (an array compares element-wise: equal in all)."""
+    try:
+        return bool(np.all(a == b)) if np.shape(a) == np.shape(b) else False
+    except (TypeError, ValueError):  # values numpy cannot compare
+        return a is b

@@ -23,12 +23,14 @@ from __future__ import annotations
 
 import copy
 import math
-from typing import Mapping
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from mfpc_casadi.controllers.base import (BatchController, Controller, ControllerError, ControlSetup,
-                                          Observation)
+                                          Observation, changed_settings, settings_from)
 from mfpc_casadi.controllers.model_free import (STARTUP_POLICIES, BatchLoopEstimators, LoopEstimators, UltraLocalLoop,
                                                 ip_law, same_across_runs)
 from mfpc_casadi.core import signals
@@ -48,6 +50,95 @@ def _per_output(what: str, value, outputs) -> dict[str, float]:
     return dict(zip(outputs, per_name(f"HEOL {what}", value, outputs, error=ControllerError).tolist()))
 
 
+@dataclass(frozen=True)
+class HEOLSettings:
+    """The settings of a :class:`HEOL` controller (its flat system apart).
+
+    A number or a mapping ``{flat output: value}`` (or a sequence in the flat outputs' order)
+    sets each loop's ``gain``, ``window``, ``transition`` and constant ``alpha``. What depends on
+    the flat outputs (one value per output, positive gains and transitions, the smoothness
+    against the relative degrees, one reference per output) is checked when the controller is
+    built; the rest here, with the errors the controller raises.
+
+    Attributes
+    ----------
+    gain : float or mapping
+        ``K > 0`` per loop (1 / time unit). Default: 1.
+    window : float or mapping
+        Estimator window ``T`` per loop, a whole multiple (>= 2) of the sample time. Default: 1.
+    references : mapping or None
+        ``{output: Reference}`` for every flat output
+        (:class:`~mfpc_casadi.flatness.trajectories.Reference`, e.g.
+        :func:`~mfpc_casadi.flatness.trajectories.setpoint_reference`; a number is a constant), each at least
+        as smooth as the output's relative degree. Default: None: built online from the scenario's
+        set-points, a Bézier transition of ``transition`` starting at each step change
+        (piecewise-constant set-points).
+    transition : float, mapping or None
+        Length of those transitions (time unit). Default: None (20 control periods).
+    smoothness : int or None
+        ``s`` of those transitions. Default: None (the largest relative degree, so that ``u*``
+        starts and ends at rest).
+    alpha : {"reference", "initial"}, float or mapping
+        ``"reference"``: ``alpha(t)`` along the reference (from the flat system, including its
+        user override); ``"initial"``: that value at the start, held; numbers: constants.
+        Default: ``"reference"``.
+    startup : {"steady", "wait"}
+        Estimator start-up (see :class:`~mfpc_casadi.controllers.model_free.UltraLocalLoop`);
+        without an estimate the controller applies ``u*``. Default: ``"steady"``.
+    update : {"play", "hold"}
+        Between control instants: ``"play"`` applies ``u*(t) + du`` with ``du`` held from the last
+        control instant (the nominal input keeps moving); ``"hold"`` holds the input ``u``.
+        Default: ``"play"``.
+    guess : mapping or None
+        Starting point of the flat maps' Newton solves. Default: None (the run's initial state
+        and input).
+
+    Examples
+    --------
+    >>> HEOLSettings(gain=0.1, window=2.0).update
+    'play'
+    >>> HEOLSettings(update="deviation")
+    Traceback (most recent call last):
+    ...
+    mfpc_casadi.controllers.base.ControllerError: HEOL: unknown update 'deviation'; use one of ('play', 'hold')
+    """
+
+    #: The error raised for a bad setting (:func:`~mfpc_casadi.controllers.base.settings_from`).
+    _error: ClassVar[type[ValueError]] = ControllerError
+    #: A keyword the messages of :func:`~mfpc_casadi.controllers.base.settings_from` show.
+    _example: ClassVar[str] = "gain=0.1"
+    #: Names these settings had before, and what they are now.
+    _renamed: ClassVar[Mapping[str, str]] = {"hold": "update ('deviation' -> 'play', 'input' -> 'hold')"}
+
+    gain: float | Mapping[str, float] = 1.0
+    window: float | Mapping[str, float] = 1.0
+    references: Mapping | None = None
+    transition: float | Mapping[str, float] | None = None
+    smoothness: int | None = None
+    alpha: str | float | Mapping[str, float] = "reference"
+    startup: str = "steady"
+    update: str = "play"
+    guess: Mapping[str, float] | None = None
+
+    def __post_init__(self):
+        if self.startup not in STARTUP_POLICIES:
+            raise ControllerError(f"HEOL: unknown startup {self.startup!r}; use one of {STARTUP_POLICIES}")
+        if self.update not in HEOL_UPDATES:
+            raise ControllerError(f"HEOL: unknown update {self.update!r}; use one of {HEOL_UPDATES}")
+        if isinstance(self.alpha, str) and self.alpha not in ("reference", "initial"):
+            raise ControllerError(f"unknown alpha mode {self.alpha!r}; use 'reference', 'initial' or numbers")
+        if self.references is not None:
+            if not isinstance(self.references, Mapping):
+                raise ControllerError(f"HEOL references must be a mapping {{output: Reference}} or None, "
+                                      f"got {type(self.references).__name__} {self.references!r}")
+            for output, ref in self.references.items():  # the error HEOL raised for it before
+                as_reference(ref, f"HEOL reference of {output!r}", ControllerError)
+            object.__setattr__(self, "references", dict(self.references))
+        if self.guess is not None and not isinstance(self.guess, Mapping):
+            raise ControllerError(f"HEOL guess must be a mapping {{state or input: value}} or None, got "
+                                  f"{type(self.guess).__name__} {self.guess!r}")
+
+
 class HEOL(Controller):
     """HEOL controller: flat feedforward ``u*`` plus an iP per homeostat loop.
 
@@ -56,33 +147,20 @@ class HEOL(Controller):
     flat : FlatSystem
         Flat outputs of the controller's model; each flat output must be a measured output and
         is paired with ``flat.inputs``.
-    gain : float or mapping
-        ``K > 0`` per loop (1 / time unit).
-    window : float or mapping
-        Estimator window ``T`` per loop, a whole multiple (>= 2) of the sample time.
-    references : mapping, optional
-        ``{output: Reference}`` for every flat output
-        (:class:`~mfpc_casadi.flatness.trajectories.Reference`, e.g.
-        :func:`~mfpc_casadi.flatness.trajectories.setpoint_reference`; a number is a constant), each at least
-        as smooth as the output's relative degree. Default: built online from the scenario's
-        set-points, a Bézier transition of ``transition`` starting at each step change
-        (piecewise-constant set-points).
-    transition : float or mapping, optional
-        Length of those transitions (time unit); default 20 control periods.
-    smoothness : int, optional
-        ``s`` of those transitions; default the largest relative degree (so ``u*`` starts and
-        ends at rest).
-    alpha : {"reference", "initial"} or float or mapping
-        ``"reference"``: ``alpha(t)`` along the reference (from the flat system, including its
-        user override); ``"initial"``: that value at the start, held; numbers: constants.
-    startup : {"steady", "wait"}
-        Estimator start-up (see :class:`~mfpc_casadi.controllers.model_free.UltraLocalLoop`);
-        without an estimate the controller applies ``u*``.
-    update : {"play", "hold"}
-        Between control instants: ``"play"`` applies ``u*(t) + du`` with ``du`` held from the last
-        control instant (the nominal input keeps moving); ``"hold"`` holds the input ``u``.
-    guess : mapping, optional
-        Starting point of the flat maps' Newton solves; default the run's initial state and input.
+    settings : HEOLSettings, optional
+        Gains, windows, references or their transitions, ``alpha``, start-up, update and the
+        Newton solves' guess; default ``HEOLSettings()``.
+    **fields
+        Fields of :class:`HEOLSettings` replacing those of ``settings``, e.g.
+        ``HEOL(flat, gain=0.1, window=2.0)``; an unknown one is an error naming the valid ones.
+
+    Attributes
+    ----------
+    settings : HEOLSettings
+        The settings in use. Per flat output: ``gains``, ``windows`` and ``transition`` (None:
+        20 control periods) as ``{output: float}``; ``references`` as ``{output: Reference}``
+        (None: built online); ``smoothness`` resolved; ``alpha_mode`` (``"reference"``,
+        ``"initial"`` or ``"constant"``); ``startup``, ``update`` and ``guess``.
 
     Examples
     --------
@@ -91,37 +169,36 @@ class HEOL(Controller):
     >>> flat = mc.FlatSystem(plants.two_tanks(), ["h2"], alpha={"h2": 1.0})
     >>> heol = mc.HEOL(flat, gain=0.1, window=2.0, transition=50.0)
     >>> res = mc.simulate(plants.two_tanks(), heol, plants.two_tanks_scenario(duration=20.0))
+    >>> heol.settings == mc.controllers.HEOLSettings(gain=0.1, window=2.0, transition=50.0)
+    True
     """
 
     name = "HEOL"
     knowledge = "model: flat maps (u*) and homeostat alpha"
 
-    def __init__(self, flat: FlatSystem, gain=1.0, window=1.0, references: Mapping | None = None,
-                 transition=None, smoothness: int | None = None, alpha="reference", startup: str = "steady",
-                 update: str = "play", guess: Mapping[str, float] | None = None):
+    def __init__(self, flat: FlatSystem, settings: HEOLSettings | None = None, **fields):
         super().__init__()
+        self.settings: HEOLSettings = settings_from(HEOLSettings, settings, fields, "HEOL")
+        s = self.settings
         if not isinstance(flat, FlatSystem):
             raise ControllerError(f"HEOL needs a FlatSystem, got {type(flat).__name__}")
         self.flat = flat
         outs = flat.outputs
-        self.gains = _per_output("gain", gain, outs)
+        self.gains = _per_output("gain", s.gain, outs)
         for o, k in self.gains.items():
             if not k > 0:
                 raise ControllerError(f"HEOL loop {o}: the gain K must be positive (the error obeys (d/dt + K) dy = 0), got {k}")
-        self.windows = _per_output("window", window, outs)
-        if startup not in STARTUP_POLICIES:
-            raise ControllerError(f"HEOL: unknown startup {startup!r}; use one of {STARTUP_POLICIES}")
-        if update not in HEOL_UPDATES:
-            raise ControllerError(f"HEOL: unknown update {update!r}; use one of {HEOL_UPDATES}")
-        self.startup, self.update = startup, update
-        self.references = None if references is None else self._checked_references(references)
-        self.transition = None if transition is None else _per_output("transition", transition, outs)
+        self.windows = _per_output("window", s.window, outs)
+        startup = s.startup
+        self.startup, self.update = startup, s.update
+        self.references = None if s.references is None else self._checked_references(s.references)
+        self.transition = None if s.transition is None else _per_output("transition", s.transition, outs)
         for o, d in (self.transition or {}).items():
             if not d > 0:
                 raise ControllerError(f"HEOL transition of {o!r} must be a positive duration, got {d}")
-        self.smoothness = self._checked_smoothness(smoothness)
-        self.alpha_mode, self._alpha_const = self._checked_alpha(alpha)
-        self.guess = dict(guess) if guess else None
+        self.smoothness = self._checked_smoothness(s.smoothness)
+        self.alpha_mode, self._alpha_const = self._checked_alpha(s.alpha)
+        self.guess = dict(s.guess) if s.guess else None
         # alpha = 1 in the estimators: they are fed alpha(t) du (see the module docstring).
         self.loops = LoopEstimators([UltraLocalLoop(o, u, 1.0, self.windows[o], startup) for o, u in zip(outs, flat.inputs)])
 
@@ -145,9 +222,7 @@ class HEOL(Controller):
 
     def _checked_alpha(self, alpha) -> tuple[str, np.ndarray | None]:
         """``(alpha_mode, constants)``: ``"reference"``/``"initial"`` (constants None) or ``"constant"``."""
-        if isinstance(alpha, str):
-            if alpha not in ("reference", "initial"):
-                raise ControllerError(f"unknown alpha mode {alpha!r}; use 'reference', 'initial' or numbers")
+        if isinstance(alpha, str):  # a mode, checked by HEOLSettings
             return alpha, None
         values = _per_output("alpha", alpha, self.flat.outputs)
         return "constant", np.array([check_alpha(a, f"HEOL loop {o}", ControllerError) for o, a in values.items()])
@@ -278,7 +353,8 @@ class HEOL(Controller):
             sig[name] = ustar[j]
 
     def __repr__(self) -> str:
-        return f"HEOL(outputs={list(self.flat.outputs)}, gain={self.gains}, window={self.windows}, alpha={self.alpha_mode!r})"
+        changed = changed_settings(self.settings)  # the keywords that build it
+        return f"HEOL(outputs={list(self.flat.outputs)}{', ' + changed if changed else ''})"
 
     def _nominal_settings(self):
         """What makes two runs' nominal trajectories the same, given the same set-points."""

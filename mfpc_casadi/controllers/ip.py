@@ -14,15 +14,99 @@ not wind up: ``F_est`` absorbs what the input could not do.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import ClassVar, Sequence
 
 import numpy as np
 
-from mfpc_casadi.controllers.base import ControllerError, ControlSetup, Observation
+from mfpc_casadi.controllers.base import (ControllerError, ControlSetup, Observation, changed_settings,
+                                          settings_from)
 from mfpc_casadi.controllers.model_free import (BatchModelFreeController, ModelFreeController, UltraLocalLoop,
                                                 ip_law)
-from mfpc_casadi.core.checks import positive
+from mfpc_casadi.core.checks import check_alpha, positive
+from mfpc_casadi.flatness.trajectories import as_reference
+
+#: The numpydoc entries of the settings iP and MFPC share (each settings class's docstring includes them).
+MODEL_FREE_FIELDS_DOC = """
+    references : mapping or None
+        ``{output: Reference}`` (:class:`~mfpc_casadi.flatness.trajectories.Reference`, e.g.
+        :func:`~mfpc_casadi.flatness.trajectories.setpoint_reference`; a number is a constant) for loops
+        tracking a smooth reference ``y*(t)``; the other loops track the scenario's set-point
+        (``dy*/dt = 0``). Each output must have a loop (checked when the controller is built).
+        Default: None (every loop on the scenario's set-point).
+    check_stability : bool
+        Warn (:class:`~mfpc_casadi.model_free.stability.UnstableLoopWarning`) at ``reset`` when a loop is
+        predicted unstable on its ultra-local model with the run's periods. Default: True.
+    alpha_true : mapping or None
+        ``{output: true high-frequency gain}`` for that check, where it is known (e.g. an
+        experiment on a known plant), each finite and non-zero. Default: None (the loop's own
+        ``alpha``: no gain error)."""
+
+
+def check_model_free_settings(settings, owner: str) -> None:
+    """Validate (and copy, so a later change of the caller's dict does not reach them) the
+    ``references``, ``check_stability`` and ``alpha_true`` of an iP's or an MFPC's settings.
+
+    Parameters
+    ----------
+    settings : IPSettings or MFPCSettings
+        The settings being built (frozen: the copies are set with ``object.__setattr__``).
+    owner : str
+        The controller's ``name`` (``"iP"``, ``"MFPC"``), in the messages.
+    """
+    refs = settings.references
+    if refs is not None:
+        if not isinstance(refs, Mapping):
+            raise ControllerError(f"{owner} references must be a mapping {{output: Reference}} or None, "
+                                  f"got {type(refs).__name__} {refs!r}")
+        for output, ref in refs.items():  # the error a controller built from them raised before
+            as_reference(ref, f"{owner} reference of {output!r}", ControllerError)
+        object.__setattr__(settings, "references", dict(refs))
+    if not isinstance(settings.check_stability, (bool, np.bool_)):
+        raise ControllerError(f"{owner} check_stability must be True or False, got {settings.check_stability!r}")
+    if settings.alpha_true is not None:
+        if not isinstance(settings.alpha_true, Mapping):
+            raise ControllerError(f"{owner} alpha_true must be a mapping {{output: true alpha}} or None, got "
+                                  f"{type(settings.alpha_true).__name__} {settings.alpha_true!r}")
+        for output, value in settings.alpha_true.items():
+            check_alpha(value, f"{owner} alpha_true of {output!r}", ControllerError)
+        object.__setattr__(settings, "alpha_true", dict(settings.alpha_true))
+
+
+@dataclass(frozen=True)
+class IPSettings:
+    __doc__ = """The controller-level settings of an :class:`IntelligentP` (each loop's are its :class:`IPLoop`).
+
+    Validated on construction with the errors the controller raises; that every ``references``
+    output has a loop is checked when the controller is built.
+
+    Attributes
+    ----------""" + MODEL_FREE_FIELDS_DOC + """
+
+    Examples
+    --------
+    >>> IPSettings(check_stability=False).references is None
+    True
+    >>> IPSettings(references={"h2": lambda t: 3.0})  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    mfpc_casadi.controllers.base.ControllerError: iP reference of 'h2' must be a Reference ...
+    """
+
+    #: The error raised for a bad setting (:func:`~mfpc_casadi.controllers.base.settings_from`).
+    _error: ClassVar[type[ValueError]] = ControllerError
+    #: A keyword the messages of :func:`~mfpc_casadi.controllers.base.settings_from` show.
+    _example: ClassVar[str] = "check_stability=False"
+    #: Names these settings had before, and what they are now.
+    _renamed: ClassVar[Mapping[str, str]] = {}
+
+    references: Mapping | None = None
+    check_stability: bool = True
+    alpha_true: Mapping[str, float] | None = None
+
+    def __post_init__(self):
+        check_model_free_settings(self, IntelligentP.name)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -79,18 +163,20 @@ class IntelligentP(ModelFreeController):
     Parameters
     ----------
     loops : sequence of IPLoop
-        One loop per output/input pair.
-    references : mapping, optional
-        ``{output: Reference}`` (:class:`~mfpc_casadi.flatness.trajectories.Reference`, e.g.
-        :func:`~mfpc_casadi.flatness.trajectories.setpoint_reference`; a number is a constant) for loops
-        tracking a smooth reference: ``y*`` and ``dy*/dt`` from ``derivatives(t, 1)``. Other
-        loops track the scenario's set-point with ``dy*/dt = 0`` (piecewise-constant set-points).
-    check_stability : bool
-        Warn (:class:`~mfpc_casadi.model_free.stability.UnstableLoopWarning`) at ``reset`` when a loop is
-        predicted unstable on its ultra-local model with the run's control period.
-    alpha_true : mapping, optional
-        ``{output: true high-frequency gain}`` for that check, where it is known (e.g. an
-        experiment on a known plant); default: the loop's own ``alpha`` (no gain error).
+        One loop per output/input pair (the per-loop settings).
+    settings : IPSettings, optional
+        The controller-level settings (``references``: ``y*`` and ``dy*/dt`` from
+        ``derivatives(t, 1)``; ``check_stability``; ``alpha_true``); default ``IPSettings()``.
+    **fields
+        Fields of :class:`IPSettings` replacing those of ``settings``, e.g.
+        ``IntelligentP(loops, check_stability=False)``; an unknown one is an error naming the
+        valid ones.
+
+    Attributes
+    ----------
+    settings : IPSettings
+        The settings in use; ``references``, ``check_stability`` and ``alpha_true`` are also
+        attributes of the controller (``references`` as ``{output: Reference}``).
 
     Notes
     -----
@@ -104,15 +190,22 @@ class IntelligentP(ModelFreeController):
     >>> res = mc.simulate(plants.two_tanks(), ip, plants.two_tanks_scenario(duration=20.0))
     >>> ramp = mc.flatness.setpoint_reference([(0.0, 3.0), (10.0, 3.5)], transition=20.0)
     >>> ip = mc.IntelligentP([mc.IPLoop("h2", "u", alpha=5.0, gain=0.2, window=3.0)], references={"h2": ramp})
+    >>> ip.settings == mc.controllers.IPSettings(references={"h2": ramp})
+    True
     """
 
     name = "iP"
     knowledge = "nothing (alpha, gain, estimator window)"
     loop_type = IPLoop
 
-    def __init__(self, loops: Sequence[IPLoop], references: Mapping | None = None,
-                 check_stability: bool = True, alpha_true: Mapping[str, float] | None = None):
-        super().__init__(loops, references, check_stability, alpha_true)
+    def __init__(self, loops: Sequence[IPLoop], settings: IPSettings | None = None, **fields):
+        self.settings: IPSettings = settings_from(IPSettings, settings, fields, "IntelligentP")
+        s = self.settings
+        super().__init__(loops, s.references, s.check_stability, s.alpha_true)
+
+    def __repr__(self) -> str:
+        changed = changed_settings(self.settings)  # the keywords that build it
+        return f"IntelligentP({list(self.loops)!r}{', ' + changed if changed else ''})"
 
     def _reset(self, setup: ControlSetup) -> None:
         self._reset_loops(setup)

@@ -34,13 +34,13 @@ from typing import ClassVar, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from mfpc_casadi.controllers.base import Controller, ControlSetup, Observation
+from mfpc_casadi.controllers.base import Controller, ControlSetup, Observation, settings_from
 from mfpc_casadi.controllers.mpc_common import (DisturbanceModel, Fallback, LeastSquaresTarget, ModelView, MPCError,
                                                 TargetMonitor, check_detectable, check_model_detectable, clear_solve,
                                                 controlled_indices, knowledge_of, model_view, noise_std,
                                                 record_estimates, record_solve, resolve_disturbance_model,
                                                 target_violation, tightened_bounds)
-from mfpc_casadi.controllers.mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
+from mfpc_casadi.controllers.mpc_settings import SHARED_FIELDS_DOC, MPCSettings
 from mfpc_casadi.core import signals
 from mfpc_casadi.core.checks import weight_matrix
 from mfpc_casadi.core.conic import QUIET_OPTIONS, silenced_stdout

@@ -53,11 +53,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import ClassVar, Mapping, Sequence
 
 import numpy as np
 
-from mfpc_casadi.controllers.base import ControllerError, ControlSetup, Observation
+from mfpc_casadi.controllers.base import (ControllerError, ControlSetup, Observation, changed_settings,
+                                          settings_from)
+from mfpc_casadi.controllers.ip import MODEL_FREE_FIELDS_DOC, check_model_free_settings
 from mfpc_casadi.controllers.model_free import (BatchModelFreeController, ModelFreeController, UltraLocalLoop,
                                                 ip_law, order_options, same_across_runs)
 from mfpc_casadi.core import signals
@@ -197,6 +199,67 @@ def loop_gains(loop: MFPCLoop, horizon: float) -> tuple[float, float]:
     return mfpc_gain(loop.alpha, horizon, loop.q, loop.r), 0.0
 
 
+@dataclass(frozen=True)
+class MFPCSettings:
+    __doc__ = """The controller-level settings of an :class:`MFPC` (each loop's are its :class:`MFPCLoop`).
+
+    Validated on construction with the errors the controller raises; what depends on the loops
+    (an order-2 loop and ``"play"``, a constrained loop's update and horizon, the
+    ``references``' outputs) is checked when the controller is built.
+
+    Attributes
+    ----------
+    update : {"hold", "play", "feedback"}
+        How the optimum is applied between control instants (module docstring). Default: ``"hold"``.
+    horizon_mode : {"receding", "shrinking"}
+        A fixed horizon per loop, or one shrinking towards ``final_time``. Default: ``"receding"``.
+    final_time : float, sequence of float or None
+        With ``horizon_mode="shrinking"`` (and only then): the final time(s) ``t_f`` (plant time
+        unit), finite; at ``t`` the horizon is ``t_f - t`` for the next ``t_f > t``, never below
+        the loop's ``horizon``. Kept as a sorted tuple of floats (``()`` for none). Default: None.""" \
+        + MODEL_FREE_FIELDS_DOC + """
+
+    Examples
+    --------
+    >>> MFPCSettings(horizon_mode="shrinking", final_time=[30.0, 15.0]).final_time
+    (15.0, 30.0)
+    >>> MFPCSettings(horizon_mode="shrinking")
+    Traceback (most recent call last):
+    ...
+    mfpc_casadi.controllers.base.ControllerError: horizon_mode='shrinking' needs final_time
+    """
+
+    #: The error raised for a bad setting (:func:`~mfpc_casadi.controllers.base.settings_from`).
+    _error: ClassVar[type[ValueError]] = ControllerError
+    #: A keyword the messages of :func:`~mfpc_casadi.controllers.base.settings_from` show.
+    _example: ClassVar[str] = "update='play'"
+    #: Names these settings had before, and what they are now.
+    _renamed: ClassVar[Mapping[str, str]] = {"final_times": "final_time"}
+
+    update: str = "hold"
+    horizon_mode: str = "receding"
+    final_time: float | Sequence[float] | None = None
+    references: Mapping | None = None
+    check_stability: bool = True
+    alpha_true: Mapping[str, float] | None = None
+
+    def __post_init__(self):
+        if self.update not in UPDATE_MODES:
+            raise ControllerError(f"MFPC: unknown update {self.update!r}; use one of {UPDATE_MODES}")
+        if self.horizon_mode not in HORIZON_MODES:
+            raise ControllerError(f"unknown horizon mode {self.horizon_mode!r}; use one of {HORIZON_MODES}")
+        final_time = self.final_time
+        finals = () if final_time is None else tuple(sorted(np.atleast_1d(np.asarray(final_time, dtype=float))))
+        if self.horizon_mode == "shrinking" and not finals:
+            raise ControllerError("horizon_mode='shrinking' needs final_time")
+        if self.horizon_mode == "receding" and finals:
+            raise ControllerError("final_time is only used with horizon_mode='shrinking'")
+        if not all(math.isfinite(t) for t in finals):
+            raise ControllerError(f"final_time must be finite, got {final_time}")
+        object.__setattr__(self, "final_time", finals)
+        check_model_free_settings(self, MFPC.name)
+
+
 class ConstrainedMove:
     """The constrained first move of one loop (module docstring): the closed-form optimum where it
     respects the bounds over the horizon, else the QP's.
@@ -292,26 +355,21 @@ class MFPC(ModelFreeController):
     Parameters
     ----------
     loops : sequence of MFPCLoop
-        One loop per output/input pair.
-    update : {"hold", "play", "feedback"}
-        How the optimum is applied between control instants (module docstring).
-    horizon_mode : {"receding", "shrinking"}
-        A fixed horizon per loop, or one shrinking towards ``final_time``.
-    final_time : float or sequence of float, optional
-        With ``horizon_mode="shrinking"``: the final time(s) ``t_f`` (plant time unit); at ``t`` the
-        horizon is ``t_f - t`` for the next ``t_f > t``, never below the loop's ``horizon``.
-    references : mapping, optional
-        ``{output: Reference}`` (:class:`~mfpc_casadi.flatness.trajectories.Reference`, e.g.
-        :func:`~mfpc_casadi.flatness.trajectories.setpoint_reference`; a number is a constant) for loops
-        tracking a smooth reference ``y*(t)`` (module docstring: the reference is extrapolated
-        linearly over the horizon, its slope fed forward). Other loops track the scenario's
-        set-point.
-    check_stability : bool
-        Warn (:class:`~mfpc_casadi.model_free.stability.UnstableLoopWarning`) at ``reset`` when a loop is
-        predicted unstable on its ultra-local model with the run's periods.
-    alpha_true : mapping, optional
-        ``{output: true high-frequency gain}`` for that check, where it is known (e.g. an
-        experiment on a known plant); default: the loop's own ``alpha`` (no gain error).
+        One loop per output/input pair (the per-loop settings).
+    settings : MFPCSettings, optional
+        The controller-level settings (``update``, ``horizon_mode``, ``final_time``,
+        ``references``: the reference extrapolated linearly over the horizon, its slope fed
+        forward; ``check_stability``, ``alpha_true``); default ``MFPCSettings()``.
+    **fields
+        Fields of :class:`MFPCSettings` replacing those of ``settings``, e.g.
+        ``MFPC(loops, update="play")``; an unknown one is an error naming the valid ones.
+
+    Attributes
+    ----------
+    settings : MFPCSettings
+        The settings in use; ``update``, ``horizon_mode``, ``final_times`` (the sorted
+        ``final_time``), ``references`` (``{output: Reference}``), ``check_stability`` and
+        ``alpha_true`` are also attributes of the controller.
 
     Notes
     -----
@@ -326,28 +384,20 @@ class MFPC(ModelFreeController):
     >>> from mfpc_casadi import plants
     >>> ctrl = mc.MFPC([mc.MFPCLoop("h2", "u", alpha=5.0, horizon=5.0, window=3.0, q=1e-4)])
     >>> res = mc.simulate(plants.two_tanks(), ctrl, plants.two_tanks_scenario(duration=20.0))
+    >>> mc.MFPC(ctrl.loops, update="play").settings.update
+    'play'
     """
 
     name = "MFPC"
     knowledge = "nothing (alpha, horizon, weights, estimator window)"
     loop_type = MFPCLoop
 
-    def __init__(self, loops: Sequence[MFPCLoop], update: str = "hold", horizon_mode: str = "receding",
-                 final_time: float | Sequence[float] | None = None, references: Mapping | None = None,
-                 check_stability: bool = True, alpha_true: Mapping[str, float] | None = None):
-        super().__init__(loops, references, check_stability, alpha_true)
-        if update not in UPDATE_MODES:
-            raise ControllerError(f"MFPC: unknown update {update!r}; use one of {UPDATE_MODES}")
-        if horizon_mode not in HORIZON_MODES:
-            raise ControllerError(f"unknown horizon mode {horizon_mode!r}; use one of {HORIZON_MODES}")
-        finals = () if final_time is None else tuple(sorted(np.atleast_1d(np.asarray(final_time, dtype=float))))
-        if horizon_mode == "shrinking" and not finals:
-            raise ControllerError("horizon_mode='shrinking' needs final_time")
-        if horizon_mode == "receding" and finals:
-            raise ControllerError("final_time is only used with horizon_mode='shrinking'")
-        if not all(math.isfinite(t) for t in finals):
-            raise ControllerError(f"final_time must be finite, got {final_time}")
-        self.update, self.horizon_mode, self.final_times = update, horizon_mode, finals
+    def __init__(self, loops: Sequence[MFPCLoop], settings: MFPCSettings | None = None, **fields):
+        self.settings: MFPCSettings = settings_from(MFPCSettings, settings, fields, "MFPC")
+        s = self.settings
+        super().__init__(loops, s.references, s.check_stability, s.alpha_true)
+        update, horizon_mode = s.update, s.horizon_mode
+        self.update, self.horizon_mode, self.final_times = update, horizon_mode, s.final_time
         for lp in self.loops:
             where = f"MFPC loop {lp.output}<-{lp.input}"
             if lp.order == 2 and update == "play":
@@ -357,7 +407,8 @@ class MFPC(ModelFreeController):
                                       f"(got update {update!r}, horizon_mode {horizon_mode!r})")
 
     def __repr__(self) -> str:
-        return f"MFPC({list(self.loops)}, update={self.update!r}, horizon_mode={self.horizon_mode!r})"
+        changed = changed_settings(self.settings)  # the keywords that build it
+        return f"MFPC({list(self.loops)!r}{', ' + changed if changed else ''})"
 
     def _stability_options(self, loop) -> dict:
         # with a shrinking horizon the shortest horizon (the largest gain) is checked

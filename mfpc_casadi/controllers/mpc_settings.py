@@ -4,7 +4,8 @@
 outputs, disturbance model, estimator noise, preview, bounds, solver options, the controller's
 own model and its initial state);
 :class:`~mfpc_casadi.NMPCSettings` and :class:`~mfpc_casadi.LinearMPCSettings` add their own.
-Both controllers take ``settings=None, **fields`` (:func:`settings_from`), so one dictionary of
+Both controllers take ``settings=None, **fields``
+(:func:`~mfpc_casadi.controllers.base.settings_from`, as every controller family), so one dictionary of
 shared fields builds either::
 
     common = dict(n_horizon=10, Q=[1e4, 0.0, 1e4], R=[1e-2, 1e2], disturbance_model="auto")
@@ -23,7 +24,6 @@ mfpc_casadi.controllers.mpc_common.MPCError: n_horizon must be a whole number of
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import ClassVar, Mapping, Sequence
 
@@ -32,7 +32,6 @@ import numpy as np
 from mfpc_casadi.controllers.mpc_common import (DisturbanceModel, MPCError, check_disturbance_setting,
                                                 check_initial_state)
 from mfpc_casadi.core.checks import weight_matrix
-from mfpc_casadi.core.glossary import RETIRED
 from mfpc_casadi.core.plant import Plant
 
 #: The numpydoc entries of the shared fields; each settings class's docstring includes them.
@@ -131,6 +130,12 @@ class MPCSettings:
 
     #: The error raised for a bad setting (each controller's settings class names its own).
     _error: ClassVar[type[ValueError]] = MPCError
+    #: A keyword the messages of :func:`~mfpc_casadi.controllers.base.settings_from` show.
+    _example: ClassVar[str] = "n_horizon=10"
+    #: Names these settings had before, and what they are now (for the message of an unknown field).
+    _renamed: ClassVar[Mapping[str, str]] = {
+        "horizon": "n_horizon (a count of control periods; the controller's horizon property is the time "
+                   "n_horizon * control_period)"}
 
     n_horizon: int = 20
     Q: float | Sequence[float] | np.ndarray = 1.0
@@ -176,37 +181,3 @@ class MPCSettings:
         if self.initial_state is not None:
             check_initial_state(self.initial_state, self.model, error)
 
-
-def settings_from(cls: type[MPCSettings], settings: MPCSettings | None, fields: Mapping, owner: str) -> MPCSettings:
-    """``settings`` (default ``cls()``) with ``fields`` replaced; a clear error for an unknown field.
-
-    Parameters
-    ----------
-    cls : type
-        The controller's settings class (a subclass of :class:`MPCSettings`).
-    settings : MPCSettings or None
-        An instance of ``cls`` to start from.
-    fields : mapping
-        Fields to replace (the controller's keyword arguments).
-    owner : str
-        The controller's name, for the messages.
-    """
-    error = cls._error
-    if settings is None:
-        settings = cls()
-    elif not isinstance(settings, cls):
-        raise error(f"{owner} settings must be a {cls.__name__}, got {type(settings).__name__} {settings!r} "
-                    f"(give the other settings by keyword, e.g. {owner}(n_horizon=10))")
-    valid = [f.name for f in dataclasses.fields(cls)]
-    unknown = [k for k in fields if k not in valid]
-    if unknown:
-        hints = []
-        for k in unknown:
-            if k == "horizon":
-                hints.append("horizon -> n_horizon (a count of control periods; the controller's horizon "
-                             "property is the time n_horizon * control_period)")
-            elif k in RETIRED and RETIRED[k] in valid:
-                hints.append(f"{k} -> {RETIRED[k]}")
-        renamed = f" (renamed: {'; '.join(hints)})" if hints else ""
-        raise error(f"unknown {owner} setting(s) {unknown}{renamed}; valid settings: {', '.join(valid)}")
-    return dataclasses.replace(settings, **fields) if fields else settings

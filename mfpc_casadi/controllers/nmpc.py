@@ -41,13 +41,13 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from mfpc_casadi.controllers.base import Controller, ControlSetup, Observation
+from mfpc_casadi.controllers.base import Controller, ControlSetup, Observation, settings_from
 from mfpc_casadi.controllers.mpc_common import (DisturbanceModel, Fallback, LeastSquaresTarget, ModelView, MPCError,
                                                 TargetMonitor, check_detectable, check_model_detectable, clear_solve,
                                                 controlled_indices, knowledge_of, model_view, noise_std, output_matrix,
                                                 record_estimates, record_solve, resolve_disturbance_model,
                                                 target_violation, tightened_bounds)
-from mfpc_casadi.controllers.mpc_settings import SHARED_FIELDS_DOC, MPCSettings, settings_from
+from mfpc_casadi.controllers.mpc_settings import SHARED_FIELDS_DOC, MPCSettings
 from mfpc_casadi.controllers.multistage import MultiStageOCP, check_uncertainty, scenario_tree
 from mfpc_casadi.controllers.rti import QP_SOLVERS, BufferedCall, compiled_function, rti_solve, rti_solver
 from mfpc_casadi.core.checks import weight_matrix

@@ -129,7 +129,7 @@ def test_update_play_moves_with_u_star_between_control_instants_and_hold_holds_t
 
 def test_heol_retired_names_are_errors():
     flat = mc.FlatSystem(plants.two_tanks(), ["h2"])
-    with pytest.raises(TypeError, match="'hold'"):
+    with pytest.raises(ControllerError, match=r"unknown HEOL setting\(s\) \['hold'\] \(renamed: hold -> update"):
         mc.HEOL(flat, hold="input")
     with pytest.raises(ControllerError, match=r"unknown update 'deviation'; use one of \('play', 'hold'\)"):
         mc.HEOL(flat, update="deviation")
