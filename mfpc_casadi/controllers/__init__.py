@@ -1,6 +1,16 @@
 """Every controller behind one protocol (:class:`~mfpc_casadi.controllers.base.Controller`:
 ``reset(ControlSetup)`` then ``step(Observation)``): PI, the model-free iP and MFPC, HEOL, NMPC
 (IPOPT, real-time iteration, multi-stage), linear MPC, and the control-period wrapper.
+
+One construction convention: a family with controller-level options takes its structure (the
+loops, a flat system, an operating point), then ``settings=None, **fields``: a frozen settings
+dataclass (:class:`IPSettings`, :class:`MFPCSettings`, :class:`HEOLSettings`, :class:`NMPCSettings`,
+:class:`LinearMPCSettings`), its fields replaced by the keywords
+(:func:`~mfpc_casadi.controllers.base.settings_from`); ``ctrl.settings`` is what it runs with. The
+per-loop settings are the loops' frozen dataclasses (:class:`IPLoop`, :class:`MFPCLoop`,
+:class:`PILoop`). :class:`PI`, :class:`ConstantInput` and :class:`ControlPeriod` have nothing
+beyond their structure (the loops; the input values; the inner controller and its period), so
+they take it directly and have no settings class.
 """
 
 from mfpc_casadi.controllers.base import BatchError, Controller, ControllerError, ControlSetup, Observation

@@ -30,6 +30,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from mfpc_casadi.core.checks import short_repr
 from mfpc_casadi.core.glossary import RETIRED
 from mfpc_casadi.core.limits import plausible_range, screen_measurements
 from mfpc_casadi.core.plant import Plant
@@ -444,7 +445,7 @@ def settings_from(cls: type, settings, fields: Mapping, owner: str):
     if settings is None:
         settings = cls()
     elif not isinstance(settings, cls):
-        raise error(f"{owner} settings must be a {cls.__name__}, got {type(settings).__name__} {settings!r} "
+        raise error(f"{owner} settings must be a {cls.__name__}, got {type(settings).__name__} {short_repr(settings)} "
                     f"(give the other settings by keyword, e.g. {owner}({cls._example}))")
     valid = [f.name for f in dataclasses.fields(cls)]
     unknown = [k for k in fields if k not in valid]

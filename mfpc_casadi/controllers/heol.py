@@ -34,7 +34,7 @@ from mfpc_casadi.controllers.base import (BatchController, Controller, Controlle
 from mfpc_casadi.controllers.model_free import (STARTUP_POLICIES, BatchLoopEstimators, LoopEstimators, UltraLocalLoop,
                                                 ip_law, same_across_runs)
 from mfpc_casadi.core import signals
-from mfpc_casadi.core.checks import check_alpha, per_name
+from mfpc_casadi.core.checks import check_alpha, per_name, short_repr
 from mfpc_casadi.flatness.flat_system import FlatSystem
 from mfpc_casadi.flatness.trajectories import PiecewiseReference, as_reference, nominal_trajectory
 
@@ -130,13 +130,13 @@ class HEOLSettings:
         if self.references is not None:
             if not isinstance(self.references, Mapping):
                 raise ControllerError(f"HEOL references must be a mapping {{output: Reference}} or None, "
-                                      f"got {type(self.references).__name__} {self.references!r}")
+                                      f"got {type(self.references).__name__} {short_repr(self.references)}")
             for output, ref in self.references.items():  # the error HEOL raised for it before
                 as_reference(ref, f"HEOL reference of {output!r}", ControllerError)
             object.__setattr__(self, "references", dict(self.references))
         if self.guess is not None and not isinstance(self.guess, Mapping):
             raise ControllerError(f"HEOL guess must be a mapping {{state or input: value}} or None, got "
-                                  f"{type(self.guess).__name__} {self.guess!r}")
+                                  f"{type(self.guess).__name__} {short_repr(self.guess)}")
 
 
 class HEOL(Controller):

@@ -24,7 +24,7 @@ from mfpc_casadi.controllers.base import (ControllerError, ControlSetup, Observa
                                           settings_from)
 from mfpc_casadi.controllers.model_free import (BatchModelFreeController, ModelFreeController, UltraLocalLoop,
                                                 ip_law)
-from mfpc_casadi.core.checks import check_alpha, positive
+from mfpc_casadi.core.checks import check_alpha, positive, short_repr
 from mfpc_casadi.flatness.trajectories import as_reference
 
 #: The numpydoc entries of the settings iP and MFPC share (each settings class's docstring includes them).
@@ -59,16 +59,17 @@ def check_model_free_settings(settings, owner: str) -> None:
     if refs is not None:
         if not isinstance(refs, Mapping):
             raise ControllerError(f"{owner} references must be a mapping {{output: Reference}} or None, "
-                                  f"got {type(refs).__name__} {refs!r}")
+                                  f"got {type(refs).__name__} {short_repr(refs)}")
         for output, ref in refs.items():  # the error a controller built from them raised before
             as_reference(ref, f"{owner} reference of {output!r}", ControllerError)
         object.__setattr__(settings, "references", dict(refs))
     if not isinstance(settings.check_stability, (bool, np.bool_)):
-        raise ControllerError(f"{owner} check_stability must be True or False, got {settings.check_stability!r}")
+        raise ControllerError(f"{owner} check_stability must be True or False, "
+                              f"got {short_repr(settings.check_stability)}")
     if settings.alpha_true is not None:
         if not isinstance(settings.alpha_true, Mapping):
             raise ControllerError(f"{owner} alpha_true must be a mapping {{output: true alpha}} or None, got "
-                                  f"{type(settings.alpha_true).__name__} {settings.alpha_true!r}")
+                                  f"{type(settings.alpha_true).__name__} {short_repr(settings.alpha_true)}")
         for output, value in settings.alpha_true.items():
             check_alpha(value, f"{owner} alpha_true of {output!r}", ControllerError)
         object.__setattr__(settings, "alpha_true", dict(settings.alpha_true))

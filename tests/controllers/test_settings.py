@@ -83,7 +83,8 @@ def test_the_controllers_keep_the_attributes_other_code_reads():
     assert ip.settings.references == {"h2": 3.0} and ip.alpha_true == {"h2": 4.0} and ip.check_stability
     heol = mc.HEOL(FLAT, **CASES["HEOL"][3])
     assert (heol.gains, heol.windows, heol.transition) == ({"h2": 0.1}, {"h2": 2.0}, {"h2": 5.0})
-    assert (heol.update, heol.startup, heol.smoothness, heol.alpha_mode) == ("hold", "wait", 2, "reference")  # h2: relative degree 2
+    # h2 has relative degree 2: the smoothness resolved from None
+    assert (heol.update, heol.startup, heol.smoothness, heol.alpha_mode) == ("hold", "wait", 2, "reference")
 
 
 def test_the_settings_are_copied_from_the_callers_mappings():
@@ -133,18 +134,22 @@ def test_the_settings_are_frozen_and_pickle(cls):
 
 #: The errors the constructors raised for these options when they took them as keywords (their text).
 SAME_ERRORS = [
-    (MFPCSettings, dict(update="sometimes"), "MFPC: unknown update 'sometimes'; use one of ('hold', 'play', 'feedback')"),
-    (MFPCSettings, dict(horizon_mode="fixed"), "unknown horizon mode 'fixed'; use one of ('receding', 'shrinking')"),
+    (MFPCSettings, dict(update="sometimes"),
+     "MFPC: unknown update 'sometimes'; use one of ('hold', 'play', 'feedback')"),
+    (MFPCSettings, dict(horizon_mode="fixed"),
+     "unknown horizon mode 'fixed'; use one of ('receding', 'shrinking')"),
     (MFPCSettings, dict(horizon_mode="shrinking"), "horizon_mode='shrinking' needs final_time"),
     (MFPCSettings, dict(final_time=10.0), "final_time is only used with horizon_mode='shrinking'"),
-    (MFPCSettings, dict(horizon_mode="shrinking", final_time=[10.0, math.inf]), "final_time must be finite, got [10.0, inf]"),
+    (MFPCSettings, dict(horizon_mode="shrinking", final_time=[10.0, math.inf]),
+     "final_time must be finite, got [10.0, inf]"),
     (MFPCSettings, dict(references={"h2": "3"}), "MFPC reference of 'h2' must be a Reference (an object with "
                                                   "derivatives(t, order) and smoothness, e.g. setpoint_reference(...)) "
                                                   "or a number, got '3'"),
     (IPSettings, dict(references={"h2": math.nan}), "iP reference of 'h2' must be finite, got nan"),
     (HEOLSettings, dict(startup="hold"), "HEOL: unknown startup 'hold'; use one of ('wait', 'steady')"),
     (HEOLSettings, dict(update="deviation"), "HEOL: unknown update 'deviation'; use one of ('play', 'hold')"),
-    (HEOLSettings, dict(alpha="sometimes"), "unknown alpha mode 'sometimes'; use 'reference', 'initial' or numbers"),
+    (HEOLSettings, dict(alpha="sometimes"),
+     "unknown alpha mode 'sometimes'; use 'reference', 'initial' or numbers"),
     (HEOLSettings, dict(references={"h2": None}), "HEOL reference of 'h2' must be a Reference (an object with "
                                                    "derivatives(t, order) and smoothness, e.g. setpoint_reference(...)) "
                                                    "or a number, got None"),
@@ -163,7 +168,8 @@ def test_the_settings_raise_the_constructors_errors(cls, fields, message):
 
 @pytest.mark.parametrize("cls,fields,message", [
     (IPSettings, dict(check_stability="yes"), "iP check_stability must be True or False, got 'yes'"),
-    (MFPCSettings, dict(alpha_true={"h2": 0.0}), "MFPC alpha_true of 'h2': alpha must be finite and non-zero, got 0.0"),
+    (MFPCSettings, dict(alpha_true={"h2": 0.0}),
+     "MFPC alpha_true of 'h2': alpha must be finite and non-zero, got 0.0"),
     (MFPCSettings, dict(references=[("h2", 3.0)]), "MFPC references must be a mapping {output: Reference} or None, "
                                                    "got list [('h2', 3.0)]"),
     (HEOLSettings, dict(guess=[1.0]), "HEOL guess must be a mapping {state or input: value} or None, got list [1.0]"),
