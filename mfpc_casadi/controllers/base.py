@@ -34,6 +34,7 @@ from mfpc_casadi.core.checks import short_repr
 from mfpc_casadi.core.glossary import RETIRED
 from mfpc_casadi.core.limits import plausible_range, screen_measurements
 from mfpc_casadi.core.plant import Plant
+from mfpc_casadi.flatness.trajectories import as_reference
 
 
 class ControllerError(ValueError):
@@ -459,6 +460,36 @@ def settings_from(cls: type, settings, fields: Mapping, owner: str):
         renamed = f" (renamed: {'; '.join(hints)})" if hints else ""
         raise error(f"unknown {owner} setting(s) {unknown}{renamed}; valid settings: {', '.join(valid)}")
     return dataclasses.replace(settings, **fields) if fields else settings
+
+
+def reference_setting(references, owner: str) -> dict | None:
+    """A family's ``references`` setting checked and copied (a later change of the caller's
+    mapping does not reach the settings): None, or ``{output: Reference or number}``.
+
+    Parameters
+    ----------
+    references : mapping or None
+        ``{output: Reference}`` (:class:`~mfpc_casadi.flatness.trajectories.Reference`; a number is a constant).
+    owner : str
+        The controller's name, for the messages (``"MFPC reference of 'h2' must be ..."``).
+
+    Examples
+    --------
+    >>> reference_setting({"h2": 3.0}, "MFPC")
+    {'h2': 3.0}
+    >>> reference_setting({"h2": "3"}, "MFPC")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    mfpc_casadi.controllers.base.ControllerError: MFPC reference of 'h2' must be a Reference ...
+    """
+    if references is None:
+        return None
+    if not isinstance(references, Mapping):
+        raise ControllerError(f"{owner} references must be a mapping {{output: Reference}} or None, "
+                              f"got {type(references).__name__} {short_repr(references)}")
+    for output, ref in references.items():  # the error a controller built from them raised before
+        as_reference(ref, f"{owner} reference of {output!r}", ControllerError)
+    return dict(references)
 
 
 def changed_settings(settings) -> str:

@@ -30,7 +30,7 @@ from typing import ClassVar
 import numpy as np
 
 from mfpc_casadi.controllers.base import (BatchController, Controller, ControllerError, ControlSetup,
-                                          Observation, changed_settings, settings_from)
+                                          Observation, changed_settings, reference_setting, settings_from)
 from mfpc_casadi.controllers.model_free import (STARTUP_POLICIES, BatchLoopEstimators, LoopEstimators, UltraLocalLoop,
                                                 ip_law, same_across_runs)
 from mfpc_casadi.core import signals
@@ -127,13 +127,7 @@ class HEOLSettings:
             raise ControllerError(f"HEOL: unknown update {self.update!r}; use one of {HEOL_UPDATES}")
         if isinstance(self.alpha, str) and self.alpha not in ("reference", "initial"):
             raise ControllerError(f"unknown alpha mode {self.alpha!r}; use 'reference', 'initial' or numbers")
-        if self.references is not None:
-            if not isinstance(self.references, Mapping):
-                raise ControllerError(f"HEOL references must be a mapping {{output: Reference}} or None, "
-                                      f"got {type(self.references).__name__} {short_repr(self.references)}")
-            for output, ref in self.references.items():  # the error HEOL raised for it before
-                as_reference(ref, f"HEOL reference of {output!r}", ControllerError)
-            object.__setattr__(self, "references", dict(self.references))
+        object.__setattr__(self, "references", reference_setting(self.references, "HEOL"))
         if self.guess is not None and not isinstance(self.guess, Mapping):
             raise ControllerError(f"HEOL guess must be a mapping {{state or input: value}} or None, got "
                                   f"{type(self.guess).__name__} {short_repr(self.guess)}")

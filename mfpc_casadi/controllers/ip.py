@@ -21,11 +21,10 @@ from typing import ClassVar, Sequence
 import numpy as np
 
 from mfpc_casadi.controllers.base import (ControllerError, ControlSetup, Observation, changed_settings,
-                                          settings_from)
+                                          reference_setting, settings_from)
 from mfpc_casadi.controllers.model_free import (BatchModelFreeController, ModelFreeController, UltraLocalLoop,
                                                 ip_law)
 from mfpc_casadi.core.checks import check_alpha, positive, short_repr
-from mfpc_casadi.flatness.trajectories import as_reference
 
 #: The numpydoc entries of the settings iP and MFPC share (each settings class's docstring includes them).
 MODEL_FREE_FIELDS_DOC = """
@@ -55,14 +54,7 @@ def check_model_free_settings(settings, owner: str) -> None:
     owner : str
         The controller's ``name`` (``"iP"``, ``"MFPC"``), in the messages.
     """
-    refs = settings.references
-    if refs is not None:
-        if not isinstance(refs, Mapping):
-            raise ControllerError(f"{owner} references must be a mapping {{output: Reference}} or None, "
-                                  f"got {type(refs).__name__} {short_repr(refs)}")
-        for output, ref in refs.items():  # the error a controller built from them raised before
-            as_reference(ref, f"{owner} reference of {output!r}", ControllerError)
-        object.__setattr__(settings, "references", dict(refs))
+    object.__setattr__(settings, "references", reference_setting(settings.references, owner))
     if not isinstance(settings.check_stability, (bool, np.bool_)):
         raise ControllerError(f"{owner} check_stability must be True or False, "
                               f"got {short_repr(settings.check_stability)}")

@@ -249,7 +249,7 @@ class MFPCSettings:
         if self.horizon_mode not in HORIZON_MODES:
             raise ControllerError(f"unknown horizon mode {self.horizon_mode!r}; use one of {HORIZON_MODES}")
         final_time = self.final_time
-        finals = () if final_time is None else tuple(sorted(np.atleast_1d(np.asarray(final_time, dtype=float)).tolist()))
+        finals = () if final_time is None else tuple(sorted(np.atleast_1d(np.asarray(final_time, float)).tolist()))
         if self.horizon_mode == "shrinking" and not finals:
             raise ControllerError("horizon_mode='shrinking' needs final_time")
         if self.horizon_mode == "receding" and finals:
