@@ -19,6 +19,12 @@ After the experiments it runs the robustness studies (:mod:`mfpc_casadi.reproduc
 sets their number of noise seeds and ``--workers N`` / ``--scheduler ADDRESS`` where their runs go.
 Last come the identification studies (:mod:`mfpc_casadi.reproduce.identification`; under
 ``"identifications"``): models fitted to data, scored free-run; ``run NAME`` runs one of them.
+With two workers or more (the default on two cores), the trainings start first, on two worker
+processes of their own, and overlap the rest: the identification studies, and the models the
+learned experiments fit (their ``train``, into the fit cache; not with the cache off); such an
+experiment runs between the studies once its training has ended (its place in the manifest and
+the tables does not change). The manifest's ``"seconds"`` says where the time went (each
+experiment, study and identification has its own ``seconds``), and the run ends with a line saying it.
 
 ``compare PLANT`` runs the registered experiments of a built-in plant (``cstr``, ``two_tanks``),
 one run each, and writes ``compare-PLANT.csv/.md``. ``compare path/to/study.py[:function]`` or
@@ -49,6 +55,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import concurrent.futures
 import errno
 import importlib
 import importlib.util
@@ -240,8 +247,12 @@ def _list(args: argparse.Namespace) -> int:
 
 def _run_identification(name: str, out: Path) -> list[Path]:
     """Run the identification study ``name`` and write its files in ``out``."""
+    return _save_identification(name, identification_studies.get(name).run(), out)
+
+
+def _save_identification(name: str, report, out: Path) -> list[Path]:
+    """Print the identification study ``name``'s scores and write its files in ``out``."""
     study = identification_studies.get(name)
-    report = study.run()
     for m in report.models:
         print(f"{name}: {m.name}: validation RMSE {m.rmse_after_warmup:.3f} after the warm-up "
               f"({m.rmse_all:.3f} over all), {m.parameters} parameters, {m.training_s:.1f} s", flush=True)
@@ -662,28 +673,60 @@ def _stop_if_no_room(err: BaseException) -> None:
         raise err
 
 
-def _run_all(manifest: _Manifest, seed: int) -> tuple[list, list[str]]:
-    """Run every experiment of the manifest; returns the results and the names that failed."""
-    results, failed = [], []
-    for index, entry in enumerate(manifest.data["experiments"]):
-        name = entry["name"]
-        exp = experiments.get(name)
-        manifest.start(index, _run_files(name))
-        try:
-            result = exp.run(seed=seed)
-            _save_run(exp, result, manifest.out)
-        except Exception as err:  # recorded, reported, and the other experiments still run
-            _stop_if_no_room(err)
-            manifest.fail(entry, err)
-            failed.append(name)
-            print(f"mfpc-casadi: error: experiment {name} failed ({_one_line(err, 300)}); "
-                  f"`mfpc-casadi run {name}` shows the traceback", file=sys.stderr)
-            continue
-        entry["status"] = result.status
-        manifest.save()
-        results.append(result)
-        print(f"{name}: {result.status}", flush=True)
-    return results, failed
+def _run_experiment(manifest: _Manifest, index: int, seed: int):
+    """Run the manifest's experiment ``index`` and write its files; its result, or None if it failed
+    (recorded, reported: the other experiments still run)."""
+    entry = manifest.data["experiments"][index]
+    name = entry["name"]
+    exp = experiments.get(name)
+    manifest.start(index, _run_files(name))
+    started = time.perf_counter()
+    try:
+        result = exp.run(seed=seed)
+        _save_run(exp, result, manifest.out)
+    except Exception as err:  # recorded, reported, and the other experiments still run
+        _stop_if_no_room(err)
+        manifest.fail(entry, err)
+        print(f"mfpc-casadi: error: experiment {name} failed ({_one_line(err, 300)}); "
+              f"`mfpc-casadi run {name}` shows the traceback", file=sys.stderr)
+        return None
+    entry.update(status=result.status, seconds=round(time.perf_counter() - started, 1))
+    manifest.save()
+    print(f"{name}: {result.status}", flush=True)
+    return result
+
+
+class _ExperimentRuns:
+    """The manifest's experiments, run here in its order, except those whose model trains on a
+    worker (:class:`_Background`): each of those runs at the first :meth:`run_ready` after its
+    training has ended, so the experiments before it never wait for a training."""
+
+    def __init__(self, manifest: _Manifest, seed: int, background: "_Background") -> None:
+        self.manifest, self.seed, self.background = manifest, seed, background
+        entries = manifest.data["experiments"]
+        self.waiting = [i for i, e in enumerate(entries) if e["name"] in background.trainings]
+        self.todo = [i for i in range(len(entries)) if i not in self.waiting]
+        self.results: dict[int, object] = {}
+
+    def run_ready(self, wait: bool = False) -> None:
+        """Run what has not run and can: every waiting experiment whose training ended (with
+        ``wait``, every one, after its training)."""
+        for index in self.todo:
+            self.results[index] = _run_experiment(self.manifest, index, self.seed)
+        self.todo = []
+        for index in list(self.waiting):
+            training = self.background.trainings[self.manifest.data["experiments"][index]["name"]]
+            if not (wait or training.done()):
+                continue
+            concurrent.futures.wait([training])  # a failed training is no error here: the run fits itself
+            self.waiting.remove(index)
+            self.results[index] = _run_experiment(self.manifest, index, self.seed)
+
+    def outcome(self) -> tuple[list, list[str]]:
+        """The results in the manifest's order, and the names of the experiments that failed."""
+        entries = self.manifest.data["experiments"]
+        results = [self.results[i] for i in sorted(self.results) if self.results[i] is not None]
+        return results, [e["name"] for e in entries if e["status"] == "failed"]
 
 
 def _write_tables(manifest: _Manifest, results: list) -> None:
@@ -719,13 +762,15 @@ def _save_study(study, cmp, out: Path, heading: str) -> None:
         plt.close(fig)
 
 
-def _run_studies(manifest: _Manifest, args: argparse.Namespace) -> list[str]:
-    """Run every robustness study of the manifest; returns the names that failed."""
+def _run_studies(manifest: _Manifest, args: argparse.Namespace, between: Callable[[], None]) -> list[str]:
+    """Run every robustness study of the manifest, calling ``between()`` before each; returns the
+    names that failed."""
     failed = []
     size = robustness.FULL if args.full else robustness.REDUCED
     seeds = manifest.data["study_seeds"]
     with _executor(args) as executor:
         for index, entry in enumerate(manifest.data["studies"]):
+            between()
             name = entry["name"]
             study = studies.get(name)
             manifest.start(index, study.files, kind="studies")
@@ -753,15 +798,15 @@ def _run_studies(manifest: _Manifest, args: argparse.Namespace) -> list[str]:
     return failed
 
 
-def _run_identifications(manifest: _Manifest) -> list[str]:
-    """Run every identification study of the manifest; returns the names that failed."""
+def _run_identifications(manifest: _Manifest, background: "_Background") -> list[str]:
+    """Run every identification study of the manifest (or take its report from the worker that ran
+    it, :class:`_Background`) and write its files; returns the names that failed."""
     failed = []
     for index, entry in enumerate(manifest.data["identifications"]):
         name = entry["name"]
         manifest.start(index, identification_studies.get(name).files, kind="identifications")
-        started = time.perf_counter()
         try:
-            _run_identification(name, manifest.out)
+            seconds = _identification(name, manifest.out, background)
         except Exception as err:  # recorded, reported, and the rest still runs
             _stop_if_no_room(err)
             manifest.fail(entry, err)
@@ -769,9 +814,102 @@ def _run_identifications(manifest: _Manifest) -> list[str]:
             print(f"mfpc-casadi: error: identification {name} failed ({_one_line(err, 300)}); "
                   f"`mfpc-casadi run {name}` shows the traceback", file=sys.stderr)
             continue
-        entry.update(status="ok", seconds=round(time.perf_counter() - started, 1))
+        entry.update(status="ok", seconds=round(seconds, 1))
         manifest.save()
     return failed
+
+
+def _identification(name: str, out: Path, background: "_Background") -> float:
+    """Run the identification study ``name``, or take its report from the worker that ran it, and
+    write its files; the seconds it took (on a worker: its run's, not the wait for it)."""
+    future = background.identifications.get(name)
+    if future is None:
+        started = time.perf_counter()
+        _run_identification(name, out)
+        return time.perf_counter() - started
+    report, seconds = future.result()  # raises the worker's error
+    started = time.perf_counter()
+    _save_identification(name, report, out)
+    return seconds + time.perf_counter() - started
+
+
+# ------------------------------------------------------------------------ reproduce, background
+
+def _timed(function: Callable[[], object]) -> tuple[object, float]:
+    """``(function(), seconds)``: what a background worker returns, so that the manifest records the
+    work's time, not the wait for it."""
+    started = time.perf_counter()
+    return function(), time.perf_counter() - started
+
+
+def _pickles(function) -> bool:
+    """Whether ``function`` can be sent to a worker process (a test's local stand-in cannot)."""
+    try:
+        pickle.dumps(function)
+    except Exception:  # noqa: BLE001 - pickle raises several kinds
+        return False
+    return True
+
+
+class _Background:
+    """The trainings ``reproduce`` starts first, on worker processes of their own, so that they
+    overlap the experiments and the studies (whose runs leave a core idle at the end of every
+    grid): the learned experiments' ``train`` (it fills the fit cache, which the experiment then
+    loads; not without the cache) and the identification studies (the worker returns the
+    report). What they need is sent to the workers (``exp.train``, ``study.run``), never looked up
+    there; a ``run`` that does not pickle runs here at its turn, as without workers.
+
+    Attributes
+    ----------
+    trainings : dict
+        Experiment name -> future of ``(None, seconds)``.
+    identifications : dict
+        Identification study name -> future of ``(IdentificationReport, seconds)``.
+    """
+
+    def __init__(self, args: argparse.Namespace, names: list[str], identification_names: list[str]) -> None:
+        from mfpc_casadi.learning.cache import cache_folder
+
+        self.pool, self.trainings, self.identifications = None, {}, {}
+        if (args.workers or 0) < 2:  # one core, one worker or dask: everything in its turn, as before
+            return
+        train = {name: getattr(experiments.get(name), "train", None) for name in names} \
+            if cache_folder() is not None else {}
+        jobs = [(self.trainings, name, fn) for name, fn in train.items() if fn is not None]
+        jobs += [(self.identifications, name, identification_studies.get(name).run) for name in identification_names]
+        jobs = [(where, name, fn) for where, name, fn in jobs if _pickles(fn)]
+        if not jobs:
+            return
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.pool = ProcessPoolExecutor(max_workers=min(2, len(jobs)))
+        for where, name, fn in jobs:
+            where[name] = self.pool.submit(_timed, fn)
+
+    def seconds(self) -> dict[str, float]:
+        """What each finished job took on its worker (``"NAME (training)"`` for a training)."""
+        done = {f"{name} (training)": future for name, future in self.trainings.items()}
+        done.update(self.identifications)
+        return {label: round(future.result()[1], 1) for label, future in done.items()
+                if future.done() and not future.cancelled() and future.exception() is None}
+
+    def close(self, error: bool = False) -> None:
+        """Wait for the workers to end (with ``error``: end them now)."""
+        if self.pool is not None:
+            _stop_pool(self.pool) if error else self.pool.shutdown(wait=True)
+
+
+def _timings(manifest: _Manifest, background: _Background, total: float) -> str:
+    """Record where the run's time went in the manifest (``"seconds"``) and say it in one line."""
+    data = manifest.data
+    phases = {kind: round(sum(e.get("seconds", 0.0) for e in data[kind]), 1)
+              for kind in ("experiments", "studies", "identifications")}
+    workers = background.seconds()
+    data["seconds"] = {"total": round(total, 1), **phases, "on_workers": workers}
+    line = f"time: {total:.0f} s in all; " + ", ".join(f"{kind} {s:.0f} s" for kind, s in phases.items())
+    if workers:
+        line += "; meanwhile on worker processes: " + ", ".join(f"{k} {s:.0f} s" for k, s in workers.items())
+    return line
 
 
 def _default_workers() -> int | None:
@@ -795,19 +933,28 @@ def _reproduce(args: argparse.Namespace) -> int:
     n_seeds = args.seeds or (robustness.FULL if args.full else robustness.REDUCED).seeds
     manifest = _Manifest(out, names, args.seed, study_names, size, list(range(args.seed, args.seed + n_seeds)),
                          identification_studies.names())
+    started = time.perf_counter()
+    background = _Background(args, names, identification_studies.names())
     try:
-        results, failed = _run_all(manifest, args.seed)
+        runs = _ExperimentRuns(manifest, args.seed, background)
+        runs.run_ready()  # every experiment whose model does not train on a worker
+        failed_studies = _run_studies(manifest, args, runs.run_ready) if study_names else []
+        runs.run_ready(wait=True)
+        results, failed = runs.outcome()
         _write_tables(manifest, results)
-        failed_studies = _run_studies(manifest, args) if study_names else []
-        failed_studies += _run_identifications(manifest)
+        failed_studies += _run_identifications(manifest, background)
     except BaseException as err:
+        background.close(error=True)
         try:
             manifest.finish(complete=False)
         except OSError:
             if not _no_room(err):  # a full disk: report the file that did not fit, not the manifest after it
                 raise
         raise
+    background.close()
+    timings = _timings(manifest, background, time.perf_counter() - started)
     manifest.finish(complete=not failed and not failed_studies)
+    print(timings)
     print(f"wrote {out / 'summary.csv'}, {out / 'summary.md'} and {out / MANIFEST}")
     if failed:
         print(f"mfpc-casadi: error: {len(failed)} of {len(names)} experiments failed: {', '.join(failed)}",

@@ -51,6 +51,13 @@ class Experiment:
     model_info : callable or None
         ``model_info() -> dict``: columns a comparison table adds for a controller whose model
         was learned from data (samples, training time, parameters, check RMSE).
+    train : callable or None
+        ``train()``: fits the model the experiment learns into the fit cache
+        (:mod:`mfpc_casadi.learning.cache`), so that ``build`` then loads it. ``mfpc-casadi
+        reproduce`` calls it first, on a worker process of its own, so that the training overlaps
+        the other experiments and the studies, and runs the experiment once it is done. It must
+        pickle (a module-level function, or a ``functools.partial`` of one): it is sent to the
+        worker, which does not see this process's registry.
     """
 
     name: str
@@ -61,6 +68,7 @@ class Experiment:
     title: str = ""
     in_comparison: bool = True
     model_info: Callable[[], dict] | None = None
+    train: Callable[[], object] | None = None
 
     def __post_init__(self):
         if not isinstance(self.plant, Plant):

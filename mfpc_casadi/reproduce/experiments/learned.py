@@ -24,7 +24,9 @@ Each model is trained the first time an experiment needs it and kept on disk (th
 :mod:`mfpc_casadi.learning.cache`, keyed by the data, the settings and the code), so other
 processes and later runs load it instead of training again (and once per process in memory);
 :func:`learned_model` returns it with what it cost (samples, training time of the fit that made
-it, parameters, check RMSE), which ``compare two_tanks`` adds to its table.
+it, parameters, check RMSE), which ``compare two_tanks`` adds to its table. ``mfpc-casadi
+reproduce`` trains both first, on worker processes (:func:`train_model`, the experiments'
+``train``), while it runs the other experiments and the studies.
 """
 
 from __future__ import annotations
@@ -137,6 +139,24 @@ def learned_model(kind: str) -> LearnedModel:
     return LearnedModel(kind, plant, len(data), training_s, n_params, float(check.rmse["h2"]))
 
 
+def train_model(kind: str) -> None:
+    """Fit the tank model of ``kind`` on :func:`tanks_training_data` into the fit cache, nothing more.
+
+    What ``mfpc-casadi reproduce`` runs on a worker process while it does the rest (the
+    experiments' ``train``): :func:`learned_model` then loads the fit instead of training it, or
+    waits for the worker's fit to end (the cache's entry lock). Without the cache it would train
+    for nothing, so ``reproduce`` does not call it then.
+
+    Parameters
+    ----------
+    kind : str
+        ``"greybox"`` or ``"nn"``.
+    """
+    if kind not in _FITTERS:
+        raise ValueError(f"unknown learned model {kind!r}; known: {sorted(_FITTERS)}")
+    _FITTERS[kind](tanks_training_data())
+
+
 def learned_nmpc(kind: str) -> NMPC:
     """The two-tank NMPC with the learned model of ``kind`` as its model.
 
@@ -163,6 +183,7 @@ def _build(kind: str):
 register(Experiment(
     name="two_tanks-nn-nmpc", plant=plants.two_tanks(), build=functools.partial(_build, "nn"),
     panels=plants.two_tanks_panels, model_info=lambda: learned_model("nn").row(),
+    train=functools.partial(train_model, "nn"),
     description=f"two tanks, nabla = 0.2, noise 0.1, NMPC on a neural state-space model learned from "
                 f"{TANKS_DATA_SAMPLES} samples of the true tanks",
     title="Two tanks: NMPC on a neural state-space model",
@@ -170,6 +191,7 @@ register(Experiment(
 register(Experiment(
     name="two_tanks-greybox-nmpc", plant=plants.two_tanks(), build=functools.partial(_build, "greybox"),
     panels=plants.two_tanks_panels, model_info=lambda: learned_model("greybox").row(),
+    train=functools.partial(train_model, "greybox"),
     description=f"two tanks, nabla = 0.2, noise 0.1, NMPC on the tank equations with k1, k2 fitted to "
                 f"{TANKS_DATA_SAMPLES} samples of the true tanks",
     title="Two tanks: NMPC on a grey-box model (k1, k2 fitted)",
