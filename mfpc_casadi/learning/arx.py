@@ -174,7 +174,7 @@ class ArxFit(FitReport):
     n_samples : int
         Samples fitted (0 for a model written down by hand).
     time_s : float
-        Wall-clock seconds of the fit.
+        CPU seconds of the fit.
     """
 
     a: np.ndarray
@@ -593,7 +593,7 @@ class ArxModel:
             Several inputs or outputs, too few samples, or regressors without full rank (an
             input that does not excite the model).
         """
-        started = time.perf_counter()
+        started = time.process_time()  # CPU seconds, as the grey-box and neural fits
         u, y = _siso(data, "ArxModel.fit")
         coefficients = _least_squares(u, y, self.na, self.nb, self.nk, self.offset)
         sim = _arx_free_run(coefficients["a"], coefficients["b"], self.nk, coefficients["u_offset"],
@@ -601,7 +601,7 @@ class ArxModel:
         return ArxFit(**coefficients, nk=self.nk, sample_time=data.sample_time, input_name=data.input_names[0],
                       output_name=data.output_names[0], offset=self.offset, units=data.units,
                       rmse=output_rmse(sim, y, data.output_names), n_samples=len(data),
-                      time_s=time.perf_counter() - started)
+                      time_s=time.process_time() - started)
 
 
 def rmse(a, b) -> float:

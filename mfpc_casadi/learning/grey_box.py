@@ -137,7 +137,9 @@ class GreyBoxFit(FitReport):
     n_samples : int
         Samples fitted (all datasets).
     time_s : float
-        Wall-clock time of the fit (set-up included), in seconds; for a fit loaded from the
+        CPU seconds of the fitting process (set-up included): what the fit costs, whatever else
+        the machine runs meanwhile (a fit sharing the cores with a study is not billed for it,
+        nor for waiting on another process's fit of the same key); for a fit loaded from the
         cache, of the fit that made the entry.
     std_errors : dict
         Fitted parameter -> Gauss–Newton standard error (NaN when ``J^T J`` is singular).
@@ -954,7 +956,7 @@ def _result(problem: _Problem, sol: _Solution, measurement, started: float, with
     return GreyBoxFit(
         plant=fitted, values=values, std_errors=_std_errors(problem, r, J, unidentified), x0=states[0],
         rmse=_rmse(problem, fitted, x0s), status=status, converged=converged, iterations=sol.iterations,
-        time_s=time.perf_counter() - started, n_samples=sum(len(d) for d in problem.datasets),
+        time_s=time.process_time() - started, n_samples=sum(len(d) for d in problem.datasets),
         stopped_early=sol.stopped_early, best_iteration=sol.best_iteration if with_validation else None,
         initial_states=states, objective=sol.objective, measurement=measurement, substeps=problem.substeps,
         unidentified=tuple(unidentified), at_bounds=tuple(name.split(" (")[0] for name in at_bounds))
@@ -1078,7 +1080,7 @@ class GreyBoxModel:
             unidentified, or a parameter stops at a bound (a fit loaded from the cache does not
             warn again: its report says the same).
         """
-        started = time.perf_counter()
+        started = time.process_time()  # CPU seconds: a fit on a busy machine is not billed for the rest
         problem = _problem(self.plant, data, self.params, x0=x0, fit_x0=self.fit_x0, bounds=self.bounds,
                            measurement=self.measurement, regularization=self.regularization, prior=self.prior,
                            substeps=self.substeps)

@@ -328,7 +328,7 @@ class NeuralFit(FitReport):
     n_samples : int
         Samples fitted (the estimation part).
     time_s : float
-        Wall time of the training (the grey-box fit of the weights, building its problem
+        CPU seconds of the training (the grey-box fit of the weights, building its problem
         included; for a fit loaded from the cache, of the fit that made the entry).
     result : GreyBoxFit
         The grey-box fit of the weights (values, initial state, RMSE, solver status, iterations,

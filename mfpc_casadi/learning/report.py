@@ -82,8 +82,8 @@ class FitReport(abc.ABC):
     n_samples : int
         Samples fitted.
     time_s : float
-        Wall-clock seconds of the fit (for a report loaded from the fit cache: of the fit that
-        made it).
+        CPU seconds of the fitting process (for a report loaded from the fit cache: of the fit
+        that made it): the fit's cost, not inflated by other work sharing the machine.
     """
 
     plant: Plant | None

@@ -63,7 +63,8 @@ class ModelScore:
     parameters : int
         Number of fitted parameters.
     training_s : float
-        Wall-clock seconds of the fit (order search or ladder included).
+        CPU seconds of the fit (order search or ladder included; ``FitReport.time_s``): the same
+        whether the study ran alone or beside the rest of ``reproduce``.
     rmse_after_warmup, rmse_all : float
         Validation RMSE after the warm-up and over all samples.
     y : numpy.ndarray
@@ -107,11 +108,11 @@ def _score(name: str, description: str, parameters: int, training_s: float, y: n
 def _arx(estimation: Dataset, validation: Dataset) -> ModelScore:
     from mfpc_casadi.learning.arx import arx_order_search
 
-    started = time.perf_counter()
+    started = time.process_time()  # CPU seconds, as the other fits' time_s
     orders = [(na, nb, nk) for na in range(1, 7) for nb in range(1, 7) for nk in range(1, 4)]
     search = arx_order_search(estimation, orders, holdout_fraction=0.25)
     model = search.best_fit
-    training_s = time.perf_counter() - started
+    training_s = time.process_time() - started
     y = model.free_run(validation.u[:, 0], y_init=validation.y[:WARMUP, 0])
     return _score("ARX", f"ARX(na={model.na}, nb={model.nb}, nk={model.nk}), orders from the estimation record",
                   model.na + model.nb, training_s, y, validation)

@@ -70,7 +70,8 @@ class LearnedModel:
     data_samples : int
         Samples of data it was fitted on.
     training_s : float
-        Wall-clock seconds of the fit.
+        CPU seconds of the fit (``FitReport.time_s``): its cost, the same whether the training
+        ran alone or beside the rest of ``reproduce``.
     parameters : int
         Number of fitted parameters (weights, physical constants).
     check_rmse : float
