@@ -133,10 +133,12 @@ def test_unknown_keywords_are_rejected(name):
         KWARGS_CHECKS[name]()
 
 
-def test_the_readme_glossary_is_the_glossary():
+def test_the_readme_keeps_no_copy_of_the_glossary():
+    """The glossary lives in ``core/glossary.py``; the site's glossary page is generated from it at
+    every build, so a copy in the README could only drift."""
     from pathlib import Path
 
     readme = (Path(__file__).parents[1] / "README.md").read_text()
-    section = readme.split("## Glossary", 1)[1].split("\n## ", 1)[0]
-    for name, term in GLOSSARY.items():
-        assert f"| `{name}` | {term.meaning} | {term.unit} |" in section, f"README glossary lacks {name!r}"
+    assert "## Glossary" not in readme
+    copied = [name for name, term in GLOSSARY.items() if f"| `{name}` | {term.meaning} |" in readme]
+    assert not copied, f"README copies glossary entries {copied}"
