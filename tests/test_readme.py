@@ -41,7 +41,7 @@ def test_readme_python_blocks_run():
 CHECKS = {
     "docs/guide/learned_models.md": lambda ns: (ns["fit"].values["k1"] == pytest.approx(0.715, abs=1e-3)
                                      and ns["fit"].values["k2"] == pytest.approx(0.400, abs=1e-3)),
-    "docs/guide/generated_c.md": lambda ns: bool(abs(ns["in_c"].u - ns["in_python"].u).max() < 1e-12),
+    "docs/guide/generated_c.md": lambda ns: bool(abs(ns["c_run"].u - ns["python_run"].u).max() < 1e-12),
     "docs/index.md": lambda ns: ns["res"].status == "ok",
 }
 
