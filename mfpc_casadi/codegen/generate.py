@@ -3,7 +3,7 @@
 Model-free control's promise is a controller trivial to run on the smallest hardware: per loop an
 FIR filter over a window of ``N + 1`` samples (the algebraic estimator,
 :mod:`mfpc_casadi.model_free.estimation`) and one line of arithmetic (the iP move
-:func:`~mfpc_casadi.controllers.ip.ip_law`, the MFPC's first optimal move or its played plan).
+:func:`~mfpc_casadi.controllers.model_free.ip_law`, the MFPC's first optimal move or its played plan).
 :func:`generate_c` writes that controller, for one :class:`~mfpc_casadi.controllers.base.ControlSetup`,
 as ``name.h`` / ``name.c``: C99, no dynamic memory, nothing beyond ``<math.h>``.
 

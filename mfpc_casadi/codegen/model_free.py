@@ -1,7 +1,7 @@
 """The C writers of the iP and the MFPC: per loop an FIR estimator and one line of arithmetic.
 
 :class:`~mfpc_casadi.controllers.ip.IntelligentP` moves at each control instant by
-:func:`~mfpc_casadi.controllers.ip.ip_law`, ``u = -(F + K e) / alpha`` (order 2: ``-(F + K_P e +
+:func:`~mfpc_casadi.controllers.model_free.ip_law`, ``u = -(F + K e) / alpha`` (order 2: ``-(F + K_P e +
 K_D dy_est/dt) / alpha``); :class:`~mfpc_casadi.controllers.mfpc.MFPC` freezes ``F`` at the control
 instant and moves by the same law with ``K = lambda coth(lambda H)``
 (:func:`~mfpc_casadi.model_free.optimal.mfpc_gain`) at the control instants (``"hold"``), at every

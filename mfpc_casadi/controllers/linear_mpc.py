@@ -632,7 +632,7 @@ class LinearMPC(Controller):
     -----
     The model is built when the controller is reset with the ``model`` setting (default: the
     engine's model) and the control period (or by calling :meth:`design`). A model of its own
-    sees the scenario through :attr:`view_` (measurements and set-points mapped to its outputs
+    sees the scenario through ``view_`` (measurements and set-points mapped to its outputs
     by name, its own initial state; ``<state>_hat`` carry its state names). At every control instant: one Kalman-filter prediction with
     the input actually applied and one correction with the measurement, the target, one QP
     solve. On a QP failure the shared fallback applies (the previous plan shifted, or the input

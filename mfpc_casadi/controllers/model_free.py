@@ -326,8 +326,8 @@ class ModelFreeController(Controller):
     """Base of the model-free controllers fed with measured outputs and applied inputs (iP, MFPC).
 
     Subclasses set ``loop_type`` (their loop dataclass, with a ``gain`` attribute), may override
-    :meth:`_stability_options`, call :meth:`_reset_loops` from ``_reset``,
-    ``self._mf.update_from(obs)`` at every ``step`` and :meth:`_targets` for ``y*`` and ``dy*/dt``.
+    ``_stability_options``, call ``_reset_loops`` from ``_reset``,
+    ``self._mf.update_from(obs)`` at every ``step`` and ``_targets`` for ``y*`` and ``dy*/dt``.
 
     Parameters
     ----------
@@ -725,7 +725,7 @@ class BatchModelFreeController(BatchController):
         self._n_loops = len(first.loops)
 
     def _targets(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
-        """Per row and loop, ``y*`` and ``dy*/dt`` (:meth:`ModelFreeController._targets`)."""
+        """Per row and loop, ``y*`` and ``dy*/dt`` (``ModelFreeController._targets``)."""
         ref = obs.setpoint[:, self._y_idx].astype(float)
         dref = np.zeros((ref.shape[0], self._n_loops))
         for n, refs in self._tracked:

@@ -7,7 +7,7 @@ Finkler & Engell 2013). Let ``c_1 .. c_M`` be every combination of the uncertain
 parameters may take another combination at every period: the tree branches into ``M`` children
 at stages ``0 .. R-1`` and then stays constant, so it has ``S = M**R`` scenarios (leaves), each a
 sequence ``(c_(b_0), .., c_(b_(R-1)))``; scenario ``s`` uses ``theta_s(k) = c_(b_min(k, R-1))`` on
-the control period ``k``. The OCP is
+the control period ``k``. The OCP is::
 
     minimize    sum_s  w_s J(x^s, u^s; x_ref, u_ref)
     subject to  dx^s/dt = f(x^s, u^s + B_d d, theta_s(t)),   x^s(0) = x_hat       (each s)
@@ -44,7 +44,7 @@ NMPC with or without it.
 
 Measured (``benchmarks/bench_multistage.py``: the shipped CSTR NMPC, true dH 1.2 x the model's,
 tree over 0.8 / 1 / 1.2 x dH): with the disturbance model, the corrected tree is offset-free
-(final |e| c 3e-6, as the nominal NMPC) with an IAE on c of 0.133 against 0.137; the plain tree
+(final ``|e|`` c 3e-6, as the nominal NMPC) with an IAE on c of 0.133 against 0.137; the plain tree
 ends 1.5e-3 off in c (IAE 0.148). Without the disturbance model (no offset-free claim, the
 setting of do-mpc's state-feedback MPC) it is the other way round: the plain tree's compromise
 leans towards the true plant and lowers the c IAE from 0.94 to 0.63 (do-mpc: 0.81 to 0.54),
@@ -242,7 +242,7 @@ class MultiStageSolution(OCPSolution):
 class MultiStageOCP(CollocationOCP):
     """The scenario-tree OCP (module docstring): one collocation transcription per scenario, one NLP.
 
-    It is solved like a :class:`~mfpc_casadi.optimal_control.collocation.CollocationOCP` (same :meth:`solve`
+    It is solved like a :class:`~mfpc_casadi.optimal_control.collocation.CollocationOCP` (same :meth:`~mfpc_casadi.optimal_control.collocation.CollocationOCP.solve`
     arguments: ``p`` holds the *nominal* parameters, the tree replaces the uncertain ones), so
     the NMPC uses either the same way. The solution is the representative scenario's (the
     scenario nearest the nominal values), with every scenario's plan attached

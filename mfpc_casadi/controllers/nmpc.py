@@ -1,6 +1,7 @@
 """Nonlinear MPC by direct collocation (CasADi + IPOPT), offset-free with a disturbance model.
 
 At every control instant the controller
+
 1. has an estimate of the state and of integrating disturbances from an extended Kalman filter
    (:class:`~mfpc_casadi.optimal_control.observers.ExtendedKalmanFilter`) on the augmented model, run at every
    measurement sample;
@@ -477,7 +478,7 @@ class NMPC(Controller):
     -----
     The model is the ``model`` setting, or ``setup.model`` (the nominal plant handed over at
     reset); its input bounds and state bounds are constraints of the OCP. A model of its own
-    (a learned one, with other states) sees the scenario through :attr:`view_`: the measured
+    (a learned one, with other states) sees the scenario through ``view_``: the measured
     outputs and set-points mapped to its outputs by name, its own initial state; the estimates
     ``<state>_hat`` then carry its state names. After a run, ``solver_log`` lists every solve
     (time, status, iterations, success, whether the fallback was applied) and ``signals`` hold

@@ -3,7 +3,8 @@
 ``GLOSSARY`` maps each public parameter name that stands for a concept to its meaning and unit;
 ``RETIRED`` maps the names the concept had before (or elsewhere) to the one name. The test
 ``tests/test_api_vocabulary.py`` walks every public callable of :mod:`mfpc_casadi` and fails on
-a retired name, so the vocabulary stays one. The README's Glossary section is this table.
+a retired name, so the vocabulary stays one. The documentation's Glossary page is generated
+from the two tables.
 
 Names of types follow one pattern each (``tests/test_architecture.py`` checks the first two):
 an exception is a ``<Thing>Error``, a warning a ``<Thing>Warning``; settings are frozen

@@ -1058,7 +1058,7 @@ def rk4_substeps(plant: Plant, dt: float, x, u, p, substeps: int | None, remedy:
     """RK4 substeps over ``dt``: ``max(DEFAULT_RK4_SUBSTEPS, needed)`` for ``substeps=None``, else
     ``substeps``, warned (:class:`IntegrationWarning`, with ``remedy``) when too coarse by the rule.
 
-    The one rule of the engine (:func:`~mfpc_casadi.engine.simulate.choose_integration`) and of
+    The one rule of the engine (:func:`~mfpc_casadi.engine.run.choose_integration`) and of
     :meth:`Plant.integrate`.
 
     Examples

@@ -176,6 +176,7 @@ class FrozenMapping(dict):
     """A read-only dict (a scenario's mappings), so an edit cannot be silently ignored."""
 
     def _read_only(self, *args, **kwargs):
+        """Raise ``TypeError``: the mapping is read-only (every mutating method of ``dict``)."""
         raise TypeError("scenario mappings are read-only; build a new one with dataclasses.replace(scenario, ...)")
 
     __setitem__ = __delitem__ = update = pop = popitem = clear = setdefault = _read_only  # type: ignore[assignment]
@@ -243,7 +244,7 @@ class Scenario:
         RK4 substeps per sample. None (default): chosen from the spectral radius ``rho`` of the
         true plant's Jacobian at the initial point so that ``rho * Ts / substeps <= 0.2``
         (at least 10; a plant that would need more than
-        :data:`~mfpc_casadi.engine.simulate.MAX_RK4_SUBSTEPS` is integrated with CVODES). A given
+        :data:`~mfpc_casadi.core.plant.MAX_RK4_SUBSTEPS` is integrated with CVODES). A given
         number that is too coarse by that rule is used, with an ``IntegrationWarning``.
     divergence_limit : float or mapping, optional
         Largest plausible ``|x|`` of the states without two finite bounds (a number for all or

@@ -9,7 +9,7 @@ axis (:meth:`~mfpc_casadi.controllers.base.Controller.batched`, which shares eac
 maths with its per-run code).
 
 It mirrors :mod:`mfpc_casadi.engine.simulate`: a set-up (the per-run ``set_up_run``, ``run_control_setup`` and
-each controller's own ``reset``), a loop (:func:`_loop`: measure, control, integrate, check) and
+each controller's own ``reset``), a loop (``_loop``: measure, control, integrate, check) and
 an assembly (the per-run ``assemble_result``, from each run's slice of the batch's arrays). Per run, it
 ends as ``simulate`` would: a run that diverges, whose integrator fails or whose controller
 raises (or returns a non-finite input) stops there, with the same outcome, while the others go on.

@@ -260,7 +260,7 @@ class Result:
         return self.y_true - self.setpoints
 
     def segment_final_errors(self, output: str) -> list[float]:
-        """Mean |error| over the last 5 % of each constant-set-point segment of ``output``.
+        """Mean ``|error|`` over the last 5 % of each constant-set-point segment of ``output``.
 
         A segment runs from one set-point change to the sample before the next (the last one to
         the end of the run), so a schedule 3 -> 5 -> 2 -> 6 gives four numbers: how well each
@@ -297,13 +297,13 @@ class Result:
         ``mfpc-casadi run NAME --json``, ``.flat()`` a table row).
 
         Output errors use the noise-free outputs; IAE and ISE are trapezoidal integrals in the
-        plant's time unit; ``final_abs_error`` is the mean |error| over the last 5 % of samples,
+        plant's time unit; ``final_abs_error`` is the mean ``|error|`` over the last 5 % of samples,
         and ``segment_final_abs_errors`` the same for each constant-set-point segment
         (:meth:`segment_final_errors`). A run that diverged or failed has no error figures
         (None: an integral over the part before the trouble would flatter it) and says so in its
         ``outcome``. ``constraints`` covers the true states and the *requested* inputs against
         their bounds; ``inputs[u].saturation_fraction`` is the fraction of the run's intervals in
-        which the request was saturated (cut by a bound, or at one: :data:`AT_BOUND_TOL`),
+        which the request was saturated (cut by a bound, or at one: :data:`~mfpc_casadi.engine.result.AT_BOUND_TOL`),
         ``inputs[u].chattering`` whether it chattered (:meth:`chattering`; None for a run that did
         not complete) and ``chattering_fraction`` its share of control instants with a large
         reversal. ``outputs[y].oscillating`` says whether the output ends in a sustained oscillation

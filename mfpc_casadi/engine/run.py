@@ -270,7 +270,7 @@ def check_state(run: Run, x: np.ndarray, t: float, first: BoundExit | None,
     the run (None if it does not); shared by both engines so their status texts agree.
 
     ``start``, ``(x, u, p, t)`` where the step began, lets a state that went non-finite within
-    one step be traced inside it (:func:`_inside_the_step`)."""
+    one step be traced inside it (``_inside_the_step``)."""
     lo, hi = run.watch
     if ((x >= lo) & (x <= hi)).all():  # the usual case, fast (NaN fails it)
         return first, None

@@ -1,7 +1,7 @@
 """The closed-loop engine: one plant, one controller, one scenario -> a :class:`Result`.
 
 A run is set up (:func:`set_up_run`: validation, the integrator, event tables, noise), looped
-(:func:`_loop`: measure, control, integrate, check) and assembled (:func:`assemble_result`). It
+(``_loop``: measure, control, integrate, check) and assembled (:func:`assemble_result`). It
 ends in one of three ways, recorded in ``result.outcome``:
 
 - it completes;

@@ -141,8 +141,8 @@ def closed_loop_matrix(alpha: float, gain: float, window: float, sample_time: fl
                        alpha_true: float | None = None, update: str = "hold", horizon: float | None = None,
                        q: float = 1.0, r: float = 1.0, order: int = 1,
                        derivative_gain: float | None = None) -> np.ndarray:
-    """The linear map of one control period, on ``z = [y_{c-N} .. y_c, u_{c-N} .. u_{c-1}]``
-    (order 2: ``z = [v_c, y_{c-N} .. y_c, u_{c-N} .. u_{c-1}]``).
+    """The linear map of one control period, on ``z = [y_{c-N}, ..., y_c, u_{c-N}, ..., u_{c-1}]``
+    (order 2: ``z = [v_c, y_{c-N}, ..., y_c, u_{c-N}, ..., u_{c-1}]``).
 
     Parameters
     ----------

@@ -22,14 +22,14 @@ e^{-|z|/s})` (a smooth ReLU that cannot overflow) and :math:`\sqrt[\sim]{h} = \s
 lost; :math:`y` is a smooth ``min(h2, 10)``). The model comes as a ladder of levels, each
 adding terms (and the parameters they need) to the previous one:
 
-============== ====================================================== =========================
-level          adds                                                   parameters
-============== ====================================================== =========================
-``saturation`` Torricelli outflows, pump gain, the sensor's saturation ``k1, k2, kp``
-``overflow``   the upper tank's overflow into the lower one           ``h1_max, c1``
-``deadzone``   the pump's dead zone and the lower tank's cap          ``u_dead, h2_max, c2``
-``full``       a linear term in the upper tank's outflow              ``k1_lin``
-============== ====================================================== =========================
+============== ======================================================== =========================
+level          adds                                                     parameters
+============== ======================================================== =========================
+``saturation`` Torricelli outflows, pump gain, the sensor's saturation  ``k1, k2, kp``
+``overflow``   the upper tank's overflow into the lower one             ``h1_max, c1``
+``deadzone``   the pump's dead zone and the lower tank's cap            ``u_dead, h2_max, c2``
+``full``       a linear term in the upper tank's outflow                ``k1_lin``
+============== ======================================================== =========================
 
 :func:`fit_cascaded_tanks` climbs the ladder on the estimation record, each fit warm-started from
 the previous one (cold starts of the richer models land in worse minima). The overflow rates are

@@ -24,7 +24,7 @@ Files: ``NAME.json`` (per model: parameters, training time, validation RMSE), ``
 (time, measured validation output, each model's simulated output) and ``NAME.png``.
 
 To add a study, write a function returning a :class:`IdentificationReport` and register an
-:class:`IdentificationStudy` in :data:`_STUDIES`.
+:class:`IdentificationStudy` in ``_STUDIES``.
 """
 
 from __future__ import annotations
