@@ -66,15 +66,20 @@ numpydoc_xref_param_type = False
 nitpicky = True
 nitpick_ignore_regex = [
     (r"py:.*", r"(numpy|np|casadi|ca|pandas|pd|matplotlib|scipy|control|dask|distributed|optuna|tqdm|pyarrow|"
-               r"concurrent|pathlib|os|typing|collections|dataclasses|enum|abc|warnings|ctypes)(\..*)?"),
+               r"concurrent|pathlib|os|typing|collections|dataclasses|enum|abc|warnings|ctypes|shutil|importlib|functools)(\..*)?"),
     (r"py:.*", r"(int|float|str|bool|bytes|dict|list|tuple|set|callable|object|type|None|Exception|"
                r"ValueError|RuntimeError|UserWarning|KeyError|TypeError|Path|Mapping|Sequence|Callable|"
                r"Iterable|Any|array_like|optional)"),
 ]
 
+# ------------------------------------------------------------------ fast local mode
+# MFPC_DOCS_FAST=1 skips executing the notebooks and the gallery scripts, for writers iterating on
+# prose (pages then show no outputs or figures); CI never sets it, so the site it checks is whole.
+FAST = os.environ.get("MFPC_DOCS_FAST", "") not in ("", "0")
+
 # ------------------------------------------------------------------ notebooks (myst-nb)
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist"]
-nb_execution_mode = "cache"
+nb_execution_mode = "off" if FAST else "cache"
 nb_execution_cache_path = str(HERE / "_build" / ".jupyter_cache")
 nb_execution_timeout = 600
 nb_execution_raise_on_error = True
@@ -90,6 +95,7 @@ sphinx_gallery_conf = {
     "remove_config_comments": True,
     "download_all_examples": False,
     "show_signature": False,
+    "plot_gallery": not FAST,
 }
 
 # ------------------------------------------------------------------ generated pages
@@ -127,10 +133,9 @@ def subpackage_page(name: str) -> str:
     lines = [title, "=" * len(title), "", f".. automodule:: mfpc_casadi.{name}", "   :no-members:", "",
              f".. currentmodule:: mfpc_casadi.{name}", "", "Public names", "------------", "",
              ".. autosummary::", "   :toctree: generated", "   :nosignatures:", ""]
-    lines += [f"   {n}" for n in package.__all__]
-    modules = [m for m in module_names(package) if m not in package.__all__]  # an exported module has its page
+    lines += [f"   {n}" for n in package.__all__ if not inspect.ismodule(getattr(package, n))]
     lines += ["", "Modules", "-------", "", ".. toctree::", "   :maxdepth: 1", ""]
-    lines += [f"   modules/mfpc_casadi.{name}.{m}" for m in modules]
+    lines += [f"   modules/mfpc_casadi.{name}.{m}" for m in module_names(package)]  # an exported module too
     return "\n".join(lines) + "\n"
 
 
@@ -139,11 +144,13 @@ def module_page(sub: str, name: str) -> str:
     own public names that its subpackage does not export (the exported ones have their page)."""
     full = f"mfpc_casadi.{sub}.{name}"
     module = importlib.import_module(full)
-    exported = set(importlib.import_module(f"mfpc_casadi.{sub}").__all__)
+    package = importlib.import_module(f"mfpc_casadi.{sub}")
+    exported = set(getattr(package, "__all__", ()))  # reproduce exports nothing: its modules are its API
     own = own_public_names(module)
     title = f"{full}"
     lines = [title, "=" * len(title), "", f".. automodule:: {full}", "   :no-members:"]
-    if name in exported:  # the subpackage exports a function of the module's name (plants.cstr): that is the target
+    if name in exported and not inspect.ismodule(getattr(package, name)):
+        # the subpackage exports a function of the module's name (plants.cstr): that is the target
         lines.append("   :no-index:")
     lines.append("")
     shown = [n for n in own if n in exported]
@@ -161,14 +168,122 @@ def module_page(sub: str, name: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def front_door_groups() -> list[tuple[str, list[str]]]:
+    """``mfpc_casadi.__all__`` in its groups: each ``# comment`` inside the list in ``__init__.py``
+    starts one (the comments are the groups' titles)."""
+    source = inspect.getsource(mfpc_casadi)
+    block = re.search(r"^__all__ = \[(.*?)^\]", source, re.MULTILINE | re.DOTALL).group(1)
+    groups: list[tuple[str, list[str]]] = []
+    for line in block.splitlines():
+        comment = re.match(r"\s*#\s*(.+)", line)
+        if comment:
+            groups.append((comment.group(1).strip(), []))
+        elif names := re.findall(r"\"(\w+)\"", line):
+            if not groups:
+                groups.append(("", []))
+            groups[-1][1].extend(names)
+    listed = [n for _, names in groups for n in names]
+    if listed != list(mfpc_casadi.__all__):  # the parse must not drop or invent a name
+        raise RuntimeError("docs/conf.py: the groups of mfpc_casadi.__all__ do not match it")
+    return groups
+
+
+def home(name: str) -> str:
+    """The subpackage whose ``__all__`` exports the front-door name ``name`` (its page is there)."""
+    value = getattr(mfpc_casadi, name)
+    for sub in SUBPACKAGES:
+        package = importlib.import_module(f"mfpc_casadi.{sub}")
+        if name in package.__all__ and getattr(package, name) is value:
+            return sub
+    raise RuntimeError(f"docs/conf.py: mfpc_casadi.{name} is exported by no documented subpackage")
+
+
+def index_page() -> str:
+    """``api/index.rst``: the package's docstring (the subpackages, lowest layer first), the front
+    door (``mfpc_casadi.__all__``, one line each, linked to its page) and the subpackages' pages."""
+    title = "API reference"
+    lines = [title, "=" * len(title), "", ".. automodule:: mfpc_casadi", "   :no-members:", "",
+             ".. currentmodule:: mfpc_casadi", "",
+             "The front door", "--------------", "",
+             f"``import mfpc_casadi as mc`` gives these {len(mfpc_casadi.__all__)} names "
+             "(``mfpc_casadi.__all__``); each is documented in the subpackage that owns it "
+             "(``mc.Plant`` is :class:`mfpc_casadi.core.Plant`).", ""]
+    for group, names in front_door_groups():
+        if group:
+            lines += [f".. rubric:: {group[0].upper() + group[1:]}", ""]
+        lines += [".. autosummary::", "   :nosignatures:", ""]
+        lines += [f"   ~{home(n)}.{n}" for n in names]
+        lines.append("")
+    lines += [".. toctree::", "   :hidden:", ""]
+    lines += [f"   {sub}" for sub in SUBPACKAGES] + ["   reproduce"]
+    return "\n".join(lines) + "\n"
+
+
+def reproduce_modules() -> list[str]:
+    """The modules of :mod:`mfpc_casadi.reproduce`, and those of its packages (the experiment
+    families of ``experiments``), as dotted names below it."""
+    from mfpc_casadi import reproduce
+
+    names = []
+    for name in module_names(reproduce):
+        names.append(name)
+        module = importlib.import_module(f"mfpc_casadi.reproduce.{name}")
+        if hasattr(module, "__path__"):
+            names += [f"{name}.{m}" for m in module_names(module)]
+    return names
+
+
+def reproduce_page() -> str:
+    """``api/reproduce.rst``: what ``mfpc-casadi reproduce`` runs; it has no ``__all__`` (its modules
+    are imported on demand), so its page is its docstring and one page per module."""
+    title = "mfpc_casadi.reproduce"
+    lines = [title, "=" * len(title), "", ".. automodule:: mfpc_casadi.reproduce", "   :no-members:", "",
+             "Modules", "-------", "", ".. toctree::", "   :maxdepth: 1", ""]
+    lines += [f"   modules/mfpc_casadi.reproduce.{m}" for m in reproduce_modules()]
+    return "\n".join(lines) + "\n"
+
+
 def generate_api_pages() -> None:
     """Write the API pages (only those that changed: Sphinx rebuilds what changed)."""
     (HERE / "api" / "modules").mkdir(parents=True, exist_ok=True)
+    _write(HERE / "api" / "index.rst", index_page())
+    _write(HERE / "glossary.rst", glossary_page())
     for sub in SUBPACKAGES:
         _write(HERE / "api" / f"{sub}.rst", subpackage_page(sub))
         package = importlib.import_module(f"mfpc_casadi.{sub}")
-        for name in (m for m in module_names(package) if m not in package.__all__):
+        for name in module_names(package):
             _write(HERE / "api" / "modules" / f"mfpc_casadi.{sub}.{name}.rst", module_page(sub, name))
+    _write(HERE / "api" / "reproduce.rst", reproduce_page())
+    for name in reproduce_modules():
+        _write(HERE / "api" / "modules" / f"mfpc_casadi.reproduce.{name}.rst", module_page("reproduce", name))
+
+
+def _escape(text: str) -> str:
+    """``text`` as plain reST (a meaning such as ``largest |du/dt|`` or ``u_(k-1)`` is not markup)."""
+    return re.sub(r"([\\`*_|])", r"\\\1", text)
+
+
+def glossary_page() -> str:
+    """``glossary.rst``: the module docstring of :mod:`mfpc_casadi.core.glossary` (its naming
+    patterns), its ``GLOSSARY`` (name, meaning, unit) and ``RETIRED`` (old name, the name now)."""
+    from mfpc_casadi.core import glossary
+
+    prose = inspect.getdoc(glossary).split("\nExamples\n--------")[0].strip()
+    prose = prose.split("\n", 1)[1].strip()  # the first line is the page's title
+    lines = ["Glossary", "========", "", ".. currentmodule:: mfpc_casadi.core.glossary", "",
+             inspect.getdoc(glossary).split("\n", 1)[0], "", prose, "",
+             "Names", "-----", "",
+             ".. list-table::", "   :header-rows: 1", "   :widths: 22 58 20", "   :class: mfpc-glossary", "",
+             "   * - name", "     - concept", "     - unit"]
+    for name, term in glossary.GLOSSARY.items():
+        lines += [f"   * - ``{name}``", f"     - {_escape(term.meaning)}", f"     - {_escape(term.unit)}"]
+    lines += ["", "Retired names", "-------------", "",
+              "A parameter of the API never takes one of these names; each stands for the name on its right.", "",
+              ".. list-table::", "   :header-rows: 1", "   :widths: 40 60", "",
+              "   * - retired", "     - the name now"]
+    for old, now in glossary.RETIRED.items():
+        lines += [f"   * - ``{old}``", f"     - ``{now}``"]
+    return "\n".join(lines) + "\n"
 
 
 def _write(path: Path, text: str) -> None:
@@ -186,7 +301,9 @@ generate_api_pages()
 # ------------------------------------------------------------------ cross-references
 def _candidates(target: str, objects) -> list[str]:
     """Where a name a docstring gives by its module path (``mfpc_casadi.engine.batch.simulate_batch``),
-    its front-door path (``mfpc_casadi.Plant``) or a short path (``Plant.linearize``) is documented."""
+    its front-door path (``mfpc_casadi.Plant``) or a short path (``Plant.linearize``) is documented.
+    ``objects`` is the Python domain's index; its aliased entries (a class's canonical
+    ``mfpc_casadi.core.plant.Plant`` next to ``mfpc_casadi.core.Plant``) are the same place."""
     parts = target.split(".")
     found = []
     if parts[0] == "mfpc_casadi" and len(parts) >= 3:
@@ -196,17 +313,55 @@ def _candidates(target: str, objects) -> list[str]:
         found += [n for n in objects if n.count(".") >= 2 and n.split(".", 2)[2] == rest]  # the front door
     suffix = "." + target
     short = [n for n in objects if n.endswith(suffix)]
-    if len(short) == 1:
-        found += short
+    if len({(objects[n].docname, objects[n].node_id) for n in short}) == 1:  # one place, under one or more names
+        found += [n for n in short if not objects[n].aliased][:1]
     return [n for n in found if n in objects]
 
 
+def _documented_attribute(cls: type, name: str) -> bool:
+    """Whether ``name`` is documented on the page of ``cls`` without an entry of its own: a field of
+    a dataclass, or an item of the class's numpydoc ``Attributes`` or ``Parameters`` section."""
+    from numpydoc.docscrape import ClassDoc
+
+    if name in getattr(cls, "__dataclass_fields__", {}):
+        return True
+    doc = ClassDoc(cls, config={"show_class_members": False})
+    return any(name in [n.strip() for n in item.name.split(",")] for section in ("Attributes", "Parameters")
+               for item in doc[section])
+
+
+def _attribute_owner(target: str, node, objects) -> str | None:
+    """The documented class whose page documents the attribute ``target`` (``Comparison.reused_runs``,
+    or ``reused_runs`` inside the class's own docstrings), or None."""
+    owner, _, name = target.rpartition(".")
+    if not owner:
+        owner = node.get("py:class")
+    if not owner:
+        return None
+    module = node.get("py:module") or ""
+    for candidate in [owner, f"{module}.{owner}"]:
+        for documented in ([candidate] if candidate in objects else []) + _candidates(candidate, objects):
+            if objects[documented].objtype not in ("class", "exception"):
+                continue
+            path, _, cls_name = documented.rpartition(".")
+            cls = getattr(importlib.import_module(path), cls_name)
+            if _documented_attribute(cls, name):
+                return documented
+    return None
+
+
 def resolve_moved(app, env, node, contnode):
-    """A ``missing-reference`` handler: retarget a Python reference to where the name is documented."""
+    """A ``missing-reference`` handler: retarget a Python reference to where the name is documented
+    (an attribute with no entry of its own: to its class, whose page documents it)."""
     if node.get("refdomain") != "py":
         return None
     domain = env.get_domain("py")
-    for candidate in _candidates(node["reftarget"], domain.objects):
+    target = node["reftarget"]
+    candidates = _candidates(target, domain.objects)
+    if node.get("reftype") in ("attr", "obj") and not candidates:
+        owner = _attribute_owner(target, node, domain.objects)
+        candidates = [owner] if owner else []
+    for candidate in candidates:
         ref = domain.resolve_any_xref(env, node["refdoc"], app.builder, candidate, node, contnode)
         if ref:
             return ref[0][1]
