@@ -54,6 +54,7 @@ html_theme_options = {
 }
 html_css_files = ["mfpc.css"]
 html_context = {"default_mode": "light"}
+html_sidebars = {"glossary": [], "changelog": []}  # one page each, nothing to navigate beside them
 
 # ------------------------------------------------------------------ API reference
 autosummary_generate = True
@@ -114,7 +115,8 @@ def own_public_names(module) -> list[str]:
     for name, value in vars(module).items():
         if name.startswith("_") or inspect.ismodule(value):
             continue
-        if getattr(value, "__module__", None) == module.__name__ and (inspect.isclass(value) or inspect.isfunction(value)):
+        function = inspect.isfunction(inspect.unwrap(value)) if callable(value) else False  # lru_cache'd too
+        if getattr(value, "__module__", None) == module.__name__ and (inspect.isclass(value) or function):
             names.append(name)
     return sorted(names)
 
@@ -259,8 +261,10 @@ def generate_api_pages() -> None:
 
 
 def _escape(text: str) -> str:
-    """``text`` as plain reST (a meaning such as ``largest |du/dt|`` or ``u_(k-1)`` is not markup)."""
-    return re.sub(r"([\\`*_|])", r"\\\1", text)
+    """``text`` as plain reST (a meaning such as ``largest |du/dt|`` or ``u_(k-1)`` is not markup,
+    a unit ``-`` is not a bullet)."""
+    text = re.sub(r"([\\`*_|])", r"\\\1", text)
+    return "\\" + text if text.startswith(("-", "+")) else text
 
 
 def glossary_page() -> str:
