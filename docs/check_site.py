@@ -129,9 +129,11 @@ def missing_api_entries(site: Path, pages: dict[Path, Page], names: Iterable[str
 
 
 def notebook_outputs(notebook: Path) -> tuple[int, int]:
-    """The number of image outputs and of error outputs of an executed notebook."""
+    """The number of image outputs and of error outputs of an executed notebook (of the outputs
+    its page shows: a cell tagged ``remove-output`` or ``remove-cell`` shows none)."""
     cells = json.loads(notebook.read_text(encoding="utf-8")).get("cells", [])
-    outputs = [out for cell in cells for out in cell.get("outputs", [])]
+    shown = [c for c in cells if not {"remove-output", "remove-cell"} & set(c.get("metadata", {}).get("tags", []))]
+    outputs = [out for cell in shown for out in cell.get("outputs", [])]
     images = sum(any(m in out.get("data", {}) for m in IMAGE_MIMES) for out in outputs)
     errors = sum(out.get("output_type") == "error" for out in outputs)
     return images, errors

@@ -18,9 +18,12 @@ def write(path: Path, body: str, css: str = "_static/x.css") -> None:
     path.write_text(HEAD.format(css=css) + body + "</body></html>")
 
 
-def notebook(path: Path, outputs: list[dict]) -> None:
+def notebook(path: Path, outputs: list[dict], hidden: list[dict] = ()) -> None:
+    """An executed notebook: a cell with ``outputs``, and one tagged ``remove-output`` with ``hidden``."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"cells": [{"cell_type": "code", "source": "plot()", "outputs": outputs}]}))
+    cells = [{"cell_type": "code", "source": "plot()", "metadata": {}, "outputs": outputs},
+             {"cell_type": "code", "source": "plot()", "metadata": {"tags": ["remove-output"]}, "outputs": list(hidden)}]
+    path.write_text(json.dumps({"cells": cells}))
 
 
 PNG = {"output_type": "display_data", "data": {"image/png": "iVBOR", "text/plain": "<Figure>"}}
@@ -43,7 +46,7 @@ def good_site(root: Path, names: list[str]) -> Path:
           css="../_static/x.css")
     (site / "_sources" / "notebooks").mkdir(parents=True)
     (site / "_sources" / "notebooks" / "nb.ipynb.txt").write_text("{}")
-    notebook(root / "jupyter_execute" / "notebooks" / "nb.ipynb", [PNG])
+    notebook(root / "jupyter_execute" / "notebooks" / "nb.ipynb", [PNG], hidden=[PNG])  # the page shows one
     write(site / "auto_examples" / "index.html", "<a href='plot_x.html#title'>x</a>", css="../_static/x.css")
     write(site / "auto_examples" / "plot_x.html", "<h1 id='title'>x</h1><img class='sphx-glr-single-img' "
                                                   "src='../_images/fig.png'/>", css="../_static/x.css")
