@@ -10,6 +10,7 @@ gallery scripts (``examples/plot_*.py``) by sphinx-gallery.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
 import os
 import pkgutil
@@ -38,7 +39,8 @@ extensions = [
 ]
 
 exclude_patterns = ["_build", "**.ipynb_checkpoints", "auto_examples/*.ipynb", "auto_examples/*.py",
-                    "auto_examples/*.zip", "auto_examples/*.md5", "auto_examples/*.json"]
+                    "auto_examples/*.zip", "auto_examples/*.md5", "auto_examples/*.json",
+                    "paper/_generated", "studies/_generated", "studies/data"]  # included by their pages
 templates_path = ["_templates"]
 html_static_path = ["_static"]
 
@@ -73,24 +75,45 @@ nitpick_ignore_regex = [
 ]
 
 # ------------------------------------------------------------------ notebooks (myst-nb)
+# docs/notebooks is a committed symlink to ../notebooks: the notebooks stay where the tests run
+# them, a fresh clone builds them without a copy step, and the pages' links to the .ipynb work.
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist"]
 nb_execution_mode = "cache"
 nb_execution_cache_path = str(HERE / "_build" / ".jupyter_cache")
-nb_execution_timeout = 600
+nb_execution_timeout = 300  # per cell; a notebook's own metadata (mystnb.execution_timeout) may lower it
 nb_execution_raise_on_error = True
+nb_execution_show_tb = True
 nb_merge_streams = True
 
 # ------------------------------------------------------------------ gallery (sphinx-gallery)
+# examples/chemostat_study.py is a study file for `mfpc-casadi compare`, examples/embedded/ C code:
+# only plot_*.py are gallery scripts, each kept to a few seconds (the whole gallery under 3 min).
 sphinx_gallery_conf = {
     "examples_dirs": str(HERE.parent / "examples"),
     "gallery_dirs": "auto_examples",
     "filename_pattern": r"plot_",
-    "ignore_pattern": r"(chemostat_study|__init__)\.py",
+    "ignore_pattern": r"(chemostat_study|__init__)\.py|embedded",
     "abort_on_example_error": True,
     "remove_config_comments": True,
     "download_all_examples": False,
     "show_signature": False,
 }
+
+# ------------------------------------------------------------------ pages made from runs
+# "Reproducing the paper" runs every experiment (again only when the package changed) and "What
+# the studies say" draws the committed study data: docs/generated_pages.py (loaded by path).
+def _generated_pages():
+    spec = importlib.util.spec_from_file_location("generated_pages", HERE / "generated_pages.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_PAGES = _generated_pages()
+_PAGES.write_paper(HERE / "paper" / "_generated")
+_PAGES.write_studies(HERE / "studies" / "data", HERE / "studies" / "_generated")
+_PAGES.write_learned_table(HERE / "paper" / "_generated", HERE / "studies" / "_generated")
+_PAGES.write_identification(HERE / "studies" / "_generated")
 
 # ------------------------------------------------------------------ generated pages
 SUBPACKAGES = ("core", "model_free", "flatness", "optimal_control", "controllers", "design", "engine",
