@@ -80,7 +80,9 @@ nitpick_ignore_regex = [
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist"]
 nb_execution_mode = "cache"
 nb_execution_cache_path = str(HERE / "_build" / ".jupyter_cache")
-nb_execution_timeout = 300  # per cell; a notebook's own metadata (mystnb.execution_timeout) may lower it
+# The limit on each cell's run (myst-nb passes it to nbclient); each notebook sets its own in its
+# metadata (mystnb.execution_timeout: a few times its measured run, a cold fit cache included).
+nb_execution_timeout = 300
 nb_execution_raise_on_error = True
 nb_execution_show_tb = True
 nb_merge_streams = True
@@ -97,6 +99,7 @@ sphinx_gallery_conf = {
     "remove_config_comments": True,
     "download_all_examples": False,
     "show_signature": False,
+    "within_subsection_order": "FileNameSortKey",  # plot_01_... to plot_08_...
 }
 
 # ------------------------------------------------------------------ pages made from runs
@@ -114,6 +117,10 @@ _PAGES.write_paper(HERE / "paper" / "_generated")
 _PAGES.write_studies(HERE / "studies" / "data", HERE / "studies" / "_generated")
 _PAGES.write_learned_table(HERE / "paper" / "_generated", HERE / "studies" / "_generated")
 _PAGES.write_identification(HERE / "studies" / "_generated")
+
+# The notebooks' kernels inherit this environment and must draw inline: an MPLBACKEND=Agg (as the
+# tests set it) would leave their pages without figures. This process chose its backend already.
+os.environ.pop("MPLBACKEND", None)
 
 # ------------------------------------------------------------------ generated pages
 SUBPACKAGES = ("core", "model_free", "flatness", "optimal_control", "controllers", "design", "engine",

@@ -21,6 +21,7 @@ import hashlib
 import json
 import re
 import time
+import warnings
 from pathlib import Path
 
 import mfpc_casadi
@@ -78,7 +79,9 @@ def _run_experiments(names: list[str], out: Path) -> dict:
     for name in names:
         exp = experiments.get(name)
         started = time.perf_counter()
-        result = exp.run(seed=0)
+        with warnings.catch_warnings():  # what a warning says (an unstable loop, a limit cycle) the page shows
+            warnings.simplefilter("ignore")
+            result = exp.run(seed=0)
         timings[name] = time.perf_counter() - started
         fig = exp.figure(result)
         fig.savefig(out / f"{name}.png", dpi=90)
@@ -93,7 +96,8 @@ def _run_experiments(names: list[str], out: Path) -> dict:
 def _family(name: str) -> str:
     from mfpc_casadi.reproduce import experiments
 
-    return experiments.get(name).build.__module__.rsplit(".", 1)[-1]
+    build = experiments.get(name).build
+    return getattr(build, "func", build).__module__.rsplit(".", 1)[-1]  # a partial: its function's module
 
 
 def _family_section(module: str, names: list[str], out: Path) -> str:
@@ -127,7 +131,7 @@ def _overview(names: list[str], out: Path) -> str:
         step = m.get("timing", {}).get("controller_step_median_s")
         step_text = "–" if step is None else f"{step * 1e6:.0f} µs" if step < 1e-3 else f"{step * 1e3:.2f} ms"
         status = m["status"] if len(m["status"]) < 60 else m["status"][:57] + "..."
-        lines.append(f"| [`{name}`](#exp-{name}) | {status} | {iae} | {final} | {step_text} |")
+        lines.append(f"| {{ref}}`{name} <exp-{name}>` | {status} | {iae} | {final} | {step_text} |")
     return "\n".join(lines)
 
 
@@ -178,7 +182,7 @@ def write_studies(data: Path, out: Path) -> None:
         study = studies.get(name)
         cmp = Comparison.from_rows(pd.read_csv(table).to_dict("records"), plant_name=study.plant_key)
         fig = study.figure(cmp)
-        fig.savefig(out / f"{name}.png", dpi=90)
+        fig.savefig(out / f"{name}.png", dpi=110)  # a grid of panels: the page links it at full size
         plt.close(fig)
         (out / f"{name}-medians.md").write_text(_medians((data / f"{name}.md").read_text()) + "\n")
     info = run_info(data)

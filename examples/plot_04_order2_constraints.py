@@ -16,15 +16,19 @@ import functools
 import mfpc_casadi as mc
 from mfpc_casadi import plants
 
-scenario = plants.two_tanks_scenario(nabla=0.2, noise_std=0.1, schedule=[(0, 3.0), (100, 5.0)], duration=200.0)
+scenario = plants.two_tanks_scenario(nabla=0.2, noise_std=0.1, duration=200.0,
+                                     schedule=[(0, 3.0), (100, 5.0)])
+order1 = dict(alpha=5.0, window=3.0, horizon=5.0, q=1e-4)
 order2 = dict(alpha=0.25, window=6.0, order=2, horizon=5.0, q=1.0, r=1.0)
-controllers = {
-    "order 1": functools.partial(mc.MFPC, [mc.MFPCLoop("h2", "u", alpha=5.0, horizon=5.0, window=3.0, q=1e-4)]),
-    "order 2": functools.partial(mc.MFPC, [mc.MFPCLoop("h2", "u", **order2)]),
-    "order 2, u >= 0 inside": functools.partial(mc.MFPC, [mc.MFPCLoop("h2", "u", constrained=True, **order2)]),
+loops = {
+    "order 1": mc.MFPCLoop("h2", "u", **order1),
+    "order 2": mc.MFPCLoop("h2", "u", **order2),
+    "order 2, u >= 0 inside": mc.MFPCLoop("h2", "u", constrained=True, **order2),
 }
-cmp = mc.compare(plants.two_tanks(), controllers, {"nabla=0.2": scenario}, seeds=[0], keep="results")
-print(cmp.to_markdown(by=["controller"], columns=["h2.iae", "u.total_variation", "u.saturation_fraction"]))
+controllers = {name: functools.partial(mc.MFPC, [loop]) for name, loop in loops.items()}
+cmp = mc.compare(plants.two_tanks(), controllers, {"nabla=0.2": scenario}, seeds=[0],
+                 keep="results")
+cmp.table[["controller", "h2.iae", "u.total_variation", "u.saturation_fraction"]]
 
 # %%
 # The order-2 loops track faster; the price is a busier pump (its total variation above).
@@ -36,6 +40,6 @@ figures = cmp.plot()
 # ``tune_model_free`` proposes the order, alpha, window and gains from the nominal plant at an
 # operating point, with a predicted gain margin and the input noise the sensor noise causes.
 tanks = plants.two_tanks()
-tuning = mc.tune_model_free(tanks, tanks.steady_state(fix={"h2": 3.0}), [("h2", "u")], sample_time=0.1,
-                            control_period=0.1, noise_std=0.1)
+tuning = mc.tune_model_free(tanks, tanks.steady_state(fix={"h2": 3.0}), [("h2", "u")],
+                            sample_time=0.1, control_period=0.1, noise_std=0.1)
 print(tuning.table())

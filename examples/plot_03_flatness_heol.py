@@ -23,7 +23,8 @@ print("homeostat alpha at the operating point:",
 # %%
 # The flat maps invert the model: from the flat outputs and their derivatives at rest to the
 # states and inputs, checked by substitution.
-states, inputs = flat.states_inputs({"c": [op["c"], 0.0, 0.0], "h": [op["h"], 0.0]}, guess=op)
+at_rest = {"c": [op["c"], 0.0, 0.0], "h": [op["h"], 0.0]}  # values and derivatives
+states, inputs = flat.states_inputs(at_rest, guess=op)
 print({k: round(float(v), 4) for k, v in {**states, **inputs}.items()})
 
 # %%
@@ -32,9 +33,9 @@ print({k: round(float(v), 4) for k, v in {**states, **inputs}.items()})
 # Both with a 1-min control period; HEOL's gain is K = 1 /min with a 1-min estimator window.
 scenario = plants.cstr_scenario()
 heol = mc.simulate(cstr, mc.HEOL(flat, gain=1.0, window=1.0), scenario)
-mfpc = mc.simulate(cstr, mc.MFPC([mc.MFPCLoop("c", "Tc", alpha=-0.05, horizon=1.0, window=1.0),
-                                  mc.MFPCLoop("h", "F", alpha=-5.0, horizon=5.0, window=1.0, q=0.01)]),
-                   scenario)
+loops = [mc.MFPCLoop("c", "Tc", alpha=-0.05, horizon=1.0, window=1.0),
+         mc.MFPCLoop("h", "F", alpha=-5.0, horizon=5.0, window=1.0, q=0.01)]
+mfpc = mc.simulate(cstr, mc.MFPC(loops), scenario)
 for name, res in (("HEOL", heol), ("MFPC", mfpc)):
     m = res.metrics().outputs
     print(f"{name}: {res.status}; IAE c {m['c'].iae:.4f}, IAE h {m['h'].iae:.4f}")

@@ -23,7 +23,8 @@ loops = [mc.MFPCLoop("c", "Tc", alpha=-0.05, horizon=1.0, window=1.0),
 mfpc = mc.simulate(cstr, mc.MFPC(loops), scenario)
 print(mfpc.status)
 for output, m in mfpc.metrics().outputs.items():
-    print(f"{output}: IAE {m.iae:.4f}, max |error| {m.max_abs_error:.4f}, final {m.final_abs_error:.1e}")
+    print(f"{output}: IAE {m.iae:.4f}, max |error| {m.max_abs_error:.4f}, "
+          f"final {m.final_abs_error:.1e}")
 
 # %%
 # Its first move is an iP
@@ -31,7 +32,8 @@ for output, m in mfpc.metrics().outputs.items():
 # At each control instant the closed-form optimum's first move is exactly an intelligent
 # proportional controller with gain ``K = lambda coth(lambda H)``, so the iP with those gains
 # gives the same inputs.
-ip_loops = [mc.IPLoop(lp.output, lp.input, lp.alpha, lp.window, gain=lp.gain) for lp in loops]
+ip_loops = [mc.IPLoop(lp.output, lp.input, lp.alpha, lp.window, gain=lp.gain)
+            for lp in loops]
 ip = mc.simulate(cstr, mc.IntelligentP(ip_loops), scenario)
 print("gains:", {lp.output: round(lp.gain, 3) for lp in loops})
 print("largest input difference, iP vs MFPC:", abs(ip.u - mfpc.u).max())
@@ -46,9 +48,10 @@ import warnings
 
 literal = [mc.MFPCLoop("c", "Tc", alpha=-0.05, horizon=1.0, window=1.0),
            mc.MFPCLoop("h", "F", alpha=-5.0, horizon=1.0, window=1.0)]
-print("spectral radius of the literal level loop:",
-      round(mc.model_free.spectral_radius(alpha=-5.0, gain=literal[1].gain, window=1.0, sample_time=0.1,
-                                          control_period=1.0, alpha_true=plants.cstr_true_alpha()["h"]), 2))
+radius = mc.model_free.spectral_radius(alpha=-5.0, gain=literal[1].gain, window=1.0,
+                                       sample_time=0.1, control_period=1.0,
+                                       alpha_true=plants.cstr_true_alpha()["h"])
+print(f"spectral radius of the literal level loop: {radius:.2f} (stable below 1)")
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", mc.model_free.UnstableLoopWarning)
     diverged = mc.simulate(cstr, mc.MFPC(literal), scenario)

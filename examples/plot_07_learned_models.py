@@ -17,11 +17,17 @@ import mfpc_casadi as mc
 from mfpc_casadi import plants
 
 true_tanks = plants.two_tanks(nabla=0.2)
-every_second = dataclasses.replace(plants.two_tanks_scenario(nabla=0.2), sample_time=1.0, control_period=1.0)
-train = mc.collect(true_tanks, mc.learning.random_steps(600.0, 1.0, 0.4, 1.1, dwell=(10, 60), seed=1),
-                   every_second, seed=2)
-check = mc.collect(true_tanks, mc.learning.random_steps(600.0, 1.0, 0.4, 1.1, dwell=(10, 60), seed=3),
-                   every_second, seed=4)
+every_second = dataclasses.replace(plants.two_tanks_scenario(nabla=0.2), sample_time=1.0,
+                                   control_period=1.0)
+
+
+def record(seed):
+    """600 s of random input steps in [0.4, 1.1], each held 10 to 60 s, played on the true tanks."""
+    steps = mc.learning.random_steps(600.0, 1.0, 0.4, 1.1, dwell=(10, 60), seed=seed)
+    return mc.collect(true_tanks, steps, every_second, seed=seed + 1)
+
+
+train, check = record(1), record(3)
 print(train)
 
 # %%
@@ -33,9 +39,9 @@ print(train)
 # and ``compare`` take it unchanged.
 grey = mc.GreyBoxModel(plants.two_tanks(), ["k1", "k2"]).fit(train)
 arx = mc.ArxModel(2, 2, 1).fit(train)
-neural = mc.NeuralStateSpace(2, 4, input_names=["u"], output_names=["h2"], seed=0).fit(train)
-print("grey box:", {k: f"{v:.3f} ± {grey.std_errors[k]:.3f}" for k, v in grey.values.items()},
-      "true:", {k: true_tanks.params[k] for k in ("k1", "k2")})
+neural = mc.NeuralStateSpace(2, 4, input_names=["u"], output_names=["h2"]).fit(train)
+for k, v in grey.values.items():
+    print(f"grey box {k}: {v:.3f} ± {grey.std_errors[k]:.3f} (true {true_tanks.params[k]})")
 
 # %%
 # Validation on the unseen record

@@ -30,9 +30,11 @@ print(tank.linearize(op, op))
 # user would guess it); the PI is tuned by hand.
 scenario = mc.Scenario(duration=60.0, sample_time=0.1, control_period=0.1, x0=op, u0=op,
                        setpoints={"T": [(0, 310.0), (10, 320.0)]},
-                       disturbances=[mc.ParameterStep("T_in", 35.0, 280.0)], noise_std=0.05)
+                       disturbances=[mc.ParameterStep("T_in", 35.0, 280.0)],
+                       noise_std=0.05)
 alpha = 1.3 / (0.5 * 4180.0 / 60)
-ip = mc.simulate(tank, mc.IntelligentP([mc.IPLoop("T", "P", alpha=alpha, window=1.0, gain=1.0)]), scenario)
+ip_loop = mc.IPLoop("T", "P", alpha=alpha, window=1.0, gain=1.0)
+ip = mc.simulate(tank, mc.IntelligentP([ip_loop]), scenario)
 pi = mc.simulate(tank, mc.PI([mc.PILoop("T", "P", kp=20.0, ti=5.0)]), scenario)
 for name, res in (("iP", ip), ("PI", pi)):
     m = res.metrics()

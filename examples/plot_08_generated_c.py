@@ -18,7 +18,8 @@ import mfpc_casadi as mc
 from mfpc_casadi import plants
 
 tanks = plants.two_tanks()
-scenario = plants.two_tanks_scenario(nabla=0.2, noise_std=0.1, schedule=[(0, 3.0), (100, 5.0)], duration=200.0)
+scenario = plants.two_tanks_scenario(nabla=0.2, noise_std=0.1, duration=200.0,
+                                     schedule=[(0, 3.0), (100, 5.0)])
 
 
 def make_mfpc():
@@ -26,7 +27,8 @@ def make_mfpc():
 
 
 out = Path(tempfile.mkdtemp())
-generated = mc.generate_c(make_mfpc(), mc.codegen.scenario_setup(tanks, scenario), str(out), "tanks_mfpc")
+setup = mc.codegen.scenario_setup(tanks, scenario)  # sample time, bounds, u0 of the run
+generated = mc.generate_c(make_mfpc(), setup, str(out), "tanks_mfpc")
 for path in sorted(out.iterdir()):
     print(f"{path.name}: {path.stat().st_size} bytes")
 print("\n".join((out / "tanks_mfpc.h").read_text().splitlines()[:25]))
@@ -37,9 +39,11 @@ print("\n".join((out / "tanks_mfpc.h").read_text().splitlines()[:25]))
 # The compiled library is driven by the same engine, scenario and noise seed as the Python
 # controller.
 python_run = mc.simulate(tanks, make_mfpc(), scenario, seed=0)
-c_run = mc.simulate(tanks, mc.CompiledController(str(out), name="tanks_mfpc"), scenario, seed=0)
+compiled = mc.CompiledController(str(out), name="tanks_mfpc")  # cc, then ctypes
+c_run = mc.simulate(tanks, compiled, scenario, seed=0)
 difference = abs(c_run.u[:, 0] - python_run.u[:, 0])
-print(f"largest |u_C - u_Python|: {difference.max():.1e} (|u| up to {abs(python_run.u).max():.2f})")
+print(f"largest |u_C - u_Python|: {difference.max():.1e} "
+      f"(|u| up to {abs(python_run.u).max():.2f})")
 
 # %%
 # The two runs' inputs and their difference, at rounding level.
