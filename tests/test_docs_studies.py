@@ -61,11 +61,11 @@ def test_same_version():
         "then `python -m tests.test_docs_studies`")
 
 
-@pytest.mark.parametrize("name", sorted(_run()["fingerprints"]))
+@pytest.mark.parametrize("name", _run()["studies"])
 def test_same_study(name):
     run = _run()
     assert (DATA / f"{name}.csv").exists() and (DATA / f"{name}.md").exists()
-    assert fingerprint(name) == run["fingerprints"][name], (
+    assert fingerprint(name) == run["fingerprints"].get(name), (
         f"{name} would run other controllers or scenarios today than the committed tables; "
         f"remake them: {_remake(run)}, then `python -m tests.test_docs_studies`")
 
