@@ -117,7 +117,8 @@ def _family_section(module: str, names: list[str], out: Path) -> str:
                   f"`mfpc-casadi run {name}`" + ("" if exp.in_comparison else " (not in `compare`)") + ".", ""]
         if "model" in metrics:
             parts += [", ".join(f"{k}: {_fmt(v)}" for k, v in metrics["model"].items()) + ".", ""]
-        parts += [_metrics_table(metrics), "", f"![{name}](_generated/{name}.png)", ""]
+        parts += [_metrics_table(metrics), "", f"![{name}](_generated/{name}.png)", "",
+                  f"[The figure at full size](_generated/{name}.png).", ""]
     return "\n".join(parts)
 
 
@@ -235,22 +236,23 @@ def write_identification(out: Path) -> None:
 
 
 def write_learned_table(paper: Path, out: Path) -> None:
-    """``out/learned.md``: the two-tank experiments in ``compare`` (this build's runs), with the
-    learned models' data, training time, size and check error next to what the others know."""
+    """``out/learned.md``: the two-tank experiments in ``compare`` (this build's runs), best IAE first,
+    with the learned models' data, training time, size and check error (what each controller knows
+    is on the paper's page)."""
     from mfpc_casadi.reproduce import experiments
 
     out.mkdir(parents=True, exist_ok=True)
-    lines = ["| experiment | knows | data | training | parameters | check RMSE | IAE h2 | final h2 | median step |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for exp in experiments.for_plant("two_tanks"):
-        m = json.loads((paper / f"{exp.name}.json").read_text())
-        model = m.get("model", {})
+    runs = [(exp.name, json.loads((paper / f"{exp.name}.json").read_text())) for exp in experiments.for_plant("two_tanks")]
+    runs.sort(key=lambda r: r[1]["outputs"]["h2"]["iae"] if r[1]["outputs"]["h2"]["iae"] is not None else float("inf"))
+    lines = ["| experiment | IAE h2 | final h2 | data | training | parameters | check RMSE | median step |",
+             "|---|---|---|---|---|---|---|---|"]
+    for name, m in runs:
+        model, h2 = m.get("model", {}), m["outputs"]["h2"]
         step = m["timing"]["controller_step_median_s"]
         data = f"{model['data_samples']:,} samples" if "data_samples" in model else "–"
         training = f"{model['training_s']:.1f} s" if "training_s" in model else "–"
-        lines.append(f"| `{exp.name}` | {m['knowledge']} | {data} | {training} | {_fmt(model.get('parameters'))} | "
-                     f"{_fmt(model.get('check_rmse'))} | {m['outputs']['h2']['iae']:.1f} | "
-                     f"{m['outputs']['h2']['final_abs_error']:.3f} | "
+        lines.append(f"| {{ref}}`{name} <exp-{name}>` | {_fmt(h2['iae'])} | {_fmt(h2['final_abs_error'])} | {data} | "
+                     f"{training} | {_fmt(model.get('parameters'))} | {_fmt(model.get('check_rmse'))} | "
                      + (f"{step * 1e6:.0f} µs" if step < 1e-3 else f"{step * 1e3:.2f} ms") + " |")
     (out / "learned.md").write_text("\n".join(lines) + "\n")
 
