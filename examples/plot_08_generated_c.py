@@ -29,6 +29,7 @@ def make_mfpc():
 out = Path(tempfile.mkdtemp())
 setup = mc.codegen.scenario_setup(tanks, scenario)  # sample time, bounds, u0 of the run
 generated = mc.generate_c(make_mfpc(), setup, str(out), "tanks_mfpc")
+print(f"{generated.kind}, update {generated.update!r}, {len(generated.loops)} loop(s)")
 for path in sorted(out.iterdir()):
     print(f"{path.name}: {path.stat().st_size} bytes")
 print("\n".join((out / "tanks_mfpc.h").read_text().splitlines()[:25]))
@@ -46,7 +47,7 @@ print(f"largest |u_C - u_Python|: {difference.max():.1e} "
       f"(|u| up to {abs(python_run.u).max():.2f})")
 
 # %%
-# The two runs' inputs and their difference, at rounding level.
+# The two runs' inputs and their difference: zero or a few units of the last digit.
 import matplotlib.pyplot as plt
 
 fig, axes = plt.subplots(2, 1, figsize=(9, 5), constrained_layout=True, sharex=True)
@@ -54,6 +55,6 @@ axes[0].step(python_run.t, python_run.u[:, 0], where="post", label="Python MFPC"
 axes[0].step(c_run.t, c_run.u[:, 0], where="post", ls="--", label="generated C")
 axes[0].set_title("u (m$^3$/s)")
 axes[0].legend()
-axes[1].semilogy(python_run.t, difference + 1e-300, lw=0.8)
+axes[1].plot(python_run.t, difference, ".", ms=2)  # most samples are equal bit for bit (0)
 axes[1].set_title("|u_C - u_Python|")
 axes[1].set_xlabel("time (s)")
