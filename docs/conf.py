@@ -31,6 +31,7 @@ extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
     "sphinx.ext.mathjax",
+    "sphinx-mathjax-offline",  # MathJax served from the site itself: the maths renders offline too
     "numpydoc",
     "myst_nb",
     "sphinx_gallery.gen_gallery",
@@ -50,7 +51,7 @@ html_title = f"mfpc_casadi {release}"
 html_theme_options = {
     "navigation_with_keys": False,
     "show_toc_level": 2,
-    "header_links_before_dropdown": 7,
+    "header_links_before_dropdown": 5,  # more would push the search box onto a second line
     "footer_start": ["copyright"],
     "footer_end": ["sphinx-version"],
 }
@@ -79,6 +80,8 @@ nitpick_ignore_regex = [
 # MFPC_DOCS_FAST=1 skips executing the notebooks and the gallery scripts, for writers iterating on
 # prose (pages then show no outputs or figures); CI never sets it, so the site it checks is whole.
 FAST = os.environ.get("MFPC_DOCS_FAST", "") not in ("", "0")
+# unexecuted text notebooks have no kernel to name their cells' language: expected in fast mode only
+suppress_warnings = ["myst-nb.lexer"] if FAST else []
 
 # ------------------------------------------------------------------ notebooks (myst-nb)
 # docs/notebooks is a committed symlink to ../notebooks: the notebooks stay where the tests run
