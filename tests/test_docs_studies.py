@@ -14,6 +14,7 @@ import json
 import sys
 from pathlib import Path
 
+import casadi as ca
 import pytest
 
 import mfpc_casadi
@@ -65,6 +66,11 @@ def test_same_version():
 def test_same_study(name):
     run = _run()
     assert (DATA / f"{name}.csv").exists() and (DATA / f"{name}.md").exists()
+    made_with = run.get("casadi")
+    if made_with != ca.__version__:
+        # a controller holding CasADi expressions (HEOL's flat maps) is fingerprinted by their
+        # serialization, whose text changes with CasADi's version: compare in the version that made them
+        pytest.skip(f"the tables' fingerprints were taken with casadi {made_with}, this is {ca.__version__}")
     assert fingerprint(name) == run["fingerprints"].get(name), (
         f"{name} would run other controllers or scenarios today than the committed tables; "
         f"remake them: {_remake(run)}, then `python -m tests.test_docs_studies`")
@@ -74,5 +80,6 @@ if __name__ == "__main__":  # rewrite the fingerprints of run.json after remakin
     run = _run()
     run["fingerprints"] = {name: fingerprint(name) for name in run["studies"]}
     run["version"] = mfpc_casadi.__version__
+    run["casadi"] = ca.__version__
     (DATA / "run.json").write_text(json.dumps(run, indent=1) + "\n")
     sys.stdout.write(f"wrote {DATA / 'run.json'}\n")
