@@ -3,7 +3,6 @@ identification studies start first and overlap the rest; what they need is sent 
 (tiny module-level stand-ins here, so that they pickle); Ctrl-C does not wait for them; the run's
 timings go to the manifest."""
 
-import copy
 import functools
 import json
 import os
@@ -12,12 +11,12 @@ import stat
 import numpy as np
 import pandas as pd
 import pytest
-from matplotlib.figure import Figure
 
 from mfpc_casadi.cli import main
 from mfpc_casadi.learning.dataset import Dataset
 from mfpc_casadi.reproduce import experiments, identification, studies
 from mfpc_casadi.reproduce.identification import IdentificationReport, _score
+from tests import test_cli_files
 
 
 def _train(marker: str) -> None:
@@ -32,24 +31,17 @@ def _wait_forever(fifo: str) -> None:
         f.read()
 
 
-class FakeExperiment:
-    """Duck-typed Experiment: a precomputed result; each run is logged (with whether its training's
-    marker was there then)."""
+class FakeExperiment(test_cli_files.FakeExperiment):
+    """:class:`tests.test_cli_files.FakeExperiment` with a ``train``; each run is logged (with whether
+    its training's marker was there then)."""
 
     def __init__(self, name, base, log, train=None, marker=None, error=None):
-        self.name, self.plant_key, self.in_comparison, self.description = name, "cstr", True, f"fake {name}"
-        self.train, self._base, self._log, self._marker, self._error = train, base, log, marker, error
+        super().__init__(name, base, error=error)
+        self.train, self._log, self._marker = train, log, marker
 
     def run(self, seed=0):
         self._log.append((self.name, self._marker is not None and os.path.exists(self._marker)))
-        if self._error is not None:
-            raise self._error
-        result = copy.copy(self._base)
-        result.experiment_name = self.name
-        return result
-
-    def figure(self, result):
-        return Figure(figsize=(1, 1))
+        return super().run(seed)
 
 
 @pytest.fixture(scope="module")
