@@ -18,6 +18,7 @@ import re
 from pathlib import Path
 
 import mfpc_casadi
+from mfpc_casadi.core.files import atomic_write_text
 
 HERE = Path(__file__).resolve().parent
 
@@ -324,11 +325,9 @@ def glossary_page() -> str:
 
 
 def _write(path: Path, text: str) -> None:
-    """Write ``text`` atomically, only if it changed."""
+    """Write ``text`` atomically (the package's own writer), only if it changed: Sphinx rebuilds what changed."""
     if not path.exists() or path.read_text() != text:
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        atomic_write_text(path, text)
 
 
 # written when this file is read, before autosummary looks for the pages' stubs

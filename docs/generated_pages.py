@@ -17,6 +17,7 @@ Both are called by ``conf.py`` at the start of every build.
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 import json
 import re
@@ -25,6 +26,7 @@ import warnings
 from pathlib import Path
 
 import mfpc_casadi
+from mfpc_casadi.core.files import atomic_write_text
 
 PACKAGE = Path(mfpc_casadi.__file__).resolve().parent
 
@@ -32,6 +34,7 @@ PACKAGE = Path(mfpc_casadi.__file__).resolve().parent
 FAMILY_ORDER = ("mfpc", "heol", "nmpc", "lmpc", "pi", "mfpc_order2", "learned")
 
 
+@functools.lru_cache(maxsize=1)
 def source_key() -> str:
     """SHA-256 of the package's version and every file under ``mfpc_casadi/`` (caches excluded)."""
     digest = hashlib.sha256(mfpc_casadi.__version__.encode())
@@ -149,7 +152,7 @@ def write_paper(out: Path) -> None:
         timings = _run_experiments(names, out)
         known = {"key": key, "version": mfpc_casadi.__version__, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                  "seconds": time.perf_counter() - started, "runs": timings}
-        stamp.write_text(json.dumps(known, indent=1))
+        atomic_write_text(stamp, json.dumps(known, indent=1))  # the stamp says the runs are done
     families = {}
     for name in names:
         families.setdefault(_family(name), []).append(name)
@@ -211,7 +214,7 @@ def write_identification(out: Path) -> None:
             study = identification.get(name)
             study.save(study.run(), out)
         known = {"key": key, "seconds": time.perf_counter() - started}
-        stamp.write_text(json.dumps(known))
+        atomic_write_text(stamp, json.dumps(known))
     parts = []
     for name in identification.names():
         report = json.loads((out / f"{name}.json").read_text())
