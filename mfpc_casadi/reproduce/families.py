@@ -30,11 +30,9 @@ Examples
 from __future__ import annotations
 
 import dataclasses
-import functools
-from dataclasses import dataclass, field
-from typing import Callable, Mapping
 
 from mfpc_casadi import plants
+from mfpc_casadi.comparison.families import SPAN, Family, family_around
 from mfpc_casadi.controllers.base import Controller
 from mfpc_casadi.controllers.control_period import ControlPeriod
 from mfpc_casadi.controllers.heol import HEOL
@@ -46,51 +44,6 @@ from mfpc_casadi.reproduce.experiments import heol as _heol
 from mfpc_casadi.reproduce.experiments import lmpc as _lmpc
 from mfpc_casadi.reproduce.experiments import mfpc as _mfpc
 from mfpc_casadi.reproduce.experiments import nmpc as _nmpc
-
-
-@dataclass(frozen=True)
-class Family:
-    """One controller family on one plant, ready for :func:`~mfpc_casadi.tune_controller`.
-
-    Attributes
-    ----------
-    name : str
-        The family's name in comparisons (``"PI"``, ``"NMPC"``, ...).
-    make : callable
-        ``make(**params) -> Controller``, a module-level function (picklable with
-        :func:`functools.partial`, so process and dask executors can run it).
-    space : mapping
-        Parameter -> ``(low, high, "log" | "linear")`` or a list of choices.
-    hand : mapping
-        The shipped experiment's hand tuning, in the space's terms (inside the space).
-    """
-
-    name: str
-    make: Callable[..., Controller]
-    space: Mapping[str, object]
-    hand: Mapping[str, object] = field(default_factory=dict)
-
-    def factory(self, **params) -> Callable[[], Controller]:
-        """A picklable ``() -> Controller`` for ``params`` (the hand tuning when none are given)."""
-        return functools.partial(self.make, **(params or dict(self.hand)))
-
-
-#: How far each continuous parameter is searched: from its hand value divided by this to the hand
-#: value times this, on a log scale (the same for every parameter of every family).
-SPAN = 4.0
-
-
-def _around(name: str, make: Callable[..., Controller], hand: dict, horizons: tuple[str, ...] = ()) -> Family:
-    """The family whose space is the same rule for everyone: every continuous parameter from
-    ``hand / SPAN`` to ``hand * SPAN`` (log scale); an estimator window, a whole number of samples
-    (``window_samples``), the same on the integers; every MPC horizon in ``hand / 2, hand, 2 hand``."""
-    def dimension(key, value):
-        if key in horizons:
-            return [max(1, value // 2), value, 2 * value]
-        if key.endswith("_samples"):
-            return (max(2, round(value / SPAN)), round(value * SPAN), "log")
-        return (value / SPAN, value * SPAN, "log")
-    return Family(name, make, {k: dimension(k, v) for k, v in hand.items()}, hand)
 
 
 def _samples(window: float, sample_time: float) -> int:
@@ -155,7 +108,7 @@ def cstr_nmpc(q_c: float, q_h: float, n_horizon: int, disturbance_noise_std: flo
 def _cstr_families() -> dict[str, Family]:
     mf = {lp.output: lp for lp in _mfpc.CSTR_MFPC_LOOPS}
     nmpc = _nmpc.CSTR_NMPC
-    return {name: _around(name, make, hand, horizons) for name, make, hand, horizons in (
+    return {name: family_around(name, make, hand, horizons) for name, make, hand, horizons in (
         ("MFPC", cstr_mfpc, {"alpha_c": -mf["c"].alpha, "alpha_h": -mf["h"].alpha, "q_c": mf["c"].q, "q_h": mf["h"].q,
                              "horizon_c": mf["c"].horizon, "horizon_h": mf["h"].horizon,
                              "window_samples": _samples(mf["c"].window, CSTR_SAMPLE_TIME)}, ()),
@@ -215,7 +168,7 @@ def tanks_nmpc(q: float, n_horizon: int, disturbance_noise_std: float, **fields)
 def _tanks_families() -> dict[str, Family]:
     mf = _mfpc.TANKS_MFPC_LOOPS[0]
     nmpc, lmpc = _nmpc.TANKS_NMPC, _lmpc.tanks_lmpc().settings
-    return {name: _around(name, make, hand, horizons) for name, make, hand, horizons in (
+    return {name: family_around(name, make, hand, horizons) for name, make, hand, horizons in (
         ("MFPC", tanks_mfpc, {"alpha": mf.alpha, "q": mf.q, "horizon": mf.horizon,
                               "window_samples": _samples(mf.window, TANKS_SAMPLE_TIME)}, ()),
         ("iP", tanks_ip, {"gain": mf.gain, "alpha": mf.alpha, "window_samples": _samples(mf.window, TANKS_SAMPLE_TIME)},

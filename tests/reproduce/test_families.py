@@ -8,6 +8,7 @@ import pytest
 import mfpc_casadi as mc
 from mfpc_casadi import plants
 from mfpc_casadi.reproduce import experiments, families
+from mfpc_casadi.comparison.families import SPAN
 from mfpc_casadi.reproduce.robustness import cstr_controllers, tanks_controllers
 
 SHORT = {"cstr": plants.cstr_scenario(duration=15.0),
@@ -55,6 +56,6 @@ def test_every_space_follows_the_same_rule(plant, family):
         if isinstance(dim, list):
             assert dim == [hand // 2, hand, 2 * hand]
         elif name.endswith("_samples"):
-            assert dim == (round(hand / families.SPAN), round(hand * families.SPAN), "log")
+            assert dim == (round(hand / SPAN), round(hand * SPAN), "log")
         else:
-            assert dim == pytest.approx((hand / families.SPAN, hand * families.SPAN, "log"))
+            assert dim == pytest.approx((hand / SPAN, hand * SPAN, "log"))

@@ -1,0 +1,179 @@
+"""The suite's leaderboard: one row per (plant, controller family), a figure per plant.
+
+Columns of :attr:`Leaderboard.table` (and ``leaderboard.csv``):
+
+``plant``, ``controller``
+    The benchmark and the family.
+``knowledge``
+    What the controller knows of the plant (the comparison's column; every MPC is also given the
+    sensors' noise standard deviations, the model-free loops are not).
+``applies``, ``reason``
+    False with the reason when the family cannot be applied (the numbers are then empty); the
+    reason also says where the settings came from when they are not tuned.
+``rank``
+    By ``iae_median`` within the plant (1: best).
+``iae_median``, ``iae_worst``
+    The median and the worst score of the evaluation's runs (``sum_y IAE_y / s_y``, plant time
+    unit; ``inf`` for a diverged or failed run), over the nominal plant and the mismatch grid and
+    the evaluation seeds.
+``max_violation``
+    The worst state- or input-bound violation of the runs (0: none).
+``diverged``, ``failed``, ``chattering``, ``oscillating``
+    How many runs did each.
+``runs``
+    The evaluation's runs.
+``update_ms``
+    The median time of one controller update (median over the runs of each run's median), ms.
+``settings``, ``trials``
+    Where the settings come from (``tuned here``, ``table``, ``starting point``) and the tuning
+    trials behind them (the same budget for every family).
+
+Examples
+--------
+>>> from mfpc_casadi.benchmarks.suite import SIZES, run_benchmark
+>>> board = Leaderboard.from_results([run_benchmark("two_tanks", SIZES["quick"], families=["PI"],
+...                                                 progress=False)], SIZES["quick"], 0.0)
+>>> board.table.loc[0, ["plant", "controller", "applies", "runs"]].tolist()
+['two_tanks', 'PI', True, 3]
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from mfpc_casadi.benchmarks.families import FAMILIES
+from mfpc_casadi.comparison.tables import markdown_table, write_summary
+from mfpc_casadi.core.files import atomic_path, atomic_write_text
+
+#: The leaderboard's columns, in order.
+COLUMNS = ("plant", "controller", "knowledge", "applies", "rank", "iae_median", "iae_worst", "max_violation",
+           "diverged", "failed", "chattering", "oscillating", "runs", "update_ms", "settings", "trials", "reason")
+
+
+def _count(t, suffix: str) -> int:
+    cols = [c for c in t.columns if c.endswith(suffix)]
+    return int(t[cols].fillna(False).astype(bool).any(axis=1).sum()) if cols else 0
+
+
+def _row(result, fam: str, scores) -> dict:
+    bench = result.benchmark
+    if fam in result.reasons:
+        return {"plant": bench.name, "controller": fam, "knowledge": "", "applies": False,
+                "reason": result.reasons[fam]}
+    t = result.comparison.table
+    mine = t["controller"] == fam
+    rows, s = t[mine], scores[mine]
+    settings = result.settings[fam]
+    violation = rows["max_violation"].replace(math.inf, np.nan).max() if "max_violation" in rows else np.nan
+    return {
+        "plant": bench.name, "controller": fam, "knowledge": str(rows["knowledge"].iloc[0]), "applies": True,
+        "iae_median": float(np.median(s)), "iae_worst": float(np.max(s)),
+        "max_violation": float(violation) if np.isfinite(violation) else 0.0,
+        "diverged": int(rows["diverged"].sum()), "failed": int(rows["failed"].sum()),
+        "chattering": _count(rows, ".chattering"), "oscillating": _count(rows, ".oscillating"),
+        "runs": int(len(rows)), "update_ms": float(np.nanmedian(rows["step_median_s"].astype(float)) * 1e3),
+        "settings": settings.source, "trials": settings.trials,
+        "reason": "" if settings.source in ("tuned here", "table") else f"settings: {settings.source}",
+    }
+
+
+def _ranked(rows: list[dict]) -> list[dict]:
+    by_plant: dict[str, list[dict]] = {}
+    for row in rows:
+        by_plant.setdefault(row["plant"], []).append(row)
+    for group in by_plant.values():
+        scored = sorted((r for r in group if r["applies"]), key=lambda r: (r["iae_median"], r["iae_worst"]))
+        for k, r in enumerate(scored, start=1):
+            r["rank"] = k
+    return [{c: r.get(c, "") for c in COLUMNS} for r in rows]
+
+
+@dataclass
+class Leaderboard:
+    """The outcome of :func:`~mfpc_casadi.benchmarks.suite.run_benchmarks`.
+
+    Attributes
+    ----------
+    table : pandas.DataFrame
+        One row per (plant, family), columns :data:`COLUMNS` (module docstring).
+    results : list of PlantResult
+        Per benchmark: its settings, reasons and evaluation comparison.
+    size : SuiteSize
+        The mode, budget and seeds.
+    seconds : float
+        Wall-clock time of the suite.
+    """
+
+    table: object
+    results: list
+    size: object
+    seconds: float
+
+    @classmethod
+    def from_results(cls, results: Sequence, size, seconds: float) -> "Leaderboard":
+        """Build the table from the benchmarks' results."""
+        import pandas as pd
+
+        from mfpc_casadi.benchmarks.suite import _scores
+
+        rows = []
+        for result in results:
+            scores = _scores(result.comparison, result.benchmark) if result.comparison is not None else None
+            fams = [f for f in FAMILIES if f in result.settings or f in result.reasons]
+            rows += [_row(result, f, scores) for f in fams]
+        return cls(pd.DataFrame(_ranked(rows), columns=list(COLUMNS)), list(results), size, float(seconds))
+
+    def markdown(self) -> str:
+        """The leaderboard as Markdown: a section per plant (title, reference, what it tests, its table)."""
+        parts = [f"# Benchmark leaderboard ({self.size.mode}: seeds {list(self.size.seeds)}, "
+                 f"{self.seconds:.0f} s)\n",
+                 "Score: sum over the controlled outputs of IAE / set-point span (plant time unit), over the "
+                 "nominal plant and the mismatch grid; inf: a run diverged or failed.\n"]
+        for result in self.results:
+            bench = result.benchmark
+            rows = self.table[self.table["plant"] == bench.name]
+            shown = [{k: v for k, v in r.items() if k not in ("plant",)} for r in rows.to_dict("records")]
+            parts.append(f"## {bench.title}\n\n{bench.what_it_tests}. Reference: {bench.reference}.\n")
+            parts.append(markdown_table(shown))
+        return "\n".join(parts)
+
+    def figure(self, name: str):
+        """Outputs and inputs of every family on the benchmark's nominal task, seed 0 (one figure)."""
+        from mfpc_casadi.comparison.figures import overlay_figure
+
+        result = next((r for r in self.results if r.benchmark.name == name), None)
+        if result is None or result.comparison is None or not result.comparison.results:
+            raise KeyError(f"no runs of benchmark {name!r} to draw")
+        fig = overlay_figure(result.comparison)
+        fig.suptitle(f"{result.benchmark.title}: nominal task, seed {min(self.size.seeds)}")
+        return fig
+
+    def write(self, out: str | Path) -> list[Path]:
+        """Write ``leaderboard.csv``, ``leaderboard.md``, ``<plant>.png`` per plant and, after a
+        ``full`` run, ``tuned_settings.json`` (every file atomically); returns the paths."""
+        import matplotlib.pyplot as plt
+
+        from mfpc_casadi.benchmarks.suite import table_of
+
+        out = Path(out)
+        csv_path, md_path = write_summary(self.table.to_dict("records"), out, "leaderboard")
+        atomic_write_text(md_path, self.markdown())
+        paths = [csv_path, md_path]
+        for result in self.results:
+            if result.comparison is None or not result.comparison.results:
+                continue
+            fig = self.figure(result.benchmark.name)
+            with atomic_path(out / f"{result.benchmark.name}.png") as tmp:
+                fig.savefig(tmp, dpi=100, format="png")
+            plt.close(fig)
+            paths.append(out / f"{result.benchmark.name}.png")
+        if not self.size.quick:
+            paths.append(atomic_write_text(out / "tuned_settings.json",
+                                           json.dumps(table_of(self.results, self.size), indent=1) + "\n"))
+        return paths
