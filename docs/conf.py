@@ -135,7 +135,7 @@ os.environ.pop("MPLBACKEND", None)
 
 # ------------------------------------------------------------------ generated pages
 SUBPACKAGES = ("core", "model_free", "flatness", "optimal_control", "controllers", "design", "engine",
-               "learning", "plants", "comparison", "codegen")
+               "learning", "plants", "comparison", "codegen", "benchmarks")
 
 
 def module_names(package) -> list[str]:

@@ -150,6 +150,29 @@ def _executor_options(command: argparse.ArgumentParser, default: str = "here, on
                        help="run on a running dask scheduler, e.g. tcp://127.0.0.1:8786 (pip install mfpc-casadi[distributed])")
 
 
+def _benchmark_options(sub) -> None:
+    bench = sub.add_parser("benchmark", help="the benchmark suite: every controller family on the canonical plants, "
+                                             "a leaderboard and a figure per plant")
+    size = bench.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true",
+                      help="short tasks, the committed tuned settings (the default; a few minutes)")
+    size.add_argument("--full", action="store_true",
+                      help="whole tasks, every family tuned here with --budget trials (long: use --scheduler and --store)")
+    bench.add_argument("--plants", type=_column_list, metavar="NAMES",
+                       help="comma-separated benchmark names (default: all; see mfpc-casadi list)")
+    bench.add_argument("--families", type=_column_list, metavar="NAMES",
+                       help="comma-separated controller families (default: all)")
+    bench.add_argument("--budget", type=_count("--budget"), metavar="N",
+                       help="tuning trials per family with --full (default 12, the same for every family)")
+    bench.add_argument("--seeds", type=_count("--seeds"), metavar="N",
+                       help="evaluation noise seeds 0 .. N-1 (default 1, with --full 3)")
+    _executor_options(bench)
+    bench.add_argument("--store", type=Path, metavar="DIR",
+                       help="keep every finished run in DIR; the same command again resumes from it")
+    bench.add_argument("--out", type=Path, default=Path("results") / "benchmarks",
+                       help="output folder (default: results/benchmarks)")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="mfpc-casadi", description="Model-free predictive control, HEOL and MPC experiments.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -185,6 +208,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="C prefix of the files and functions (default: EXPERIMENT with - as _)")
     gen.add_argument("--precision", choices=("double", "float"), default="double",
                      help="arithmetic of the generated code (default double: the Python controller to rounding)")
+    _benchmark_options(sub)
     for command in (run, rep, cmp_):
         default = None if command is cmp_ else Path("results")
         command.add_argument("--out", type=Path, default=default,
@@ -242,6 +266,10 @@ def _list(args: argparse.Namespace) -> int:
         print(f"{name:28s} (study, in {where}) {studies.get(name).description}")
     for name in identification_studies.names():
         print(f"{name:28s} (identification, in reproduce) {identification_studies.get(name).description}")
+    from mfpc_casadi.benchmarks import cases
+
+    for name in cases.names():
+        print(f"{name:28s} (benchmark) {cases.get(name).title}: {cases.get(name).what_it_tests}")
     return 0
 
 
@@ -1024,8 +1052,29 @@ def _codegen(args: argparse.Namespace) -> int:
     return 0
 
 
+def _benchmark(args: argparse.Namespace) -> int:
+    """``benchmark``: :func:`mfpc_casadi.benchmarks.run_benchmarks` and its files; prints the leaderboard."""
+    from mfpc_casadi.benchmarks.suite import SuiteError, run_benchmarks
+
+    _need_distributed(args)
+    out = _writable_out(args.out)
+    seeds = None if args.seeds is None else list(range(args.seeds))
+    with _executor(args) as executor:
+        try:
+            board = run_benchmarks(list(args.plants) if args.plants else None, mode="full" if args.full else "quick",
+                                   families=list(args.families) if args.families else None, budget=args.budget,
+                                   seeds=seeds, executor=executor, store=args.store, out=out)
+        except SuiteError as err:
+            raise UsageError(str(err)) from None
+    shown = board.table[["plant", "controller", "rank", "iae_median", "iae_worst", "diverged", "failed", "reason"]]
+    print(markdown_table(shown.to_dict("records")), end="")
+    print(f"leaderboard, figures: {out} ({board.seconds:.0f} s)")
+    return 0
+
+
 _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
-    "list": _list, "run": _run, "compare": _compare, "reproduce": _reproduce, "codegen": _codegen}
+    "list": _list, "run": _run, "compare": _compare, "reproduce": _reproduce, "codegen": _codegen,
+    "benchmark": _benchmark}
 
 
 def _silence_stdout() -> None:

@@ -6,7 +6,7 @@ import mfpc_casadi as mc
 
 #: The subpackages, lowest layer first (the order tests/test_architecture.py enforces).
 LAYERS = ("core", "model_free", "flatness", "optimal_control", "controllers", "design", "engine", "learning",
-          "plants", "comparison", "codegen", "reproduce")
+          "plants", "comparison", "codegen", "benchmarks", "reproduce")
 
 
 def public_names() -> dict[str, object]:

@@ -21,7 +21,7 @@ Examples
 >>> from mfpc_casadi.benchmarks import cases
 >>> bench = cases.get("two_tanks")
 >>> sorted(bench.grid())
-['k +20 %', 'k -20 %', 'nominal']
+['nabla +0.2', 'nabla -0.2', 'nominal']
 >>> bench.scenario().x0["h2"] == bench.operating_point["h2"]
 True
 """

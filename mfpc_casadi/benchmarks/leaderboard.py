@@ -39,6 +39,7 @@ Examples
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
@@ -47,6 +48,7 @@ from typing import Sequence
 
 import numpy as np
 
+from mfpc_casadi.benchmarks.case import NOMINAL
 from mfpc_casadi.benchmarks.families import FAMILIES
 from mfpc_casadi.comparison.tables import markdown_table, write_summary
 from mfpc_casadi.core.files import atomic_path, atomic_write_text
@@ -150,8 +152,11 @@ class Leaderboard:
         result = next((r for r in self.results if r.benchmark.name == name), None)
         if result is None or result.comparison is None or not result.comparison.results:
             raise KeyError(f"no runs of benchmark {name!r} to draw")
-        fig = overlay_figure(result.comparison)
-        fig.suptitle(f"{result.benchmark.title}: nominal task, seed {min(self.size.seeds)}")
+        cmp = result.comparison
+        seed = min(job.seed for job in cmp.results if job.scenario == NOMINAL)
+        nominal = {job: res for job, res in cmp.results.items() if job.scenario == NOMINAL and job.seed == seed}
+        fig = overlay_figure(dataclasses.replace(cmp, results=nominal))
+        fig.suptitle(f"{result.benchmark.title}: nominal task, seed {seed}")
         return fig
 
     def write(self, out: str | Path) -> list[Path]:

@@ -203,7 +203,19 @@ def run_benchmark(name: str, size: SuiteSize, *, families: Sequence[str] = FAMIL
             warnings.simplefilter("ignore")  # the leaderboard counts what the warnings would say
             cmp = compare(bench.plant(), factories, bench.grid(quick=size.quick), seeds=list(size.seeds),
                           executor=executor, store=eval_store, progress=progress, keep="results")
+        _complete_nominal_runs(cmp, bench.plant(), factories, bench.scenario(quick=size.quick), min(size.seeds))
     return PlantResult(bench, settings, reasons, cmp, time.perf_counter() - started)
+
+
+def _complete_nominal_runs(cmp: Comparison, plant, factories: dict, scenario, seed: int) -> None:
+    """Run again, for the figure, the nominal runs that a store gave back as table rows only."""
+    have = {job.controller for job in cmp.results if job.scenario == NOMINAL and job.seed == seed}
+    missing = {f: factories[f] for f in factories if f not in have}
+    if missing:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            again = compare(plant, missing, {NOMINAL: scenario}, seeds=[seed], progress=False, keep="results")
+        cmp.results.update(again.results)
 
 
 def run_benchmarks(plants: Sequence[str] | None = None, *, mode: str = "quick", families: Sequence[str] | None = None,

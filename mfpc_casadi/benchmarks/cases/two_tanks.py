@@ -30,7 +30,8 @@ register(Benchmark(
     duration=240.0, quick_duration=120.0, sample_time=0.1, control_period=1.0,
     disturbance=InputBias("u", 200.0, -0.1),
     noise_std={"h2": 0.02},
-    mismatch={"k -20 %": {"k1": 1.2, "k2": 0.8}, "k +20 %": {"k1": 0.8, "k2": 1.2}},
+    # the paper's perturbation nabla: k1 (1 + nabla), k2 (1 - nabla)
+    mismatch={"nabla +0.2": {"k1": 1.2, "k2": 0.8}, "nabla -0.2": {"k1": 0.8, "k2": 1.2}},
     flat_outputs=["h2"],
     what_it_tests="a square-root nonlinearity whose gain doubles between the low and the high levels",
 ))
