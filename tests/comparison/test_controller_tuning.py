@@ -225,7 +225,7 @@ def make_two_pi(kp1: float, kp2: float) -> mc.PI:
 
 
 def test_a_bad_pairing_warns_once_for_the_whole_search():
-    from tests.quadruple_tank import operating_point, quadruple_tank
+    from mfpc_casadi.benchmarks.cases.quadruple_tank import operating_point, quadruple_tank
 
     plant, point = quadruple_tank("non_minimum_phase"), operating_point("non_minimum_phase")
     sc = mc.Scenario(duration=20.0, sample_time=1.0, x0={s: point[s] for s in plant.state_names},

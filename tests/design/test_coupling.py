@@ -12,7 +12,7 @@ from mfpc_casadi import plants
 from mfpc_casadi.design.coupling import CoupledLoop, CoupledPlant, coupled_map, coupled_plant, coupled_radius
 from mfpc_casadi.design.tuning import _channel_map, _law, _linear_channel
 from mfpc_casadi.model_free.estimation import estimator_weights
-from tests.quadruple_tank import operating_point, quadruple_tank
+from mfpc_casadi.benchmarks.cases.quadruple_tank import operating_point, quadruple_tank
 
 DIAGONAL = [("h1", "v1"), ("h2", "v2")]
 CROSSED = [("h1", "v2"), ("h2", "v1")]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import mfpc_casadi as mc
-from tests.quadruple_tank import SETTINGS, operating_point, quadruple_tank, time_constants
+from mfpc_casadi.benchmarks.cases.quadruple_tank import SETTINGS, operating_point, quadruple_tank, time_constants
 
 DIAGONAL = [("h1", "v1"), ("h2", "v2")]
 
