@@ -23,12 +23,16 @@ process", IEEE Trans. Control Syst. Technol. 2(3):169-182, 1994, Table I (nomina
 conditions): ``A = 207 cm^2``, ``Cv = 8.75 ml/(cm^0.5 s)``, ``pK1 = 6.35``, ``pK2 = 10.25``,
 ``Wa1 = 3e-3 M``, ``Wb1 = 0``, ``Wa2 = -3e-2 M``, ``Wb2 = 3e-2 M``, ``Wa3 = -3.05e-3 M``,
 ``Wb3 = 5e-5 M``, ``q1 = 16.6 ml/s``, ``q2 = 0.55 ml/s``, ``q3 = 15.6 ml/s``, ``h = 14.0 cm``,
-``Wa4 = -4.32e-4 M``, ``Wb4 = 5.28e-4 M``, ``pH = 7.0``. These are the values as recalled, not
-checked against the paper's text here; the outlet's form ``Cv sqrt(h)`` could not be confirmed either
-(Henson & Seborg's 1997 book writes ``Cv (h + z)^n``); with ``Cv = 8.75`` it reproduces the printed
-``h = 14.0`` at the printed flows, and the printed ``Wa4``, ``Wb4`` solve ``g = 0`` at ``pH = 7.0``,
-which the reference test checks. The printed ``q3`` is rounded: the operating point is the exact
-steady state at ``pH = 7`` (``q3 = 15.55 ml/s``). Its test: ``tests/benchmarks/test_ph_neutralization.py``.
+``Wa4 = -4.32e-4 M``, ``Wb4 = 5.28e-4 M``, ``pH = 7.0``. These are the values public reproductions of the
+model use; the paper's own text was not at hand to check them line by line. The outlet: the single-tank reduced model ``Cv sqrt(h)``, ``Cv = 8.75``, as
+those reproductions write it; others write a power-law valve ``Cv (h + z)^n`` (``Cv = 4.59``,
+``z = 11.5 cm``, ``n = 0.607``), which passes the same flow at ``h = 14 cm`` (32.74 against 32.78 ml/s)
+and changes only the level's pole, not the steady pH, Wa4, Wb4 or the titration gain. With
+``Cv = 8.75`` the printed flows give the printed ``h = 14.0``, and the printed ``Wa4``, ``Wb4`` solve
+``g = 0`` at ``pH = 7.0``, which the reference test checks. The printed ``q3`` is rounded: the
+operating point is the exact steady state at ``pH = 7`` (``q3 = 15.5497 ml/s``, 15.55).
+The static gain ``d pH / d q3`` is 0.50 pH/(ml/s) at pH 7 and 2.9 at pH 8.2 (the weakly
+buffered middle between pK1 and pK2), six times larger. Its test: ``tests/benchmarks/test_ph_neutralization.py``.
 
 Examples
 --------
