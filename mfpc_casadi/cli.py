@@ -1061,7 +1061,7 @@ def _benchmark(args: argparse.Namespace) -> int:
     seeds = None if args.seeds is None else list(range(args.seeds))
     with _executor(args) as executor:
         try:
-            board = run_benchmarks(list(args.plants) if args.plants else None, mode="full" if args.full else "quick",
+            board = run_benchmarks(list(args.plants) if args.plants else None, size="full" if args.full else "quick",
                                    families=list(args.families) if args.families else None, budget=args.budget,
                                    seeds=seeds, executor=executor, store=args.store, out=out)
         except SuiteError as err:

@@ -40,6 +40,7 @@ Examples
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import json
 import math
 from dataclasses import dataclass
@@ -50,8 +51,44 @@ import numpy as np
 
 from mfpc_casadi.benchmarks.case import NOMINAL
 from mfpc_casadi.benchmarks.families import FAMILIES
+from mfpc_casadi.benchmarks.scales import output_scale
 from mfpc_casadi.comparison.tables import markdown_table, write_summary
 from mfpc_casadi.core.files import atomic_path, atomic_write_text
+
+
+def run_scores(cmp, bench):
+    """The score of every run of a comparison of ``bench`` (``sum_y IAE_y / s_y``; ``inf`` for a
+    run that diverged or failed).
+
+    Parameters
+    ----------
+    cmp : Comparison
+        The runs.
+    bench : Benchmark
+        Their benchmark (its controlled outputs and their scales).
+    """
+    t = cmp.table
+    total = sum(t[f"{y}.iae"].astype(float) / output_scale(bench, y) for y in bench.outputs)
+    return total.where(t["diverged"] == False, math.inf).where(t["failed"] == False, math.inf)  # noqa: E712
+
+
+def table_of(results: Sequence, size) -> dict:
+    """The tuned-settings table of a ``full`` run (what ``quick`` reads), with its budget and date.
+
+    Parameters
+    ----------
+    results : sequence of PlantResult
+        The benchmarks' results.
+    size : SuiteSize
+        The run's size (its budget and tuning seed).
+    """
+    return {
+        "budget": size.budget, "date": datetime.date.today().isoformat(), "sampler_seed": 0,
+        "tuning_seed": size.tuning_seed, "task": "the full nominal task of each benchmark",
+        "settings": {r.benchmark.name: {f: {"params": s.params, "trials": s.trials, "score": s.score}
+                                        for f, s in r.settings.items()} for r in results},
+    }
+
 
 #: The leaderboard's columns, in order.
 COLUMNS = ("plant", "controller", "knowledge", "applies", "rank", "iae_median", "iae_worst", "max_violation",
@@ -122,18 +159,16 @@ class Leaderboard:
         """Build the table from the benchmarks' results."""
         import pandas as pd
 
-        from mfpc_casadi.benchmarks.suite import _scores
-
         rows = []
         for result in results:
-            scores = _scores(result.comparison, result.benchmark) if result.comparison is not None else None
+            scores = run_scores(result.comparison, result.benchmark) if result.comparison is not None else None
             fams = [f for f in FAMILIES if f in result.settings or f in result.reasons]
             rows += [_row(result, f, scores) for f in fams]
         return cls(pd.DataFrame(_ranked(rows), columns=list(COLUMNS)), list(results), size, float(seconds))
 
     def markdown(self) -> str:
         """The leaderboard as Markdown: a section per plant (title, reference, what it tests, its table)."""
-        parts = [f"# Benchmark leaderboard ({self.size.mode}: seeds {list(self.size.seeds)}, "
+        parts = [f"# Benchmark leaderboard ({self.size.name}: seeds {list(self.size.seeds)}, "
                  f"{self.seconds:.0f} s)\n",
                  "Score: sum over the controlled outputs of IAE / set-point span (plant time unit), over the "
                  "nominal plant and the mismatch grid; inf: a run diverged or failed.\n"]
@@ -163,8 +198,6 @@ class Leaderboard:
         """Write ``leaderboard.csv``, ``leaderboard.md``, ``<plant>.png`` per plant and, after a
         ``full`` run, ``tuned_settings.json`` (every file atomically); returns the paths."""
         import matplotlib.pyplot as plt
-
-        from mfpc_casadi.benchmarks.suite import table_of
 
         out = Path(out)
         csv_path, md_path = write_summary(self.table.to_dict("records"), out, "leaderboard")

@@ -5,10 +5,10 @@ For each benchmark (:mod:`~mfpc_casadi.benchmarks.cases`) and each family
 
 1. **Can it apply?** :func:`~mfpc_casadi.benchmarks.families.inapplicable` gives the reason when not
    (the leaderboard's row then says it, never a blank).
-2. **Settings.** ``mode="full"``: :func:`~mfpc_casadi.comparison.controller_tuning.tune_controller`
+2. **Settings.** ``size="full"``: :func:`~mfpc_casadi.comparison.controller_tuning.tune_controller`
    with the same ``budget`` of trials for every family, the same sampler seed, starting from the
    family's rule-made starting point, on the nominal task (the nominal plant) with the noise seed
-   :data:`TUNING_SEED`; its objective is the leaderboard's score. ``mode="quick"``: the settings
+   :data:`TUNING_SEED`; its objective is the leaderboard's score. ``size="quick"``: the settings
    of the committed table (``tuned_settings.json``, written by a ``full`` run, with its budget and
    date), or the starting point where the table has none (the row says which).
 3. **Scores.** The settings run on the nominal plant and every plant of the mismatch grid with the
@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import datetime
 import json
-import math
 import time
 import warnings
 from dataclasses import dataclass
@@ -45,6 +44,7 @@ import numpy as np
 from mfpc_casadi.benchmarks import cases
 from mfpc_casadi.benchmarks.case import NOMINAL, Benchmark
 from mfpc_casadi.benchmarks.families import FAMILIES, family, inapplicable
+from mfpc_casadi.benchmarks.leaderboard import Leaderboard
 from mfpc_casadi.benchmarks.scales import output_scale
 from mfpc_casadi.comparison.controller_tuning import tune_controller
 from mfpc_casadi.comparison.runner import Comparison, compare
@@ -52,12 +52,12 @@ from mfpc_casadi.design.tuning import TuningError
 
 #: The noise seed of the tunings (the evaluations use 0, 1, ...: held out).
 TUNING_SEED = 1000
-#: The committed table of tuned settings (package data), written by ``mode="full"``.
+#: The committed table of tuned settings (package data), written by ``size="full"``.
 TABLE_FILE = "tuned_settings.json"
 
 
 class SuiteError(ValueError):
-    """A benchmark run was asked for with settings that do not fit (names, mode, budget)."""
+    """A benchmark run was asked for with settings that do not fit (names, size, budget)."""
 
 
 @dataclass(frozen=True)
@@ -66,25 +66,28 @@ class SuiteSize:
 
     Attributes
     ----------
-    mode : {"quick", "full"}
+    name : {"quick", "full"}
         ``quick``: the short tasks and the committed settings; ``full``: the whole tasks, tuned here.
     budget : int
         Tuning trials per family (``full``).
     seeds : tuple of int
         The evaluation's noise seeds.
+    tuning_seed : int
+        The tunings' noise seed (not among ``seeds``). Default :data:`TUNING_SEED`.
     """
 
-    mode: str
+    name: str
     budget: int
     seeds: tuple[int, ...]
+    tuning_seed: int = TUNING_SEED
 
     @property
     def quick(self) -> bool:
         """Whether the short tasks are run."""
-        return self.mode == "quick"
+        return self.name == "quick"
 
 
-#: The sizes of ``mode="quick"`` and ``mode="full"``.
+#: The sizes ``"quick"`` and ``"full"``.
 SIZES = {"quick": SuiteSize("quick", 0, (0,)), "full": SuiteSize("full", 12, (0, 1, 2))}
 
 
@@ -129,19 +132,12 @@ def _table_settings(table: dict, bench: str, fam, hand: dict) -> Settings:
     return Settings(dict(entry["params"]), "table", int(entry["trials"]), entry.get("score"), table.get("date", ""))
 
 
-def _scores(cmp: Comparison, bench: Benchmark):
-    """The score of every run of a comparison (``sum_y IAE_y / s_y``; ``inf`` for a bad run)."""
-    t = cmp.table
-    total = sum(t[f"{y}.iae"].astype(float) / output_scale(bench, y) for y in bench.outputs)
-    return total.where(t["diverged"] == False, math.inf).where(t["failed"] == False, math.inf)  # noqa: E712
-
-
 def _tune(bench: Benchmark, fam, size: SuiteSize, executor, store, progress) -> Settings:
     scales = {y: output_scale(bench, y) for y in bench.outputs}
     tuning_store = None if store is None else Path(store) / bench.name / f"tuning-{fam.name.replace(' ', '_')}"
     try:
         tuning = tune_controller(fam.make, fam.space, bench.plant(), {NOMINAL: bench.scenario()},
-                                 budget=size.budget, seeds=[TUNING_SEED], executor=executor, store=tuning_store,
+                                 budget=size.budget, seeds=[size.tuning_seed], executor=executor, store=tuning_store,
                                  progress=progress, sampler_seed=0, error_scales=scales, initial=fam.hand)
     except TuningError as err:
         return Settings(dict(fam.hand), f"starting point (tuning failed: {err})", size.budget)
@@ -177,7 +173,22 @@ def run_benchmark(name: str, size: SuiteSize, *, families: Sequence[str] = FAMIL
                   executor=None, store=None, progress: bool | None = None) -> PlantResult:
     """One benchmark: which families apply, their settings (tuned or from the table), their runs.
 
-    Parameters are those of :func:`run_benchmarks` (``table``: the loaded tuned-settings table).
+    Parameters
+    ----------
+    name : str
+        The benchmark.
+    size : SuiteSize
+        The mode, budget and evaluation seeds (:data:`SIZES`).
+    families : sequence of str
+        The families to run (default all).
+    table : dict, optional
+        The loaded tuned-settings table that ``quick`` reads (:func:`load_table`).
+    executor, store, progress
+        As in :func:`run_benchmarks`.
+
+    Returns
+    -------
+    PlantResult
     """
     started = time.perf_counter()
     bench = cases.get(name)
@@ -218,7 +229,7 @@ def _complete_nominal_runs(cmp: Comparison, plant, factories: dict, scenario, se
         cmp.results.update(again.results)
 
 
-def run_benchmarks(plants: Sequence[str] | None = None, *, mode: str = "quick", families: Sequence[str] | None = None,
+def run_benchmarks(plants: Sequence[str] | None = None, *, size: str = "quick", families: Sequence[str] | None = None,
                    budget: int | None = None, seeds: Sequence[int] | None = None, executor=None, store=None,
                    progress: bool | None = None, table: str | Path | None = None, out: str | Path | None = None):
     """Run the benchmark suite (module docstring) and return its :class:`~mfpc_casadi.benchmarks.leaderboard.Leaderboard`.
@@ -227,7 +238,7 @@ def run_benchmarks(plants: Sequence[str] | None = None, *, mode: str = "quick", 
     ----------
     plants : sequence of str, optional
         Benchmark names (default: every registered one, :func:`~mfpc_casadi.benchmarks.cases.names`).
-    mode : {"quick", "full"}
+    size : {"quick", "full"}
         ``"quick"``: the short tasks with the committed settings (a few minutes); ``"full"``: the whole
         tasks, every family tuned with ``budget`` trials (long: give an ``executor`` and a ``store``).
     families : sequence of str, optional
@@ -256,11 +267,9 @@ def run_benchmarks(plants: Sequence[str] | None = None, *, mode: str = "quick", 
     Raises
     ------
     SuiteError
-        For an unknown mode, family or benchmark, a budget below 1, or a tuning seed among the seeds.
+        For an unknown size, family or benchmark, a budget below 1, or a tuning seed among the seeds.
     """
-    from mfpc_casadi.benchmarks.leaderboard import Leaderboard
-
-    size = _size(mode, budget, seeds)
+    size = _size(size, budget, seeds)
     names = _names(plants)
     fams = _families(families)
     loaded = load_table(table) if size.quick else {}
@@ -275,19 +284,19 @@ def run_benchmarks(plants: Sequence[str] | None = None, *, mode: str = "quick", 
     return board
 
 
-def _size(mode: str, budget: int | None, seeds) -> SuiteSize:
-    if mode not in SIZES:
-        raise SuiteError(f"unknown mode {mode!r}; use one of {sorted(SIZES)}")
-    size = SIZES[mode]
+def _size(name: str, budget: int | None, seeds) -> SuiteSize:
+    if name not in SIZES:
+        raise SuiteError(f"unknown size {name!r}; use one of {sorted(SIZES)}")
+    size = SIZES[name]
     if budget is not None:
         if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 1:
             raise SuiteError(f"budget must be a whole number of trials >= 1, got {budget!r}")
-        size = SuiteSize(size.mode, int(budget), size.seeds)
+        size = SuiteSize(size.name, int(budget), size.seeds)
     if seeds is not None:
         seeds = tuple(int(s) for s in seeds)
         if not seeds or TUNING_SEED in seeds:
             raise SuiteError(f"seeds must be a non-empty list without the tuning's seed {TUNING_SEED}, got {seeds}")
-        size = SuiteSize(size.mode, size.budget, seeds)
+        size = SuiteSize(size.name, size.budget, seeds)
     return size
 
 
@@ -310,14 +319,3 @@ def _families(families) -> list[str]:
     if unknown or not families:
         raise SuiteError(f"unknown famil(ies) {unknown}; the suite's families are {', '.join(FAMILIES)}")
     return families
-
-
-def table_of(results: Sequence[PlantResult], size: SuiteSize) -> dict:
-    """The tuned-settings table of a ``full`` run (what ``quick`` reads)."""
-    return {
-        "budget": size.budget, "date": datetime.date.today().isoformat(), "sampler_seed": 0,
-        "tuning_seed": TUNING_SEED, "task": "the full nominal task of each benchmark",
-        "settings": {r.benchmark.name: {f: {"params": s.params, "trials": s.trials, "score": s.score}
-                                        for f, s in r.settings.items()} for r in results},
-    }
-

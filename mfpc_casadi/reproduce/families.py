@@ -10,7 +10,7 @@ can start from it.
 The spaces are chosen the same way for every family: each parameter a practitioner would turn
 (PI gains and integral times; iP gains, alphas and estimator windows; MFPC alphas, weights,
 horizons and windows; HEOL gains and window; MPC weights, horizon and disturbance-noise level),
-by one rule: every continuous parameter from its hand value divided by :data:`SPAN` (4) to its hand
+by one rule: every continuous parameter from its hand value divided by :data:`~mfpc_casadi.comparison.families.SPAN` (4) to its hand
 value times 4, on a log scale (an estimator window, a whole number of samples, the same on the
 integers), and every MPC horizon among half, once and twice its hand value. A
 family is not handicapped by a wider space with more unstable settings than another's. The signs
@@ -32,7 +32,7 @@ from __future__ import annotations
 import dataclasses
 
 from mfpc_casadi import plants
-from mfpc_casadi.comparison.families import SPAN, Family, family_around
+from mfpc_casadi.comparison.families import Family, family_around
 from mfpc_casadi.controllers.base import Controller
 from mfpc_casadi.controllers.control_period import ControlPeriod
 from mfpc_casadi.controllers.heol import HEOL
