@@ -204,13 +204,21 @@ class Benchmark:
                 raise BenchmarkError(f"benchmark {self.name!r}: mismatch {label!r} changes unknown parameter(s) "
                                      f"{unknown}; the plant has {list(plant.params)}")
 
-    def uncertain_parameters(self) -> dict[str, list[float]]:
-        """For multi-stage NMPC: each parameter of the mismatch grid with its smallest, nominal and
-        largest value over the grid."""
+    def uncertain_parameters(self, most: int = 2) -> dict[str, list[float]]:
+        """For multi-stage NMPC: the first ``most`` parameters of the mismatch grid (in the order they
+        appear), each with its smallest, nominal and largest value over the grid (a tree of at
+        most ``3 ** most`` scenarios: every parameter of a large grid would make it too big to
+        solve in real time).
+
+        Parameters
+        ----------
+        most : int
+            How many parameters. Default: 2.
+        """
         nominal = self.model().params
         factors: dict[str, set[float]] = {}
         for changes in self.mismatch.values():
             for p, f in changes.items():
-                factors.setdefault(p, {1.0}).add(float(f))
+                if p in factors or len(factors) < most:
+                    factors.setdefault(p, {1.0}).add(float(f))
         return {p: [nominal[p] * min(fs), nominal[p], nominal[p] * max(fs)] for p, fs in factors.items()}
-

@@ -161,9 +161,10 @@ def loop_scales(bench: Benchmark) -> dict[str, LoopScale]:
 
 
 def output_scale(bench: Benchmark, output: str) -> float:
-    """The size of the errors of ``output``: its largest set-point span, else its operating value's
-    magnitude, else 1 (how the suite makes outputs of different units comparable)."""
-    values = [v for _, v in bench.setpoints[output]] + [bench.operating_point[output]]
+    """The size of the errors of ``output``: its largest set-point span, else (an output without
+    set-point steps, or not controlled) its operating value's magnitude, else 1 (how the suite
+    makes outputs of different units comparable)."""
+    values = [v for _, v in bench.setpoints.get(output, ())] + [bench.operating_point[output]]
     span = max(values) - min(values)
     if span > 0:
         return float(span)

@@ -206,9 +206,18 @@ def run_benchmark(name: str, size: SuiteSize, *, families: Sequence[str] = FAMIL
     for fam_name, fam in made.items():
         settings[fam_name] = (_tune(bench, fam, size, executor, store, progress) if not size.quick
                               else _table_settings(table or {}, name, fam, fam.hand))
+    factories = {}
+    for fam_name, fam in made.items():
+        factory = fam.factory(**settings[fam_name].params)
+        try:
+            factory()
+        except Exception as err:  # noqa: BLE001 - a family that cannot be built is a row, not a crash
+            reasons[fam_name] = f"could not be built: {type(err).__name__}: {err}"
+        else:
+            factories[fam_name] = factory
+    settings = {f: s for f, s in settings.items() if f in factories}
     cmp = None
-    if made:
-        factories = {f: made[f].factory(**settings[f].params) for f in made}
+    if factories:
         eval_store = None if store is None else Path(store) / bench.name / "evaluation"
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the leaderboard counts what the warnings would say

@@ -507,6 +507,11 @@ class RTISolver:
             for i in range(self.max_iterations):
                 if i:  # later iterations: re-linearized at the new iterate, with the current estimate
                     A, b, D = self._linearize_call(np.concatenate([w, self.p, d]))
+                if not all(np.all(np.isfinite(m)) for m in (A, b, D)):
+                    # e.g. a level below 0 under a square root: the QP plugin would print its whole
+                    # problem and fail; the step fails quietly instead, like any other failed solve
+                    status = "linearization not finite (a predicted state outside the model's domain)"
+                    break
                 out = self._feedback_call(A, b, D, np.concatenate([x0, d, r, w, lam_x, lam_a]))[0]
                 stats = self._feedback_call.stats()
                 done += 1
