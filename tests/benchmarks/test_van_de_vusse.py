@@ -4,7 +4,10 @@ Their operating point: ``cA = 2.14 mol/l``, ``cB = 1.09 mol/l``, ``theta = 114.2
 ``thetaK = 112.9 °C`` at ``F/V = 14.19 1/h``, ``QK = -1113.5 kJ/h``. They print no linearization:
 its static gains are checked against finite differences of the steady-state map, its poles
 against python-control, and the input multiplicity (the yield of B has a maximum in ``F/V``, so
-the gain of ``cB`` w.r.t. ``F/V`` changes sign) by steady states on either side of the maximum.
+the gain of ``cB`` w.r.t. ``F/V`` changes sign) by steady states on either side of the maximum. On
+the low-``F/V`` branch ``cB <- F/V`` is non-minimum phase (Engell & Klatt 1993, "Nonlinear control
+of a non-minimum-phase CSTR"): its right-half-plane zero is checked to be one (the transfer
+function vanishes there) and to be gone on the high-``F/V`` branch.
 """
 
 import control
@@ -73,3 +76,21 @@ def test_cb_and_theta_are_not_flat_outputs(bench):
     assert bench.flat_outputs is None and "singular" in bench.not_flat
     with pytest.raises(FlatnessError, match="singular"):
         FlatSystem(bench.plant(), ["cB", "theta"])
+
+
+def _siso_zeros(plant, point):
+    lin = plant.linearize(point, point)
+    return lin, control.zeros(control.ss(lin.A, lin.B[:, :1], lin.C[:1], 0.0))
+
+
+def test_the_yield_loop_is_non_minimum_phase_on_the_low_dilution_branch(bench):
+    plant = bench.plant()
+    for fv, rhp in ((VAN_DE_VUSSE_INPUTS["FV"], True), (8.0, True), (20.0, False)):
+        lin, zeros = _siso_zeros(plant, _steady(plant, FV=fv))
+        assert np.any(zeros.real > 0) == rhp
+        for z in zeros.real[zeros.real > 0]:   # G(z) = C (z I - A)^-1 B = 0 at a zero, by numpy
+            g = lin.C[:1] @ np.linalg.solve(z * np.eye(4) - lin.A, lin.B[:, :1])
+            assert abs(g[0, 0]) < 1e-9 * np.linalg.norm(lin.B[:, 0]) * np.linalg.norm(lin.C[0])
+    # at the operating point the instantaneous gain (relative degree 1) is -cB, the static one positive
+    op = bench.operating_point
+    assert plant.input_gain("cB", "FV", op, op) == (1, pytest.approx(-op["cB"], rel=1e-9))

@@ -26,7 +26,11 @@ steady-state map.
 What it tests: the yield of ``B`` has a maximum in ``F/V`` near the operating point (at fixed
 ``theta = 114.2 °C`` the maximum, ``cB = 1.0906 mol/l``, is at ``F/V = 14.74 1/h``), so the
 static gain of ``cB`` with respect to ``F/V`` changes sign there: a set-point of ``cB`` above the maximum is unreachable, one below it
-has two steady states, and a controller that assumes one gain sign is wrong on one side.
+has two steady states, and a controller that assumes one gain sign is wrong on one side. On the
+low-``F/V`` branch, the operating point's included, ``cB <- F/V`` is non-minimum phase (Engell &
+Klatt's title): more dilution first lowers ``cB`` (the instantaneous gain is ``-cB``) and raises it
+only later (the static gain is ``+1.3e-3 mol h / l``); the linearization has a right-half-plane
+zero at ``1.29 1/h`` (``1.30 1/h`` for the 2 x 2 plant), which is gone on the high-``F/V`` branch.
 """
 
 from __future__ import annotations
@@ -124,13 +128,15 @@ register(Benchmark(
     setpoints={"cB": [(0.0, OPERATING_POINT["cB"]), (0.1, 1.0)],
                "theta": [(0.0, OPERATING_POINT["theta"]), (0.5, 110.0)]},
     duration=1.2, quick_duration=0.6, sample_time=0.001, control_period=0.005,
-    # The feed concentration drops to the low end of its range (4.5..5.7 mol/l in do-mpc's example).
-    disturbance=ParameterStep("cA0", 0.8, 4.5),
+    # A feed 5 K warmer: more heat to remove. (A feed-concentration drop to 4.5 mol/l, the low end of
+    # do-mpc's range, would lower the largest yield below the set-point 1.0: the task would be infeasible;
+    # a 5 K colder feed would need heating, QK > 0, at 114.2 °C.)
+    disturbance=ParameterStep("theta0", 0.8, 109.9),
     noise_std={"cB": 0.005, "theta": 0.1},
     mismatch={"k10, k20 -10 %": {"k10": 0.9, "k20": 0.9}, "k10, k20 +10 %": {"k10": 1.1, "k20": 1.1},
               "dH_AD -20 %": {"dH_AD": 0.8}},
     not_flat="cB and theta both have relative degree 1 and are driven by F/V alone (QK reaches theta through "
              "thetaK, degree 2): the decoupling matrix is singular, FlatSystem refuses (cB, theta)",
-    what_it_tests="input multiplicity: the static gain of the yield cB w.r.t. F/V changes sign next to the "
-                  "operating point, with fast exothermic temperature dynamics",
+    what_it_tests="input multiplicity and a right-half-plane zero: the static gain of the yield cB w.r.t. F/V "
+                  "changes sign next to the operating point, and is opposite to its instantaneous gain there",
 ))
