@@ -11,7 +11,7 @@ measured, as on a plant (a thermocouple; the conversion needs an analyser).
 
 Reference: A. Uppal, W. H. Ray, A. B. Poore, "On the dynamic behavior of continuous stirred tank
 reactors", Chem. Eng. Sci. 29 (1974) 967-985; B. W. Bequette, *Process Control: Modeling, Design
-and Simulation*, Prentice Hall, 2003, the CSTR module (Module 8 / Example 13.x): ``Da = 0.072``,
+and Simulation*, Prentice Hall, 2003, its CSTR module (chapter and table not checked here): ``Da = 0.072``,
 ``gamma = 20``, ``B = 8``, ``beta = 0.3``; at ``u = 0`` three steady states, ``(x1, x2) =
 (0.1440, 0.8860)`` (stable), ``(0.4472, 2.7517)`` (unstable) and ``(0.7646, 4.7050)`` (stable).
 These digits are the lead's recollection of Bequette's table, not read from the book here; the
