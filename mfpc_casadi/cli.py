@@ -166,7 +166,7 @@ def _benchmark_options(sub) -> None:
                        help="tuning trials per family with --full (default 12, the same for every family)")
     bench.add_argument("--seeds", type=_count("--seeds"), metavar="N",
                        help="evaluation noise seeds 0 .. N-1 (default 1, with --full 3)")
-    _executor_options(bench)
+    _executor_options(bench, default="the cores, at most 2")
     bench.add_argument("--store", type=Path, metavar="DIR",
                        help="keep every finished run in DIR; the same command again resumes from it")
     bench.add_argument("--out", type=Path, default=Path("results") / "benchmarks",
@@ -1057,6 +1057,8 @@ def _benchmark(args: argparse.Namespace) -> int:
     from mfpc_casadi.benchmarks.suite import SuiteError, run_benchmarks
 
     _need_distributed(args)
+    if not (args.workers or args.scheduler):  # like reproduce: the machine's cores (at most 2) by default
+        args.workers = _default_workers()
     out = _writable_out(args.out)
     seeds = None if args.seeds is None else list(range(args.seeds))
     with _executor(args) as executor:

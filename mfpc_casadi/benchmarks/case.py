@@ -204,16 +204,16 @@ class Benchmark:
                 raise BenchmarkError(f"benchmark {self.name!r}: mismatch {label!r} changes unknown parameter(s) "
                                      f"{unknown}; the plant has {list(plant.params)}")
 
-    def uncertain_parameters(self, most: int = 2) -> dict[str, list[float]]:
+    def uncertain_parameters(self, most: int = 1) -> dict[str, list[float]]:
         """For multi-stage NMPC: the first ``most`` parameters of the mismatch grid (in the order they
         appear), each with its smallest, nominal and largest value over the grid (a tree of at
-        most ``3 ** most`` scenarios: every parameter of a large grid would make it too big to
-        solve in real time).
+        most ``3 ** most`` scenarios: every parameter of a large grid would make it too slow).
 
         Parameters
         ----------
         most : int
-            How many parameters. Default: 2.
+            How many parameters. Default: 1 (three scenarios: a tree of nine took 3 to 10 times
+            longer per update on the quadruple tank and the Van de Vusse reactor).
         """
         nominal = self.model().params
         factors: dict[str, set[float]] = {}

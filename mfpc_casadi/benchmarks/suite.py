@@ -30,7 +30,9 @@ Examples
 
 from __future__ import annotations
 
+import concurrent.futures
 import datetime
+import functools
 import json
 import time
 import warnings
@@ -202,10 +204,11 @@ def run_benchmark(name: str, size: SuiteSize, *, families: Sequence[str] = FAMIL
             reasons[fam_name] = why
         else:
             made[fam_name] = family(name, fam_name)
-    settings = {}
-    for fam_name, fam in made.items():
-        settings[fam_name] = (_tune(bench, fam, size, executor, store, progress) if not size.quick
-                              else _table_settings(table or {}, name, fam, fam.hand))
+    if size.quick:
+        settings = {f: _table_settings(table or {}, name, fam, fam.hand) for f, fam in made.items()}
+    else:
+        settings = dict(zip(made, _concurrently(executor, [functools.partial(_tune, bench, fam, size, executor, store,
+                                                                             progress) for fam in made.values()])))
     factories = {}
     for fam_name, fam in made.items():
         factory = fam.factory(**settings[fam_name].params)
@@ -219,10 +222,8 @@ def run_benchmark(name: str, size: SuiteSize, *, families: Sequence[str] = FAMIL
     cmp = None
     if factories:
         eval_store = None if store is None else Path(store) / bench.name / "evaluation"
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the leaderboard counts what the warnings would say
-            cmp = compare(bench.plant(), factories, bench.grid(quick=size.quick), seeds=list(size.seeds),
-                          executor=executor, store=eval_store, progress=progress, keep="results")
+        cmp = compare(bench.plant(), factories, bench.grid(quick=size.quick), seeds=list(size.seeds),
+                      executor=executor, store=eval_store, progress=progress, keep="results")
         _complete_nominal_runs(cmp, bench.plant(), factories, bench.scenario(quick=size.quick), min(size.seeds))
     return PlantResult(bench, settings, reasons, cmp, time.perf_counter() - started)
 
@@ -232,10 +233,24 @@ def _complete_nominal_runs(cmp: Comparison, plant, factories: dict, scenario, se
     have = {job.controller for job in cmp.results if job.scenario == NOMINAL and job.seed == seed}
     missing = {f: factories[f] for f in factories if f not in have}
     if missing:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            again = compare(plant, missing, {NOMINAL: scenario}, seeds=[seed], progress=False, keep="results")
+        again = compare(plant, missing, {NOMINAL: scenario}, seeds=[seed], progress=False, keep="results")
         cmp.results.update(again.results)
+
+
+def _concurrently(executor, tasks: list) -> list:
+    """``[task() for task in tasks]``; with an executor, each task in a thread of its own, so that
+    the runs of all of them are on the executor at once (a tuning is a sequence of one-run trials:
+    alone it would keep one worker busy). Without one, in turn."""
+    if executor is None or len(tasks) < 2:
+        return [task() for task in tasks]
+    with concurrent.futures.ThreadPoolExecutor(max_workers=len(tasks), thread_name_prefix="benchmark") as threads:
+        futures = [threads.submit(task) for task in tasks]
+        try:
+            return [f.result() for f in futures]
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
 
 
 def run_benchmarks(plants: Sequence[str] | None = None, *, size: str = "quick", families: Sequence[str] | None = None,
@@ -283,10 +298,13 @@ def run_benchmarks(plants: Sequence[str] | None = None, *, size: str = "quick", 
     fams = _families(families)
     loaded = load_table(table) if size.quick else {}
     started = time.perf_counter()
-    results = []
-    for name in names:
-        results.append(run_benchmark(name, size, families=fams, table=loaded, executor=executor, store=store,
-                                     progress=progress))
+    if executor is not None:
+        progress = False  # many tasks at once: their bars would interleave
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the leaderboard counts what the warnings would say (once, for every thread)
+        results = _concurrently(executor, [functools.partial(run_benchmark, name, size, families=fams, table=loaded,
+                                                             executor=executor, store=store, progress=progress)
+                                           for name in names])
     board = Leaderboard.from_results(results, size, time.perf_counter() - started)
     if out is not None:
         board.write(out)
