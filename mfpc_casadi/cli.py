@@ -163,7 +163,7 @@ def _benchmark_options(sub) -> None:
     bench.add_argument("--families", type=_column_list, metavar="NAMES",
                        help="comma-separated controller families (default: all)")
     bench.add_argument("--budget", type=_count("--budget"), metavar="N",
-                       help="tuning trials per family with --full (default 12, the same for every family)")
+                       help="tuning trials per family with --full (default 10, the same for every family)")
     bench.add_argument("--seeds", type=_count("--seeds"), metavar="N",
                        help="evaluation noise seeds 0 .. N-1 (default 1, with --full 3)")
     _executor_options(bench, default="the cores, at most 2")

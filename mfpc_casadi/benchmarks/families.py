@@ -16,7 +16,8 @@ MFPC                   order 1: ``alpha = |alpha_1|``, ``q = mu^2 / alpha^2`` (i
 MFPC order 2           ``alpha = |alpha_2|``, ``q = mu^4 / alpha^2``, ``H = T``
 HEOL                   ``gain = mu`` (every homeostat), window ``T / 5``
 NMPC (IPOPT, RTI)      ``Q = q / s_y^2`` on the controlled outputs, ``R = 1 / s_u^2``, ``q = 10``,
-                       horizon ``2 T / control period`` (5..30), the sensors' noise stds known
+                       horizon ``2 T / control period`` (5..30), the sensors' noise stds known,
+                       lower state bounds 5 % of the way to the operating point
 NMPC multi-stage       the same, with the mismatch grid's parameters as its scenario tree
 LinearMPC              the same weights, linearized at the operating point
 NMPC on a learned      the same, on ARX models learned from an open-loop record
@@ -73,6 +74,8 @@ MPC_Q = 10.0
 MPC_DISTURBANCE = 1e-3
 #: The MPC estimators' process-noise std, times each state's operating magnitude.
 MPC_PROCESS_NOISE = 1e-3
+#: How far the MPCs' lower state bounds are raised towards the operating point (a fraction of the distance).
+MPC_BOUND_MARGIN = 0.05
 #: The MPC horizons' range, control periods.
 MPC_HORIZON = (5, 30)
 #: The estimator window as a fraction of the loop's time scale, and its range in samples.
@@ -161,9 +164,19 @@ def _mpc_fields(bench: Benchmark, q: float, disturbance_noise_std: float) -> dic
     R = [1.0 / input_scale(bench, u) ** 2 for u in plant.input_names]
     sensor = [bench.noise_std.get(y, 1e-3 * output_scale(bench, y)) for y in plant.output_names]
     process = [MPC_PROCESS_NOISE * max(abs(bench.operating_point[x]), 1e-6) for x in plant.state_names]
-    return dict(Q=Q, R=R, controlled_outputs=list(bench.outputs), preview=False,
+    return dict(Q=Q, R=R, controlled_outputs=list(bench.outputs), preview=False, state_bounds=_raised_bounds(bench),
                 measurement_noise_std=[max(s, 1e-9) for s in sensor], process_noise_std=process,
                 disturbance_noise_std=disturbance_noise_std)
+
+
+def _raised_bounds(bench: Benchmark) -> dict:
+    """Each finite lower state bound raised by :data:`MPC_BOUND_MARGIN` of its distance to the
+    operating point: a level at 0 under a square root has an infinite derivative, and an NLP whose
+    iterates touch it stops with "Invalid_Number_Detected" (half the solves on the quadruple tank)."""
+    plant, op = bench.plant(), bench.operating_point
+    lows, highs = plant.bounds_array("state")
+    return {x: (lo + MPC_BOUND_MARGIN * (op[x] - lo), hi) for x, lo, hi in zip(plant.state_names, lows, highs)
+            if math.isfinite(lo) and op[x] > lo}
 
 
 def build_nmpc(name: str, q: float, n_horizon: int, disturbance_noise_std: float, **fields) -> NMPC:
@@ -200,6 +213,7 @@ def build_learned(name: str, q: float, n_horizon: int, disturbance_noise_std: fl
     fields["measurement_noise_std"] = [max(bench.noise_std.get(y, 1e-3 * output_scale(bench, y)), 1e-9)
                                        for y in model.output_names]
     fields["process_noise_std"] = MPC_PROCESS_NOISE * float(np.mean([output_scale(bench, y) for y in bench.outputs]))
+    fields["state_bounds"] = {}  # the learned model has states of its own
     return NMPC(n_horizon=int(n_horizon), model=model, solver_options={"show_eval_warnings": False}, **fields)
 
 

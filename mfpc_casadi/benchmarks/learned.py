@@ -12,8 +12,8 @@ of ``y`` from ``u`` is chosen on it by :func:`~mfpc_casadi.learning.arx.arx_orde
 what a practitioner gets from one identification experiment per input. An NMPC on it tracks
 without offset through its disturbance model despite the model's errors.
 
-An open-loop unstable plant cannot be recorded this way (its open-loop record diverges); the family
-then says so (:func:`learning_obstacle`), as it does when the record or the fit fails.
+An open-loop unstable plant cannot be recorded this way (its open-loop record diverges), nor an
+integrating loop (its record drifts away); the family then says so (:func:`learning_obstacle`), as it does when the record or the fit fails.
 
 Examples
 --------
@@ -162,6 +162,10 @@ def learning_obstacle(name: str) -> str | None:
     if unstable.size:
         return (f"the plant is open-loop unstable at the operating point (eigenvalue {unstable[0]:.3g}): an "
                 "open-loop record diverges, and closed-loop identification is not in the suite")
+    drifting = [f"{y}<-{u}" for (y, u) in bench.loops if loop_scales(bench)[y].static_gain is None]
+    if drifting:
+        return (f"the loop {', '.join(drifting)} integrates (no static gain): an open-loop record drifts away, and "
+                "closed-loop identification is not in the suite")
     try:
         learned_model(name)
     except (ExcitationError, LinearModelError) as err:

@@ -90,7 +90,7 @@ class SuiteSize:
 
 
 #: The sizes ``"quick"`` and ``"full"``.
-SIZES = {"quick": SuiteSize("quick", 0, (0,)), "full": SuiteSize("full", 12, (0, 1, 2))}
+SIZES = {"quick": SuiteSize("quick", 0, (0,)), "full": SuiteSize("full", 10, (0, 1, 2))}
 
 
 @dataclass(frozen=True)
@@ -268,7 +268,7 @@ def run_benchmarks(plants: Sequence[str] | None = None, *, size: str = "quick", 
     families : sequence of str, optional
         A subset of :data:`~mfpc_casadi.benchmarks.families.FAMILIES` (default: all).
     budget : int, optional
-        Tuning trials per family in ``full`` mode (default 12; the same for every family).
+        Tuning trials per family in ``full`` mode (default 10; the same for every family).
     seeds : sequence of int, optional
         The evaluation's noise seeds (default ``(0,)`` quick, ``(0, 1, 2)`` full; never the tuning's
         :data:`TUNING_SEED`).
