@@ -632,6 +632,7 @@ class _Manifest:
             "study_size": study_size, "study_seeds": list(study_seeds or []),
             "identifications": [{"name": name, "status": "pending", "files": []}
                                 for name in identification_names or []],
+            "benchmarks": [{"name": BENCHMARK_ENTRY, "status": "pending", "files": []}],
         }
         self.save()
 
@@ -653,7 +654,8 @@ class _Manifest:
         self.save()
 
     def finish(self, complete: bool) -> None:
-        for entry in self.data["experiments"] + self.data["studies"] + self.data["identifications"]:
+        for entry in (self.data["experiments"] + self.data["studies"] + self.data["identifications"]
+                      + self.data["benchmarks"]):
             entry["files"] = self.existing(entry["files"])
             if entry["status"] == "running":
                 entry["status"] = "interrupted"
@@ -669,7 +671,8 @@ def _previous_files(out: Path) -> list[str]:
         return []
     try:
         old = json.loads(path.read_text(encoding="utf-8"))
-        entries = old["experiments"] + old.get("studies", []) + old.get("identifications", [])
+        entries = (old["experiments"] + old.get("studies", []) + old.get("identifications", [])
+                   + old.get("benchmarks", []))
         lists = [e["files"] for e in entries] + [old.get("summary_files", [])]
         if not all(isinstance(names, list) and all(isinstance(n, str) for n in names) for names in lists):
             raise ValueError("'files' must be lists of file names")
@@ -826,6 +829,40 @@ def _run_studies(manifest: _Manifest, args: argparse.Namespace, between: Callabl
     return failed
 
 
+#: ``reproduce``'s entry of the benchmark suite in the manifest, and the prefix of its files.
+BENCHMARK_ENTRY = "benchmark --quick"
+BENCHMARK_PREFIX = "benchmark-"
+
+
+def _run_benchmark_suite(manifest: _Manifest, args: argparse.Namespace) -> list[str]:
+    """The quick benchmark suite (:func:`mfpc_casadi.benchmarks.run_benchmarks`), its files in the
+    output folder (``benchmark-leaderboard.csv/.md``, ``benchmark-<plant>.png``); returns
+    ``[BENCHMARK_ENTRY]`` when it failed (recorded and reported), else ``[]``."""
+    from mfpc_casadi.benchmarks import cases
+    from mfpc_casadi.benchmarks.suite import run_benchmarks
+
+    files = [f"{BENCHMARK_PREFIX}leaderboard.csv", f"{BENCHMARK_PREFIX}leaderboard.md",
+             *[f"{BENCHMARK_PREFIX}{name}.png" for name in cases.names()]]
+    entry = manifest.start(0, files, kind="benchmarks")
+    started = time.perf_counter()
+    try:
+        with _executor(args) as executor:
+            board = run_benchmarks(size="quick", executor=executor, progress=False)
+        board.write(manifest.out, prefix=BENCHMARK_PREFIX)
+    except Exception as err:  # recorded, reported, like a study
+        _stop_if_no_room(err)
+        manifest.fail(entry, err)
+        print(f"mfpc-casadi: error: the benchmark suite failed ({_one_line(err, 300)})", file=sys.stderr)
+        return [BENCHMARK_ENTRY]
+    t = board.table
+    entry.update(status="ok", rows=len(t), applies=int(t["applies"].sum()),
+                 seconds=round(time.perf_counter() - started, 1), files=manifest.existing(files))
+    manifest.save()
+    print(f"{BENCHMARK_ENTRY}: ok, {len(t)} rows ({int(t['applies'].sum())} apply) in {entry['seconds']:.0f} s",
+          flush=True)
+    return []
+
+
 def _run_identifications(manifest: _Manifest, background: "_Background") -> list[str]:
     """Run every identification study of the manifest (or take its report from the worker that ran
     it, :class:`_Background`) and write its files; returns the names that failed."""
@@ -931,7 +968,7 @@ def _timings(manifest: _Manifest, background: _Background, total: float) -> str:
     """Record where the run's time went in the manifest (``"seconds"``) and say it in one line."""
     data = manifest.data
     phases = {kind: round(sum(e.get("seconds", 0.0) for e in data[kind]), 1)
-              for kind in ("experiments", "studies", "identifications")}
+              for kind in ("experiments", "studies", "identifications", "benchmarks")}
     workers = background.seconds()
     data["seconds"] = {"total": round(total, 1), **phases, "on_workers": workers}
     line = f"time: {total:.0f} s in all; " + ", ".join(f"{kind} {s:.0f} s" for kind, s in phases.items())
@@ -971,6 +1008,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         results, failed = runs.outcome()
         _write_tables(manifest, results)
         failed_studies += _run_identifications(manifest, background)
+        failed_studies += _run_benchmark_suite(manifest, args)
     except BaseException as err:
         background.close(error=True)
         try:
@@ -988,7 +1026,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         print(f"mfpc-casadi: error: {len(failed)} of {len(names)} experiments failed: {', '.join(failed)}",
               file=sys.stderr)
     if failed_studies:
-        n_studies = len(study_names) + len(identification_studies.names())
+        n_studies = len(study_names) + len(identification_studies.names()) + 1  # and the benchmark suite
         print(f"mfpc-casadi: error: {len(failed_studies)} of {n_studies} studies failed: "
               f"{', '.join(failed_studies)}", file=sys.stderr)
     return 1 if failed or failed_studies else 0

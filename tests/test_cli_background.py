@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from mfpc_casadi.benchmarks import cases
 from mfpc_casadi.cli import main
 from mfpc_casadi.learning.dataset import Dataset
 from mfpc_casadi.reproduce import experiments, identification, studies
@@ -63,6 +64,7 @@ def registry(monkeypatch, base_result, tmp_path):
     monkeypatch.setattr(experiments, "names", lambda: sorted(reg))
     monkeypatch.setattr(experiments, "get", lambda name: reg[name])
     monkeypatch.setattr(studies, "names", lambda: [])
+    monkeypatch.setattr(cases, "names", lambda: [])  # the benchmark suite: tests/benchmarks
     monkeypatch.setattr(identification, "names", lambda: [])
     return install
 
@@ -79,7 +81,7 @@ def test_a_training_runs_first_on_a_worker_and_its_experiment_after_it(registry,
     assert [(e["name"], e["status"]) for e in m["experiments"]] == [("a-learned", "ok"), ("b", "ok"), ("c", "ok")]
     assert list(pd.read_csv(out / "summary.csv")["experiment"]) == ["a-learned", "b", "c"]  # the manifest's order
     seconds = m["seconds"]
-    assert set(seconds) == {"total", "experiments", "studies", "identifications", "on_workers"}
+    assert set(seconds) == {"total", "experiments", "studies", "identifications", "benchmarks", "on_workers"}
     assert list(seconds["on_workers"]) == ["a-learned (training)"]
     assert seconds["total"] >= seconds["experiments"] == pytest.approx(sum(e["seconds"] for e in m["experiments"]),
                                                                        abs=0.2)

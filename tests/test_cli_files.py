@@ -15,6 +15,7 @@ import pytest
 from matplotlib.figure import Figure
 
 import mfpc_casadi
+from mfpc_casadi.benchmarks import cases
 from mfpc_casadi.cli import main
 from mfpc_casadi.core.files import atomic_path, atomic_write_bytes, atomic_write_text
 from mfpc_casadi.reproduce import experiments, identification, studies
@@ -105,6 +106,7 @@ def registry(monkeypatch, base_results):
         return found
 
     monkeypatch.setattr(studies, "names", lambda: [])  # the robustness studies: tests/reproduce/test_robustness.py
+    monkeypatch.setattr(cases, "names", lambda: [])  # the benchmark suite: tests/benchmarks
     monkeypatch.setattr(identification, "names", lambda: [])  # tests/reproduce/test_identification.py
     monkeypatch.setattr(experiments, "names", lambda: sorted(reg))
     monkeypatch.setattr(experiments, "get", get)

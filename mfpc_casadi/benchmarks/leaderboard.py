@@ -194,24 +194,34 @@ class Leaderboard:
         fig.suptitle(f"{result.benchmark.title}: nominal task, seed {seed}")
         return fig
 
-    def write(self, out: str | Path) -> list[Path]:
+    def write(self, out: str | Path, prefix: str = "") -> list[Path]:
         """Write ``leaderboard.csv``, ``leaderboard.md``, ``<plant>.png`` per plant and, after a
-        ``full`` run, ``tuned_settings.json`` (every file atomically); returns the paths."""
+        ``full`` run, ``tuned_settings.json`` (every file atomically, each name after ``prefix``);
+        returns the paths.
+
+        Parameters
+        ----------
+        out : path
+            The folder (created if needed).
+        prefix : str
+            Put before every file name (``reproduce`` writes ``benchmark-leaderboard.csv``, ...).
+        """
         import matplotlib.pyplot as plt
 
         out = Path(out)
-        csv_path, md_path = write_summary(self.table.to_dict("records"), out, "leaderboard")
+        csv_path, md_path = write_summary(self.table.to_dict("records"), out, f"{prefix}leaderboard")
         atomic_write_text(md_path, self.markdown())
         paths = [csv_path, md_path]
         for result in self.results:
             if result.comparison is None or not result.comparison.results:
                 continue
             fig = self.figure(result.benchmark.name)
-            with atomic_path(out / f"{result.benchmark.name}.png") as tmp:
+            path = out / f"{prefix}{result.benchmark.name}.png"
+            with atomic_path(path) as tmp:
                 fig.savefig(tmp, dpi=100, format="png")
             plt.close(fig)
-            paths.append(out / f"{result.benchmark.name}.png")
+            paths.append(path)
         if not self.size.quick:
-            paths.append(atomic_write_text(out / "tuned_settings.json",
+            paths.append(atomic_write_text(out / f"{prefix}tuned_settings.json",
                                            json.dumps(table_of(self.results, self.size), indent=1) + "\n"))
         return paths

@@ -222,8 +222,10 @@ def run_benchmark(name: str, size: SuiteSize, *, families: Sequence[str] = FAMIL
     cmp = None
     if factories:
         eval_store = None if store is None else Path(store) / bench.name / "evaluation"
+        # a store holds table rows, not whole runs: with one, the figure's runs are run again below
         cmp = compare(bench.plant(), factories, bench.grid(quick=size.quick), seeds=list(size.seeds),
-                      executor=executor, store=eval_store, progress=progress, keep="results")
+                      executor=executor, store=eval_store, progress=progress,
+                      keep="results" if eval_store is None else "metrics")
         _complete_nominal_runs(cmp, bench.plant(), factories, bench.scenario(quick=size.quick), min(size.seeds))
     return PlantResult(bench, settings, reasons, cmp, time.perf_counter() - started)
 
@@ -243,14 +245,17 @@ def _concurrently(executor, tasks: list) -> list:
     alone it would keep one worker busy). Without one, in turn."""
     if executor is None or len(tasks) < 2:
         return [task() for task in tasks]
-    with concurrent.futures.ThreadPoolExecutor(max_workers=len(tasks), thread_name_prefix="benchmark") as threads:
-        futures = [threads.submit(task) for task in tasks]
-        try:
-            return [f.result() for f in futures]
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            raise
+    threads = concurrent.futures.ThreadPoolExecutor(max_workers=len(tasks), thread_name_prefix="benchmark")
+    futures = [threads.submit(task) for task in tasks]
+    try:
+        results = [f.result() for f in futures]
+    except BaseException:
+        # Ctrl-C (or a task that raised): do not wait for the other tasks; their runs end when the
+        # caller stops the executor (the command does), and the store keeps what finished
+        threads.shutdown(wait=False, cancel_futures=True)
+        raise
+    threads.shutdown()
+    return results
 
 
 def run_benchmarks(plants: Sequence[str] | None = None, *, size: str = "quick", families: Sequence[str] | None = None,

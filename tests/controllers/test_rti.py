@@ -145,6 +145,19 @@ def test_a_failed_qp_is_a_fallback_not_an_exception():
     assert res.signals["solver_status"][0] != 0 and res.signals["fallback"][0] == 1
 
 
+def test_a_linearization_that_is_not_finite_fails_quietly(capfd):
+    # a predicted state outside the model's domain (a level below 0 under a square root) makes the
+    # Jacobians NaN: the step fails like a failed QP, and the QP plugin does not print its problem
+    model, qp, x0, u0 = problem()
+    solver = RTISolver(qp, model.param_vector(), compile=False)
+    solver.prepare(qp.flat(x0, u0), np.zeros(1))
+    A, b, D, w, t = solver._prepared
+    solver._prepared = (np.full_like(A, np.nan), b, D, w, t)
+    sol = solver.feedback(x0, np.zeros(1), references(qp, x0, u0, u0))
+    assert not sol.success and "not finite" in sol.status and sol.iterations == 0
+    assert "Input" not in capfd.readouterr().out
+
+
 @pytest.mark.parametrize("fields, match", [
     (dict(method="fatrop"), "unknown method 'fatrop'"),
     (dict(method="rti", max_iterations=0), "max_iterations must be an integer >= 1"),

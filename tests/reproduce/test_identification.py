@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 
 import mfpc_casadi as mc
+from mfpc_casadi.benchmarks import cases
 from mfpc_casadi.cli import main
 from mfpc_casadi.learning import data
 from mfpc_casadi.reproduce import experiments
@@ -45,6 +46,7 @@ def tiny_identification(monkeypatch):
     stand_in = dataclasses.replace(real, run=run)
     monkeypatch.setattr(experiments, "names", lambda: [])
     monkeypatch.setattr(studies, "names", lambda: [])
+    monkeypatch.setattr(cases, "names", lambda: [])  # the benchmark suite: tests/benchmarks
     monkeypatch.setattr(identification_studies, "get", lambda name: stand_in)
     return stand_in
 

@@ -14,6 +14,7 @@ from matplotlib.figure import Figure
 
 import mfpc_casadi as mc
 from mfpc_casadi import cli, plants
+from mfpc_casadi.benchmarks import cases
 from mfpc_casadi.cli import main
 from mfpc_casadi.comparison.runner import Comparison
 from mfpc_casadi.reproduce import experiments, identification
@@ -171,6 +172,7 @@ def tiny_reproduce(monkeypatch):
     stand_ins["cstr-robustness"] = dataclasses.replace(real["cstr-robustness"], run=boom)
     monkeypatch.setattr(studies, "get", lambda name: stand_ins[name])
     monkeypatch.setattr(studies, "names", lambda: list(stand_ins))
+    monkeypatch.setattr(cases, "names", lambda: [])  # the benchmark suite: tests/benchmarks
     monkeypatch.setattr(identification, "names", lambda: [])
     return calls
 
