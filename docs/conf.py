@@ -42,7 +42,7 @@ extensions = [
 
 exclude_patterns = ["_build", "**.ipynb_checkpoints", "auto_examples/*.ipynb", "auto_examples/*.py",
                     "auto_examples/*.zip", "auto_examples/*.md5", "auto_examples/*.json",
-                    "paper/_generated", "studies/_generated", "studies/data"]  # included by their pages
+                    "paper/_generated", "studies/_generated", "studies/data", "benchmarks/data"]  # included by their pages
 templates_path = ["_templates"]
 html_static_path = ["_static"]
 

@@ -14,6 +14,7 @@ the subpackage that owns it, lowest layer first:
 - :mod:`~mfpc_casadi.plants`: the paper's plants and their scenarios;
 - :mod:`~mfpc_casadi.comparison`: comparisons at scale, grids, tables, equal-budget tuning;
 - :mod:`~mfpc_casadi.codegen`: generated C and the compiled controller;
+- :mod:`~mfpc_casadi.benchmarks`: the benchmark suite, every family on the field's canonical plants;
 - :mod:`~mfpc_casadi.reproduce`: the experiments and studies of ``mfpc-casadi reproduce``.
 
 A module imports only from its own layer or lower ones (``tests/test_architecture.py``).
@@ -28,8 +29,9 @@ Examples
 True
 """
 
-from mfpc_casadi import (codegen, comparison, controllers, core, design, engine, flatness, learning, model_free,
-                         optimal_control, plants)
+from mfpc_casadi import (benchmarks, codegen, comparison, controllers, core, design, engine, flatness, learning,
+                         model_free, optimal_control, plants)
+from mfpc_casadi.benchmarks import run_benchmarks
 from mfpc_casadi.codegen import CompiledController, generate_c
 from mfpc_casadi.comparison import (Comparison, compare, disturbance_axis, noise_axis, param_axis, scenario_grid,
                                     setpoint_axis, true_plant_axis, tune_controller)
@@ -60,7 +62,7 @@ __all__ = [
     "Dataset", "Excitation", "prbs", "collect", "GreyBoxModel", "ArxModel", "NeuralStateSpace", "FitReport",
     # comparisons at scale
     "compare", "Comparison", "scenario_grid", "true_plant_axis", "param_axis", "noise_axis", "disturbance_axis",
-    "setpoint_axis", "tune_controller",
+    "setpoint_axis", "tune_controller", "run_benchmarks",
     # deployment
     "generate_c", "CompiledController",
 ]

@@ -841,6 +841,10 @@ def _run_benchmark_suite(manifest: _Manifest, args: argparse.Namespace) -> list[
     from mfpc_casadi.benchmarks import cases
     from mfpc_casadi.benchmarks.suite import run_benchmarks
 
+    if not cases.names():  # nothing registered (a trimmed install, a test's stand-in registry)
+        manifest.data["benchmarks"][0].update(status="skipped", reason="no benchmark is registered")
+        manifest.save()
+        return []
     files = [f"{BENCHMARK_PREFIX}leaderboard.csv", f"{BENCHMARK_PREFIX}leaderboard.md",
              *[f"{BENCHMARK_PREFIX}{name}.png" for name in cases.names()]]
     entry = manifest.start(0, files, kind="benchmarks")
@@ -1026,7 +1030,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         print(f"mfpc-casadi: error: {len(failed)} of {len(names)} experiments failed: {', '.join(failed)}",
               file=sys.stderr)
     if failed_studies:
-        n_studies = len(study_names) + len(identification_studies.names()) + 1  # and the benchmark suite
+        suite = [e for e in manifest.data["benchmarks"] if e["status"] != "skipped"]
+        n_studies = len(study_names) + len(identification_studies.names()) + len(suite)
         print(f"mfpc-casadi: error: {len(failed_studies)} of {n_studies} studies failed: "
               f"{', '.join(failed_studies)}", file=sys.stderr)
     return 1 if failed or failed_studies else 0
