@@ -8,7 +8,7 @@ For each benchmark (:mod:`~mfpc_casadi.benchmarks.cases`) and each family
 2. **Settings.** ``size="full"``: :func:`~mfpc_casadi.comparison.controller_tuning.tune_controller`
    with the same ``budget`` of trials for every family, the same sampler seed, starting from the
    family's rule-made starting point, on the nominal task (the nominal plant) with the noise seed
-   :data:`TUNING_SEED`; its objective is the leaderboard's score. ``size="quick"``: the settings
+   :data:`~mfpc_casadi.benchmarks.suite.TUNING_SEED`; its objective is the leaderboard's score. ``size="quick"``: the settings
    of the committed table (``tuned_settings.json``, written by a ``full`` run, with its budget and
    date), or the starting point where the table has none (the row says which).
 3. **Scores.** The settings run on the nominal plant and every plant of the mismatch grid with the
@@ -75,7 +75,7 @@ class SuiteSize:
     seeds : tuple of int
         The evaluation's noise seeds.
     tuning_seed : int
-        The tunings' noise seed (not among ``seeds``). Default :data:`TUNING_SEED`.
+        The tunings' noise seed (not among ``seeds``). Default :data:`~mfpc_casadi.benchmarks.suite.TUNING_SEED`.
     """
 
     name: str
@@ -276,7 +276,7 @@ def run_benchmarks(plants: Sequence[str] | None = None, *, size: str = "quick", 
         Tuning trials per family in ``full`` mode (default 10; the same for every family).
     seeds : sequence of int, optional
         The evaluation's noise seeds (default ``(0,)`` quick, ``(0, 1, 2)`` full; never the tuning's
-        :data:`TUNING_SEED`).
+        :data:`~mfpc_casadi.benchmarks.suite.TUNING_SEED`).
     executor : concurrent.futures.Executor, optional
         Where the runs go (a process pool, a dask ``Client.get_executor(pure=False)``).
     store : path, optional

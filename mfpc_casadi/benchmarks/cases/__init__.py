@@ -2,7 +2,7 @@
 
 Each module of this package registers its :class:`~mfpc_casadi.benchmarks.case.Benchmark` objects
 with :func:`register` when imported; the registry imports every module here on first use. To add
-a plant, copy :mod:`mfpc_casadi.benchmarks.cases.two_tanks` into a new module of this package,
+a plant, copy ``mfpc_casadi/benchmarks/cases/two_tanks.py`` into a new module of this package,
 edit it, and add its reference test (``tests/benchmarks/test_<module>.py``: the published steady
 state and linearization).
 """

@@ -1,7 +1,7 @@
 """PI baselines on the paper's two plants: what a practitioner would try first.
 
 This module is the template for new experiments: a ``build`` function returning
-``(model, controller, scenario)`` and one :func:`register` call per experiment.
+``(model, controller, scenario)`` and one :func:`~mfpc_casadi.reproduce.experiments.register` call per experiment.
 """
 
 from __future__ import annotations
