@@ -89,15 +89,6 @@ def scales_of(name: str) -> dict[str, LoopScale]:
     return loop_scales(cases.get(name))
 
 
-def _sign(s: LoopScale, order: int) -> float:
-    """The sign the loop needs: the static gain's where there is one (the slow loop must push the
-    right way), else the high-frequency gain's."""
-    if s.static_gain:
-        return math.copysign(1.0, s.static_gain)
-    alpha = s.alpha1 if order == 1 else s.alpha2
-    return math.copysign(1.0, alpha)
-
-
 def _window_samples(bench: Benchmark) -> int:
     T = min(s.time_scale for s in scales_of(bench.name).values())
     lo, hi = WINDOW_SAMPLES
@@ -110,7 +101,7 @@ def build_pi(name: str, **params: float) -> PI:
     """PI loops (``kp_<y>`` magnitudes, ``ti_<y>``)."""
     bench = cases.get(name)
     sc = scales_of(name)
-    return PI([PILoop(y, u, kp=_sign(sc[y], 1) * params[f"kp_{y}"], ti=params[f"ti_{y}"]) for y, u in bench.loops])
+    return PI([PILoop(y, u, kp=sc[y].sign * params[f"kp_{y}"], ti=params[f"ti_{y}"]) for y, u in bench.loops])
 
 
 def build_ip(name: str, window_samples: int, **params: float) -> IntelligentP:
@@ -118,7 +109,7 @@ def build_ip(name: str, window_samples: int, **params: float) -> IntelligentP:
     bench = cases.get(name)
     sc = scales_of(name)
     window = window_samples * bench.sample_time
-    return IntelligentP([IPLoop(y, u, _sign(sc[y], 1) * params[f"alpha_{y}"], window, gain=params[f"rate_{y}"])
+    return IntelligentP([IPLoop(y, u, sc[y].sign * params[f"alpha_{y}"], window, gain=params[f"rate_{y}"])
                          for y, u in bench.loops])
 
 
@@ -130,7 +121,7 @@ def _build_mfpc(name: str, order: int, window_samples: int, params: dict) -> MFP
     for y, u in bench.loops:
         alpha, rate = params[f"alpha_{y}"], params[f"rate_{y}"]
         q = rate**2 / alpha**2 if order == 1 else rate**4 / alpha**2
-        loops.append(MFPCLoop(y, u, alpha=_sign(sc[y], order) * alpha, window=window, order=order,
+        loops.append(MFPCLoop(y, u, alpha=sc[y].sign * alpha, window=window, order=order,
                               horizon=params[f"horizon_{y}"], q=q, r=1.0))
     return MFPC(loops)
 

@@ -85,8 +85,8 @@ def table_of(results: Sequence, size) -> dict:
     return {
         "budget": size.budget, "date": datetime.date.today().isoformat(), "sampler_seed": 0,
         "tuning_seed": size.tuning_seed, "task": "the full nominal task of each benchmark",
-        "settings": {r.benchmark.name: {f: {"params": s.params, "trials": s.trials, "score": s.score}
-                                        for f, s in r.settings.items()} for r in results},
+        "settings": {r.benchmark.name: {f: {"params": s.params, "trials": s.trials, "score": s.score,
+                                            "date": s.date} for f, s in r.settings.items()} for r in results},
     }
 
 
@@ -196,8 +196,8 @@ class Leaderboard:
 
     def write(self, out: str | Path, prefix: str = "") -> list[Path]:
         """Write ``leaderboard.csv``, ``leaderboard.md``, ``<plant>.png`` per plant and, after a
-        ``full`` run, ``tuned_settings.json`` (every file atomically, each name after ``prefix``);
-        returns the paths.
+        ``full`` run, ``tuned_settings.json`` (merged into one already there: a run of some plants
+        updates theirs); every file atomically, each name after ``prefix``; returns the paths.
 
         Parameters
         ----------
@@ -222,6 +222,15 @@ class Leaderboard:
             plt.close(fig)
             paths.append(path)
         if not self.size.quick:
-            paths.append(atomic_write_text(out / f"{prefix}tuned_settings.json",
-                                           json.dumps(table_of(self.results, self.size), indent=1) + "\n"))
+            paths.append(self._write_table(out / f"{prefix}tuned_settings.json"))
         return paths
+
+    def _write_table(self, path: Path) -> Path:
+        """The tuned-settings table, merged into the one already at ``path`` (a ``full`` run of some
+        plants updates their entries and keeps the others', each entry with its own date)."""
+        table = table_of(self.results, self.size)
+        if path.is_file():
+            old = json.loads(path.read_text(encoding="utf-8"))
+            table["settings"] = {**old.get("settings", {}), **table["settings"]}
+        return atomic_write_text(path, json.dumps(table, indent=1) + "\n")
+

@@ -17,9 +17,13 @@ From them: ``alpha`` of an order-1 ultra-local model (``g`` when ``r = 1``, else
 slope that a first-order model with the same gain and residence time has), of an order-2 one
 (``g`` when ``r = 2``, ``alpha_1 / T`` when ``r = 1``, else ``K / T^2``; without ``K``,
 ``g T^(r-1)`` and ``g T^(r-2)``), and a closed-loop rate ``mu = 2 / T`` (twice as fast as the plant),
-at most ``0.5 / control_period``. A plant whose static gain and high-frequency gain differ in sign
-(a right half-plane zero) gets ``K``'s sign for the order it does not match: the slow loop must
-push the right way.
+at most ``0.5 / control_period``.
+
+The **sign** a loop needs (:attr:`LoopScale.sign`) is the high-frequency gain's, flipped once per
+real right half-plane zero of the channel: with such a zero the slow response goes the other way
+(the Van de Vusse reactor's ``cB <- F/V``: ``g < 0``, ``K > 0``), and integral action must follow the
+slow response. An unstable pole also flips the static gain's sign (the unstable CSTR: ``g > 0``,
+``K < 0``), but there the loop must follow ``g``: pushing by ``K``'s sign runs the plant away at once.
 
 Examples
 --------
@@ -61,7 +65,10 @@ class LoopScale:
     time_scale : float
         ``T``.
     alpha1, alpha2 : float
-        The ultra-local models' ``alpha`` of order 1 and 2.
+        The ultra-local models' ``alpha`` of order 1 and 2 (``alpha1`` with the static gain's sign
+        when it comes from ``K``).
+    rhp_zeros : int
+        The channel's real zeros in the open right half-plane.
     rate : float
         ``mu``, the closed-loop rate a starting point asks for.
     """
@@ -75,6 +82,12 @@ class LoopScale:
     alpha1: float
     alpha2: float
     rate: float
+    rhp_zeros: int = 0
+
+    @property
+    def sign(self) -> float:
+        """The sign of the loop's gain (module docstring): ``g``'s, flipped per real right half-plane zero."""
+        return math.copysign(1.0, self.high_frequency_gain) * (-1.0) ** self.rhp_zeros
 
 
 def _channel(bench: Benchmark, output: str, input_name: str):
@@ -118,6 +131,28 @@ def static_gain_and_time(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[f
     return float(K), float(abs(g2.imag / ((w / 10) * K)))
 
 
+def real_rhp_zeros(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> int:
+    """How many real zeros of ``c (sI - A)^-1 b`` lie in the open right half-plane.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> A = np.array([[-1.0, 0.0], [0.0, -2.0]])          # (1 - s) / ((s + 1)(s + 2)) up to scale
+    >>> real_rhp_zeros(A, np.array([1.0, 1.0]), np.array([3.0, -4.0]))
+    1
+    """
+    import control
+
+    num = np.atleast_1d(np.squeeze(control.ss2tf(A, b.reshape(-1, 1), c.reshape(1, -1), 0.0).num[0][0]))
+    if not np.any(num):
+        return 0
+    num = num / np.max(np.abs(num))
+    num = num[np.argmax(np.abs(num) > 1e-9):]  # rounding leaves tiny leading terms: spurious huge zeros
+    zeros = np.roots(num) if num.size > 1 else np.array([])
+    real = zeros[np.abs(zeros.imag) <= 1e-9 * np.maximum(1.0, np.abs(zeros))].real
+    return int(np.sum(real > 1e-9 * np.maximum(1.0, np.abs(real))))
+
+
 def _slowest_mode_time(A: np.ndarray) -> float | None:
     lam = np.abs(np.linalg.eigvals(A))
     lam = lam[lam > 1e-9 * max(1.0, lam.max())]
@@ -152,7 +187,7 @@ def loop_scale(bench: Benchmark, output: str, input_name: str) -> LoopScale:
     T = float(min(max(T, 2 * bench.control_period), bench.duration / 2))
     a1, a2 = _alphas(r, g, K, T)
     rate = min(2.0 / T, MAX_RATE_PERIODS / bench.control_period)
-    return LoopScale(output, input_name, r, float(g), K, T, float(a1), float(a2), float(rate))
+    return LoopScale(output, input_name, r, float(g), K, T, float(a1), float(a2), float(rate), real_rhp_zeros(A, b, c))
 
 
 def loop_scales(bench: Benchmark) -> dict[str, LoopScale]:

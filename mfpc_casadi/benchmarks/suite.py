@@ -131,7 +131,8 @@ def _table_settings(table: dict, bench: str, fam, hand: dict) -> Settings:
     entry = table.get("settings", {}).get(bench, {}).get(fam.name)
     if entry is None or sorted(entry["params"]) != sorted(hand):
         return Settings(dict(hand), "starting point")
-    return Settings(dict(entry["params"]), "table", int(entry["trials"]), entry.get("score"), table.get("date", ""))
+    return Settings(dict(entry["params"]), "table", int(entry["trials"]), entry.get("score"),
+                    entry.get("date") or table.get("date", ""))
 
 
 def _tune(bench: Benchmark, fam, size: SuiteSize, executor, store, progress) -> Settings:

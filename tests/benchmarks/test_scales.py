@@ -66,3 +66,15 @@ def test_output_scales_are_set_point_spans_or_magnitudes():
     assert output_scale(bench, "c") == pytest.approx(0.02)
     assert output_scale(bench, "h") == pytest.approx(bench.operating_point["h"])   # regulated: its magnitude
     assert output_scale(bench, "T") == pytest.approx(bench.operating_point["T"])   # not controlled
+
+
+def test_the_sign_follows_the_high_frequency_gain_flipped_by_right_half_plane_zeros():
+    unstable = loop_scales(cases.get("unstable_cstr"))["x2"]
+    assert unstable.static_gain < 0 < unstable.high_frequency_gain    # an unstable pole flips K
+    assert unstable.rhp_zeros == 0 and unstable.sign == 1.0             # the loop must follow g
+    vdv = loop_scales(cases.get("van_de_vusse"))["cB"]
+    assert vdv.high_frequency_gain < 0 < vdv.static_gain                # a right half-plane zero flips K
+    assert vdv.rhp_zeros == 1 and vdv.sign == 1.0                       # integral action follows K
+    for name in ("two_tanks", "cstr", "quadruple_tank_mp", "quadruple_tank_nmp", "lag_chain"):
+        for s in loop_scales(cases.get(name)).values():
+            assert s.rhp_zeros == 0 and s.sign == np.sign(s.high_frequency_gain)
