@@ -33,8 +33,9 @@ Examples
 >>> from mfpc_casadi.benchmarks.suite import SIZES, run_benchmark
 >>> board = Leaderboard.from_results([run_benchmark("two_tanks", SIZES["quick"], families=["PI"],
 ...                                                 progress=False)], SIZES["quick"], 0.0)
->>> board.table.loc[0, ["plant", "controller", "applies", "runs"]].tolist()
-['two_tanks', 'PI', True, 3]
+>>> row = board.table.iloc[0]
+>>> row["plant"], row["controller"], bool(row["applies"]), int(row["runs"])
+('two_tanks', 'PI', True, 1)
 """
 
 from __future__ import annotations

@@ -31,6 +31,7 @@ Examples
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import datetime
 import functools
 import json
@@ -76,12 +77,16 @@ class SuiteSize:
         The evaluation's noise seeds.
     tuning_seed : int
         The tunings' noise seed (not among ``seeds``). Default :data:`~mfpc_casadi.benchmarks.suite.TUNING_SEED`.
+    mismatch : int or None
+        How many plants of each mismatch grid the evaluation runs besides the nominal one (the
+        first ones); None: all. Default: None.
     """
 
     name: str
     budget: int
     seeds: tuple[int, ...]
     tuning_seed: int = TUNING_SEED
+    mismatch: int | None = None
 
     @property
     def quick(self) -> bool:
@@ -90,7 +95,7 @@ class SuiteSize:
 
 
 #: The sizes ``"quick"`` and ``"full"``.
-SIZES = {"quick": SuiteSize("quick", 0, (0,)), "full": SuiteSize("full", 10, (0, 1, 2))}
+SIZES = {"quick": SuiteSize("quick", 0, (0,), mismatch=0), "full": SuiteSize("full", 10, (0, 1, 2))}
 
 
 @dataclass(frozen=True)
@@ -224,7 +229,8 @@ def run_benchmark(name: str, size: SuiteSize, *, families: Sequence[str] = FAMIL
     if factories:
         eval_store = None if store is None else Path(store) / bench.name / "evaluation"
         # a store holds table rows, not whole runs: with one, the figure's runs are run again below
-        cmp = compare(bench.plant(), factories, bench.grid(quick=size.quick), seeds=list(size.seeds),
+        labels = None if size.mismatch is None else [NOMINAL, *list(bench.mismatch)[:size.mismatch]]
+        cmp = compare(bench.plant(), factories, bench.grid(quick=size.quick, labels=labels), seeds=list(size.seeds),
                       executor=executor, store=eval_store, progress=progress,
                       keep="results" if eval_store is None else "metrics")
         _complete_nominal_runs(cmp, bench.plant(), factories, bench.scenario(quick=size.quick), min(size.seeds))
@@ -304,10 +310,14 @@ def run_benchmarks(plants: Sequence[str] | None = None, *, size: str = "quick", 
     fams = _families(families)
     loaded = load_table(table) if size.quick else {}
     started = time.perf_counter()
-    if executor is not None:
-        progress = False  # many tasks at once: their bars would interleave
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the leaderboard counts what the warnings would say (once, for every thread)
+        if executor is not None:
+            progress = False  # many tasks at once: their bars would interleave
+            # a process pool forks its workers at its first task: let that be here, before the threads
+            # start (a fork from one thread while others hold locks can leave a worker hung), and
+            # with the warnings off (forked workers keep this process's filters)
+            executor.submit(int).result()
         results = _concurrently(executor, [functools.partial(run_benchmark, name, size, families=fams, table=loaded,
                                                              executor=executor, store=store, progress=progress)
                                            for name in names])
@@ -324,12 +334,12 @@ def _size(name: str, budget: int | None, seeds) -> SuiteSize:
     if budget is not None:
         if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 1:
             raise SuiteError(f"budget must be a whole number of trials >= 1, got {budget!r}")
-        size = SuiteSize(size.name, int(budget), size.seeds)
+        size = dataclasses.replace(size, budget=int(budget))
     if seeds is not None:
         seeds = tuple(int(s) for s in seeds)
         if not seeds or TUNING_SEED in seeds:
             raise SuiteError(f"seeds must be a non-empty list without the tuning's seed {TUNING_SEED}, got {seeds}")
-        size = SuiteSize(size.name, size.budget, seeds)
+        size = dataclasses.replace(size, seeds=seeds)
     return size
 
 

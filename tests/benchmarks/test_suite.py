@@ -63,7 +63,7 @@ def test_a_quick_benchmark_gives_one_row_per_family_with_held_out_seeds():
     assert t["controller"].tolist() == ["PI", "iP"] and t["applies"].all()
     assert sorted(t["rank"]) == [1, 2]
     bench = cases.get("two_tanks")
-    assert (t["runs"] == 1 + len(bench.mismatch)).all()
+    assert (t["runs"] == 1).all()                                   # quick: the nominal plant only
     assert set(result.comparison.table["seed"]) == {0} and TUNING_SEED not in SIZES["quick"].seeds
     # the scores are the IAE over the set-point span, summed, medians per family
     scores = run_scores(result.comparison, bench)
