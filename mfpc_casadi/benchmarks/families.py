@@ -49,7 +49,7 @@ import numpy as np
 from mfpc_casadi.benchmarks import cases
 from mfpc_casadi.benchmarks.case import Benchmark
 from mfpc_casadi.benchmarks.learned import learned_model, learning_obstacle
-from mfpc_casadi.benchmarks.scales import LoopScale, input_scale, loop_scales, output_scale
+from mfpc_casadi.benchmarks.scales import input_scale, output_scale, scales_of
 from mfpc_casadi.comparison.families import Family, family_around
 from mfpc_casadi.controllers.base import Controller
 from mfpc_casadi.controllers.heol import HEOL
@@ -81,12 +81,6 @@ MPC_HORIZON = (5, 30)
 #: The estimator window as a fraction of the loop's time scale, and its range in samples.
 WINDOW_FRACTION = 0.2
 WINDOW_SAMPLES = (5, 100)
-
-
-@functools.lru_cache(maxsize=None)
-def scales_of(name: str) -> dict[str, LoopScale]:
-    """The loops' starting facts of the benchmark ``name`` (once per process)."""
-    return loop_scales(cases.get(name))
 
 
 def _window_samples(bench: Benchmark) -> int:

@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from mfpc_casadi.benchmarks import cases
-from mfpc_casadi.benchmarks.scales import input_scale, loop_scales, output_scale
+from mfpc_casadi.benchmarks.scales import input_scale, output_scale, scales_of
 from mfpc_casadi.core.plant import Plant
 from mfpc_casadi.learning.arx import ArxFit, LinearModelError, arx_order_search
 from mfpc_casadi.learning.dataset import Dataset
@@ -95,7 +95,7 @@ def _amplitude(name: str, output: str, input_name: str) -> float:
     (``output_scale / |K|``), at most :data:`EXCITATION_FRACTION` of the input's scale."""
     bench = cases.get(name)
     cap = EXCITATION_FRACTION * input_scale(bench, input_name)
-    gain = loop_scales(bench)[output].static_gain
+    gain = scales_of(name)[output].static_gain
     return cap if not gain else min(cap, output_scale(bench, output) / abs(gain))
 
 
@@ -106,7 +106,7 @@ def _record(name: str, output: str, input_name: str) -> Dataset:
     j = plant.input_names.index(input_name)
     amplitude = _amplitude(name, output, input_name)
     lower, upper = max(op - amplitude, lows[j]), min(op + amplitude, highs[j])
-    T = loop_scales(bench)[output].time_scale
+    T = scales_of(name)[output].time_scale
     period, ts = bench.control_period, bench.sample_time
     per = int(round(period / ts))
     steps = random_steps(RECORD_SAMPLES * period, period, {input_name: lower}, {input_name: upper},
@@ -162,7 +162,7 @@ def learning_obstacle(name: str) -> str | None:
     if unstable.size:
         return (f"the plant is open-loop unstable at the operating point (eigenvalue {unstable[0]:.3g}): an "
                 "open-loop record diverges, and closed-loop identification is not in the suite")
-    drifting = [f"{y}<-{u}" for (y, u) in bench.loops if loop_scales(bench)[y].static_gain is None]
+    drifting = [f"{y}<-{u}" for (y, u) in bench.loops if scales_of(name)[y].static_gain is None]
     if drifting:
         return (f"the loop {', '.join(drifting)} integrates (no static gain): an open-loop record drifts away, and "
                 "closed-loop identification is not in the suite")

@@ -35,11 +35,13 @@ Examples
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from mfpc_casadi.benchmarks import cases
 from mfpc_casadi.benchmarks.case import Benchmark
 
 #: Fastest closed-loop rate of a starting point, times the control period.
@@ -193,6 +195,13 @@ def loop_scale(bench: Benchmark, output: str, input_name: str) -> LoopScale:
 def loop_scales(bench: Benchmark) -> dict[str, LoopScale]:
     """``{output: LoopScale}`` for every loop of ``bench``."""
     return {y: loop_scale(bench, y, u) for y, u in bench.loops}
+
+
+@functools.lru_cache(maxsize=None)
+def scales_of(name: str) -> dict[str, LoopScale]:
+    """:func:`loop_scales` of the registered benchmark ``name``, once per process (the families and
+    the learned models' records all start from them)."""
+    return loop_scales(cases.get(name))
 
 
 def output_scale(bench: Benchmark, output: str) -> float:
